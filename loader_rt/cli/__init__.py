@@ -1,0 +1,70 @@
+"""The ``loader-rt`` command: one module per subcommand.
+
+Each subcommand module exposes ``register(subparsers) -> None``; the parser it
+adds sets ``func`` to a callable ``(args) -> int``. Any :class:`LoaderError`
+(or ``ValueError`` from argument conversion) becomes a one-line message on
+stderr and exit code 2; ``--debug`` shows the traceback instead.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from collections.abc import Sequence
+
+from loader_rt import __version__
+from loader_rt.errors import LoaderError
+
+# Subcommand modules in help order. A module that is not present in this
+# build is skipped, so the command keeps working while parts are developed.
+SUBCOMMANDS = ("run", "plant", "analyze", "monitor", "bench")
+
+
+class Parser(argparse.ArgumentParser):
+    """argparse with a one-line error (no usage dump), exit code 2."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = Parser(
+        prog="loader-rt",
+        description="Real-time control-loader service: feel computer, virtual loader, analysis.",
+    )
+    parser.add_argument("--version", action="version", version=f"loader-rt {__version__}")
+    parser.add_argument(
+        "--debug", action="store_true", help="show tracebacks instead of one-line errors"
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name in SUBCOMMANDS:
+        try:
+            module = importlib.import_module(f"loader_rt.cli.{name}")
+        except ModuleNotFoundError as err:
+            if err.name == f"loader_rt.cli.{name}":
+                continue
+            raise
+        module.register(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 2
+    try:
+        return int(args.func(args) or 0)
+    except (LoaderError, ValueError) as err:
+        if args.debug:
+            raise
+        print(f"loader-rt {args.command}: error: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

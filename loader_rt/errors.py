@@ -1,0 +1,40 @@
+"""One error root for loader-rt.
+
+Each subclass also inherits the builtin it refines (as python-can does with
+``CanTimeoutError(CanError, TimeoutError)``), so callers can catch either.
+The CLI turns any :class:`LoaderError` into a one-line message and exit code 2.
+"""
+
+from __future__ import annotations
+
+
+class LoaderError(Exception):
+    """Root of every error loader-rt raises on purpose."""
+
+
+class ConfigError(LoaderError, ValueError):
+    """A configuration value or command-line argument is invalid.
+
+    The message names the offending key or argument and what it must be.
+    """
+
+
+class AnalysisError(LoaderError, ArithmeticError):
+    """The sampled-data analysis could not produce a result (e.g. no damping
+    in the searched range reaches the requested damping ratio)."""
+
+
+class StabilityError(LoaderError, RuntimeError):
+    """A configuration is predicted to be unstable and was refused."""
+
+
+class BusError(LoaderError, OSError):
+    """A CAN bus could not be opened, read or written."""
+
+
+class CodecError(LoaderError, ValueError):
+    """Base of the frame-level decode/encode errors (see ``loader_rt.codec``)."""
+
+
+class LogFormatError(LoaderError, ValueError):
+    """A CAN log file could not be read (unknown format, unreadable, corrupt)."""
