@@ -1,0 +1,1 @@
+"""The real-time side: clocks, the frame scheduler, the frame loop, timing statistics."""
