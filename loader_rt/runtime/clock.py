@@ -125,11 +125,14 @@ class SimulatedTicker:
         self._t0, self._period, self._k = first_deadline_s, period_s, -1
 
     async def next_frame(self) -> tuple[int, float]:
-        self._k += 1
+        # a frame that ran long (the clock moved past the next grid points)
+        # resumes on the grid, skipping what passed, exactly like the real tickers
+        late_k = math.floor((self.clock.now() - self._t0) / self._period)
+        self._k = max(self._k + 1, late_k)
         deadline = self._t0 + self._k * self._period
         if self._advance_before is not None:
             self._advance_before(deadline)
-        self.clock.set(deadline)
+        self.clock.set(max(deadline, self.clock.now()))
         if self._k % self._yield_every == 0:
             await asyncio.sleep(0)  # let signal handlers and other tasks run
         return self._k, deadline

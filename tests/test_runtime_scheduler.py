@@ -1,0 +1,88 @@
+"""Frame scheduler: absolute deadlines, overrun and missed-frame accounting."""
+
+from __future__ import annotations
+
+import asyncio
+import time
+
+import pytest
+
+from loader_rt.runtime.clock import SimulatedClock, SimulatedTicker, SleepTicker
+from loader_rt.runtime.scheduler import FrameScheduler, FrameTick
+from loader_rt.runtime.timerfd import TimerfdTicker, available
+
+
+@pytest.mark.asyncio
+async def test_simulated_frames_on_exact_grid_without_drift() -> None:
+    period = 1 / 32
+    seen: list[FrameTick] = []
+    before: list[float] = []
+    ticker = SimulatedTicker(advance_before=before.append)
+    sched = FrameScheduler(period, ticker)
+    stats = await sched.run(seen.append, max_frames=100_000, start_delay_s=0.0)
+    assert stats.frames == 100_000
+    # deadlines are t0 + k T computed absolutely: no accumulated error after ~52 min
+    assert seen[-1].deadline_s == 99_999 * period
+    assert all(t.start_s == t.deadline_s for t in seen)
+    assert before[:3] == [0.0, period, 2 * period]
+    assert stats.missed == 0 and stats.overruns == 0
+
+
+@pytest.mark.asyncio
+async def test_overrun_counted_and_next_frame_back_on_grid() -> None:
+    period = 0.01
+    clock = SimulatedClock()
+    ticker = SimulatedTicker(clock)
+    sched = FrameScheduler(period, ticker)
+    seen: list[FrameTick] = []
+
+    def frame(tick: FrameTick) -> None:
+        seen.append(tick)
+        if tick.index == 5:  # this frame's work takes 2.5 periods
+            clock.set(tick.deadline_s + 2.5 * period)
+
+    stats = await sched.run(frame, max_frames=10, start_delay_s=0.0)
+    assert stats.overruns == 1
+    # frames 6 and 7 passed while frame 5 ran: counted missed, no catch-up burst
+    assert [t.index for t in seen] == [0, 1, 2, 3, 4, 5, 7, 8, 9, 10]
+    assert stats.missed == 1
+    assert seen[6].missed_before == 1
+    # frame 7 starts late (its deadline passed during the overrun), then on time again
+    assert seen[6].start_s == pytest.approx(5 * period + 2.5 * period)
+    assert seen[7].start_s == seen[7].deadline_s
+
+
+@pytest.mark.skipif(not available(), reason="timerfd needs Linux")
+@pytest.mark.asyncio
+async def test_timerfd_expiration_count_detects_missed_frames() -> None:
+    period = 0.002
+    sched = FrameScheduler(period, TimerfdTicker())
+    seen: list[FrameTick] = []
+
+    def frame(tick: FrameTick) -> None:
+        seen.append(tick)
+        if tick.index == 3:
+            end = time.monotonic() + 4 * period  # block the loop: timer keeps expiring
+            while time.monotonic() < end:
+                pass
+
+    stats = await sched.run(frame, max_frames=8)
+    indices = [t.index for t in seen]
+    assert stats.missed >= 2, indices  # at least 3 expirations piled up
+    assert stats.overruns >= 1
+    assert indices == sorted(indices) and len(set(indices)) == len(indices)
+    # every frame started at or after its own deadline
+    assert all(t.start_s >= t.deadline_s for t in seen)
+
+
+@pytest.mark.asyncio
+async def test_stop_event_ends_the_run() -> None:
+    stop = asyncio.Event()
+    sched = FrameScheduler(0.001, SleepTicker())
+
+    def frame(tick: FrameTick) -> None:
+        if tick.index >= 4:
+            stop.set()
+
+    stats = await sched.run(frame, stop=stop, max_frames=1000)
+    assert stats.frames == 5
