@@ -1,0 +1,604 @@
+"""Typed CAN frames: the feel computer <-> loader contract of ``dbc/control_loader.dbc``.
+
+The only module that imports cantools. It loads the DBC once, checks it against
+the dataclasses of :mod:`loader_rt.messages`, and compiles every message into
+plain numbers (bit shift, mask, sign bit, scale, offset, raw limits) taken from
+cantools' parsed :class:`cantools.database.can.Signal` objects, so the per-frame
+path is a dict lookup plus integer arithmetic on one little-endian integer. The
+E2E protection is AUTOSAR E2E Profile 1 from the compiled ``autosar-e2e``
+package: CRC8-SAE-J1850 over the 16-bit data id and bytes 1..DLC-1 in byte 0,
+alive counter 0..14 in the low nibble of byte 1.
+
+Frames (GenMsgCycleTime = design rate of the 1 kHz three-axis profile)::
+
+    name                  id     DLC  cycle   sender        streamed in
+    LoaderState_<Axis>    0x10a  8    1 ms    Loader        any mode
+    GradientCmd_<Axis>    0x11a  8    1 ms    FeelComputer  gradient
+    ForceCmd_<Axis>       0x12a  4    1 ms    FeelComputer  legacy
+    GradientCentre_<Axis> 0x13a  4    10 ms   FeelComputer  gradient
+    Control_<Axis>        0x30a  2    20 ms   FeelComputer  any mode
+    FeelTiming            0x380  8    10 ms   FeelComputer  any mode
+
+with ``a`` = 0, 1, 2 for Pitch, Roll, Yaw and E2E data id = 0x1000 + frame id.
+
+Bit budget. Profile 1 leaves 52 payload bits in an 8-byte frame. The gradient
+command ``F = K (x - x0) + b x' + F_ff`` needs x0 over +/-0.3 m at 10 um
+(16 bit) and F_ff over +/-500 N at 0.05 N (15 bit); even a coarse K (1 N/m up
+to 20000 N/m, 15 bit) and b (1 N s/m up to 2000 N s/m, 11 bit) make 57 bits,
+and the resolutions used (K 20 bit signed at 0.05 N/m, b 17 bit at 0.02 N s/m,
+x0 20 bit at 1 um) make 72. Hence GradientCmd carries K, b, F_ff (52 bits, full)
+and x0 travels in GradientCentre at the trim rate.
+
+Bus load, 1 Mbit/s, three axes, 11-bit ids: a frame is 47 + 8 DLC bits
+unstuffed plus at most floor((34 + 8 DLC - 1) / 4) stuff bits (DLC 8: 111/135,
+DLC 4: 79/95, DLC 2: 63/75). Gradient mode 71.0 % unstuffed, 86.3 % worst-case
+stuffing (13.7 % headroom); legacy mode 59.1 % / 71.5 %. Streaming both command
+kinds at once would need 94.7 % / 114.8 %, so the modes are exclusive
+(:meth:`Codec.bus_load` recomputes these from the DBC).
+"""
+
+from __future__ import annotations
+
+import enum
+import functools
+import math
+import typing
+from collections.abc import Callable
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+
+import cantools
+from e2e.p01 import e2e_p01_check, e2e_p01_protect
+
+from loader_rt.errors import CodecError
+from loader_rt.messages import (
+    Axis,
+    CentreCommand,
+    CommandMode,
+    ControlCommand,
+    FeelTiming,
+    ForceCommand,
+    GradientCommand,
+    LoaderState,
+    Message,
+)
+
+REJECT_KINDS = ("unknown_id", "length", "crc", "counter", "range")
+"""Keys of :attr:`Codec.rejected`, one per :class:`FrameError` subclass."""
+
+CRC_SIGNAL = "Crc"
+COUNTER_SIGNAL = "AliveCounter"
+E2E_SIGNALS = frozenset({CRC_SIGNAL, COUNTER_SIGNAL})
+P01_COUNTER_MODULUS = 15
+"""Profile 1 alive counters run 0..14; 15 is invalid."""
+
+# The binding between DBC message kinds and the typed messages: DBC message name
+# (before the ``_<Axis>`` suffix) -> dataclass and field -> signal name. Bit
+# positions, scales and limits all come from the DBC.
+_BINDINGS: dict[str, tuple[type[Message], dict[str, str]]] = {
+    "LoaderState": (LoaderState, {
+        "position_m": "Position", "velocity_m_per_s": "Velocity", "force_n": "Force",
+        "engaged": "Engaged", "mode": "Mode", "fault": "Fault",
+        "watchdog_latched": "WatchdogLatched"}),
+    "ForceCmd": (ForceCommand, {"force_n": "Force"}),
+    "GradientCmd": (GradientCommand, {
+        "gradient_n_per_m": "Gradient", "damping_n_s_per_m": "Damping",
+        "offset_force_n": "OffsetForce"}),
+    "GradientCentre": (CentreCommand, {"centre_m": "Centre"}),
+    "Control": (ControlCommand, {"request": "Request", "mode": "Mode"}),
+    "FeelTiming": (FeelTiming, {
+        "frame_counter": "FrameCounter", "wake_latency_us": "WakeLatency",
+        "compute_us": "ComputeTime", "overruns": "Overruns", "missed": "Missed"}),
+}
+
+_FLOAT, _BOOL, _ENUM, _INT, _WRAP = range(5)
+
+
+# --------------------------------------------------------------------------- errors
+class FrameError(CodecError):
+    """A frame was rejected (decode) or a value cannot be encoded.
+
+    ``kind`` is one of :data:`REJECT_KINDS`; the message is one line naming the
+    DBC message and what was wrong.
+    """
+
+    kind: typing.ClassVar[str] = ""
+
+    def __init__(self, message: str, *, frame_id: int | None = None) -> None:
+        super().__init__(message)
+        self.frame_id = frame_id
+
+
+class UnknownIdError(FrameError):
+    """No DBC message has this arbitration id (or it is an extended id)."""
+
+    kind = "unknown_id"
+
+
+class LengthError(FrameError):
+    """The frame's length differs from the DBC message length."""
+
+    kind = "length"
+
+
+class CrcError(FrameError):
+    """The E2E Profile 1 CRC does not match (corrupt frame or wrong data id)."""
+
+    kind = "crc"
+
+
+class CounterError(FrameError):
+    """Alive counter repeated (stale frame) or invalid (15)."""
+
+    kind = "counter"
+
+
+class RangeError(FrameError):
+    """A raw value lies outside its signal's [min, max] (decode), or a physical
+    value cannot be represented (encode without ``clip``)."""
+
+    kind = "range"
+
+
+# --------------------------------------------------------------------------- public records
+@dataclass(frozen=True, slots=True)
+class MessageInfo:
+    """One DBC message as the rest of loader-rt sees it."""
+
+    name: str
+    frame_id: int
+    length: int
+    cycle_time_s: float | None
+    sender: str
+    has_e2e: bool
+    axis: Axis | None
+    message_type: type[Message]
+    data_id: int | None
+    """E2E Profile 1 data id, None without E2E."""
+    streamed_in: CommandMode | None
+    """Command mode in which the frame is streamed; None = in every mode."""
+    receivers: tuple[str, ...]
+
+
+@dataclass(frozen=True, slots=True)
+class FrameCheck:
+    """Stateless verdict of :meth:`Codec.inspect` (for the monitor)."""
+
+    name: str
+    frame_id: int
+    counter: int | None
+    """Alive counter in the frame; None without E2E or if too short to hold one."""
+    crc_ok: bool | None
+    """E2E check over the bytes received; None without E2E or if too short."""
+    length_ok: bool
+
+
+def frame_bits(dlc: int, *, worst_case: bool = False) -> int:
+    """Bits a classic CAN data frame with an 11-bit id occupies on the bus.
+
+    Parameters
+    ----------
+    dlc
+        Data length 0..8 bytes.
+    worst_case
+        Add the worst-case number of stuff bits.
+
+    Returns
+    -------
+    int
+        ``47 + 8 dlc`` (SOF to the 3-bit interframe space), plus
+        ``floor((34 + 8 dlc - 1) / 4)`` stuff bits in the worst case.
+    """
+    if not 0 <= dlc <= 8:
+        raise ValueError(f"dlc must be 0..8 for classic CAN, got {dlc!r}")
+    bits = 47 + 8 * dlc
+    if worst_case:
+        bits += (34 + 8 * dlc - 1) // 4
+    return bits
+
+
+# --------------------------------------------------------------------------- compiled tables
+_Dec = tuple[int, int, int, int, int, float, float, "tuple[object, ...] | None"]
+_Enc = tuple[str, int, int, int, int, float, float, int]
+
+
+@dataclass(frozen=True, slots=True)
+class _Frame:
+    info: MessageInfo
+    cls: type[Message]
+    make: Callable[..., Message]
+    """The dataclass constructor, typed for positional field values."""
+    prefix: tuple[Axis, ...]
+    data_id: int  # -1 without E2E
+    decoder: tuple[_Dec, ...]
+    """(shift, mask, sign_bit, raw_lo, raw_hi, scale, offset, table) per field in field order."""
+    encoder: tuple[_Enc, ...]
+    """(field, shift, mask, raw_lo, raw_hi, scale, offset, kind) per field."""
+    limits: dict[str, str]
+    """field -> human-readable physical range, for error messages."""
+
+
+@dataclass(frozen=True, slots=True)
+class _Compiled:
+    by_id: dict[int, _Frame]
+    by_key: dict[tuple[type[Message], Axis | None], _Frame]
+    bitrate: int
+
+
+def _attr(owner: typing.Any, name: str) -> typing.Any:
+    specifics = getattr(owner, "dbc", None)
+    if specifics is None or name not in specifics.attributes:
+        return None
+    return specifics.attributes[name].value
+
+
+def _enum_attr(db: typing.Any, msg: typing.Any, name: str) -> str | None:
+    """Value of an ENUM attribute as its label (cantools stores the index)."""
+    value = _attr(msg, name)
+    definition = db.dbc.attribute_definitions.get(name) if db.dbc else None
+    if definition is None:
+        return None
+    if value is None:
+        value = definition.default_value
+    if isinstance(value, int) and definition.choices:
+        return str(definition.choices[value])
+    return None if value is None else str(value)
+
+
+def _compile_signal(msg: typing.Any, sig: typing.Any, field: str,
+                    hint: typing.Any, wraps: bool) -> tuple[_Dec, _Enc, str]:
+    where = f"DBC message {msg.name} signal {sig.name}"
+    if sig.byte_order != "little_endian":
+        raise CodecError(f"{where}: only little-endian (Intel) signals are supported")
+    if sig.is_float:
+        raise CodecError(f"{where}: float signals are not supported; use a scaled integer")
+    n = sig.length
+    mask = (1 << n) - 1
+    sign = 1 << (n - 1) if sig.is_signed else 0
+    rep_lo, rep_hi = (-sign, sign - 1) if sig.is_signed else (0, mask)
+    scale, offset = sig.scale, sig.offset
+    lo = rep_lo if sig.minimum is None else max(rep_lo, math.ceil((sig.minimum - offset) / scale - 1e-6))
+    hi = rep_hi if sig.maximum is None else min(rep_hi, math.floor((sig.maximum - offset) / scale + 1e-6))
+    unit = sig.unit or ""
+    limits = f"{lo * scale + offset:g}..{hi * scale + offset:g} {unit}".rstrip()
+    table: tuple[object, ...] | None = None
+    if hint is float:
+        kind, scale, offset = _FLOAT, float(scale), float(offset)
+    else:
+        if scale != 1 or offset != 0:
+            raise CodecError(f"{where}: field {field} is {hint.__name__}, so scale must be 1, offset 0")
+        scale, offset = 1, 0
+        if hint is bool:
+            kind = _BOOL
+            table = tuple(bool(r) for r in range(lo, hi + 1))
+        elif isinstance(hint, type) and issubclass(hint, enum.IntEnum):
+            kind = _ENUM
+            try:
+                table = tuple(hint(r) for r in range(lo, hi + 1))
+            except ValueError:
+                raise CodecError(f"{where}: raw range {lo}..{hi} has values that are not "
+                                 f"{hint.__name__} members; narrow [min|max]") from None
+        elif hint is int:
+            kind = _WRAP if wraps else _INT
+        else:
+            raise CodecError(f"{where}: field {field} has unsupported type {hint!r}")
+    start = sig.start
+    decode = (start, mask, sign, lo, hi, scale, offset, table)
+    encode = (field, start, mask, lo, hi, scale, offset, kind)
+    return decode, encode, limits
+
+
+def _compile_message(db: typing.Any, msg: typing.Any) -> _Frame:
+    kind_name, _, axis_name = msg.name.partition("_")
+    if kind_name not in _BINDINGS:
+        raise CodecError(f"DBC message {msg.name} has no binding to a loader_rt.messages type")
+    cls, binding = _BINDINGS[kind_name]
+    hints = typing.get_type_hints(cls)
+    axis: Axis | None = None
+    if axis_name:
+        try:
+            axis = Axis[axis_name.upper()]
+        except KeyError:
+            raise CodecError(f"DBC message {msg.name}: unknown axis suffix {axis_name!r}") from None
+    if (axis is None) == ("axis" in hints):
+        raise CodecError(f"DBC message {msg.name}: {cls.__name__} and the name disagree on the axis")
+    signals = {s.name: s for s in msg.signals}
+    profile = _enum_attr(db, msg, "E2EProfile")
+    has_e2e = profile == "P01"
+    if profile not in (None, "None", "P01"):
+        raise CodecError(f"DBC message {msg.name}: unsupported E2E profile {profile!r}")
+    data_id = -1
+    if has_e2e:
+        crc, counter = signals.get(CRC_SIGNAL), signals.get(COUNTER_SIGNAL)
+        if (crc is None or counter is None or (crc.start, crc.length) != (0, 8)
+                or (counter.start, counter.length) != (8, 4)):
+            raise CodecError(f"DBC message {msg.name}: E2E P01 needs {CRC_SIGNAL} at bits 0..7 "
+                             f"and {COUNTER_SIGNAL} at bits 8..11")
+        data_id = _attr(msg, "E2EDataId")
+        if not isinstance(data_id, int) or not 0 <= data_id <= 0xFFFF:
+            raise CodecError(f"DBC message {msg.name}: E2EDataId must be set to 0..65535")
+    payload = set(signals) - (E2E_SIGNALS if has_e2e else set())
+    if payload != set(binding.values()):
+        raise CodecError(f"DBC message {msg.name}: signals {sorted(payload)} do not match the "
+                         f"{cls.__name__} binding {sorted(binding.values())}")
+    decoder, encoder, limits = [], [], {}
+    for field in [f for f in hints if f != "axis"]:
+        sig = signals[binding[field]]
+        wraps = _enum_attr(db, sig, "CounterWraps") == "Yes" if sig.dbc else False
+        dec, enc, lim = _compile_signal(msg, sig, field, hints[field], wraps)
+        decoder.append(dec)
+        encoder.append(enc)
+        limits[field] = lim
+    streamed = _enum_attr(db, msg, "StreamedInMode")
+    info = MessageInfo(
+        name=msg.name, frame_id=msg.frame_id, length=msg.length,
+        cycle_time_s=None if not msg.cycle_time else msg.cycle_time / 1000.0,
+        sender=msg.senders[0] if msg.senders else "",
+        has_e2e=has_e2e, axis=axis, message_type=cls,
+        data_id=data_id if has_e2e else None,
+        streamed_in=None if streamed in (None, "Any") else CommandMode[streamed.upper()],
+        receivers=tuple(sorted({r for s in msg.signals for r in s.receivers})))
+    return _Frame(info=info, cls=cls, make=cls, prefix=() if axis is None else (axis,), data_id=data_id,
+                  decoder=tuple(decoder), encoder=tuple(encoder), limits=limits)
+
+
+@functools.lru_cache(maxsize=8)
+def _compile(dbc_text: str) -> _Compiled:
+    try:
+        db = typing.cast(cantools.database.can.Database,
+                         cantools.database.load_string(dbc_text, database_format="dbc", strict=True))
+    except Exception as err:  # cantools raises several unrelated types on a bad file
+        raise CodecError(f"the DBC does not load in cantools strict mode: {err}") from err
+    by_id: dict[int, _Frame] = {}
+    by_key: dict[tuple[type[Message], Axis | None], _Frame] = {}
+    for msg in db.messages:
+        if msg.is_extended_frame or msg.is_fd or msg.is_multiplexed():
+            raise CodecError(f"DBC message {msg.name}: only classic, standard-id, "
+                             "non-multiplexed frames are supported")
+        frame = _compile_message(db, msg)
+        by_id[msg.frame_id] = frame
+        by_key[(frame.cls, frame.info.axis)] = frame
+    bitrate = _attr(db, "Baudrate")
+    return _Compiled(by_id=by_id, by_key=by_key,
+                     bitrate=bitrate if isinstance(bitrate, int) else 1_000_000)
+
+
+def default_dbc_text() -> str:
+    """Text of the packaged ``loader_rt/data/control_loader.dbc``."""
+    return (resources.files("loader_rt") / "data" / "control_loader.dbc").read_text("utf-8")
+
+
+# --------------------------------------------------------------------------- codec
+class Codec:
+    """Encode and decode the typed messages as DBC frames, with E2E protection.
+
+    One instance per node: it owns the transmit alive counters (per frame id)
+    and the receive-side counter history, and counts accepted and rejected
+    frames. Not thread-safe; use it from one task.
+
+    Parameters
+    ----------
+    dbc_path
+        DBC file to use instead of the packaged one (parsed and compiled once
+        per distinct text).
+    """
+
+    def __init__(self, dbc_path: str | Path | None = None) -> None:
+        text = default_dbc_text() if dbc_path is None else Path(dbc_path).read_text("utf-8")
+        self._c = _compile(text)
+        self._by_id = self._c.by_id
+        self._by_key = self._c.by_key
+        self._tx_counter: dict[int, int] = {}
+        self._rx_counter: dict[int, int] = {}
+        self.accepted = 0
+        """Frames decoded and returned (including those after a counter jump)."""
+        self.counter_jumps = 0
+        """Frames lost in total, as seen from alive-counter jumps."""
+        self.rejected: dict[str, int] = dict.fromkeys(REJECT_KINDS, 0)
+        """Rejected frames per :data:`REJECT_KINDS` kind."""
+
+    # ---------------------------------------------------------------- lookups
+    def frame_id(self, message_type: type[Message], axis: Axis | None = None) -> int:
+        """Arbitration id of a message kind (and axis, for per-axis kinds).
+
+        Raises :class:`CodecError` if the DBC has no such message.
+        """
+        frame = self._by_key.get((message_type, axis))
+        if frame is None:
+            where = message_type.__name__ + ("" if axis is None else f" axis {axis.label}")
+            raise CodecError(f"the DBC has no message for {where}")
+        return frame.info.frame_id
+
+    def _frame(self, arb_id: int) -> _Frame:
+        frame = self._by_id.get(arb_id)
+        if frame is None:
+            raise UnknownIdError(f"frame id 0x{arb_id:x} is not in the DBC", frame_id=arb_id)
+        return frame
+
+    def message_name(self, arb_id: int) -> str:
+        """DBC name of a frame id, e.g. ``"LoaderState_Pitch"``; UnknownIdError if none."""
+        return self._frame(arb_id).info.name
+
+    def cycle_time_s(self, arb_id: int) -> float | None:
+        """DBC GenMsgCycleTime of a frame id in seconds (None if not cyclic)."""
+        return self._frame(arb_id).info.cycle_time_s
+
+    def messages(self) -> list[MessageInfo]:
+        """Every DBC message, in frame-id order."""
+        return [self._by_id[i].info for i in sorted(self._by_id)]
+
+    def bus_load(self, mode: CommandMode | None = None, *, worst_case: bool = False,
+                 bitrate_bit_per_s: float | None = None) -> float:
+        """Fraction of the bus the declared cycle times occupy.
+
+        Parameters
+        ----------
+        mode
+            Count only frames streamed in this command mode (``StreamedInMode``);
+            None counts every declared cyclic frame (both command kinds).
+        worst_case
+            Count worst-case bit stuffing (see :func:`frame_bits`).
+        bitrate_bit_per_s
+            Bus bit rate; default the DBC's ``Baudrate`` (1 Mbit/s).
+
+        Returns
+        -------
+        float
+            Bus load as a fraction (1.0 = saturated).
+        """
+        bitrate = self._c.bitrate if bitrate_bit_per_s is None else bitrate_bit_per_s
+        bits_per_s = sum(frame_bits(m.length, worst_case=worst_case) / m.cycle_time_s
+                         for m in self.messages()
+                         if m.cycle_time_s and (mode is None or m.streamed_in in (None, mode)))
+        return bits_per_s / bitrate
+
+    # ---------------------------------------------------------------- encode
+    def encode(self, msg: Message, *, clip: bool = False) -> tuple[int, bytes]:
+        """Frame id and bytes of a typed message, with alive counter and E2E CRC.
+
+        Parameters
+        ----------
+        msg
+            Any :mod:`loader_rt.messages` dataclass.
+        clip
+            Saturate out-of-range values at the signal limits instead of raising.
+
+        Returns
+        -------
+        tuple[int, bytes]
+            Arbitration id and payload.
+
+        Raises
+        ------
+        RangeError
+            A value outside its signal's range (or NaN), unless ``clip``.
+        CodecError
+            No DBC message for this type and axis.
+        """
+        frame = self._by_key.get((type(msg), getattr(msg, "axis", None)))
+        if frame is None:
+            raise CodecError(f"the DBC has no message for {msg!r}")
+        v = 0
+        for field, shift, mask, lo, hi, scale, offset, kind in frame.encoder:
+            x = getattr(msg, field)
+            if kind == _FLOAT:
+                try:
+                    raw = round((x - offset) / scale)
+                except (OverflowError, ValueError):  # inf, nan
+                    raw = self._non_finite(frame, field, x, lo, hi, clip)
+            elif kind == _WRAP:
+                raw = int(x)
+                if raw >= 0:
+                    raw &= mask
+            else:
+                raw = int(x)
+            if raw < lo or raw > hi:
+                if not clip:
+                    raise RangeError(f"{frame.info.name}: {field} = {x!r} outside "
+                                     f"{frame.limits[field]} (encode with clip=True to saturate)",
+                                     frame_id=frame.info.frame_id)
+                raw = lo if raw < lo else hi
+            v |= (raw & mask) << shift
+        arb_id = frame.info.frame_id
+        if frame.data_id < 0:
+            return arb_id, v.to_bytes(frame.info.length, "little")
+        counter = self._tx_counter.get(arb_id, 0)
+        self._tx_counter[arb_id] = (counter + 1) % P01_COUNTER_MODULUS
+        buf = bytearray((v | counter << 8).to_bytes(frame.info.length, "little"))
+        e2e_p01_protect(buf, frame.data_id, increment_counter=False)
+        return arb_id, bytes(buf)
+
+    @staticmethod
+    def _non_finite(frame: _Frame, field: str, x: float, lo: int, hi: int, clip: bool) -> int:
+        if clip and not math.isnan(x):
+            return hi if x > 0 else lo
+        raise RangeError(f"{frame.info.name}: {field} = {x!r} is not a finite number",
+                         frame_id=frame.info.frame_id)
+
+    # ---------------------------------------------------------------- decode
+    def _reject(self, err: FrameError) -> typing.NoReturn:
+        self.rejected[err.kind] += 1
+        raise err
+
+    def decode(self, arb_id: int, data: bytes | bytearray | memoryview, *,
+               is_extended_id: bool = False) -> Message:
+        """Validated typed message from a received frame.
+
+        Checks, in order: known standard id, length, E2E alive counter valid and
+        CRC, counter not repeated, every raw value inside its signal's range.
+        Every rejection is counted in :attr:`rejected`; a counter jump (frames
+        lost) still returns the message and adds the lost frames to
+        :attr:`counter_jumps`.
+
+        Raises
+        ------
+        UnknownIdError, LengthError, CrcError, CounterError, RangeError
+            All subclasses of :class:`FrameError`.
+        """
+        frame = self._by_id.get(arb_id)
+        if frame is None or is_extended_id:
+            self._reject(UnknownIdError(
+                f"frame id 0x{arb_id:x}{' (extended)' if is_extended_id else ''} is not in the DBC",
+                frame_id=arb_id))
+        info = frame.info
+        if len(data) != info.length:
+            self._reject(LengthError(f"{info.name} (0x{arb_id:x}): {len(data)} bytes, "
+                                     f"the DBC says {info.length}", frame_id=arb_id))
+        if frame.data_id >= 0:
+            counter = data[1] & 0x0F
+            if counter >= P01_COUNTER_MODULUS:
+                self._reject(CounterError(f"{info.name} (0x{arb_id:x}): alive counter 15 is "
+                                          "invalid in E2E Profile 1", frame_id=arb_id))
+            if not e2e_p01_check(bytearray(data), frame.data_id):
+                self._reject(CrcError(f"{info.name} (0x{arb_id:x}): E2E P01 CRC mismatch "
+                                      f"(data id 0x{frame.data_id:04x})", frame_id=arb_id))
+            last = self._rx_counter.get(arb_id)
+            if last is not None:
+                delta = (counter - last) % P01_COUNTER_MODULUS
+                if delta == 0:
+                    self._reject(CounterError(f"{info.name} (0x{arb_id:x}): alive counter "
+                                              f"{counter} repeated (stale frame)", frame_id=arb_id))
+                self.counter_jumps += delta - 1
+            # the CRC vouches for the counter, so a range error below is not a lost frame
+            self._rx_counter[arb_id] = counter
+        v = int.from_bytes(data, "little")
+        out: list[object] = [*frame.prefix]
+        for shift, mask, sign, lo, hi, scale, offset, table in frame.decoder:
+            raw = (v >> shift) & mask
+            if raw & sign:
+                raw -= sign << 1
+            if raw < lo or raw > hi:
+                self._reject(self._range_error(frame, len(out) - len(frame.prefix), raw))
+            out.append(raw * scale + offset if table is None else table[raw - lo])
+        self.accepted += 1
+        return frame.make(*out)
+
+    @staticmethod
+    def _range_error(frame: _Frame, index: int, raw: int) -> RangeError:
+        field = frame.encoder[index][0]
+        _, _, _, lo, hi, _, _, _ = frame.decoder[index]
+        return RangeError(f"{frame.info.name} (0x{frame.info.frame_id:x}): {field} raw {raw} "
+                          f"outside {lo}..{hi} ({frame.limits[field]})",
+                          frame_id=frame.info.frame_id)
+
+    def inspect(self, arb_id: int, data: bytes | bytearray | memoryview) -> FrameCheck:
+        """Stateless check of a frame for the monitor; never raises on a known id.
+
+        Raises
+        ------
+        UnknownIdError
+            The id is not in the DBC (not counted in :attr:`rejected`).
+        """
+        frame = self._frame(arb_id)
+        counter: int | None = None
+        crc_ok: bool | None = None
+        if frame.data_id >= 0 and len(data) >= 2:
+            counter = data[1] & 0x0F
+            crc_ok = bool(e2e_p01_check(bytearray(data), frame.data_id))
+        return FrameCheck(name=frame.info.name, frame_id=arb_id, counter=counter,
+                          crc_ok=crc_ok, length_ok=len(data) == frame.info.length)
+
+    def reset_counters(self) -> None:
+        """Forget the receive-side alive-counter history (e.g. after a sender restart)."""
+        self._rx_counter.clear()
