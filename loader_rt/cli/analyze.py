@@ -1,0 +1,453 @@
+"""``loader-rt analyze``: the sampled-data analysis of the 1977 Langley study.
+
+    loader-rt analyze step   --mass M --damping B --gradient K --period T [...]
+    loader-rt analyze design --profile dms-pitch | --mass M --gradient K --period T [...]
+    loader-rt analyze charts [--out DIR]
+
+All values SI (``--us-units`` takes the paper's slug, lb/ft, lb s/ft, lb/rad, rad/ft).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from loader_rt.analysis import (
+    Loop,
+    continuous_step_response,
+    continuous_stick_mode,
+    design,
+    estimate,
+    is_stable,
+    paper,
+    sampled_stick_mode,
+    spectral_radius,
+    stable_min_damping,
+    step_response,
+)
+from loader_rt.cli.common import non_negative_float, positive_float
+from loader_rt.config import AxisConfig, load_profile
+from loader_rt.errors import ConfigError
+from loader_rt.messages import Axis
+
+# Per quantity: SI unit, US unit, factor US -> SI.
+_US = {
+    "mass": ("kg", "slug", paper.SLUG_KG),
+    "damping": ("N s/m", "lb s/ft", paper.LB_S_PER_FT_N_S_PER_M),
+    "software_damping": ("N s/m", "lb s/ft", paper.LB_S_PER_FT_N_S_PER_M),
+    "gradient": ("N/m", "lb/ft", paper.LB_PER_FT_N_PER_M),
+    "bob_weight": ("N/rad", "lb/rad", paper.LB_PER_RAD_N_PER_RAD),
+    "gearing": ("rad/m", "rad/ft", paper.RAD_PER_FT_RAD_PER_M),
+}
+
+
+def positive_int(name: str) -> Callable[[str], int]:
+    """An argparse ``type=`` for a positive integer, naming ``name``."""
+
+    def convert(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be an integer, got {text!r}") from None
+        if value < 1:
+            raise argparse.ArgumentTypeError(f"{name} must be at least 1, got {text!r}")
+        return value
+
+    return convert
+
+
+def register(subparsers: Any) -> None:
+    """Add ``analyze`` and its ``step``, ``design`` and ``charts`` subcommands."""
+    parser = subparsers.add_parser(
+        "analyze",
+        help="sampled-data analysis of the feel loop (the 1977 Langley paper)",
+        description="Sampled-data analysis of the control-loading loop (brief sections 2-5).",
+    )
+    sub = parser.add_subparsers(dest="analysis", metavar="ANALYSIS")
+    parser.set_defaults(func=lambda _args: (parser.print_help(), 2)[1])
+
+    step = sub.add_parser("step", help="unit-step response of one sampled loop",
+                          description="Unit step in stick force: overshoot, omega_n, zeta.")
+    step.add_argument("--mass", type=positive_float("--mass"), required=True, help="m [kg]")
+    step.add_argument("--damping", type=non_negative_float("--damping"), required=True,
+                      help="hardware damping b [N s/m]")
+    _loop_arguments(step, required=True)
+    step.add_argument("--software-damping", type=non_negative_float("--software-damping"),
+                      default=0.0, help="digital damping b1 [N s/m]")
+    step.add_argument("--case", choices=("sync", "async"), default="sync",
+                      help="sync: case I, step at a sample; async: case II, mean delay 3T/2")
+    step.add_argument("--samples", type=positive_int("--samples"), default=None,
+                      help="number of samples (default: until settled)")
+    _output_arguments(step)
+    step.set_defaults(func=run_step)
+
+    des = sub.add_parser("design", help="design quantities at a target damping ratio",
+                         description="Damping, frequency, phase and force error at zeta "
+                                     "(Figs. 10-13); explicit flags override --profile.")
+    des.add_argument("--profile", help="built-in profile (pitch axis, else the first)")
+    des.add_argument("--mass", type=positive_float("--mass"), default=None, help="m [kg]")
+    _loop_arguments(des, required=False)
+    des.add_argument("--zeta", type=positive_float("--zeta"), default=None,
+                     help="target damping ratio (default 0.7 or the profile's)")
+    _output_arguments(des)
+    des.set_defaults(func=run_design)
+
+    charts = sub.add_parser("charts", help="Figs. 10-13 and Table I (PNG, CSV, Markdown)",
+                            description="Reproduce Table I and the Fig. 10-13 families.")
+    charts.add_argument("--out", type=Path, default=None,
+                        help="output directory (default: print the tables)")
+    charts.add_argument("--points", type=positive_int("--points"), default=100,
+                        help="abscissa points per curve")
+    charts.set_defaults(func=run_charts)
+
+
+def _loop_arguments(p: argparse.ArgumentParser, *, required: bool) -> None:
+    p.add_argument("--gradient", type=non_negative_float("--gradient"), required=required,
+                   default=None, help="spring gradient K [N/m]")
+    p.add_argument("--period", type=positive_float("--period"), required=required,
+                   default=None, help="sample period T [s]")
+    p.add_argument("--bob-weight", type=non_negative_float("--bob-weight"), default=None,
+                   help="bob-weight gain K1 = K_b C2 [N/rad] (default 0)")
+    p.add_argument("--gearing", type=non_negative_float("--gearing"), default=None,
+                   help=f"elevator gearing K2 [rad/m] (default {paper.GEARING_RAD_PER_M})")
+    p.add_argument("--actuator-lag", type=non_negative_float("--actuator-lag"), default=None,
+                   help="actuator lag tau [s] (default 0: no lag)")
+
+
+def _output_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--us-units", action="store_true",
+                   help="read mass/damping/gradient/bob weight/gearing in slug, lb s/ft, "
+                        "lb/ft, lb/rad, rad/ft (output stays SI)")
+
+
+def _si(args: argparse.Namespace, name: str, value: float | None) -> float | None:
+    if value is None or not args.us_units or name not in _US:
+        return value
+    return value * _US[name][2]
+
+
+def _clean(value: Any) -> float | None:
+    v = float(value)
+    return v if math.isfinite(v) else None
+
+
+def _auto_samples(radius: float) -> int:
+    if not radius < 1.0:
+        return 400
+    n = math.log(1e-7) / math.log(max(radius, 1e-12))
+    return int(min(max(n + 60, 200), 200_000))
+
+
+# --------------------------------------------------------------------------- step
+
+
+def step_summary(loop: Loop, *, case: str = "sync", samples: int | None = None) -> dict[str, Any]:
+    """The ``analyze step`` result for one (scalar) loop as a JSON-ready dict."""
+    radius = float(spectral_radius(loop))
+    stable = bool(is_stable(loop))
+    n = samples if samples is not None else _auto_samples(radius)
+    est = estimate(step_response(loop, n, case=case))  # type: ignore[arg-type]
+    mode = sampled_stick_mode(loop)
+    cont_mode = continuous_stick_mode(loop)
+    settle_s = 12.0 / max(float(-cont_mode.pole_s.real), 1e-3) if math.isfinite(
+        float(cont_mode.pole_s.real)) else 10.0
+    h = float(loop.period) / 16.0
+    n_cont = int(min(max(settle_s / h, 400), 200_000))
+    cont = estimate(continuous_step_response(loop, n_cont, time_step_s=h))
+    result: dict[str, Any] = {
+        "stable": stable,
+        "overshoot": _clean(est.overshoot) if stable else None,
+        "omega_n": _clean(est.omega_n_rad_per_s) if stable else None,
+        "zeta": _clean(est.zeta) if stable else None,
+        "omega_d": _clean(est.omega_d_rad_per_s) if stable else None,
+        "omega_n_poles": _clean(mode.omega_n_rad_per_s),
+        "zeta_poles": _clean(mode.zeta),
+        "spectral_radius": radius,
+        "omega_c": float(loop.omega_c_rad_per_s),
+        "continuous_overshoot": _clean(cont.overshoot),
+        "continuous_omega_n_poles": _clean(cont_mode.omega_n_rad_per_s),
+        "continuous_zeta_poles": _clean(cont_mode.zeta),
+        "stable_min_damping": _clean(stable_min_damping(loop)),
+        "case": case,
+        "samples": n,
+        "units": "SI: rad/s, N s/m; overshoot = peak position / static position",
+    }
+    return result
+
+
+def run_step(args: argparse.Namespace) -> int:
+    """Run ``analyze step``."""
+    loop = Loop(
+        mass_kg=_si(args, "mass", args.mass),
+        damping_n_s_per_m=_si(args, "damping", args.damping),
+        gradient_n_per_m=_si(args, "gradient", args.gradient),
+        period_s=args.period,
+        software_damping_n_s_per_m=_si(args, "software_damping", args.software_damping),
+        bob_weight_n_per_rad=_si(args, "bob_weight", args.bob_weight) or 0.0,
+        gearing_rad_per_m=_si(args, "gearing", args.gearing) if args.gearing is not None
+        else paper.GEARING_RAD_PER_M,
+        actuator_lag_s=args.actuator_lag or 0.0,
+    )
+    result = step_summary(loop, case=args.case, samples=args.samples)
+    if args.json:
+        print(json.dumps(result, indent=2))
+        return 0
+    title = (f"unit step, case {'I (sync)' if args.case == 'sync' else 'II (async)'}, "
+             f"T = {float(loop.period) * 1e3:.3f} ms, {result['samples']} samples")
+    rows = [
+        ("stable (eigenvalues)", "yes" if result["stable"] else "NO", ""),
+        ("spectral radius", f"{result['spectral_radius']:.4f}", ""),
+        ("overshoot (peak / static)", _fmt(result["overshoot"], 3), "continuous "
+         + _fmt(result["continuous_overshoot"], 3)),
+        ("omega_n from step response", _fmt(result["omega_n"], 2, " rad/s"), ""),
+        ("zeta from step response", _fmt(result["zeta"], 3), ""),
+        ("omega_n from poles", _fmt(result["omega_n_poles"], 2, " rad/s"),
+         "continuous " + _fmt(result["continuous_omega_n_poles"], 2, " rad/s")),
+        ("zeta from poles", _fmt(result["zeta_poles"], 3),
+         "continuous " + _fmt(result["continuous_zeta_poles"], 3)),
+        ("omega_c", _fmt(result["omega_c"], 2, " rad/s"), ""),
+        ("stable for damping above", _fmt(result["stable_min_damping"], 2, " N s/m"), ""),
+    ]
+    print(_table(title, rows))
+    return 0
+
+
+# --------------------------------------------------------------------------- design
+
+
+def _profile_axis(name: str) -> tuple[AxisConfig, float, str]:
+    profile = load_profile(name)
+    try:
+        axis = profile.axis(Axis.PITCH)
+    except ConfigError:
+        axis = profile.axes[0]
+    return axis, profile.period_s, f"{profile.name} ({axis.axis.label})"
+
+
+def design_summary(loop: Loop, zeta: float) -> dict[str, Any]:
+    """The ``analyze design`` result for one (scalar) loop as a JSON-ready dict."""
+    d = design(loop, zeta)
+    b_s = float(d.b_sampled_n_s_per_m)
+    omega_n_step = None
+    if math.isfinite(b_s):
+        at = loop.replace(damping_n_s_per_m=b_s)
+        n = _auto_samples(float(spectral_radius(at)))
+        omega_n_step = _clean(estimate(step_response(at, n)).omega_n_rad_per_s)
+    return {
+        "omega_c": float(d.omega_c_rad_per_s),
+        "b_continuous": float(d.b_continuous_n_s_per_m),
+        "b_sampled": _clean(b_s),
+        "damping_ratio": _clean(d.damping_ratio),
+        "omega_n": _clean(d.omega_n_rad_per_s),
+        "frequency_ratio": _clean(d.frequency_ratio),
+        "phase_lag_deg_1hz": _clean(d.phase_lag_deg),
+        "force_error_1hz": _clean(d.force_error),
+        "stiffness_error_1hz": _clean(d.stiffness_error),
+        "stable_min_damping": _clean(d.stable_min_damping_n_s_per_m),
+        "omega_n_step_estimate": omega_n_step,
+        "omega_c_t_over_2pi": float(d.omega_c_t_over_2pi),
+        "zeta": zeta,
+        "period_s": float(loop.period),
+        "mass_kg": float(loop.mass),
+        "gradient_n_per_m": float(loop.k),
+        "bob_weight_n_per_rad": float(loop.k1),
+        "gearing_rad_per_m": float(loop.k2),
+        "actuator_lag_s": float(loop.tau),
+        "software_damping_n_s_per_m": float(loop.b1),
+    }
+
+
+def run_design(args: argparse.Namespace) -> int:
+    """Run ``analyze design``."""
+    values: dict[str, float] = {"bob_weight": 0.0, "gearing": paper.GEARING_RAD_PER_M,
+                                "actuator_lag": 0.0, "zeta": 0.7, "software_damping": 0.0}
+    source = "command line"
+    if args.profile is not None:
+        axis, period, source = _profile_axis(args.profile)
+        values.update(mass=axis.mass_kg, gradient=axis.gradient_n_per_m, period=period,
+                      bob_weight=axis.bob_weight_n_per_rad, gearing=axis.gearing_rad_per_m,
+                      actuator_lag=axis.actuator_lag_s, zeta=axis.zeta,
+                      software_damping=axis.software_damping_n_s_per_m)
+    for name in ("mass", "gradient", "bob_weight", "gearing"):
+        given = _si(args, name, getattr(args, name))
+        if given is not None:
+            values[name] = given
+    for name in ("period", "actuator_lag", "zeta"):
+        if getattr(args, name) is not None:
+            values[name] = getattr(args, name)
+    for name in ("mass", "gradient", "period"):
+        if name not in values:
+            raise ConfigError(f"--{name} is required (or give --profile NAME)")
+    loop = Loop(values["mass"], 0.0, values["gradient"], values["period"],
+                software_damping_n_s_per_m=values["software_damping"],
+                bob_weight_n_per_rad=values["bob_weight"], gearing_rad_per_m=values["gearing"],
+                actuator_lag_s=values["actuator_lag"])
+    result = design_summary(loop, values["zeta"])
+    result["source"] = source
+    if args.json:
+        print(json.dumps(result, indent=2))
+        return 0
+    print(_design_text(result))
+    return 0
+
+
+def _design_text(r: dict[str, Any]) -> str:
+    title = (f"design at zeta = {r['zeta']:.2f}: {r['source']}, T = {r['period_s'] * 1e3:.3f} ms "
+             f"(omega_c T / 2 pi = {r['omega_c_t_over_2pi']:.3f})")
+    params = (f"m = {r['mass_kg']:g} kg, K = {r['gradient_n_per_m']:g} N/m, "
+              f"K1 = {r['bob_weight_n_per_rad']:g} N/rad, K2 = {r['gearing_rad_per_m']:g} rad/m, "
+              f"tau = {r['actuator_lag_s']:g} s")
+    err = r["force_error_1hz"]
+    rows = [
+        ("continuous natural frequency omega_c", _fmt(r["omega_c"], 2, " rad/s"), ""),
+        ("damping, continuous loop b_c", _fmt(r["b_continuous"], 2, " N s/m"), ""),
+        ("damping, sampled loop b_sampled", _fmt(r["b_sampled"], 2, " N s/m"),
+         f"{_fmt(r['damping_ratio'], 2)} x b_c  (Fig. 10)"),
+        ("sampled natural frequency omega_n", _fmt(r["omega_n"], 2, " rad/s"),
+         f"{_fmt(r['frequency_ratio'], 3)} x omega_c  (Fig. 11)"),
+        ("  same, from step response", _fmt(r["omega_n_step_estimate"], 2, " rad/s"),
+         "paper's estimate"),
+        ("extra phase lag at 1 Hz", _fmt(r["phase_lag_deg_1hz"], 2, " deg"), "(Fig. 12)"),
+        ("gradient-force error at 1 Hz",
+         "n/a" if err is None else f"{err * 100:+.1f} %", "heavier stick  (Fig. 13)"),
+        ("stable for hardware damping above", _fmt(r["stable_min_damping"], 2, " N s/m"), ""),
+    ]
+    return _table(title, rows) + f"\n  {params}"
+
+
+# --------------------------------------------------------------------------- charts
+
+
+def _fmt(value: float | None, digits: int, unit: str = "") -> str:
+    return "n/a" if value is None else f"{value:.{digits}f}{unit}"
+
+
+def _table(title: str, rows: Sequence[tuple[str, str, str]]) -> str:
+    w0 = max(len(r[0]) for r in rows)
+    w1 = max(len(r[1]) for r in rows)
+    lines = [title]
+    lines += [f"  {a:<{w0}}  {b:>{w1}}  {c}".rstrip() for a, b, c in rows]
+    return "\n".join(lines)
+
+
+def table_one_rows() -> list[dict[str, Any]]:
+    """Table I as rows (``None`` = unstable by eigenvalues)."""
+    t = paper.table_one()
+    rows = []
+    for i, b in enumerate(t.damping_n_s_per_m):
+        rows.append({
+            "damping_n_s_per_m": float(b),
+            "continuous_t32": _clean(t.continuous[i]),
+            "recursive_t32": _clean(t.recursive_32[i]) if t.stable_32[i] else None,
+            "recursive_t16": _clean(t.recursive_16[i]) if t.stable_16[i] else None,
+        })
+    return rows
+
+
+def table_one_markdown(rows: list[dict[str, Any]]) -> str:
+    """Table I as a Markdown table."""
+    def cell(v: float | None) -> str:
+        return "Unstable" if v is None else f"{v:.2f}"
+
+    lines = ["| b [N s/m] | T = 1/32: continuous | recursive | T = 1/16: recursive |",
+             "|---|---|---|---|"]
+    lines += [f"| {r['damping_n_s_per_m']:.3f} | {cell(r['continuous_t32'])} | "
+              f"{cell(r['recursive_t32'])} | {cell(r['recursive_t16'])} |" for r in rows]
+    return "\n".join(lines)
+
+
+CHART_FIELDS = (
+    ("fig10", "damping_ratio", "b_0.7 / b_c,0.7", "Fig. 10: sampled/continuous damping for zeta = 0.7"),
+    ("fig11", "frequency_ratio", "omega_n / omega_c",
+     "Fig. 11: sampled/continuous natural frequency, zeta = 0.7"),
+    ("fig12", "phase_lag_deg", "additional phase lag at 1 Hz [deg]",
+     "Fig. 12: additional stick-position phase lag at 1 Hz, zeta = 0.7"),
+    ("fig13", "force_error", "gradient-force error at 1 Hz [%]",
+     "Fig. 13: dynamic gradient-force error at 1 Hz, zeta = 0.7"),
+)
+
+
+def write_charts(out: Path, points: int = 100) -> list[Path]:
+    """Write Figs. 10-13 (PNG + CSV) and Table I (CSV + Markdown) into ``out``."""
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        raise ConfigError("plots need matplotlib: pip install 'loader-rt[plots]'") from None
+    out.mkdir(parents=True, exist_ok=True)
+    x = paper.chart_abscissa(points)
+    gradients, d = paper.chart_family(x)
+    written: list[Path] = []
+    for stem, field, ylabel, title in CHART_FIELDS:
+        data = np.asarray(getattr(d, field), dtype=float)
+        scale = 100.0 if field == "force_error" else 1.0
+        path = out / f"{stem}.csv"
+        with path.open("w", newline="") as fh:
+            w = csv.writer(fh)
+            w.writerow(["omega_c_T_over_2pi", *[f"{field}_K_{g:.2f}_N_per_m" for g in gradients]])
+            for j, xj in enumerate(x):
+                w.writerow([f"{xj:.6g}", *[f"{data[i, j]:.6g}" for i in range(len(gradients))]])
+        written.append(path)
+        fig, ax = plt.subplots(figsize=(6.4, 4.4))
+        for i, g in enumerate(gradients):
+            ax.plot(x, data[i] * scale, label=f"K = {g:.0f} N/m "
+                    f"({paper.CHART_GRADIENT_FACTORS[i]:g} K_DMS)",
+                    linestyle=("-", "--", ":")[i % 3])
+        ax.set_xlabel(r"$\omega_c T / 2\pi$ (sample period over natural period)")
+        ax.set_ylabel(ylabel)
+        ax.set_title(title, fontsize=10)
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=8)
+        fig.tight_layout()
+        png = out / f"{stem}.png"
+        fig.savefig(png, dpi=110)
+        plt.close(fig)
+        written.append(png)
+    rows = table_one_rows()
+    path = out / "table1.csv"
+    with path.open("w", newline="") as fh:
+        dw = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        dw.writeheader()
+        for r in rows:
+            dw.writerow({k: ("unstable" if v is None else v) for k, v in r.items()})
+    written.append(path)
+    md = out / "table1.md"
+    md.write_text("Table I reproduction (peak normalised position, case I, no bob weight)\n\n"
+                  + table_one_markdown(rows) + "\n", "utf-8")
+    written.append(md)
+    return written
+
+
+def run_charts(args: argparse.Namespace) -> int:
+    """Run ``analyze charts``."""
+    if args.out is not None:
+        for path in write_charts(args.out, args.points):
+            print(path)
+        return 0
+    print("Table I (peak normalised position, case I, no bob weight, b1 = 0)")
+    print(table_one_markdown(table_one_rows()))
+    x = np.array([0.01, 0.025, 0.05, 0.1, 0.15, 0.2, 0.25])
+    gradients, d = paper.chart_family(x)
+    print("\nFigs. 10-13 at zeta = 0.7 (abscissa omega_c T / 2 pi)")
+    head = "| quantity | K [N/m] | " + " | ".join(f"{v:g}" for v in x) + " |"
+    print(head)
+    print("|---|---|" + "---|" * len(x))
+    for _stem, field, label, _title in CHART_FIELDS:
+        data = np.asarray(getattr(d, field), dtype=float)
+        scale = 100.0 if field == "force_error" else 1.0
+        for i, g in enumerate(gradients):
+            if field in ("damping_ratio", "frequency_ratio") and i != 1:
+                continue  # nondimensional: identical for every gradient
+            cells = " | ".join(f"{v * scale:.3g}" for v in data[i])
+            print(f"| {label} | {g:.0f} | {cells} |")
+    return 0
