@@ -1,0 +1,176 @@
+"""Engage, mode, fade-in, watchdog and latched safe state of one loaded axis.
+
+Pure (no clock, no I/O): the bus node calls it with decoded commands and the
+current time, and reads back the :class:`~loader_rt.plant.dynamics.Drive` to render
+and the status bits to report.
+
+Behaviour (brief section 7, plus what a real loader must do to be safe):
+
+- Disengaged: passive (loader law force 0; hardware damping, stops and friction remain).
+  Commands are stored but not rendered.
+- ``ENGAGE``: the commanded law is blended in from the present drive over
+  ``fade_in_s`` (smoothstep, no force step). The mode comes with the request.
+- ``DISENGAGE``: passive at once.
+- Watchdog, armed only while engaged: no command of the engaged mode
+  (``ForceCmd`` in legacy, ``GradientCmd`` in gradient mode) for ``watchdog_timeout_s``,
+  or ``e2e_failure_limit`` consecutive E2E failures (CRC, counter, length) on this axis's
+  frames, *latches* the safe state: a centring spring ``safe_gradient_n_per_m`` with
+  ``safe_damping_n_s_per_m``, faded in from the present law over ``fade_in_s`` (0.2 s if
+  ``fade_in_s`` is 0). Reported as ``watchdog_latched`` (plus ``fault`` for E2E),
+  ``engaged`` False.
+- Latched: every command is ignored (and counted) and stored commands are forgotten,
+  until ``REARM`` clears the latch (the safe spring stays) and a later ``ENGAGE``
+  fades from the safe spring to the newest command.
+"""
+
+from __future__ import annotations
+
+from loader_rt.config import LoaderConfig
+from loader_rt.messages import (
+    CentreCommand,
+    CommandMode,
+    ControlCommand,
+    ControlRequest,
+    ForceCommand,
+    GradientCommand,
+)
+from loader_rt.plant.dynamics import PASSIVE, Drive, Law
+
+Command = ForceCommand | GradientCommand | CentreCommand | ControlCommand
+
+_DEFAULT_SAFE_FADE_S = 0.2
+
+
+class AxisSupervisor:
+    """Command handling and safety logic of one axis (see the module docstring).
+
+    Parameters
+    ----------
+    loader
+        Watchdog, fade and safe-state settings.
+    mode
+        Initial command mode (the profile's).
+    """
+
+    def __init__(self, loader: LoaderConfig, mode: CommandMode) -> None:
+        self.loader = loader
+        self.mode = mode
+        self.engaged = False
+        self.latched = False
+        self.fault = False
+        self.drive = Drive()
+        self.force_cmd_n: float | None = None
+        self.gradient_cmd: tuple[float, float, float] | None = None
+        self.centre_m = 0.0
+        self.last_command_s: float | None = None
+        self.e2e_failures = 0
+        """Consecutive E2E failures on this axis's frames."""
+        self.ignored = 0
+        """Commands ignored while latched."""
+        self.latch_reason = ""
+
+    # ------------------------------------------------------------------ laws
+
+    def target_law(self) -> Law:
+        """The law the stored commands ask for in the present mode."""
+        if self.mode is CommandMode.LEGACY:
+            return PASSIVE if self.force_cmd_n is None else Law.force(self.force_cmd_n)
+        if self.gradient_cmd is None:
+            return PASSIVE
+        k, b, ff = self.gradient_cmd
+        return Law.gradient(k, b, self.centre_m, ff)
+
+    def safe_law(self) -> Law:
+        """The latched safe state: a soft, well-damped centring spring."""
+        return Law.spring(self.loader.safe_gradient_n_per_m, self.loader.safe_damping_n_s_per_m)
+
+    def _fade_to(self, target: Law, now_s: float, force_now_n: float, fade_s: float) -> None:
+        # Blend from what is rendered now: the present law if it is steady, or the
+        # present force frozen if a fade is still running (both are continuous at now_s).
+        d = self.drive
+        start = d.target if not d.fading(now_s, now_s + 1e-12) and d.alpha(now_s) >= 1.0 \
+            else Law.force(force_now_n)
+        self.drive = Drive(target=target, start=start, fade_start_s=now_s, fade_s=fade_s)
+
+    def _retarget(self) -> None:
+        d = self.drive
+        self.drive = Drive(self.target_law(), d.start, d.fade_start_s, d.fade_s)
+
+    def _latch(self, now_s: float, force_now_n: float, reason: str, *, fault: bool) -> None:
+        self.latched = True
+        self.fault = fault
+        self.engaged = False
+        self.latch_reason = reason
+        self.force_cmd_n = None
+        self.gradient_cmd = None
+        fade = self.loader.fade_in_s if self.loader.fade_in_s > 0 else _DEFAULT_SAFE_FADE_S
+        self._fade_to(self.safe_law(), now_s, force_now_n, fade)
+
+    # ------------------------------------------------------------------ inputs
+
+    def command(self, msg: Command, now_s: float, force_now_n: float) -> None:
+        """Apply a decoded command at ``now_s`` (``force_now_n``: law force rendered now)."""
+        if self.latched:
+            if isinstance(msg, ControlCommand) and msg.request is ControlRequest.REARM:
+                self.latched = False
+                self.fault = False
+                self.e2e_failures = 0
+                self.latch_reason = ""
+            else:
+                self.ignored += 1
+            return
+        if isinstance(msg, ForceCommand):
+            self.force_cmd_n = msg.force_n
+            if self.mode is CommandMode.LEGACY:
+                self.last_command_s = now_s
+                if self.engaged:
+                    self._retarget()
+        elif isinstance(msg, GradientCommand):
+            self.gradient_cmd = (msg.gradient_n_per_m, msg.damping_n_s_per_m, msg.offset_force_n)
+            if self.mode is CommandMode.GRADIENT:
+                self.last_command_s = now_s
+                if self.engaged:
+                    self._retarget()
+        elif isinstance(msg, CentreCommand):
+            self.centre_m = msg.centre_m
+            if self.engaged and self.mode is CommandMode.GRADIENT:
+                self._retarget()
+        else:
+            self._control(msg, now_s, force_now_n)
+
+    def _control(self, msg: ControlCommand, now_s: float, force_now_n: float) -> None:
+        if msg.request is ControlRequest.ENGAGE:
+            if self.engaged and msg.mode is self.mode:
+                return  # keep-alive
+            self.mode = msg.mode
+            self.engaged = True
+            self.last_command_s = now_s
+            self._fade_to(self.target_law(), now_s, force_now_n, self.loader.fade_in_s)
+        elif msg.request is ControlRequest.DISENGAGE:
+            self.engaged = False
+            self.last_command_s = None
+            self.drive = Drive()
+        elif msg.request is ControlRequest.NONE and msg.mode is not self.mode:
+            self.mode = msg.mode
+            if self.engaged:
+                self.last_command_s = now_s
+                self._fade_to(self.target_law(), now_s, force_now_n, self.loader.fade_in_s)
+
+    def frame_error(self, now_s: float, force_now_n: float) -> None:
+        """An E2E check failed on a frame addressed to this axis."""
+        self.e2e_failures += 1
+        if (self.engaged and not self.latched
+                and self.e2e_failures >= self.loader.e2e_failure_limit):
+            self._latch(now_s, force_now_n, f"{self.e2e_failures} consecutive E2E failures",
+                        fault=True)
+
+    def frame_ok(self) -> None:
+        """A frame addressed to this axis passed its E2E checks."""
+        self.e2e_failures = 0
+
+    def tick(self, now_s: float, force_now_n: float) -> None:
+        """Watchdog check at a loader sample."""
+        if (self.engaged and not self.latched and self.last_command_s is not None
+                and now_s - self.last_command_s >= self.loader.watchdog_timeout_s - 1e-12):
+            self._latch(now_s, force_now_n,
+                        f"no command for {now_s - self.last_command_s:.3f} s", fault=False)
