@@ -26,6 +26,7 @@ __all__ = [
     "Frame",
     "add_bus_arguments",
     "bus_config_from_args",
+    "log_frame",
     "make_frame",
     "open_bus",
     "open_log_writer",
@@ -125,3 +126,24 @@ def read_log(path: str | Path) -> Iterator[can.Message]:
         raise
     except Exception as err:  # parsers raise ValueError, struct.error, KeyError ...
         raise LogFormatError(f"cannot parse log {str(p)!r}: {err}") from err
+
+
+def log_frame(
+    writer: can.io.generic.MessageWriter,
+    arbitration_id: int,
+    data: bytes,
+    timestamp_s: float,
+    *,
+    is_rx: bool,
+    channel: str | None = None,
+) -> None:
+    """Write one frame to a python-can log writer."""
+    msg = can.Message(
+        arbitration_id=arbitration_id,
+        data=data,
+        is_extended_id=False,
+        timestamp=timestamp_s,
+        is_rx=is_rx,
+        channel=channel,
+    )
+    writer.on_message_received(msg)

@@ -114,7 +114,8 @@ class SimulatedTicker:
         advance_before: Callable[[float], None] | None = None,
         yield_every: int = 64,
     ) -> None:
-        self.clock: SimulatedClock = clock or SimulatedClock()
+        self.sim_clock: SimulatedClock = clock or SimulatedClock()
+        self.clock: Clock = self.sim_clock
         self._advance_before = advance_before
         self._yield_every = yield_every
         self._t0 = 0.0
@@ -127,12 +128,12 @@ class SimulatedTicker:
     async def next_frame(self) -> tuple[int, float]:
         # a frame that ran long (the clock moved past the next grid points)
         # resumes on the grid, skipping what passed, exactly like the real tickers
-        late_k = math.floor((self.clock.now() - self._t0) / self._period)
+        late_k = math.floor((self.sim_clock.now() - self._t0) / self._period)
         self._k = max(self._k + 1, late_k)
         deadline = self._t0 + self._k * self._period
         if self._advance_before is not None:
             self._advance_before(deadline)
-        self.clock.set(max(deadline, self.clock.now()))
+        self.sim_clock.set(max(deadline, self.sim_clock.now()))
         if self._k % self._yield_every == 0:
             await asyncio.sleep(0)  # let signal handlers and other tasks run
         return self._k, deadline

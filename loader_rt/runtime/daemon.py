@@ -1,0 +1,360 @@
+"""``loader-rt run``: open the bus, engage, run frames, fade out, report.
+
+With ``sim`` the virtual loader runs in this process on an in-process
+``virtual`` bus: in lockstep on a simulated clock (deterministic, as fast as
+the CPU allows) or in real time beside the feel computer on its own
+scheduler.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import itertools
+import math
+import os
+import signal
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from loader_rt.bus import Bus, log_frame, open_bus, open_log_writer
+from loader_rt.codec import Codec
+from loader_rt.config import BusConfig, Profile
+from loader_rt.messages import Axis, CommandMode
+from loader_rt.plant.dynamics import PilotForce
+from loader_rt.plant.node import VirtualLoader
+from loader_rt.plant.pilot import Sine, Step, parse_input
+from loader_rt.runtime import guard, rt
+from loader_rt.runtime.clock import SimulatedClock, SimulatedTicker, SleepTicker, Ticker
+from loader_rt.runtime.loop import FeelLoop, Phase
+from loader_rt.runtime.notify import Notifier
+from loader_rt.runtime.scheduler import FrameScheduler, FrameTick
+from loader_rt.runtime.sim import Shifted, SimWorld
+from loader_rt.runtime.summary import step_summary
+from loader_rt.runtime.timerfd import TimerfdTicker
+from loader_rt.runtime.timerfd import available as timerfd_available
+
+_sim_ids = itertools.count()
+
+
+@dataclass(frozen=True)
+class RunOptions:
+    """How to run (everything else is in the :class:`Profile`)."""
+
+    sim: bool = False
+    simulated_clock: bool = False
+    duration_s: float | None = None
+    pilot: str = "none"
+    log_path: Path | None = None
+    ticker: str = "auto"
+    """``auto`` (timerfd on Linux), ``timerfd`` or ``sleep``."""
+    spin_s: float = 0.0
+    rt: rt.RtOptions = field(default_factory=rt.RtOptions)
+    allow_unstable: bool = False
+    rearm_after_s: float | None = 1.0
+    settle_s: float = 0.5
+    """Simulation: quiet time after engagement before the pilot input starts."""
+    switch_mode_at_s: float | None = None
+    """Simulation: switch to the other command mode at this time (bumpless test)."""
+
+
+def _ticker(options: RunOptions) -> Ticker:
+    kind = options.ticker
+    if kind == "auto":
+        kind = "timerfd" if timerfd_available() else "sleep"
+    if kind == "timerfd":
+        return TimerfdTicker(spin_s=options.spin_s)
+    return SleepTicker(spin_s=options.spin_s)
+
+
+def _pilot_timing(profile: Profile, options: RunOptions) -> tuple[float, float]:
+    """Nominal pilot start (a frame instant after engagement) and the ``@async`` instant."""
+    t = profile.period_s
+    engaged = profile.loader.fade_in_s * 2 + 2 * t + options.settle_s
+    n = math.ceil(engaged / t) + 1
+    start = n * t
+    return start, start - t / 2
+
+
+class Daemon:
+    """One run of the feel computer (see :func:`run`)."""
+
+    def __init__(
+        self,
+        profile: Profile,
+        options: RunOptions,
+        *,
+        say: Callable[[str], None] | None = None,
+    ) -> None:
+        self.profile = profile
+        self.options = options
+        self.say = say or (lambda text: print(f"loader-rt run: {text}", file=sys.stderr))
+        self.warnings: list[str] = []
+        if profile.mode is CommandMode.LEGACY:
+            self.warnings = guard.check_legacy(profile, allow_unstable=options.allow_unstable)
+        self.pilot_start_s, self.async_time_s = _pilot_timing(profile, options)
+        base = parse_input(options.pilot, async_time_s=0.0)
+        self.pilot_kind = options.pilot.split(":", 1)[0].lower()
+        self.pilot: PilotForce = base
+        self.step_time_s: float | None = None
+        self.step_amplitude_n: float | None = None
+        if isinstance(base, Step):
+            is_async = options.pilot.strip().lower().endswith("@async")
+            when = self.async_time_s if is_async else self.pilot_start_s + base.t_step_s
+            self.pilot = Step(base.amplitude_n, when)
+            self.step_time_s, self.step_amplitude_n = when, base.amplitude_n
+        elif isinstance(base, Sine) or options.pilot.strip().lower() != "none":
+            self.pilot = Shifted(base, self.pilot_start_s)
+        self.notifier = Notifier()
+        self._writer: Any = None
+        self.world: SimWorld | None = None
+        self.loop: FeelLoop | None = None
+        self.scheduler: FrameScheduler | None = None
+        self._buses: list[Bus] = []
+        self._ready_sent = False
+        self._stop_deadline: float | None = None
+
+    # -------------------------------------------------------------- set-up
+
+    def _open(self, config: BusConfig) -> Bus:
+        bus = open_bus(config)
+        self._buses.append(bus)
+        return bus
+
+    def _sink(self, channel: str) -> Callable[[int, bytes, float, bool], None] | None:
+        writer = self._writer
+        if writer is None:
+            return None
+
+        def sink(arb_id: int, data: bytes, t: float, is_rx: bool) -> None:
+            log_frame(writer, arb_id, data, t, is_rx=is_rx, channel=channel)
+
+        return sink
+
+    async def run(self) -> dict[str, Any]:
+        """Run until the duration ends or a signal arrives; return the summary."""
+        profile, options = self.profile, self.options
+        for text in self.warnings:
+            self.say(f"warning: {text}")
+        if options.log_path is not None:
+            self._writer = open_log_writer(options.log_path)
+        try:
+            if options.sim:
+                return await self._run_sim()
+            bus_cfg = profile.bus
+            bus = self._open(bus_cfg)
+            ticker = _ticker(options)
+            return await self._run_loop(bus, ticker, sink=self._sink(bus_cfg.channel), wall=True)
+        finally:
+            for bus in self._buses:
+                bus.shutdown()
+            if self._writer is not None:
+                self._writer.stop()
+            self.notifier.close()
+
+    async def _run_sim(self) -> dict[str, Any]:
+        profile, options = self.profile, self.options
+        channel = f"loader-rt-sim-{os.getpid()}-{next(_sim_ids)}"
+        cfg = BusConfig(interface="virtual", channel=channel)
+        fc_bus = self._open(cfg)
+        loader_bus = self._open(cfg)
+        pilots = {a.axis: self.pilot for a in profile.axes}
+        loader = VirtualLoader(profile, loader_bus, pilot=pilots, codec=Codec())
+        if options.simulated_clock:
+            clock = SimulatedClock()
+            tap = self._open(cfg)
+            self.world = SimWorld(loader, clock, tap=tap, sink=self._sink(channel))
+            ticker = SimulatedTicker(clock, advance_before=self.world.advance_before)
+            return await self._run_loop(
+                fc_bus, ticker, after_publish=self.world.advance_to, sink=None, wall=False
+            )
+        # real time: the loader runs on its own scheduler in the same event loop
+        loader_sched = FrameScheduler(loader.period_s, _ticker(RunOptions()))
+        t_start = time.monotonic()
+        stop_loader = asyncio.Event()
+
+        def loader_frame(tick: FrameTick) -> None:
+            loader.sample(tick.deadline_s - t_start)
+
+        async with asyncio.TaskGroup() as tg:
+            tg.create_task(loader_sched.run(loader_frame, stop=stop_loader, start_delay_s=0.0))
+            try:
+                summary = await self._run_loop(
+                    fc_bus, _ticker(options), sink=self._sink(channel), wall=True,
+                    time_origin_s=t_start,
+                )
+            finally:
+                stop_loader.set()
+        return summary
+
+    # -------------------------------------------------------------- the loop
+
+    async def _run_loop(
+        self,
+        bus: Bus,
+        ticker: Ticker,
+        *,
+        after_publish: Callable[[float], None] | None = None,
+        sink: Callable[[int, bytes, float, bool], None] | None,
+        wall: bool,
+        time_origin_s: float = 0.0,
+    ) -> dict[str, Any]:
+        profile, options = self.profile, self.options
+        rt_done = rt.apply(options.rt)
+        for line in rt_done:
+            self.say(line)
+        scheduler = FrameScheduler(
+            profile.period_s, ticker, idle_gc=0.3 if options.rt.freeze_gc else None
+        )
+        self.scheduler = scheduler
+        loop = FeelLoop(
+            profile,
+            bus,
+            clock=ticker.clock,
+            stats=scheduler.stats,
+            after_publish=after_publish,
+            sink=sink,
+            rearm_after_s=options.rearm_after_s,
+            wall_clock=time.time if wall else None,
+        )
+        self.loop = loop
+        stop = asyncio.Event()
+        aio = asyncio.get_running_loop()
+        installed: list[signal.Signals] = []
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            try:
+                aio.add_signal_handler(sig, self._on_signal, sig)
+                installed.append(sig)
+            except (NotImplementedError, RuntimeError, ValueError):
+                pass
+        try:
+            aio.add_signal_handler(signal.SIGUSR1, loop.request_rearm)
+            installed.append(signal.SIGUSR1)
+        except (NotImplementedError, RuntimeError, ValueError):
+            pass
+        t_origin = time_origin_s if wall else 0.0
+        duration = options.duration_s
+        status_every = max(1, round(1.0 / profile.period_s))
+        watchdog_every = max(1, round(0.25 / profile.period_s))
+        switch_at = options.switch_mode_at_s
+
+        def frame(tick: FrameTick) -> None:
+            loop.frame(tick)
+            t_rel = tick.deadline_s - t_origin
+            if switch_at is not None and t_rel >= switch_at and loop.frames_since_switch is None:
+                other = (
+                    CommandMode.GRADIENT if loop.mode is CommandMode.LEGACY else CommandMode.LEGACY
+                )
+                loop.request_mode(other)
+                loop.frames_since_switch = 0
+            if duration is not None and t_rel >= duration:
+                loop.request_stop()
+            if loop.stopped:
+                stop.set()
+            if self._stop_deadline is not None and tick.deadline_s > self._stop_deadline:
+                stop.set()  # fade-out did not finish in time: stop anyway
+            if not self._ready_sent and all(
+                rt.phase is Phase.RUNNING for rt in loop.axes.values()
+            ):
+                self._ready_sent = True
+                self.notifier.ready(self._status(loop))
+                self._event(tick.deadline_s, "engaged: READY")
+            n = loop.frames
+            if n % watchdog_every == 0 and scheduler.stats.last_wake_latency_s < profile.period_s:
+                self.notifier.watchdog()
+            if n % status_every == 0:
+                self.notifier.status(self._status(loop))
+
+        self._fade_budget_s = profile.fade_out_s + 1.0
+        try:
+            stats = await scheduler.run(frame, stop=stop)
+        finally:
+            for sig in installed:
+                aio.remove_signal_handler(sig)
+            self.notifier.stopping()
+        if self.world is None:
+            return self._summary(loop, stats, t_origin)
+        return self._summary(loop, stats, t_origin)
+
+    def _on_signal(self, sig: int) -> None:
+        assert self.loop is not None and self.scheduler is not None
+        self.say(f"{signal.Signals(sig).name}: fading out over {self.profile.fade_out_s:g} s")
+        self.loop.request_stop()
+        self._stop_deadline = self.scheduler.ticker.clock.now() + self._fade_budget_s
+
+    def _event(self, t: float, text: str) -> None:
+        assert self.loop is not None
+        self.loop.events.append((t, text))
+
+    def _status(self, loop: FeelLoop) -> str:
+        st = self.scheduler.stats if self.scheduler else None
+        if st is None:
+            return ""
+        return (
+            f"{loop.mode.name.lower()} T={self.profile.period_s * 1e3:g}ms frames={st.frames} "
+            f"overruns={st.overruns} missed={st.missed} "
+            f"wake p99={st.wake_latency.percentile_us(99):.0f}us "
+            f"axes={','.join(f'{k}:{v}' for k, v in loop.phases().items())}"
+        )
+
+    # -------------------------------------------------------------- summary
+
+    def _summary(self, loop: FeelLoop, stats: Any, t_origin: float) -> dict[str, Any]:
+        profile = self.profile
+        axes: dict[str, Any] = {}
+        stop_times = [t for t, text in loop.events if text.startswith("stop requested")]
+        t_end = (stop_times[0] if stop_times else math.inf) - t_origin
+        for axis_cfg in profile.axes:
+            rt_ = loop.axes[axis_cfg.axis]
+            k_static = axis_cfg.gradient_n_per_m + axis_cfg.bob_weight_n_per_rad * axis_cfg.gearing_rad_per_m
+            entry: dict[str, Any] = {
+                "phase": rt_.phase.value,
+                "omega_c": round(math.sqrt(k_static / axis_cfg.mass_kg), 4),
+            }
+            if self.step_time_s is not None and self.step_amplitude_n:
+                trace = self.world.traces.get(axis_cfg.axis) if self.world else None
+                ft = [t - t_origin for t in rt_.trace.time_s]
+                entry.update(
+                    step_summary(
+                        frame_time_s=ft,
+                        frame_position_m=rt_.trace.position_m,
+                        loader_time_s=trace.time_s if trace else None,
+                        loader_position_m=trace.position_m if trace else None,
+                        t_step_s=self.step_time_s,
+                        t_end_s=t_end,
+                        amplitude_n=self.step_amplitude_n,
+                        static_gradient_n_per_m=k_static,
+                        mass_kg=axis_cfg.mass_kg,
+                    )
+                )
+                entry["case"] = "async" if self.options.pilot.strip().endswith("@async") else "sync"
+            axes[axis_cfg.axis.label] = entry
+        return {
+            "mode": loop.mode.name.lower(),
+            "profile": profile.name,
+            "period": profile.period_s,
+            "clock": "simulated" if self.options.simulated_clock else "real",
+            "frames": stats.frames,
+            "overruns": stats.overruns,
+            "missed": stats.missed,
+            "wake_latency_us": {k: v for k, v in stats.wake_latency.summary_us().items()},
+            "compute_us": stats.compute.summary_us(),
+            "rx_errors": dict(loop.rx_errors),
+            "input": self.options.pilot,
+            "warnings": self.warnings,
+            "events": [
+                {"t_s": round(t - t_origin, 6), "event": text} for t, text in loop.events
+            ],
+            "axes": axes,
+        }
+
+
+async def run(profile: Profile, options: RunOptions, **kwargs: Any) -> dict[str, Any]:
+    """Run the daemon once (see :class:`Daemon`)."""
+    return await Daemon(profile, options, **kwargs).run()
+
+
+__all__ = ["Axis", "Daemon", "RunOptions", "run"]

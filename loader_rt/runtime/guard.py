@@ -1,0 +1,106 @@
+"""The stability guard: predict the sampled loop before engaging legacy mode.
+
+Legacy force commands put the spring, software damping and bob weight inside
+the sampled loop (one frame of delay, zero-order hold). The analysis toolkit
+predicts that loop from the closed-loop eigenvalues; an unstable prediction
+is refused before anything engages, naming the smallest stable hardware
+damping and the damping that gives zeta = 0.7.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from loader_rt.analysis import Loop, is_stable, sampled_damping, sampled_stick_mode
+from loader_rt.analysis import stable_min_damping as _stable_min_damping
+from loader_rt.config import AxisConfig, Profile
+from loader_rt.errors import AnalysisError, StabilityError
+from loader_rt.feel.computer import FeelParams, centre_gradient
+
+LOW_ZETA = 0.3
+
+
+@dataclass(frozen=True)
+class Prediction:
+    """The analysis toolkit's prediction for one axis in legacy mode."""
+
+    axis: str
+    stable: bool
+    zeta: float | None
+    omega_n_rad_per_s: float | None
+    stable_min_damping_n_s_per_m: float | None
+    damping_for_zeta_n_s_per_m: float | None
+    target_zeta: float
+
+
+def loop_of(axis: AxisConfig, period_s: float) -> Loop:
+    """The analysis model of ``axis`` (a nonlinear spring by its centre gradient)."""
+    gradient = centre_gradient(FeelParams.from_axis(axis, period_s))
+    return Loop(
+        mass_kg=axis.mass_kg,
+        damping_n_s_per_m=axis.hardware_damping_n_s_per_m,
+        gradient_n_per_m=gradient,
+        period_s=period_s,
+        software_damping_n_s_per_m=axis.software_damping_n_s_per_m,
+        bob_weight_n_per_rad=axis.bob_weight_n_per_rad,
+        gearing_rad_per_m=axis.gearing_rad_per_m,
+        actuator_lag_s=axis.actuator_lag_s,
+    )
+
+
+def _num(x: object) -> float | None:
+    v = float(np.asarray(x))
+    return v if math.isfinite(v) else None
+
+
+def predict(axis: AxisConfig, period_s: float) -> Prediction:
+    """Stability and damping of the sampled legacy loop of ``axis``."""
+    loop = loop_of(axis, period_s)
+    stable = bool(np.asarray(is_stable(loop)))
+    mode = sampled_stick_mode(loop)
+    try:
+        b_zeta = _num(sampled_damping(loop, axis.zeta))
+    except AnalysisError:
+        b_zeta = None
+    try:
+        b_min = _num(_stable_min_damping(loop))
+    except AnalysisError:
+        b_min = None
+    return Prediction(
+        axis=axis.axis.label,
+        stable=stable,
+        zeta=_num(mode.zeta) if stable else None,
+        omega_n_rad_per_s=_num(mode.omega_n_rad_per_s) if stable else None,
+        stable_min_damping_n_s_per_m=b_min,
+        damping_for_zeta_n_s_per_m=b_zeta,
+        target_zeta=axis.zeta,
+    )
+
+
+def check_legacy(profile: Profile, *, allow_unstable: bool = False) -> list[str]:
+    """Refuse an unstable legacy configuration; return warnings for low damping."""
+    warnings: list[str] = []
+    for axis in profile.axes:
+        p = predict(axis, profile.period_s)
+        if not p.stable:
+            b_min = f"{p.stable_min_damping_n_s_per_m:.1f}" if p.stable_min_damping_n_s_per_m else "?"
+            b_z = f"{p.damping_for_zeta_n_s_per_m:.1f}" if p.damping_for_zeta_n_s_per_m else "?"
+            text = (
+                f"axis {p.axis}: legacy mode is predicted UNSTABLE at T = {profile.period_s:g} s "
+                f"with hardware damping {axis.hardware_damping_n_s_per_m:g} N s/m; "
+                f"needs > {b_min} N s/m to be stable, {b_z} N s/m for zeta = {p.target_zeta:g} "
+                "(or use --mode gradient; --allow-unstable to run anyway)"
+            )
+            if not allow_unstable:
+                raise StabilityError(text)
+            warnings.append(text)
+        elif p.zeta is not None and p.zeta < LOW_ZETA:
+            warnings.append(
+                f"axis {p.axis}: predicted zeta {p.zeta:.2f} is low in legacy mode "
+                f"({p.damping_for_zeta_n_s_per_m or float('nan'):.1f} N s/m gives zeta = "
+                f"{p.target_zeta:g})"
+            )
+    return warnings

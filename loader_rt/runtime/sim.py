@@ -1,0 +1,129 @@
+"""The simulated world: the virtual loader in lockstep with the feel computer.
+
+Both sides run in one thread on one :class:`SimulatedClock`. Between two
+feel-computer frames the world runs every loader sample strictly before the
+next deadline (``advance_before``); at the deadline itself the feel computer
+publishes first and then the world runs the loader sample at that instant
+(``advance_to``), so the loader applies a command sent at ``nT`` from ``nT``
+and the feel computer reads the state sampled at ``nT`` -- the paper's
+synchronous hybrid. Sample instants are integer multiples of the loader
+period, so nothing drifts.
+
+A tap bus on the same channel sees every frame; the world stamps each with
+the simulated time it was sent, for the log and the loader-rate trace.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+from loader_rt.bus import Bus
+from loader_rt.codec import Codec, FrameError
+from loader_rt.messages import Axis, LoaderState
+from loader_rt.plant.dynamics import PilotForce
+from loader_rt.plant.node import VirtualLoader
+from loader_rt.runtime.clock import SimulatedClock
+
+_EPS_S = 1e-9
+
+FrameSink = Callable[[int, bytes, float, bool], None]
+
+
+@dataclass
+class LoaderTrace:
+    """Loader-rate samples of one axis, decoded from its state frames."""
+
+    time_s: list[float] = field(default_factory=list)
+    position_m: list[float] = field(default_factory=list)
+    force_n: list[float] = field(default_factory=list)
+
+
+class Shifted:
+    """A pilot input delayed by ``delay_s`` (so a step lands after engagement)."""
+
+    __slots__ = ("delay_s", "pilot")
+
+    def __init__(self, pilot: PilotForce, delay_s: float) -> None:
+        self.pilot, self.delay_s = pilot, delay_s
+
+    def force_n(self, t_s: float) -> float:
+        return self.pilot.force_n(t_s - self.delay_s)
+
+    def left_force_n(self, t_s: float) -> float:
+        return self.pilot.left_force_n(t_s - self.delay_s)
+
+    def breaks(self, t0_s: float, t1_s: float) -> tuple[float, ...]:
+        d = self.delay_s
+        return tuple(b + d for b in self.pilot.breaks(t0_s - d, t1_s - d))
+
+    def constant_between(self, t0_s: float, t1_s: float) -> bool:
+        return self.pilot.constant_between(t0_s - self.delay_s, t1_s - self.delay_s)
+
+
+class SimWorld:
+    """Drives a :class:`VirtualLoader` on a simulated clock."""
+
+    def __init__(
+        self,
+        loader: VirtualLoader,
+        clock: SimulatedClock,
+        *,
+        tap: Bus | None = None,
+        sink: FrameSink | None = None,
+        codec: Codec | None = None,
+        trace_limit: int = 2_000_000,
+    ) -> None:
+        self.loader = loader
+        self.clock = clock
+        self.tap = tap
+        self.sink = sink
+        self.codec = codec or Codec()
+        self.period_s = loader.period_s
+        self.traces: dict[Axis, LoaderTrace] = {}
+        self._trace_limit = trace_limit
+        self._k = 0
+        self._state_ids = {
+            self.codec.frame_id(LoaderState, axis): axis for axis in Axis
+        }
+
+    def _run_until(self, t_s: float, *, inclusive: bool) -> None:
+        limit = t_s + _EPS_S if inclusive else t_s - _EPS_S
+        while self._k * self.period_s <= limit:
+            t = self._k * self.period_s
+            self.clock.set(max(t, self.clock.now()))
+            self.loader.sample(t)
+            self._k += 1
+            self.drain_tap(t)
+
+    def advance_before(self, t_s: float) -> None:
+        """Run every loader sample strictly before ``t_s``."""
+        self._run_until(t_s, inclusive=False)
+
+    def advance_to(self, t_s: float) -> None:
+        """Stamp what the feel computer just sent, then run the loader sample at ``t_s``."""
+        self.drain_tap(t_s)
+        self._run_until(t_s, inclusive=True)
+
+    def drain_tap(self, t_s: float) -> None:
+        """Read every frame the tap saw, stamp it ``t_s``, log and trace it."""
+        if self.tap is None:
+            return
+        while True:
+            frame = self.tap.recv(timeout=0.0)
+            if frame is None:
+                return
+            arb_id, data = frame.arbitration_id, bytes(frame.data)
+            if self.sink is not None:
+                self.sink(arb_id, data, t_s, False)
+            if arb_id in self._state_ids:
+                try:
+                    msg = self.codec.decode(arb_id, data)
+                except FrameError:
+                    continue
+                if isinstance(msg, LoaderState):
+                    tr = self.traces.setdefault(msg.axis, LoaderTrace())
+                    if len(tr.time_s) < self._trace_limit:
+                        tr.time_s.append(t_s)
+                        tr.position_m.append(msg.position_m)
+                        tr.force_n.append(msg.force_n)
