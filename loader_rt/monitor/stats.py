@@ -78,7 +78,8 @@ class DurationStats:
         ):
             return {p: self._cache[1][p] for p in wanted}
         result = self._percentiles_us(wanted)
-        out = {p: result[p] / _US for p in wanted}
+        # a bucket's value is its highest equivalent; the exact extremes bound it
+        out = {p: min(max(result[p] / _US, self.min_s), self.max_s) for p in wanted}
         self._cache = (self.count, out)
         return out
 
@@ -99,7 +100,7 @@ class DurationStats:
                 hist.get_highest_equivalent_value(value) if p else
                 hist.get_lowest_equivalent_value(value)
             )
-            out[p] = min(int(equivalent), int(hist.get_max_value()))
+            out[p] = int(equivalent)
         return out
 
     def summary_ms(self) -> dict[str, float | int | None]:
