@@ -168,9 +168,13 @@ class AxisSupervisor:
         """A frame addressed to this axis passed its E2E checks."""
         self.e2e_failures = 0
 
+    def watchdog_expired(self, now_s: float) -> bool:
+        """True if the command watchdog runs out at ``now_s`` (engaged, no fresh command)."""
+        return (self.engaged and not self.latched and self.last_command_s is not None
+                and now_s - self.last_command_s >= self.loader.watchdog_timeout_s - 1e-12)
+
     def tick(self, now_s: float, force_now_n: float) -> None:
-        """Watchdog check at a loader sample."""
-        if (self.engaged and not self.latched and self.last_command_s is not None
-                and now_s - self.last_command_s >= self.loader.watchdog_timeout_s - 1e-12):
+        """Watchdog check at a loader sample: latch the safe state if it ran out."""
+        if self.watchdog_expired(now_s) and self.last_command_s is not None:
             self._latch(now_s, force_now_n,
                         f"no command for {now_s - self.last_command_s:.3f} s", fault=False)

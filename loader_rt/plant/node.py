@@ -1,0 +1,303 @@
+"""The virtual loader on a CAN bus: answers the feel computer as the hardware would.
+
+Clock-agnostic: :meth:`VirtualLoader.sample` is one loader sample at a time the
+caller gives (real monotonic seconds from ``loader-rt plant``, or a simulated
+clock in a single-thread lockstep with the feel-computer daemon). No threads, no
+python-can Notifier: frames are drained with ``bus.recv(timeout=0)``.
+
+Timing of a sample at ``now_s``:
+
+1. drain and decode every pending frame (arrival time = ``now_s``); frame errors are
+   counted in ``rx_errors[kind]`` and E2E failures feed the axis watchdog;
+2. integrate every axis over ``[previous sample, now_s)`` with the law in force there;
+3. apply the commands that are due (arrival + ``transport_delay_s`` <= ``now_s``): they
+   act from ``now_s`` on. So in the lockstep, a command sent at exactly ``t`` before
+   ``sample(t)`` acts from ``t`` and one sent between samples acts from the next sample
+   (the DAC's zero-order hold);
+4. run the watchdog, then send one ``LoaderState`` per axis stamped ``now_s`` (sensor
+   quantisation = the DBC resolution, applied by the codec's encode).
+
+The plant integrates on its own inner-loop grid (``1 / inner_rate_hz``): the time since
+the first sample is rounded to a whole number of inner steps, as a real loader's servo
+clock would. Pilot inputs run on the same time base: seconds since ``time_origin_s``
+(default: the first sample).
+"""
+
+from __future__ import annotations
+
+from collections import Counter, deque
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+from loader_rt.bus import make_frame
+from loader_rt.codec import Codec, FrameError
+from loader_rt.config import Profile
+from loader_rt.errors import BusError, ConfigError
+from loader_rt.messages import (
+    Axis,
+    CentreCommand,
+    CommandMode,
+    ControlCommand,
+    ForceCommand,
+    GradientCommand,
+    LoaderState,
+)
+from loader_rt.plant.dynamics import (
+    ZERO_PILOT,
+    PilotForce,
+    PlantParams,
+    PlantState,
+    advance,
+    law_force,
+    stop_force,
+)
+from loader_rt.plant.supervisor import AxisSupervisor, Command
+
+__all__ = ["E2E_KINDS", "AxisReport", "VirtualLoader"]
+
+E2E_KINDS = frozenset({"crc", "counter", "length"})
+"""Frame-error kinds that count as E2E failures for the watchdog."""
+
+_COMMAND_KINDS = (ForceCommand, GradientCommand, CentreCommand, ControlCommand)
+
+
+@dataclass(frozen=True, slots=True)
+class AxisReport:
+    """Plant state of one axis at the last sample (unquantised), for tests and logs."""
+
+    axis: Axis
+    time_s: float
+    """Plant time (seconds since the time origin)."""
+    position_m: float
+    velocity_m_per_s: float
+    force_n: float
+    """Loader force applied from this sample on: law force (limited) plus end-stop force."""
+    law_force_n: float
+    stop_force_n: float
+    stuck: bool
+    engaged: bool
+    mode: CommandMode
+    fault: bool
+    watchdog_latched: bool
+
+
+class _Axis:
+    __slots__ = ("axis", "force_n", "params", "pilot", "state", "sup", "tx_id")
+
+    def __init__(self, axis: Axis, params: PlantParams, sup: AxisSupervisor,
+                 pilot: PilotForce, tx_id: int) -> None:
+        self.axis = axis
+        self.params = params
+        self.sup = sup
+        self.pilot = pilot
+        self.state = PlantState()
+        self.force_n = 0.0
+        self.tx_id = tx_id
+
+
+class VirtualLoader:
+    """A control loader on ``bus`` (see the module docstring for the sample timing).
+
+    Parameters
+    ----------
+    profile
+        Axis hardware (``AxisConfig``) and loader settings (``LoaderConfig``).
+    bus
+        An open python-can bus (from :func:`loader_rt.bus.open_bus`).
+    pilot
+        Pilot force per axis (default: none). Change later with :meth:`set_pilot`.
+    codec
+        The loader's codec (its own alive counters); default a new :class:`Codec`.
+    axes
+        Axes to load (default: every axis of the profile).
+    time_origin_s
+        ``now_s`` that is time 0 of the plant and the pilot inputs (default: the first
+        sample's ``now_s``).
+    """
+
+    def __init__(
+        self,
+        profile: Profile,
+        bus: Any,
+        *,
+        pilot: Mapping[Axis, PilotForce] | None = None,
+        codec: Codec | None = None,
+        axes: Sequence[Axis] | None = None,
+        time_origin_s: float | None = None,
+    ) -> None:
+        self.profile = profile
+        self.bus = bus
+        self.codec = codec if codec is not None else Codec()
+        self.period_s = profile.loader.sample_period_s
+        self.inner_step_s = 1.0 / profile.loader.inner_rate_hz
+        chosen = tuple(axes) if axes else tuple(a.axis for a in profile.axes)
+        pilots = dict(pilot or {})
+        for ax in pilots:
+            if ax not in chosen:
+                raise ConfigError(f"pilot input given for axis {ax.label!r}, which is not loaded")
+        self._axes: dict[Axis, _Axis] = {}
+        for ax in chosen:
+            cfg = profile.axis(ax)
+            self._axes[ax] = _Axis(
+                ax,
+                PlantParams.from_config(cfg, profile.loader),
+                AxisSupervisor(profile.loader, profile.mode),
+                pilots.get(ax, ZERO_PILOT),
+                self.codec.frame_id(LoaderState, ax),
+            )
+        self._rx_axis: dict[int, Axis] = {}
+        for ax in Axis:
+            for kind in _COMMAND_KINDS:
+                self._rx_axis[self.codec.frame_id(kind, ax)] = ax
+        self._delay_s = profile.loader.transport_delay_s
+        self._pending: deque[tuple[float, Axis, Command]] = deque()
+        self._inbox: list[tuple[Axis, Command | None]] = []
+        self._origin_s = time_origin_s
+        self._inner_index = 0
+        self._started = False
+        self.rx_errors: Counter[str] = Counter()
+        """Rejected frames by kind (``crc``, ``counter``, ``length``, ``range``, ``unknown_id``)."""
+        self.rx_frames = 0
+        self.rx_commands = 0
+        self.tx_frames = 0
+        self.samples = 0
+        self.last_sample_s: float | None = None
+
+    # ------------------------------------------------------------------ public
+
+    @property
+    def axes(self) -> tuple[Axis, ...]:
+        """The loaded axes."""
+        return tuple(self._axes)
+
+    def set_pilot(self, axis: Axis, pilot: PilotForce) -> None:
+        """Replace the pilot input of ``axis`` (time base: seconds since the origin)."""
+        self._ax(axis).pilot = pilot
+
+    def plant_time(self, now_s: float) -> float:
+        """The plant/pilot time of ``now_s`` (seconds since the time origin)."""
+        return now_s - (self._origin_s if self._origin_s is not None else now_s)
+
+    def sample(self, now_s: float) -> None:
+        """One loader sample at ``now_s`` (monotonic seconds, real or simulated).
+
+        Drains the bus, integrates up to ``now_s``, applies the commands due at
+        ``now_s`` and sends one ``LoaderState`` per axis stamped ``now_s``.
+        """
+        if self._origin_s is None:
+            self._origin_s = now_s
+        t_rel = now_s - self._origin_s
+        t_prev = self._inner_index * self.inner_step_s
+        axes = self._axes
+        # 1. receive (frames are taken as arrived at this sample)
+        recv = self.bus.recv
+        while (frame := recv(timeout=0)) is not None:
+            self._receive(frame.arbitration_id, bytes(frame.data))
+        # 2. integrate with the laws that held since the previous sample
+        if self._started:
+            steps = round((t_rel - t_prev) / self.inner_step_s)
+            if steps > 0:
+                self._inner_index += steps
+                t_now = self._inner_index * self.inner_step_s
+                for a in axes.values():
+                    a.state = advance(a.state, a.params, a.sup.drive, a.pilot, t_prev, t_now)
+        else:
+            self._started = True
+            self._inner_index = round(t_rel / self.inner_step_s)
+        t_now = self._inner_index * self.inner_step_s
+        # 3. E2E results in arrival order; commands due now act from now on
+        pending = self._pending
+        for ax, maybe in self._inbox:
+            a = axes[ax]
+            if maybe is None:
+                a.sup.frame_error(t_now, self._law_now(a, t_now))
+                continue
+            a.sup.frame_ok()
+            pending.append((t_rel + self._delay_s, ax, maybe))
+        self._inbox.clear()
+        while pending and pending[0][0] <= t_rel + 1e-9:
+            _, ax, msg = pending.popleft()
+            a = axes[ax]
+            a.sup.command(msg, t_now, self._law_now(a, t_now))
+        # 4. watchdog, report
+        for a in axes.values():
+            if a.sup.watchdog_expired(t_now):
+                a.sup.tick(t_now, self._law_now(a, t_now))
+            f_law = self._law_now(a, t_now)
+            a.force_n = f_law + stop_force(a.params, a.state.position_m)
+            self._send(a, now_s)
+        self.samples += 1
+        self.last_sample_s = now_s
+
+    def axis_state(self, axis: Axis) -> AxisReport:
+        """Unquantised plant state of ``axis`` at the last sample."""
+        a = self._ax(axis)
+        s, sup = a.state, a.sup
+        t = self._inner_index * self.inner_step_s
+        f_law = self._law_now(a, t)
+        return AxisReport(
+            axis=axis,
+            time_s=t,
+            position_m=s.position_m,
+            velocity_m_per_s=s.velocity_m_per_s,
+            force_n=f_law + stop_force(a.params, s.position_m),
+            law_force_n=f_law,
+            stop_force_n=stop_force(a.params, s.position_m),
+            stuck=s.stuck,
+            engaged=sup.engaged,
+            mode=sup.mode,
+            fault=sup.fault,
+            watchdog_latched=sup.latched,
+        )
+
+    def supervisor(self, axis: Axis) -> AxisSupervisor:
+        """The engage/watchdog state machine of ``axis`` (read-only use)."""
+        return self._ax(axis).sup
+
+    # ------------------------------------------------------------------ internals
+
+    def _ax(self, axis: Axis) -> _Axis:
+        try:
+            return self._axes[axis]
+        except KeyError:
+            raise ConfigError(f"axis {axis.label!r} is not loaded by this virtual loader") from None
+
+    def _law_now(self, a: _Axis, t: float) -> float:
+        return law_force(a.state, a.params, a.sup.drive, t)
+
+    def _receive(self, arb_id: int, data: bytes) -> None:
+        self.rx_frames += 1
+        try:
+            msg = self.codec.decode(arb_id, data)
+        except FrameError as err:
+            self.rx_errors[err.kind] += 1
+            ax = self._rx_axis.get(arb_id)
+            if ax is not None and ax in self._axes and err.kind in E2E_KINDS:
+                self._inbox.append((ax, None))
+            return
+        if not isinstance(msg, _COMMAND_KINDS):
+            return  # state frames of another loader, FeelTiming: not for us
+        if msg.axis in self._axes:
+            self.rx_commands += 1
+            self._inbox.append((msg.axis, msg))
+
+    def _send(self, a: _Axis, now_s: float) -> None:
+        s, sup = a.state, a.sup
+        msg = LoaderState(
+            axis=a.axis,
+            position_m=s.position_m,
+            velocity_m_per_s=s.velocity_m_per_s,
+            force_n=a.force_n,
+            engaged=sup.engaged,
+            mode=sup.mode,
+            fault=sup.fault,
+            watchdog_latched=sup.latched,
+        )
+        arb_id, data = self.codec.encode(msg, clip=True)
+        try:
+            self.bus.send(make_frame(arb_id, data, timestamp=now_s))
+        except Exception as err:  # python-can backends raise their own error types
+            raise BusError(f"virtual loader cannot send {self.codec.message_name(arb_id)}: "
+                           f"{err}") from err
+        self.tx_frames += 1
