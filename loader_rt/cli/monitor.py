@@ -21,7 +21,7 @@ from typing import Any, TextIO
 from loader_rt.bus import add_bus_arguments, bus_config_from_args
 from loader_rt.cli.common import non_negative_float, positive_float
 from loader_rt.config import BusConfig
-from loader_rt.errors import ConfigError, LoaderError
+from loader_rt.errors import ConfigError, LogFormatError
 from loader_rt.monitor.analyzer import GATES, Analyzer, MonitorSettings
 from loader_rt.monitor.sources import LiveSource, log_frames
 from loader_rt.monitor.view import plain_line, render, render_text
@@ -93,8 +93,6 @@ def _codec(dbc: str | None) -> Any:
         raise ConfigError(f"--dbc: cannot read DBC {dbc!r}: no such file")
     try:
         return Codec(dbc_path=path)
-    except LoaderError:
-        raise
     except Exception as err:  # cantools raises parser-specific errors
         raise ConfigError(f"--dbc: cannot load DBC {dbc!r}: {err}") from err
 
@@ -152,7 +150,8 @@ def _run_log(args: argparse.Namespace, analyzer: Analyzer, out: TextIO) -> None:
     interval = args.interval
     next_at: float | None = None
     index = 0
-    for frame in log_frames(args.log):
+    n = 0
+    for n, frame in enumerate(log_frames(args.log), 1):  # noqa: B007 - n counts frames
         if interval:
             if next_at is None:
                 next_at = frame.timestamp_s + interval
@@ -161,6 +160,8 @@ def _run_log(args: argparse.Namespace, analyzer: Analyzer, out: TextIO) -> None:
                 index += 1
                 next_at += interval
         analyzer.feed_frame(frame)
+    if not n:
+        raise LogFormatError(f"log {args.log!r} holds no CAN frames")
     if interval:
         _emit(args, analyzer, out, index)
 
