@@ -353,9 +353,9 @@ def _compile(dbc_text: str) -> _Compiled:
     by_id: dict[int, _Frame] = {}
     by_key: dict[tuple[type[Message], Axis | None], _Frame] = {}
     for msg in db.messages:
-        if msg.is_extended_frame or msg.is_fd or msg.is_multiplexed():
-            raise CodecError(f"DBC message {msg.name}: only classic, standard-id, "
-                             "non-multiplexed frames are supported")
+        if msg.is_extended_frame or msg.is_fd or msg.is_multiplexed() or msg.length > 8:
+            raise CodecError(f"DBC message {msg.name}: only classic (at most 8 bytes), "
+                             "standard-id, non-multiplexed frames are supported")
         frame = _compile_message(db, msg)
         by_id[msg.frame_id] = frame
         by_key[(frame.cls, frame.info.axis)] = frame
