@@ -328,6 +328,10 @@ class Daemon:
                         amplitude_n=self.step_amplitude_n,
                         static_gradient_n_per_m=k_static,
                         mass_kg=axis_cfg.mass_kg,
+                        legacy_order=(
+                            (5 if axis_cfg.actuator_lag_s > 0 else 4)
+                            if loop.mode is CommandMode.LEGACY else None
+                        ),
                     )
                 )
                 entry["case"] = "async" if self.options.pilot.strip().endswith("@async") else "sync"

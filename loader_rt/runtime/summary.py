@@ -20,30 +20,87 @@ from typing import Any
 
 import numpy as np
 
-from loader_rt.analysis import StepResponse, estimate
+from loader_rt.analysis import StepResponse, estimate, stick_mode_from_s
 
 
-def fit_second_order(
-    time_s: Sequence[float] | np.ndarray, y: Sequence[float] | np.ndarray
+def fit_stick_mode(
+    time_s: Sequence[float] | np.ndarray, y: Sequence[float] | np.ndarray, *, order: int = 2
 ) -> tuple[float, float] | tuple[None, None]:
-    """``(omega_n, zeta)`` of the best second-order fit to a uniformly sampled
-    step response ``y`` (any scale); ``(None, None)`` if it is not oscillatory
-    or too short."""
+    """``(omega_n, zeta)`` of the stick mode identified from a uniformly sampled
+    step response ``y`` (any scale); ``(None, None)`` if none is found.
+
+    A least-squares ARX fit ``y[k] = sum a_i y[k-i] + c`` of ``order`` (2 for a
+    continuous second-order loop; 4, or 5 with an actuator lag, for the sampled
+    legacy loop whose state holds the delayed samples) gives z-poles, mapped by
+    ``s = ln(z) / dt``; the stick mode is chosen among them with the analysis
+    toolkit's rule (slowest oscillatory pair below the Nyquist frequency).
+    """
     t = np.asarray(time_s, dtype=float)
+    v = np.asarray(y, dtype=float)
+    if v.size < 3 * order + 2:
+        return None, None
+    dt = float(np.median(np.diff(t)))
+    cols = [v[order - i - 1 : v.size - i - 1] for i in range(order)]
+    a = np.column_stack([*cols, np.ones(v.size - order)])
+    coef, *_ = np.linalg.lstsq(a, v[order:], rcond=None)
+    roots = np.roots(np.concatenate([[1.0], -coef[:order]]))
+    if np.any(np.abs(roots) >= 1.0):
+        return None, None
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s = np.log(roots.astype(complex)) / dt
+    mode = stick_mode_from_s(s[None, :], nyquist_rad_per_s=math.pi / dt)
+    omega_n = float(mode.omega_n_rad_per_s[0])
+    zeta = float(mode.zeta[0])
+    if not (math.isfinite(omega_n) and math.isfinite(zeta)):
+        return None, None
+    return omega_n, zeta
+
+
+def _second_order_step(t: np.ndarray, omega_n: np.ndarray, zeta: np.ndarray) -> np.ndarray:
+    """Unit step response of ``omega_n^2 / (s^2 + 2 zeta omega_n s + omega_n^2)``
+    (any ``zeta`` but exactly 1; broadcasts), from its two poles."""
+    root = np.sqrt((zeta**2 - 1.0).astype(complex))
+    s1 = omega_n * (-zeta + root)
+    s2 = omega_n * (-zeta - root)
+    y = 1.0 - (s2[..., None] * np.exp(s1[..., None] * t) - s1[..., None] * np.exp(s2[..., None] * t)) / (
+        s2 - s1
+    )[..., None]
+    return np.asarray(y.real)
+
+
+def fit_step_response(
+    time_s: Sequence[float] | np.ndarray,
+    y: Sequence[float] | np.ndarray,
+    *,
+    omega_guess: float,
+) -> tuple[float, float] | tuple[None, None]:
+    """``(omega_n, zeta)`` of the second-order step response closest (least
+    squares) to the normalised response ``y`` starting at rest at ``time_s[0]``.
+
+    A direct fit of the response itself, robust to sensor quantisation at high
+    sample rates (where an ARX fit of nearly collinear samples is biased):
+    a grid over ``omega_n`` in [0.2, 3] x ``omega_guess`` and ``zeta`` in
+    [0.02, 3], refined three times around the best point.
+    """
+    t = np.asarray(time_s, dtype=float) - float(np.asarray(time_s)[0])
     v = np.asarray(y, dtype=float)
     if v.size < 8:
         return None, None
-    dt = float(np.median(np.diff(t)))
-    a = np.column_stack([v[1:-1], v[:-2], np.ones(v.size - 2)])
-    coef, *_ = np.linalg.lstsq(a, v[2:], rcond=None)
-    roots = np.roots([1.0, -coef[0], -coef[1]])
-    # unstable, or a real pole on the negative axis (no continuous equivalent)
-    if np.any(np.abs(roots) >= 1.0) or np.any((np.abs(roots.imag) < 1e-12) & (roots.real <= 0)):
-        return None, None
-    s = np.log(roots.astype(complex)) / dt
-    omega_n = float(np.sqrt(abs(s[0] * s[1])))
-    zeta = float(-(s[0] + s[1]).real / (2 * omega_n))
-    return omega_n, zeta
+    w_lo, w_hi, z_lo, z_hi = 0.2 * omega_guess, 3.0 * omega_guess, 0.02, 3.0
+    best = (math.nan, math.nan)
+    for _ in range(4):
+        w = np.linspace(w_lo, w_hi, 41)
+        z = np.linspace(z_lo, z_hi, 41)
+        z = np.where(np.abs(z - 1.0) < 1e-6, 1.0 + 1e-6, z)
+        ww, zz = np.meshgrid(w, z, indexing="ij")
+        model = _second_order_step(t, ww, zz)
+        err = np.sum((model - v) ** 2, axis=-1)
+        i, j = np.unravel_index(int(np.argmin(err)), err.shape)
+        best = (float(w[i]), float(z[j]))
+        dw, dz = (w_hi - w_lo) / 40 * 2, (z_hi - z_lo) / 40 * 2
+        w_lo, w_hi = max(1e-6, best[0] - dw), best[0] + dw
+        z_lo, z_hi = max(1e-4, best[1] - dz), best[1] + dz
+    return best
 
 
 def _finite(x: Any) -> float | None:
@@ -63,6 +120,7 @@ def step_summary(
     static_gradient_n_per_m: float,
     mass_kg: float,
     window_s: float | None = None,
+    legacy_order: int | None = None,
 ) -> dict[str, Any]:
     """Step-response figures of one axis for the run summary (see module docstring)."""
     x_static = amplitude_n / static_gradient_n_per_m
@@ -85,17 +143,26 @@ def step_summary(
         out["omega_n_peaks"] = _finite(est.omega_n_rad_per_s)
         out["zeta_peaks"] = _finite(est.zeta)
     omega_n = zeta = None
-    if loader_time_s is not None and loader_position_m is not None and len(loader_time_s):
+    if legacy_order is not None:
+        # the sampled loop: identify it at the frame rate, where it is exactly of this order
+        fsel = sel & (ft <= t_step_s + window)
+        omega_n, zeta = fit_stick_mode(ft[fsel], fx[fsel] / x_static, order=legacy_order)
+        if loader_time_s is not None and loader_position_m is not None and len(loader_time_s):
+            lt = np.asarray(loader_time_s)
+            full = (lt >= t_step_s - 1e-9) & (lt <= t_end_s)
+            lx = np.asarray(loader_position_m)
+            out["overshoot_loader"] = _finite(np.max(lx[full] / x_static)) if full.any() else None
+    elif loader_time_s is not None and loader_position_m is not None and len(loader_time_s):
         lt = np.asarray(loader_time_s)
         lx = np.asarray(loader_position_m)
         lsel = (lt >= t_step_s - 1e-9) & (lt <= min(t_end_s, t_step_s + window))
         ly = lx[lsel] / x_static
         full = (lt >= t_step_s - 1e-9) & (lt <= t_end_s)
         out["overshoot_loader"] = _finite(np.max(lx[full] / x_static)) if full.any() else None
-        omega_n, zeta = fit_second_order(lt[lsel], ly)
+        omega_n, zeta = fit_step_response(lt[lsel], ly, omega_guess=omega_c)
     else:
         fsel = sel & (ft <= t_step_s + window)
-        omega_n, zeta = fit_second_order(ft[fsel], fx[fsel] / x_static)
+        omega_n, zeta = fit_stick_mode(ft[fsel], fx[fsel] / x_static)
     out["omega_n"] = _finite(omega_n) if omega_n is not None else None
     out["zeta"] = _finite(zeta) if zeta is not None else None
     out["frequency_ratio"] = (
