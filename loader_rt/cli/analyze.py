@@ -365,9 +365,9 @@ def table_one_markdown(rows: list[dict[str, Any]]) -> str:
 
 
 CHART_FIELDS = (
-    ("fig10", "damping_ratio", "b_0.7 / b_c,0.7", "Fig. 10: sampled/continuous damping for zeta = 0.7"),
+    ("fig10", "damping_ratio", "b_0.7 / b_c,0.7", "Fig. 10: sampled/continuous damping for zeta = 0.7 (one curve for all K)"),
     ("fig11", "frequency_ratio", "omega_n / omega_c",
-     "Fig. 11: sampled/continuous natural frequency, zeta = 0.7"),
+     "Fig. 11: sampled/continuous natural frequency, zeta = 0.7 (one curve for all K)"),
     ("fig12", "phase_lag_deg", "additional phase lag at 1 Hz [deg]",
      "Fig. 12: additional stick-position phase lag at 1 Hz, zeta = 0.7"),
     ("fig13", "force_error", "gradient-force error at 1 Hz [%]",
