@@ -198,6 +198,27 @@ def frame_bits(dlc: int, *, worst_case: bool = False) -> int:
     return bits
 
 
+def unwrap_counter(total: int, raw: int, modulus: int) -> int:
+    """Cumulative count from a counter sent modulo ``modulus`` (FeelTiming's counters).
+
+    Parameters
+    ----------
+    total
+        The unwrapped count so far (0 before the first frame).
+    raw
+        The value just received, ``0 <= raw < modulus``.
+    modulus
+        What the counter is sent modulo, see :meth:`Codec.counter_modulus`.
+
+    Returns
+    -------
+    int
+        The smallest count ``>= total`` that is congruent to ``raw``: exact as long
+        as fewer than ``modulus`` counts happened between the two frames.
+    """
+    return total + (raw - total) % modulus
+
+
 # --------------------------------------------------------------------------- compiled tables
 _Dec = tuple[int, int, int, int, int, float, float, "tuple[object, ...] | None"]
 _Enc = tuple[str, int, int, int, int, float, float, int]
@@ -423,6 +444,20 @@ class Codec:
     def cycle_time_s(self, arb_id: int) -> float | None:
         """DBC GenMsgCycleTime of a frame id in seconds (None if not cyclic)."""
         return self._frame(arb_id).info.cycle_time_s
+
+    def counter_modulus(self, message_type: type[Message], field: str) -> int | None:
+        """Modulus a wrapping counter field is sent with (``CounterWraps`` in the DBC).
+
+        ``FeelTiming.frame_counter`` is sent modulo 65536, ``overruns`` and
+        ``missed`` modulo 64; None for a field that does not wrap.
+        """
+        frame = next((f for (cls, _), f in self._by_key.items() if cls is message_type), None)
+        if frame is None:
+            raise CodecError(f"the DBC has no message for {message_type.__name__}")
+        for name, _, mask, _, _, _, _, kind in frame.encoder:
+            if name == field:
+                return mask + 1 if kind == _WRAP else None
+        raise CodecError(f"{message_type.__name__} has no field {field!r}")
 
     def messages(self) -> list[MessageInfo]:
         """Every DBC message, in frame-id order."""

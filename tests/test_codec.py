@@ -19,6 +19,7 @@ from loader_rt.codec import (
     LengthError,
     RangeError,
     UnknownIdError,
+    unwrap_counter,
 )
 from loader_rt.errors import CodecError
 from loader_rt.messages import (
@@ -369,3 +370,22 @@ def test_inspect_is_stateless_and_never_raises_on_a_known_id(codec: Codec) -> No
 
 def test_dbc_path_argument_loads_the_same_contract() -> None:
     assert Codec(dbc_path=DBC).messages() == Codec().messages()
+
+
+def test_wrapping_counters_and_unwrap(codec: Codec) -> None:
+    assert codec.counter_modulus(FeelTiming, "frame_counter") == 1 << 16
+    assert codec.counter_modulus(FeelTiming, "overruns") == 64
+    assert codec.counter_modulus(FeelTiming, "missed") == 64
+    assert codec.counter_modulus(FeelTiming, "compute_us") is None
+    assert codec.counter_modulus(LoaderState, "position_m") is None
+    with pytest.raises(CodecError, match="no field"):
+        codec.counter_modulus(FeelTiming, "nonsense")
+    # a monitor unwrapping FeelTiming frames recovers the sender's cumulative counts
+    receiver, frames_total, overruns_total = Codec(), 0, 0
+    for frame_counter, overruns in [(10, 0), (65_530, 63), (65_541, 64), (130_000, 126)]:
+        got = receiver.decode(*codec.encode(FeelTiming(frame_counter, 1.0, 1.0, overruns, 0)))
+        assert isinstance(got, FeelTiming)
+        frames_total = unwrap_counter(frames_total, got.frame_counter, 1 << 16)
+        overruns_total = unwrap_counter(overruns_total, got.overruns, 64)
+        assert (frames_total, overruns_total) == (frame_counter, overruns)
+    assert unwrap_counter(5, 5, 64) == 5  # no change is no change, not a full wrap
