@@ -4,6 +4,7 @@ checked against the brief's Table I and the analysis toolkit."""
 from __future__ import annotations
 
 import asyncio
+import itertools
 import json
 from pathlib import Path
 from typing import Any
@@ -140,9 +141,9 @@ def test_log_records_every_frame_on_the_simulated_time_base(tmp_path: Path, suff
     forces = [f.timestamp for f in frames if f.arbitration_id == force_id]
     assert len(states) > 1400 and len(forces) > 40
     # every loader sample, on its period (to the format's timestamp resolution, 1 us)
-    gaps = [b - a for a, b in zip(states, states[1:], strict=False)]
+    gaps = [b - a for a, b in itertools.pairwise(states)]
     assert max(abs(g - 1 / 1024) for g in gaps) < 2e-6
-    fgaps = [b - a for a, b in zip(forces, forces[1:], strict=False)]
+    fgaps = [b - a for a, b in itertools.pairwise(forces)]
     assert max(abs(g - 1 / 32) for g in fgaps) < 2e-6
     for f in frames:  # real, decodable frames
         codec.inspect(f.arbitration_id, bytes(f.data))
