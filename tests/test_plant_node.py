@@ -33,7 +33,8 @@ from loader_rt.plant.node import VirtualLoader
 from loader_rt.plant.pilot import Step
 
 P = Axis.PITCH
-DT = 0.001
+DT = 0.001  # three-axis-1khz loader sample
+LDT = load_profile("dms-pitch").loader.sample_period_s  # 1/1024 s: divides T = 1/32 s
 
 
 class Rig:
@@ -109,29 +110,26 @@ def _closed_form_constant_force(f: float, c: float, m: float, t: float) -> float
     return f / c * t - f * m / c**2 * (1 - math.exp(-c * t / m))
 
 
-@pytest.mark.parametrize("send_at", [0.0025, 0.003], ids=["between-samples", "at-sample"])
-def test_legacy_force_is_held_from_the_next_sample(rigs: list[Rig], send_at: float) -> None:
+@pytest.mark.parametrize("at_sample", [False, True], ids=["between-samples", "at-sample"])
+def test_legacy_force_is_held_from_the_next_sample(rigs: list[Rig], at_sample: bool) -> None:
     rig = Rig(legacy_profile(fade_in_s=0.0))
     rigs.append(rig)
     engage(rig)
     positions, forces = {}, {}
     for i in range(7):
-        t = i * DT
-        if math.isclose(send_at, 0.0025) and i == 3:
-            pass  # already sent between samples 2 and 3 (below)
-        if math.isclose(send_at, 0.003) and i == 3:
-            rig.send(ForceCommand(P, -10.0))
-        (msg,) = rig.sample(t)
+        if at_sample and i == 3:
+            rig.send(ForceCommand(P, -10.0))  # sent at exactly t = 3 T, before sample(3 T)
+        (msg,) = rig.sample(i * LDT)
         positions[i] = rig.loader.axis_state(P).position_m
         forces[i] = msg.force_n
-        if math.isclose(send_at, 0.0025) and i == 2:
-            rig.send(ForceCommand(P, -10.0))  # arrives between the samples at 2 and 3 ms
+        if not at_sample and i == 2:
+            rig.send(ForceCommand(P, -10.0))  # arrives between the samples at 2 T and 3 T
     assert positions[3] == 0.0 and forces[2] == 0.0  # not before
     assert forces[3] == pytest.approx(-10.0)  # applied from the 3 ms sample on
     ax = rig.loader.profile.axis(P)
-    want = _closed_form_constant_force(10.0, ax.hardware_damping_n_s_per_m, ax.mass_kg, DT)
+    want = _closed_form_constant_force(10.0, ax.hardware_damping_n_s_per_m, ax.mass_kg, LDT)
     assert positions[4] == pytest.approx(want, rel=1e-9)  # not later: a full sample of force
-    want6 = _closed_form_constant_force(10.0, ax.hardware_damping_n_s_per_m, ax.mass_kg, 3 * DT)
+    want6 = _closed_form_constant_force(10.0, ax.hardware_damping_n_s_per_m, ax.mass_kg, 3 * LDT)
     assert positions[6] == pytest.approx(want6, rel=1e-9)
 
 
@@ -145,7 +143,7 @@ def test_transport_delay_applies_from_first_sample_after_arrival_plus_delay(
     for i in range(9):
         if i == 3:
             rig.send(ForceCommand(P, 12.0))
-        (msg,) = rig.sample(i * DT)
+        (msg,) = rig.sample(i * LDT)
         forces.append(msg.force_n)
     # arrives at the 3 ms sample, 3 + 2.5 = 5.5 ms -> acts from the 6 ms sample
     assert forces[:6] == [0.0] * 6
@@ -157,7 +155,7 @@ def run_engaged_legacy(rig: Rig, n_cmd: int, force_n: float) -> list[LoaderState
     out = []
     for i in range(n_cmd):
         rig.send(ForceCommand(P, force_n))
-        out += rig.sample(i * DT)
+        out += rig.sample(i * LDT)
     return out
 
 
@@ -168,16 +166,18 @@ def test_watchdog_latches_on_command_timeout_without_force_step(rigs: list[Rig])
     states = run_engaged_legacy(rig, 100, 20.0)
     assert states[-1].engaged and not states[-1].watchdog_latched
     assert states[-1].force_n == pytest.approx(20.0, abs=0.05)
-    last_cmd_t = 99 * DT
+    last_cmd_t = 99 * LDT
     latched_at = None
     forces = [states[-1].force_n]
     for i in range(100, 400):
-        (msg,) = rig.sample(i * DT)
+        (msg,) = rig.sample(i * LDT)
         forces.append(rig.loader.axis_state(P).force_n)
         if msg.watchdog_latched and latched_at is None:
-            latched_at = i * DT
+            latched_at = i * LDT
             assert not msg.engaged and not msg.fault
-    assert latched_at == pytest.approx(last_cmd_t + lc.watchdog_timeout_s, abs=1e-9)
+    # the first sample at least watchdog_timeout_s after the last command
+    assert latched_at == pytest.approx(
+        last_cmd_t + math.ceil(lc.watchdog_timeout_s / LDT - 1e-9) * LDT, abs=1e-9)
     # Continuity: the 20 N held force is blended into the safe spring, no step.
     steps = [abs(b - a) for a, b in itertools.pairwise(forces)]
     assert max(steps) < 1.5
@@ -192,19 +192,19 @@ def test_latched_loader_ignores_commands_until_rearm_then_engage(rigs: list[Rig]
     rig = Rig(legacy_profile(fade_in_s=0.02))
     rigs.append(rig)
     run_engaged_legacy(rig, 50, 15.0)
-    t = 50 * DT
+    t = 50 * LDT
     while not rig.loader.axis_state(P).watchdog_latched:
         rig.sample(t)
-        t += DT
+        t += LDT
     for _ in range(50):  # settle on the safe spring
         rig.sample(t)
-        t += DT
+        t += LDT
     sup = rig.loader.supervisor(P)
     # Commands and engage are ignored while latched.
     engage(rig)
     rig.send(ForceCommand(P, 80.0))
     (msg,) = rig.sample(t)
-    t += DT
+    t += LDT
     assert msg.watchdog_latched and not msg.engaged
     st = rig.loader.axis_state(P)
     lc = rig.loader.profile.loader
@@ -215,7 +215,7 @@ def test_latched_loader_ignores_commands_until_rearm_then_engage(rigs: list[Rig]
     # Re-arm clears the latch but keeps the safe spring until engage.
     rig.send(ControlCommand(P, ControlRequest.REARM, CommandMode.LEGACY))
     (msg,) = rig.sample(t)
-    t += DT
+    t += LDT
     assert not msg.watchdog_latched and not msg.engaged
     rig.send(ForceCommand(P, 30.0))
     engage(rig)
@@ -223,7 +223,7 @@ def test_latched_loader_ignores_commands_until_rearm_then_engage(rigs: list[Rig]
     for _ in range(40):
         rig.send(ForceCommand(P, 30.0))
         (msg,) = rig.sample(t)
-        t += DT
+        t += LDT
         forces.append(msg.force_n)
     assert msg.engaged
     assert forces[-1] == pytest.approx(30.0, abs=0.05)
@@ -236,7 +236,7 @@ def test_watchdog_latches_on_repeated_e2e_failures(rigs: list[Rig]) -> None:
     rig = Rig(prof)
     rigs.append(rig)
     run_engaged_legacy(rig, 5, 10.0)
-    t = 5 * DT
+    t = 5 * LDT
 
     def corrupt() -> None:
         arb, data = rig.codec.encode(ForceCommand(P, 10.0))
@@ -246,15 +246,15 @@ def test_watchdog_latches_on_repeated_e2e_failures(rigs: list[Rig]) -> None:
     for _ in range(limit - 1):
         corrupt()
         rig.sample(t)
-        t += DT
+        t += LDT
     rig.send(ForceCommand(P, 10.0))
     (msg,) = rig.sample(t)
-    t += DT
+    t += LDT
     assert not msg.watchdog_latched
     for i in range(limit):
         corrupt()
         (msg,) = rig.sample(t)
-        t += DT
+        t += LDT
         assert msg.watchdog_latched == (i == limit - 1)
     assert msg.fault and not msg.engaged
     assert rig.loader.rx_errors["crc"] == 2 * limit - 1

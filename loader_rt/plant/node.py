@@ -17,14 +17,19 @@ Timing of a sample at ``now_s``:
 4. run the watchdog, then send one ``LoaderState`` per axis stamped ``now_s`` (sensor
    quantisation = the DBC resolution, applied by the codec's encode).
 
-The plant integrates on its own inner-loop grid (``1 / inner_rate_hz``): the time since
-the first sample is rounded to a whole number of inner steps, as a real loader's servo
-clock would. Pilot inputs run on the same time base: seconds since ``time_origin_s``
+The plant integrates on its own inner-loop grid: a whole number of inner steps per
+sample period (``ceil(sample_period_s * inner_rate_hz)``, so the inner rate is at least
+the configured one and every sample instant is on the grid). The time since the first
+sample is rounded to that grid, as a real loader's servo clock would: in a lockstep the
+samples land exactly on it; in real time the plant lags ``now_s`` by under half an
+inner step. Pilot inputs run on the same time base: seconds since ``time_origin_s``
 (default: the first sample).
 """
 
 from __future__ import annotations
 
+import dataclasses
+import math
 from collections import Counter, deque
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -130,7 +135,10 @@ class VirtualLoader:
         self.bus = bus
         self.codec = codec if codec is not None else Codec()
         self.period_s = profile.loader.sample_period_s
-        self.inner_step_s = 1.0 / profile.loader.inner_rate_hz
+        # A whole number of inner steps per sample (at least inner_rate_hz), so that the
+        # inner grid contains every sample instant and commands act exactly at a sample.
+        per_sample = max(1, math.ceil(self.period_s * profile.loader.inner_rate_hz - 1e-9))
+        self.inner_step_s = self.period_s / per_sample
         chosen = tuple(axes) if axes else tuple(a.axis for a in profile.axes)
         pilots = dict(pilot or {})
         for ax in pilots:
@@ -141,7 +149,8 @@ class VirtualLoader:
             cfg = profile.axis(ax)
             self._axes[ax] = _Axis(
                 ax,
-                PlantParams.from_config(cfg, profile.loader),
+                dataclasses.replace(PlantParams.from_config(cfg, profile.loader),
+                                    inner_step_s=self.inner_step_s),
                 AxisSupervisor(profile.loader, profile.mode),
                 pilots.get(ax, ZERO_PILOT),
                 self.codec.frame_id(LoaderState, ax),

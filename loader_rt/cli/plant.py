@@ -1,0 +1,161 @@
+"""``loader-rt plant``: the virtual loader on a CAN bus, in real time.
+
+Runs :class:`~loader_rt.plant.node.VirtualLoader` at the loader's sample period on
+absolute monotonic deadlines (the runtime's frame scheduler: timerfd on Linux,
+asyncio sleep elsewhere) until ``--duration`` ends or SIGINT/SIGTERM arrives; then
+closes the bus and exits 0.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import dataclasses
+import signal
+import sys
+from pathlib import Path
+from typing import Any
+
+from loader_rt.bus import add_bus_arguments, bus_config_from_args, open_bus
+from loader_rt.cli.common import positive_float
+from loader_rt.config import Profile, load_config, load_profile
+from loader_rt.errors import ConfigError
+from loader_rt.messages import Axis
+from loader_rt.plant.dynamics import PilotForce
+from loader_rt.plant.node import VirtualLoader
+from loader_rt.plant.pilot import parse_input
+from loader_rt.runtime import timerfd
+from loader_rt.runtime.clock import SleepTicker, Ticker
+from loader_rt.runtime.scheduler import FrameScheduler
+
+
+def register(sub: Any) -> None:
+    p = sub.add_parser(
+        "plant",
+        help="run the virtual loader (plant model of the control-loading servo) on a CAN bus",
+        description=(
+            "Answer on the CAN bus exactly as the control-loader hardware would: one "
+            "LoaderState frame per axis every loader sample, force/gradient commands "
+            "honoured with the loader's timing, watchdog and safe state."
+        ),
+    )
+    src = p.add_mutually_exclusive_group()
+    src.add_argument("--profile", default=None, help="built-in profile (default: dms-pitch)")
+    src.add_argument("--config", type=Path, default=None, help="TOML configuration file")
+    p.add_argument("--axes", default=None,
+                   help="comma-separated axes to load, e.g. pitch,roll,yaw (default: the "
+                        "profile's)")
+    p.add_argument("--input", action="append", default=None, metavar="[AXIS=]SPEC",
+                   help="pilot force: none, step:20, step:20@0.012, sine:10@1.0, "
+                        "chirp:10@0.1-5:20, csv:FILE; AXIS=SPEC for one axis (repeatable; "
+                        "default none)")
+    p.add_argument("--duration", type=positive_float("--duration"), default=None,
+                   help="run length in seconds (default: until SIGINT/SIGTERM)")
+    p.add_argument("--ideal", action="store_true",
+                   help="render gradient commands exactly (closed form) instead of at the "
+                        "inner-loop rate")
+    p.add_argument("--inner-rate", type=positive_float("--inner-rate"), default=None,
+                   help="inner servo-loop rate in Hz (overrides the profile)")
+    p.add_argument("--ticker", choices=("auto", "timerfd", "sleep"), default="auto",
+                   help="sample timer: timerfd (Linux) or asyncio sleep (portable)")
+    add_bus_arguments(p)
+    p.set_defaults(func=main)
+
+
+def build_profile(args: argparse.Namespace) -> Profile:
+    """The profile with the command-line overrides applied (validated)."""
+    profile = load_config(args.config) if args.config else load_profile(args.profile or "dms-pitch")
+    loader = profile.loader
+    if args.ideal:
+        loader = dataclasses.replace(loader, ideal_continuous=True)
+    if args.inner_rate is not None:
+        loader = dataclasses.replace(loader, inner_rate_hz=args.inner_rate)
+    return profile.replace(loader=loader, bus=bus_config_from_args(args, profile.bus))
+
+
+def parse_axes(text: str | None, profile: Profile) -> tuple[Axis, ...]:
+    """Axes from ``--axes`` (each must be in the profile)."""
+    if not text:
+        return tuple(a.axis for a in profile.axes)
+    try:
+        axes = tuple(Axis.parse(part) for part in text.split(",") if part.strip())
+    except ValueError as err:
+        raise ConfigError(f"--axes: {err}") from None
+    if not axes:
+        raise ConfigError("--axes: name at least one axis (pitch, roll, yaw)")
+    for ax in axes:
+        profile.axis(ax)  # ConfigError if the profile lacks it
+    return axes
+
+
+def parse_inputs(specs: list[str] | None, axes: tuple[Axis, ...]) -> dict[Axis, PilotForce]:
+    """Pilot inputs from ``--input`` values (``SPEC`` for every axis, ``AXIS=SPEC`` for one)."""
+    out: dict[Axis, PilotForce] = {}
+    for spec in specs or ():
+        head, eq, tail = spec.partition("=")
+        if eq and ":" not in head:
+            try:
+                ax = Axis.parse(head)
+            except ValueError as err:
+                raise ConfigError(f"--input {spec!r}: {err}") from None
+            if ax not in axes:
+                raise ConfigError(f"--input {spec!r}: axis {ax.label!r} is not loaded")
+            out[ax] = parse_input(tail)
+        else:
+            pilot = parse_input(spec)
+            for ax in axes:
+                out[ax] = pilot
+    return out
+
+
+def _ticker(choice: str) -> Ticker:
+    if choice == "timerfd" or (choice == "auto" and timerfd.available()):
+        return timerfd.TimerfdTicker()
+    return SleepTicker()
+
+
+async def _run(loader: VirtualLoader, ticker: Ticker, duration_s: float | None) -> int:
+    stop = asyncio.Event()
+    aio = asyncio.get_running_loop()
+    installed: list[signal.Signals] = []
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        with contextlib.suppress(NotImplementedError, RuntimeError):
+            aio.add_signal_handler(sig, stop.set)
+            installed.append(sig)
+    scheduler = FrameScheduler(loader.period_s, ticker)
+    max_frames = None if duration_s is None else max(1, round(duration_s / loader.period_s))
+    try:
+        stats = await scheduler.run(lambda tick: loader.sample(tick.deadline_s), stop=stop,
+                                    max_frames=max_frames)
+    finally:
+        for sig in installed:
+            aio.remove_signal_handler(sig)
+    return stats.overruns
+
+
+def main(args: argparse.Namespace) -> int:
+    profile = build_profile(args)
+    axes = parse_axes(args.axes, profile)
+    pilots = parse_inputs(args.input, axes)
+    ticker = _ticker(args.ticker)
+    bus = open_bus(profile.bus)
+    try:
+        loader = VirtualLoader(profile, bus, pilot=pilots, axes=axes)
+        print(
+            f"loader-rt plant: {profile.name}, axes {','.join(a.label for a in axes)}, "
+            f"sample {loader.period_s * 1e3:g} ms, inner {1 / loader.inner_step_s:g} Hz"
+            f"{' (ideal)' if profile.loader.ideal_continuous else ''}, on "
+            f"{profile.bus.interface}:{profile.bus.channel}",
+            file=sys.stderr, flush=True,
+        )
+        overruns = asyncio.run(_run(loader, ticker, args.duration))
+        errors = sum(loader.rx_errors.values())
+        print(
+            f"loader-rt plant: stopped after {loader.samples} samples, "
+            f"{loader.rx_commands} commands, {errors} rejected frames, {overruns} overruns",
+            file=sys.stderr, flush=True,
+        )
+    finally:
+        bus.shutdown()
+    return 0
