@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 
 import pytest
@@ -173,3 +174,14 @@ def test_plain_line_and_sparkline() -> None:
     assert "late=0 missed=0 e2e=0" in line
     assert sparkline([0, 1, 4, 8]) == " ▁▄█"
     assert sparkline([0, 0]) == "  "
+
+
+def test_plot_without_matplotlib_is_a_one_line_error(
+        capsys: pytest.CaptureFixture[str], logs: dict[str, Path], tmp_path: Path,
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setitem(sys.modules, "matplotlib", None)  # import matplotlib -> ImportError
+    code, _, err = run(capsys, str(logs["clean"]), "--plot", str(tmp_path / "x.png"))
+    assert code == 2
+    assert err.strip() == ("loader-rt monitor: error: --plot needs matplotlib: "
+                           "pip install 'loader-rt[plots]'")
+    assert not (tmp_path / "x.png").exists()

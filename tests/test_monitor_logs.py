@@ -212,3 +212,21 @@ def test_settings_are_validated() -> None:
         MonitorSettings(late_tolerance=-0.1)
     with pytest.raises(ConfigError, match="bitrate"):
         dataclasses.replace(MonitorSettings(), bitrate=0)
+
+
+def test_feel_timing_counters_are_unwrapped() -> None:
+    from loader_rt.messages import FeelTiming
+
+    sender = Codec()
+    analyzer = Analyzer(Codec())
+    overruns = [61, 62, 63, 0, 1, 1]  # cumulative modulo 64: 4 overruns while monitored
+    missed = [5, 5, 6, 6, 6, 9]       # 4 missed
+    for k, (o, m) in enumerate(zip(overruns, missed, strict=True)):
+        arb_id, data = sender.encode(FeelTiming(10 * k, 30 + k, 200 + 100 * k, o, m))
+        analyzer.feed(arb_id, data, 5.0 + 0.01 * k)
+    feel = analyzer.report()["feel_timing"]
+    assert feel["frames"] == 6
+    assert (feel["overruns_during_monitor"], feel["missed_during_monitor"]) == (4, 4)
+    assert (feel["overruns"], feel["missed"], feel["frame_counter"]) == (1, 9, 50)
+    assert feel["compute_ms"]["max"] == pytest.approx(0.7)
+    assert feel["wake_latency_ms"]["min"] == pytest.approx(0.030)

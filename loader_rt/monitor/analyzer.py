@@ -40,6 +40,7 @@ from dataclasses import dataclass, field
 from typing import Any, NamedTuple, Protocol
 
 from loader_rt.codec import P01_COUNTER_MODULUS
+from loader_rt.messages import FeelTiming
 from loader_rt.monitor.busload import frame_bits
 from loader_rt.monitor.stats import DecimatedSeries, DurationStats, Event, EventLog
 
@@ -55,8 +56,6 @@ GATES = ("late", "missed", "e2e")
 """Conditions ``--fail-on`` can gate on."""
 
 _AXIS_LABELS = ("pitch", "roll", "yaw")
-_FEEL_COUNTER_MODULUS = 64
-"""FeelTiming Overruns/Missed are cumulative counts sent modulo 2^6 (DBC CounterWraps)."""
 
 
 class Frame(NamedTuple):
@@ -178,7 +177,7 @@ class Analyzer:
                 frame_id=info.frame_id,
                 cycle_s=info.cycle_time_s,
                 has_e2e=bool(info.has_e2e),
-                counter_modulus=_counter_modulus(codec, info),
+                counter_modulus=_counter_modulus(info),
                 axis=_axis_label(info),
             )
             stats.late_times_s = deque(maxlen=self.settings.event_times_per_message)
@@ -220,6 +219,8 @@ class Analyzer:
         self.feel_frames = 0
         self.feel_decode_errors = 0
         self.feel_latest: Any = None
+        self._overruns_mod = _wrap_modulus(codec, "overruns")
+        self._missed_mod = _wrap_modulus(codec, "missed")
         self.feel_overruns = 0
         """Overruns the feel computer reported while monitored (unwrapped)."""
         self.feel_missed = 0
@@ -397,9 +398,9 @@ class Analyzer:
         self.feel_frames += 1
         previous = self.feel_latest
         if previous is not None:
-            m = _FEEL_COUNTER_MODULUS
-            self.feel_overruns += (timing.overruns - previous.overruns) % m
-            self.feel_missed += (timing.missed - previous.missed) % m
+            # cumulative counts sent modulo 2^length (DBC CounterWraps): unwrap
+            self.feel_overruns += (timing.overruns - previous.overruns) % self._overruns_mod
+            self.feel_missed += (timing.missed - previous.missed) % self._missed_mod
         self.feel_latest = timing
         self.wake_latency.record(timing.wake_latency_us * 1e-6)
         self.compute.record(timing.compute_us * 1e-6)
@@ -525,14 +526,15 @@ def _axis_label(info: Any) -> str | None:
     return suffix if suffix in _AXIS_LABELS else None
 
 
-def _counter_modulus(codec: Any, info: Any) -> int | None:
-    """How many values the alive counter takes before wrapping (from the codec)."""
-    if not info.has_e2e:
-        return None
-    for owner, name in ((info, "counter_modulus"), (codec, "counter_modulus")):
-        value = getattr(owner, name, None)
-        if callable(value):
-            value = value(info.frame_id)
-        if isinstance(value, int) and value > 1:
-            return value
-    return P01_COUNTER_MODULUS
+def _counter_modulus(info: Any) -> int | None:
+    """How many values the E2E alive counter takes before wrapping (Profile 1: 15)."""
+    return P01_COUNTER_MODULUS if info.has_e2e else None
+
+
+def _wrap_modulus(codec: Any, field: str) -> int:
+    """Modulus of a wrapping FeelTiming counter, from the DBC (64 if it does not say)."""
+    try:
+        value = codec.counter_modulus(FeelTiming, field)
+    except (AttributeError, ValueError):
+        return 64
+    return int(value) if value else 64

@@ -103,6 +103,17 @@ class DurationStats:
             out[p] = int(equivalent)
         return out
 
+    def _recorded_us(self) -> list[tuple[int, int]]:
+        """``(value_us, count)`` of every non-empty bucket (vectorised scan)."""
+        hist = self._hist
+        try:
+            counts = np.frombuffer(hist.counts, dtype=np.int64, count=hist.counts_len)
+        except (TypeError, ValueError, AttributeError):
+            return [(item.value_iterated_to, item.count_added_in_this_iter_step)
+                    for item in hist.get_recorded_iterator()]
+        return [(int(hist.get_value_from_index(int(i))), int(counts[i]))
+                for i in np.flatnonzero(counts)]
+
     def summary_ms(self) -> dict[str, float | int | None]:
         """``{"p50", "p99", "max", "mean", "min", "count"}`` in milliseconds (None if empty)."""
         if not self.count:
@@ -130,10 +141,9 @@ class DurationStats:
         top_us = max(top_us, 1.0)
         edges = [top_us * (i + 1) / bins for i in range(bins)]
         counts = [0] * bins
-        for item in self._hist.get_recorded_iterator():
-            value = item.value_iterated_to
-            index = min(bins - 1, int(value * bins / top_us)) if value < top_us else bins - 1
-            counts[index] += item.count_added_in_this_iter_step
+        for value, count in self._recorded_us():
+            index = min(bins - 1, int(value * bins / top_us))
+            counts[index] += count
         return [(e / _US, c) for e, c in zip(edges, counts, strict=True)]
 
 
