@@ -273,3 +273,17 @@ def test_codec_refuses_a_dbc_that_breaks_the_contract(tmp_path: Path, old: str, 
     broken.write_text(text.replace(old, new, 1), "utf-8")
     with pytest.raises(CodecError, match=match):
         Codec(dbc_path=broken)
+
+
+def test_codec_docstring_frame_table_matches_the_dbc() -> None:
+    rows = re.findall(r"^\s{4}(\w+?)(?:_<Axis>)?\s+0x(\w+)\s+(\d)\s+(\d+) ms\s+(\w+)\s+(.+?)\s*$",
+                      codec_module.__doc__ or "", flags=re.MULTILINE)
+    assert len(rows) == len(PER_AXIS) + 1
+    for kind, hex_id, dlc, cycle_ms, sender, streamed in rows:
+        names = [f"{kind}_{a}" for a in AXES] if kind in PER_AXIS else [kind]
+        for i, name in enumerate(names):
+            msg = BY_NAME[name]
+            assert msg.frame_id == int(hex_id.replace("a", str(i)), 16), name
+            assert (msg.length, msg.cycle_time, msg.senders) == (int(dlc), int(cycle_ms), [sender])
+            label = _enum_label(msg, "StreamedInMode").lower()
+            assert streamed == ("any mode" if label == "any" else label), name
