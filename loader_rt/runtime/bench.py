@@ -16,13 +16,14 @@ from __future__ import annotations
 import asyncio
 import os
 import time
+from collections.abc import Callable
 from typing import Any
 
 from loader_rt.bus import make_frame, open_bus
 from loader_rt.codec import Codec
 from loader_rt.config import BusConfig, load_profile
 from loader_rt.messages import Axis, CommandMode, LoaderState
-from loader_rt.runtime.clock import SimulatedClock, SleepTicker
+from loader_rt.runtime.clock import SimulatedClock, SleepTicker, Ticker
 from loader_rt.runtime.loop import FeelLoop
 from loader_rt.runtime.scheduler import FrameScheduler, FrameTick
 from loader_rt.runtime.timerfd import TimerfdTicker
@@ -35,7 +36,7 @@ async def bench_scheduler(rate_hz: float, seconds: float, spin_us: float = 0.0) 
     per_round = max(50, int(0.5 * rate_hz))
     rounds = max(1, round(seconds * rate_hz / per_round / 2))
     results: dict[str, dict[str, Any]] = {}
-    kinds = {
+    kinds: dict[str, Callable[[], Ticker]] = {
         "timerfd": lambda: TimerfdTicker(spin_s=spin_us * 1e-6),
         "baseline_asyncio_sleep": lambda: SleepTicker(),
     }
