@@ -120,8 +120,8 @@ def read_log(path: str | Path) -> Iterator[can.Message]:
             f"(use one of {', '.join(_LOG_SUFFIXES)})"
         )
     try:
-        reader = can.LogReader(str(p))
-        yield from reader
+        with can.LogReader(str(p)) as reader:
+            yield from reader
     except LogFormatError:
         raise
     except Exception as err:  # parsers raise ValueError, struct.error, KeyError ...
