@@ -279,3 +279,31 @@ def test_gradient_mode_over_the_bus_settles_at_centre_plus_f_over_k(rigs: list[R
     # roll and yaw got no commands in gradient mode: still passive, no watchdog
     roll = next(f for f in frames if f.axis is Axis.ROLL)
     assert not roll.engaged and not roll.watchdog_latched
+
+
+def test_gradient_watchdog_latch_has_no_force_step(rigs: list[Rig]) -> None:
+    prof = load_profile("three-axis-1khz")
+    prof = prof.replace(loader=dataclasses.replace(prof.loader, fade_in_s=0.05))
+    rig = Rig(prof, pilot={P: Step(30.0, 0.0)})
+    rigs.append(rig)
+    engage(rig, CommandMode.GRADIENT)
+    for i in range(300):
+        rig.send(GradientCommand(P, 2500.0, 80.0, 0.0))
+        rig.sample(i * DT)
+    before = rig.loader.axis_state(P)
+    assert before.force_n == pytest.approx(30.0, rel=1e-3)  # K x balances the pilot
+    forces, latched = [before.force_n], []
+    for i in range(300, 700):
+        frames = rig.sample(i * DT)
+        forces.append(rig.loader.axis_state(P).force_n)
+        latched.append(next(f for f in frames if f.axis is P).watchdog_latched)
+    assert latched.index(True) == 99  # first sample 0.1 s after the last command
+    assert max(abs(b - a) for a, b in itertools.pairwise(forces)) < 0.5  # vs 30 N held
+    # ends on the soft safe spring: the 30 N pilot pushes the stick out towards 30 / 300 m
+    st = rig.loader.axis_state(P)
+    lc = prof.loader
+    assert st.force_n == pytest.approx(
+        lc.safe_gradient_n_per_m * st.position_m + lc.safe_damping_n_s_per_m * st.velocity_m_per_s,
+        rel=1e-9)
+    assert before.position_m < st.position_m < 30.0 / lc.safe_gradient_n_per_m
+    assert st.velocity_m_per_s > 0

@@ -16,6 +16,8 @@ so each inner step is integrated *exactly* with a precomputed discretisation of
   start of each inner step (``LoaderConfig.inner_rate_hz``) and holds it (ZOH);
 - electrical stops are stiff end springs, always integrated exactly (stable for any
   stop gradient); dead band and stop regimes are chosen at the start of each inner step;
+- during a fade (engage, watchdog latch) the blended law is sampled at the inner rate,
+  also with ``ideal_continuous``;
 - Coulomb friction with static breakout: a stuck stick stays put until
   ``|net force| > breakout``; moving, friction opposes the velocity; when the
   velocity reaches zero within a step the stick sticks again if ``|net force|`` is
@@ -424,7 +426,7 @@ def advance(
     else:
         grid = [t0_s + span * i / n for i in range(n + 1)]
         grid[-1] = t1_s
-    return _integrate(state, params, drive, pilot, grid, friction_on, fading)
+    return _integrate(state, params, drive, pilot, grid, friction_on, fading, bool(cuts))
 
 
 def _exact_interval(
@@ -479,6 +481,7 @@ def _integrate(
     grid: list[float],
     friction_on: bool,
     fading: bool,
+    split: bool,
 ) -> PlantState:
     m = params.mass_kg
     chw = params.hardware_damping_n_s_per_m
@@ -502,9 +505,11 @@ def _integrate(
     co = (1.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0)
     ta = grid[0]
     fa = pilot.force_n(ta)
+    # Without discontinuities the left limit is the value: one pilot call per step.
+    left = pilot.left_force_n if split else pilot.force_n
     for tb in grid[1:]:
         h = tb - ta
-        fb = pilot.left_force_n(tb)
+        fb = left(tb)
         if fixed is None:
             k, c, f = drive.coefficients(x, 0.5 * (ta + tb), dbm)
         else:
@@ -523,7 +528,13 @@ def _integrate(
             if exact:
                 ke, ce, uc, f_applied = k + ks, chw + c, -(f + fs), f_start
             else:
-                f_applied = _limit(params, f_start, fprev, h)
+                f_applied = f_start
+                if slew_on:
+                    f_applied = _limit(params, f_start, fprev, h)
+                elif f_applied > lim:
+                    f_applied = lim
+                elif f_applied < -lim:
+                    f_applied = -lim
                 ke, ce, uc = ks, chw, -(f_applied + fs)
             s = 0.0
             if friction_on:
@@ -566,5 +577,5 @@ def _integrate(
         if stuck:
             v = 0.0
         ta = tb
-        fa = pilot.force_n(tb)
+        fa = pilot.force_n(tb) if split else fb
     return PlantState(x, v, fprev, stuck, grid[-1])
