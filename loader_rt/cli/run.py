@@ -138,7 +138,9 @@ def options_from(args: argparse.Namespace) -> RunOptions:
 
 
 def _fmt(value: Any, spec: str) -> str:
-    return "-" if value is None else format(value, spec)
+    if value is None:
+        return "-".rjust(int(spec.split(".")[0]))
+    return format(value, spec)
 
 
 def render(summary: dict[str, Any]) -> str:

@@ -82,10 +82,10 @@ def fit_step_response(
     a grid over ``omega_n`` in [0.2, 3] x ``omega_guess`` and ``zeta`` in
     [0.02, 3], refined three times around the best point.
     """
-    t = np.asarray(time_s, dtype=float) - float(np.asarray(time_s)[0])
     v = np.asarray(y, dtype=float)
     if v.size < 8:
         return None, None
+    t = np.asarray(time_s, dtype=float) - float(np.asarray(time_s)[0])
     w_lo, w_hi, z_lo, z_hi = 0.2 * omega_guess, 3.0 * omega_guess, 0.02, 3.0
     best = (math.nan, math.nan)
     for _ in range(4):
