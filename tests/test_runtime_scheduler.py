@@ -80,8 +80,11 @@ async def test_stop_event_ends_the_run() -> None:
     stop = asyncio.Event()
     sched = FrameScheduler(0.001, SleepTicker())
 
+    calls: list[int] = []
+
     def frame(tick: FrameTick) -> None:
-        if tick.index >= 4:
+        calls.append(tick.index)
+        if len(calls) >= 5:  # count calls, not grid indices: a loaded machine may skip some
             stop.set()
 
     stats = await sched.run(frame, stop=stop, max_frames=1000)
