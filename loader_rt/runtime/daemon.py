@@ -147,7 +147,8 @@ class Daemon:
             bus_cfg = profile.bus
             bus = self._open(bus_cfg)
             ticker = _ticker(options)
-            return await self._run_loop(bus, ticker, sink=self._sink(bus_cfg.channel), wall=True)
+            return await self._run_loop(bus, ticker, sink=self._sink(bus_cfg.channel), wall=True,
+                                        time_origin_s=time.monotonic())
         finally:
             for bus in self._buses:
                 bus.shutdown()
@@ -271,6 +272,7 @@ class Daemon:
         self._fade_budget_s = profile.fade_out_s + 1.0
         try:
             stats = await scheduler.run(frame, stop=stop)
+            loop.flush()  # the disengage queued by the last frame
         finally:
             for sig in installed:
                 aio.remove_signal_handler(sig)

@@ -216,6 +216,11 @@ class FeelLoop:
                     missed=st.missed,
                 )
             )
+        self.flush()
+
+    def flush(self) -> None:
+        """Send every queued frame now (also called once after the last frame, so
+        the final disengage goes out before the bus closes)."""
         stamp = self._wall_clock() if self._wall_clock is not None else self.clock.now()
         for arb_id, data in self._pending:
             self.bus.send(make_frame(arb_id, data, timestamp=stamp))
