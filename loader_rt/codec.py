@@ -51,6 +51,7 @@ from pathlib import Path
 import cantools
 from e2e.p01 import e2e_p01_check, e2e_p01_protect
 
+from loader_rt.e2e import P01Config, P01Receiver, P01Status
 from loader_rt.errors import CodecError
 from loader_rt.messages import (
     Axis,
@@ -64,8 +65,14 @@ from loader_rt.messages import (
     Message,
 )
 
-REJECT_KINDS = ("unknown_id", "length", "crc", "counter", "range")
-"""Keys of :attr:`Codec.rejected`, one per :class:`FrameError` subclass."""
+REJECT_KINDS = ("unknown_id", "length", "crc", "counter", "range", "repeated", "sequence")
+"""Keys of :attr:`Codec.rejected`: one per :class:`FrameError` subclass, plus the
+E2E P01 receiver's verdicts on frames that pass the CRC (:meth:`Codec.receive`):
+``repeated`` (counter unchanged: not new data) and ``sequence`` (counter out of
+the accepted window: a replay, a second sender or a long gap)."""
+
+E2E_FAILURE_KINDS = frozenset({"length", "crc", "counter", "range", "repeated", "sequence"})
+"""Rejections on a protected frame that count as E2E failures for a watchdog."""
 
 CRC_SIGNAL = "Crc"
 COUNTER_SIGNAL = "AliveCounter"
@@ -142,6 +149,20 @@ class RangeError(FrameError):
 
 
 # --------------------------------------------------------------------------- public records
+class Reception(typing.NamedTuple):
+    """What :meth:`Codec.receive` made of one frame."""
+
+    message: Message | None
+    """The decoded message, or None if the frame was rejected."""
+    status: P01Status | None
+    """The E2E P01 receiver's verdict (None for a message without E2E, or a frame
+    rejected before the check: unknown id, length)."""
+    kind: str | None
+    """The :data:`REJECT_KINDS` key if rejected, else None."""
+    usable: bool
+    """True if the data is new, valid and in sequence (may drive a stick)."""
+
+
 @dataclass(frozen=True, slots=True)
 class MessageInfo:
     """One DBC message as the rest of loader-rt sees it."""
@@ -405,7 +426,8 @@ class Codec:
         per distinct text).
     """
 
-    def __init__(self, dbc_path: str | Path | None = None) -> None:
+    def __init__(self, dbc_path: str | Path | None = None, *,
+                 e2e: P01Config | None = None) -> None:
         text = default_dbc_text() if dbc_path is None else Path(dbc_path).read_text("utf-8")
         self._c = _compile(text)
         self._by_id = self._c.by_id
@@ -418,6 +440,12 @@ class Codec:
         """Frames lost in total, as seen from alive-counter jumps."""
         self.rejected: dict[str, int] = dict.fromkeys(REJECT_KINDS, 0)
         """Rejected frames per :data:`REJECT_KINDS` kind."""
+        self._e2e_config = e2e or P01Config()
+        self._usable = self._e2e_config.usable
+        self._receivers: dict[int, P01Receiver] = {}
+        self.syncing = 0
+        """Frames that passed every check but arrived while the P01 receiver was
+        (re-)synchronising (INITIAL, SYNC): valid, not yet trusted."""
 
     # ---------------------------------------------------------------- lookups
     def frame_id(self, message_type: type[Message], axis: Axis | None = None) -> int:
@@ -556,21 +584,10 @@ class Codec:
         self.rejected[err.kind] += 1
         raise err
 
-    def decode(self, arb_id: int, data: bytes | bytearray | memoryview, *,
-               is_extended_id: bool = False) -> Message:
-        """Validated typed message from a received frame.
-
-        Checks, in order: known standard id, length, E2E alive counter valid and
-        CRC, counter not repeated, every raw value inside its signal's range.
-        Every rejection is counted in :attr:`rejected`; a counter jump (frames
-        lost) still returns the message and adds the lost frames to
-        :attr:`counter_jumps`.
-
-        Raises
-        ------
-        UnknownIdError, LengthError, CrcError, CounterError, RangeError
-            All subclasses of :class:`FrameError`.
-        """
+    def _checked(self, arb_id: int, data: bytes | bytearray | memoryview,
+                 is_extended_id: bool) -> _Frame:
+        """The frame's compiled layout after the stateless checks: known standard id,
+        length, valid counter value, CRC (raises the matching :class:`FrameError`)."""
         frame = self._by_id.get(arb_id)
         if frame is None or is_extended_id:
             self._reject(UnknownIdError(
@@ -581,22 +598,15 @@ class Codec:
             self._reject(LengthError(f"{info.name} (0x{arb_id:x}): {len(data)} bytes, "
                                      f"the DBC says {info.length}", frame_id=arb_id))
         if frame.data_id >= 0:
-            counter = data[1] & 0x0F
-            if counter >= P01_COUNTER_MODULUS:
+            if data[1] & 0x0F >= P01_COUNTER_MODULUS:
                 self._reject(CounterError(f"{info.name} (0x{arb_id:x}): alive counter 15 is "
                                           "invalid in E2E Profile 1", frame_id=arb_id))
             if not e2e_p01_check(bytearray(data), frame.data_id):
                 self._reject(CrcError(f"{info.name} (0x{arb_id:x}): E2E P01 CRC mismatch "
                                       f"(data id 0x{frame.data_id:04x})", frame_id=arb_id))
-            last = self._rx_counter.get(arb_id)
-            if last is not None:
-                delta = (counter - last) % P01_COUNTER_MODULUS
-                if delta == 0:
-                    self._reject(CounterError(f"{info.name} (0x{arb_id:x}): alive counter "
-                                              f"{counter} repeated (stale frame)", frame_id=arb_id))
-                self.counter_jumps += delta - 1
-            # the CRC vouches for the counter, so a range error below is not a lost frame
-            self._rx_counter[arb_id] = counter
+        return frame
+
+    def _values(self, frame: _Frame, data: bytes | bytearray | memoryview) -> Message:
         v = int.from_bytes(data, "little")
         out: list[object] = [*frame.prefix]
         for shift, mask, sign, lo, hi, scale, offset, table in frame.decoder:
@@ -608,6 +618,83 @@ class Codec:
             out.append(raw * scale + offset if table is None else table[raw - lo])
         self.accepted += 1
         return frame.make(*out)
+
+    def decode(self, arb_id: int, data: bytes | bytearray | memoryview, *,
+               is_extended_id: bool = False) -> Message:
+        """Validated typed message from a received frame (lenient on sequence).
+
+        Checks, in order: known standard id, length, E2E alive counter valid and
+        CRC, counter not repeated, every raw value inside its signal's range.
+        Every rejection is counted in :attr:`rejected`; a counter jump (frames
+        lost) still returns the message and adds the lost frames to
+        :attr:`counter_jumps`. For tools and recorders; a node whose data drives
+        a stick uses :meth:`receive`, which applies the E2E P01 receiver.
+
+        Raises
+        ------
+        UnknownIdError, LengthError, CrcError, CounterError, RangeError
+            All subclasses of :class:`FrameError`.
+        """
+        frame = self._checked(arb_id, data, is_extended_id)
+        if frame.data_id >= 0:
+            counter = data[1] & 0x0F
+            last = self._rx_counter.get(arb_id)
+            if last is not None:
+                delta = (counter - last) % P01_COUNTER_MODULUS
+                if delta == 0:
+                    self._reject(CounterError(f"{frame.info.name} (0x{arb_id:x}): alive counter "
+                                              f"{counter} repeated (stale frame)", frame_id=arb_id))
+                self.counter_jumps += delta - 1
+            # the CRC vouches for the counter, so a range error below is not a lost frame
+            self._rx_counter[arb_id] = counter
+        return self._values(frame, data)
+
+    def receiver(self, arb_id: int) -> P01Receiver:
+        """The E2E P01 receiver state of a frame id (created on first use)."""
+        rx = self._receivers.get(arb_id)
+        if rx is None:
+            rx = self._receivers[arb_id] = P01Receiver(self._e2e_config)
+        return rx
+
+    def receive(self, arb_id: int, data: bytes | bytearray | memoryview, *,
+                is_extended_id: bool = False) -> Reception:
+        """Judge one received frame as a safety receiver does; never raises.
+
+        The stateless checks of :meth:`decode` (id, length, counter value, CRC),
+        then the E2E Profile 1 receiver state machine of this id
+        (:class:`loader_rt.e2e.P01Receiver`), then the signal ranges. Rejections
+        are counted in :attr:`rejected` (``repeated`` and ``sequence`` from the
+        receiver); frames that arrive while it re-synchronises are returned with
+        their status (not :attr:`Reception.usable`) and counted in :attr:`syncing`.
+        """
+        try:
+            frame = self._checked(arb_id, data, is_extended_id)
+        except FrameError as err:
+            if err.kind in ("crc", "counter"):
+                self.receiver(arb_id).check(P01_COUNTER_MODULUS, False)
+                return Reception(None, P01Status.WRONGCRC, err.kind, False)
+            return Reception(None, None, err.kind, False)
+        status: P01Status | None = None
+        if frame.data_id >= 0:
+            status = self.receiver(arb_id).check(data[1] & 0x0F, True)
+            if status is P01Status.REPEATED or status is P01Status.WRONGSEQUENCE:
+                kind = "repeated" if status is P01Status.REPEATED else "sequence"
+                self.rejected[kind] += 1
+                return Reception(None, status, kind, False)
+            if status is P01Status.OKSOMELOST:
+                self.counter_jumps += self._receivers[arb_id].lost_data
+        try:
+            msg = self._values(frame, data)
+        except FrameError as err:
+            return Reception(None, status, err.kind, False)
+        usable = status is None or status in self._usable
+        if not usable:
+            self.syncing += 1
+        return Reception(msg, status, None, usable)
+
+    def no_new_data(self, arb_id: int) -> P01Status:
+        """Tell the receiver of ``arb_id`` that a receive cycle passed without a frame."""
+        return self.receiver(arb_id).no_new_data()
 
     @staticmethod
     def _range_error(frame: _Frame, index: int, raw: int) -> RangeError:
@@ -637,3 +724,5 @@ class Codec:
     def reset_counters(self) -> None:
         """Forget the receive-side alive-counter history (e.g. after a sender restart)."""
         self._rx_counter.clear()
+        for rx in self._receivers.values():
+            rx.reset()

@@ -91,6 +91,39 @@ class LoaderConfig:
     fade_in_s: float = 0.2
     safe_gradient_n_per_m: float = 300.0
     safe_damping_n_s_per_m: float = 150.0
+    max_gradient_n_per_m: float = 20_000.0
+    """Plausibility (loader side): a gradient command above this is rejected."""
+    max_damping_n_s_per_m: float = 2_000.0
+    """Plausibility: a damping command above this is rejected."""
+    command_step_limit_n: float = 200.0
+    """Plausibility: a command whose force at the present stick state differs from the
+    force being rendered by more than this is rejected (no stick slams on one frame)."""
+    implausible_limit: int = 3
+    """Consecutive implausible commands that latch the loader's fault."""
+
+
+@dataclass(frozen=True)
+class SupervisionSettings:
+    """How the feel computer supervises each axis (``loader_rt.feel.supervision``)."""
+
+    engage_timeout_s: float = 0.5
+    """The loader must report engaged in the commanded mode within this of ENGAGE."""
+    engage_retry_s: float = 0.1
+    """ENGAGE is re-sent this often until the loader confirms."""
+    mode_confirm_s: float = 0.2
+    """The loader must report a newly commanded mode within this."""
+    recover_hold_s: float = 1.0
+    """Healthy loader state needed before an automatic recovery attempt."""
+    rearm_attempts: int = 3
+    """Automatic recovery attempts (re-arm or re-engage) before an operator is needed."""
+    rearm_backoff: float = 2.0
+    """Each attempt waits this many times longer than the previous one."""
+    rearm_at_startup: bool = False
+    """Re-arm a loader found latched at start-up without an operator (off: SIGUSR1 needed)."""
+    attempts_reset_s: float = 60.0
+    """Recovery attempts are forgiven after this long RUNNING."""
+    max_rx_frames_per_frame: int = 512
+    """Frames read from the bus in one frame at most (flood control)."""
 
 
 @dataclass(frozen=True)
@@ -119,6 +152,7 @@ class Profile:
     fade_out_s: float = 0.5
     state_timeout_s: float = 0.05
     """Loader state older than this is lost: the feel computer sends the safe command."""
+    supervision: SupervisionSettings = field(default_factory=SupervisionSettings)
 
     def axis(self, axis: Axis) -> AxisConfig:
         """The configuration of ``axis``; ``ConfigError`` if the profile lacks it."""
@@ -211,6 +245,28 @@ def validate(profile: Profile) -> Profile:
     _non_negative("loader.fade_in_s", lc.fade_in_s)
     _non_negative("loader.safe_gradient_n_per_m", lc.safe_gradient_n_per_m)
     _non_negative("loader.safe_damping_n_s_per_m", lc.safe_damping_n_s_per_m)
+    _non_negative("loader.max_gradient_n_per_m", lc.max_gradient_n_per_m)
+    _non_negative("loader.max_damping_n_s_per_m", lc.max_damping_n_s_per_m)
+    _positive("loader.command_step_limit_n", lc.command_step_limit_n)
+    if lc.implausible_limit < 1:
+        raise ConfigError("loader.implausible_limit must be at least 1")
+    if lc.safe_gradient_n_per_m > lc.max_gradient_n_per_m:
+        raise ConfigError("loader.safe_gradient_n_per_m must not exceed max_gradient_n_per_m")
+    if lc.safe_damping_n_s_per_m > lc.max_damping_n_s_per_m:
+        raise ConfigError("loader.safe_damping_n_s_per_m must not exceed max_damping_n_s_per_m")
+    sv = profile.supervision
+    _positive("supervision.engage_timeout_s", sv.engage_timeout_s)
+    _positive("supervision.engage_retry_s", sv.engage_retry_s)
+    _non_negative("supervision.mode_confirm_s", sv.mode_confirm_s)
+    _non_negative("supervision.recover_hold_s", sv.recover_hold_s)
+    if not (isinstance(sv.rearm_attempts, int) and 0 <= sv.rearm_attempts <= 100):
+        raise ConfigError("supervision.rearm_attempts must be an integer 0..100")
+    if not (isinstance(sv.rearm_backoff, int | float) and 1.0 <= sv.rearm_backoff <= 10.0):
+        raise ConfigError("supervision.rearm_backoff must be 1..10")
+    _positive("supervision.attempts_reset_s", sv.attempts_reset_s)
+    if not (isinstance(sv.max_rx_frames_per_frame, int) and 8 <= sv.max_rx_frames_per_frame
+            <= 100_000):
+        raise ConfigError("supervision.max_rx_frames_per_frame must be an integer 8..100000")
     _non_negative("fade_out_s", profile.fade_out_s)
     _positive("state_timeout_s", profile.state_timeout_s)
     if not profile.bus.interface:
@@ -224,8 +280,9 @@ def validate(profile: Profile) -> Profile:
 _AXIS_FIELDS = {f.name for f in dataclasses.fields(AxisConfig)} - {"axis"}
 _LOADER_FIELDS = {f.name for f in dataclasses.fields(LoaderConfig)}
 _BUS_FIELDS = {f.name for f in dataclasses.fields(BusConfig)}
+_SUPERVISION_FIELDS = {f.name for f in dataclasses.fields(SupervisionSettings)}
 _TOP_FIELDS = {"name", "description", "period_s", "mode", "axes", "loader", "bus",
-               "fade_out_s", "state_timeout_s"}
+               "fade_out_s", "state_timeout_s", "supervision"}
 
 
 def _check_keys(where: str, given: dict[str, Any], allowed: set[str]) -> None:
@@ -286,10 +343,26 @@ def from_dict(data: dict[str, Any], *, default_name: str = "config") -> Profile:
     for key, value in loader_data.items():
         if key == "ideal_continuous":
             loader_kwargs[key] = bool(value)
-        elif key == "e2e_failure_limit":
+        elif key in ("e2e_failure_limit", "implausible_limit"):
             loader_kwargs[key] = int(value)
         else:
             loader_kwargs[key] = _number(f"loader.{key}", value)
+    sup_data = data.get("supervision", {})
+    if not isinstance(sup_data, dict):
+        raise ConfigError("supervision must be a table")
+    _check_keys("supervision", sup_data, _SUPERVISION_FIELDS)
+    sup_kwargs: dict[str, Any] = {}
+    for key, value in sup_data.items():
+        if key == "rearm_at_startup":
+            if not isinstance(value, bool):
+                raise ConfigError(f"supervision.{key} must be true or false, got {value!r}")
+            sup_kwargs[key] = value
+        elif key in ("rearm_attempts", "max_rx_frames_per_frame"):
+            if isinstance(value, bool) or not isinstance(value, int):
+                raise ConfigError(f"supervision.{key} must be an integer, got {value!r}")
+            sup_kwargs[key] = value
+        else:
+            sup_kwargs[key] = _number(f"supervision.{key}", value)
     bus_data = dict(data.get("bus", {}))
     _check_keys("bus", bus_data, _BUS_FIELDS)
     if "kwargs" in bus_data:
@@ -304,6 +377,7 @@ def from_dict(data: dict[str, Any], *, default_name: str = "config") -> Profile:
         bus=BusConfig(**bus_data),
         fade_out_s=_number("fade_out_s", data.get("fade_out_s", 0.5)),
         state_timeout_s=_number("state_timeout_s", data.get("state_timeout_s", 0.05)),
+        supervision=SupervisionSettings(**sup_kwargs),
     )
     return validate(profile)
 

@@ -10,7 +10,8 @@ import pytest
 
 PKG = Path(__file__).resolve().parents[1] / "loader_rt"
 
-PURE = ("analysis", "feel", "plant/dynamics.py", "errors.py", "config.py", "messages.py")
+PURE = ("analysis", "feel", "plant/dynamics.py", "errors.py", "config.py", "messages.py",
+        "e2e.py")
 IO_LIBS = {"asyncio", "can", "cantools", "socket", "threading", "selectors"}
 
 
@@ -59,7 +60,7 @@ def test_cantools_only_in_codec_and_can_only_in_bus(path: Path) -> None:
         assert rel == "bus.py", f"{rel} imports python-can; only loader_rt/bus.py may"
 
 
-LAYERS = ["errors", "messages", "config", "analysis", "feel", "plant.dynamics",
+LAYERS = ["errors", "messages", "e2e", "config", "analysis", "feel", "plant.dynamics",
           "codec", "bus", "plant", "runtime", "monitor", "cli"]
 
 

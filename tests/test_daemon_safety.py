@@ -15,7 +15,16 @@ import pytest
 from loader_rt.bus import Bus, make_frame, open_bus
 from loader_rt.codec import Codec
 from loader_rt.config import BusConfig, Profile, load_profile
-from loader_rt.messages import Axis, CommandMode, ForceCommand, GradientCommand, LoaderState
+from loader_rt.feel.supervision import EventKind
+from loader_rt.messages import (
+    Axis,
+    CentreCommand,
+    CommandMode,
+    ControlCommand,
+    ForceCommand,
+    GradientCommand,
+    LoaderState,
+)
 from loader_rt.plant.node import VirtualLoader
 from loader_rt.plant.pilot import Step
 from loader_rt.runtime.clock import SimulatedClock, SimulatedTicker
@@ -52,9 +61,12 @@ class Rig:
             b.shutdown()
 
 
-def make_rig(profile: Profile, pilot: object = None, *, rearm_after_s: float = 0.5) -> Rig:
+def make_rig(profile: Profile, pilot: object = None, *, rearm_after_s: float = 0.5,
+             loader_filters: list[dict[str, int]] | None = None) -> Rig:
     cfg = BusConfig(interface="virtual", channel=f"safety-{next(_ids)}")
     buses = [open_bus(cfg) for _ in range(3)]
+    if loader_filters is not None:  # a loader whose acceptance filter passes only these ids
+        buses[1].set_filters(loader_filters)
     clock = SimulatedClock()
     pilots = {a.axis: pilot for a in profile.axes} if pilot is not None else None
     loader = VirtualLoader(profile, buses[1], pilot=pilots)  # type: ignore[arg-type]
@@ -89,9 +101,9 @@ def test_lost_loader_state_gives_safe_command_then_recovers(dms: Profile) -> Non
         assert min(safe_times) <= 1.0 + dms.state_timeout_s + 2 * dms.period_s
         assert max(safe_times) < 1.4 + 0.5 + 2 * dms.period_s  # recovered after re-arm hold
         assert seen[max(seen)] == "running"
-        texts = [text for _, text in rig.loop.events]
-        assert any("loader state lost" in t for t in texts)
-        assert sum("engage" in t for t in texts) == 2
+        kinds = rig.loop.events.kinds()
+        assert EventKind.STATE_LOST in kinds
+        assert kinds.count(EventKind.ENGAGE_SENT) == 2
     finally:
         rig.close()
 
@@ -146,9 +158,13 @@ def test_garbage_frames_are_counted_and_change_nothing(dms: Profile) -> None:
         rig.inject.send(make_frame(state_id, data[:3]))
         injected["length"] += 1
 
-    clean = make_rig(dms, Step(20.0, 1.0))
+    # the loader's acceptance filter passes its command ids only, so the garbage on its
+    # state id reaches the feel computer alone (without it, see the next test)
+    commands = [{"can_id": codec.frame_id(kind, Axis.PITCH), "can_mask": 0x7FF}
+                for kind in (ForceCommand, GradientCommand, CentreCommand, ControlCommand)]
+    clean = make_rig(dms, Step(20.0, 1.0), loader_filters=commands)
     clean.run(2.0)
-    rig = make_rig(dms, Step(20.0, 1.0))
+    rig = make_rig(dms, Step(20.0, 1.0), loader_filters=commands)
     rig.run(2.0, hook=garbage)
     try:
         errors = dict(rig.loop.rx_errors)
@@ -162,6 +178,37 @@ def test_garbage_frames_are_counted_and_change_nothing(dms: Profile) -> None:
     finally:
         rig.close()
         clean.close()
+
+
+def test_a_frame_on_the_loaders_own_state_id_latches_it(dms: Profile) -> None:
+    """The contract: a loader that sees a frame on its own state id has a second sender
+    on the bus: it latches its fault at once; the feel computer follows it to safe."""
+    codec = Codec()
+    state_id = codec.frame_id(LoaderState, Axis.PITCH)
+    rig = make_rig(dms, Step(20.0, 1.0))
+
+    def hook(tick: FrameTick) -> None:
+        if abs(tick.deadline_s - 1.5) < 1e-9:
+            rig.inject.send(make_frame(state_id, bytes(8)))
+
+    phases: dict[float, str] = {}
+    reasons: set[str] = set()
+
+    def record(tick: FrameTick) -> None:
+        hook(tick)
+        phases[tick.deadline_s] = rig.loop.phases()["pitch"]
+        reasons.add(rig.loader.supervisor(Axis.PITCH).latch_reason)
+
+    rig.run(2.5, hook=record)
+    try:
+        assert "second sender on LoaderState_Pitch" in reasons
+        assert rig.loader.foreign_frames == 1
+        assert phases[1.5] == "running"
+        safe = [t for t, p in phases.items() if p == "safe"]
+        assert safe and min(safe) <= 1.5 + 3 * dms.period_s
+        assert EventKind.LOADER_LATCHED in rig.loop.events.kinds()
+    finally:
+        rig.close()
 
 
 def test_loader_fault_latches_then_rearm_recovers(dms: Profile) -> None:
@@ -190,8 +237,7 @@ def test_loader_fault_latches_then_rearm_recovers(dms: Profile) -> None:
         assert latched, "the loader never latched"
         assert min(latched) == pytest.approx(1.0 + dms.period_s, abs=2 * dms.period_s)
         assert any(p == "safe" for _, p, _ in phases)
-        texts = [text for _, text in rig.loop.events]
-        assert any("re-arm" in t for t in texts)
+        assert EventKind.REARM_SENT in rig.loop.events.kinds()
         assert phases[-1][1] == "running" and not phases[-1][2]
     finally:
         rig.close()

@@ -54,9 +54,15 @@ def register(sub: Any) -> None:
     p.add_argument("--json", action="store_true", help="print one JSON summary at the end")
     p.add_argument("--switch-mode-at", type=positive_float("--switch-mode-at"), default=None,
                    help="switch legacy<->gradient at this time (s), bumplessly")
-    p.add_argument("--rearm-after", type=non_negative_float("--rearm-after"), default=1.0,
-                   help="re-arm a latched loader after its state is healthy this long "
-                        "(s; SIGUSR1 re-arms at once)")
+    p.add_argument("--rearm-after", type=non_negative_float("--rearm-after"), default=None,
+                   help="automatic recovery (re-arm a latched loader, re-engage a passive one) "
+                        "after its state is healthy this long, s (default: the profile's, 1 s); "
+                        "SIGUSR1 is the operator re-arm")
+    p.add_argument("--rearm-attempts", type=int, default=None,
+                   help="automatic recovery attempts before an operator re-arm is needed "
+                        "(default: the profile's, 3; 0: operator only). A loader found latched "
+                        "at start-up always waits for the operator unless the profile sets "
+                        "supervision.rearm_at_startup")
     rtg = p.add_argument_group("real-time options (the systemd unit sets these)")
     rtg.add_argument("--ticker", choices=("auto", "timerfd", "sleep"), default="auto",
                      help="frame timer: timerfd (Linux) or asyncio sleep (portable)")
@@ -100,6 +106,8 @@ def options_from(args: argparse.Namespace) -> RunOptions:
         raise ConfigError("--clock simulated needs --sim (a real loader runs in real time)")
     if args.input is not None and not args.sim:
         raise ConfigError("--input drives the virtual loader's pilot: it needs --sim")
+    if args.rearm_attempts is not None and not 0 <= args.rearm_attempts <= 100:
+        raise ConfigError(f"--rearm-attempts must be 0..100, got {args.rearm_attempts}")
     if args.fifo is not None and not 1 <= args.fifo <= 99:
         raise ConfigError(f"--fifo must be 1..99, got {args.fifo}")
     if args.fifo is not None and args.spin_us:
@@ -132,7 +140,8 @@ def options_from(args: argparse.Namespace) -> RunOptions:
             freeze_gc=args.freeze_gc,
         ),
         allow_unstable=args.allow_unstable,
-        rearm_after_s=args.rearm_after if args.rearm_after > 0 else None,
+        rearm_after_s=args.rearm_after,
+        rearm_attempts=args.rearm_attempts,
         switch_mode_at_s=args.switch_mode_at,
     )
 

@@ -36,8 +36,9 @@ from dataclasses import dataclass
 from typing import Any
 
 from loader_rt.bus import make_frame
-from loader_rt.codec import Codec, FrameError
+from loader_rt.codec import E2E_FAILURE_KINDS, Codec
 from loader_rt.config import Profile
+from loader_rt.e2e import P01Config
 from loader_rt.errors import BusError, ConfigError
 from loader_rt.messages import (
     Axis,
@@ -61,8 +62,16 @@ from loader_rt.plant.supervisor import AxisSupervisor, Command
 
 __all__ = ["E2E_KINDS", "AxisReport", "VirtualLoader"]
 
-E2E_KINDS = frozenset({"crc", "counter", "length"})
+E2E_KINDS = E2E_FAILURE_KINDS
 """Frame-error kinds that count as E2E failures for the watchdog."""
+
+LOADER_E2E = P01Config(max_delta_counter_init=3, max_no_new_or_repeated_data=14,
+                       sync_counter_init=1, trust_initial=True)
+"""The loader's E2E P01 receivers: it has no receive cycle of its own (commands come
+at the feel computer's rate), so it never calls ``no_new_data``; the first frame of
+a sequence acts at once (its content still passes the plausibility rules), a
+counter jump beyond two lost frames re-synchronises and the frame after it is not
+applied."""
 
 _COMMAND_KINDS = (ForceCommand, GradientCommand, CentreCommand, ControlCommand)
 
@@ -133,7 +142,7 @@ class VirtualLoader:
     ) -> None:
         self.profile = profile
         self.bus = bus
-        self.codec = codec if codec is not None else Codec()
+        self.codec = codec if codec is not None else Codec(e2e=LOADER_E2E)
         self.period_s = profile.loader.sample_period_s
         # A whole number of inner steps per sample (at least inner_rate_hz), so that the
         # inner grid contains every sample instant and commands act exactly at a sample.
@@ -151,7 +160,7 @@ class VirtualLoader:
                 ax,
                 dataclasses.replace(PlantParams.from_config(cfg, profile.loader),
                                     inner_step_s=self.inner_step_s),
-                AxisSupervisor(profile.loader, profile.mode),
+                AxisSupervisor(profile.loader, profile.mode, axis=cfg),
                 pilots.get(ax, ZERO_PILOT),
                 self.codec.frame_id(LoaderState, ax),
             )
@@ -159,9 +168,12 @@ class VirtualLoader:
         for ax in Axis:
             for kind in _COMMAND_KINDS:
                 self._rx_axis[self.codec.frame_id(kind, ax)] = ax
+        # ids only this loader transmits: a frame received on one is a second sender
+        self._own_ids = {a.tx_id: ax for ax, a in self._axes.items()}
+        self.foreign_frames = 0
         self._delay_s = profile.loader.transport_delay_s
         self._pending: deque[tuple[float, Axis, Command]] = deque()
-        self._inbox: list[tuple[Axis, Command | None]] = []
+        self._inbox: list[tuple[Axis, Command | str | None]] = []
         self._origin_s = time_origin_s
         self._inner_index = 0
         self._started = False
@@ -202,7 +214,10 @@ class VirtualLoader:
         # 1. receive (frames are taken as arrived at this sample)
         recv = self.bus.recv
         while (frame := recv(timeout=0)) is not None:
-            self._receive(frame.arbitration_id, bytes(frame.data))
+            if frame.is_error_frame or frame.is_remote_frame:
+                self.rx_errors["error_frame" if frame.is_error_frame else "remote_frame"] += 1
+                continue
+            self._receive(frame.arbitration_id, bytes(frame.data), extended=frame.is_extended_id)
         # 2. integrate with the laws that held since the previous sample
         if self._started:
             steps = round((t_rel - t_prev) / self.inner_step_s)
@@ -222,13 +237,18 @@ class VirtualLoader:
             if maybe is None:
                 a.sup.frame_error(t_now, self._law_now(a, t_now))
                 continue
+            if isinstance(maybe, str):  # "foreign"
+                a.sup.foreign_sender(t_now, self._law_now(a, t_now),
+                                     self.codec.message_name(a.tx_id))
+                continue
             a.sup.frame_ok()
             pending.append((t_rel + self._delay_s, ax, maybe))
         self._inbox.clear()
         while pending and pending[0][0] <= t_rel + 1e-9:
             _, ax, msg = pending.popleft()
             a = axes[ax]
-            a.sup.command(msg, t_now, self._law_now(a, t_now))
+            a.sup.command(msg, t_now, self._law_now(a, t_now),
+                          a.state.position_m, a.state.velocity_m_per_s)
         # 4. watchdog, report
         for a in axes.values():
             if a.sup.watchdog_expired(t_now):
@@ -275,15 +295,23 @@ class VirtualLoader:
     def _law_now(self, a: _Axis, t: float) -> float:
         return law_force(a.state, a.params, a.sup.drive, t)
 
-    def _receive(self, arb_id: int, data: bytes) -> None:
+    def _receive(self, arb_id: int, data: bytes, *, extended: bool = False) -> None:
         self.rx_frames += 1
-        try:
-            msg = self.codec.decode(arb_id, data)
-        except FrameError as err:
-            self.rx_errors[err.kind] += 1
+        if not extended and arb_id in self._own_ids:
+            self.foreign_frames += 1
+            self.rx_errors["foreign"] += 1
+            self._inbox.append((self._own_ids[arb_id], "foreign"))
+            return
+        rec = self.codec.receive(arb_id, data, is_extended_id=extended)
+        if rec.kind is not None:
+            self.rx_errors[rec.kind] += 1
             ax = self._rx_axis.get(arb_id)
-            if ax is not None and ax in self._axes and err.kind in E2E_KINDS:
+            if ax is not None and ax in self._axes and rec.kind in E2E_KINDS:
                 self._inbox.append((ax, None))
+            return
+        msg = rec.message
+        if not rec.usable:
+            self.rx_errors["syncing"] += 1
             return
         if not isinstance(msg, _COMMAND_KINDS):
             return  # state frames of another loader, FeelTiming: not for us

@@ -21,11 +21,29 @@ Behaviour (brief section 7, plus what a real loader must do to be safe):
 - Latched: every command is ignored (and counted) and stored commands are forgotten,
   until ``REARM`` clears the latch (the safe spring stays) and a later ``ENGAGE``
   fades from the safe spring to the newest command.
+
+The contract's plausibility rules (what real loader hardware must check as well,
+because CRC8 passes a random payload 1 time in 256):
+
+- a gradient command needs ``0 <= K <= max_gradient_n_per_m``,
+  ``0 <= b <= max_damping_n_s_per_m`` and ``|F_ff| <=`` the axis force limit; a
+  force command ``|F| <=`` the force limit; a centre ``|x0| <=`` the travel;
+- a command for the engaged mode whose force at the present stick state differs
+  from the force being rendered by more than ``command_step_limit_n`` is rejected
+  (no stick slams in one frame, whoever sent it);
+- rejected commands are counted (``implausible``); ``implausible_limit``
+  consecutive ones latch the fault;
+- a frame on this loader's own state id is a second sender: the fault latches at
+  once (``foreign_sender``);
+- a stored command of the other mode is used on a mode switch only if it is
+  younger than the watchdog timeout (a stale command is never rendered).
 """
 
 from __future__ import annotations
 
-from loader_rt.config import LoaderConfig
+import math
+
+from loader_rt.config import AxisConfig, LoaderConfig
 from loader_rt.messages import (
     CentreCommand,
     CommandMode,
@@ -50,10 +68,16 @@ class AxisSupervisor:
         Watchdog, fade and safe-state settings.
     mode
         Initial command mode (the profile's).
+    axis
+        The axis hardware, for the force and travel limits of the plausibility
+        rules (default: the force limit of a default axis, no travel check).
     """
 
-    def __init__(self, loader: LoaderConfig, mode: CommandMode) -> None:
+    def __init__(self, loader: LoaderConfig, mode: CommandMode, *,
+                 axis: AxisConfig | None = None) -> None:
         self.loader = loader
+        self.force_limit_n = axis.force_limit_n if axis is not None else 500.0
+        self.travel_m = axis.travel_m if axis is not None else math.inf
         self.mode = mode
         self.engaged = False
         self.latched = False
@@ -67,6 +91,12 @@ class AxisSupervisor:
         """Consecutive E2E failures on this axis's frames."""
         self.ignored = 0
         """Commands ignored while latched."""
+        self.implausible = 0
+        """Commands rejected by the plausibility rules."""
+        self.implausible_run = 0
+        """Consecutive implausible commands."""
+        self.force_cmd_s = -math.inf
+        self.gradient_cmd_s = -math.inf
         self.latch_reason = ""
 
     # ------------------------------------------------------------------ laws
@@ -108,8 +138,49 @@ class AxisSupervisor:
 
     # ------------------------------------------------------------------ inputs
 
-    def command(self, msg: Command, now_s: float, force_now_n: float) -> None:
-        """Apply a decoded command at ``now_s`` (``force_now_n``: law force rendered now)."""
+    def plausible(self, msg: Command, force_now_n: float, x_m: float, v_m_per_s: float) -> str:
+        """Why ``msg`` is implausible (empty if it is not): the contract's rules."""
+        limit = self.force_limit_n
+        if isinstance(msg, ForceCommand):
+            if not abs(msg.force_n) <= limit:
+                return f"force {msg.force_n:g} N beyond {limit:g} N"
+            if self.engaged and self.mode is CommandMode.LEGACY:
+                step = msg.force_n - force_now_n
+                if not abs(step) <= self.loader.command_step_limit_n:
+                    return f"force step {step:+.1f} N"
+        elif isinstance(msg, GradientCommand):
+            k, b, ff = msg.gradient_n_per_m, msg.damping_n_s_per_m, msg.offset_force_n
+            lc = self.loader
+            if not 0.0 <= k <= lc.max_gradient_n_per_m:
+                return f"gradient {k:g} N/m outside 0..{lc.max_gradient_n_per_m:g}"
+            if not 0.0 <= b <= lc.max_damping_n_s_per_m:
+                return f"damping {b:g} N s/m outside 0..{lc.max_damping_n_s_per_m:g}"
+            if not abs(ff) <= limit:
+                return f"offset force {ff:g} N beyond {limit:g} N"
+            if self.engaged and self.mode is CommandMode.GRADIENT:
+                new = Law.gradient(k, b, self.centre_m, ff).value_n(x_m, v_m_per_s, 0.0)
+                step = new - force_now_n
+                if not abs(step) <= lc.command_step_limit_n:
+                    return f"force step {step:+.1f} N at x = {x_m * 1e3:.1f} mm"
+        elif isinstance(msg, CentreCommand) and not abs(msg.centre_m) <= self.travel_m:
+            return f"centre {msg.centre_m:g} m beyond the travel"
+        return ""
+
+    def command(self, msg: Command, now_s: float, force_now_n: float,
+                x_m: float = 0.0, v_m_per_s: float = 0.0) -> None:
+        """Apply a decoded command at ``now_s`` (``force_now_n``: law force rendered now,
+        ``x_m``, ``v_m_per_s``: the stick state, for the plausibility rules)."""
+        if not self.latched and not isinstance(msg, ControlCommand):
+            why = self.plausible(msg, force_now_n, x_m, v_m_per_s)
+            if why:
+                self.implausible += 1
+                self.implausible_run += 1
+                if self.implausible_run >= self.loader.implausible_limit:
+                    self._latch(now_s, force_now_n,
+                                f"{self.implausible_run} implausible commands ({why})",
+                                fault=True)
+                return
+            self.implausible_run = 0
         if self.latched:
             if isinstance(msg, ControlCommand) and msg.request is ControlRequest.REARM:
                 self.latched = False
@@ -121,12 +192,14 @@ class AxisSupervisor:
             return
         if isinstance(msg, ForceCommand):
             self.force_cmd_n = msg.force_n
+            self.force_cmd_s = now_s
             if self.mode is CommandMode.LEGACY:
                 self.last_command_s = now_s
                 if self.engaged:
                     self._retarget()
         elif isinstance(msg, GradientCommand):
             self.gradient_cmd = (msg.gradient_n_per_m, msg.damping_n_s_per_m, msg.offset_force_n)
+            self.gradient_cmd_s = now_s
             if self.mode is CommandMode.GRADIENT:
                 self.last_command_s = now_s
                 if self.engaged:
@@ -142,6 +215,7 @@ class AxisSupervisor:
         if msg.request is ControlRequest.ENGAGE:
             if self.engaged and msg.mode is self.mode:
                 return  # keep-alive
+            self._forget_stale(msg.mode, now_s)
             self.mode = msg.mode
             self.engaged = True
             self.last_command_s = now_s
@@ -151,10 +225,24 @@ class AxisSupervisor:
             self.last_command_s = None
             self.drive = Drive()
         elif msg.request is ControlRequest.NONE and msg.mode is not self.mode:
+            self._forget_stale(msg.mode, now_s)
             self.mode = msg.mode
             if self.engaged:
                 self.last_command_s = now_s
                 self._fade_to(self.target_law(), now_s, force_now_n, self.loader.fade_in_s)
+
+    def _forget_stale(self, mode: CommandMode, now_s: float) -> None:
+        """Drop a stored command of ``mode`` older than the watchdog timeout."""
+        timeout = self.loader.watchdog_timeout_s
+        if mode is CommandMode.LEGACY and now_s - self.force_cmd_s > timeout:
+            self.force_cmd_n = None
+        if mode is CommandMode.GRADIENT and now_s - self.gradient_cmd_s > timeout:
+            self.gradient_cmd = None
+
+    def foreign_sender(self, now_s: float, force_now_n: float, where: str) -> None:
+        """A frame arrived on this loader's own state id: somebody else speaks for it."""
+        if not self.latched:
+            self._latch(now_s, force_now_n, f"second sender on {where}", fault=True)
 
     def frame_error(self, now_s: float, force_now_n: float) -> None:
         """An E2E check failed on a frame addressed to this axis."""

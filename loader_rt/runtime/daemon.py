@@ -29,7 +29,7 @@ from loader_rt.plant.node import VirtualLoader
 from loader_rt.plant.pilot import Sine, Step, parse_input
 from loader_rt.runtime import guard, rt
 from loader_rt.runtime.clock import SimulatedClock, SimulatedTicker, SleepTicker, Ticker
-from loader_rt.runtime.loop import FeelLoop, Phase
+from loader_rt.runtime.loop import FeelLoop, LoopEvent, LoopEventKind
 from loader_rt.runtime.notify import Notifier
 from loader_rt.runtime.scheduler import FrameScheduler, FrameTick
 from loader_rt.runtime.sim import Shifted, SimWorld
@@ -54,7 +54,10 @@ class RunOptions:
     spin_s: float = 0.0
     rt: rt.RtOptions = field(default_factory=rt.RtOptions)
     allow_unstable: bool = False
-    rearm_after_s: float | None = 1.0
+    rearm_after_s: float | None = None
+    """Healthy time before an automatic recovery attempt (None: the profile's)."""
+    rearm_attempts: int | None = None
+    """Automatic recovery attempts (None: the profile's; 0: operator re-arm only)."""
     settle_s: float = 0.5
     """Simulation: quiet time after engagement before the pilot input starts."""
     switch_mode_at_s: float | None = None
@@ -211,6 +214,9 @@ class Daemon:
             profile.period_s, ticker, idle_gc=0.3 if options.rt.freeze_gc else None
         )
         self.scheduler = scheduler
+        trace_frames = 0
+        if options.sim and options.duration_s is not None and self.step_time_s is not None:
+            trace_frames = math.ceil(options.duration_s / profile.period_s) + 2
         loop = FeelLoop(
             profile,
             bus,
@@ -219,7 +225,9 @@ class Daemon:
             after_publish=after_publish,
             sink=sink,
             rearm_after_s=options.rearm_after_s,
+            rearm_attempts=options.rearm_attempts,
             wall_clock=time.time if wall else None,
+            trace_capacity=trace_frames,
         )
         self.loop = loop
         stop = asyncio.Event()
@@ -257,14 +265,14 @@ class Daemon:
                 stop.set()
             if self._stop_deadline is not None and tick.deadline_s > self._stop_deadline:
                 stop.set()  # fade-out did not finish in time: stop anyway
-            if not self._ready_sent and all(
-                rt.phase is Phase.RUNNING for rt in loop.axes.values()
-            ):
+            confirmed = loop.confirmed  # every axis RUNNING, the loader confirming it
+            if not self._ready_sent and confirmed:
                 self._ready_sent = True
                 self.notifier.ready(self._status(loop))
-                self._event(tick.deadline_s, "engaged: READY")
+                self._event(tick.deadline_s, LoopEventKind.READY)
             n = loop.frames
-            if n % watchdog_every == 0 and scheduler.stats.last_wake_latency_s < profile.period_s:
+            if (n % watchdog_every == 0 and confirmed
+                    and scheduler.stats.last_wake_latency_s < profile.period_s):
                 self.notifier.watchdog()
             if n % status_every == 0:
                 self.notifier.status(self._status(loop))
@@ -287,9 +295,9 @@ class Daemon:
         self.loop.request_stop()
         self._stop_deadline = self.scheduler.ticker.clock.now() + self._fade_budget_s
 
-    def _event(self, t: float, text: str) -> None:
+    def _event(self, t: float, kind: LoopEventKind, detail: str = "") -> None:
         assert self.loop is not None
-        self.loop.events.append((t, text))
+        self.loop.events.add(LoopEvent(t, kind, None, detail))
 
     def _status(self, loop: FeelLoop) -> str:
         st = self.scheduler.stats if self.scheduler else None
@@ -307,8 +315,8 @@ class Daemon:
     def _summary(self, loop: FeelLoop, stats: Any, t_origin: float) -> dict[str, Any]:
         profile = self.profile
         axes: dict[str, Any] = {}
-        stop_times = [t for t, text in loop.events if text.startswith("stop requested")]
-        t_end = (stop_times[0] if stop_times else math.inf) - t_origin
+        stop = loop.events.first(LoopEventKind.STOP_REQUESTED)
+        t_end = (stop.t_s if stop is not None else math.inf) - t_origin
         for axis_cfg in profile.axes:
             rt_ = loop.axes[axis_cfg.axis]
             k_static = axis_cfg.gradient_n_per_m + axis_cfg.bob_weight_n_per_rad * axis_cfg.gearing_rad_per_m
@@ -349,11 +357,20 @@ class Daemon:
             "wake_latency_us": {k: v for k, v in stats.wake_latency.summary_us().items()},
             "compute_us": stats.compute.summary_us(),
             "rx_errors": dict(loop.rx_errors),
+            "rx_info": dict(loop.rx_info),
             "input": self.options.pilot,
             "warnings": self.warnings,
             "events": [
-                {"t_s": round(t - t_origin, 6), "event": text} for t, text in loop.events
+                {"t_s": round(e.t_s - t_origin, 6), "event": e.text, "kind": e.kind.name.lower(),
+                 "axis": e.axis.label if e.axis is not None else None}
+                for e in loop.events
             ],
+            "events_dropped": loop.events.dropped,
+            "supervision": {
+                a.axis.label: {"foreign": a.foreign, "stale": a.stale, "superseded": a.superseded,
+                               "recovery_attempts": a.sup.attempts}
+                for a in loop.axes.values()
+            },
             "axes": axes,
         }
 

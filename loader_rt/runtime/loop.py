@@ -1,4 +1,4 @@
-"""The feel-computer frame loop: CAN in, feel computer, CAN out, every frame.
+"""The feel-computer frame loop: CAN in, supervision, feel computer, CAN out, every frame.
 
 Each frame, in this order:
 
@@ -6,28 +6,52 @@ Each frame, in this order:
    the frame instant. This is the paper's one-iteration delay made
    deterministic: the command applied during ``[nT, (n+1)T)`` was computed
    from the state sampled at ``(n-1)T``, whatever the compute jitter;
-2. **read** every pending frame from the bus (the loader's latest state);
-3. **supervise** each axis (engage with fade-in, lost state, E2E failures,
-   loader faults, re-arm, fade-out on stop) and **compute** the next commands.
+2. **gather** the evidence: at most ``max_rx_frames_per_frame`` frames are
+   read (flood control); each ``LoaderState`` goes through the codec's E2E
+   Profile 1 receiver of its id, states older than the state timeout (by the
+   bus's reception stamp, where it has one) are dropped as stale, and only
+   the newest usable state of each axis is kept (the rest of a backlog is
+   counted as superseded). A frame on an id only this node transmits is a
+   second sender;
+3. **decide** per axis with the pure supervision state machine
+   (:func:`loader_rt.feel.supervision.supervise`), then **compute** the
+   commands the decision asks for (feel law, safe law or none; fade gain;
+   control requests; a blend from the force being rendered where the law
+   changes) and queue them for the next frame's publish.
 
 The loop never raises on bad traffic: malformed frames are rejected by the
-codec and counted; an axis without fresh, valid state gets the safe command
-(the loader renders a soft centring spring with strong damping from its own
-position, so it is safe even when the feel computer is blind).
+codec and counted. Everything it keeps per frame (traces, events) has a
+fixed capacity chosen at construction.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import enum
-from collections import Counter
-from collections.abc import Callable
+import math
+from collections import Counter, deque
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
+
 from loader_rt.bus import Bus, make_frame
-from loader_rt.codec import Codec, FrameError
+from loader_rt.codec import E2E_FAILURE_KINDS, Codec
 from loader_rt.config import Profile
-from loader_rt.feel.computer import FeelOutput, FeelParams, FeelState, gradient_force, step
+from loader_rt.feel.computer import FeelOutput, FeelParams, FeelState, step
+from loader_rt.feel.supervision import (
+    AxisSupervision,
+    Decision,
+    EventKind,
+    Evidence,
+    Inputs,
+    Law,
+    Phase,
+    SupervisionConfig,
+    initial,
+    supervise,
+)
 from loader_rt.messages import (
     Axis,
     CentreCommand,
@@ -44,34 +68,102 @@ from loader_rt.runtime.clock import Clock
 from loader_rt.runtime.scheduler import FrameTick
 from loader_rt.runtime.timing import FrameStats
 
-
-class Phase(enum.Enum):
-    """Supervision phase of one axis."""
-
-    WAITING = "waiting"
-    """No valid loader state seen yet: nothing is engaged."""
-    ENGAGING = "engaging"
-    RUNNING = "running"
-    SAFE = "safe"
-    """Lost state, E2E failures or a loader fault: safe command until recovered."""
-    STOPPING = "stopping"
-    STOPPED = "stopped"
+_TX_KINDS = (ForceCommand, GradientCommand, CentreCommand, ControlCommand)
 
 
-@dataclass
+class LoopEventKind(enum.Enum):
+    """Events of the loop and the daemon that are not one axis's supervision."""
+
+    STOP_REQUESTED = "stop requested: fading out"
+    FOREIGN_TIMING = "second sender on FeelTiming"
+    RX_FLOOD = "receive budget exhausted: frames left for the next frame"
+    READY = "engaged: READY"
+    SEND_FAILED = "CAN send failed"
+    LOG_FAILED = "log write failed: logging disabled"
+    BUS_LOST = "CAN bus lost"
+    SIGNAL = "signal"
+
+
+@dataclass(frozen=True, slots=True)
+class LoopEvent:
+    """One event, stamped with the loop's clock (typed; text is for the view)."""
+
+    t_s: float
+    kind: EventKind | LoopEventKind
+    axis: Axis | None = None
+    detail: str = ""
+
+    @property
+    def text(self) -> str:
+        body = f"{self.kind.value}: {self.detail}" if self.detail else self.kind.value
+        return f"{self.axis.label}: {body}" if self.axis is not None else body
+
+
+class EventLog:
+    """The newest ``capacity`` events; older ones are dropped and counted."""
+
+    def __init__(self, capacity: int = 10_000) -> None:
+        self._events: deque[LoopEvent] = deque(maxlen=capacity)
+        self.dropped = 0
+
+    def add(self, event: LoopEvent) -> None:
+        if len(self._events) == self._events.maxlen:
+            self.dropped += 1
+        self._events.append(event)
+
+    def __iter__(self) -> Iterator[LoopEvent]:
+        return iter(self._events)
+
+    def __len__(self) -> int:
+        return len(self._events)
+
+    def kinds(self) -> list[EventKind | LoopEventKind]:
+        return [e.kind for e in self._events]
+
+    def first(self, kind: EventKind | LoopEventKind) -> LoopEvent | None:
+        return next((e for e in self._events if e.kind is kind), None)
+
+
 class Trace:
-    """Per-frame samples of one axis, for the run summary (bounded)."""
+    """Per-frame samples of one axis for the run summary, in a preallocated ring.
 
-    limit: int = 2_000_000
-    time_s: list[float] = field(default_factory=list)
-    position_m: list[float] = field(default_factory=list)
-    command_n: list[float] = field(default_factory=list)
+    ``capacity = 0`` keeps nothing (the real daemon, whose summary needs no trace).
+    """
+
+    __slots__ = ("_buf", "_n", "capacity")
+
+    def __init__(self, capacity: int = 0) -> None:
+        self.capacity = capacity
+        self._buf = np.zeros((3, capacity))
+        self._n = 0
 
     def add(self, t: float, x: float, f: float) -> None:
-        if len(self.time_s) < self.limit:
-            self.time_s.append(t)
-            self.position_m.append(x)
-            self.command_n.append(f)
+        if self.capacity:
+            i = self._n % self.capacity
+            buf = self._buf
+            buf[0, i] = t
+            buf[1, i] = x
+            buf[2, i] = f
+            self._n += 1
+
+    def _ordered(self, row: int) -> list[float]:
+        n, cap = self._n, self.capacity
+        if n <= cap:
+            return [float(v) for v in self._buf[row, :n]]
+        i = n % cap
+        return [float(v) for v in np.concatenate([self._buf[row, i:], self._buf[row, :i]])]
+
+    @property
+    def time_s(self) -> list[float]:
+        return self._ordered(0)
+
+    @property
+    def position_m(self) -> list[float]:
+        return self._ordered(1)
+
+    @property
+    def command_n(self) -> list[float]:
+        return self._ordered(2)
 
 
 @dataclass
@@ -80,19 +172,31 @@ class AxisRuntime:
 
     axis: Axis
     params: FeelParams
+    sup: AxisSupervision
     feel: FeelState = field(default_factory=FeelState)
-    phase: Phase = Phase.WAITING
-    gain: float = 0.0
-    """Fade factor applied to the commands: 0 = passive, 1 = full feel."""
     state: LoaderState | None = None
+    """The newest usable loader state."""
     state_time_s: float | None = None
+    """When it was received (loop clock, corrected by the bus stamp's age)."""
     consecutive_errors: int = 0
-    healthy_since_s: float | None = None
     blend_offset_n: float = 0.0
     blend_rate_n_per_s: float = 0.0
     last_output: FeelOutput | None = None
+    sent: tuple[float, float, float] | None = None
+    """What the loader renders now: (K, b, F) of the last command; K = b = 0 for a force."""
     last_rendered_n: float = 0.0
     trace: Trace = field(default_factory=Trace)
+    foreign: int = 0
+    stale: int = 0
+    superseded: int = 0
+
+    @property
+    def phase(self) -> Phase:
+        return self.sup.phase
+
+    @property
+    def gain(self) -> float:
+        return self.sup.gain
 
 
 FrameSink = Callable[[int, bytes, float, bool], None]
@@ -105,7 +209,7 @@ class FeelLoop:
     Parameters
     ----------
     profile
-        The validated configuration (axes, period, loader, mode).
+        The validated configuration (axes, period, loader, mode, supervision).
     bus
         An open python-can bus (from :func:`loader_rt.bus.open_bus`).
     clock
@@ -117,9 +221,15 @@ class FeelLoop:
         (the simulated world runs the loader sample at that instant here).
     sink
         Receives every frame sent and received, for logging or monitoring.
-    rearm_after_s
-        Re-arm a latched loader once its state has been healthy this long
-        (``None``: only :meth:`request_rearm` re-arms).
+    rearm_after_s, rearm_attempts
+        Healthy time before an automatic recovery attempt and how many attempts
+        (override the profile's ``supervision.recover_hold_s`` and
+        ``rearm_attempts``; 0 attempts: only :meth:`request_rearm` recovers).
+    wall_clock
+        Real-time runs: the clock the bus stamps received frames with
+        (``time.time``), so a state's age is measured from its reception stamp.
+    trace_capacity
+        Frames of per-axis trace kept for the run summary (0: none).
     """
 
     def __init__(
@@ -132,9 +242,12 @@ class FeelLoop:
         stats: FrameStats | None = None,
         after_publish: Callable[[float], None] | None = None,
         sink: FrameSink | None = None,
-        rearm_after_s: float | None = 1.0,
+        rearm_after_s: float | None = None,
+        rearm_attempts: int | None = None,
         blend_s: float = 0.2,
         wall_clock: Callable[[], float] | None = None,
+        trace_capacity: int = 0,
+        event_capacity: int = 10_000,
     ) -> None:
         self.profile = profile
         self.bus = bus
@@ -143,24 +256,42 @@ class FeelLoop:
         self.stats = stats or FrameStats()
         self.after_publish = after_publish
         self.sink = sink
-        self.rearm_after_s = rearm_after_s
         self.blend_s = blend_s
         self.mode = profile.mode
         self.period_s = profile.period_s
+        cfg = SupervisionConfig.from_profile(profile)
+        if rearm_after_s is not None:
+            cfg = dataclasses.replace(cfg, recover_hold_s=rearm_after_s)
+        if rearm_attempts is not None:
+            cfg = dataclasses.replace(cfg, rearm_attempts=rearm_attempts)
+        self.supervision = cfg
         self.axes = {
-            a.axis: AxisRuntime(a.axis, FeelParams.from_axis(a, profile.period_s))
+            a.axis: AxisRuntime(a.axis, FeelParams.from_axis(a, profile.period_s),
+                                initial(profile.mode), trace=Trace(trace_capacity))
             for a in profile.axes
         }
         self.rx_errors: Counter[str] = Counter()
-        self.events: list[tuple[float, str]] = []
+        """Rejected frames by kind, frames from second senders, stale states, floods."""
+        self.rx_info: Counter[str] = Counter()
+        """Valid frames not used: ``syncing`` (E2E re-synchronisation), ``superseded``
+        (a newer state of the same axis arrived in the same frame)."""
+        self.events = EventLog(event_capacity)
         self.frames = 0
         self.frames_since_switch: int | None = None
+        self.tx_failures = 0
         self._wall_clock = wall_clock
         self._pending: list[tuple[int, bytes]] = []
         self._stopping = False
         self._rearm_requested = False
         self._mode_request: CommandMode | None = None
+        self._max_rx = profile.supervision.max_rx_frames_per_frame
+        self._flooded = False
         self._state_ids = {self.codec.frame_id(LoaderState, ax): ax for ax in self.axes}
+        # ids only this node transmits: a frame received on one is a second sender
+        self._own_ids: dict[int, Axis | None] = {self.codec.frame_id(FeelTiming): None}
+        for ax in Axis:
+            for kind in _TX_KINDS:
+                self._own_ids[self.codec.frame_id(kind, ax)] = ax
         self._timing_every = self._decimation(FeelTiming, None)
         self._centre_every = {ax: self._decimation(CentreCommand, ax) for ax in self.axes}
         self._control_every = {ax: self._decimation(ControlCommand, ax) for ax in self.axes}
@@ -168,23 +299,28 @@ class FeelLoop:
     # ------------------------------------------------------------------ requests
 
     def request_stop(self) -> None:
-        """Begin the shutdown: fade the feel out over ``fade_out_s``, then disengage."""
+        """Begin the shutdown: fade the rendered force out over ``fade_out_s``, then disengage."""
         if not self._stopping:
             self._stopping = True
-            self._event("stop requested: fading out")
+            self._event(LoopEventKind.STOP_REQUESTED)
 
     def request_mode(self, mode: CommandMode) -> None:
         """Switch legacy/gradient at the next frame, bumplessly."""
         self._mode_request = mode
 
     def request_rearm(self) -> None:
-        """Re-arm a latched loader at the next frame (operator action)."""
+        """Operator re-arm at the next frame (harmless before anything is engaged)."""
         self._rearm_requested = True
 
     @property
     def stopped(self) -> bool:
         """True once every axis has faded out and been disengaged."""
         return all(rt.phase is Phase.STOPPED for rt in self.axes.values())
+
+    @property
+    def confirmed(self) -> bool:
+        """True while every axis runs with the loader confirming it (READY/WATCHDOG)."""
+        return all(rt.phase is Phase.RUNNING for rt in self.axes.values())
 
     # ------------------------------------------------------------------ the frame
 
@@ -194,13 +330,29 @@ class FeelLoop:
         if self.after_publish is not None:
             self.after_publish(tick.deadline_s)
         now = self.clock.now()
-        self._read(now)
-        if self._mode_request is not None:
-            self._switch_mode(self._mode_request)
-            self._mode_request = None
+        foreign = self._read(now)
+        mode = self._mode_request
+        self._mode_request = None
+        if mode is not None and mode is not self.mode:
+            self.mode = mode
+        timeout = self.profile.state_timeout_s
+        limit = self.profile.loader.e2e_failure_limit
         for rt in self.axes.values():
-            self._supervise(rt, now)
-            self._compute(rt, now)
+            if rt.state_time_s is None:
+                evidence, age = Evidence.ABSENT, None
+            else:
+                age = now - rt.state_time_s
+                evidence = Evidence.FRESH if age <= timeout + 1e-12 else Evidence.STALE
+            inputs = Inputs(
+                now_s=now, evidence=evidence, loader=rt.state,
+                e2e_ok=rt.consecutive_errors < limit, foreign=rt.axis in foreign,
+                stop=self._stopping, rearm=self._rearm_requested, mode=mode,
+                state_age_s=age, e2e_failures=rt.consecutive_errors,
+            )
+            rt.sup, decision = supervise(self.supervision, rt.sup, inputs)
+            for ev in decision.events:
+                self.events.add(LoopEvent(now, ev.kind, rt.axis, ev.detail))
+            self._command(rt, decision, now)
         self._rearm_requested = False
         self.frames += 1
 
@@ -228,196 +380,153 @@ class FeelLoop:
                 self.sink(arb_id, data, stamp, False)
         self._pending.clear()
 
-    def _read(self, now: float) -> None:
-        while True:
-            frame = self.bus.recv(timeout=0.0)
+    def _read(self, now: float) -> set[Axis]:
+        """Drain the bus (bounded), keep the newest usable state per axis.
+
+        Returns the axes that saw a frame from a second sender this frame.
+        """
+        foreign: set[Axis] = set()
+        seen: set[int] = set()
+        fresh: set[Axis] = set()
+        codec, recv, sink = self.codec, self.bus.recv, self.sink
+        wall = self._wall_clock() if self._wall_clock is not None else None
+        timeout = self.profile.state_timeout_s
+        n = 0
+        while n < self._max_rx:
+            frame = recv(timeout=0.0)
             if frame is None:
-                return
+                break
+            n += 1
+            if frame.is_error_frame:
+                self.rx_errors["error_frame"] += 1
+                continue
+            if frame.is_remote_frame:
+                self.rx_errors["remote_frame"] += 1
+                continue
             arb_id, data = frame.arbitration_id, bytes(frame.data)
-            if self.sink is not None:
+            if sink is not None:
                 # real buses stamp frames on arrival (python-can timestamps, wall clock)
-                stamp = frame.timestamp if self._wall_clock is not None else now
-                self.sink(arb_id, data, stamp, True)
-            axis = self._state_ids.get(arb_id)
-            try:
-                msg = self.codec.decode(arb_id, data)
-            except FrameError as err:
-                self.rx_errors[err.kind] += 1
-                if axis is not None:
+                sink(arb_id, data, frame.timestamp if wall is not None else now, True)
+            if arb_id in self._own_ids and not frame.is_extended_id:
+                self.rx_errors["foreign"] += 1
+                owner = self._own_ids[arb_id]
+                if owner is None:
+                    self._event(LoopEventKind.FOREIGN_TIMING, f"0x{arb_id:x}")
+                elif owner in self.axes:
+                    foreign.add(owner)
+                    self.axes[owner].foreign += 1
+                continue
+            rec = codec.receive(arb_id, data, is_extended_id=frame.is_extended_id)
+            axis = self._state_ids.get(arb_id) if not frame.is_extended_id else None
+            if axis is not None and rec.status is not None:
+                seen.add(arb_id)  # the P01 receiver checked a frame on this id
+            if rec.kind is not None:
+                self.rx_errors[rec.kind] += 1
+                if axis is not None and rec.kind in E2E_FAILURE_KINDS:
                     self.axes[axis].consecutive_errors += 1
                 continue
-            if isinstance(msg, LoaderState) and msg.axis in self.axes:
-                rt = self.axes[msg.axis]
-                rt.state, rt.state_time_s, rt.consecutive_errors = msg, now, 0
-
-    # ------------------------------------------------------------------ supervision
-
-    def _healthy(self, rt: AxisRuntime, now: float) -> tuple[bool, str]:
-        if rt.state is None or rt.state_time_s is None:
-            return False, "no loader state"
-        if now - rt.state_time_s > self.profile.state_timeout_s:
-            return False, f"loader state lost ({(now - rt.state_time_s) * 1e3:.0f} ms old)"
-        if rt.consecutive_errors >= self.profile.loader.e2e_failure_limit:
-            return False, f"{rt.consecutive_errors} consecutive bad loader frames"
-        if rt.state.watchdog_latched or rt.state.fault:
-            return False, "loader fault latched"
-        return True, ""
-
-    def _supervise(self, rt: AxisRuntime, now: float) -> None:
-        healthy, why = self._healthy(rt, now)
-        label = rt.axis.label
-        if self._stopping and rt.phase not in (Phase.STOPPING, Phase.STOPPED):
-            if rt.phase in (Phase.WAITING,):
-                rt.phase = Phase.STOPPED
-            else:
-                rt.phase = Phase.STOPPING
-            return
-        if rt.phase is Phase.WAITING:
-            if healthy:
-                self._engage(rt, now)
-            elif rt.state is not None and (rt.state.watchdog_latched or rt.state.fault):
-                rt.phase = Phase.SAFE
-                rt.healthy_since_s = None
-        elif rt.phase in (Phase.ENGAGING, Phase.RUNNING):
-            if not healthy:
-                self._event(f"{label}: {why}: safe command")
-                self._enter_safe(rt)
-        elif rt.phase is Phase.SAFE:
-            latched = rt.state is not None and (rt.state.watchdog_latched or rt.state.fault)
-            fresh = (
-                rt.state_time_s is not None
-                and now - rt.state_time_s <= self.profile.state_timeout_s
-                and rt.consecutive_errors < self.profile.loader.e2e_failure_limit
-            )
-            if not fresh:
-                rt.healthy_since_s = None
-                return
-            if rt.healthy_since_s is None:
-                rt.healthy_since_s = now
-            held = now - rt.healthy_since_s
-            auto = self.rearm_after_s is not None and held >= self.rearm_after_s
-            if latched and (auto or self._rearm_requested):
-                self._event(f"{label}: loader back: re-arm")
-                self._queue(ControlCommand(rt.axis, ControlRequest.REARM, self.mode))
-            elif not latched and (auto or self._rearm_requested or rt.state is None):
-                self._engage(rt, now)
-
-    def _engage(self, rt: AxisRuntime, now: float) -> None:
-        self._event(f"{rt.axis.label}: engage ({self.mode.name.lower()} mode)")
-        rt.phase = Phase.ENGAGING
-        rt.gain = 0.0
-        rt.blend_offset_n = 0.0
-        rt.healthy_since_s = None
-        self._queue(ControlCommand(rt.axis, ControlRequest.ENGAGE, self.mode))
-
-    def _enter_safe(self, rt: AxisRuntime) -> None:
-        rt.phase = Phase.SAFE
-        rt.healthy_since_s = None
-        # continuity: start the safe law from the force being rendered, fade the gap out
-        safe = self._safe_command_force(rt)
-        self._start_blend(rt, rt.last_rendered_n - safe)
-        self._queue(ControlCommand(rt.axis, ControlRequest.NONE, CommandMode.GRADIENT))
-
-    def _safe_command_force(self, rt: AxisRuntime) -> float:
-        lc = self.profile.loader
-        if rt.state is None:
-            return 0.0
-        return (
-            lc.safe_gradient_n_per_m * rt.state.position_m
-            + lc.safe_damping_n_s_per_m * rt.state.velocity_m_per_s
-        )
-
-    def _start_blend(self, rt: AxisRuntime, offset_n: float) -> None:
-        rt.blend_offset_n = offset_n
-        rt.blend_rate_n_per_s = abs(offset_n) / self.blend_s if self.blend_s > 0 else float("inf")
-
-    def _switch_mode(self, mode: CommandMode) -> None:
-        if mode is self.mode:
-            return
-        self._event(f"mode switch {self.mode.name.lower()} -> {mode.name.lower()} (bumpless)")
-        old = self.mode
-        self.mode = mode
-        for rt in self.axes.values():
-            out = rt.last_output
-            if out is None or rt.state is None or rt.phase not in (Phase.RUNNING, Phase.ENGAGING):
+            if axis is None:
                 continue
-            x, v = rt.state.position_m, rt.state.velocity_m_per_s
-            before = self._mode_force(old, rt, out, x, v)
-            after = self._mode_force(mode, rt, out, x, v)
-            self._start_blend(rt, rt.blend_offset_n + before - after)
-            self._queue(ControlCommand(rt.axis, ControlRequest.NONE, mode))
-
-    def _mode_force(
-        self, mode: CommandMode, rt: AxisRuntime, out: FeelOutput, x: float, v: float
-    ) -> float:
-        """Force the loader renders under ``mode`` at ``x``, ``x'`` (faded)."""
-        if mode is CommandMode.LEGACY:
-            return rt.gain * out.force_n
-        return rt.gain * gradient_force(out, x, v)
+            if not rec.usable:
+                self.rx_info["syncing"] += 1  # valid, but the sequence is not yet trusted
+                continue
+            rt = self.axes[axis]
+            rt.consecutive_errors = 0
+            age = 0.0
+            if wall is not None and frame.timestamp > 0.0:
+                age = max(0.0, wall - frame.timestamp)
+            if age > timeout:
+                rt.stale += 1
+                self.rx_errors["stale"] += 1
+                continue
+            if axis in fresh:
+                rt.superseded += 1  # newest state wins
+                self.rx_info["superseded"] += 1
+            fresh.add(axis)
+            assert isinstance(rec.message, LoaderState)
+            rt.state, rt.state_time_s = rec.message, now - age
+        if n >= self._max_rx:
+            self.rx_errors["flood_deferred"] += 1
+            if not self._flooded:
+                self._event(LoopEventKind.RX_FLOOD, f"{n} frames")
+            self._flooded = True
+        else:
+            self._flooded = False
+        for arb_id in self._state_ids:
+            if arb_id not in seen:
+                codec.no_new_data(arb_id)
+        return foreign
 
     # ------------------------------------------------------------------ commands
 
-    def _compute(self, rt: AxisRuntime, now: float) -> None:
+    def _command(self, rt: AxisRuntime, d: Decision, now: float) -> None:
+        """Queue what ``d`` asks for (see :class:`~loader_rt.feel.supervision.Decision`)."""
         period = self.period_s
-        lc = self.profile.loader
         if rt.blend_offset_n:
             decay = rt.blend_rate_n_per_s * period
             if abs(rt.blend_offset_n) <= decay:
                 rt.blend_offset_n = 0.0
             else:
                 rt.blend_offset_n -= decay if rt.blend_offset_n > 0 else -decay
-        if rt.phase in (Phase.WAITING, Phase.STOPPED):
-            return
-        if rt.phase is Phase.SAFE:
-            self._queue(
-                GradientCommand(
-                    rt.axis, lc.safe_gradient_n_per_m, lc.safe_damping_n_s_per_m, rt.blend_offset_n
-                )
-            )
-            rt.last_rendered_n = self._safe_command_force(rt) + rt.blend_offset_n
-            self._keepalive(rt, CommandMode.GRADIENT)
-            return
-        if rt.phase is Phase.ENGAGING:
-            rt.gain = min(1.0, rt.gain + (period / lc.fade_in_s if lc.fade_in_s > 0 else 1.0))
-            if rt.gain >= 1.0:
-                rt.phase = Phase.RUNNING
-        elif rt.phase is Phase.STOPPING:
-            fade = self.profile.fade_out_s
-            rt.gain = max(0.0, rt.gain - (period / fade if fade > 0 else 1.0))
-        assert rt.state is not None
-        x, v = rt.state.position_m, rt.state.velocity_m_per_s
-        rt.feel, out = step(rt.params, rt.feel, x, v)
-        rt.last_output = out
-        g = rt.gain
-        if self.mode is CommandMode.LEGACY:
-            force = g * out.force_n + rt.blend_offset_n
-            limit = rt.params.force_limit_n
-            force = max(-limit, min(limit, force))
-            self._queue(ForceCommand(rt.axis, force))
-            rt.last_rendered_n = force
-        else:
-            self._queue(
-                GradientCommand(
-                    rt.axis,
-                    g * out.gradient_n_per_m,
-                    g * out.damping_n_s_per_m,
-                    g * out.offset_force_n + rt.blend_offset_n,
-                )
-            )
-            if self.frames % self._centre_every[rt.axis] == 0:
-                self._queue(CentreCommand(rt.axis, out.centre_m))
-            rt.last_rendered_n = g * gradient_force(out, x, v) + rt.blend_offset_n
-        rt.trace.add(now, x, rt.last_rendered_n)
-        if rt.phase is Phase.STOPPING and g <= 0.0:
-            self._queue(ControlCommand(rt.axis, ControlRequest.DISENGAGE, self.mode))
-            rt.phase = Phase.STOPPED
-            self._event(f"{rt.axis.label}: faded out, disengaged")
-            return
-        self._keepalive(rt, self.mode)
+        control = d.control
+        if control is not None and control is not ControlRequest.DISENGAGE:
+            self._queue(ControlCommand(rt.axis, control, d.mode))
+        if d.law is not Law.NONE:
+            law = self._law(rt, d)
+            x, v = (rt.state.position_m, rt.state.velocity_m_per_s) if rt.state else (0.0, 0.0)
+            target = law[0] * x + law[1] * v + law[2]
+            if d.blend:
+                self._start_blend(rt, self._rendered_now(rt) - target)
+            k, b, f = law[0], law[1], law[2] + rt.blend_offset_n
+            if d.mode is CommandMode.LEGACY:
+                limit = rt.params.force_limit_n
+                f = max(-limit, min(limit, f))
+                self._queue(ForceCommand(rt.axis, f))
+            else:
+                self._queue(GradientCommand(rt.axis, k, b, f))
+                if d.blend or self.frames % self._centre_every[rt.axis] == 0:
+                    centre = rt.last_output.centre_m if (
+                        d.law is Law.FEEL and rt.last_output is not None) else 0.0
+                    self._queue(CentreCommand(rt.axis, centre))
+            rt.sent = (k, b, f)
+            rt.last_rendered_n = k * x + b * v + f
+            rt.trace.add(now, x, rt.last_rendered_n)
+        if control is ControlRequest.DISENGAGE:
+            self._queue(ControlCommand(rt.axis, control, d.mode))
+            rt.sent = None
+        elif control is None and d.law is not Law.NONE \
+                and self.frames % self._control_every[rt.axis] == 0:
+            self._queue(ControlCommand(rt.axis, ControlRequest.NONE, d.mode))
 
-    def _keepalive(self, rt: AxisRuntime, mode: CommandMode) -> None:
-        if self.frames % self._control_every[rt.axis] == 0:
-            self._queue(ControlCommand(rt.axis, ControlRequest.NONE, mode))
+    def _law(self, rt: AxisRuntime, d: Decision) -> tuple[float, float, float]:
+        """``(K, b, F)`` of the law at gain: the loader renders ``K x + b x' + F``
+        (``K (x - x0)`` folded into ``F``; a legacy force is ``(0, 0, F)``)."""
+        g = d.gain
+        if d.law is Law.SAFE:
+            lc = self.profile.loader
+            return g * lc.safe_gradient_n_per_m, g * lc.safe_damping_n_s_per_m, 0.0
+        assert rt.state is not None, "the feel law needs a fresh state (supervision rule)"
+        rt.feel, out = step(rt.params, rt.feel, rt.state.position_m, rt.state.velocity_m_per_s)
+        rt.last_output = out
+        if d.mode is CommandMode.LEGACY:
+            return 0.0, 0.0, g * out.force_n
+        k = g * out.gradient_n_per_m
+        return k, g * out.damping_n_s_per_m, g * out.offset_force_n - k * out.centre_m
+
+    def _rendered_now(self, rt: AxisRuntime) -> float:
+        """The force the loader renders now under the last command sent."""
+        if rt.sent is None:
+            return 0.0
+        k, b, f = rt.sent
+        if rt.state is None:
+            return f
+        return k * rt.state.position_m + b * rt.state.velocity_m_per_s + f
+
+    def _start_blend(self, rt: AxisRuntime, offset_n: float) -> None:
+        if not math.isfinite(offset_n):
+            offset_n = 0.0
+        rt.blend_offset_n = offset_n
+        rt.blend_rate_n_per_s = abs(offset_n) / self.blend_s if self.blend_s > 0 else math.inf
 
     # ------------------------------------------------------------------ helpers
 
@@ -430,8 +539,9 @@ class FeelLoop:
             return 1
         return max(1, round(cycle / self.period_s))
 
-    def _event(self, text: str) -> None:
-        self.events.append((self.clock.now(), text))
+    def _event(self, kind: LoopEventKind | EventKind, detail: str = "",
+               axis: Axis | None = None) -> None:
+        self.events.add(LoopEvent(self.clock.now(), kind, axis, detail))
 
     def phases(self) -> dict[str, str]:
         return {rt.axis.label: rt.phase.value for rt in self.axes.values()}
@@ -446,4 +556,4 @@ class FeelLoop:
         }
 
 
-__all__ = ["AxisRuntime", "FeelLoop", "Phase", "Trace"]
+__all__ = ["AxisRuntime", "EventLog", "FeelLoop", "LoopEvent", "LoopEventKind", "Phase", "Trace"]

@@ -1,0 +1,456 @@
+"""Supervision of one loaded axis as a pure state machine.
+
+``supervise(config, state, inputs) -> (state, decision)``: no clock, no I/O,
+no bus. The frame loop gathers the inputs (how fresh the loader's state is,
+the E2E verdicts, the loader's own status bits, second senders, operator
+requests), calls this once per axis per frame and sends what the decision
+asks for. Every safety rule of the feel computer lives here, so it is tested
+as a table (``tests/test_supervision_table.py``).
+
+Phases::
+
+    WAITING --fresh, healthy--> ENGAGING --loader confirms, faded in--> RUNNING
+    WAITING --loader latched at start-up--> LATCHED (operator re-arm)
+    ENGAGING/RUNNING --any fault--> SAFE --healthy for the hold, attempt left--> ENGAGING
+    SAFE --attempts used up--> LATCHED --operator re-arm--> ENGAGING (or REARM first)
+    any --stop--> STOPPING --faded out--> STOPPED (DISENGAGE)
+
+Rules (each one a row of the table test):
+
+- **The loader's word is the truth.** ENGAGE is re-sent every
+  ``engage_retry_s`` until the loader reports engaged in the commanded mode;
+  the feel fades in only from then on; no confirmation within
+  ``engage_timeout_s`` is a fault. A loader that drops out of engaged, or
+  reports another mode than commanded (beyond ``mode_confirm_s`` after a
+  switch), is a fault.
+- **Faults** (state absent or older than the state timeout, consecutive E2E
+  failures at the limit, a latched loader, a second sender on the axis's ids)
+  put the axis on the safe law: a soft centring spring the loader renders
+  from its own position (so it needs no state from us), started from the
+  force being rendered (``Decision.blend``).
+- **Stop is always safe.** From any phase the force actually rendered is
+  faded out (the feel law, or the safe law if the axis is SAFE or its state
+  goes bad while stopping: the feel law is never computed from a state the
+  loop does not hold as fresh), then DISENGAGE.
+- **Re-arm policy.** A loader found latched at start-up waits for the
+  operator unless ``rearm_at_startup``; otherwise recovery (REARM of a
+  latched loader, or ENGAGE of a passive one) is attempted after
+  ``recover_hold_s`` of healthy state, at most ``rearm_attempts`` times with
+  the hold growing by ``rearm_backoff`` each time; then LATCHED until an
+  operator re-arm. The count is forgiven after ``attempts_reset_s`` RUNNING.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass, replace
+
+from loader_rt.config import Profile
+from loader_rt.messages import CommandMode, ControlRequest, LoaderState
+
+
+class Phase(enum.Enum):
+    """Supervision phase of one axis."""
+
+    WAITING = "waiting"
+    """No fresh, valid loader state yet: nothing engaged."""
+    ENGAGING = "engaging"
+    """ENGAGE sent; fading in once the loader confirms."""
+    RUNNING = "running"
+    """Feel law at full gain, loader confirmed engaged in the commanded mode."""
+    SAFE = "safe"
+    """A fault: the safe law, recovery attempts pending."""
+    LATCHED = "latched"
+    """Safe law; waits for an operator re-arm (latched at start-up, attempts used up)."""
+    STOPPING = "stopping"
+    STOPPED = "stopped"
+
+
+class Law(enum.Enum):
+    """Which command law the loop streams."""
+
+    NONE = "none"
+    """Nothing (not engaged, or stopped)."""
+    FEEL = "feel"
+    """The feel computer's commands (legacy force or gradient set), times the gain."""
+    SAFE = "safe"
+    """The safe centring gradient (rendered by the loader from its own position), times the gain."""
+
+
+class Evidence(enum.Enum):
+    """How fresh the newest usable loader state is."""
+
+    ABSENT = "absent"
+    """Never received one."""
+    FRESH = "fresh"
+    """Within the state timeout (judged by the loop from reception evidence)."""
+    STALE = "stale"
+    """Older than the state timeout."""
+
+
+class EventKind(enum.Enum):
+    """What happened (typed events; text is made by :attr:`Event.text`)."""
+
+    ENGAGE_SENT = "engage sent"
+    ENGAGE_CONFIRMED = "loader confirmed engaged"
+    RUNNING = "running"
+    ENGAGE_TIMEOUT = "loader did not confirm engage"
+    LOADER_DISENGAGED = "loader dropped out of engaged"
+    MODE_MISMATCH = "loader reports another mode"
+    STATE_LOST = "loader state lost"
+    E2E_FAILURES = "consecutive bad loader frames"
+    LOADER_LATCHED = "loader fault latched"
+    FOREIGN_SENDER = "second sender on this axis's ids"
+    REARM_SENT = "re-arm sent"
+    REARM_NEEDED = "loader latched at start-up: operator re-arm needed"
+    REARM_EXHAUSTED = "recovery attempts used up: operator re-arm needed"
+    OPERATOR_REARM = "operator re-arm"
+    MODE_SWITCH = "mode switch"
+    STOP_REQUESTED = "stop requested: fading out"
+    STOP_ON_SAFE_LAW = "state lost while stopping: fading the safe law out"
+    DISENGAGED = "faded out, disengaged"
+
+
+FAULTS = frozenset({
+    EventKind.ENGAGE_TIMEOUT, EventKind.LOADER_DISENGAGED, EventKind.MODE_MISMATCH,
+    EventKind.STATE_LOST, EventKind.E2E_FAILURES, EventKind.LOADER_LATCHED,
+    EventKind.FOREIGN_SENDER,
+})
+"""Event kinds that put an engaged axis on the safe law."""
+
+
+@dataclass(frozen=True, slots=True)
+class Event:
+    """One supervision event (the loop stamps it with the time and the axis)."""
+
+    kind: EventKind
+    detail: str = ""
+
+    @property
+    def text(self) -> str:
+        return f"{self.kind.value}: {self.detail}" if self.detail else self.kind.value
+
+
+@dataclass(frozen=True, slots=True)
+class SupervisionConfig:
+    """Timing and policy of the supervision (validated by ``loader_rt.config``)."""
+
+    period_s: float
+    fade_in_s: float = 0.2
+    """Feel-side fade-in once the loader confirms (0 = at once)."""
+    fade_out_s: float = 0.5
+    engage_timeout_s: float = 0.5
+    engage_retry_s: float = 0.1
+    mode_confirm_s: float = 0.2
+    """How long the loader may report the old mode after a mode switch."""
+    recover_hold_s: float = 1.0
+    """Healthy state needed before a recovery attempt (the first; then x backoff)."""
+    rearm_attempts: int = 3
+    rearm_backoff: float = 2.0
+    rearm_at_startup: bool = False
+    attempts_reset_s: float = 60.0
+
+    @classmethod
+    def from_profile(cls, profile: Profile) -> SupervisionConfig:
+        """The supervision of ``profile`` at its frame period."""
+        sv = profile.supervision
+        return cls(
+            period_s=profile.period_s,
+            fade_in_s=profile.loader.fade_in_s,
+            fade_out_s=profile.fade_out_s,
+            engage_timeout_s=sv.engage_timeout_s,
+            engage_retry_s=sv.engage_retry_s,
+            mode_confirm_s=sv.mode_confirm_s,
+            recover_hold_s=sv.recover_hold_s,
+            rearm_attempts=sv.rearm_attempts,
+            rearm_backoff=sv.rearm_backoff,
+            rearm_at_startup=sv.rearm_at_startup,
+            attempts_reset_s=sv.attempts_reset_s,
+        )
+
+
+@dataclass(frozen=True, slots=True)
+class Inputs:
+    """What the loop knows about one axis this frame."""
+
+    now_s: float
+    evidence: Evidence
+    loader: LoaderState | None = None
+    """The newest usable loader state (its status bits are the loader's word)."""
+    e2e_ok: bool = True
+    """Consecutive E2E failures below the limit."""
+    foreign: bool = False
+    """A frame from a second sender on this axis's ids arrived this frame."""
+    stop: bool = False
+    rearm: bool = False
+    """Operator re-arm (SIGUSR1)."""
+    mode: CommandMode | None = None
+    """Requested command mode (None: keep)."""
+    state_age_s: float | None = None
+    """For the event text only."""
+    e2e_failures: int = 0
+    """For the event text only."""
+
+
+@dataclass(frozen=True, slots=True)
+class AxisSupervision:
+    """The supervision state of one axis between frames."""
+
+    mode: CommandMode
+    phase: Phase = Phase.WAITING
+    gain: float = 0.0
+    stop_law: Law = Law.NONE
+    confirmed: bool = False
+    engage_start_s: float = 0.0
+    engage_sent_s: float = 0.0
+    mode_since_s: float = -math.inf
+    healthy_since_s: float | None = None
+    attempts: int = 0
+    next_attempt_s: float = -math.inf
+    running_since_s: float | None = None
+    engage_when_clear: bool = False
+    """A REARM was sent: engage as soon as the loader reports the latch cleared."""
+    rearm_sent_s: float = -math.inf
+
+
+@dataclass(frozen=True, slots=True)
+class Decision:
+    """What the loop sends this frame for one axis."""
+
+    law: Law
+    gain: float
+    mode: CommandMode
+    """Wire mode of the law (the safe law is a gradient command)."""
+    control: ControlRequest | None = None
+    """A request to send now (None: only the periodic keep-alive)."""
+    blend: bool = False
+    """The rendered law changes here: start it from the force being rendered."""
+    events: tuple[Event, ...] = ()
+
+
+def initial(mode: CommandMode) -> AxisSupervision:
+    """The state before the first frame."""
+    return AxisSupervision(mode=mode)
+
+
+def _fault(inp: Inputs) -> Event | None:
+    """The data fault of this frame, if any (the loader's engaged/mode bits aside)."""
+    if inp.foreign:
+        return Event(EventKind.FOREIGN_SENDER)
+    if inp.evidence is Evidence.ABSENT:
+        return Event(EventKind.STATE_LOST, "no loader state")
+    if inp.evidence is Evidence.STALE:
+        age = "" if inp.state_age_s is None else f"{inp.state_age_s * 1e3:.0f} ms old"
+        return Event(EventKind.STATE_LOST, age)
+    if not inp.e2e_ok:
+        return Event(EventKind.E2E_FAILURES, f"{inp.e2e_failures} in a row")
+    lv = inp.loader
+    if lv is not None and (lv.watchdog_latched or lv.fault):
+        return Event(EventKind.LOADER_LATCHED,
+                     "fault" if lv.fault else "command watchdog")
+    return None
+
+
+def _data_ok(inp: Inputs) -> bool:
+    return (inp.evidence is Evidence.FRESH and inp.e2e_ok and not inp.foreign
+            and inp.loader is not None)
+
+
+def _latched(inp: Inputs) -> bool:
+    lv = inp.loader
+    return lv is not None and (lv.watchdog_latched or lv.fault)
+
+
+def _wire(law: Law, mode: CommandMode) -> CommandMode:
+    return CommandMode.GRADIENT if law is Law.SAFE else mode
+
+
+def _engage(s: AxisSupervision, now: float, events: list[Event]) -> AxisSupervision:
+    events.append(Event(EventKind.ENGAGE_SENT, f"{s.mode.name.lower()} mode"))
+    return replace(s, phase=Phase.ENGAGING, gain=0.0, confirmed=False, engage_start_s=now,
+                   engage_sent_s=now, mode_since_s=now, healthy_since_s=None,
+                   engage_when_clear=False)
+
+
+def _to_safe(s: AxisSupervision, fault: Event, events: list[Event]) -> AxisSupervision:
+    events.append(fault)
+    return replace(s, phase=Phase.SAFE, gain=1.0, confirmed=False, healthy_since_s=None,
+                   running_since_s=None, engage_when_clear=False)
+
+
+def supervise(
+    cfg: SupervisionConfig, s: AxisSupervision, inp: Inputs
+) -> tuple[AxisSupervision, Decision]:
+    """One frame of supervision for one axis (see the module docstring)."""
+    now = inp.now_s
+    events: list[Event] = []
+    control: ControlRequest | None = None
+    blend = False
+    fault = _fault(inp)
+    before = s
+
+    if inp.stop and s.phase not in (Phase.STOPPING, Phase.STOPPED):
+        events.append(Event(EventKind.STOP_REQUESTED))
+        if s.phase is Phase.WAITING or (s.phase is Phase.ENGAGING and s.gain <= 0.0):
+            # nothing is rendered yet: disengage at once (in case the loader engaged unseen)
+            events.append(Event(EventKind.DISENGAGED))
+            s = replace(s, phase=Phase.STOPPED, gain=0.0, stop_law=Law.NONE)
+            return s, Decision(Law.NONE, 0.0, s.mode, ControlRequest.DISENGAGE, False,
+                               tuple(events))
+        if s.phase in (Phase.ENGAGING, Phase.RUNNING) and fault is None:
+            s = replace(s, phase=Phase.STOPPING, stop_law=Law.FEEL)
+        else:
+            if s.phase in (Phase.ENGAGING, Phase.RUNNING):
+                events.append(fault)  # type: ignore[arg-type]
+                blend = True
+            s = replace(s, phase=Phase.STOPPING, stop_law=Law.SAFE,
+                        gain=1.0 if s.phase in (Phase.SAFE, Phase.LATCHED) or blend else s.gain)
+
+    if inp.mode is not None and inp.mode is not s.mode and s.phase not in (
+            Phase.STOPPING, Phase.STOPPED):
+        events.append(Event(EventKind.MODE_SWITCH,
+                            f"{s.mode.name.lower()} -> {inp.mode.name.lower()} (bumpless)"))
+        s = replace(s, mode=inp.mode, mode_since_s=now)
+        if s.phase in (Phase.ENGAGING, Phase.RUNNING):
+            control = ControlRequest.NONE
+            blend = True
+
+    phase = s.phase
+    if phase is Phase.WAITING:
+        if _data_ok(inp):
+            if not _latched(inp):
+                s = _engage(s, now, events)
+                control = ControlRequest.ENGAGE
+            elif cfg.rearm_at_startup and cfg.rearm_attempts > 0:
+                s = _to_safe(s, Event(EventKind.LOADER_LATCHED, "at start-up"), events)
+            else:
+                events.append(Event(EventKind.REARM_NEEDED, "SIGUSR1 re-arms"))
+                s = replace(s, phase=Phase.LATCHED, gain=1.0)
+            blend = s.phase in (Phase.SAFE, Phase.LATCHED)
+
+    elif phase is Phase.ENGAGING:
+        lv = inp.loader
+        if fault is not None:
+            s = _to_safe(s, fault, events)
+            blend = True
+        elif lv is not None and lv.engaged and lv.mode is s.mode:
+            if not s.confirmed:
+                events.append(Event(EventKind.ENGAGE_CONFIRMED))
+            step = cfg.period_s / cfg.fade_in_s if cfg.fade_in_s > 0 else 1.0
+            gain = min(1.0, s.gain + step) if s.confirmed or cfg.fade_in_s <= 0 else 0.0
+            s = replace(s, confirmed=True, gain=gain)
+            if gain >= 1.0:
+                events.append(Event(EventKind.RUNNING))
+                s = replace(s, phase=Phase.RUNNING, running_since_s=now)
+        elif s.confirmed and lv is not None and lv.engaged:
+            if now - s.mode_since_s > cfg.mode_confirm_s:
+                s = _to_safe(s, Event(EventKind.MODE_MISMATCH, lv.mode.name.lower()), events)
+                blend = True
+        elif s.confirmed:
+            s = _to_safe(s, Event(EventKind.LOADER_DISENGAGED), events)
+            blend = True
+        elif now - s.engage_start_s >= cfg.engage_timeout_s - 1e-12:
+            s = _to_safe(s, Event(EventKind.ENGAGE_TIMEOUT,
+                                  f"{cfg.engage_timeout_s:g} s"), events)
+            blend = True
+        elif now - s.engage_sent_s >= cfg.engage_retry_s - 1e-12:
+            control = ControlRequest.ENGAGE
+            s = replace(s, engage_sent_s=now)
+
+    elif phase is Phase.RUNNING:
+        lv = inp.loader
+        if fault is not None:
+            s = _to_safe(s, fault, events)
+            blend = True
+        elif lv is not None and not lv.engaged:
+            s = _to_safe(s, Event(EventKind.LOADER_DISENGAGED), events)
+            blend = True
+        elif lv is not None and lv.mode is not s.mode and now - s.mode_since_s > cfg.mode_confirm_s:
+            s = _to_safe(s, Event(EventKind.MODE_MISMATCH, lv.mode.name.lower()), events)
+            blend = True
+        elif (s.attempts and s.running_since_s is not None
+              and now - s.running_since_s >= cfg.attempts_reset_s):
+            s = replace(s, attempts=0)
+
+    elif phase in (Phase.SAFE, Phase.LATCHED):
+        if not _data_ok(inp):
+            s = replace(s, healthy_since_s=None)
+        else:
+            latched = _latched(inp)
+            healthy_since = s.healthy_since_s if s.healthy_since_s is not None else now
+            s = replace(s, healthy_since_s=healthy_since)
+            if inp.rearm:
+                events.append(Event(EventKind.OPERATOR_REARM))
+                s = replace(s, attempts=0, next_attempt_s=-math.inf)
+                if latched:
+                    control = ControlRequest.REARM
+                    s = replace(s, phase=Phase.SAFE, engage_when_clear=True, rearm_sent_s=now)
+                else:
+                    s = _engage(s, now, events)
+                    control = ControlRequest.ENGAGE
+            elif s.engage_when_clear and not latched:
+                s = _engage(s, now, events)
+                control = ControlRequest.ENGAGE
+            elif s.engage_when_clear and now - s.rearm_sent_s >= cfg.engage_timeout_s:
+                s = replace(s, engage_when_clear=False)  # the re-arm did not take
+            elif (phase is Phase.SAFE and not s.engage_when_clear
+                  and now - healthy_since >= cfg.recover_hold_s - 1e-12
+                  and now >= s.next_attempt_s):
+                if s.attempts >= cfg.rearm_attempts:
+                    events.append(Event(EventKind.REARM_EXHAUSTED,
+                                        f"{s.attempts} attempts; SIGUSR1 re-arms"))
+                    s = replace(s, phase=Phase.LATCHED)
+                else:
+                    n = s.attempts + 1
+                    wait = cfg.recover_hold_s * cfg.rearm_backoff ** n
+                    s = replace(s, attempts=n, next_attempt_s=now + wait)
+                    if latched:
+                        events.append(Event(EventKind.REARM_SENT,
+                                            f"attempt {n} of {cfg.rearm_attempts}"))
+                        control = ControlRequest.REARM
+                        s = replace(s, engage_when_clear=True, rearm_sent_s=now)
+                    else:
+                        s = _engage(s, now, events)
+                        control = ControlRequest.ENGAGE
+        if s.phase is Phase.ENGAGING:
+            blend = True
+
+    if s.phase is Phase.STOPPING:
+        if s.stop_law is Law.FEEL and fault is not None:
+            events.append(Event(EventKind.STOP_ON_SAFE_LAW, fault.text))
+            s = replace(s, stop_law=Law.SAFE)
+            blend = True
+        step = cfg.period_s / cfg.fade_out_s if cfg.fade_out_s > 0 else 1.0
+        gain = max(0.0, s.gain - step)
+        s = replace(s, gain=gain)
+        if gain <= 0.0:
+            events.append(Event(EventKind.DISENGAGED))
+            s = replace(s, phase=Phase.STOPPED)
+            return s, Decision(s.stop_law, 0.0, _wire(s.stop_law, s.mode),
+                               ControlRequest.DISENGAGE, blend, tuple(events))
+        return s, Decision(s.stop_law, gain, _wire(s.stop_law, s.mode), control, blend,
+                           tuple(events))
+
+    law = {Phase.WAITING: Law.NONE, Phase.STOPPED: Law.NONE, Phase.ENGAGING: Law.FEEL,
+           Phase.RUNNING: Law.FEEL, Phase.SAFE: Law.SAFE, Phase.LATCHED: Law.SAFE}[s.phase]
+    if law is Law.SAFE and before.phase not in (Phase.SAFE, Phase.LATCHED):
+        control = ControlRequest.NONE if control is None else control  # loader to gradient mode
+    gain = s.gain if law is Law.FEEL else (1.0 if law is Law.SAFE else 0.0)
+    return s, Decision(law, gain, _wire(law, s.mode), control, blend, tuple(events))
+
+
+__all__ = [
+    "FAULTS",
+    "AxisSupervision",
+    "Decision",
+    "Event",
+    "EventKind",
+    "Evidence",
+    "Inputs",
+    "Law",
+    "Phase",
+    "SupervisionConfig",
+    "initial",
+    "supervise",
+]
