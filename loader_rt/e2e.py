@@ -20,7 +20,9 @@ The model is the profile's own check (AUTOSAR E2E library, Profile 1):
   reports ``SYNC`` for ``SyncCounterInit`` consecutive good frames before
   it reports ``OK`` again;
 - a check call with no frame is ``NONEWDATA``; ``MaxDeltaCounter`` grows by
-  one per such call (time passes, so a larger gap is expected), and after
+  one per such call (time passes, so a larger gap is expected; the profile
+  also widens it on calls with data, which would make ``MaxDeltaCounterInit``
+  one more than it says: here it is exactly the largest accepted delta), and after
   more than ``MaxNoNewOrRepeatedData`` such calls (or repeats) the next good
   frame starts a re-synchronisation;
 - a failed CRC (or the invalid counter 15) is ``WRONGCRC`` and changes nothing.
@@ -149,7 +151,6 @@ class P01Receiver:
     def check(self, counter: int, crc_ok: bool) -> P01Status:
         """Judge one received frame from its alive counter and its CRC verdict."""
         cfg = self.config
-        self._tick()
         if not crc_ok or not 0 <= counter < COUNTER_MODULUS:
             self.status = P01Status.WRONGCRC
             return self.status

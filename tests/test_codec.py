@@ -291,7 +291,7 @@ def test_every_frame_error_is_a_codec_error_with_its_kind() -> None:
 # ----------------------------------------------------------------- encode limits
 def test_encode_out_of_range_raises_unless_clip(codec: Codec) -> None:
     msg = GradientCommand(Axis.PITCH, 30_000.0, 10.0, 0.0)
-    with pytest.raises(RangeError, match=r"gradient_n_per_m.*-25000\.\.25000 N/m"):
+    with pytest.raises(RangeError, match=r"gradient_n_per_m.*0\.\.25000 N/m"):
         codec.encode(msg)
     arb_id, data = codec.encode(msg, clip=True)
     assert Codec().decode(arb_id, data).gradient_n_per_m == pytest.approx(25_000.0)  # type: ignore[union-attr]

@@ -322,6 +322,11 @@ def supervise(
             if not _latched(inp):
                 s = _engage(s, now, events)
                 control = ControlRequest.ENGAGE
+            elif inp.rearm:
+                events.append(Event(EventKind.OPERATOR_REARM))
+                control = ControlRequest.REARM
+                s = replace(s, phase=Phase.SAFE, gain=1.0, engage_when_clear=True,
+                            rearm_sent_s=now)
             elif cfg.rearm_at_startup and cfg.rearm_attempts > 0:
                 s = _to_safe(s, Event(EventKind.LOADER_LATCHED, "at start-up"), events)
             else:

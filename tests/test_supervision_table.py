@@ -1,0 +1,313 @@
+"""The supervision state machine as a table: every phase x every input class.
+
+Each row is (phase the axis is in, what the loop saw this frame) -> (next phase,
+law streamed, control request sent, events). The defects found in the first
+version (issue 8) are rows with ids ``defect-*``: each fails on the old
+``FeelLoop._supervise`` behaviour and passes here.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import math
+
+import pytest
+
+from loader_rt.config import load_profile
+from loader_rt.feel.supervision import (
+    AxisSupervision,
+    Decision,
+    EventKind,
+    Evidence,
+    Inputs,
+    Law,
+    Phase,
+    SupervisionConfig,
+    initial,
+    supervise,
+)
+from loader_rt.messages import Axis, CommandMode, ControlRequest, LoaderState
+
+NOW = 10.0
+CFG = SupervisionConfig(period_s=0.03125, fade_in_s=0.2, fade_out_s=0.5, engage_timeout_s=0.5,
+                        engage_retry_s=0.1, mode_confirm_s=0.2, recover_hold_s=1.0,
+                        rearm_attempts=3, rearm_backoff=2.0)
+LEG, GRAD = CommandMode.LEGACY, CommandMode.GRADIENT
+E = EventKind
+ENGAGE, REARM, DISENGAGE, NONE = (ControlRequest.ENGAGE, ControlRequest.REARM,
+                                  ControlRequest.DISENGAGE, ControlRequest.NONE)
+
+
+def loader(*, engaged: bool = True, mode: CommandMode = LEG, latched: bool = False,
+           fault: bool = False) -> LoaderState:
+    return LoaderState(Axis.PITCH, 0.01, 0.0, 17.5, engaged, mode, fault, latched)
+
+
+BASE = initial(LEG)
+STATES: dict[str, AxisSupervision] = {
+    "waiting": BASE,
+    "engaging": dataclasses.replace(BASE, phase=Phase.ENGAGING, engage_start_s=NOW - 0.05,
+                                    engage_sent_s=NOW - 0.05, mode_since_s=NOW - 0.05),
+    "fading-in": dataclasses.replace(BASE, phase=Phase.ENGAGING, gain=0.5, confirmed=True,
+                                     engage_start_s=NOW - 0.2, engage_sent_s=NOW - 0.2,
+                                     mode_since_s=NOW - 0.1),
+    "running": dataclasses.replace(BASE, phase=Phase.RUNNING, gain=1.0, confirmed=True,
+                                   mode_since_s=5.0, running_since_s=5.0),
+    "safe": dataclasses.replace(BASE, phase=Phase.SAFE, gain=1.0),
+    "latched": dataclasses.replace(BASE, phase=Phase.LATCHED, gain=1.0),
+    "stopping": dataclasses.replace(BASE, phase=Phase.STOPPING, gain=0.5, stop_law=Law.FEEL),
+    "stopping-safe": dataclasses.replace(BASE, phase=Phase.STOPPING, gain=0.5,
+                                         stop_law=Law.SAFE),
+    "stopped": dataclasses.replace(BASE, phase=Phase.STOPPED),
+}
+
+HEALTHY = Inputs(NOW, Evidence.FRESH, loader())
+INPUTS: dict[str, Inputs] = {
+    "absent": Inputs(NOW, Evidence.ABSENT),
+    "healthy": HEALTHY,
+    "passive": dataclasses.replace(HEALTHY, loader=loader(engaged=False)),
+    "other-mode": dataclasses.replace(HEALTHY, loader=loader(mode=GRAD)),
+    "latched": dataclasses.replace(HEALTHY, loader=loader(engaged=False, latched=True)),
+    "fault": dataclasses.replace(HEALTHY, loader=loader(engaged=False, fault=True)),
+    "stale": dataclasses.replace(HEALTHY, evidence=Evidence.STALE, state_age_s=0.08),
+    "e2e": dataclasses.replace(HEALTHY, e2e_ok=False, e2e_failures=5),
+    "foreign": dataclasses.replace(HEALTHY, foreign=True),
+    "stop": dataclasses.replace(HEALTHY, stop=True),
+    "stop-stale": dataclasses.replace(HEALTHY, stop=True, evidence=Evidence.STALE),
+    "rearm-latched": dataclasses.replace(HEALTHY, rearm=True,
+                                         loader=loader(engaged=False, latched=True)),
+    "rearm-passive": dataclasses.replace(HEALTHY, rearm=True, loader=loader(engaged=False)),
+    "mode": dataclasses.replace(HEALTHY, mode=GRAD),
+}
+
+SAFE_ = (Phase.SAFE, Law.SAFE, NONE)  # entering SAFE switches the loader to gradient mode
+S = E.STOP_REQUESTED
+
+# (state, input) -> (phase, law, control, events); the full product is checked below
+TABLE: dict[tuple[str, str], tuple[Phase, Law, ControlRequest | None, tuple[EventKind, ...]]] = {}
+
+
+def row(state: str, inputs: str, phase: Phase, law: Law, control: ControlRequest | None,
+        *events: EventKind) -> None:
+    TABLE[(state, inputs)] = (phase, law, control, events)
+
+
+def safe(state: str, inputs: str, *events: EventKind) -> None:
+    row(state, inputs, *SAFE_, *events)
+
+
+# WAITING: engage on the first fresh, healthy state; a latched loader waits for the operator
+row("waiting", "absent", Phase.WAITING, Law.NONE, None)
+for name in ("healthy", "passive", "other-mode", "rearm-passive"):
+    row("waiting", name, Phase.ENGAGING, Law.FEEL, ENGAGE, E.ENGAGE_SENT)
+row("waiting", "mode", Phase.ENGAGING, Law.FEEL, ENGAGE, E.MODE_SWITCH, E.ENGAGE_SENT)
+row("waiting", "latched", Phase.LATCHED, Law.SAFE, NONE, E.REARM_NEEDED)
+row("waiting", "fault", Phase.LATCHED, Law.SAFE, NONE, E.REARM_NEEDED)
+for name in ("stale", "e2e", "foreign"):
+    row("waiting", name, Phase.WAITING, Law.NONE, None)
+row("waiting", "stop", Phase.STOPPED, Law.NONE, DISENGAGE, S, E.DISENGAGED)
+row("waiting", "stop-stale", Phase.STOPPED, Law.NONE, DISENGAGE, S, E.DISENGAGED)
+row("waiting", "rearm-latched", Phase.SAFE, Law.SAFE, REARM, E.OPERATOR_REARM)
+
+# ENGAGING before the loader confirms: nothing rendered yet (gain 0)
+safe("engaging", "absent", E.STATE_LOST)
+row("engaging", "healthy", Phase.ENGAGING, Law.FEEL, None, E.ENGAGE_CONFIRMED)
+row("engaging", "passive", Phase.ENGAGING, Law.FEEL, None)
+row("engaging", "other-mode", Phase.ENGAGING, Law.FEEL, None)
+row("engaging", "rearm-passive", Phase.ENGAGING, Law.FEEL, None)
+row("engaging", "mode", Phase.ENGAGING, Law.FEEL, NONE, E.MODE_SWITCH)
+for name, kind in (("latched", E.LOADER_LATCHED), ("fault", E.LOADER_LATCHED),
+                   ("rearm-latched", E.LOADER_LATCHED), ("stale", E.STATE_LOST),
+                   ("e2e", E.E2E_FAILURES), ("foreign", E.FOREIGN_SENDER)):
+    safe("engaging", name, kind)
+row("engaging", "stop", Phase.STOPPED, Law.NONE, DISENGAGE, S, E.DISENGAGED)
+row("engaging", "stop-stale", Phase.STOPPED, Law.NONE, DISENGAGE, S, E.DISENGAGED)
+
+# ENGAGING, confirmed, fading in
+row("fading-in", "healthy", Phase.ENGAGING, Law.FEEL, None)
+row("fading-in", "other-mode", Phase.ENGAGING, Law.FEEL, None)  # within mode_confirm_s
+row("fading-in", "mode", Phase.ENGAGING, Law.FEEL, NONE, E.MODE_SWITCH)
+safe("fading-in", "passive", E.LOADER_DISENGAGED)
+safe("fading-in", "rearm-passive", E.LOADER_DISENGAGED)
+for name, kind in (("absent", E.STATE_LOST), ("latched", E.LOADER_LATCHED),
+                   ("fault", E.LOADER_LATCHED), ("rearm-latched", E.LOADER_LATCHED),
+                   ("stale", E.STATE_LOST), ("e2e", E.E2E_FAILURES),
+                   ("foreign", E.FOREIGN_SENDER)):
+    safe("fading-in", name, kind)
+row("fading-in", "stop", Phase.STOPPING, Law.FEEL, None, S)
+row("fading-in", "stop-stale", Phase.STOPPING, Law.SAFE, None, S, E.STATE_LOST)
+
+# RUNNING: the loader's word is the truth
+row("running", "healthy", Phase.RUNNING, Law.FEEL, None)
+row("running", "mode", Phase.RUNNING, Law.FEEL, NONE, E.MODE_SWITCH)
+safe("running", "passive", E.LOADER_DISENGAGED)
+safe("running", "rearm-passive", E.LOADER_DISENGAGED)
+safe("running", "other-mode", E.MODE_MISMATCH)
+for name, kind in (("absent", E.STATE_LOST), ("latched", E.LOADER_LATCHED),
+                   ("fault", E.LOADER_LATCHED), ("rearm-latched", E.LOADER_LATCHED),
+                   ("stale", E.STATE_LOST), ("e2e", E.E2E_FAILURES),
+                   ("foreign", E.FOREIGN_SENDER)):
+    safe("running", name, kind)
+row("running", "stop", Phase.STOPPING, Law.FEEL, None, S)
+row("running", "stop-stale", Phase.STOPPING, Law.SAFE, None, S, E.STATE_LOST)
+
+# SAFE (healthy hold not yet served): the safe law; recovery waits; operator re-arm acts
+for name in ("absent", "healthy", "passive", "other-mode", "latched", "fault", "stale", "e2e",
+             "foreign"):
+    row("safe", name, Phase.SAFE, Law.SAFE, None)
+row("safe", "mode", Phase.SAFE, Law.SAFE, None, E.MODE_SWITCH)
+row("safe", "stop", Phase.STOPPING, Law.SAFE, None, S)
+row("safe", "stop-stale", Phase.STOPPING, Law.SAFE, None, S)
+row("safe", "rearm-latched", Phase.SAFE, Law.SAFE, REARM, E.OPERATOR_REARM)
+row("safe", "rearm-passive", Phase.ENGAGING, Law.FEEL, ENGAGE, E.OPERATOR_REARM, E.ENGAGE_SENT)
+
+# LATCHED: only an operator re-arm leaves it
+for name in ("absent", "healthy", "passive", "other-mode", "latched", "fault", "stale", "e2e",
+             "foreign"):
+    row("latched", name, Phase.LATCHED, Law.SAFE, None)
+row("latched", "mode", Phase.LATCHED, Law.SAFE, None, E.MODE_SWITCH)
+row("latched", "stop", Phase.STOPPING, Law.SAFE, None, S)
+row("latched", "stop-stale", Phase.STOPPING, Law.SAFE, None, S)
+row("latched", "rearm-latched", Phase.SAFE, Law.SAFE, REARM, E.OPERATOR_REARM)
+row("latched", "rearm-passive", Phase.ENGAGING, Law.FEEL, ENGAGE, E.OPERATOR_REARM,
+    E.ENGAGE_SENT)
+
+# STOPPING on the feel law: it switches to the safe law as soon as the state is not good
+for name in ("healthy", "passive", "other-mode", "stop", "mode", "rearm-passive"):
+    row("stopping", name, Phase.STOPPING, Law.FEEL, None)
+for name in ("absent", "latched", "fault", "stale", "e2e", "foreign", "stop-stale",
+             "rearm-latched"):
+    row("stopping", name, Phase.STOPPING, Law.SAFE, None, E.STOP_ON_SAFE_LAW)
+for name in INPUTS:
+    row("stopping-safe", name, Phase.STOPPING, Law.SAFE, None)
+    row("stopped", name, Phase.STOPPED, Law.NONE, None)
+
+
+def _run(state: str, inputs: str) -> tuple[AxisSupervision, Decision]:
+    return supervise(CFG, STATES[state], INPUTS[inputs])
+
+
+def test_the_table_covers_every_phase_and_input_class() -> None:
+    missing = [k for k in itertools.product(STATES, INPUTS) if k not in TABLE]
+    assert not missing
+    phases = {s.phase for s in STATES.values()}
+    assert phases == set(Phase)
+
+
+@pytest.mark.parametrize(("state", "inputs"), sorted(TABLE), ids=lambda v: v)
+def test_supervision_table(state: str, inputs: str) -> None:
+    phase, law, control, events = TABLE[(state, inputs)]
+    new, d = _run(state, inputs)
+    assert (new.phase, d.law, d.control, tuple(e.kind for e in d.events)) == (
+        phase, law, control, events)
+    # invariants of every row
+    if d.law is Law.FEEL:
+        assert INPUTS[inputs].evidence is Evidence.FRESH, "feel law computed from a bad state"
+    assert 0.0 <= d.gain <= 1.0
+    assert d.mode is (GRAD if d.law is Law.SAFE else new.mode)
+    if new.phase is Phase.SAFE and STATES[state].phase in (Phase.ENGAGING, Phase.RUNNING):
+        assert d.blend, "the safe law must start from the force being rendered"
+
+
+# ------------------------------------------------------------------ the defects, as rows
+
+
+def test_defect_engaged_bit_read_loader_drops_out_while_running() -> None:
+    """Old: a passive loader was commanded while the daemon said RUNNING."""
+    new, d = _run("running", "passive")
+    assert new.phase is Phase.SAFE and d.law is Law.SAFE
+
+
+def test_defect_lost_engage_is_resent_then_times_out() -> None:
+    """Old: the single ENGAGE was never re-sent and never checked."""
+    s = STATES["engaging"]
+    passive = INPUTS["passive"]
+    retry = dataclasses.replace(s, engage_sent_s=NOW - 0.1)
+    new, d = supervise(CFG, retry, passive)
+    assert d.control is ENGAGE and new.engage_sent_s == NOW and new.phase is Phase.ENGAGING
+    late = dataclasses.replace(s, engage_start_s=NOW - CFG.engage_timeout_s)
+    new, d = supervise(CFG, late, passive)
+    assert new.phase is Phase.SAFE and [e.kind for e in d.events] == [E.ENGAGE_TIMEOUT]
+
+
+def test_defect_stop_while_safe_keeps_the_safe_law() -> None:
+    """Old: SIGTERM while SAFE ran the feel law on a 0.5-s-old state, open loop."""
+    new, d = _run("safe", "stop-stale")
+    assert d.law is Law.SAFE and new.stop_law is Law.SAFE
+    assert d.gain == pytest.approx(1.0 - CFG.period_s / CFG.fade_out_s)
+
+
+def test_defect_no_command_from_a_stale_state_while_stopping() -> None:
+    _, d = _run("stopping", "stale")
+    assert d.law is Law.SAFE and d.blend
+
+
+def test_stop_fades_to_zero_then_disengages_once() -> None:
+    s = STATES["stopping"]
+    controls = []
+    for _ in range(20):
+        s, d = supervise(CFG, s, INPUTS["healthy"])
+        controls.append(d.control)
+    assert s.phase is Phase.STOPPED
+    assert controls.count(DISENGAGE) == 1
+    assert controls.index(DISENGAGE) == math.ceil(0.5 / (CFG.period_s / CFG.fade_out_s)) - 1
+
+
+def test_defect_rearm_is_bounded_with_backoff_then_waits_for_the_operator() -> None:
+    """Old: re-armed a persistently faulty loader every 1.2 s forever."""
+    s = dataclasses.replace(STATES["safe"])
+    t, sent = NOW, []
+    inp = INPUTS["latched"]
+    for _ in range(round(60 / CFG.period_s)):
+        s, d = supervise(CFG, s, dataclasses.replace(inp, now_s=t))
+        if d.control is REARM:
+            sent.append(t)
+        if s.engage_when_clear and t - s.rearm_sent_s > 0.3:
+            pass  # the loader stays latched: the re-arm did not take
+        t += CFG.period_s
+    assert len(sent) == CFG.rearm_attempts
+    gaps = [b - a for a, b in itertools.pairwise(sent)]
+    assert gaps == sorted(gaps) and gaps[-1] > gaps[0] * 1.5  # back-off
+    assert s.phase is Phase.LATCHED
+    # then only an operator re-arm acts
+    s, d = supervise(CFG, s, dataclasses.replace(INPUTS["rearm-latched"], now_s=t))
+    assert d.control is REARM and s.attempts == 0
+
+
+def test_defect_fresh_daemon_does_not_rearm_a_latched_loader() -> None:
+    """Old: a freshly started daemon re-armed a latched loader after 1.1 s on its own."""
+    s, t = STATES["waiting"], NOW
+    for _ in range(round(30 / CFG.period_s)):
+        s, d = supervise(CFG, s, dataclasses.replace(INPUTS["latched"], now_s=t))
+        assert d.control in (None, NONE)
+        t += CFG.period_s
+    assert s.phase is Phase.LATCHED
+    # with the policy switched on it does, within the attempts
+    on = dataclasses.replace(CFG, rearm_at_startup=True)
+    s, t, rearms = STATES["waiting"], NOW, 0
+    for _ in range(round(30 / CFG.period_s)):
+        s, d = supervise(on, s, dataclasses.replace(INPUTS["latched"], now_s=t))
+        rearms += d.control is REARM
+        t += CFG.period_s
+    assert rearms == on.rearm_attempts
+
+
+def test_recovery_after_rearm_engages_when_the_latch_clears() -> None:
+    s, d = _run("safe", "rearm-latched")
+    assert s.engage_when_clear
+    s, d = supervise(CFG, s, dataclasses.replace(INPUTS["passive"], now_s=NOW + 0.03))
+    assert s.phase is Phase.ENGAGING and d.control is ENGAGE
+
+
+def test_attempts_are_forgiven_after_a_long_run() -> None:
+    s = dataclasses.replace(STATES["running"], attempts=2, running_since_s=NOW - 61)
+    s, _ = supervise(CFG, s, INPUTS["healthy"])
+    assert s.attempts == 0
+
+
+def test_supervision_config_from_the_profile() -> None:
+    profile = load_profile("dms-pitch")
+    cfg = SupervisionConfig.from_profile(profile)
+    assert cfg.period_s == profile.period_s and cfg.fade_out_s == profile.fade_out_s
+    assert cfg.rearm_at_startup is False and cfg.rearm_attempts == 3
