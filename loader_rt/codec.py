@@ -65,13 +65,17 @@ from loader_rt.messages import (
     Message,
 )
 
-REJECT_KINDS = ("unknown_id", "length", "crc", "counter", "range", "repeated", "sequence")
+REJECT_KINDS = ("unknown_id", "length", "crc", "counter", "range", "repeated", "sequence",
+                "conflict")
 """Keys of :attr:`Codec.rejected`: one per :class:`FrameError` subclass, plus the
 E2E P01 receiver's verdicts on frames that pass the CRC (:meth:`Codec.receive`):
-``repeated`` (counter unchanged: not new data) and ``sequence`` (counter out of
-the accepted window: a replay, a second sender or a long gap)."""
+``repeated`` (counter unchanged, same content: not new data), ``sequence``
+(counter out of the accepted window: a replay, a second sender or a long gap) and
+``conflict`` (counter unchanged but other content: two senders on one id, the one
+thing a counter proves)."""
 
-E2E_FAILURE_KINDS = frozenset({"length", "crc", "counter", "range", "repeated", "sequence"})
+E2E_FAILURE_KINDS = frozenset({"length", "crc", "counter", "range", "repeated", "sequence",
+                               "conflict"})
 """Rejections on a protected frame that count as E2E failures for a watchdog."""
 
 CRC_SIGNAL = "Crc"
@@ -443,6 +447,7 @@ class Codec:
         self._e2e_config = e2e or P01Config()
         self._usable = self._e2e_config.usable
         self._receivers: dict[int, P01Receiver] = {}
+        self._last_data: dict[int, bytes] = {}
         self.syncing = 0
         """Frames that passed every check but arrived while the P01 receiver was
         (re-)synchronising (INITIAL, SYNC): valid, not yet trusted."""
@@ -677,10 +682,15 @@ class Codec:
         status: P01Status | None = None
         if frame.data_id >= 0:
             status = self.receiver(arb_id).check(data[1] & 0x0F, True)
+            last = self._last_data.get(arb_id)
             if status is P01Status.REPEATED or status is P01Status.WRONGSEQUENCE:
-                kind = "repeated" if status is P01Status.REPEATED else "sequence"
+                kind = "sequence"
+                if status is P01Status.REPEATED:
+                    kind = "repeated" if last == bytes(data) else "conflict"
+                self._last_data[arb_id] = bytes(data)
                 self.rejected[kind] += 1
                 return Reception(None, status, kind, False)
+            self._last_data[arb_id] = bytes(data)
             if status is P01Status.OKSOMELOST:
                 self.counter_jumps += self._receivers[arb_id].lost_data
         try:

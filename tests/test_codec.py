@@ -282,7 +282,7 @@ def test_range_error_does_not_count_as_lost_frame(codec: Codec) -> None:
 def test_every_frame_error_is_a_codec_error_with_its_kind() -> None:
     kinds = {cls.kind for cls in (UnknownIdError, LengthError, CrcError, CounterError, RangeError)}
     # the FrameError kinds plus the E2E P01 receiver's verdicts of Codec.receive
-    assert kinds | {"repeated", "sequence"} == set(REJECT_KINDS)
+    assert kinds | {"repeated", "sequence", "conflict"} == set(REJECT_KINDS)
     for cls in (UnknownIdError, LengthError, CrcError, CounterError, RangeError):
         assert issubclass(cls, FrameError)
         assert issubclass(cls, CodecError)

@@ -37,7 +37,7 @@ from typing import Any
 
 from loader_rt.bus import make_frame
 from loader_rt.codec import E2E_FAILURE_KINDS, Codec
-from loader_rt.config import Profile
+from loader_rt.config import LoaderConfig, Profile
 from loader_rt.e2e import P01Config
 from loader_rt.errors import BusError, ConfigError
 from loader_rt.messages import (
@@ -65,13 +65,19 @@ __all__ = ["E2E_KINDS", "AxisReport", "VirtualLoader"]
 E2E_KINDS = E2E_FAILURE_KINDS
 """Frame-error kinds that count as E2E failures for the watchdog."""
 
-LOADER_E2E = P01Config(max_delta_counter_init=3, max_no_new_or_repeated_data=14,
-                       sync_counter_init=1, trust_initial=True)
-"""The loader's E2E P01 receivers: it has no receive cycle of its own (commands come
-at the feel computer's rate), so it never calls ``no_new_data``; the first frame of
-a sequence acts at once (its content still passes the plausibility rules), a
-counter jump beyond two lost frames re-synchronises and the frame after it is not
-applied."""
+def loader_e2e(loader: LoaderConfig) -> P01Config:
+    """The loader's E2E P01 receivers.
+
+    The loader has no receive cycle of its own (commands come at the feel
+    computer's rate), so it never calls ``no_new_data``; the first frame of a
+    sequence acts at once (its content still passes the plausibility rules); up to
+    ``e2e_failure_limit - 1`` lost or corrupt frames in a row are tolerated (the
+    watchdog's own limit), a larger counter jump re-synchronises and the frame after
+    it is not applied.
+    """
+    return P01Config(max_delta_counter_init=max(1, min(14, loader.e2e_failure_limit)),
+                     max_no_new_or_repeated_data=14, sync_counter_init=1, trust_initial=True)
+
 
 _COMMAND_KINDS = (ForceCommand, GradientCommand, CentreCommand, ControlCommand)
 
@@ -142,7 +148,7 @@ class VirtualLoader:
     ) -> None:
         self.profile = profile
         self.bus = bus
-        self.codec = codec if codec is not None else Codec(e2e=LOADER_E2E)
+        self.codec = codec if codec is not None else Codec(e2e=loader_e2e(profile.loader))
         self.period_s = profile.loader.sample_period_s
         # A whole number of inner steps per sample (at least inner_rate_hz), so that the
         # inner grid contains every sample instant and commands act exactly at a sample.
@@ -237,9 +243,10 @@ class VirtualLoader:
             if maybe is None:
                 a.sup.frame_error(t_now, self._law_now(a, t_now))
                 continue
-            if isinstance(maybe, str):  # "foreign"
-                a.sup.foreign_sender(t_now, self._law_now(a, t_now),
-                                     self.codec.message_name(a.tx_id))
+            if isinstance(maybe, str):  # "foreign" (own state id) or "conflict" (command id)
+                where = self.codec.message_name(a.tx_id) if maybe == "foreign" else \
+                    "a command id (same alive counter, other content)"
+                a.sup.foreign_sender(t_now, self._law_now(a, t_now), where)
                 continue
             a.sup.frame_ok()
             pending.append((t_rel + self._delay_s, ax, maybe))
@@ -306,8 +313,12 @@ class VirtualLoader:
         if rec.kind is not None:
             self.rx_errors[rec.kind] += 1
             ax = self._rx_axis.get(arb_id)
-            if ax is not None and ax in self._axes and rec.kind in E2E_KINDS:
-                self._inbox.append((ax, None))
+            if ax is not None and ax in self._axes:
+                if rec.kind == "conflict":  # same counter, other content: two senders
+                    self.foreign_frames += 1
+                    self._inbox.append((ax, "conflict"))
+                elif rec.kind in E2E_KINDS:
+                    self._inbox.append((ax, None))
             return
         msg = rec.message
         if not rec.usable:

@@ -21,7 +21,6 @@ from pathlib import Path
 from typing import Any
 
 from loader_rt.bus import Bus, log_frame, open_bus, open_log_writer
-from loader_rt.codec import Codec
 from loader_rt.config import BusConfig, Profile
 from loader_rt.messages import Axis, CommandMode
 from loader_rt.plant.dynamics import PilotForce
@@ -162,11 +161,14 @@ class Daemon:
     async def _run_sim(self) -> dict[str, Any]:
         profile, options = self.profile, self.options
         channel = f"loader-rt-sim-{os.getpid()}-{next(_sim_ids)}"
-        cfg = BusConfig(interface="virtual", channel=channel)
+        # frames keep the stamp their sender gave them (simulated time in the lockstep),
+        # so the feel computer judges a state's age from it as on a real bus
+        cfg = BusConfig(interface="virtual", channel=channel,
+                        kwargs=(("preserve_timestamps", options.simulated_clock),))
         fc_bus = self._open(cfg)
         loader_bus = self._open(cfg)
         pilots = {a.axis: self.pilot for a in profile.axes}
-        loader = VirtualLoader(profile, loader_bus, pilot=pilots, codec=Codec())
+        loader = VirtualLoader(profile, loader_bus, pilot=pilots)
         if options.simulated_clock:
             clock = SimulatedClock()
             tap = self._open(cfg)
@@ -226,7 +228,7 @@ class Daemon:
             sink=sink,
             rearm_after_s=options.rearm_after_s,
             rearm_attempts=options.rearm_attempts,
-            wall_clock=time.time if wall else None,
+            wall_clock=time.time if wall else ticker.clock.now,
             trace_capacity=trace_frames,
         )
         self.loop = loop

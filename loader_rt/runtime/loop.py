@@ -226,8 +226,10 @@ class FeelLoop:
         (override the profile's ``supervision.recover_hold_s`` and
         ``rearm_attempts``; 0 attempts: only :meth:`request_rearm` recovers).
     wall_clock
-        Real-time runs: the clock the bus stamps received frames with
-        (``time.time``), so a state's age is measured from its reception stamp.
+        The clock the bus stamps frames with (``time.time`` on real buses; the
+        simulated clock on a lockstep bus that keeps the senders' stamps): a
+        state's age is measured from its stamp, and sent frames are stamped with
+        it. None: no stamps (age from arrival, sent frames stamped with ``clock``).
     trace_capacity
         Frames of per-axis trace kept for the run summary (0: none).
     """
@@ -387,7 +389,7 @@ class FeelLoop:
         """
         foreign: set[Axis] = set()
         seen: set[int] = set()
-        fresh: set[Axis] = set()
+        newest: dict[Axis, tuple[LoaderState, float]] = {}
         codec, recv, sink = self.codec, self.bus.recv, self.sink
         wall = self._wall_clock() if self._wall_clock is not None else None
         timeout = self.profile.state_timeout_s
@@ -422,7 +424,10 @@ class FeelLoop:
                 seen.add(arb_id)  # the P01 receiver checked a frame on this id
             if rec.kind is not None:
                 self.rx_errors[rec.kind] += 1
-                if axis is not None and rec.kind in E2E_FAILURE_KINDS:
+                if axis is not None and rec.kind == "conflict":
+                    foreign.add(axis)  # same counter, other content: a second sender
+                    self.axes[axis].foreign += 1
+                elif axis is not None and rec.kind in E2E_FAILURE_KINDS:
                     self.axes[axis].consecutive_errors += 1
                 continue
             if axis is None:
@@ -432,19 +437,19 @@ class FeelLoop:
                 continue
             rt = self.axes[axis]
             rt.consecutive_errors = 0
-            age = 0.0
-            if wall is not None and frame.timestamp > 0.0:
-                age = max(0.0, wall - frame.timestamp)
-            if age > timeout:
-                rt.stale += 1
-                self.rx_errors["stale"] += 1
-                continue
-            if axis in fresh:
+            if axis in newest:
                 rt.superseded += 1  # newest state wins
                 self.rx_info["superseded"] += 1
-            fresh.add(axis)
             assert isinstance(rec.message, LoaderState)
-            rt.state, rt.state_time_s = rec.message, now - age
+            newest[axis] = (rec.message, frame.timestamp)
+        for axis, (msg, stamp) in newest.items():
+            rt = self.axes[axis]
+            age = max(0.0, wall - stamp) if wall is not None and stamp > 0.0 else 0.0
+            if age > timeout:
+                rt.stale += 1  # even the newest state of this frame is too old to use
+                self.rx_errors["stale"] += 1
+                continue
+            rt.state, rt.state_time_s = msg, now - age
         if n >= self._max_rx:
             self.rx_errors["flood_deferred"] += 1
             if not self._flooded:
