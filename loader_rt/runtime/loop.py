@@ -70,6 +70,12 @@ from loader_rt.runtime.timing import FrameStats
 
 _TX_KINDS = (ForceCommand, GradientCommand, CentreCommand, ControlCommand)
 
+SEQUENCE_WINDOW_S = 1.0
+"""``e2e_failure_limit`` breaks of a state id's alive-counter sequence within this
+window make its E2E verdict bad, even with good frames in between (a genuine loader
+loses a frame now and then; a replay or a second sender breaks the sequence every
+frame)."""
+
 
 class LoopEventKind(enum.Enum):
     """Events of the loop and the daemon that are not one axis's supervision."""
@@ -189,6 +195,8 @@ class AxisRuntime:
     foreign: int = 0
     stale: int = 0
     superseded: int = 0
+    breaks: deque[float] = field(default_factory=deque)
+    """Times of the latest sequence breaks (WRONGSEQUENCE) on the state id."""
 
     @property
     def phase(self) -> Phase:
@@ -345,12 +353,18 @@ class FeelLoop:
             else:
                 age = now - rt.state_time_s
                 evidence = Evidence.FRESH if age <= timeout + 1e-12 else Evidence.STALE
+            # a replayed block or a second sender passes P01 in runs between breaks of
+            # the sequence: e2e_failure_limit breaks within SEQUENCE_WINDOW_S are a fault
+            breaks = len(rt.breaks) >= limit and now - rt.breaks[0] <= SEQUENCE_WINDOW_S
             inputs = Inputs(
                 now_s=now, evidence=evidence, loader=rt.state,
-                e2e_ok=rt.consecutive_errors < limit, foreign=rt.axis in foreign,
+                e2e_ok=rt.consecutive_errors < limit and not breaks,
+                foreign=rt.axis in foreign,
                 stop=self._stopping, rearm=self._rearm_requested, mode=mode,
                 state_age_s=age, e2e_failures=rt.consecutive_errors,
             )
+            if breaks:
+                inputs = dataclasses.replace(inputs, e2e_failures=len(rt.breaks))
             rt.sup, decision = supervise(self.supervision, rt.sup, inputs)
             for ev in decision.events:
                 self.events.add(LoopEvent(now, ev.kind, rt.axis, ev.detail))
@@ -428,7 +442,12 @@ class FeelLoop:
                     foreign.add(axis)  # same counter, other content: a second sender
                     self.axes[axis].foreign += 1
                 elif axis is not None and rec.kind in E2E_FAILURE_KINDS:
-                    self.axes[axis].consecutive_errors += 1
+                    rt = self.axes[axis]
+                    rt.consecutive_errors += 1
+                    if rec.kind == "sequence":
+                        rt.breaks.append(now)
+                        if len(rt.breaks) > self.profile.loader.e2e_failure_limit:
+                            rt.breaks.popleft()
                 continue
             if axis is None:
                 continue
