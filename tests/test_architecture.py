@@ -60,7 +60,7 @@ def test_cantools_only_in_codec_and_can_only_in_bus(path: Path) -> None:
 
 
 LAYERS = ["errors", "messages", "config", "analysis", "feel", "plant.dynamics",
-          "codec", "bus", "plant", "runtime", "monitor", "cli"]
+          "codec", "bus", "plant", "flight", "runtime", "monitor", "cli"]
 
 
 def _layer(module: str) -> int | None:
