@@ -22,26 +22,31 @@ KB = 44.48  # N/g, the paper's 10 lb/g (brief section 3)
 
 
 @given(st.floats(-3, 9), st.floats(0.8, 1.2))
-def test_both_modes_give_the_same_total_force_with_a_held_reference(n_z: float, n_trim: float) -> None:
+def test_total_uses_one_g_manoeuvre_trims_out_the_trimmed_n_z(n_z: float, n_trim: float) -> None:
     _, total = bob_weight(BobWeightMode.TOTAL, KB, n_z, initial_bob_state(n_trim), period_s=0.03)
     _, split = bob_weight(BobWeightMode.MANOEUVRE, KB, n_z, initial_bob_state(n_trim), period_s=0.03)
     assert total.total_n == pytest.approx(KB * (n_z - 1.0), abs=1e-9)
-    assert split.total_n == pytest.approx(total.total_n, abs=1e-9)
-    # the split: manoeuvre part about the trimmed n_z, trim part the held remainder
-    assert split.manoeuvre_n == pytest.approx(KB * (n_z - n_trim), abs=1e-9)
-    assert split.trim_n == pytest.approx(KB * (n_trim - 1.0), abs=1e-9)
     assert total.trim_n == 0.0
+    # held reference: everything about the trimmed n_z is fast, nothing is trim force
+    assert split.manoeuvre_n == pytest.approx(KB * (n_z - n_trim), abs=1e-9)
+    assert split.trim_n == 0.0
+    # hands-off at the trimmed condition: no force at all
+    _, at_trim = bob_weight(BobWeightMode.MANOEUVRE, KB, n_trim, initial_bob_state(n_trim),
+                            period_s=0.03)
+    assert at_trim.total_n == 0.0
 
 
 def test_manoeuvre_reference_follows_with_its_time_constant() -> None:
     # a sustained 2 g: after one time constant the reference has moved 1 - 1/e of the way
     tau, period = 4.0, 0.01
-    state = BobState(1.0)
+    state = initial_bob_state(1.0)
     for _ in range(round(tau / period)):
         state, force = bob_weight(BobWeightMode.MANOEUVRE, KB, 2.0, state, period_s=period,
                                   trim_follow_s=tau)
     assert state.n_ref_g == pytest.approx(1.0 + (1.0 - math.exp(-1.0)), rel=1e-9)
     assert force.manoeuvre_n == pytest.approx(KB * (2.0 - state.n_ref_g))
+    # what the reference followed became slow trim force; the total is unchanged
+    assert force.trim_n == pytest.approx(KB * (state.n_ref_g - 1.0))
     assert force.total_n == pytest.approx(KB * 1.0)
 
 

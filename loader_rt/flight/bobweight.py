@@ -6,18 +6,21 @@ and the configuration:
 - **total** (Fig. 7(a)): ``F_bob = K_b (n_z - 1)`` from the model's total
   ``n_z``, all of it in the fast (per-frame) path.
 - **manoeuvre** (Fig. 7(b)): only the manoeuvre part ``K_b (n_z - n_ref)``
-  is in the fast path; the 1-g/trim part ``K_b (n_ref - 1)`` is a slow trim
-  force. ``n_ref`` is the ``n_z`` of the trimmed condition, held
-  (``trim_follow_s = inf``) or following ``n_z`` through a first-order lag
-  of time constant ``trim_follow_s`` (a slowly re-trimmed reference).
+  is in the fast path. The 1-g/trim part is trimmed out: the aircraft was
+  trimmed with the stick at rest, so the bob weight's pull at the trimmed
+  ``n_trim`` is balanced by the trim and not felt. ``n_ref`` is ``n_trim``,
+  held (``trim_follow_s = inf``), or follows ``n_z`` through a first-order
+  lag of time constant ``trim_follow_s`` (a slowly re-trimmed reference); what
+  it has followed, ``K_b (n_ref - n_trim)``, is a slow trim force. Total:
+  ``K_b (n_z - n_trim)``, zero hands-off at the trimmed condition.
 
-In legacy mode both give the same total force ``K_b (n_z - 1)``; they differ
-in what the feel computer may resolve into a gradient in gradient mode
-(brief section 6): only the fast part is divided by ``x`` into
-``K_b Delta n_z / x``, the trim part is a constant force (``F_ff``). With
-``total``, any trimmed ``n_z != 1`` (a turn, or the ~0.99 g a body-axis
-accelerometer reads in level flight) sits inside that division and the
-centre guard; with ``manoeuvre`` it does not.
+With ``total``, the trimmed condition carries ``K_b (n_trim - 1)``: a
+body-axis accelerometer reads ~0.99 g in level flight (``cos alpha``), so a
+44.5 N/g bob weight leaves ~0.3 N at trim (the stick rests ~0.1 mm off
+centre), and in gradient mode (brief section 6) that offset sits inside the
+division ``F / x`` and the centre guard. With ``manoeuvre`` only the fast part
+is divided into a gradient ``K_b Delta n_z / x``; the trim part is a constant
+force (``F_ff``).
 
 Sign: positive force resists positive (pull) stick, like the spring: more
 ``n_z`` pushes the stick forward, as a real bob weight does.
@@ -38,7 +41,9 @@ class BobState:
     """What the bob-weight function remembers between frames."""
 
     n_ref_g: float = 1.0
-    """Reference (trim) load factor of the manoeuvre mode."""
+    """Reference load factor of the manoeuvre mode's fast part."""
+    n_trim_g: float = 1.0
+    """Load factor of the trimmed condition (trimmed out: no force)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -57,7 +62,8 @@ class BobForce:
 
 def initial_bob_state(trim_n_z_g: float) -> BobState:
     """State at the trimmed condition: the reference is the trimmed ``n_z``."""
-    return BobState(n_ref_g=trim_n_z_g if math.isfinite(trim_n_z_g) else 1.0)
+    n = trim_n_z_g if math.isfinite(trim_n_z_g) else 1.0
+    return BobState(n_ref_g=n, n_trim_g=n)
 
 
 def bob_weight(
@@ -82,4 +88,5 @@ def bob_weight(
     n_ref = state.n_ref_g
     if math.isfinite(trim_follow_s):
         n_ref += (n_z_g - n_ref) * (1.0 - math.exp(-period_s / trim_follow_s))
-    return BobState(n_ref), BobForce(manoeuvre_n=k_b * (n_z_g - n_ref), trim_n=k_b * (n_ref - 1.0))
+    return (BobState(n_ref, state.n_trim_g),
+            BobForce(manoeuvre_n=k_b * (n_z_g - n_ref), trim_n=k_b * (n_ref - state.n_trim_g)))

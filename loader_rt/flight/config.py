@@ -60,8 +60,8 @@ class BobWeightMode(enum.Enum):
     TOTAL = "total"
     """Paper Fig. 7(a): ``K_b (n_z - 1)`` from the model's total ``n_z``, all in the fast path."""
     MANOEUVRE = "manoeuvre"
-    """Paper Fig. 7(b): ``K_b (n_z - n_ref)`` in the fast path; the trim part
-    ``K_b (n_ref - 1)`` held as a slow trim force."""
+    """Paper Fig. 7(b): ``K_b (n_z - n_ref)`` in the fast path; the 1-g/trim part
+    trimmed out, what the reference has followed held as a slow trim force."""
 
 
 @dataclass(frozen=True, slots=True)
