@@ -113,7 +113,7 @@ class UdpFlightModel:
         self._health = LinkHealth(frames_since_data=config.stale_after_frames, ramp=0.0,
                                   stale=True)
         self._counts: collections.Counter[str] = collections.Counter()
-        self._gap_over = True
+        self._gap_over = False
         self._state = FlightState(
             time_s=0.0, n_z_g=1.0, dynamic_pressure_pa=0.0, calibrated_airspeed_m_per_s=0.0,
             pitch_trim_norm=0.0, on_ground=False, stale=True, feel_blend=0.0,
@@ -182,23 +182,24 @@ class UdpFlightModel:
     def step(self, controls: Controls) -> FlightState:
         """Send this frame's controls; return the newest state (held when stale)."""
         ep = self._endpoint
+        now = ep.clock()
+        s = ep.latest
+        if s is None:  # nothing received yet: static feel, nothing sent
+            self._counts["stale_frames"] += 1
+            self._state = FlightState(
+                time_s=now, n_z_g=1.0, dynamic_pressure_pa=0.0,
+                calibrated_airspeed_m_per_s=0.0, pitch_trim_norm=0.0, on_ground=False,
+                age_s=0.0, stale=True, feel_blend=0.0,
+            )
+            return self._state
         fresh, ep.fresh = ep.fresh, False
         self._health = h = health_step(self._fade, self._health, fresh)
         if h.stale:
             self._counts["stale_frames"] += 1
         gap_over = h.frames_since_data * self._period_s > self._fade.fade_after_s
-        if gap_over and not self._gap_over and ep.latest is not None:
+        if gap_over and not self._gap_over:
             self._counts["fades"] += 1
         self._gap_over = gap_over
-        now = ep.clock()
-        s = ep.latest
-        if s is None:
-            self._state = FlightState(
-                time_s=now, n_z_g=1.0, dynamic_pressure_pa=0.0,
-                calibrated_airspeed_m_per_s=0.0, pitch_trim_norm=0.0, on_ground=False,
-                age_s=0.0, stale=True, feel_blend=h.blend,
-            )
-            return self._state
         self._state = FlightState(
             time_s=ep.latest_at_s,
             n_z_g=s.n_z_g,
