@@ -22,7 +22,7 @@ import time
 import jsbsim
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from fg_reference import FGNetCtrls  # noqa: E402
+from fg_reference import FGNetCtrls
 
 
 class Quiet(jsbsim.FGLogger):

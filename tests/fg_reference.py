@@ -14,7 +14,7 @@ u32, i32, f32, f64 = C.c_uint32, C.c_int32, C.c_float, C.c_double
 
 
 class FGNetFDM(C.BigEndianStructure):
-    _fields_ = [  # noqa: RUF012 - ctypes API
+    _fields_ = [
         ("version", u32), ("padding", u32),
         ("longitude", f64), ("latitude", f64), ("altitude", f64),
         ("agl", f32), ("phi", f32), ("theta", f32), ("psi", f32), ("alpha", f32), ("beta", f32),
@@ -37,7 +37,7 @@ class FGNetFDM(C.BigEndianStructure):
 
 
 class FGNetCtrls(C.BigEndianStructure):
-    _fields_ = [  # noqa: RUF012 - ctypes API
+    _fields_ = [
         ("version", u32),
         ("aileron", f64), ("elevator", f64), ("rudder", f64),
         ("aileron_trim", f64), ("elevator_trim", f64), ("rudder_trim", f64),

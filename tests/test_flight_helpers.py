@@ -3,6 +3,7 @@ bookkeeping, and the ISA airspeed relations (against published ISA values)."""
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import pytest
@@ -76,7 +77,7 @@ def test_hold_then_fade_then_recover() -> None:
     assert hs[109].blend == 0.0  # 0.5 s of fade reached 0 by the end of the gap
     # data back: fresh at once, the feel ramps back over fade_s
     assert not hs[110].stale and 0 < hs[115].blend < 1 and hs[-1].blend == 1.0
-    steps = [abs(b.blend - a.blend) for a, b in zip(hs, hs[1:], strict=False)]
+    steps = [abs(b.blend - a.blend) for a, b in itertools.pairwise(hs)]
     assert max(steps) <= 1.5 * p.period_s / p.fade_s + 1e-12  # smoothstep slope bound
 
 
@@ -84,7 +85,7 @@ def test_hold_then_fade_then_recover() -> None:
 def test_the_blend_never_steps(fresh: list[bool], fade_s: float) -> None:
     p = FadeParams(period_s=0.01, stale_after_frames=2, fade_after_s=0.05, fade_s=fade_s)
     hs = [LinkHealth(), *_run(p, fresh)]
-    for a, b in zip(hs, hs[1:], strict=False):
+    for a, b in itertools.pairwise(hs):
         assert 0.0 <= b.blend <= 1.0
         assert abs(b.blend - a.blend) <= 1.5 * p.period_s / fade_s + 1e-12
 

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import itertools
 import math
 import socket
 import subprocess
@@ -149,7 +150,7 @@ async def test_stale_data_is_held_then_faded_then_recovered(ports: list[int]) ->
             assert back.n_z_g == pytest.approx(2.0, rel=1e-6) and not back.stale
             assert 0.0 < back.feel_blend < 0.1  # recovering, not jumping
         everything = [*blends, *(s.feel_blend for s in held), back.feel_blend]
-        assert max(abs(b - a) for a, b in zip(everything, everything[1:], strict=False)) <= (
+        assert max(abs(b - a) for a, b in itertools.pairwise(everything)) <= (
             1.5 * T / cfg.fade_s + 1e-12)
     finally:
         model.close()

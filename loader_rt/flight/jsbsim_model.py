@@ -49,7 +49,7 @@ _PROPS = {
 _WELL_KNOWN = ("T38", "f16", "c172x", "F4N", "A4", "737")
 
 
-class _QuietLogger(jsbsim.FGLogger):  # type: ignore[misc]
+class _QuietLogger(jsbsim.FGLogger):
     """Swallows JSBSim's console output, keeping the last error lines."""
 
     def __init__(self) -> None:
@@ -159,14 +159,14 @@ class JSBSimModel:
             raise ConfigError(f"aircraft {name!r} cannot trim in {condition}") from None
         except jsbsim.BaseError as err:
             raise ConfigError(f"aircraft {name!r} cannot start in {condition}: {err}") from None
-        self._in = {m.axis: (m, self._pm.get_node(_PROPS[m.control])) for m in config.axes}
-        self._n_z = self._pm.get_node("accelerations/n-pilot-z-norm")
-        self._qbar = self._pm.get_node("aero/qbar-psf")
-        self._vc = self._pm.get_node("velocities/vc-kts")
-        self._trim = self._pm.get_node("fcs/pitch-trim-cmd-norm")
+        self._in = {m.axis: (m, self._node(_PROPS[m.control])) for m in config.axes}
+        self._n_z = self._node("accelerations/n-pilot-z-norm")
+        self._qbar = self._node("aero/qbar-psf")
+        self._vc = self._node("velocities/vc-kts")
+        self._trim = self._node("fcs/pitch-trim-cmd-norm")
+        self._alt = self._node("position/h-sl-ft")
         self._elev = self._pm.get_node("fcs/elevator-pos-norm")
-        self._alt = self._pm.get_node("position/h-sl-ft")
-        self._wow = self._pm.get_node("gear/wow") if self._pm.hasNode("gear/wow") else None
+        self._wow = self._pm.get_node("gear/wow")
         self._counts = collections.Counter({"steps": 0, "nonfinite": 0})
         state = self._read()
         if not state.is_finite():
@@ -174,6 +174,12 @@ class JSBSimModel:
         self._state = state
         self.trim_state = state
         """The trimmed initial state (its ``n_z`` is the bob-weight reference)."""
+
+    def _node(self, path: str) -> jsbsim.FGPropertyNode:
+        node = self._pm.get_node(path)
+        if node is None:
+            raise ConfigError(f"aircraft {self.config.aircraft!r} has no JSBSim property {path!r}")
+        return node
 
     @property
     def period_s(self) -> float:
