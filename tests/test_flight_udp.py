@@ -19,9 +19,11 @@ import numpy as np
 import pytest
 from fg_reference import FGNetCtrls, FGNetFDM
 
-from loader_rt.feel.schedule import evaluate, make_schedule
-from loader_rt.flight.config import FlightConfig
-from loader_rt.flight.fade import blend
+from loader_rt.feel.schedule import make_schedule
+from loader_rt.flight.bobweight import initial_bob_state
+from loader_rt.flight.config import BobWeightMode, FlightConfig
+from loader_rt.flight.factory import open_flight_model
+from loader_rt.flight.feel_input import StaticFeel, flight_feel
 from loader_rt.flight.jsbsim_model import JSBSimModel
 from loader_rt.flight.model import ControlInput, Controls, FlightLinkError, FlightModel
 from loader_rt.flight.udp import UdpFlightModel
@@ -63,8 +65,8 @@ def ports() -> list[int]:
 @contextlib.contextmanager
 def udp_socket(host: str = "127.0.0.1", port: int = 0):
     s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind((host, port))
     try:
+        s.bind((host, port))
         yield s
     finally:
         s.close()
@@ -167,6 +169,16 @@ async def test_port_in_use_is_one_line(ports: list[int]) -> None:
 
 
 @pytest.mark.asyncio
+async def test_factory_opens_embedded_or_link_and_releases_the_port(ports: list[int]) -> None:
+    assert isinstance(await open_flight_model(FlightConfig(), 1 / 32), JSBSimModel)
+    cfg = FlightConfig(link=f"fg:127.0.0.1:{ports[0]}:{ports[1]}")
+    with pytest.raises(FlightLinkError, match="no FGNetFDM data"):
+        await open_flight_model(cfg, 0.01, wait_s=0.05)
+    with udp_socket("127.0.0.1", ports[0]):  # the failed open closed its endpoint
+        pass
+
+
+@pytest.mark.asyncio
 async def test_no_data_at_start_is_one_line(ports: list[int]) -> None:
     cfg = FlightConfig(link=f"fg:127.0.0.1:{ports[0]}:{ports[1]}")
     model = await UdpFlightModel.open(cfg, 0.01)
@@ -192,11 +204,7 @@ def stick(t: float) -> float:
     return STEP_X_M if t >= 1.0 else 0.0
 
 
-def feel_force(x: float, s, n_trim: float) -> float:
-    """What the loop would render: q-feel spring plus bob weight, blended toward
-    the static spring by the state's feel_blend."""
-    k = blend(evaluate(SCHEDULE, s.dynamic_pressure_pa).gradient_n_per_m, STATIC_K, s.feel_blend)
-    return k * x + s.feel_blend * KB * (s.n_z_g - n_trim)
+STATIC = StaticFeel(gradient_n_per_m=STATIC_K, bob_weight_n_per_g=KB)
 
 
 @pytest.mark.asyncio
@@ -211,7 +219,7 @@ async def test_against_a_jsbsim_process(ports: list[int]) -> None:
     states, forces = [], []
     try:
         await model.wait_for_packets(10, timeout_s=20)
-        n_trim = model.state.n_z_g if model.state.n_z_g > 0.5 else 1.0
+        memory = None
         loop = asyncio.get_running_loop()
         t0 = loop.time()
         for n in range(round(END_S / T_FRAME)):
@@ -220,10 +228,14 @@ async def test_against_a_jsbsim_process(ports: list[int]) -> None:
                 peer.kill()
                 peer.wait()
             s = model.step(controls(stick(t), t))
-            if n == 8:
+            if memory is None:
+                memory = initial_bob_state(s.n_z_g)  # the simulator's trimmed n_z
                 n_trim = s.n_z_g
+            # what the loop would render: q-feel spring and bob weight, faded by the link
+            memory, feel = flight_feel(STATIC, SCHEDULE, s, memory,
+                                       mode=BobWeightMode.MANOEUVRE, period_s=T_FRAME)
             states.append(s)
-            forces.append(feel_force(stick(t), s, n_trim))
+            forces.append(feel.gradient_n_per_m * stick(t) + feel.bob_n)
             # pace the frames in real time (the peer runs in real time); nothing waits on a result
             await asyncio.sleep(max(0.0, t0 + (n + 1) * T_FRAME - loop.time()))
     finally:

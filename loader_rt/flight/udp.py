@@ -65,6 +65,7 @@ class _FdmEndpoint(asyncio.DatagramProtocol):
         self.first_at_s: float | None = None
         self.fresh = False
         self.arrived = asyncio.Event()
+        self.closed = asyncio.Event()
 
     def datagram_received(self, data: bytes, addr: Any) -> None:
         self.counts["datagrams"] += 1
@@ -83,6 +84,9 @@ class _FdmEndpoint(asyncio.DatagramProtocol):
         self.latest = result
         self.latest_at_s = now
         self.fresh = True
+
+    def connection_lost(self, exc: Exception | None) -> None:
+        self.closed.set()
 
     def error_received(self, exc: Exception) -> None:
         # e.g. ICMP port unreachable after the simulator went away
@@ -254,6 +258,10 @@ class UdpFlightModel:
         return out
 
     def close(self) -> None:
-        """Close the endpoint (idempotent)."""
+        """Close the endpoint (idempotent; the socket goes on the next loop iteration)."""
         if not self._transport.is_closing():
             self._transport.close()
+
+    async def wait_closed(self) -> None:
+        """Wait until the socket is really closed and its port free again."""
+        await self._endpoint.closed.wait()
