@@ -249,6 +249,14 @@ async def test_against_a_jsbsim_process(ports: list[int]) -> None:
     emb_trim = embedded.trim_state.n_z_g
     emb_nz = np.array([embedded.step(controls(stick(n * T_FRAME), n * T_FRAME)).n_z_g
                        for n in range(kill)])
+    # JSBSim's own FLIGHTGEAR packets decode to the embedded model's trimmed state
+    first, trim = states[0], embedded.trim_state
+    assert first.pitch_trim_norm == pytest.approx(trim.pitch_trim_norm, rel=1e-5)
+    assert first.calibrated_airspeed_m_per_s == pytest.approx(trim.calibrated_airspeed_m_per_s,
+                                                              rel=1e-3)
+    assert first.altitude_m == pytest.approx(trim.altitude_m, abs=1.0)
+    assert first.n_z_g == pytest.approx(trim.n_z_g, abs=2e-3)
+    assert first.dynamic_pressure_pa == pytest.approx(trim.dynamic_pressure_pa, rel=0.01)  # via ISA
     assert emb_nz.max() > 1.3  # a real pull
     assert udp_nz.max() == pytest.approx(emb_nz.max(), rel=0.05)
     assert udp_nz.max() - n_trim == pytest.approx(emb_nz.max() - emb_trim, rel=0.05)
