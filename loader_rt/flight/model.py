@@ -84,7 +84,8 @@ class FlightState:
     """The flight state the feel computer uses (SI units)."""
 
     time_s: float
-    """Model time of this state (the simulator's clock)."""
+    """When the state holds: the model's own time (embedded), or the arrival time
+    of its packet on the loop's event-loop clock (UDP link)."""
     n_z_g: float
     """Pilot-station normal load factor [g]: +1 in level flight, up positive."""
     dynamic_pressure_pa: float

@@ -13,7 +13,8 @@ endpoint on the frame loop's event loop (no extra threads or processes):
 
 Faults never raise on the frame path; they are counted (:meth:`counters`):
 ``short``/``oversize``/``version``/``nonfinite`` datagrams are rejected,
-``foreign`` ones (another source address) ignored; a frame without fresh
+``foreign`` ones (another source address) ignored; controls that cannot
+leave (socket backlog) are dropped, ``send_dropped``; a frame without fresh
 data holds the last state and, after ``stale_after_frames``, marks it
 ``stale`` (``stale_frames`` counts those frames). After ``fade_after_s``
 without data the state's ``feel_blend`` fades smoothly to 0 (the profile's
@@ -44,13 +45,16 @@ import math
 from collections.abc import Callable
 from typing import Any
 
+from loader_rt.errors import ConfigError
 from loader_rt.flight.atmosphere import dynamic_pressure_from_cas_pa
 from loader_rt.flight.config import FlightConfig, LinkSpec
 from loader_rt.flight.fade import FadeParams, LinkHealth, health_step
 from loader_rt.flight.fgnet import CtrlsBuilder, FdmSample, Reject, decode_fdm
 from loader_rt.flight.model import Controls, FlightLinkError, FlightState
 
-MAX_DATAGRAM = 65_535
+MAX_SEND_BACKLOG_BYTES = 16 * 744
+"""Controls are dropped (and counted) rather than queued behind a blocked socket:
+a stale controls packet is worse than none, and the buffer stays bounded."""
 
 
 class _FdmEndpoint(asyncio.DatagramProtocol):
@@ -107,6 +111,8 @@ class UdpFlightModel:
         self._period_s = period_s
         self._transport = transport
         self._endpoint = endpoint
+        # asyncio's datagram transports have it; typeshed's DatagramTransport does not say so
+        self._backlog: Callable[[], int] = getattr(transport, "get_write_buffer_size", lambda: 0)
         self._peer = (spec.host, spec.ctrls_port)
         self._builder = CtrlsBuilder()
         self._latch_after = max(1, latch_after_packets)
@@ -130,7 +136,6 @@ class UdpFlightModel:
         port cannot be bound, ``ConfigError`` if the link is not an external one."""
         spec = config.link_spec
         if spec is None:
-            from loader_rt.errors import ConfigError
             raise ConfigError("flight.link is 'embedded': no UDP link to open")
         loop = asyncio.get_running_loop()
         listen = spec.host if ipaddress.IPv4Address(spec.host).is_loopback else "0.0.0.0"
@@ -234,6 +239,9 @@ class UdpFlightModel:
         if self._transport.is_closing():
             self._counts["send_errors"] += 1
             return
+        if self._backlog() > MAX_SEND_BACKLOG_BYTES:
+            self._counts["send_dropped"] += 1
+            return
         try:
             self._transport.sendto(packet, self._peer)
             self._counts["sent"] += 1
@@ -253,7 +261,7 @@ class UdpFlightModel:
         out = {k: 0 for k in ("packets", "datagrams", "short", "oversize", "version",
                               "nonfinite", "foreign", "socket_errors")}
         out.update(self._endpoint.counts)
-        for k in ("stale_frames", "fades", "sent", "send_errors"):
+        for k in ("stale_frames", "fades", "sent", "send_errors", "send_dropped"):
             out[k] = self._counts[k]
         return out
 
