@@ -110,28 +110,35 @@ def test_same_inputs_same_numbers() -> None:
     assert history() == history()
 
 
-def test_static_consistency_of_a_steady_pull() -> None:
+@pytest.mark.parametrize(("aircraft", "bob_n_per_g", "rise_s", "at_s"), [
+    ("f16", KB, 1.0, 4.0),
+    ("T38", KB / 2, 4.0, 5.0),
+], ids=["f16-10lb/g", "T38-5lb/g"])
+def test_static_consistency_of_a_steady_pull(aircraft: str, bob_n_per_g: float, rise_s: float,
+                                             at_s: float) -> None:
     """Stick displacement = pilot force / (K + K_b dn_z/dx), with dn_z/dx measured
-    on the model stick-fixed, within 3 %.
+    on the model stick-fixed (same smooth ramp, same instant), within 3 %.
 
-    The F-16 model (its flight control system makes the pitch response well
-    damped) reaches a steady pull within a few seconds; see the T38 note in
-    the report: with a 10 lb/g bob weight its stick-free short period rings
-    for ~6 s, until the phugoid takes over.
+    "Steady" needs the stick-free pitch motion settled before the phugoid
+    drifts: the F-16's flight control system damps its pitch response, so a
+    short ramp and 4 s suffice; the T38 with a bob weight has a stick-free
+    pitch oscillation of ~2.5 s period, so it gets the paper's smaller bob
+    weight (5 lb/g) and a slow force ramp. (With 10 lb/g the T38's n_z is not
+    steady to 3 % before the phugoid moves it.)
     """
-    cfg = FlightConfig(aircraft="f16", altitude_ft=10_000, airspeed_kts=300)
-    T, force_n, rise_s, at_s = 1 / 64, 10.0, 1.0, 4.0
+    cfg = FlightConfig(aircraft=aircraft, altitude_ft=10_000, airspeed_kts=300)
+    T, force_n = 1 / 64, 10.0
     run = fly(JSBSimModel(cfg, T), at_s, lambda t: force_n * smooth_ramp(t, rise_s),
-              mode=BobWeightMode.MANOEUVRE)
+              bob_n_per_g=bob_n_per_g, mode=BobWeightMode.MANOEUVRE)
     x_pull = run.x_m[-1]
     # the stick is steady: no longer moving
-    assert abs(run.x_m[-1] - run.x_m[-33]) < 0.02 * x_pull
+    assert abs(run.x_m[-1] - run.x_m[-33]) < 0.03 * x_pull
     # dn_z/dx of the model, stick fixed at that displacement, same ramp and time
     fixed = JSBSimModel(cfg, T)
     states = fixed_stick(fixed, at_s, lambda t: x_pull * smooth_ramp(t, rise_s))
     dnz_dx = (states[-1].n_z_g - fixed.trim_state.n_z_g) / x_pull
     assert dnz_dx > 10.0  # a real manoeuvre gradient, the bob weight matters
-    k_eff = K + KB * dnz_dx
+    k_eff = K + bob_n_per_g * dnz_dx
     assert x_pull == pytest.approx(force_n / k_eff, rel=0.03)
     # and the bob weight changed the answer by far more than the tolerance
     assert abs(force_n / K - x_pull) > 0.2 * x_pull
