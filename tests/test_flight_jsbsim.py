@@ -14,6 +14,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -162,12 +163,18 @@ def test_q_feel_follows_the_models_dynamic_pressure_in_a_speed_change() -> None:
             dynamic_pressure_from_cas_pa(s.calibrated_airspeed_m_per_s, s.altitude_m), rel=0.02)
 
 
-def test_jsbsim_is_silent(capfd: pytest.CaptureFixture[str]) -> None:
-    JSBSimModel(FlightConfig(aircraft="c172x", altitude_ft=4_000, airspeed_kts=100), 0.01)
+def test_jsbsim_is_silent_and_writes_no_files(capfd: pytest.CaptureFixture[str],
+                                             tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.chdir(tmp_path)
+    # c172x's aircraft file has its own CSV <output> directive
+    model = JSBSimModel(FlightConfig(aircraft="c172x", altitude_ft=4_000, airspeed_kts=100), 0.01)
+    for n in range(10):
+        model.step(Controls(n * 0.01))
     with pytest.raises(ConfigError):
         JSBSimModel(FlightConfig(aircraft="T38", airspeed_kts=60), 0.01)
     out, err = capfd.readouterr()
     assert out == "" and err == ""
+    assert list(tmp_path.iterdir()) == []
 
 
 def test_unknown_aircraft_lists_valid_names() -> None:

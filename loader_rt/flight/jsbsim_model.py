@@ -141,6 +141,13 @@ class JSBSimModel:
         if not loaded:
             detail = log.errors[-1] if log.errors else "JSBSim refused it"
             raise ConfigError(f"aircraft {name!r} failed to load: {detail}")
+        # some aircraft files carry their own <output> directives (c172x writes
+        # JSBout172B.csv into the working directory, even disabled): send them all to
+        # the null device, so the embedded model writes no files
+        n = 0
+        while n < 64 and self._fdm.set_output_filename(n, os.devnull):
+            n += 1
+        self._fdm.disable_output()
         self._pm = self._fdm.get_property_manager()
         condition = (f"level flight at {config.altitude_ft:g} ft, "
                      f"{config.airspeed_kts:g} kt CAS")
