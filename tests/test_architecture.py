@@ -1,5 +1,6 @@
 """Imports flow one way (STYLE.md): the pure cores never import I/O libraries,
-cantools lives only in the codec and python-can only in the bus module."""
+cantools lives only in the codec and python-can only in the bus module (and the
+in-process python-can backend)."""
 
 from __future__ import annotations
 
@@ -56,11 +57,16 @@ def test_cantools_only_in_codec_and_can_only_in_bus(path: Path) -> None:
     if "cantools" in tops:
         assert rel == "codec.py", f"{rel} imports cantools; only loader_rt/codec.py may"
     if "can" in tops:
-        assert rel == "bus.py", f"{rel} imports python-can; only loader_rt/bus.py may"
+        # inproc_bus.py *is* a python-can backend (a BusABC subclass registered as the
+        # interface "loader-rt-inproc"), so it must import python-can; everything else
+        # opens buses through bus.py
+        assert rel in ("bus.py", "inproc_bus.py"), (
+            f"{rel} imports python-can; only loader_rt/bus.py (and the in-process "
+            "backend loader_rt/inproc_bus.py) may")
 
 
 LAYERS = ["errors", "messages", "config", "analysis", "feel", "plant.dynamics",
-          "codec", "bus", "plant", "runtime", "monitor", "cli"]
+          "codec", "bus", "inproc_bus", "plant", "runtime", "monitor", "cli"]
 
 
 def _layer(module: str) -> int | None:

@@ -419,6 +419,11 @@ def advance(
             return whole
     h_inner = params.inner_step_s
     n = max(1, math.ceil(span / h_inner - 1e-6))
+    if (not friction_on and not fading and not params.ideal_continuous and not state.stuck
+            and params.slew_limit_n_per_s == math.inf):
+        fast = _held_law_interval(state, params, drive, pilot, t0_s, t1_s, n)
+        if fast is not None:
+            return fast
     cuts = pilot.breaks(t0_s, t1_s)
     if cuts:
         grid = sorted({t0_s + span * i / n for i in range(n + 1)} | set(cuts))
@@ -460,6 +465,101 @@ def _exact_interval(
     if abs(f_end - f_start) > params.slew_limit_n_per_s * (t1 - t0):
         return None
     return PlantState(x1, v1, f_end, False, t1)
+
+
+_MAPS: dict[tuple[float, float, float, float, float, int], tuple[float, ...]] = {}
+_MAPS_LIMIT = 4096
+
+
+def _sample_map(
+    mass_kg: float, damping_n_s_per_m: float, k: float, c: float, step_s: float, n: int
+) -> tuple[float, ...]:
+    """``n`` inner steps of the sampled-and-held law ``k x + c x' + f`` as one affine map.
+
+    One inner step of :func:`_integrate` away from the stops, with the law force
+    below its limit, is ``z' = Phi z + G0 (F_p - k x - c x' - f)`` (the law sampled
+    at the start of the step and held, constant pilot force): ``z' = A z + g u``
+    with ``A = Phi - G0 [k c]``, ``g = G0`` and ``u = F_p - f``. Over ``i`` steps
+    ``z_i = A^i z_0 + S_i g u`` with ``S_i = I + A + ... + A^(i-1)``.
+
+    Returns
+    -------
+    tuple
+        ``A^n`` (4), ``S_n g`` (2), ``A^(n-1)`` (4), ``S_(n-1) g`` (2), then bounds
+        over the step starts ``i = 0 .. n-1``: ``max |A^i[0, 0]|``, ``max |A^i[0, 1]|``,
+        ``max |(S_i g)[0]|`` (position) and the same three for the law force's
+        variable part ``k x_i + c x'_i`` -- so ``|x_i| <= b0 |x| + b1 |x'| + b2 |u|``.
+    """
+    key = (mass_kg, damping_n_s_per_m, k, c, step_s, n)
+    got = _MAPS.get(key)
+    if got is not None:
+        return got
+    co = discretise(mass_kg, damping_n_s_per_m, 0.0, step_s)
+    g0, g1 = co[4], co[5]
+    a00, a01 = co[0] - g0 * k, co[1] - g0 * c
+    a10, a11 = co[2] - g1 * k, co[3] - g1 * c
+    p00, p01, p10, p11 = 1.0, 0.0, 0.0, 1.0
+    s0 = s1 = 0.0
+    bx0 = bx1 = bxs = bf0 = bf1 = bfs = 0.0
+    prev = (p00, p01, p10, p11, s0, s1)
+    for _ in range(n):
+        bx0, bx1, bxs = max(bx0, abs(p00)), max(bx1, abs(p01)), max(bxs, abs(s0))
+        bf0 = max(bf0, abs(k * p00 + c * p10))
+        bf1 = max(bf1, abs(k * p01 + c * p11))
+        bfs = max(bfs, abs(k * s0 + c * s1))
+        prev = (p00, p01, p10, p11, s0, s1)
+        p00, p01, p10, p11 = (a00 * p00 + a01 * p10, a00 * p01 + a01 * p11,
+                              a10 * p00 + a11 * p10, a10 * p01 + a11 * p11)
+        s0, s1 = a00 * s0 + a01 * s1 + g0, a10 * s0 + a11 * s1 + g1
+    out = (p00, p01, p10, p11, s0, s1, *prev, bx0, bx1, bxs, bf0, bf1, bfs)
+    if len(_MAPS) >= _MAPS_LIMIT:
+        _MAPS.clear()
+    _MAPS[key] = out
+    return out
+
+
+def _held_law_interval(
+    state: PlantState, params: PlantParams, drive: Drive, pilot: PilotForce,
+    t0: float, t1: float, n: int,
+) -> PlantState | None:
+    """The ``n`` inner steps of :func:`_integrate` in closed form (brief section 7's
+    inner servo loop, sampled and held), or ``None`` where an event may occur.
+
+    Valid, and then equal to the step-by-step loop up to rounding, when nothing
+    changes between the inner steps: no friction, fade, slew limit or dead band
+    (checked by the caller and here), a pilot force constant on ``[t0, t1]``, and
+    at every inner step start the stick inside the travel and the law force
+    inside its limit -- both guaranteed by the bounds of :func:`_sample_map`
+    (conservative; anything closer falls back to the loop).
+    """
+    target, start = drive.target, drive.start
+    dbm = params.dead_band_m
+    if dbm > 0.0 and (target.dead_band or start.dead_band):
+        return None
+    if not pilot.constant_between(t0, t1):
+        return None
+    fp = pilot.force_n(t0)
+    if pilot.force_n(t1) != fp:
+        return None  # the loop ramps into a step at t1 over its last inner step
+    k, c, f = drive.coefficients(0.0, t1, dbm)
+    mp = _sample_map(params.mass_kg, params.hardware_damping_n_s_per_m, k, c,
+                     _step_key((t1 - t0) / n), n)
+    x, v = state.position_m, state.velocity_m_per_s
+    u = fp - f
+    ax, av, au = abs(x), abs(v), abs(u)
+    if mp[12] * ax + mp[13] * av + mp[14] * au > params.travel_m * (1.0 - 1e-9):
+        return None
+    if abs(f) + mp[15] * ax + mp[16] * av + mp[17] * au > params.force_limit_n * (1.0 - 1e-9):
+        return None
+    x1 = mp[0] * x + mp[1] * v + mp[4] * u
+    v1 = mp[2] * x + mp[3] * v + mp[5] * u
+    if k == 0.0 and c == 0.0:
+        f_last = f
+    else:
+        xl = mp[6] * x + mp[7] * v + mp[10] * u
+        vl = mp[8] * x + mp[9] * v + mp[11] * u
+        f_last = k * xl + c * vl + f
+    return PlantState(x1, v1, f_last, False, t1)
 
 
 def _stop_regime(params: PlantParams, x: float) -> tuple[float, float]:

@@ -59,6 +59,8 @@ class RunOptions:
     """Simulation: quiet time after engagement before the pilot input starts."""
     switch_mode_at_s: float | None = None
     """Simulation: switch to the other command mode at this time (bumpless test)."""
+    sim_interface: str = "loader-rt-inproc"
+    """Simulation: python-can interface of the in-process bus (``virtual`` also works)."""
 
 
 def _ticker(options: RunOptions) -> Ticker:
@@ -159,7 +161,10 @@ class Daemon:
     async def _run_sim(self) -> dict[str, Any]:
         profile, options = self.profile, self.options
         channel = f"loader-rt-sim-{os.getpid()}-{next(_sim_ids)}"
-        cfg = BusConfig(interface="virtual", channel=channel)
+        # the zero-copy in-process bus (loader_rt.inproc_bus); on a simulated clock the
+        # frames keep the simulated time their senders stamped
+        cfg = BusConfig(interface=options.sim_interface, channel=channel,
+                        kwargs=(("preserve_timestamps", options.simulated_clock),))
         fc_bus = self._open(cfg)
         loader_bus = self._open(cfg)
         pilots = {a.axis: self.pilot for a in profile.axes}

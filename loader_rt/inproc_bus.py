@@ -1,0 +1,259 @@
+"""A zero-copy, thread-free in-process CAN bus for the simulated world.
+
+python-can's ``virtual`` bus deep-copies every frame once per receiver and
+goes through a locked ``queue.Queue`` for every send and every poll: in a
+lockstep simulation that is a third of the frame loop. :class:`InProcBus` is a
+:class:`can.BusABC` with the ``virtual`` bus's semantics that matter here,
+registered as the python-can interface ``loader-rt-inproc`` (entry point group
+``can.interface``), so ``can.Bus(interface="loader-rt-inproc", channel=...)``
+and :func:`loader_rt.bus.open_bus` open it like any other bus:
+
+- every bus on the same channel (a hashable name, per process) receives every
+  frame sent on it, in send order; the sender only with ``receive_own_messages``;
+- a received frame carries ``channel`` = the channel name, ``is_rx`` (``False`` on
+  the sender's own echo) and ``timestamp``: ``time.time()`` at the send, like
+  ``virtual``, or the sender's own timestamp with ``preserve_timestamps=True``
+  (a simulated clock that stamps its frames), or ``clock()`` when a clock callable
+  is given;
+- receive filters (``can_filters`` / :meth:`set_filters`) are applied on receive
+  with python-can's own :meth:`~can.BusABC._matches_filters`; unlike
+  ``BusABC.recv``, ``recv(timeout=0)`` skips filtered-out frames and returns the
+  next matching one already queued instead of ``None``;
+- ``rx_queue_size`` > 0 bounds each receive queue; a send that finds a full
+  queue still reaches the others and then raises ``CanOperationError``, as
+  ``virtual`` does;
+- a closed bus raises ``CanOperationError`` on send and receive.
+
+Zero copy: a send makes *one* shallow frame (own ``data`` bytearray, so the
+sender may reuse its message) shared by all receivers, instead of one deep copy
+per receiver; receivers must treat it as read-only (python-can's users do).
+
+No threads: queues are ``collections.deque`` (append/popleft are atomic under
+the GIL) and ``recv(timeout=0)`` never takes a lock. A ``recv`` with a timeout
+waits on a per-channel condition that a send notifies only when somebody is
+waiting, so a python-can ``Notifier`` thread or a python-can-remote server still
+works.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections import deque
+from collections.abc import Callable, Hashable
+from typing import Any
+
+import can
+from can import BusABC, CanOperationError, Message
+from can.bus import CanProtocol
+
+__all__ = ["INTERFACE", "InProcBus"]
+
+INTERFACE = "loader-rt-inproc"
+"""The python-can interface name (see ``[project.entry-points."can.interface"]``)."""
+
+
+class _Channel:
+    __slots__ = ("cond", "members", "name", "waiting")
+
+    def __init__(self, name: Hashable) -> None:
+        self.name = name
+        self.members: tuple[InProcBus, ...] = ()
+        self.cond = threading.Condition(threading.Lock())
+        self.waiting = 0
+
+
+_channels: dict[Hashable, _Channel] = {}
+_channels_lock = threading.Lock()
+
+_new_message = Message.__new__
+
+
+def _frame(msg: Message, timestamp: float, channel: Any, is_rx: bool) -> Message:
+    """A shallow copy of ``msg`` as received (same fields, own data bytearray)."""
+    m = _new_message(Message)
+    m.timestamp = timestamp
+    m.arbitration_id = msg.arbitration_id
+    m.is_extended_id = msg.is_extended_id
+    m.is_remote_frame = msg.is_remote_frame
+    m.is_error_frame = msg.is_error_frame
+    m.channel = channel
+    m.dlc = msg.dlc
+    m.data = bytearray(msg.data)
+    m.is_fd = msg.is_fd
+    m.is_rx = is_rx
+    m.bitrate_switch = msg.bitrate_switch
+    m.error_state_indicator = msg.error_state_indicator
+    return m
+
+
+class InProcBus(BusABC):
+    """An in-process bus on ``channel`` (see the module docstring).
+
+    Parameters
+    ----------
+    channel
+        Any hashable name; buses of this process on the same name see each other.
+    receive_own_messages
+        Also deliver a bus's own frames to itself (``is_rx=False``).
+    rx_queue_size
+        Capacity of this bus's receive queue; 0 = unbounded.
+    preserve_timestamps
+        Keep the sender's ``timestamp`` instead of stamping ``time.time()``.
+    clock
+        Stamp received frames with ``clock()`` (e.g. a simulated clock's ``now``);
+        overrides ``preserve_timestamps``.
+    can_filters
+        python-can receive filters.
+    protocol
+        Reported by :attr:`protocol` (does not change the operation).
+    """
+
+    def __init__(
+        self,
+        channel: Hashable = "channel-0",
+        receive_own_messages: bool = False,
+        rx_queue_size: int = 0,
+        preserve_timestamps: bool = False,
+        clock: Callable[[], float] | None = None,
+        can_filters: can.typechecking.CanFilters | None = None,
+        protocol: CanProtocol = CanProtocol.CAN_20,
+        **kwargs: Any,
+    ) -> None:
+        if rx_queue_size < 0:
+            raise ValueError(f"rx_queue_size must be >= 0, got {rx_queue_size}")
+        self.channel_id = channel
+        self.channel_info = f"loader-rt in-process bus channel {channel}"
+        self.receive_own_messages = bool(receive_own_messages)
+        self.preserve_timestamps = bool(preserve_timestamps)
+        self._clock = clock
+        self._can_protocol = protocol
+        self._capacity = int(rx_queue_size)
+        self._rx: deque[Message] = deque()
+        self._open = True
+        super().__init__(channel=channel, can_filters=can_filters, **kwargs)  # type: ignore[arg-type]
+        with _channels_lock:
+            chan = _channels.get(channel)
+            if chan is None:
+                chan = _channels[channel] = _Channel(channel)
+            chan.members = (*chan.members, self)
+        self._channel = chan
+
+    # ------------------------------------------------------------------ send
+
+    def send(self, msg: Message, timeout: float | None = None) -> None:
+        """Deliver ``msg`` to every other bus on the channel (and to this one with
+        ``receive_own_messages``); ``timeout`` is accepted and unused (never blocks)."""
+        if not self._open:
+            raise CanOperationError("Cannot operate on a closed bus")
+        if self._clock is not None:
+            stamp = self._clock()
+        elif self.preserve_timestamps:
+            stamp = msg.timestamp
+        else:
+            stamp = time.time()
+        chan = self._channel
+        name = chan.name
+        shared: Message | None = None
+        full = False
+        for member in chan.members:
+            if member is self:
+                if not self.receive_own_messages:
+                    continue
+                frame = _frame(msg, stamp, name, False)
+            else:
+                if shared is None:
+                    shared = _frame(msg, stamp, name, True)
+                frame = shared
+            rx = member._rx
+            if member._capacity and len(rx) >= member._capacity:
+                full = True
+                continue
+            rx.append(frame)
+        if chan.waiting:
+            with chan.cond:
+                chan.cond.notify_all()
+        if full:
+            raise CanOperationError("Could not send message to one or more recipients")
+
+    # ------------------------------------------------------------------ receive
+
+    def recv(self, timeout: float | None = None) -> Message | None:
+        """The next frame that passes the filters; ``None`` after ``timeout`` seconds
+        (``0``: only what is already queued, ``None``: wait for one)."""
+        rx = self._rx
+        deadline: float | None = None
+        while True:
+            if not self._open:
+                raise CanOperationError("Cannot operate on a closed bus")
+            while rx:
+                msg = rx.popleft()
+                if self._filters is None or self._matches_filters(msg):
+                    return msg
+            left: float | None = None
+            if timeout is not None:
+                if deadline is None:
+                    if timeout <= 0:
+                        return None
+                    deadline = time.monotonic() + timeout
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return None
+            if not self._wait(left):
+                return None
+
+    def _wait(self, timeout: float | None) -> bool:
+        """Block until this bus's queue is non-empty or the bus closes (True), or
+        ``timeout`` seconds pass (False)."""
+        chan = self._channel
+        deadline = None if timeout is None else time.monotonic() + timeout
+        with chan.cond:
+            chan.waiting += 1
+            try:
+                while not self._rx and self._open:
+                    if deadline is None:
+                        chan.cond.wait()
+                        continue
+                    left = deadline - time.monotonic()
+                    if left <= 0:
+                        return False
+                    chan.cond.wait(left)
+            finally:
+                chan.waiting -= 1
+        return True
+
+    def _recv_internal(self, timeout: float | None) -> tuple[Message | None, bool]:
+        # BusABC.recv is overridden; kept for callers of the protected hook.
+        msg = self.recv(timeout)
+        return msg, True
+
+    # ------------------------------------------------------------------ life cycle
+
+    @property
+    def pending(self) -> int:
+        """Frames queued for this bus and not yet received."""
+        return len(self._rx)
+
+    def flush_tx_buffer(self) -> None:
+        """Nothing to flush: a send delivers at once."""
+
+    def shutdown(self) -> None:
+        """Leave the channel (idempotent); queued frames are dropped."""
+        super().shutdown()
+        if not self._open:
+            return
+        self._open = False
+        chan = self._channel
+        with _channels_lock:
+            chan.members = tuple(m for m in chan.members if m is not self)
+            if not chan.members and _channels.get(chan.name) is chan:
+                del _channels[chan.name]
+        self._rx.clear()
+        with chan.cond:
+            chan.cond.notify_all()
+
+    @staticmethod
+    def _detect_available_configs() -> list[can.typechecking.AutoDetectedConfig]:
+        with _channels_lock:
+            names = list(_channels)
+        return [{"interface": INTERFACE, "channel": name} for name in names]  # type: ignore[typeddict-item]
