@@ -15,8 +15,8 @@ the simulated time it was sent, for the log and the loader-rate trace.
 
 from __future__ import annotations
 
+from array import array
 from collections.abc import Callable
-from dataclasses import dataclass, field
 
 from loader_rt.bus import Bus
 from loader_rt.codec import Codec, FrameError
@@ -30,13 +30,28 @@ _EPS_S = 1e-9
 FrameSink = Callable[[int, bytes, float, bool], None]
 
 
-@dataclass
 class LoaderTrace:
-    """Loader-rate samples of one axis, decoded from its state frames."""
+    """Loader-rate samples of one axis, decoded from its state frames.
 
-    time_s: list[float] = field(default_factory=list)
-    position_m: list[float] = field(default_factory=list)
-    force_n: list[float] = field(default_factory=list)
+    Compact and bounded: three ``array('d')`` (8 bytes a sample, no per-sample
+    objects), at most ``limit`` samples. The arrays support ``len``, indexing,
+    slicing and iteration, and ``np.asarray`` views them without a copy.
+    """
+
+    __slots__ = ("force_n", "limit", "position_m", "time_s")
+
+    def __init__(self, limit: int = 2_000_000) -> None:
+        self.limit = limit
+        self.time_s = array("d")
+        self.position_m = array("d")
+        self.force_n = array("d")
+
+    def add(self, t_s: float, position_m: float, force_n: float) -> None:
+        """Append one sample (dropped once ``limit`` samples are held)."""
+        if len(self.time_s) < self.limit:
+            self.time_s.append(t_s)
+            self.position_m.append(position_m)
+            self.force_n.append(force_n)
 
 
 class Shifted:
@@ -107,23 +122,21 @@ class SimWorld:
 
     def drain_tap(self, t_s: float) -> None:
         """Read every frame the tap saw, stamp it ``t_s``, log and trace it."""
-        if self.tap is None:
+        tap = self.tap
+        if tap is None:
             return
-        while True:
-            frame = self.tap.recv(timeout=0.0)
-            if frame is None:
-                return
-            arb_id, data = frame.arbitration_id, bytes(frame.data)
-            if self.sink is not None:
-                self.sink(arb_id, data, t_s, False)
-            if arb_id in self._state_ids:
+        recv, sink, states, decode = tap.recv, self.sink, self._state_ids, self.codec.decode
+        while (frame := recv(timeout=0.0)) is not None:
+            arb_id = frame.arbitration_id
+            if sink is not None:
+                sink(arb_id, bytes(frame.data), t_s, False)
+            if arb_id in states:
                 try:
-                    msg = self.codec.decode(arb_id, data)
+                    msg = decode(arb_id, frame.data)
                 except FrameError:
                     continue
                 if isinstance(msg, LoaderState):
-                    tr = self.traces.setdefault(msg.axis, LoaderTrace())
-                    if len(tr.time_s) < self._trace_limit:
-                        tr.time_s.append(t_s)
-                        tr.position_m.append(msg.position_m)
-                        tr.force_n.append(msg.force_n)
+                    tr = self.traces.get(msg.axis)
+                    if tr is None:
+                        tr = self.traces[msg.axis] = LoaderTrace(self._trace_limit)
+                    tr.add(t_s, msg.position_m, msg.force_n)
