@@ -15,10 +15,12 @@ and :func:`loader_rt.bus.open_bus` open it like any other bus:
   ``virtual``, or the sender's own timestamp with ``preserve_timestamps=True``
   (a simulated clock that stamps its frames), or ``clock()`` when a clock callable
   is given;
-- receive filters (``can_filters`` / :meth:`set_filters`) are applied on receive
-  with python-can's own :meth:`~can.BusABC._matches_filters`; unlike
-  ``BusABC.recv``, ``recv(timeout=0)`` skips filtered-out frames and returns the
-  next matching one already queued instead of ``None``;
+- receive filters (``can_filters`` / :meth:`set_filters`) are python-can's own
+  (:meth:`~can.BusABC._matches_filters`), applied as a hardware or kernel filter
+  would be: when a frame is delivered, so a filtered-out frame never reaches the
+  queue (and, unlike ``BusABC.recv`` on ``virtual``, ``recv(timeout=0)`` does not
+  return ``None`` while matching frames are queued); new filters apply to frames
+  sent after the change;
 - ``rx_queue_size`` > 0 bounds each receive queue; a send that finds a full
   queue still reaches the others and then raises ``CanOperationError``, as
   ``virtual`` does;
@@ -165,6 +167,8 @@ class InProcBus(BusABC):
                 if shared is None:
                     shared = _frame(msg, stamp, name, True)
                 frame = shared
+            if member._filters is not None and not member._matches_filters(frame):
+                continue
             rx = member._rx
             if member._capacity and len(rx) >= member._capacity:
                 full = True
@@ -186,10 +190,8 @@ class InProcBus(BusABC):
         while True:
             if not self._open:
                 raise CanOperationError("Cannot operate on a closed bus")
-            while rx:
-                msg = rx.popleft()
-                if self._filters is None or self._matches_filters(msg):
-                    return msg
+            if rx:
+                return rx.popleft()
             left: float | None = None
             if timeout is not None:
                 if deadline is None:
@@ -226,6 +228,10 @@ class InProcBus(BusABC):
         # BusABC.recv is overridden; kept for callers of the protected hook.
         msg = self.recv(timeout)
         return msg, True
+
+    def _apply_filters(self, filters: can.typechecking.CanFilters | None) -> None:
+        # filters are applied on delivery (see send): nothing to set up
+        pass
 
     # ------------------------------------------------------------------ life cycle
 

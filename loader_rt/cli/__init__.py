@@ -28,7 +28,23 @@ class Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message}\n")
 
 
-def build_parser() -> argparse.ArgumentParser:
+def _command_of(argv: Sequence[str]) -> str | None:
+    """The subcommand named on the command line (the first non-option word), if known."""
+    for word in argv:
+        if word == "--":
+            return None
+        if not word.startswith("-"):
+            return word if word in SUBCOMMANDS else None
+    return None
+
+
+def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
+    """The ``loader-rt`` parser.
+
+    Given ``argv`` naming a subcommand, only that subcommand's module is imported
+    (start-up cost: ``run`` does not import the monitor's terminal view, the
+    analysis charts ...); otherwise (``--help``, no or an unknown command) all are.
+    """
     parser = Parser(
         prog="loader-rt",
         description="Real-time control-loader service: feel computer, virtual loader, analysis.",
@@ -38,7 +54,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--debug", action="store_true", help="show tracebacks instead of one-line errors"
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for name in SUBCOMMANDS:
+    wanted = _command_of(argv) if argv is not None else None
+    for name in (wanted,) if wanted else SUBCOMMANDS:
         try:
             module = importlib.import_module(f"loader_rt.cli.{name}")
         except ModuleNotFoundError as err:
@@ -50,7 +67,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
+    parser = build_parser(argv)
     try:
         args = parser.parse_args(argv)
     except SystemExit as exit_:  # argparse: --help, --version, or a one-line usage error

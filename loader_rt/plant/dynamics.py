@@ -467,13 +467,15 @@ def _exact_interval(
     return PlantState(x1, v1, f_end, False, t1)
 
 
-_MAPS: dict[tuple[float, float, float, float, float, int], tuple[float, ...]] = {}
+_MapKey = tuple[float, float, float, float, float, int]
+_MAPS: dict[_MapKey, tuple[float, ...]] = {}
+_SEEN: set[_MapKey] = set()
 _MAPS_LIMIT = 4096
 
 
 def _sample_map(
     mass_kg: float, damping_n_s_per_m: float, k: float, c: float, step_s: float, n: int
-) -> tuple[float, ...]:
+) -> tuple[float, ...] | None:
     """``n`` inner steps of the sampled-and-held law ``k x + c x' + f`` as one affine map.
 
     One inner step of :func:`_integrate` away from the stops, with the law force
@@ -482,9 +484,12 @@ def _sample_map(
     with ``A = Phi - G0 [k c]``, ``g = G0`` and ``u = F_p - f``. Over ``i`` steps
     ``z_i = A^i z_0 + S_i g u`` with ``S_i = I + A + ... + A^(i-1)``.
 
+    Cached; ``None`` the first time a law is seen (built on its second use, so a
+    law that changes every sample costs nothing extra).
+
     Returns
     -------
-    tuple
+    tuple or None
         ``A^n`` (4), ``S_n g`` (2), ``A^(n-1)`` (4), ``S_(n-1) g`` (2), then bounds
         over the step starts ``i = 0 .. n-1``: ``max |A^i[0, 0]|``, ``max |A^i[0, 1]|``,
         ``max |(S_i g)[0]|`` (position) and the same three for the law force's
@@ -494,6 +499,12 @@ def _sample_map(
     got = _MAPS.get(key)
     if got is not None:
         return got
+    if key not in _SEEN:
+        # a law seen once (a gradient that changes every frame) is cheaper on the loop
+        if len(_SEEN) >= _MAPS_LIMIT:
+            _SEEN.clear()
+        _SEEN.add(key)
+        return None
     co = discretise(mass_kg, damping_n_s_per_m, 0.0, step_s)
     g0, g1 = co[4], co[5]
     a00, a01 = co[0] - g0 * k, co[1] - g0 * c
@@ -544,6 +555,8 @@ def _held_law_interval(
     k, c, f = drive.coefficients(0.0, t1, dbm)
     mp = _sample_map(params.mass_kg, params.hardware_damping_n_s_per_m, k, c,
                      _step_key((t1 - t0) / n), n)
+    if mp is None:
+        return None
     x, v = state.position_m, state.velocity_m_per_s
     u = fp - f
     ax, av, au = abs(x), abs(v), abs(u)

@@ -8,7 +8,11 @@ load:
   ``asyncio.sleep`` loop on the same absolute deadlines, and CPU use of each.
 - ``frame``: the whole per-frame path of the feel loop (decode the loader
   states, feel computer, encode, send) against the bus-only floor (sending
-  the same number of pre-encoded frames).
+  the same number of pre-encoded frames), on the in-process bus and on
+  python-can's ``virtual`` bus side by side.
+- ``sim``: the simulated world's speed (simulated seconds per wall second) of
+  whole ``loader-rt run --sim`` runs of built-in profiles, on the in-process bus
+  and on python-can's ``virtual`` bus, alternating.
 """
 
 from __future__ import annotations
@@ -22,6 +26,7 @@ from typing import Any
 from loader_rt.bus import make_frame, open_bus
 from loader_rt.codec import Codec
 from loader_rt.config import BusConfig, load_profile
+from loader_rt.errors import ConfigError
 from loader_rt.messages import Axis, CommandMode, LoaderState
 from loader_rt.runtime.clock import SimulatedClock, SleepTicker, Ticker
 from loader_rt.runtime.loop import FeelLoop
@@ -29,12 +34,38 @@ from loader_rt.runtime.scheduler import FrameScheduler, FrameTick
 from loader_rt.runtime.timerfd import TimerfdTicker
 from loader_rt.runtime.timing import LatencyHistogram
 
+MAX_SECONDS = 3600.0
+MIN_FRAMES = 20
+MAX_RATE_HZ = 100_000.0
+SIM_INTERFACES = ("loader-rt-inproc", "virtual")
+SIM_PROFILES = ("dms-pitch", "f5e-pitch", "three-axis-1khz")
+
+
+def check_scheduler_args(rate_hz: float, seconds: float) -> None:
+    """``ConfigError`` unless the benchmark is bounded: at most an hour, a rate the
+    timers can run, and enough frames for each of the two tickers."""
+    if not 0.0 < seconds <= MAX_SECONDS:
+        raise ConfigError(f"--seconds must be in (0, {MAX_SECONDS:g}], got {seconds:g}")
+    if not 0.0 < rate_hz <= MAX_RATE_HZ:
+        raise ConfigError(f"--rate must be in (0, {MAX_RATE_HZ:g}] Hz, got {rate_hz:g}")
+    frames = seconds * rate_hz
+    if frames < 2 * MIN_FRAMES:
+        raise ConfigError(
+            f"--rate {rate_hz:g} Hz for --seconds {seconds:g} gives {frames:g} frames; "
+            f"at least {2 * MIN_FRAMES} are needed ({MIN_FRAMES} per ticker): raise either")
+
 
 async def bench_scheduler(rate_hz: float, seconds: float, spin_us: float = 0.0) -> dict[str, Any]:
-    """Wake latency and CPU of the timerfd scheduler vs an asyncio.sleep loop."""
+    """Wake latency and CPU of the timerfd scheduler vs an asyncio.sleep loop.
+
+    ``seconds`` is the total wall time (half per ticker, in rounds of at most
+    half a second of frames); see :func:`check_scheduler_args` for the bounds.
+    """
+    check_scheduler_args(rate_hz, seconds)
     period = 1.0 / rate_hz
-    per_round = max(50, int(0.5 * rate_hz))
-    rounds = max(1, round(seconds * rate_hz / per_round / 2))
+    per_kind = max(MIN_FRAMES, round(seconds * rate_hz / 2))
+    per_round = min(per_kind, max(MIN_FRAMES, int(0.5 * rate_hz)))
+    rounds = max(1, round(per_kind / per_round))
     results: dict[str, dict[str, Any]] = {}
     kinds: dict[str, Callable[[], Ticker]] = {
         "timerfd": lambda: TimerfdTicker(spin_s=spin_us * 1e-6),
@@ -78,63 +109,143 @@ async def bench_scheduler(rate_hz: float, seconds: float, spin_us: float = 0.0) 
     }
 
 
-def bench_frame(axes: int = 3, frames: int = 20_000) -> dict[str, Any]:
-    """Cost of the whole per-frame path for ``axes`` axes vs the bus-only floor."""
-    profile = load_profile("three-axis-1khz")
-    chosen = tuple(Axis)[:axes]
-    profile = profile.replace(axes=tuple(a for a in profile.axes if a.axis in chosen),
-                              mode=CommandMode.GRADIENT)
-    channel = f"loader-rt-bench-{os.getpid()}"
-    cfg = BusConfig(interface="virtual", channel=channel)
-    fc_bus, loader_bus, sink_bus = open_bus(cfg), open_bus(cfg), open_bus(cfg)
-    try:
-        loader_codec = Codec()
-        clock = SimulatedClock()
-        loop = FeelLoop(profile, fc_bus, clock=clock)
-        full, floor = LatencyHistogram(), LatencyHistogram()
-        def feed(k: int) -> None:
-            for ax in chosen:
-                arb, data = loader_codec.encode(
-                    LoaderState(ax, 0.01 * ((k % 100) - 50) / 50, 0.1, 5.0, True,
-                                CommandMode.GRADIENT, False, False)
-                )
-                loader_bus.send(make_frame(arb, data))
+class _FramePath:
+    """The feel loop's per-frame path on one bus, with its bus-only floor."""
 
-        def drain() -> list[Any]:
-            while loader_bus.recv(timeout=0.0) is not None:
-                pass
-            sent = []
-            while (msg := sink_bus.recv(timeout=0.0)) is not None:
-                sent.append(msg)
-            return sent
+    def __init__(self, interface: str, axes: int) -> None:
+        profile = load_profile("three-axis-1khz")
+        self.chosen = tuple(Axis)[:axes]
+        self.profile = profile.replace(
+            axes=tuple(a for a in profile.axes if a.axis in self.chosen), mode=CommandMode.GRADIENT)
+        cfg = BusConfig(interface=interface, channel=f"loader-rt-bench-{os.getpid()}-{interface}")
+        self.buses = [open_bus(cfg) for _ in range(3)]
+        self.fc_bus, self.loader_bus, self.sink_bus = self.buses
+        self.loader_codec = Codec()
+        self.clock = SimulatedClock()
+        self.loop = FeelLoop(self.profile, self.fc_bus, clock=self.clock)
+        self.full, self.floor = LatencyHistogram(), LatencyHistogram()
 
-        for k in range(frames):
-            feed(k)
-            clock.set(k * profile.period_s)
-            tick = FrameTick(k, clock.now(), clock.now(), 0)
-            t0 = time.perf_counter()
-            loop.frame(tick)
-            full.record_s(time.perf_counter() - t0)
-            sent = drain()
-            # the floor: the same frames, already encoded, just sent
-            t0 = time.perf_counter()
-            for msg in sent:
-                fc_bus.send(msg)
-            floor.record_s(time.perf_counter() - t0)
-            drain()
-        p99 = full.percentile_us(99)
+    def _drain(self) -> list[Any]:
+        while self.loader_bus.recv(timeout=0.0) is not None:
+            pass
+        sent = []
+        while (msg := self.sink_bus.recv(timeout=0.0)) is not None:
+            sent.append(msg)
+        return sent
+
+    def frame(self, k: int) -> None:
+        for ax in self.chosen:
+            arb, data = self.loader_codec.encode(
+                LoaderState(ax, 0.01 * ((k % 100) - 50) / 50, 0.1, 5.0, True,
+                            CommandMode.GRADIENT, False, False))
+            self.loader_bus.send(make_frame(arb, data))
+        self.clock.set(k * self.profile.period_s)
+        tick = FrameTick(k, self.clock.now(), self.clock.now(), 0)
+        t0 = time.perf_counter()
+        self.loop.frame(tick)
+        self.full.record_s(time.perf_counter() - t0)
+        sent = self._drain()
+        # the floor: the same frames, already encoded, just sent
+        t0 = time.perf_counter()
+        for msg in sent:
+            self.fc_bus.send(msg)
+        self.floor.record_s(time.perf_counter() - t0)
+        self._drain()
+
+    def result(self) -> dict[str, Any]:
+        full, floor = self.full, self.floor
         return {
-            "axes": axes,
-            "frames": frames,
             "frame_us": full.summary_us(),
             "baseline_bus_only_us": floor.summary_us(),
-            "ratio_to_bus_only_p50": round(full.percentile_us(50) / max(floor.percentile_us(50), 0.1), 2),
-            "core_percent_at_1khz_p99": round(p99 / 1000.0 * 100, 2),
-            "rx_errors": dict(loop.rx_errors),
+            "ratio_to_bus_only_p50": round(
+                full.percentile_us(50) / max(floor.percentile_us(50), 0.1), 2),
+            "core_percent_at_1khz_p99": round(full.percentile_us(99) / 1000.0 * 100, 2),
+            "rx_errors": dict(self.loop.rx_errors),
         }
+
+    def close(self) -> None:
+        for bus in self.buses:
+            bus.shutdown()
+
+
+def bench_frame(axes: int = 3, frames: int = 20_000) -> dict[str, Any]:
+    """Cost of the whole per-frame path for ``axes`` axes vs the bus-only floor,
+    on the in-process bus (the headline) and on python-can's ``virtual`` bus,
+    frame by frame alternately so both see the same machine load."""
+    if not 1 <= frames <= 10_000_000:
+        raise ConfigError(f"--frames must be 1..10000000, got {frames}")
+    paths = {i: _FramePath(i, axes) for i in SIM_INTERFACES}
+    try:
+        for k in range(frames):
+            for path in paths.values():
+                path.frame(k)
+        main, virtual = (paths[i].result() for i in SIM_INTERFACES)
     finally:
-        for b in (fc_bus, loader_bus, sink_bus):
-            b.shutdown()
+        for path in paths.values():
+            path.close()
+    return {
+        "axes": axes,
+        "frames": frames,
+        **main,
+        "virtual": virtual,
+        "virtual_over_inproc_p50": round(
+            virtual["frame_us"]["p50"] / max(main["frame_us"]["p50"], 0.1), 2),
+    }
+
+
+def _sim_once(profile_name: str, interface: str, duration_s: float) -> tuple[float, float, int]:
+    """One ``run --sim`` (simulated clock, step input): (wall s, simulated s, loader samples)."""
+    from loader_rt.runtime.daemon import Daemon, RunOptions  # not needed by the other benches
+
+    profile = load_profile(profile_name)
+    options = RunOptions(sim=True, simulated_clock=True, duration_s=duration_s, pilot="step:20",
+                         sim_interface=interface)
+    daemon = Daemon(profile, options, say=lambda text: None)
+    t0 = time.perf_counter()
+    summary = asyncio.run(daemon.run())
+    wall = time.perf_counter() - t0
+    simulated = summary["frames"] * profile.period_s
+    samples = daemon.world.loader.samples if daemon.world is not None else 0
+    return wall, simulated, samples
+
+
+def bench_sim(profiles: tuple[str, ...] = SIM_PROFILES, seconds: float = 5.0,
+              rounds: int = 3) -> dict[str, Any]:
+    """Simulated-clock speed (multiple of real time) of whole simulated runs.
+
+    Each round runs every profile once on each bus (in-process first, then
+    ``virtual``); the best round counts (the least disturbed by other jobs),
+    the median is reported beside it. Wall time covers the whole
+    :meth:`Daemon.run`: buses, the stability guard, the frame loop, the summary.
+    """
+    if not 0.0 < seconds <= MAX_SECONDS:
+        raise ConfigError(f"--seconds must be in (0, {MAX_SECONDS:g}], got {seconds:g}")
+    if not 1 <= rounds <= 100:
+        raise ConfigError(f"--rounds must be 1..100, got {rounds}")
+    results: dict[str, Any] = {}
+    for name in profiles:
+        load_profile(name)  # unknown names fail before anything runs
+    for name in profiles:
+        speeds: dict[str, list[float]] = {i: [] for i in SIM_INTERFACES}
+        per_sample: dict[str, list[float]] = {i: [] for i in SIM_INTERFACES}
+        simulated = 0.0
+        for _ in range(rounds):
+            for interface in SIM_INTERFACES:
+                wall, simulated, samples = _sim_once(name, interface, seconds)
+                speeds[interface].append(simulated / wall)
+                per_sample[interface].append(wall / max(samples, 1) * 1e6)
+        row: dict[str, Any] = {"simulated_s": round(simulated, 3)}
+        for interface in SIM_INTERFACES:
+            v = sorted(speeds[interface])
+            row[interface] = {
+                "x_real_time": round(v[-1], 1),
+                "x_real_time_median": round(v[len(v) // 2], 1),
+                "us_per_loader_sample": round(min(per_sample[interface]), 1),
+            }
+        row["inproc_over_virtual"] = round(
+            row["loader-rt-inproc"]["x_real_time"] / row["virtual"]["x_real_time"], 2)
+        results[name] = row
+    return {"seconds": seconds, "rounds": rounds, "cpus": os.cpu_count(), "profiles": results}
 
 
 def run_scheduler(rate_hz: float, seconds: float, spin_us: float) -> dict[str, Any]:
