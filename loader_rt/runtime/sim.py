@@ -104,12 +104,14 @@ class SimWorld:
 
     def _run_until(self, t_s: float, *, inclusive: bool) -> None:
         limit = t_s + _EPS_S if inclusive else t_s - _EPS_S
-        while self._k * self.period_s <= limit:
-            t = self._k * self.period_s
-            self.clock.set(max(t, self.clock.now()))
-            self.loader.sample(t)
-            self._k += 1
-            self.drain_tap(t)
+        period, clock, sample, drain = self.period_s, self.clock, self.loader.sample, self.drain_tap
+        k = self._k
+        while (t := k * period) <= limit:
+            clock.set(max(t, clock.now()))
+            sample(t)
+            k += 1
+            self._k = k
+            drain(t)
 
     def advance_before(self, t_s: float) -> None:
         """Run every loader sample strictly before ``t_s``."""
