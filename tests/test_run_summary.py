@@ -155,3 +155,25 @@ def test_summary_of_a_long_3_axis_sized_run_is_cheap_in_memory() -> None:
     tracemalloc.stop()
     assert out["response"] == "oscillatory" and out["zeta"] == pytest.approx(0.7, abs=1e-3)
     assert peak < 20e6
+
+
+def test_model_pole_figures_are_reported_beside_the_identified_ones() -> None:
+    """With the toolkit's loop of the axis the summary carries its stick mode too
+    (the daemon can pass ``guard.loop_of(axis, T)``): here the brief's recursion."""
+    from loader_rt.analysis import step_response
+
+    loop = Loop(M, 171.04, K, 1 / 64)
+    rec = step_response(loop, 200)
+    t = rec.time_s + 1.0
+    x = rec.position / K * 20.0
+    out = step_summary(frame_time_s=t, frame_position_m=x, loader_time_s=None,
+                       loader_position_m=None, t_step_s=1.0, t_end_s=float(t[-1]),
+                       amplitude_n=20.0, static_gradient_n_per_m=K, mass_kg=M, legacy_order=4,
+                       model=loop)
+    mode = sampled_stick_mode(loop)
+    assert out["omega_n_poles"] == pytest.approx(float(mode.omega_n_rad_per_s), abs=1e-5)
+    assert out["zeta_poles"] == pytest.approx(float(mode.zeta), abs=1e-5)
+    # the exact (unquantised) recursion is identified exactly, overdamped as it is
+    assert out["response"] == "overdamped"
+    assert out["omega_n"] == pytest.approx(out["omega_n_poles"], rel=1e-4)
+    assert out["zeta"] == pytest.approx(out["zeta_poles"], rel=1e-4)
