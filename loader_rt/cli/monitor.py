@@ -24,7 +24,6 @@ from loader_rt.config import BusConfig
 from loader_rt.errors import ConfigError, LogFormatError
 from loader_rt.monitor.analyzer import GATES, Analyzer, MonitorSettings
 from loader_rt.monitor.sources import LiveSource, log_frames
-from loader_rt.monitor.view import plain_line, render, render_text
 
 EPILOG = """\
 definitions: a period over (1 + late-tolerance) x the DBC cycle time is one late frame;
@@ -99,6 +98,8 @@ def _codec(dbc: str | None) -> Any:
 
 def run(args: argparse.Namespace, *, stdout: TextIO | None = None) -> int:
     """Run the monitor; returns the exit code (see the module docstring)."""
+    from loader_rt.monitor.view import render, render_text  # rich: only when monitoring
+
     out = stdout or sys.stdout
     gates = parse_gates(args.fail_on)
     if args.plot:
@@ -138,6 +139,7 @@ def run(args: argparse.Namespace, *, stdout: TextIO | None = None) -> int:
 
 
 def _emit(args: argparse.Namespace, analyzer: Analyzer, out: TextIO, index: int) -> None:
+    from loader_rt.monitor.view import plain_line
     if args.json:
         report = analyzer.report()
         report["interval"] = index
@@ -168,6 +170,7 @@ def _run_log(args: argparse.Namespace, analyzer: Analyzer, out: TextIO) -> None:
 
 def _run_live(args: argparse.Namespace, analyzer: Analyzer, bus: BusConfig, out: TextIO,
               *, live_view: bool) -> None:
+    from loader_rt.monitor.view import render  # rich: only when monitoring
     interval = args.interval
     with LiveSource(bus) as source:
         frames = source.frames(duration_s=args.duration)

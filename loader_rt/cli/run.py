@@ -3,11 +3,10 @@
 from __future__ import annotations
 
 import argparse
-import asyncio
 import json
 import os
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from loader_rt.bus import add_bus_arguments, bus_config_from_args
 from loader_rt.cli.common import non_negative_float, positive_float
@@ -15,7 +14,9 @@ from loader_rt.config import Profile, load_config, load_profile
 from loader_rt.errors import ConfigError
 from loader_rt.messages import CommandMode
 from loader_rt.runtime import rt
-from loader_rt.runtime.daemon import RunOptions, run
+
+if TYPE_CHECKING:  # the daemon (asyncio, the bus, the codec ...) is imported when a run starts
+    from loader_rt.runtime.daemon import RunOptions
 
 
 def register(sub: Any) -> None:
@@ -96,6 +97,8 @@ def build_profile(args: argparse.Namespace) -> Profile:
 
 
 def options_from(args: argparse.Namespace) -> RunOptions:
+    from loader_rt.runtime.daemon import RunOptions
+
     if args.clock is not None and not args.sim and args.clock == "simulated":
         raise ConfigError("--clock simulated needs --sim (a real loader runs in real time)")
     if args.input is not None and not args.sim:
@@ -172,6 +175,10 @@ def render(summary: dict[str, Any]) -> str:
 
 
 def main(args: argparse.Namespace) -> int:
+    import asyncio
+
+    from loader_rt.runtime.daemon import run
+
     profile = build_profile(args)
     options = options_from(args)
     summary = asyncio.run(run(profile, options))
