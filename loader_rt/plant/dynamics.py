@@ -547,8 +547,8 @@ def _held_law_interval(
     dbm = params.dead_band_m
     if dbm > 0.0 and (target.dead_band or start.dead_band):
         return None
-    if not pilot.constant_between(t0, t1):
-        return None
+    if not pilot.constant_between(t0, t1) or pilot.breaks(t0, t1):
+        return None  # (a break splits the loop's inner grid, even where the force is flat)
     fp = pilot.force_n(t0)
     if pilot.force_n(t1) != fp:
         return None  # the loop ramps into a step at t1 over its last inner step
