@@ -191,7 +191,10 @@ class InProcBus(BusABC):
             if not self._open:
                 raise CanOperationError("Cannot operate on a closed bus")
             if rx:
-                return rx.popleft()
+                try:
+                    return rx.popleft()
+                except IndexError:  # another thread received it first
+                    continue
             left: float | None = None
             if timeout is not None:
                 if deadline is None:
