@@ -28,10 +28,10 @@ never negative.
 
 from __future__ import annotations
 
-import bisect
 import math
 from dataclasses import dataclass
 
+from loader_rt.analysis.model import table_force
 from loader_rt.config import AxisConfig
 
 
@@ -126,11 +126,7 @@ def spring_force(params: FeelParams, x_m: float) -> float:
     xs = params.table_x_m
     if not xs:
         return params.gradient_n_per_m * x_m
-    fs = params.table_f_n
-    i = bisect.bisect_right(xs, x_m) - 1
-    i = min(max(i, 0), len(xs) - 2)
-    x0, x1 = xs[i], xs[i + 1]
-    return fs[i] + (fs[i + 1] - fs[i]) * (x_m - x0) / (x1 - x0)
+    return table_force(xs, params.table_f_n, x_m)
 
 
 def centre_gradient(params: FeelParams) -> float:

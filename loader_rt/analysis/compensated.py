@@ -1,0 +1,609 @@
+"""Compensated force mode: a z-domain force law that gives a force-only loader at a
+slow frame rate the continuous stick's poles (issue 12; brief sections 1, 2 and 5).
+
+The loop is the brief's (sections 1-2): a continuous stick ``m x'' + b x' = F_s - f``
+with the feedback ``f`` output through a zero-order hold one frame late. Only the law
+computing ``f[n]`` (the force applied during ``[nT, (n+1)T)``) changes. It is a
+fixed-order digital compensator that uses the sampled positions, the last sampled
+velocity and the forces already applied (which the computer knows exactly):
+
+    q[n] = sum_i alpha_i x[n-i] + beta v[n-1] - sum_i e_i q[n-i]      (i = 1 .. d)
+    f[n] = q[n] + w[n]
+
+``w[n]`` is the feed-forward part that is not compensated: the trim force, the
+dynamic bob weight ``K1 delta_e[n]`` when the elevator actuator has a lag (the
+brief's ``delta_e[n] = a4 delta_e[n-1] + a5 x[n-1]``) and, for a nonlinear spring,
+the remainder ``F_s(x[n-1]) - K x[n-1]`` about the local gradient. ``q[n-i]`` is
+always *applied force minus feed-forward*, so with a fade gain or a force limit the
+law keeps an exact record of what the stick felt (this is what makes a fade by
+output scaling stable, see below). Without actuator lag the bob weight is exactly
+``K1 K2 x[n-1]`` (brief section 2) and is folded into the gradient the compensator
+renders: ``K_x = K + K1 K2``.
+
+Why this structure. With ``X/U`` the ZOH pulse transfer of the stick (``Nx(z) / D(z)``,
+``D = (z - 1)(z - a3)``, ``Nx = a2 z + m a1^2 - a2 a3``) and ``V/U = a1 (z - 1) / D``,
+the law is ``Q = (nx X + nv V) / den`` with ``den = z^d + e_1 z^(d-1) + ... + e_d``,
+``nx = sum alpha_i z^(d-i)``, ``nv = beta z^(d-1)``; strictly proper, so the one-frame
+delay is respected. The closed-loop characteristic polynomial
+
+    char(z) = den L D + (nx L + K1 a5 den) Nx + nv L a1 (z - 1),   L = z - a4 (lag) or 1
+
+is *affine* in the ``2d + 1`` gains ``theta = (alpha, beta, e)``, so every design
+condition below is one linear equation and the design is one small linear solve:
+
+1. the dominant pair at the continuous poles ``p = exp(s_c T)``,
+   ``s_c = omega_c (-zeta + j sqrt(1 - zeta^2))``, ``omega_c = sqrt((K + K1 K2) / m)``
+   (two real equations);
+2. exact static stiffness: ``nx(1) = K_x den(1)`` (the spring feels right at rest);
+3. robustness to the stick mass (order 4): ``dp/dm`` of the sampled loop equals that
+   of the continuous target ``m s^2 + b_c s + K_eff`` (two equations). A loader whose
+   mass differs from the model then moves its poles the way the all-analog stick of
+   that mass would, to first order;
+4. all remaining poles at ``z = 0`` (deadbeat: the lowest coefficients of ``char``
+   vanish), except, with actuator lag, one pole that the lag adds and the design
+   leaves free (it stays near ``a4 = exp(-T / tau)``; the stability guard checks it).
+
+Order 2 (``d = 2``, 5 gains: conditions 1, 2, 4) is the minimal complete design; order 4
+(9 gains: 1-4) is the default. The 2-gain structure of the issue
+(``K x[n-1] + g1 (x[n-1] - x[n-2]) + b1 v[n-1]``) places the pair but leaves a lightly
+damped second pair (zeta ~ 0.1 at ``|z|`` ~ 0.89) at ``omega_c T / 2 pi = 0.2``, which is
+why the command history is used here.
+
+Fading. Scaling the law's output by a gain ``g`` while ``q`` records the force actually
+applied gives ``char_g = (1 - g) z^d L' D + g char`` (``L'`` the lag factor): with all
+free poles at 0 this is ``z^d`` times a convex combination of the bare stick and the
+target pair, which is stable for every ``0 < g <= 1`` (the stable quadratics form a
+convex set). :func:`closed_loop_poles` takes ``gain`` so this is checked, not assumed.
+
+Everything here is pure numpy on scalars (one design at a time, ~0.3 ms).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from loader_rt.analysis.design import PILOT_FREQUENCY_HZ, continuous_frequency_response
+from loader_rt.analysis.loop import (
+    ComplexArray,
+    FloatArray,
+    Loop,
+    plant_coefficients,
+    stick_mode_from_s,
+    z_to_s,
+)
+from loader_rt.errors import AnalysisError, ConfigError, StabilityError
+
+_poly = np.polynomial.polynomial
+
+#: Compensator orders supported: 2 (minimal) and 4 (mass-robust, the default).
+ORDERS = (2, 4)
+DEFAULT_ORDER = 4
+#: Smallest accepted distance of every closed-loop pole from the unit circle.
+DEFAULT_MIN_MARGIN = 0.05
+#: ``omega_n / omega_c`` that the mismatch margins must keep.
+MARGIN_FREQUENCY_RATIO = 0.9
+_MASS_STEP = 1e-6  # relative step of the mass derivative (central difference)
+
+
+@dataclass(frozen=True)
+class Plant:
+    """The loop's fixed parts as polynomials in ``z`` (ascending coefficients)."""
+
+    d: FloatArray
+    """``(z - 1)(z - a3)``."""
+    nx: FloatArray
+    """``a2 z + m a1^2 - a2 a3`` (stick position per held force)."""
+    nv: FloatArray
+    """``a1 (z - 1)`` (stick velocity per held force)."""
+    lag: FloatArray
+    """``z - a4`` with actuator lag, else ``1``."""
+    bob: float
+    """``K1 a5`` with actuator lag, else 0 (folded into the gradient)."""
+
+
+def plant_polynomials(
+    mass_kg: float, damping_n_s_per_m: float, period_s: float,
+    bob_weight_n_per_rad: float = 0.0, gearing_rad_per_m: float = 0.0,
+    actuator_lag_s: float = 0.0,
+) -> Plant:
+    """The ZOH-exact stick (brief section 2) and the bob-weight lag as polynomials."""
+    a1, a2, a3 = (float(c) for c in plant_coefficients(
+        np.asarray(mass_kg, dtype=np.float64), np.asarray(damping_n_s_per_m, dtype=np.float64),
+        np.asarray(period_s, dtype=np.float64)))
+    d = np.array([a3, -1.0 - a3, 1.0])
+    nx = np.array([mass_kg * a1 * a1 - a2 * a3, a2])
+    nv = np.array([-a1, a1])
+    if actuator_lag_s > 0:
+        a4 = math.exp(-period_s / actuator_lag_s)
+        lag = np.array([-a4, 1.0])
+        bob = bob_weight_n_per_rad * gearing_rad_per_m * (1.0 - a4)
+    else:
+        lag, bob = np.array([1.0]), 0.0
+    return Plant(d=d, nx=nx, nv=nv, lag=lag, bob=bob)
+
+
+def _add(*polys: FloatArray) -> FloatArray:
+    n = max(len(p) for p in polys)
+    out = np.zeros(n, dtype=np.complex128 if any(np.iscomplexobj(p) for p in polys) else float)
+    for p in polys:
+        out[: len(p)] += p
+    return out  # type: ignore[no-any-return]
+
+
+def _mul(*polys: Any) -> FloatArray:
+    out = np.array([1.0])
+    for p in polys:
+        out = _poly.polymul(out, np.atleast_1d(p))
+    return out
+
+
+def _split(theta: FloatArray, order: int) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """``(den, nx, nv)`` ascending coefficients from ``theta = (alpha, beta, e)``."""
+    alpha, beta, e = theta[:order], theta[order], theta[order + 1:]
+    den = np.concatenate([e[::-1], [1.0]])
+    nx = alpha[::-1].copy()
+    nv = np.zeros(order)
+    nv[order - 1] = beta
+    return den, nx, nv
+
+
+def characteristic(theta: FloatArray, order: int, plant: Plant, gain: float = 1.0) -> FloatArray:
+    """Closed-loop characteristic polynomial (ascending) for gains ``theta``.
+
+    ``gain`` scales the applied force while ``q`` records it (a fade): the
+    denominator's history terms and the numerators are scaled together.
+    """
+    den, nx, nv = _split(theta, order)
+    den_g = den * gain
+    den_g[-1] = 1.0
+    return _add(
+        _mul(den_g, plant.lag, plant.d),
+        gain * _mul(_add(_mul(nx, plant.lag), plant.bob * den), plant.nx),
+        gain * _mul(nv, plant.lag, plant.nv),
+    )
+
+
+def _affine(order: int, plant: Plant) -> tuple[FloatArray, FloatArray]:
+    """``char(theta) = base + cols @ theta``: (base, cols) with cols[:, i] per gain."""
+    n = 2 * order + 1
+    base = characteristic(np.zeros(n), order, plant)
+    cols = [characteristic(np.eye(n)[i], order, plant) for i in range(n)]
+    size = max(len(base), *(len(c) for c in cols))
+    base = _add(base, np.zeros(size))
+    out = np.zeros((size, n))
+    for i, c in enumerate(cols):
+        out[:, i] = _add(c, np.zeros(size)) - base
+    return base, out
+
+
+def _rows_at(poly_cols: FloatArray, base: FloatArray, z: complex, deriv: int = 0
+             ) -> tuple[npt.NDArray[np.complex128], complex]:
+    """Value (or derivative) at ``z`` of every column polynomial and of the base."""
+    def val(c: FloatArray) -> complex:
+        return complex(_poly.polyval(z, _poly.polyder(c, deriv) if deriv else c))
+
+    row = np.array([val(poly_cols[:, i]) for i in range(poly_cols.shape[1])])
+    return row, val(base)
+
+
+def target_pole_s(mass_kg: float, gradient_n_per_m: float, zeta: float) -> complex:
+    """The continuous stick pole ``omega_c (-zeta + j sqrt(1 - zeta^2))`` (upper half).
+
+    For ``zeta >= 1`` the slower real pole of ``m s^2 + 2 zeta omega_c m s + K``.
+    """
+    wc = math.sqrt(gradient_n_per_m / mass_kg)
+    if zeta < 1.0:
+        return complex(-zeta * wc, wc * math.sqrt(1.0 - zeta * zeta))
+    return complex(-wc * (zeta - math.sqrt(zeta * zeta - 1.0)), 0.0)
+
+
+@dataclass(frozen=True)
+class CompensatedDesign:
+    """A compensated-mode design for one operating point (scalars).
+
+    ``alpha``, ``beta``, ``e`` are the gains of the law (module docstring);
+    ``gradient_n_per_m`` the gradient the compensator renders statically (``K``, or
+    ``K + K1 K2`` when the bob weight is folded in: no actuator lag).
+    """
+
+    order: int
+    alpha: tuple[float, ...]
+    beta: float
+    e: tuple[float, ...]
+    gradient_n_per_m: float
+    k_effective_n_per_m: float
+    mass_kg: float
+    hardware_damping_n_s_per_m: float
+    period_s: float
+    zeta: float
+    bob_weight_n_per_rad: float
+    gearing_rad_per_m: float
+    actuator_lag_s: float
+    target_pole_z: complex
+    mass_robust: bool
+
+    @property
+    def omega_c_rad_per_s(self) -> float:
+        """``sqrt((K + K1 K2) / m)``."""
+        return math.sqrt(self.k_effective_n_per_m / self.mass_kg)
+
+    @property
+    def theta(self) -> FloatArray:
+        """All gains as one vector ``(alpha, beta, e)``."""
+        return np.array([*self.alpha, self.beta, *self.e])
+
+    @property
+    def b_continuous_n_s_per_m(self) -> float:
+        """``2 zeta sqrt((K + K1 K2) m)``: the all-analog loop's damping for ``zeta``."""
+        return 2.0 * self.zeta * math.sqrt(self.k_effective_n_per_m * self.mass_kg)
+
+    def plant(self, mass_kg: float | None = None,
+              damping_n_s_per_m: float | None = None) -> Plant:
+        """The loop's plant, by default the modelled one, else a mismatched one."""
+        return plant_polynomials(
+            self.mass_kg if mass_kg is None else mass_kg,
+            self.hardware_damping_n_s_per_m if damping_n_s_per_m is None else damping_n_s_per_m,
+            self.period_s, self.bob_weight_n_per_rad, self.gearing_rad_per_m,
+            self.actuator_lag_s)
+
+
+def design_compensated(
+    loop: Loop, zeta: float = 0.7, *, order: int = DEFAULT_ORDER,
+    min_margin: float = DEFAULT_MIN_MARGIN,
+) -> CompensatedDesign:
+    """Design the compensated law for one (scalar) ``loop`` and check its margin.
+
+    Parameters
+    ----------
+    loop
+        The modelled stick: ``mass_kg``, ``damping_n_s_per_m`` (the loader's hardware
+        damping, best set to the continuous value ``2 zeta sqrt(K_eff m)``),
+        ``gradient_n_per_m`` (the local gradient), ``period_s``, bob weight ``K1``,
+        gearing ``K2`` and actuator lag ``tau``. ``software_damping_n_s_per_m`` is not
+        used: the law supplies whatever damping ``zeta`` needs.
+    zeta
+        Target damping ratio of the dominant pair.
+    order
+        2 (minimal) or 4 (mass-robust, default).
+    min_margin
+        Refuse (``StabilityError``) any design with a closed-loop pole at
+        ``|z| > 1 - min_margin``.
+    """
+    if loop.shape != ():
+        raise ConfigError("design_compensated takes one parameter set (a scalar Loop)")
+    if order not in ORDERS:
+        raise ConfigError(f"order must be one of {ORDERS}, got {order!r}")
+    if not (0 < zeta < 2):
+        raise ConfigError(f"zeta must be in (0, 2), got {zeta!r}")
+    m, b, t = float(loop.mass), float(loop.b), float(loop.period)
+    k1, k2, tau = float(loop.k1), float(loop.k2), float(loop.tau)
+    k_eff = float(loop.k_total)
+    k_x = float(loop.k) if tau > 0 else k_eff
+    plant = plant_polynomials(m, b, t, k1, k2, tau)
+    base, cols = _affine(order, plant)
+    n = 2 * order + 1
+    s_c = target_pole_s(m, k_eff, zeta)
+    p = complex(np.exp(s_c * t))
+    rows: list[npt.NDArray[np.float64]] = []
+    rhs: list[float] = []
+
+    def add_complex(row: npt.NDArray[np.complex128], value: complex) -> None:
+        rows.extend([row.real, row.imag])
+        rhs.extend([-value.real, -value.imag])
+
+    add_complex(*_rows_at(cols, base, p))
+    # static stiffness: sum(alpha) = K_x (1 + sum(e))
+    rows.append(np.r_[np.ones(order), 0.0, -k_x * np.ones(order)])
+    rhs.append(k_x)
+    robust = order >= 4
+    if robust:
+        # dp/dm of the continuous target m s^2 + b_c s + K_eff (b_c fixed), mapped to z
+        b_c = 2.0 * zeta * math.sqrt(k_eff * m)
+        h = _MASS_STEP * m
+
+        def s_of(mass: float) -> complex:
+            r = np.roots([mass, b_c, k_eff])
+            return complex(r[np.argmax(r.imag)]) if zeta < 1 else complex(np.max(r.real))
+
+        dp_dm = p * t * (s_of(m + h) - s_of(m - h)) / (2.0 * h)
+        hi = plant_polynomials(m + h, b, t, k1, k2, tau)
+        lo = plant_polynomials(m - h, b, t, k1, k2, tau)
+        base_hi, cols_hi = _affine(order, hi)
+        base_lo, cols_lo = _affine(order, lo)
+        size = max(len(base_hi), len(base))
+        dcols = (_pad(cols_hi, size) - _pad(cols_lo, size)) / (2.0 * h)
+        dbase = (_add(base_hi, np.zeros(size)) - _add(base_lo, np.zeros(size))) / (2.0 * h)
+        r_m, v_m = _rows_at(dcols, dbase, p)
+        r_z, v_z = _rows_at(_pad(cols, size), _add(base, np.zeros(size)), p, deriv=1)
+        add_complex(r_m + dp_dm * r_z, v_m + dp_dm * v_z)
+    n_zero = n - len(rows)
+    for j in range(n_zero):  # lowest coefficients vanish: n_zero poles at z = 0
+        rows.append(cols[j])
+        rhs.append(-float(base[j]))
+    a = np.array(rows)
+    cond = np.linalg.cond(a)
+    if not np.isfinite(cond) or cond > 1e14:
+        raise AnalysisError(
+            f"compensated design is singular at T = {t:g} s (omega_c T / 2 pi = "
+            f"{math.sqrt(k_eff / m) * t / (2 * math.pi):.3f})")
+    theta = np.linalg.solve(a, np.array(rhs))
+    des = CompensatedDesign(
+        order=order, alpha=tuple(float(x) for x in theta[:order]), beta=float(theta[order]),
+        e=tuple(float(x) for x in theta[order + 1:]), gradient_n_per_m=k_x,
+        k_effective_n_per_m=k_eff, mass_kg=m, hardware_damping_n_s_per_m=b, period_s=t,
+        zeta=zeta, bob_weight_n_per_rad=k1, gearing_rad_per_m=k2, actuator_lag_s=tau,
+        target_pole_z=p, mass_robust=robust,
+    )
+    check_margin(des, min_margin)
+    return des
+
+
+def _pad(cols: FloatArray, size: int) -> FloatArray:
+    out = np.zeros((size, cols.shape[1]))
+    out[: cols.shape[0]] = cols
+    return out
+
+
+def closed_loop_poles(
+    des: CompensatedDesign, *, mass_kg: float | None = None,
+    damping_n_s_per_m: float | None = None, gain: float = 1.0,
+) -> ComplexArray:
+    """Every closed-loop z-pole of the design on a (possibly mismatched) plant.
+
+    The deadbeat poles come out exactly at 0 (the vanishing low coefficients are
+    stripped before the roots are taken, so they are not smeared by rounding).
+    """
+    c = characteristic(des.theta, des.order, des.plant(mass_kg, damping_n_s_per_m), gain)
+    c = np.real_if_close(c).astype(float)
+    scale = np.max(np.abs(c))
+    zeros = 0
+    while zeros < len(c) - 1 and abs(c[zeros]) < 1e-11 * scale:
+        zeros += 1
+    roots = _poly.polyroots(c[zeros:]) if len(c) - zeros > 1 else np.array([])
+    out: ComplexArray = np.concatenate([roots.astype(np.complex128),
+                                        np.zeros(zeros, dtype=np.complex128)])
+    return out[np.argsort(-np.abs(out), kind="stable")]
+
+
+@dataclass(frozen=True)
+class StickMode:
+    """Dominant mode of a compensated loop (scalars)."""
+
+    omega_n_rad_per_s: float
+    zeta: float
+    spectral_radius: float
+
+
+def stick_mode(des: CompensatedDesign, *, mass_kg: float | None = None,
+               damping_n_s_per_m: float | None = None, gain: float = 1.0) -> StickMode:
+    """Natural frequency and damping of the slowest oscillatory pole pair (same rule as
+    :func:`~loader_rt.analysis.loop.stick_mode_from_s`) and the spectral radius."""
+    poles = closed_loop_poles(des, mass_kg=mass_kg, damping_n_s_per_m=damping_n_s_per_m,
+                              gain=gain)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s = z_to_s(poles, des.period_s)
+    mode = stick_mode_from_s(s, nyquist_rad_per_s=math.pi / des.period_s)
+    return StickMode(float(mode.omega_n_rad_per_s), float(mode.zeta),
+                     float(np.max(np.abs(poles))) if poles.size else 0.0)
+
+
+def check_margin(des: CompensatedDesign, min_margin: float = DEFAULT_MIN_MARGIN) -> None:
+    """Refuse a design with a pole closer than ``min_margin`` to the unit circle.
+
+    Raises ``StabilityError`` with a one-line message naming the cause.
+    """
+    poles = closed_loop_poles(des)
+    radius = float(np.max(np.abs(poles)))
+    if radius <= 1.0 - min_margin:
+        return
+    x = des.omega_c_rad_per_s * des.period_s / (2 * math.pi)
+    worst = poles[0]
+    if des.actuator_lag_s > 0 and abs(worst.imag) < 1e-9:
+        cause = (f"the bob-weight actuator-lag pole (tau = {des.actuator_lag_s:g} s) is not "
+                 "placed by the design and ends there")
+    else:
+        cause = "the frame period is too long for this gradient and mass"
+    raise StabilityError(
+        f"compensated design refused at T = {des.period_s:g} s, omega_c T / 2 pi = {x:.3f}: "
+        f"closed-loop pole at |z| = {radius:.3f} leaves margin {1 - radius:.3f} < "
+        f"{min_margin:g}; {cause} (use a shorter period or gradient mode)")
+
+
+# --------------------------------------------------------------------------- responses
+
+
+def frequency_response(des: CompensatedDesign, frequency_hz: Any, *,
+                       mass_kg: float | None = None,
+                       damping_n_s_per_m: float | None = None) -> ComplexArray:
+    """Fundamental-harmonic ``X / F`` [m/N] of the hybrid loop under the compensated law.
+
+    Same derivation as :func:`~loader_rt.analysis.design.sampled_frequency_response`
+    (a sinusoid has no alias content, so the samples of the open-loop response are
+    exact), with the law's ``D_x = nx / den + K1 a5 / (z - a4)`` and ``D_v = nv / den``.
+    """
+    m = des.mass_kg if mass_kg is None else mass_kg
+    b = des.hardware_damping_n_s_per_m if damping_n_s_per_m is None else damping_n_s_per_m
+    plant = des.plant(m, b)
+    den, nx, nv = _split(des.theta, des.order)
+    w = 2.0 * np.pi * np.asarray(frequency_hz, dtype=np.float64)
+    s = 1j * w
+    t = des.period_s
+    z = np.exp(s * t)
+    g = 1.0 / (m * s * s + b * s)
+    h0_over_t = (1.0 - 1.0 / z) / (s * t)
+    dz = _poly.polyval(z, plant.d)
+    p_x = _poly.polyval(z, plant.nx) / dz
+    p_v = _poly.polyval(z, plant.nv) / dz
+    d_x = _poly.polyval(z, nx) / _poly.polyval(z, den) + plant.bob / _poly.polyval(z, plant.lag)
+    d_v = _poly.polyval(z, nv) / _poly.polyval(z, den)
+    closed = g * (1.0 - h0_over_t * (d_x + s * d_v) * g / (1.0 + d_x * p_x + d_v * p_v))
+    out: ComplexArray = np.asarray(closed, dtype=np.complex128)
+    return out
+
+
+def continuous_reference(des: CompensatedDesign) -> Loop:
+    """The all-analog loop the design aims at: ``b = b_c``, same gradient, bob weight, lag."""
+    k = des.k_effective_n_per_m - des.bob_weight_n_per_rad * des.gearing_rad_per_m
+    return Loop(des.mass_kg, des.b_continuous_n_s_per_m, k, des.period_s,
+                bob_weight_n_per_rad=des.bob_weight_n_per_rad,
+                gearing_rad_per_m=des.gearing_rad_per_m, actuator_lag_s=des.actuator_lag_s)
+
+
+def step_response(des: CompensatedDesign, n_samples: int, *, mass_kg: float | None = None,
+                  damping_n_s_per_m: float | None = None,
+                  initial_state: tuple[float, float] = (0.0, 0.0)) -> FloatArray:
+    """Unit-step response (case I by default) at the sampling instants, normalised by
+    the static position ``1 / (K + K1 K2)``: the brief's recursion (section 2) with the
+    compensated law in place of ``u[n]``'s feedback. ``initial_state`` ``(x[0], x'[0])``
+    gives case II (see :func:`~loader_rt.analysis.step.async_initial_state`)."""
+    if n_samples < 1:
+        raise ConfigError(f"n_samples must be at least 1, got {n_samples}")
+    m = des.mass_kg if mass_kg is None else mass_kg
+    b = des.hardware_damping_n_s_per_m if damping_n_s_per_m is None else damping_n_s_per_m
+    a1, a2, a3 = (float(c) for c in plant_coefficients(np.float64(m), np.float64(b),
+                                                       np.float64(des.period_s)))
+    d = des.order
+    alpha, beta, e = des.alpha, des.beta, des.e
+    lag = des.actuator_lag_s > 0
+    a4 = math.exp(-des.period_s / des.actuator_lag_s) if lag else 0.0
+    a5 = des.gearing_rad_per_m * (1.0 - a4)
+    k1 = des.bob_weight_n_per_rad if lag else 0.0
+    xs = [0.0] * d  # x[n-1], x[n-2], ...
+    qs = [0.0] * d  # q[n-1], q[n-2], ...
+    x, v = initial_state
+    v_prev, delta_e = 0.0, 0.0
+    out = np.empty(n_samples)
+    with np.errstate(over="ignore", invalid="ignore"):
+        for n in range(n_samples):
+            out[n] = x
+            delta_e = a4 * delta_e + a5 * xs[0]
+            q = sum(alpha[i] * xs[i] for i in range(d)) + beta * v_prev - sum(
+                e[i] * qs[i] for i in range(d))
+            f = q + k1 * delta_e
+            u = 1.0 - f
+            xs = [x, *xs[:-1]]
+            qs = [q, *qs[:-1]]
+            v_prev = v
+            x, v = x + m * a1 * v + a2 * u, a3 * v + a1 * u
+    position: FloatArray = out * des.k_effective_n_per_m
+    return position
+
+
+# --------------------------------------------------------------------------- summary
+
+
+@dataclass(frozen=True)
+class Margins:
+    """Mismatch range (factors on the modelled value) that keeps the loop stable
+    (``stable_*``) and also ``omega_n / omega_c >= 0.9`` (``ratio_*``), with
+    ``omega_c`` that of the all-analog stick with the *true* mass."""
+
+    mass_stable: tuple[float, float]
+    mass_ratio: tuple[float, float]
+    damping_stable: tuple[float, float]
+    damping_ratio: tuple[float, float]
+    fade_gain_stable_from: float
+    """Smallest fade gain ``g`` such that every gain in ``[g, 1]`` is stable."""
+
+
+def _ok(des: CompensatedDesign, kind: str, factor: float, need_ratio: bool) -> bool:
+    if kind == "mass":
+        mode = stick_mode(des, mass_kg=des.mass_kg * factor)
+        wc = math.sqrt(des.k_effective_n_per_m / (des.mass_kg * factor))
+    elif kind == "damping":
+        mode = stick_mode(des, damping_n_s_per_m=des.hardware_damping_n_s_per_m * factor)
+        wc = des.omega_c_rad_per_s
+    else:
+        mode = stick_mode(des, gain=factor)
+        wc = des.omega_c_rad_per_s
+    if not mode.spectral_radius < 1.0:
+        return False
+    if not need_ratio:
+        return True
+    return bool(mode.omega_n_rad_per_s / wc >= MARGIN_FREQUENCY_RATIO)
+
+
+def _edge(des: CompensatedDesign, kind: str, need_ratio: bool, direction: float,
+          limit: float) -> float:
+    """Factor where the criterion first fails going from 1 towards ``limit``."""
+    good = 1.0
+    steps = 24
+    for i in range(1, steps + 1):
+        f = 1.0 + (limit - 1.0) * i / steps
+        if not _ok(des, kind, f, need_ratio):
+            bad = f
+            break
+        good = f
+    else:
+        return limit
+    for _ in range(20):
+        mid = 0.5 * (good + bad)
+        if _ok(des, kind, mid, need_ratio):
+            good = mid
+        else:
+            bad = mid
+    return good
+
+
+def margins(des: CompensatedDesign) -> Margins:
+    """Mass and hardware-damping mismatch margins and the fade-gain range."""
+    def rng(kind: str, need: bool, lo: float, hi: float) -> tuple[float, float]:
+        if not _ok(des, kind, 1.0, need):
+            return (math.nan, math.nan)
+        return (_edge(des, kind, need, -1.0, lo), _edge(des, kind, need, 1.0, hi))
+
+    g_from = _edge(des, "gain", False, -1.0, 0.0) if _ok(des, "gain", 1.0, False) else math.nan
+    return Margins(
+        mass_stable=rng("mass", False, 0.25, 4.0),
+        mass_ratio=rng("mass", True, 0.25, 4.0),
+        damping_stable=rng("damping", False, 0.0, 5.0),
+        damping_ratio=rng("damping", True, 0.0, 5.0),
+        fade_gain_stable_from=g_from,
+    )
+
+
+def summary(des: CompensatedDesign, *, frequency_hz: float = PILOT_FREQUENCY_HZ,
+            with_margins: bool = True) -> dict[str, Any]:
+    """Everything ``analyze design --mode compensated`` reports, JSON-ready."""
+    poles = closed_loop_poles(des)
+    mode = stick_mode(des)
+    wc = des.omega_c_rad_per_s
+    ref = continuous_reference(des)
+    xs = complex(frequency_response(des, frequency_hz))
+    xc = complex(continuous_frequency_response(ref, frequency_hz))
+    out: dict[str, Any] = {
+        "mode": "compensated",
+        "order": des.order,
+        "gains": {"alpha": list(des.alpha), "beta": des.beta, "e": list(des.e)},
+        "gradient_rendered_n_per_m": des.gradient_n_per_m,
+        "hardware_damping_n_s_per_m": des.hardware_damping_n_s_per_m,
+        "b_continuous": des.b_continuous_n_s_per_m,
+        "damping_ratio": des.hardware_damping_n_s_per_m / des.b_continuous_n_s_per_m,
+        "omega_c": wc,
+        "omega_n": mode.omega_n_rad_per_s,
+        "zeta_poles": mode.zeta,
+        "frequency_ratio": mode.omega_n_rad_per_s / wc,
+        "spectral_radius": mode.spectral_radius,
+        "poles": [{"re": float(p.real), "im": float(p.imag), "abs": float(abs(p))}
+                  for p in poles],
+        "target_pole": {"re": des.target_pole_z.real, "im": des.target_pole_z.imag,
+                        "abs": abs(des.target_pole_z)},
+        "phase_lag_deg_1hz": float(np.degrees(np.angle(xc / xs))),
+        "stiffness_error_1hz": abs(xc) / abs(xs) - 1.0,
+        "omega_c_t_over_2pi": wc * des.period_s / (2 * math.pi),
+    }
+    if with_margins:
+        mg = margins(des)
+        out["margins"] = {
+            "mass_factor_stable": list(mg.mass_stable),
+            "mass_factor_ratio_0.9": list(mg.mass_ratio),
+            "damping_factor_stable": list(mg.damping_stable),
+            "damping_factor_ratio_0.9": list(mg.damping_ratio),
+            "fade_gain_stable_from": mg.fade_gain_stable_from,
+        }
+    return out
