@@ -326,12 +326,17 @@ def design_compensated(
         rows.append(cols[j])
         rhs.append(-float(base[j]))
     a = np.array(rows)
+    a_rows = np.linalg.norm(a, axis=1)
+    a = a / a_rows[:, None]
+    scale = np.linalg.norm(a, axis=0)  # equilibrate: the gains differ by orders of magnitude
+    scale = np.where(scale > 0, scale, 1.0)
+    a = a / scale
     cond = np.linalg.cond(a)
-    if not np.isfinite(cond) or cond > 1e14:
+    if not np.isfinite(cond) or cond > 1e13:
         raise AnalysisError(
             f"compensated design is singular at T = {t:g} s (omega_c T / 2 pi = "
             f"{math.sqrt(k_eff / m) * t / (2 * math.pi):.3f})")
-    theta = np.linalg.solve(a, np.array(rhs))
+    theta = np.linalg.solve(a, np.array(rhs) / a_rows) / scale
     des = CompensatedDesign(
         order=order, alpha=tuple(float(x) for x in theta[:order]), beta=float(theta[order]),
         e=tuple(float(x) for x in theta[order + 1:]), gradient_n_per_m=k_x,
@@ -392,14 +397,24 @@ def stick_mode(des: CompensatedDesign, *, mass_kg: float | None = None,
                      float(np.max(np.abs(poles))) if poles.size else 0.0)
 
 
+def margin_threshold(des: CompensatedDesign, min_margin: float = DEFAULT_MIN_MARGIN) -> float:
+    """Largest accepted pole magnitude: ``1 - min_margin``, but never below the placed
+    pair's own ``|p|`` or the actuator lag's ``a4 = exp(-T / tau)`` (at short periods the
+    continuous poles themselves map close to the unit circle: they are the target)."""
+    a4 = math.exp(-des.period_s / des.actuator_lag_s) if des.actuator_lag_s > 0 else 0.0
+    return max(1.0 - min_margin, abs(des.target_pole_z) + 1e-9, a4 + 1e-9)
+
+
 def check_margin(des: CompensatedDesign, min_margin: float = DEFAULT_MIN_MARGIN) -> None:
-    """Refuse a design with a pole closer than ``min_margin`` to the unit circle.
+    """Refuse a design with a pole closer than ``min_margin`` to the unit circle
+    (see :func:`margin_threshold`).
 
     Raises ``StabilityError`` with a one-line message naming the cause.
     """
     poles = closed_loop_poles(des)
     radius = float(np.max(np.abs(poles)))
-    if radius <= 1.0 - min_margin:
+    limit = margin_threshold(des, min_margin)
+    if radius <= limit:
         return
     x = des.omega_c_rad_per_s * des.period_s / (2 * math.pi)
     worst = poles[0]
@@ -410,8 +425,8 @@ def check_margin(des: CompensatedDesign, min_margin: float = DEFAULT_MIN_MARGIN)
         cause = "the frame period is too long for this gradient and mass"
     raise StabilityError(
         f"compensated design refused at T = {des.period_s:g} s, omega_c T / 2 pi = {x:.3f}: "
-        f"closed-loop pole at |z| = {radius:.3f} leaves margin {1 - radius:.3f} < "
-        f"{min_margin:g}; {cause} (use a shorter period or gradient mode)")
+        f"closed-loop pole at |z| = {radius:.3f} leaves margin {1 - radius:.3f} "
+        f"(needs |z| <= {limit:.3f}); {cause} (use a shorter period or gradient mode)")
 
 
 # --------------------------------------------------------------------------- responses
