@@ -31,9 +31,14 @@ def _k_eff(cfg: dict[str, float]) -> float:
 
 
 def _loop(cfg: dict[str, float], *, x: float | None = None, period: float | None = None,
-          b_factor: float = 1.0) -> Loop:
+          b_factor: float | None = None) -> Loop:
+    """The paper stick; hardware damping b_c (continuous zeta = 0.7) up to
+    omega_c T / 2 pi = 0.15, beyond that 2 b_c (what a stable law needs there)."""
     k_eff = _k_eff(cfg)
-    t = period if period is not None else x * 2 * math.pi / math.sqrt(k_eff / M)  # type: ignore[operator]
+    wc = math.sqrt(k_eff / M)
+    t = period if period is not None else x * 2 * math.pi / wc  # type: ignore[operator]
+    if b_factor is None:
+        b_factor = 1.0 if wc * t / (2 * math.pi) < 0.15 else 2.0
     return Loop(M, b_factor * 2 * 0.7 * math.sqrt(k_eff * M), K, t, **cfg)
 
 
@@ -163,7 +168,14 @@ def test_fine_step_simulation_matches_the_poles(cfg: str, mass_factor: float) ->
 @pytest.mark.parametrize("cfg", CONFIGS)
 @pytest.mark.parametrize("mass_factor", [0.8, 1.2], ids=lambda f: f"mass*{f}")
 def test_holds_with_the_plant_mass_20_percent_off(cfg: str, mass_factor: float) -> None:
-    des = compensated.design_compensated(_loop(CONFIGS[cfg], period=1 / 32))
+    # plain stick: with the stable law (2 b_c). F-5E: only with b_c, where the law is
+    # unstable on its own (with 2 b_c a 20 % lighter stick drops to ~0.71 omega_c; see
+    # test_f5e_stable_law_tolerates_only_a_heavier_stick)
+    if cfg == "plain":
+        des = compensated.design_compensated(_loop(CONFIGS[cfg], period=1 / 32))
+    else:
+        des = compensated.design_compensated(_loop(CONFIGS[cfg], period=1 / 32, b_factor=1.0),
+                                             allow_unstable_law=True)
     m = M * mass_factor
     mode = compensated.stick_mode(des, mass_kg=m)
     assert mode.spectral_radius < 1.0
@@ -173,10 +185,17 @@ def test_holds_with_the_plant_mass_20_percent_off(cfg: str, mass_factor: float) 
     assert mg.mass_stable[0] <= mg.mass_ratio[0] and mg.mass_stable[1] >= mg.mass_ratio[1]
 
 
+def test_f5e_stable_law_tolerates_only_a_heavier_stick() -> None:
+    des = compensated.design_compensated(_loop(F5E, period=1 / 32))
+    mg = compensated.margins(des)
+    assert mg.mass_ratio[1] >= 2.0 and 0.85 < mg.mass_ratio[0] < 1.0
+
+
 def test_minimal_order_is_not_mass_robust_at_the_dms_period() -> None:
     # why order 4 is the default: order 2 places the same poles but loses the
     # frequency ratio when the stick is 20 % lighter than modelled
-    des = compensated.design_compensated(_loop({}, period=1 / 32), order=2)
+    des = compensated.design_compensated(_loop({}, period=1 / 32, b_factor=1.0), order=2,
+                                         allow_unstable_law=True)
     mode = compensated.stick_mode(des, mass_kg=0.8 * M)
     assert mode.omega_n_rad_per_s / math.sqrt(K / (0.8 * M)) < 0.9
 
@@ -188,15 +207,31 @@ def test_fading_by_output_gain_is_stable(cfg: str) -> None:
         assert compensated.stick_mode(des, gain=float(g)).spectral_radius < 1.0
 
 
+def test_guard_refuses_a_law_unstable_on_its_own() -> None:
+    # at the DMS period with only the continuous damping the law needs a pole at
+    # |z| ~ 1.48 of its own: a clamped stick would run away
+    loop = _loop({}, period=1 / 32, b_factor=1.0)
+    with pytest.raises(StabilityError, match="law itself is unstable") as err:
+        compensated.design_compensated(loop)
+    assert "\n" not in str(err.value)
+    des = compensated.design_compensated(loop, allow_unstable_law=True)
+    assert np.max(np.abs(compensated.law_poles(des))) > 1.0
+    assert compensated.stick_mode(des).spectral_radius < 1.0  # closed loop still fine
+    good = compensated.design_compensated(_loop({}, period=1 / 32))
+    assert np.max(np.abs(compensated.law_poles(good))) < 1.0
+
+
 def test_guard_refuses_a_small_margin_with_one_line() -> None:
     with pytest.raises(StabilityError) as err:
-        compensated.design_compensated(_loop(F5E, x=0.3))
+        compensated.design_compensated(_loop(F5E, x=0.3, b_factor=1.0),
+                                       allow_unstable_law=True)
     text = str(err.value)
     assert "\n" not in text and "actuator-lag" in text and "|z|" in text
     # a stricter margin refuses a design that the default accepts (its lag pole at 0.78)
-    compensated.design_compensated(_loop(F5E, x=0.25))
+    loop = _loop(F5E, x=0.25, b_factor=1.0)
+    compensated.design_compensated(loop, allow_unstable_law=True)
     with pytest.raises(StabilityError, match="margin"):
-        compensated.design_compensated(_loop(F5E, x=0.25), min_margin=0.25)
+        compensated.design_compensated(loop, min_margin=0.25, allow_unstable_law=True)
 
 
 def test_frequency_response_tends_to_the_continuous_loop() -> None:

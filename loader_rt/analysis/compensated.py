@@ -254,7 +254,7 @@ class CompensatedDesign:
 
 def design_compensated(
     loop: Loop, zeta: float = 0.7, *, order: int = DEFAULT_ORDER,
-    min_margin: float = DEFAULT_MIN_MARGIN,
+    min_margin: float = DEFAULT_MIN_MARGIN, allow_unstable_law: bool = False,
 ) -> CompensatedDesign:
     """Design the compensated law for one (scalar) ``loop`` and check its margin.
 
@@ -272,7 +272,9 @@ def design_compensated(
         2 (minimal) or 4 (mass-robust, default).
     min_margin
         Refuse (``StabilityError``) any design with a closed-loop pole at
-        ``|z| > 1 - min_margin``.
+        ``|z| > 1 - min_margin`` (see :func:`margin_threshold`).
+    allow_unstable_law
+        Accept a law that is unstable on its own (see :func:`check_law`): analysis only.
     """
     if loop.shape != ():
         raise ConfigError("design_compensated takes one parameter set (a scalar Loop)")
@@ -345,7 +347,31 @@ def design_compensated(
         target_pole_z=p, mass_robust=robust,
     )
     check_margin(des, min_margin)
+    if not allow_unstable_law:
+        check_law(des)
     return des
+
+
+def law_poles(des: CompensatedDesign) -> ComplexArray:
+    """Poles of the law itself (roots of ``den``): its dynamics when the stick does not
+    move (held rigidly, at a stop, loader passive)."""
+    out: ComplexArray = np.roots([1.0, *des.e]).astype(np.complex128)
+    return out
+
+
+def check_law(des: CompensatedDesign) -> None:
+    """Refuse a law that is unstable on its own (``StabilityError``, one line): with the
+    stick clamped (a stop, a rigid grip) its command would run away to the force limit.
+    More hardware damping makes the law gentler (about ``2 b_c`` at ``omega_c T / 2 pi =
+    0.2``)."""
+    radius = float(np.max(np.abs(law_poles(des))))
+    if radius < 1.0:
+        return
+    raise StabilityError(
+        f"compensated law refused at T = {des.period_s:g} s: the law itself is unstable "
+        f"(pole at |z| = {radius:.3f}), so a clamped stick or a stop would run the command "
+        f"to the force limit; raise the hardware damping above "
+        f"{des.hardware_damping_n_s_per_m:.1f} N s/m (b_c = {des.b_continuous_n_s_per_m:.1f})")
 
 
 def _pad(cols: FloatArray, size: int) -> FloatArray:
