@@ -141,3 +141,39 @@ def test_charts_write_files(tmp_path: Path, capsys: pytest.CaptureFixture[str]) 
         assert len(lines) == 13 and lines[0].startswith("omega_c_T_over_2pi")
     md = (tmp_path / "table1.md").read_text()
     assert "| 171.040 | 1.00 | 1.07 | 1.52 |" in md
+
+
+def test_design_compensated_json(capsys: pytest.CaptureFixture[str]) -> None:
+    r = _json(capsys, ["analyze", "design", "--profile", "f5e-pitch", "--mode", "compensated",
+                       "--json"])
+    for key in ("gains", "poles", "omega_n", "zeta_poles", "frequency_ratio",
+                "phase_lag_deg_1hz", "stiffness_error_1hz", "margins", "law_pole_radius"):
+        assert key in r, key
+    assert r["frequency_ratio"] == pytest.approx(1.0, abs=1e-6)
+    assert r["zeta_poles"] == pytest.approx(0.7, abs=1e-6)
+    assert r["hardware_damping_n_s_per_m"] == 136.89  # the profile's loader
+    assert all(p["abs"] < 1 for p in r["poles"])  # type: ignore[union-attr]
+    assert len(r["poles"]) == 7  # type: ignore[arg-type]  # order 4 + stick + lag
+
+
+def test_step_compensated_json(capsys: pytest.CaptureFixture[str]) -> None:
+    r = _json(capsys, ["analyze", "step", *DMS, "--damping", "119.67", "--mode",
+                       "compensated", "--json"])
+    assert r["frequency_ratio"] == pytest.approx(1.0, abs=1e-6)
+    assert 1.0 < r["overshoot"] < 1.06  # type: ignore[operator]
+    assert r["law_pole_radius"] < 1  # type: ignore[operator]
+
+
+def test_charts_out_existing_is_one_line_unless_forced(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    afile = tmp_path / "file"
+    afile.write_text("x")
+    assert main(["analyze", "charts", "--out", str(afile), "--points", "3"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and "not a directory" in err
+    assert main(["analyze", "charts", "--out", str(tmp_path), "--points", "3"]) == 0
+    capsys.readouterr()
+    assert main(["analyze", "charts", "--out", str(tmp_path), "--points", "3"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and "--force" in err
+    assert main(["analyze", "charts", "--out", str(tmp_path), "--points", "3", "--force"]) == 0

@@ -21,6 +21,7 @@ import numpy as np
 
 from loader_rt.analysis import (
     Loop,
+    continuous_damping,
     continuous_step_response,
     continuous_stick_mode,
     design,
@@ -32,10 +33,11 @@ from loader_rt.analysis import (
     stable_min_damping,
     step_response,
 )
+from loader_rt.analysis import compensated as _comp
+from loader_rt.analysis import model as _model
 from loader_rt.cli.common import non_negative_float, positive_float
 from loader_rt.config import AxisConfig, load_profile
 from loader_rt.errors import ConfigError
-from loader_rt.messages import Axis
 
 # Per quantity: SI unit, US unit, factor US -> SI.
 _US = {
@@ -85,6 +87,7 @@ def register(subparsers: Any) -> None:
                       help="sync: case I, step at a sample; async: case II, mean delay 3T/2")
     step.add_argument("--samples", type=positive_int("--samples"), default=None,
                       help="number of samples (default: until settled)")
+    _mode_argument(step)
     _output_arguments(step)
     step.set_defaults(func=run_step)
 
@@ -96,6 +99,10 @@ def register(subparsers: Any) -> None:
     _loop_arguments(des, required=False)
     des.add_argument("--zeta", type=positive_float("--zeta"), default=None,
                      help="target damping ratio (default 0.7 or the profile's)")
+    des.add_argument("--damping", type=non_negative_float("--damping"), default=None,
+                     help="compensated mode: the loader's hardware damping [N s/m] "
+                          "(default: the profile's, else b_c = 2 zeta sqrt(K_eff m))")
+    _mode_argument(des)
     _output_arguments(des)
     des.set_defaults(func=run_design)
 
@@ -105,6 +112,8 @@ def register(subparsers: Any) -> None:
                         help="output directory (default: print the tables)")
     charts.add_argument("--points", type=positive_int("--points"), default=100,
                         help="abscissa points per curve")
+    charts.add_argument("--force", action="store_true",
+                        help="overwrite chart files that already exist in --out")
     charts.set_defaults(func=run_charts)
 
 
@@ -119,6 +128,12 @@ def _loop_arguments(p: argparse.ArgumentParser, *, required: bool) -> None:
                    help=f"elevator gearing K2 [rad/m] (default {paper.GEARING_RAD_PER_M})")
     p.add_argument("--actuator-lag", type=non_negative_float("--actuator-lag"), default=None,
                    help="actuator lag tau [s] (default 0: no lag)")
+
+
+def _mode_argument(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--mode", choices=("legacy", "compensated"), default="legacy",
+                   help="legacy: the paper's sampled loop (F = K x[n-1]); compensated: the "
+                        "z-domain law of issue 12 (order 4, see loader_rt.analysis.compensated)")
 
 
 def _output_arguments(p: argparse.ArgumentParser) -> None:
@@ -183,6 +198,27 @@ def step_summary(loop: Loop, *, case: str = "sync", samples: int | None = None) 
     return result
 
 
+def compensated_step_summary(des: _comp.CompensatedDesign, *, case: str = "sync",
+                             samples: int | None = None) -> dict[str, Any]:
+    """``analyze step --mode compensated``: the design summary plus the step response."""
+    from loader_rt.analysis import async_initial_state
+
+    out = _comp.summary(des)
+    radius = float(out["spectral_radius"])
+    n = samples if samples is not None else _auto_samples(radius)
+    init = (0.0, 0.0)
+    if case == "async":
+        lp = Loop(des.mass_kg, des.hardware_damping_n_s_per_m, 1.0, des.period_s)
+        x0, v0 = async_initial_state(lp)
+        init = (float(x0), float(v0))
+    y = _comp.step_response(des, n, initial_state=init)
+    out["overshoot"] = _clean(np.max(y)) if radius < 1 else None
+    out["law_pole_radius"] = float(np.max(np.abs(_comp.law_poles(des))))
+    out["case"] = case
+    out["samples"] = n
+    return out
+
+
 def run_step(args: argparse.Namespace) -> int:
     """Run ``analyze step``."""
     loop = Loop(
@@ -196,6 +232,16 @@ def run_step(args: argparse.Namespace) -> int:
         else paper.GEARING_RAD_PER_M,
         actuator_lag_s=args.actuator_lag or 0.0,
     )
+    if args.mode == "compensated":
+        des = _comp.design_compensated(loop, 0.7, allow_unstable_law=True)
+        result = compensated_step_summary(des, case=args.case, samples=args.samples)
+        if args.json:
+            print(json.dumps(result, indent=2))
+            return 0
+        print(_table(f"unit step, compensated mode, T = {float(loop.period) * 1e3:.3f} ms",
+                     [(k, _fmt(v, 4) if isinstance(v, float) else str(v), "")
+                      for k, v in result.items() if not isinstance(v, list | dict)]))
+        return 0
     result = step_summary(loop, case=args.case, samples=args.samples)
     if args.json:
         print(json.dumps(result, indent=2))
@@ -225,10 +271,7 @@ def run_step(args: argparse.Namespace) -> int:
 
 def _profile_axis(name: str) -> tuple[AxisConfig, float, str]:
     profile = load_profile(name)
-    try:
-        axis = profile.axis(Axis.PITCH)
-    except ConfigError:
-        axis = profile.axes[0]
+    axis = _model.pitch_or_first(profile)
     return axis, profile.period_s, f"{profile.name} ({axis.axis.label})"
 
 
@@ -272,7 +315,8 @@ def run_design(args: argparse.Namespace) -> int:
     source = "command line"
     if args.profile is not None:
         axis, period, source = _profile_axis(args.profile)
-        values.update(mass=axis.mass_kg, gradient=axis.gradient_n_per_m, period=period,
+        values.update(mass=axis.mass_kg, gradient=_model.local_gradient(axis), period=period,
+                      hardware_damping=axis.hardware_damping_n_s_per_m,
                       bob_weight=axis.bob_weight_n_per_rad, gearing=axis.gearing_rad_per_m,
                       actuator_lag=axis.actuator_lag_s, zeta=axis.zeta,
                       software_damping=axis.software_damping_n_s_per_m)
@@ -290,6 +334,20 @@ def run_design(args: argparse.Namespace) -> int:
                 software_damping_n_s_per_m=values["software_damping"],
                 bob_weight_n_per_rad=values["bob_weight"], gearing_rad_per_m=values["gearing"],
                 actuator_lag_s=values["actuator_lag"])
+    if args.mode == "compensated":
+        b_hw = args.damping if args.damping is not None else values.get("hardware_damping")
+        if b_hw is None:
+            b_hw = float(continuous_damping(loop, values["zeta"]))
+        des = _comp.design_compensated(loop.replace(damping_n_s_per_m=b_hw), values["zeta"],
+                                       allow_unstable_law=True)
+        result = _comp.summary(des)
+        result["law_pole_radius"] = float(np.max(np.abs(_comp.law_poles(des))))
+        result["source"] = source
+        if args.json:
+            print(json.dumps(result, indent=2))
+            return 0
+        print(_compensated_text(result))
+        return 0
     result = design_summary(loop, values["zeta"])
     result["source"] = source
     if args.json:
@@ -297,6 +355,30 @@ def run_design(args: argparse.Namespace) -> int:
         return 0
     print(_design_text(result))
     return 0
+
+
+def _compensated_text(r: dict[str, Any]) -> str:
+    mg = r["margins"]
+    rows = [
+        ("continuous natural frequency omega_c", _fmt(r["omega_c"], 2, " rad/s"), ""),
+        ("hardware damping", _fmt(r["hardware_damping_n_s_per_m"], 2, " N s/m"),
+         f"{_fmt(r['damping_ratio'], 2)} x b_c"),
+        ("natural frequency omega_n (poles)", _fmt(r["omega_n"], 2, " rad/s"),
+         f"{_fmt(r['frequency_ratio'], 3)} x omega_c"),
+        ("damping ratio (poles)", _fmt(r["zeta_poles"], 3), ""),
+        ("closed-loop poles |z|", ", ".join(f"{p['abs']:.3f}" for p in r["poles"]), ""),
+        ("law's own poles, max |z|", _fmt(r["law_pole_radius"], 3),
+         "must be < 1 (clamped stick)"),
+        ("extra phase lag at 1 Hz", _fmt(r["phase_lag_deg_1hz"], 2, " deg"), ""),
+        ("stiffness error at 1 Hz", f"{r['stiffness_error_1hz'] * 100:+.2f} %", ""),
+        ("mass mismatch, omega_n >= 0.9 omega_c",
+         f"{mg['mass_factor_ratio_0.9'][0]:.2f} .. {mg['mass_factor_ratio_0.9'][1]:.2f}", "x m"),
+        ("damping mismatch, omega_n >= 0.9 omega_c",
+         f"{mg['damping_factor_ratio_0.9'][0]:.2f} .. {mg['damping_factor_ratio_0.9'][1]:.2f}",
+         "x b"),
+    ]
+    return _table(f"compensated design at zeta = {r['zeta_poles']:.2f}: {r['source']} "
+                  f"(omega_c T / 2 pi = {r['omega_c_t_over_2pi']:.3f})", rows)
 
 
 def _design_text(r: dict[str, Any]) -> str:
@@ -375,8 +457,25 @@ CHART_FIELDS = (
 )
 
 
-def write_charts(out: Path, points: int = 100) -> list[Path]:
-    """Write Figs. 10-13 (PNG + CSV) and Table I (CSV + Markdown) into ``out``."""
+def chart_paths(out: Path) -> list[Path]:
+    """The files :func:`write_charts` writes into ``out``."""
+    stems = [s for s, *_ in CHART_FIELDS]
+    return [out / f"{s}.{e}" for s in stems for e in ("csv", "png")] + [
+        out / "table1.csv", out / "table1.md"]
+
+
+def write_charts(out: Path, points: int = 100, *, force: bool = True) -> list[Path]:
+    """Write Figs. 10-13 (PNG + CSV) and Table I (CSV + Markdown) into ``out``.
+
+    With ``force=False`` an existing output (a file where the directory should be, or
+    any chart file already there) is a one-line ``ConfigError``."""
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"--out {out}: exists and is not a directory")
+    if not force:
+        present = [p for p in chart_paths(out) if p.exists()]
+        if present:
+            raise ConfigError(f"--out {out}: {present[0].name} already exists "
+                              "(use --force to overwrite)")
     try:
         import matplotlib
 
@@ -386,7 +485,8 @@ def write_charts(out: Path, points: int = 100) -> list[Path]:
         raise ConfigError("plots need matplotlib: pip install 'loader-rt[plots]'") from None
     out.mkdir(parents=True, exist_ok=True)
     x = paper.chart_abscissa(points)
-    gradients, d = paper.chart_family(x)
+    with np.errstate(all="ignore"):
+        gradients, d = paper.chart_family(x)
     written: list[Path] = []
     for stem, field, ylabel, title in CHART_FIELDS:
         data = np.asarray(getattr(d, field), dtype=float)
@@ -431,13 +531,14 @@ def write_charts(out: Path, points: int = 100) -> list[Path]:
 def run_charts(args: argparse.Namespace) -> int:
     """Run ``analyze charts``."""
     if args.out is not None:
-        for path in write_charts(args.out, args.points):
+        for path in write_charts(args.out, args.points, force=args.force):
             print(path)
         return 0
     print("Table I (peak normalised position, case I, no bob weight, b1 = 0)")
     print(table_one_markdown(table_one_rows()))
     x = np.array([0.01, 0.025, 0.05, 0.1, 0.15, 0.2, 0.25])
-    gradients, d = paper.chart_family(x)
+    with np.errstate(all="ignore"):
+        gradients, d = paper.chart_family(x)
     print("\nFigs. 10-13 at zeta = 0.7 (abscissa omega_c T / 2 pi)")
     head = "| quantity | K [N/m] | " + " | ".join(f"{v:g}" for v in x) + " |"
     print(head)

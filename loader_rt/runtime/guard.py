@@ -15,10 +15,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from loader_rt.analysis import Loop, is_stable, sampled_damping, sampled_stick_mode
+from loader_rt.analysis import model as _model
 from loader_rt.analysis import stable_min_damping as _stable_min_damping
+from loader_rt.analysis.compensated import CompensatedDesign, design_compensated
 from loader_rt.config import AxisConfig, Profile
 from loader_rt.errors import AnalysisError, StabilityError
-from loader_rt.feel.computer import FeelParams, centre_gradient
 
 LOW_ZETA = 0.3
 
@@ -37,18 +38,9 @@ class Prediction:
 
 
 def loop_of(axis: AxisConfig, period_s: float) -> Loop:
-    """The analysis model of ``axis`` (a nonlinear spring by its centre gradient)."""
-    gradient = centre_gradient(FeelParams.from_axis(axis, period_s))
-    return Loop(
-        mass_kg=axis.mass_kg,
-        damping_n_s_per_m=axis.hardware_damping_n_s_per_m,
-        gradient_n_per_m=gradient,
-        period_s=period_s,
-        software_damping_n_s_per_m=axis.software_damping_n_s_per_m,
-        bob_weight_n_per_rad=axis.bob_weight_n_per_rad,
-        gearing_rad_per_m=axis.gearing_rad_per_m,
-        actuator_lag_s=axis.actuator_lag_s,
-    )
+    """The analysis model of ``axis`` (:func:`loader_rt.analysis.model.loop_of`: a
+    nonlinear spring by its local gradient at the centre)."""
+    return _model.loop_of(axis, period_s)
 
 
 def _num(x: object) -> float | None:
@@ -104,3 +96,15 @@ def check_legacy(profile: Profile, *, allow_unstable: bool = False) -> list[str]
                 f"{p.target_zeta:g})"
             )
     return warnings
+
+
+def check_compensated(profile: Profile) -> list[CompensatedDesign]:
+    """Design the compensated law of every axis at the centre; ``StabilityError`` (one
+    line, naming the axis and the cause) when a design is refused."""
+    designs = []
+    for axis in profile.axes:
+        try:
+            designs.append(design_compensated(loop_of(axis, profile.period_s), axis.zeta))
+        except (StabilityError, AnalysisError) as err:
+            raise StabilityError(f"axis {axis.axis.label}: {err}") from None
+    return designs
