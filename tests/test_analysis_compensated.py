@@ -103,7 +103,7 @@ def test_poles_match_python_control(cfg: str, mass_factor: float) -> None:
         near_den = np.min(np.abs(den_roots - p)) < 1e-6
         assert near_ours or near_den, p
     # and the stick mode from python-control's poles agrees within 1 %
-    wn, zeta, poles = control.damp(_control_loop(des, m, des.hardware_damping_n_s_per_m),
+    _wn, _zeta, poles = control.damp(_control_loop(des, m, des.hardware_damping_n_s_per_m),
                                    doprint=False)
     keep = [i for i, p in enumerate(poles) if np.min(np.abs(den_roots - p)) > 1e-6]
     s = np.log(np.asarray(poles)[keep].astype(complex)) / des.period_s

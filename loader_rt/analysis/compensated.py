@@ -132,7 +132,7 @@ def _add(*polys: FloatArray) -> FloatArray:
     out = np.zeros(n, dtype=np.complex128 if any(np.iscomplexobj(p) for p in polys) else float)
     for p in polys:
         out[: len(p)] += p
-    return out  # type: ignore[no-any-return]
+    return out
 
 
 def _mul(*polys: Any) -> FloatArray:
@@ -506,8 +506,9 @@ def step_response(des: CompensatedDesign, n_samples: int, *, mass_kg: float | No
         raise ConfigError(f"n_samples must be at least 1, got {n_samples}")
     m = des.mass_kg if mass_kg is None else mass_kg
     b = des.hardware_damping_n_s_per_m if damping_n_s_per_m is None else damping_n_s_per_m
-    a1, a2, a3 = (float(c) for c in plant_coefficients(np.float64(m), np.float64(b),
-                                                       np.float64(des.period_s)))
+    a1, a2, a3 = (float(c) for c in plant_coefficients(
+        np.asarray(m, dtype=np.float64), np.asarray(b, dtype=np.float64),
+        np.asarray(des.period_s, dtype=np.float64)))
     d = des.order
     alpha, beta, e = des.alpha, des.beta, des.e
     lag = des.actuator_lag_s > 0
