@@ -168,16 +168,9 @@ def test_fine_step_simulation_matches_the_poles(cfg: str, mass_factor: float) ->
 @pytest.mark.parametrize("cfg", CONFIGS)
 @pytest.mark.parametrize("mass_factor", [0.8, 1.2], ids=lambda f: f"mass*{f}")
 def test_holds_with_the_plant_mass_20_percent_off(cfg: str, mass_factor: float) -> None:
-    # plain stick: with the stable law (2 b_c). F-5E: only with b_c, where the law is
-    # unstable on its own (with 2 b_c a 20 % lighter stick drops to ~0.71 omega_c; see
-    # test_f5e_stable_law_tolerates_only_a_heavier_stick)
-    if cfg == "plain":
-        des = compensated.design_compensated(_loop(CONFIGS[cfg], period=1 / 32))
-    else:
-        des = compensated.design_compensated(_loop(CONFIGS[cfg], period=1 / 32, b_factor=1.0),
-                                             allow_unstable_law=True)
+    des = compensated.design_compensated(_loop(CONFIGS[cfg], period=1 / 32))
     m = M * mass_factor
-    mode = compensated.stick_mode(des, mass_kg=m)
+    mode = compensated.tracked_mode(des, mass_factor=mass_factor)
     assert mode.spectral_radius < 1.0
     assert mode.omega_n_rad_per_s / math.sqrt(_k_eff(CONFIGS[cfg]) / m) >= 0.9
     mg = compensated.margins(des)
@@ -185,19 +178,32 @@ def test_holds_with_the_plant_mass_20_percent_off(cfg: str, mass_factor: float) 
     assert mg.mass_stable[0] <= mg.mass_ratio[0] and mg.mass_stable[1] >= mg.mass_ratio[1]
 
 
-def test_f5e_stable_law_tolerates_only_a_heavier_stick() -> None:
+def test_mismatch_can_split_the_deadbeat_poles_into_a_slower_damped_pair() -> None:
+    """Why the margins follow the designed pair by continuation: with the F-5E stick 20 %
+    lighter the deadbeat poles and the lag pole form a new, heavily damped pair slower
+    than the stick pair, which the generic 'slowest oscillatory pair' rule would pick."""
     des = compensated.design_compensated(_loop(F5E, period=1 / 32))
-    mg = compensated.margins(des)
-    assert mg.mass_ratio[1] >= 2.0 and 0.85 < mg.mass_ratio[0] < 1.0
+    generic = compensated.stick_mode(des, mass_kg=0.8 * M)
+    tracked = compensated.tracked_mode(des, mass_factor=0.8)
+    assert generic.zeta > 0.85 and generic.omega_n_rad_per_s < tracked.omega_n_rad_per_s
+    assert tracked.zeta == pytest.approx(0.7, abs=0.1)
+    # the tracked pair is still a pole of the loop (python-control)
+    theirs = control.poles(_control_loop(des, 0.8 * M, des.hardware_damping_n_s_per_m))
+    z = np.exp(tracked.pole_s * des.period_s)
+    assert np.min(np.abs(theirs - z)) < 1e-6
 
 
 def test_minimal_order_is_not_mass_robust_at_the_dms_period() -> None:
     # why order 4 is the default: order 2 places the same poles but loses the
     # frequency ratio when the stick is 20 % lighter than modelled
-    des = compensated.design_compensated(_loop({}, period=1 / 32, b_factor=1.0), order=2,
+    des = compensated.design_compensated(_loop({}, period=1 / 32, b_factor=1.0), robust=(),
                                          allow_unstable_law=True)
-    mode = compensated.stick_mode(des, mass_kg=0.8 * M)
+    mode = compensated.tracked_mode(des, mass_factor=0.8)
     assert mode.omega_n_rad_per_s / math.sqrt(K / (0.8 * M)) < 0.9
+    robust = compensated.design_compensated(_loop({}, period=1 / 32, b_factor=1.0),
+                                            allow_unstable_law=True)
+    mode = compensated.tracked_mode(robust, mass_factor=0.8)
+    assert mode.omega_n_rad_per_s / math.sqrt(K / (0.8 * M)) > 0.95
 
 
 @pytest.mark.parametrize("cfg", CONFIGS)

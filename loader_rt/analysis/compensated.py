@@ -44,7 +44,11 @@ condition below is one linear equation and the design is one small linear solve:
    leaves free (it stays near ``a4 = exp(-T / tau)``; the stability guard checks it).
 
 Order 2 (``d = 2``, 5 gains: conditions 1, 2, 4) is the minimal complete design; order 4
-(9 gains: 1-4) is the default. The 2-gain structure of the issue
+(9 gains: 1-4) is the default. Hardware damping: any value works for the nominal design,
+but the law is only stable *on its own* (a clamped stick, a stop) when the loader has
+enough: about ``2 b_c`` at ``omega_c T / 2 pi = 0.2`` (:func:`check_law` refuses it otherwise);
+that also keeps a case-I step's peak near the continuous 1.05 (with ``b_c`` alone the stick
+flies free for ``2T`` and reaches 1.33 before any feedback can act). The 2-gain structure of the issue
 (``K x[n-1] + g1 (x[n-1] - x[n-2]) + b1 v[n-1]``) places the pair but leaves a lightly
 damped second pair (zeta ~ 0.1 at ``|z|`` ~ 0.89) at ``omega_c T / 2 pi = 0.2``, which is
 why the command history is used here.
@@ -80,9 +84,8 @@ from loader_rt.errors import AnalysisError, ConfigError, StabilityError
 
 _poly = np.polynomial.polynomial
 
-#: Compensator orders supported: 2 (minimal) and 4 (mass-robust, the default).
-ORDERS = (2, 4)
-DEFAULT_ORDER = 4
+#: Default robustness conditions (see :func:`design_compensated`).
+DEFAULT_ROBUST: tuple[str, ...] = ("mass",)
 #: Smallest accepted distance of every closed-loop pole from the unit circle.
 DEFAULT_MIN_MARGIN = 0.05
 #: ``omega_n / omega_c`` that the mismatch margins must keep.
@@ -225,7 +228,7 @@ class CompensatedDesign:
     gearing_rad_per_m: float
     actuator_lag_s: float
     target_pole_z: complex
-    mass_robust: bool
+    robust: tuple[str, ...]
 
     @property
     def omega_c_rad_per_s(self) -> float:
@@ -252,9 +255,20 @@ class CompensatedDesign:
             self.actuator_lag_s)
 
 
+def default_order(robust: tuple[str, ...]) -> int:
+    """Order for ``R = len(robust)`` sensitivity conditions: ``3 + 2 R`` conditions plus
+    ``d`` poles at 0 equal the ``2 d + 1`` gains, so ``d = 2 + 2 R``.
+
+    (Placing the lag pole too, at 0 or at the all-analog loop's real pole, with one more
+    order, was tried: it makes the law strongly unstable on its own and shrinks every
+    margin to a few per cent, so the lag pole is left free.)"""
+    return 2 + 2 * len(robust)
+
+
 def design_compensated(
-    loop: Loop, zeta: float = 0.7, *, order: int = DEFAULT_ORDER,
-    min_margin: float = DEFAULT_MIN_MARGIN, allow_unstable_law: bool = False,
+    loop: Loop, zeta: float = 0.7, *, robust: tuple[str, ...] = DEFAULT_ROBUST,
+    order: int | None = None, min_margin: float = DEFAULT_MIN_MARGIN,
+    allow_unstable_law: bool = False,
 ) -> CompensatedDesign:
     """Design the compensated law for one (scalar) ``loop`` and check its margin.
 
@@ -262,14 +276,21 @@ def design_compensated(
     ----------
     loop
         The modelled stick: ``mass_kg``, ``damping_n_s_per_m`` (the loader's hardware
-        damping, best set to the continuous value ``2 zeta sqrt(K_eff m)``),
+        damping, at least the continuous ``2 zeta sqrt(K_eff m)``; about twice that at
+        ``omega_c T / 2 pi = 0.2`` for a law that is stable on its own),
         ``gradient_n_per_m`` (the local gradient), ``period_s``, bob weight ``K1``,
         gearing ``K2`` and actuator lag ``tau``. ``software_damping_n_s_per_m`` is not
         used: the law supplies whatever damping ``zeta`` needs.
     zeta
         Target damping ratio of the dominant pair.
+    robust
+        ``("mass",)`` (default, order 4): ``dp/dm`` of the sampled loop equals that of the
+        all-analog target, so a loader whose mass differs from the model moves the pair
+        as the all-analog stick would (two equations). ``()``: the minimal order 2.
+        (A damping condition as well, order 6, was tried: the law becomes violently
+        unstable on its own and every margin collapses, so it is not offered.)
     order
-        2 (minimal) or 4 (mass-robust, default).
+        Compensator order ``d``; default :func:`default_order`.
     min_margin
         Refuse (``StabilityError``) any design with a closed-loop pole at
         ``|z| > 1 - min_margin`` (see :func:`margin_threshold`).
@@ -278,12 +299,16 @@ def design_compensated(
     """
     if loop.shape != ():
         raise ConfigError("design_compensated takes one parameter set (a scalar Loop)")
-    if order not in ORDERS:
-        raise ConfigError(f"order must be one of {ORDERS}, got {order!r}")
+    if tuple(robust) not in ((), ("mass",)):
+        raise ConfigError(f"robust must be () or ('mass',), got {robust!r}")
     if not (0 < zeta < 2):
         raise ConfigError(f"zeta must be in (0, 2), got {zeta!r}")
     m, b, t = float(loop.mass), float(loop.b), float(loop.period)
     k1, k2, tau = float(loop.k1), float(loop.k2), float(loop.tau)
+    if order is None:
+        order = default_order(robust)
+    if not (2 <= order <= 12):
+        raise ConfigError(f"order must be in 2 .. 12, got {order!r}")
     k_eff = float(loop.k_total)
     k_x = float(loop.k) if tau > 0 else k_eff
     plant = plant_polynomials(m, b, t, k1, k2, tau)
@@ -302,17 +327,15 @@ def design_compensated(
     # static stiffness: sum(alpha) = K_x (1 + sum(e))
     rows.append(np.r_[np.ones(order), 0.0, -k_x * np.ones(order)])
     rhs.append(k_x)
-    robust = order >= 4
-    if robust:
+    b_c = 2.0 * zeta * math.sqrt(k_eff * m)
+    for _name in robust:
         # dp/dm of the continuous target m s^2 + b_c s + K_eff (b_c fixed), mapped to z
-        b_c = 2.0 * zeta * math.sqrt(k_eff * m)
-        h = _MASS_STEP * m
-
         def s_of(mass: float) -> complex:
             r = np.roots([mass, b_c, k_eff])
             return complex(r[np.argmax(r.imag)]) if zeta < 1 else complex(np.max(r.real))
 
-        dp_dm = p * t * (s_of(m + h) - s_of(m - h)) / (2.0 * h)
+        h = _MASS_STEP * m
+        dp = p * t * (s_of(m + h) - s_of(m - h)) / (2.0 * h)
         hi = plant_polynomials(m + h, b, t, k1, k2, tau)
         lo = plant_polynomials(m - h, b, t, k1, k2, tau)
         base_hi, cols_hi = _affine(order, hi)
@@ -322,8 +345,11 @@ def design_compensated(
         dbase = (_add(base_hi, np.zeros(size)) - _add(base_lo, np.zeros(size))) / (2.0 * h)
         r_m, v_m = _rows_at(dcols, dbase, p)
         r_z, v_z = _rows_at(_pad(cols, size), _add(base, np.zeros(size)), p, deriv=1)
-        add_complex(r_m + dp_dm * r_z, v_m + dp_dm * v_z)
+        add_complex(r_m + dp * r_z, v_m + dp * v_z)
     n_zero = n - len(rows)
+    if n_zero < 0 or n_zero > len(base) - 3:
+        raise ConfigError(f"order {order} does not fit {len(robust)} robustness conditions "
+                          f"(use order {default_order(tuple(robust), tau > 0)})")
     for j in range(n_zero):  # lowest coefficients vanish: n_zero poles at z = 0
         rows.append(cols[j])
         rhs.append(-float(base[j]))
@@ -344,7 +370,7 @@ def design_compensated(
         e=tuple(float(x) for x in theta[order + 1:]), gradient_n_per_m=k_x,
         k_effective_n_per_m=k_eff, mass_kg=m, hardware_damping_n_s_per_m=b, period_s=t,
         zeta=zeta, bob_weight_n_per_rad=k1, gearing_rad_per_m=k2, actuator_lag_s=tau,
-        target_pole_z=p, mass_robust=robust,
+        target_pole_z=p, robust=tuple(robust),
     )
     check_margin(des, min_margin)
     if not allow_unstable_law:
@@ -408,19 +434,58 @@ class StickMode:
     omega_n_rad_per_s: float
     zeta: float
     spectral_radius: float
+    pole_s: complex = complex("nan")
+
+
+def _mode_of(pole: complex, radius: float) -> StickMode:
+    wn = abs(pole)
+    return StickMode(wn, -pole.real / wn if wn > 0 else math.nan, radius, pole)
 
 
 def stick_mode(des: CompensatedDesign, *, mass_kg: float | None = None,
-               damping_n_s_per_m: float | None = None, gain: float = 1.0) -> StickMode:
-    """Natural frequency and damping of the slowest oscillatory pole pair (same rule as
-    :func:`~loader_rt.analysis.loop.stick_mode_from_s`) and the spectral radius."""
+               damping_n_s_per_m: float | None = None, gain: float = 1.0,
+               near_s: complex | None = None) -> StickMode:
+    """The stick mode and the spectral radius of a (possibly mismatched) loop.
+
+    Without ``near_s``: the slowest oscillatory pair (the rule of
+    :func:`~loader_rt.analysis.loop.stick_mode_from_s`). With ``near_s``: the upper-half
+    s-plane pole nearest to it, which is how :func:`tracked_mode` follows the designed
+    pair by continuation. (Under mismatch the deadbeat poles can split into a new,
+    well-damped and slower pair that the generic rule would take for the stick.)
+    """
     poles = closed_loop_poles(des, mass_kg=mass_kg, damping_n_s_per_m=damping_n_s_per_m,
                               gain=gain)
+    radius = float(np.max(np.abs(poles))) if poles.size else 0.0
     with np.errstate(divide="ignore", invalid="ignore"):
         s = z_to_s(poles, des.period_s)
+    if near_s is not None:
+        cand = s[np.isfinite(s) & (s.imag >= 0)]
+        if cand.size == 0:
+            return StickMode(math.nan, math.nan, radius)
+        return _mode_of(complex(cand[np.argmin(np.abs(cand - near_s))]), radius)
     mode = stick_mode_from_s(s, nyquist_rad_per_s=math.pi / des.period_s)
-    return StickMode(float(mode.omega_n_rad_per_s), float(mode.zeta),
-                     float(np.max(np.abs(poles))) if poles.size else 0.0)
+    return StickMode(float(mode.omega_n_rad_per_s), float(mode.zeta), radius,
+                     complex(mode.pole_s))
+
+
+def target_s(des: CompensatedDesign) -> complex:
+    """The designed pair in the s plane (upper half)."""
+    return complex(np.log(des.target_pole_z) / des.period_s)
+
+
+def tracked_mode(des: CompensatedDesign, *, mass_factor: float = 1.0,
+                 damping_factor: float = 1.0, steps: int = 40) -> StickMode:
+    """The designed pair followed by continuation from the nominal plant to the
+    mismatched one (``mass_factor``, ``damping_factor`` on the modelled values)."""
+    pole = target_s(des)
+    mode = stick_mode(des, near_s=pole)
+    for i in range(1, steps + 1):
+        f = i / steps
+        mode = stick_mode(des, mass_kg=des.mass_kg * mass_factor ** f,
+                          damping_n_s_per_m=des.hardware_damping_n_s_per_m
+                          * (1.0 + (damping_factor - 1.0) * f), near_s=pole)
+        pole = mode.pole_s
+    return mode
 
 
 def margin_threshold(des: CompensatedDesign, min_margin: float = DEFAULT_MIN_MARGIN) -> float:
@@ -542,8 +607,9 @@ def step_response(des: CompensatedDesign, n_samples: int, *, mass_kg: float | No
 @dataclass(frozen=True)
 class Margins:
     """Mismatch range (factors on the modelled value) that keeps the loop stable
-    (``stable_*``) and also ``omega_n / omega_c >= 0.9`` (``ratio_*``), with
-    ``omega_c`` that of the all-analog stick with the *true* mass."""
+    (``stable_*``) and also ``omega_n / omega_c >= 0.9`` (``ratio_*``) for the designed
+    pair followed by continuation, with ``omega_c`` that of the all-analog stick with
+    the *true* mass (a heavier stick is slower even when all-analog)."""
 
     mass_stable: tuple[float, float]
     mass_ratio: tuple[float, float]
@@ -553,40 +619,53 @@ class Margins:
     """Smallest fade gain ``g`` such that every gain in ``[g, 1]`` is stable."""
 
 
-def _ok(des: CompensatedDesign, kind: str, factor: float, need_ratio: bool) -> bool:
-    if kind == "mass":
-        mode = stick_mode(des, mass_kg=des.mass_kg * factor)
-        wc = math.sqrt(des.k_effective_n_per_m / (des.mass_kg * factor))
-    elif kind == "damping":
-        mode = stick_mode(des, damping_n_s_per_m=des.hardware_damping_n_s_per_m * factor)
-        wc = des.omega_c_rad_per_s
-    else:
-        mode = stick_mode(des, gain=factor)
-        wc = des.omega_c_rad_per_s
-    if not mode.spectral_radius < 1.0:
-        return False
-    if not need_ratio:
-        return True
-    return bool(mode.omega_n_rad_per_s / wc >= MARGIN_FREQUENCY_RATIO)
+_GRID = 60
+_REFINE = 14
 
 
-def _edge(des: CompensatedDesign, kind: str, need_ratio: bool, direction: float,
-          limit: float) -> float:
-    """Factor where the criterion first fails going from 1 towards ``limit``."""
+def _scan(des: CompensatedDesign, kind: str, limit: float, need_ratio: bool) -> float:
+    """Factor (from 1 towards ``limit``) where the criterion first fails, following the
+    designed pair along a geometric (mass) or linear (damping, gain) grid."""
+    def at(f: float, near: complex) -> tuple[bool, complex]:
+        if kind == "mass":
+            mode = stick_mode(des, mass_kg=des.mass_kg * f, near_s=near)
+            wc = math.sqrt(des.k_effective_n_per_m / (des.mass_kg * f))
+        elif kind == "damping":
+            mode = stick_mode(des, damping_n_s_per_m=des.hardware_damping_n_s_per_m * f,
+                              near_s=near)
+            wc = des.omega_c_rad_per_s
+        else:
+            mode = stick_mode(des, gain=f, near_s=near)
+            wc = des.omega_c_rad_per_s
+        ok = mode.spectral_radius < 1.0
+        if need_ratio:
+            ok = ok and mode.omega_n_rad_per_s / wc >= MARGIN_FREQUENCY_RATIO
+        return ok, mode.pole_s
+
+    def grid(i: int) -> float:
+        if kind == "mass":
+            return float(limit ** (i / _GRID))
+        return 1.0 + (limit - 1.0) * i / _GRID
+
+    near = target_s(des)
+    ok, near = at(1.0, near)
+    if not ok:
+        return math.nan
     good = 1.0
-    steps = 24
-    for i in range(1, steps + 1):
-        f = 1.0 + (limit - 1.0) * i / steps
-        if not _ok(des, kind, f, need_ratio):
+    for i in range(1, _GRID + 1):
+        f = grid(i)
+        ok, pole = at(f, near)
+        if not ok:
             bad = f
             break
-        good = f
+        good, near = f, pole
     else:
         return limit
-    for _ in range(20):
+    for _ in range(_REFINE):
         mid = 0.5 * (good + bad)
-        if _ok(des, kind, mid, need_ratio):
-            good = mid
+        ok, pole = at(mid, near)
+        if ok:
+            good, near = mid, pole
         else:
             bad = mid
     return good
@@ -594,18 +673,12 @@ def _edge(des: CompensatedDesign, kind: str, need_ratio: bool, direction: float,
 
 def margins(des: CompensatedDesign) -> Margins:
     """Mass and hardware-damping mismatch margins and the fade-gain range."""
-    def rng(kind: str, need: bool, lo: float, hi: float) -> tuple[float, float]:
-        if not _ok(des, kind, 1.0, need):
-            return (math.nan, math.nan)
-        return (_edge(des, kind, need, -1.0, lo), _edge(des, kind, need, 1.0, hi))
-
-    g_from = _edge(des, "gain", False, -1.0, 0.0) if _ok(des, "gain", 1.0, False) else math.nan
     return Margins(
-        mass_stable=rng("mass", False, 0.25, 4.0),
-        mass_ratio=rng("mass", True, 0.25, 4.0),
-        damping_stable=rng("damping", False, 0.0, 5.0),
-        damping_ratio=rng("damping", True, 0.0, 5.0),
-        fade_gain_stable_from=g_from,
+        mass_stable=(_scan(des, "mass", 0.25, False), _scan(des, "mass", 4.0, False)),
+        mass_ratio=(_scan(des, "mass", 0.25, True), _scan(des, "mass", 4.0, True)),
+        damping_stable=(_scan(des, "damping", 0.0, False), _scan(des, "damping", 5.0, False)),
+        damping_ratio=(_scan(des, "damping", 0.0, True), _scan(des, "damping", 5.0, True)),
+        fade_gain_stable_from=_scan(des, "gain", 0.0, False),
     )
 
 

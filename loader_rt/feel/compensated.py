@@ -52,7 +52,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from loader_rt.analysis.compensated import DEFAULT_MIN_MARGIN, DEFAULT_ORDER, design_compensated
+from loader_rt.analysis.compensated import DEFAULT_MIN_MARGIN, DEFAULT_ROBUST, design_compensated
 from loader_rt.analysis.loop import Loop
 from loader_rt.analysis.model import table_gradient
 from loader_rt.errors import ConfigError
@@ -102,7 +102,7 @@ def local_spring_gradient(params: FeelParams, position_m: float = 0.0) -> float:
 
 def design_law(
     params: FeelParams, *, position_m: float = 0.0, gradient_n_per_m: float | None = None,
-    order: int = DEFAULT_ORDER, min_margin: float = DEFAULT_MIN_MARGIN,
+    robust: tuple[str, ...] = DEFAULT_ROBUST, min_margin: float = DEFAULT_MIN_MARGIN,
 ) -> CompensatedLaw:
     """Design the law on the local gradient (or a scheduled ``gradient_n_per_m``).
 
@@ -115,7 +115,7 @@ def design_law(
     loop = Loop(params.mass_kg, params.hardware_damping_n_s_per_m, k, params.period_s,
                 bob_weight_n_per_rad=params.bob_weight_n_per_rad,
                 gearing_rad_per_m=params.gearing_rad_per_m, actuator_lag_s=tau)
-    des = design_compensated(loop, params.zeta, order=order, min_margin=min_margin)
+    des = design_compensated(loop, params.zeta, robust=robust, min_margin=min_margin)
     dc, ramp = _ramp_constants(des.order, des.alpha, des.beta, des.e, params.period_s)
     return CompensatedLaw(order=des.order, alpha=des.alpha, beta=des.beta, e=des.e,
                           spring_gradient_n_per_m=k, fold_bob=tau <= 0, dc_n_per_m=dc,
@@ -225,12 +225,13 @@ class LawTable:
     design for the nearest tabulated gradient (no design on the frame path)."""
 
     def __init__(self, params: FeelParams, gradients_n_per_m: list[float] | tuple[float, ...],
-                 *, order: int = DEFAULT_ORDER, min_margin: float = DEFAULT_MIN_MARGIN) -> None:
+                 *, robust: tuple[str, ...] = DEFAULT_ROBUST,
+                 min_margin: float = DEFAULT_MIN_MARGIN) -> None:
         ks = sorted(float(k) for k in gradients_n_per_m)
         if not ks:
             raise ConfigError("LawTable needs at least one gradient")
         self.gradients_n_per_m = tuple(ks)
-        self.laws = tuple(design_law(params, gradient_n_per_m=k, order=order,
+        self.laws = tuple(design_law(params, gradient_n_per_m=k, robust=robust,
                                      min_margin=min_margin) for k in ks)
 
     def law(self, gradient_n_per_m: float) -> CompensatedLaw:
