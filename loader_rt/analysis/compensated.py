@@ -349,7 +349,7 @@ def design_compensated(
     n_zero = n - len(rows)
     if n_zero < 0 or n_zero > len(base) - 3:
         raise ConfigError(f"order {order} does not fit {len(robust)} robustness conditions "
-                          f"(use order {default_order(tuple(robust), tau > 0)})")
+                          f"(use order {default_order(tuple(robust))})")
     for j in range(n_zero):  # lowest coefficients vanish: n_zero poles at z = 0
         rows.append(cols[j])
         rhs.append(-float(base[j]))
