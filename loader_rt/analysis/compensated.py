@@ -172,26 +172,37 @@ def characteristic(theta: FloatArray, order: int, plant: Plant, gain: float = 1.
 
 
 def _affine(order: int, plant: Plant) -> tuple[FloatArray, FloatArray]:
-    """``char(theta) = base + cols @ theta``: (base, cols) with cols[:, i] per gain."""
-    n = 2 * order + 1
-    base = characteristic(np.zeros(n), order, plant)
-    cols = [characteristic(np.eye(n)[i], order, plant) for i in range(n)]
-    size = max(len(base), *(len(c) for c in cols))
-    base = _add(base, np.zeros(size))
-    out = np.zeros((size, n))
-    for i, c in enumerate(cols):
-        out[:, i] = _add(c, np.zeros(size)) - base
+    """``char(theta) = base + cols @ theta``: (base, cols) with cols[:, i] per gain.
+
+    Written out from :func:`characteristic` (a shift by ``z^k`` is an index offset):
+    ``base = z^d (L D + bob Nx)``, the column of ``alpha_i`` is ``z^(d-i) L Nx``, of
+    ``beta`` ``z^(d-1) L Nv`` and of ``e_i`` ``z^(d-i) (L D + bob Nx)``.
+    """
+    d = order
+    ld = _add(_mul(plant.lag, plant.d), plant.bob * plant.nx)
+    lnx = _mul(plant.lag, plant.nx)
+    lnv = _mul(plant.lag, plant.nv)
+    size = d + len(ld)
+    base = np.zeros(size)
+    base[d:d + len(ld)] = ld
+    out = np.zeros((size, 2 * d + 1))
+    for i in range(1, d + 1):
+        out[d - i:d - i + len(lnx), i - 1] = lnx
+        out[d - i:d - i + len(ld), d + i] = ld
+    out[d - 1:d - 1 + len(lnv), d] = lnv
     return base, out
 
 
 def _rows_at(poly_cols: FloatArray, base: FloatArray, z: complex, deriv: int = 0
              ) -> tuple[npt.NDArray[np.complex128], complex]:
-    """Value (or derivative) at ``z`` of every column polynomial and of the base."""
-    def val(c: FloatArray) -> complex:
-        return complex(_poly.polyval(z, _poly.polyder(c, deriv) if deriv else c))
-
-    row = np.array([val(poly_cols[:, i]) for i in range(poly_cols.shape[1])])
-    return row, val(base)
+    """Value (or first derivative) at ``z`` of every column polynomial and of the base."""
+    k = np.arange(poly_cols.shape[0])
+    if deriv == 0:
+        pw = z ** k
+    else:
+        pw = np.where(k > 0, k * z ** np.maximum(k - 1, 0), 0.0)
+    row: npt.NDArray[np.complex128] = (pw @ poly_cols).astype(np.complex128)
+    return row, complex(pw @ base)
 
 
 def target_pole_s(mass_kg: float, gradient_n_per_m: float, zeta: float) -> complex:
