@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from loader_rt.analysis import Loop, continuous_step_response, paper, step_response
-from loader_rt.cli.analyze import write_charts
+from loader_rt.analysis.charts import write_charts
 
 FIG8_DAMPING = 171.04
 FIG9_DAMPING = 136.89

@@ -10,7 +10,6 @@ All values SI (``--us-units`` takes the paper's slug, lb/ft, lb s/ft, lb/rad, ra
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import math
 from collections.abc import Callable, Sequence
@@ -35,6 +34,15 @@ from loader_rt.analysis import (
 )
 from loader_rt.analysis import compensated as _comp
 from loader_rt.analysis import model as _model
+from loader_rt.analysis.charts import (
+    CHART_FIELDS,
+    COMPENSATED_FIELD,
+    compensated_family,
+    legacy_family,
+    table_one_markdown,
+    table_one_rows,
+    write_charts,
+)
 from loader_rt.cli.common import non_negative_float, positive_float
 from loader_rt.config import AxisConfig, load_profile
 from loader_rt.errors import ConfigError
@@ -420,114 +428,6 @@ def _table(title: str, rows: Sequence[tuple[str, str, str]]) -> str:
     return "\n".join(lines)
 
 
-def table_one_rows() -> list[dict[str, Any]]:
-    """Table I as rows (``None`` = unstable by eigenvalues)."""
-    t = paper.table_one()
-    rows = []
-    for i, b in enumerate(t.damping_n_s_per_m):
-        rows.append({
-            "damping_n_s_per_m": float(b),
-            "continuous_t32": _clean(t.continuous[i]),
-            "recursive_t32": _clean(t.recursive_32[i]) if t.stable_32[i] else None,
-            "recursive_t16": _clean(t.recursive_16[i]) if t.stable_16[i] else None,
-        })
-    return rows
-
-
-def table_one_markdown(rows: list[dict[str, Any]]) -> str:
-    """Table I as a Markdown table."""
-    def cell(v: float | None) -> str:
-        return "Unstable" if v is None else f"{v:.2f}"
-
-    lines = ["| b [N s/m] | T = 1/32: continuous | recursive | T = 1/16: recursive |",
-             "|---|---|---|---|"]
-    lines += [f"| {r['damping_n_s_per_m']:.3f} | {cell(r['continuous_t32'])} | "
-              f"{cell(r['recursive_t32'])} | {cell(r['recursive_t16'])} |" for r in rows]
-    return "\n".join(lines)
-
-
-CHART_FIELDS = (
-    ("fig10", "damping_ratio", "b_0.7 / b_c,0.7", "Fig. 10: sampled/continuous damping for zeta = 0.7 (one curve for all K)"),
-    ("fig11", "frequency_ratio", "omega_n / omega_c",
-     "Fig. 11: sampled/continuous natural frequency, zeta = 0.7 (one curve for all K)"),
-    ("fig12", "phase_lag_deg", "additional phase lag at 1 Hz [deg]",
-     "Fig. 12: additional stick-position phase lag at 1 Hz, zeta = 0.7"),
-    ("fig13", "force_error", "gradient-force error at 1 Hz [%]",
-     "Fig. 13: dynamic gradient-force error at 1 Hz, zeta = 0.7"),
-)
-
-
-def chart_paths(out: Path) -> list[Path]:
-    """The files :func:`write_charts` writes into ``out``."""
-    stems = [s for s, *_ in CHART_FIELDS]
-    return [out / f"{s}.{e}" for s in stems for e in ("csv", "png")] + [
-        out / "table1.csv", out / "table1.md"]
-
-
-def write_charts(out: Path, points: int = 100, *, force: bool = True) -> list[Path]:
-    """Write Figs. 10-13 (PNG + CSV) and Table I (CSV + Markdown) into ``out``.
-
-    With ``force=False`` an existing output (a file where the directory should be, or
-    any chart file already there) is a one-line ``ConfigError``."""
-    if out.exists() and not out.is_dir():
-        raise ConfigError(f"--out {out}: exists and is not a directory")
-    if not force:
-        present = [p for p in chart_paths(out) if p.exists()]
-        if present:
-            raise ConfigError(f"--out {out}: {present[0].name} already exists "
-                              "(use --force to overwrite)")
-    try:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except ImportError:
-        raise ConfigError("plots need matplotlib: pip install 'loader-rt[plots]'") from None
-    out.mkdir(parents=True, exist_ok=True)
-    x = paper.chart_abscissa(points)
-    with np.errstate(all="ignore"):
-        gradients, d = paper.chart_family(x)
-    written: list[Path] = []
-    for stem, field, ylabel, title in CHART_FIELDS:
-        data = np.asarray(getattr(d, field), dtype=float)
-        scale = 100.0 if field == "force_error" else 1.0
-        path = out / f"{stem}.csv"
-        with path.open("w", newline="") as fh:
-            w = csv.writer(fh)
-            w.writerow(["omega_c_T_over_2pi", *[f"{field}_K_{g:.2f}_N_per_m" for g in gradients]])
-            for j, xj in enumerate(x):
-                w.writerow([f"{xj:.6g}", *[f"{data[i, j]:.6g}" for i in range(len(gradients))]])
-        written.append(path)
-        fig, ax = plt.subplots(figsize=(6.4, 4.4))
-        for i, g in enumerate(gradients):
-            ax.plot(x, data[i] * scale, label=f"K = {g:.0f} N/m "
-                    f"({paper.CHART_GRADIENT_FACTORS[i]:g} K_DMS)",
-                    linestyle=("-", "--", ":")[i % 3])
-        ax.set_xlabel(r"$\omega_c T / 2\pi$ (sample period over natural period)")
-        ax.set_ylabel(ylabel)
-        ax.set_title(title, fontsize=10)
-        ax.grid(True, alpha=0.3)
-        ax.legend(fontsize=8)
-        fig.tight_layout()
-        png = out / f"{stem}.png"
-        fig.savefig(png, dpi=110)
-        plt.close(fig)
-        written.append(png)
-    rows = table_one_rows()
-    path = out / "table1.csv"
-    with path.open("w", newline="") as fh:
-        dw = csv.DictWriter(fh, fieldnames=list(rows[0]))
-        dw.writeheader()
-        for r in rows:
-            dw.writerow({k: ("unstable" if v is None else v) for k, v in r.items()})
-    written.append(path)
-    md = out / "table1.md"
-    md.write_text("Table I reproduction (peak normalised position, case I, no bob weight)\n\n"
-                  + table_one_markdown(rows) + "\n", "utf-8")
-    written.append(md)
-    return written
-
-
 def run_charts(args: argparse.Namespace) -> int:
     """Run ``analyze charts``."""
     if args.out is not None:
@@ -537,8 +437,8 @@ def run_charts(args: argparse.Namespace) -> int:
     print("Table I (peak normalised position, case I, no bob weight, b1 = 0)")
     print(table_one_markdown(table_one_rows()))
     x = np.array([0.01, 0.025, 0.05, 0.1, 0.15, 0.2, 0.25])
-    with np.errstate(all="ignore"):
-        gradients, d = paper.chart_family(x)
+    gradients, d = legacy_family(x)
+    cf = compensated_family(x)
     print("\nFigs. 10-13 at zeta = 0.7 (abscissa omega_c T / 2 pi)")
     head = "| quantity | K [N/m] | " + " | ".join(f"{v:g}" for v in x) + " |"
     print(head)
@@ -551,4 +451,7 @@ def run_charts(args: argparse.Namespace) -> int:
                 continue  # nondimensional: identical for every gradient
             cells = " | ".join(f"{v * scale:.3g}" for v in data[i])
             print(f"| {label} | {g:.0f} | {cells} |")
+            cdata = np.asarray(getattr(cf, COMPENSATED_FIELD[field]), dtype=float)
+            cells = " | ".join(f"{v * scale:.3g}" for v in cdata[i])
+            print(f"| compensated: {label} | {g:.0f} | {cells} |")
     return 0
