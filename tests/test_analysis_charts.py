@@ -23,7 +23,7 @@ from loader_rt.runtime import guard
 def test_csv_holds_the_paper_family_and_the_compensated_columns(tmp_path: Path) -> None:
     charts.write_charts(tmp_path, 5)
     x = paper.chart_abscissa(5)
-    gradients, d = paper.chart_family(x)
+    _, d = paper.chart_family(x)
     with (tmp_path / "fig11.csv").open() as fh:
         rows = list(csv.reader(fh))
     head, body = rows[0], np.array(rows[1:], dtype=float)

@@ -177,3 +177,22 @@ def test_charts_out_existing_is_one_line_unless_forced(
     err = capsys.readouterr().err.strip()
     assert "\n" not in err and "--force" in err
     assert main(["analyze", "charts", "--out", str(tmp_path), "--points", "3", "--force"]) == 0
+
+
+@pytest.mark.parametrize("argv", [
+    ["analyze", "step", "--mass", "1e-6", "--gradient", "1e9", "--period", "1", "--damping",
+     "0", "--mode", "compensated"],
+    ["analyze", "design", "--mass", "1e6", "--gradient", "1e-6", "--period", "1e-6", "--mode",
+     "compensated"],
+    ["analyze", "design", "--mass", "1e-6", "--gradient", "1e9", "--period", "1"],
+    ["analyze", "step", "--mass", "1", "--gradient", "1e12", "--period", "0.5", "--damping",
+     "1e-3"],
+], ids=["nyquist", "too-fast", "legacy-extreme", "legacy-huge-gradient"])
+def test_extreme_values_print_no_numpy_warnings(capsys: pytest.CaptureFixture[str],
+                                                argv: list[str]) -> None:
+    code = main([*argv, "--json"])
+    err = capsys.readouterr().err
+    assert "RuntimeWarning" not in err and "Traceback" not in err
+    assert code in (0, 2)
+    if code == 2:
+        assert err.count("\n") == 1

@@ -326,6 +326,11 @@ def design_compensated(
     base, cols = _affine(order, plant)
     n = 2 * order + 1
     s_c = target_pole_s(m, k_eff, zeta)
+    if s_c.imag * t >= 0.99 * math.pi:
+        raise StabilityError(
+            f"compensated design refused at T = {t:g} s: the target damped frequency "
+            f"{s_c.imag:.4g} rad/s is beyond the Nyquist frequency {math.pi / t:.4g} rad/s "
+            "(a sampled loop cannot have it; shorten the period)")
     p = complex(np.exp(s_c * t))
     rows: list[npt.NDArray[np.float64]] = []
     rhs: list[float] = []
@@ -365,7 +370,12 @@ def design_compensated(
         rows.append(cols[j])
         rhs.append(-float(base[j]))
     a = np.array(rows)
+    if not (np.all(np.isfinite(a)) and np.all(np.isfinite(rhs))):
+        raise AnalysisError(f"compensated design overflows at T = {t:g} s (parameters out "
+                            "of range)")
     a_rows = np.linalg.norm(a, axis=1)
+    if not np.all(a_rows > 0):
+        raise AnalysisError(f"compensated design is singular at T = {t:g} s")
     a = a / a_rows[:, None]
     scale = np.linalg.norm(a, axis=0)  # equilibrate: the gains differ by orders of magnitude
     scale = np.where(scale > 0, scale, 1.0)
@@ -374,7 +384,8 @@ def design_compensated(
     if not np.isfinite(cond) or cond > 1e13:
         raise AnalysisError(
             f"compensated design is singular at T = {t:g} s (omega_c T / 2 pi = "
-            f"{math.sqrt(k_eff / m) * t / (2 * math.pi):.3f})")
+            f"{math.sqrt(k_eff / m) * t / (2 * math.pi):.2g}; below about 1e-3 the legacy "
+            "loop is already continuous-like: use legacy mode)")
     theta = np.linalg.solve(a, np.array(rhs) / a_rows) / scale
     des = CompensatedDesign(
         order=order, alpha=tuple(float(x) for x in theta[:order]), beta=float(theta[order]),
