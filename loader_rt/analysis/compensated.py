@@ -510,6 +510,36 @@ def tracked_mode(des: CompensatedDesign, *, mass_factor: float = 1.0,
     return mode
 
 
+def characteristic_order(des: CompensatedDesign) -> int:
+    """Degree of the closed-loop characteristic polynomial: the ARX order at which a
+    frame-rate step response of this loop is exact (``order + 2``, + 1 with lag)."""
+    return des.order + 2 + (1 if des.actuator_lag_s > 0 else 0)
+
+
+def fit_pair(y: Any, des: CompensatedDesign) -> StickMode:
+    """Identify the designed pair from a frame-rate step response ``y`` (any scale,
+    samples ``T`` apart, starting at the step): least-squares ARX fit
+    ``y[k] = sum a_i y[k-i] + c`` of :func:`characteristic_order`, then the root nearest
+    the designed pair (under mismatch the generic 'slowest oscillatory pair' rule can pick
+    a damped pair made of the deadbeat and lag poles, see :func:`stick_mode`).
+    Spectral radius of the fitted roots in ``spectral_radius``."""
+    v = np.asarray(y, dtype=np.float64)
+    order = characteristic_order(des)
+    if v.size < 3 * order + 2:
+        raise AnalysisError(f"need at least {3 * order + 2} samples to fit order {order}")
+    cols = [v[order - i - 1: v.size - i - 1] for i in range(order)]
+    a = np.column_stack([*cols, np.ones(v.size - order)])
+    coef, *_ = np.linalg.lstsq(a, v[order:], rcond=None)
+    roots = np.roots(np.concatenate([[1.0], -coef[:order]]))
+    radius = float(np.max(np.abs(roots)))
+    target = des.target_pole_z
+    upper = roots[roots.imag >= 0]
+    z = complex(upper[np.argmin(np.abs(upper - target))])
+    if abs(z) < 1e-12:
+        return StickMode(math.nan, math.nan, radius)
+    return _mode_of(complex(np.log(z) / des.period_s), radius)
+
+
 def margin_threshold(des: CompensatedDesign, min_margin: float = DEFAULT_MIN_MARGIN) -> float:
     """Largest accepted pole magnitude: ``1 - min_margin``, but never below the placed
     pair's own ``|p|`` or the actuator lag's ``a4 = exp(-T / tau)`` (at short periods the

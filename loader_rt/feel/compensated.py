@@ -31,12 +31,14 @@ When the mode is switched on (engaged or not)::
 
     state = seed(law, params, x, v)                 # last sampled x, v
 
-Every frame, with the sampled ``(x, v)`` and the force *actually applied during this
-frame* (what the loop sent last frame after fade gain, blend offset and limit: for the
-first frame after a switch, the force the previous mode was rendering)::
+Every frame, with the sampled ``(x, v)`` and the force *applied during this frame*:
+the ``ForceCommand`` published at this frame's start (computed in the previous frame),
+exactly as sent, after fade gain, blend offset and limit; for the first frame after a
+switch, the force the previous mode is rendering (``rt.last_rendered_n``)::
 
     state, out = step(law, params, state, x, v, applied_n)
-    send ForceCommand(out.force_n * gain + blend)   # held, one frame late, as legacy
+    queue ForceCommand(gain * out.force_n + blend)  # published at the next frame's start
+    applied_n = that queued value                   # what to pass next frame
 
 Because ``q`` records the force actually applied, fading by scaling the output is
 stable for every gain in ``(0, 1]`` (checked by ``analysis.compensated.margins``) and a
