@@ -16,6 +16,8 @@ import math
 import control
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy.linalg import expm
 
 from loader_rt.analysis import Loop, compensated
@@ -246,3 +248,76 @@ def test_frequency_response_tends_to_the_continuous_loop() -> None:
     s = compensated.summary(des, with_margins=False)
     assert abs(s["phase_lag_deg_1hz"]) < 0.05
     assert abs(s["stiffness_error_1hz"]) < 1e-3
+
+
+def _hybrid_sine(des: compensated.CompensatedDesign, f_hz: float, seconds: int = 12,
+                 window: int = 4, sub: int = 16) -> complex:
+    """Steady-state fundamental X/F of x under F = sin(2 pi f t) with the law in the
+    loop (exact sub-steps with scipy expm), projected over whole periods."""
+    m, b, t, d = des.mass_kg, des.hardware_damping_n_s_per_m, des.period_s, des.order
+    lag = des.actuator_lag_s > 0
+    a4 = math.exp(-t / des.actuator_lag_s) if lag else 0.0
+    a5 = des.gearing_rad_per_m * (1 - a4)
+    w = 2 * math.pi * f_hz
+    a = np.zeros((5, 5))  # [x, v, cos wt, sin wt, f]
+    a[0, 1] = 1
+    a[1, 1], a[1, 3], a[1, 4] = -b / m, 1 / m, -1 / m
+    a[2, 3], a[3, 2] = -w, w
+    h = t / sub
+    step = expm(a * h)
+    state = np.array([0.0, 0.0, 1.0, 0.0, 0.0])
+    samples = round(seconds / t)
+    xs = np.empty(samples * sub)
+    xh, qh, de, v_prev = [0.0] * d, [0.0] * d, 0.0, 0.0
+    for n in range(samples):
+        de = a4 * de + a5 * xh[0]
+        q = sum(des.alpha[i] * xh[i] - des.e[i] * qh[i] for i in range(d)) + des.beta * v_prev
+        state[4] = q + (des.bob_weight_n_per_rad * de if lag else 0.0)
+        xh, qh, v_prev = [state[0], *xh[:-1]], [q, *qh[:-1]], state[1]
+        for j in range(sub):
+            xs[n * sub + j] = state[0]
+            state = step @ state
+    times = np.arange(samples * sub) * h
+    keep = times >= seconds - window
+    x, tt = xs[keep], times[keep]
+    return complex(2 * np.mean(x * np.sin(w * tt)), 2 * np.mean(x * np.cos(w * tt)))
+
+
+@pytest.mark.parametrize("cfg", CONFIGS)
+@pytest.mark.parametrize("f_hz", [1.0, 3.0])
+def test_frequency_response_matches_hybrid_simulation(cfg: str, f_hz: float) -> None:
+    des = compensated.design_compensated(_loop(CONFIGS[cfg], period=1 / 32))
+    ours = complex(compensated.frequency_response(des, f_hz))
+    sim = _hybrid_sine(des, f_hz)
+    assert abs(sim - ours) / abs(ours) < 5e-4
+
+
+@settings(max_examples=60, deadline=None)
+@given(x=st.floats(0.01, 0.22), b_factor=st.floats(0.8, 3.0), zeta=st.floats(0.4, 0.95),
+       mass=st.floats(0.3, 5.0), lag=st.sampled_from([0.0, 0.02, 0.05, 0.1]),
+       bob=st.floats(0.0, 60.0))
+def test_design_invariants(x: float, b_factor: float, zeta: float, mass: float, lag: float,
+                           bob: float) -> None:
+    """Whenever a design is returned: the target pair is a closed-loop pole, the static
+    stiffness is exact, the free poles are at 0, and the law recursion settles at
+    1 / (K + K1 K2)."""
+    k2 = 3.2808
+    k_eff = K + bob * k2
+    t = x * 2 * math.pi / math.sqrt(k_eff / mass)
+    loop = Loop(mass, b_factor * 2 * zeta * math.sqrt(k_eff * mass), K, t,
+                bob_weight_n_per_rad=bob, gearing_rad_per_m=k2, actuator_lag_s=lag)
+    try:
+        des = compensated.design_compensated(loop, zeta, allow_unstable_law=True)
+    except StabilityError:
+        return
+    poles = compensated.closed_loop_poles(des)
+    assert np.min(np.abs(poles - des.target_pole_z)) < 1e-6
+    k_x = K if lag > 0 else k_eff
+    assert sum(des.alpha) == pytest.approx(k_x * (1 + sum(des.e)), rel=1e-9, abs=1e-6)
+    assert int(np.sum(np.abs(poles) == 0.0)) == des.order
+    mode = compensated.stick_mode(des, near_s=compensated.target_s(des))
+    assert mode.omega_n_rad_per_s == pytest.approx(math.sqrt(k_eff / mass), rel=1e-7)
+    assert mode.zeta == pytest.approx(zeta, rel=1e-7)
+    y = compensated.step_response(des, 800)
+    if mode.spectral_radius < 0.97:
+        assert y[-1] == pytest.approx(1.0, abs=1e-6)
