@@ -91,5 +91,16 @@ def test_guard_checks_the_compensated_mode() -> None:
     designs = guard.check_compensated(load_profile("dms-pitch"))
     assert len(designs) == 1 and compensated.stick_mode(designs[0]).zeta == pytest.approx(0.7)
     weak = load_profile("dms-pitch").replace_axes(hardware_damping_n_s_per_m=20.0)
-    with pytest.raises(StabilityError, match="axis pitch: compensated law refused"):
+    with pytest.raises(StabilityError, match=r"axis pitch \(gradient 1751.26 N/m\): compensated law refused"):
         guard.check_compensated(weak)
+
+
+def test_guard_checks_every_gradient_of_a_table() -> None:
+    base = load_profile("dms-pitch")
+    ok = base.replace_axes(gradient_table=((-0.1, -200.0), (0.0, 0.0), (0.1, 200.0)))
+    guard.check_compensated(ok)
+    # a steep end segment (40 x the centre gradient) cannot be compensated at T = 1/32
+    steep = base.replace_axes(gradient_table=(
+        (-0.1, -175.0), (0.0, 0.0), (0.1, 175.0), (0.12, 1575.0)))
+    with pytest.raises(StabilityError, match=r"\(gradient 35875 N/m\): .*Nyquist"):
+        guard.check_compensated(steep)

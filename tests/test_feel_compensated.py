@@ -114,3 +114,13 @@ def test_law_table_picks_the_nearest_design() -> None:
     assert table.law(1700.0).spring_gradient_n_per_m == 1751.26
     assert table.law(10.0).spring_gradient_n_per_m == 1500.0
     assert table.law(1900.0) == law_mod.design_law(p, gradient_n_per_m=2000.0)
+
+
+def test_law_table_for_a_spring_table_covers_every_segment() -> None:
+    table = ((-0.15, -297.5), (-0.05, -87.5), (0.0, 0.0), (0.05, 87.5), (0.15, 297.5))
+    p = _params("dms-pitch", gradient_table=table)
+    laws = law_mod.LawTable.for_spring(p)
+    assert laws.gradients_n_per_m == pytest.approx((1750.0, 1925.0, 2100.0))
+    assert laws.law_at(p, 0.1).spring_gradient_n_per_m == pytest.approx(2100.0)
+    assert laws.law_at(p, 0.0).spring_gradient_n_per_m == pytest.approx(1750.0)
+    assert laws.law_at(p, 0.05).spring_gradient_n_per_m == pytest.approx(1925.0)

@@ -11,6 +11,7 @@ ignored, exactly as the feel computer ignores it.
 from __future__ import annotations
 
 import bisect
+import itertools
 from collections.abc import Sequence
 
 from loader_rt.analysis.loop import Loop
@@ -40,6 +41,22 @@ def table_gradient(xs: Sequence[float], fs: Sequence[float], x_m: float) -> floa
     if j < n and xs[j] == x_m and 0 < j < n - 1:
         return 0.5 * (slope(j - 1) + slope(j))
     return slope(bisect.bisect_right(xs, x_m) - 1)
+
+
+def table_gradients(xs: Sequence[float], fs: Sequence[float]) -> tuple[float, ...]:
+    """Every local gradient a table can present: each segment's slope and the mean at
+    each interior break point (sorted, distinct)."""
+    slopes = [(fs[i + 1] - fs[i]) / (xs[i + 1] - xs[i]) for i in range(len(xs) - 1)]
+    means = [0.5 * (a + b) for a, b in itertools.pairwise(slopes)]
+    return tuple(sorted(set(slopes + means)))
+
+
+def axis_gradients(axis: AxisConfig) -> tuple[float, ...]:
+    """The local gradients ``axis`` presents over its travel (``(K,)`` without a table)."""
+    if not axis.gradient_table:
+        return (axis.gradient_n_per_m,)
+    return table_gradients([p[0] for p in axis.gradient_table],
+                           [p[1] for p in axis.gradient_table])
 
 
 def local_gradient(axis: AxisConfig, position_m: float = 0.0) -> float:

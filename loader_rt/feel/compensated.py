@@ -56,7 +56,7 @@ import numpy as np
 
 from loader_rt.analysis.compensated import DEFAULT_MIN_MARGIN, DEFAULT_ROBUST, design_compensated
 from loader_rt.analysis.loop import Loop
-from loader_rt.analysis.model import table_gradient
+from loader_rt.analysis.model import table_gradient, table_gradients
 from loader_rt.errors import ConfigError
 from loader_rt.feel.computer import FeelParams, spring_force
 
@@ -235,6 +235,20 @@ class LawTable:
         self.gradients_n_per_m = tuple(ks)
         self.laws = tuple(design_law(params, gradient_n_per_m=k, robust=robust,
                                      min_margin=min_margin) for k in ks)
+
+    @classmethod
+    def for_spring(cls, params: FeelParams, *, robust: tuple[str, ...] = DEFAULT_ROBUST,
+                   min_margin: float = DEFAULT_MIN_MARGIN) -> LawTable:
+        """One design per local gradient the spring presents (each table segment and
+        break point; just ``K`` without a table): build at start-up, then
+        :meth:`law_at` per frame. Raises ``StabilityError`` if any is refused."""
+        ks = (table_gradients(params.table_x_m, params.table_f_n) if params.table_x_m
+              else (params.gradient_n_per_m,))
+        return cls(params, ks, robust=robust, min_margin=min_margin)
+
+    def law_at(self, params: FeelParams, position_m: float) -> CompensatedLaw:
+        """The design for the local gradient at ``position_m``."""
+        return self.law(local_spring_gradient(params, position_m))
 
     def law(self, gradient_n_per_m: float) -> CompensatedLaw:
         """The design whose gradient is nearest to ``gradient_n_per_m``."""

@@ -99,12 +99,18 @@ def check_legacy(profile: Profile, *, allow_unstable: bool = False) -> list[str]
 
 
 def check_compensated(profile: Profile) -> list[CompensatedDesign]:
-    """Design the compensated law of every axis at the centre; ``StabilityError`` (one
-    line, naming the axis and the cause) when a design is refused."""
-    designs = []
+    """Design the compensated law of every axis at the centre and at every other local
+    gradient its spring table presents; ``StabilityError`` (one line, naming the axis,
+    the gradient and the cause) when any design is refused. Returns the centre designs."""
+    designs: list[CompensatedDesign] = []
     for axis in profile.axes:
-        try:
-            designs.append(design_compensated(loop_of(axis, profile.period_s), axis.zeta))
-        except (StabilityError, AnalysisError) as err:
-            raise StabilityError(f"axis {axis.axis.label}: {err}") from None
+        centre = loop_of(axis, profile.period_s)
+        for k in (float(centre.k), *_model.axis_gradients(axis)):
+            try:
+                des = design_compensated(centre.replace(gradient_n_per_m=k), axis.zeta)
+            except (StabilityError, AnalysisError) as err:
+                raise StabilityError(f"axis {axis.axis.label} (gradient {k:g} N/m): {err}"
+                                     ) from None
+            if k == float(centre.k) and len(designs) < len(profile.axes):
+                designs.append(des)
     return designs
