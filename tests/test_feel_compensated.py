@@ -43,12 +43,18 @@ def _closed_loop(p: FeelParams, law: law_mod.CompensatedLaw, n: int, *, mass_kg:
     return np.array(xs)
 
 
-@pytest.mark.parametrize("profile", ["dms-pitch", "f5e-pitch"])
+PROFILES = {"dms": ("dms-pitch", {}), "f5e": ("f5e-pitch", {}),
+            "f5e-no-lag": ("f5e-pitch", {"actuator_lag_s": 0.0})}
+
+
+@pytest.mark.parametrize("case", PROFILES)
 @pytest.mark.parametrize("mass_factor", [1.0, 0.8, 1.2], ids=lambda f: f"mass*{f}")
-def test_law_reproduces_the_design_recursion(profile: str, mass_factor: float) -> None:
-    p = _params(profile)
+def test_law_reproduces_the_design_recursion(case: str, mass_factor: float) -> None:
+    profile, changes = PROFILES[case]
+    p = _params(profile, **changes)
     law = law_mod.design_law(p)
-    axis = load_profile(profile).axis(Axis.PITCH)
+    assert law.fold_bob == (case == "f5e-no-lag" or case == "dms")
+    axis = dataclasses.replace(load_profile(profile).axis(Axis.PITCH), **changes)
     des = compensated.design_compensated(Loop(
         p.mass_kg, p.hardware_damping_n_s_per_m, axis.gradient_n_per_m, p.period_s,
         bob_weight_n_per_rad=axis.bob_weight_n_per_rad, gearing_rad_per_m=axis.gearing_rad_per_m,
@@ -86,11 +92,12 @@ def test_static_force_is_the_legacy_force_with_a_nonlinear_table() -> None:
         p.bob_weight_n_per_g * (0.2 + 1.1 * p.gearing_rad_per_m * x), rel=1e-9)
 
 
-@pytest.mark.parametrize("profile", ["dms-pitch", "f5e-pitch"])
-def test_seed_is_the_steady_ramp_history(profile: str) -> None:
+@pytest.mark.parametrize("case", PROFILES)
+def test_seed_is_the_steady_ramp_history(case: str) -> None:
     """Run the law on a long prescribed ramp from rest; the seeded state at frame k
     gives the same command as the history accumulated over the ramp."""
-    p = _params(profile)
+    profile, changes = PROFILES[case]
+    p = _params(profile, **changes)
     law = law_mod.design_law(p)
     v = 0.02
     c = v * p.period_s

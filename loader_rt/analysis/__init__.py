@@ -4,6 +4,10 @@ Pure numpy (brief sections 1-5): the recursive step response of the sampled
 loop (cases I and II), the all-analog loop, closed-loop eigenvalues and
 stability, the paper's step-response estimates, and the design quantities of
 its Figs. 10-13. Every function broadcasts over arrays of parameter sets.
+
+Submodules: ``compensated`` (the compensated force mode's z-domain design, issue 12),
+``model`` (the one AxisConfig -> Loop mapping, local gradient of spring tables),
+``charts`` (Table I and Figs. 10-13 as CSV/PNG, legacy and compensated), ``paper``.
 """
 
 from loader_rt.analysis.design import (

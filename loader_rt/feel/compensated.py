@@ -25,7 +25,11 @@ to another segment of a gradient table)::
 It raises ``StabilityError`` (one line, naming the cause) when the design's margin to
 the unit circle is too small; ``AnalysisError`` if the design is singular. A design
 costs about a millisecond (``tools/bench_compensated.py``); for a gradient that changes
-every frame, :class:`LawTable` precomputes designs over a gradient range at start-up.
+every frame, :class:`LawTable` precomputes designs over a gradient range at start-up, and
+``LawTable.for_spring(params)`` one per local gradient of a spring table (then
+``table.law_at(params, x)`` per frame). Give the loader about twice the continuous
+damping ``2 zeta sqrt(K_eff m)`` at ``omega_c T / 2 pi = 0.2`` (the design refuses a law
+that is unstable on its own, which with a clamped stick or at a stop would run away).
 
 When the mode is switched on (engaged or not)::
 
