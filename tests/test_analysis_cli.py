@@ -156,6 +156,13 @@ def test_design_compensated_json(capsys: pytest.CaptureFixture[str]) -> None:
     assert len(r["poles"]) == 7  # type: ignore[arg-type]  # order 4 + stick + lag
 
 
+def test_design_compensated_with_a_sample_age(capsys: pytest.CaptureFixture[str]) -> None:
+    r = _json(capsys, ["analyze", "design", "--profile", "dms-pitch", "--mode", "compensated",
+                       "--sample-delay", "0.0009765625", "--json"])
+    assert r["sample_delay_s"] == 0.0009765625 and r["order"] == 5
+    assert r["frequency_ratio"] == pytest.approx(1.0, abs=1e-6)
+
+
 def test_step_compensated_json(capsys: pytest.CaptureFixture[str]) -> None:
     r = _json(capsys, ["analyze", "step", *DMS, "--damping", "119.67", "--mode",
                        "compensated", "--json"])

@@ -119,3 +119,51 @@ def test_fade_in_by_output_gain_with_the_pilot_pushing(profile: str) -> None:
     assert xs[-1] * k_eff / 10.0 == pytest.approx(1.0, abs=1e-6)
     # during the fade the stick is softer, so it moves further, but boundedly
     assert np.max(np.abs(xs)) * k_eff / 10.0 < 2.0
+
+
+def _run_late(axis, delay_s: float, designed_for_s: float, frames: int = 60  # type: ignore[no-untyped-def]
+              ) -> np.ndarray:
+    """As :func:`_run`, but the frame uses the state sampled ``delay_s`` before its instant."""
+    p = FeelParams.from_axis(axis, T)
+    law = law_mod.design_law(p, sample_delay_s=designed_for_s)
+    plant = PlantParams(mass_kg=axis.mass_kg,
+                        hardware_damping_n_s_per_m=axis.hardware_damping_n_s_per_m,
+                        inner_step_s=1e-4)
+    pilot = ConstantPilot(10.0)
+    st = PlantState()
+    state = law_mod.seed(law, p, 0.0, 0.0)
+    held = published = 0.0  # held: the command of the frame before (until kT)
+    xs = []
+    for k in range(frames):
+        t0 = k * T - delay_s
+        x, v = st.position_m, st.velocity_m_per_s  # sampled at kT - delay
+        xs.append(x)
+        if delay_s > 0:
+            st = advance(st, plant, Drive(target=Law.force(held)), pilot if k else
+                         ConstantPilot(0.0), t0, k * T)
+        state, out = law_mod.step(law, p, state, x, v, published)
+        st = advance(st, plant, Drive(target=Law.force(published)), pilot, k * T,
+                     (k + 1) * T - delay_s)
+        held, published = published, out.force_n
+    return np.array(xs)
+
+
+@pytest.mark.parametrize("profile", ["dms-pitch", "f5e-pitch"])
+def test_a_known_sample_age_is_designed_for(profile: str) -> None:
+    """The loader's state is one 1024 Hz sample old at the frame instant: ignoring it
+    costs several per cent of frequency and damping; designing for it restores the pair."""
+    axis = _axis(profile)
+    age = 1 / 1024
+    des = compensated.design_compensated(Loop(
+        axis.mass_kg, axis.hardware_damping_n_s_per_m, axis.gradient_n_per_m, T,
+        bob_weight_n_per_rad=axis.bob_weight_n_per_rad,
+        gearing_rad_per_m=axis.gearing_rad_per_m, actuator_lag_s=axis.actuator_lag_s),
+        sample_delay_s=age)
+    xs = _run_late(axis, age, age)
+    got = compensated.fit_pair(xs[1:40] / xs[-1], des)
+    assert got.omega_n_rad_per_s / des.omega_c_rad_per_s == pytest.approx(1.0, abs=2e-3)
+    assert got.zeta == pytest.approx(0.7, abs=3e-3)
+    np.testing.assert_allclose(compensated.step_response(des, 60) / des.k_effective_n_per_m,
+                               xs / 10.0, rtol=1e-6, atol=1e-12)
+    ignored = compensated.fit_pair(_run_late(axis, age, 0.0)[1:40] / xs[-1], des)
+    assert abs(ignored.zeta - 0.7) > 0.03

@@ -109,18 +109,43 @@ class Plant:
     """``K1 a5`` with actuator lag, else 0 (folded into the gradient)."""
 
 
+def _zoh(mass_kg: float, damping_n_s_per_m: float, step_s: float) -> tuple[float, float, float]:
+    a1, a2, a3 = plant_coefficients(
+        np.asarray(mass_kg, dtype=np.float64), np.asarray(damping_n_s_per_m, dtype=np.float64),
+        np.asarray(step_s, dtype=np.float64))
+    return float(a1), float(a2), float(a3)
+
+
 def plant_polynomials(
     mass_kg: float, damping_n_s_per_m: float, period_s: float,
     bob_weight_n_per_rad: float = 0.0, gearing_rad_per_m: float = 0.0,
-    actuator_lag_s: float = 0.0,
+    actuator_lag_s: float = 0.0, sample_delay_s: float = 0.0,
 ) -> Plant:
-    """The ZOH-exact stick (brief section 2) and the bob-weight lag as polynomials."""
-    a1, a2, a3 = (float(c) for c in plant_coefficients(
-        np.asarray(mass_kg, dtype=np.float64), np.asarray(damping_n_s_per_m, dtype=np.float64),
-        np.asarray(period_s, dtype=np.float64)))
-    d = np.array([a3, -1.0 - a3, 1.0])
-    nx = np.array([mass_kg * a1 * a1 - a2 * a3, a2])
-    nv = np.array([-a1, a1])
+    """The ZOH-exact stick (brief section 2) and the bob-weight lag as polynomials.
+
+    ``sample_delay_s`` ``delta`` (``0 <= delta < T``): the state the computer uses at
+    frame ``k`` was sampled at ``kT - delta`` (loader sample age, transport), while the
+    commands still switch at the frame instants. Then ``s[k+1] = Phi(T) s[k] +
+    Phi(T - delta) Gamma(delta) u[k-1] + Gamma(T - delta) u[k]``: the stick's pulse
+    transfer gains a ``z^-1`` term, ``X/U = Nx / (z D)`` with ``Nx`` of degree 2.
+    """
+    m = mass_kg
+    a1, a2, a3 = _zoh(m, damping_n_s_per_m, period_s)
+    if sample_delay_s > 0:
+        if not sample_delay_s < period_s:
+            raise ConfigError(f"sample_delay_s must be below the period, got {sample_delay_s!r}")
+        d1, d2, _ = _zoh(m, damping_n_s_per_m, sample_delay_s)
+        r1, r2, r3 = _zoh(m, damping_n_s_per_m, period_s - sample_delay_s)
+        ga_x, ga_v = d2 + m * r1 * d1, r3 * d1  # Phi(T - delta) Gamma(delta)
+        gb_x, gb_v = r2, r1  # Gamma(T - delta)
+        # adj(zI - Phi) (Gb z + Ga): x row [z - a3, m a1], v row [0, z - 1]
+        nx = _add(_mul([-a3, 1.0], [ga_x, gb_x]), m * a1 * np.array([ga_v, gb_v]))
+        nv = _mul([-1.0, 1.0], [ga_v, gb_v])
+        d = _mul([0.0, 1.0], [a3, -1.0 - a3, 1.0])
+    else:
+        d = np.array([a3, -1.0 - a3, 1.0])
+        nx = np.array([m * a1 * a1 - a2 * a3, a2])
+        nv = np.array([-a1, a1])
     if actuator_lag_s > 0:
         a4 = math.exp(-period_s / actuator_lag_s)
         lag = np.array([-a4, 1.0])
@@ -240,6 +265,8 @@ class CompensatedDesign:
     actuator_lag_s: float
     target_pole_z: complex
     robust: tuple[str, ...]
+    sample_delay_s: float = 0.0
+    """Age of the state sample at the frame instant (see :func:`plant_polynomials`)."""
 
     @property
     def omega_c_rad_per_s(self) -> float:
@@ -263,23 +290,24 @@ class CompensatedDesign:
             self.mass_kg if mass_kg is None else mass_kg,
             self.hardware_damping_n_s_per_m if damping_n_s_per_m is None else damping_n_s_per_m,
             self.period_s, self.bob_weight_n_per_rad, self.gearing_rad_per_m,
-            self.actuator_lag_s)
+            self.actuator_lag_s, self.sample_delay_s)
 
 
-def default_order(robust: tuple[str, ...]) -> int:
+def default_order(robust: tuple[str, ...], sample_delay_s: float = 0.0) -> int:
     """Order for ``R = len(robust)`` sensitivity conditions: ``3 + 2 R`` conditions plus
-    ``d`` poles at 0 equal the ``2 d + 1`` gains, so ``d = 2 + 2 R``.
+    ``d`` poles at 0 equal the ``2 d + 1`` gains, so ``d = 2 + 2 R`` (one more with a sample
+    age, whose extra ``z^-1`` adds a pole to place).
 
     (Placing the lag pole too, at 0 or at the all-analog loop's real pole, with one more
     order, was tried: it makes the law strongly unstable on its own and shrinks every
     margin to a few per cent, so the lag pole is left free.)"""
-    return 2 + 2 * len(robust)
+    return 2 + 2 * len(robust) + (1 if sample_delay_s > 0 else 0)
 
 
 def design_compensated(
     loop: Loop, zeta: float = 0.7, *, robust: tuple[str, ...] = DEFAULT_ROBUST,
     order: int | None = None, min_margin: float = DEFAULT_MIN_MARGIN,
-    allow_unstable_law: bool = False,
+    allow_unstable_law: bool = False, sample_delay_s: float = 0.0,
 ) -> CompensatedDesign:
     """Design the compensated law for one (scalar) ``loop`` and check its margin.
 
@@ -307,6 +335,9 @@ def design_compensated(
         ``|z| > 1 - min_margin`` (see :func:`margin_threshold`).
     allow_unstable_law
         Accept a law that is unstable on its own (see :func:`check_law`): analysis only.
+    sample_delay_s
+        How long before the frame instant the state was sampled (0: at the instant, the
+        brief's loop). A known age is designed for exactly (one order more).
     """
     if loop.shape != ():
         raise ConfigError("design_compensated takes one parameter set (a scalar Loop)")
@@ -317,12 +348,13 @@ def design_compensated(
     m, b, t = float(loop.mass), float(loop.b), float(loop.period)
     k1, k2, tau = float(loop.k1), float(loop.k2), float(loop.tau)
     if order is None:
-        order = default_order(robust)
+        order = default_order(robust, sample_delay_s)
     if not (2 <= order <= 12):
         raise ConfigError(f"order must be in 2 .. 12, got {order!r}")
     k_eff = float(loop.k_total)
     k_x = float(loop.k) if tau > 0 else k_eff
-    plant = plant_polynomials(m, b, t, k1, k2, tau)
+    dly = float(sample_delay_s)
+    plant = plant_polynomials(m, b, t, k1, k2, tau, dly)
     base, cols = _affine(order, plant)
     n = 2 * order + 1
     s_c = target_pole_s(m, k_eff, zeta)
@@ -352,8 +384,8 @@ def design_compensated(
 
         h = _MASS_STEP * m
         dp = p * t * (s_of(m + h) - s_of(m - h)) / (2.0 * h)
-        hi = plant_polynomials(m + h, b, t, k1, k2, tau)
-        lo = plant_polynomials(m - h, b, t, k1, k2, tau)
+        hi = plant_polynomials(m + h, b, t, k1, k2, tau, dly)
+        lo = plant_polynomials(m - h, b, t, k1, k2, tau, dly)
         base_hi, cols_hi = _affine(order, hi)
         base_lo, cols_lo = _affine(order, lo)
         size = max(len(base_hi), len(base))
@@ -365,7 +397,7 @@ def design_compensated(
     n_zero = n - len(rows)
     if n_zero < 0 or n_zero > len(base) - 3:
         raise ConfigError(f"order {order} does not fit {len(robust)} robustness conditions "
-                          f"(use order {default_order(tuple(robust))})")
+                          f"(use order {default_order(tuple(robust), sample_delay_s)})")
     for j in range(n_zero):  # lowest coefficients vanish: n_zero poles at z = 0
         rows.append(cols[j])
         rhs.append(-float(base[j]))
@@ -392,7 +424,7 @@ def design_compensated(
         e=tuple(float(x) for x in theta[order + 1:]), gradient_n_per_m=k_x,
         k_effective_n_per_m=k_eff, mass_kg=m, hardware_damping_n_s_per_m=b, period_s=t,
         zeta=zeta, bob_weight_n_per_rad=k1, gearing_rad_per_m=k2, actuator_lag_s=tau,
-        target_pole_z=p, robust=tuple(robust),
+        target_pole_z=p, robust=tuple(robust), sample_delay_s=dly,
     )
     check_margin(des, min_margin)
     if not allow_unstable_law:
@@ -513,7 +545,8 @@ def tracked_mode(des: CompensatedDesign, *, mass_factor: float = 1.0,
 def characteristic_order(des: CompensatedDesign) -> int:
     """Degree of the closed-loop characteristic polynomial: the ARX order at which a
     frame-rate step response of this loop is exact (``order + 2``, + 1 with lag)."""
-    return des.order + 2 + (1 if des.actuator_lag_s > 0 else 0)
+    return (des.order + 2 + (1 if des.actuator_lag_s > 0 else 0)
+            + (1 if des.sample_delay_s > 0 else 0))
 
 
 def fit_pair(y: Any, des: CompensatedDesign) -> StickMode:
@@ -599,7 +632,10 @@ def frequency_response(des: CompensatedDesign, frequency_hz: Any, *,
     p_v = _poly.polyval(z, plant.nv) / dz
     d_x = _poly.polyval(z, nx) / _poly.polyval(z, den) + plant.bob / _poly.polyval(z, plant.lag)
     d_v = _poly.polyval(z, nv) / _poly.polyval(z, den)
-    closed = g * (1.0 - h0_over_t * (d_x + s * d_v) * g / (1.0 + d_x * p_x + d_v * p_v))
+    # samples taken delta before the frame instants see the sinusoid e^{-j w delta} earlier
+    early = np.exp(-s * des.sample_delay_s)
+    closed = g * (1.0 - h0_over_t * (d_x + s * d_v) * g * early
+                  / (1.0 + d_x * p_x + d_v * p_v))
     out: ComplexArray = np.asarray(closed, dtype=np.complex128)
     return out
 
@@ -618,14 +654,19 @@ def step_response(des: CompensatedDesign, n_samples: int, *, mass_kg: float | No
     """Unit-step response (case I by default) at the sampling instants, normalised by
     the static position ``1 / (K + K1 K2)``: the brief's recursion (section 2) with the
     compensated law in place of ``u[n]``'s feedback. ``initial_state`` ``(x[0], x'[0])``
-    gives case II (see :func:`~loader_rt.analysis.step.async_initial_state`)."""
+    gives case II (see :func:`~loader_rt.analysis.step.async_initial_state`).
+
+    With ``des.sample_delay_s = delta`` sample ``n`` is taken at ``nT - delta`` (the step
+    still arrives at the frame instant 0): each frame is integrated exactly in two parts,
+    ``delta`` under the previous command, then ``T - delta`` under the new one."""
     if n_samples < 1:
         raise ConfigError(f"n_samples must be at least 1, got {n_samples}")
     m = des.mass_kg if mass_kg is None else mass_kg
     b = des.hardware_damping_n_s_per_m if damping_n_s_per_m is None else damping_n_s_per_m
-    a1, a2, a3 = (float(c) for c in plant_coefficients(
-        np.asarray(m, dtype=np.float64), np.asarray(b, dtype=np.float64),
-        np.asarray(des.period_s, dtype=np.float64)))
+    dly = des.sample_delay_s
+    a1, a2, a3 = _zoh(m, b, des.period_s - dly)
+    if dly > 0:
+        b1_, b2_, b3_ = _zoh(m, b, dly)
     d = des.order
     alpha, beta, e = des.alpha, des.beta, des.e
     lag = des.actuator_lag_s > 0
@@ -635,7 +676,7 @@ def step_response(des: CompensatedDesign, n_samples: int, *, mass_kg: float | No
     xs = [0.0] * d  # x[n-1], x[n-2], ...
     qs = [0.0] * d  # q[n-1], q[n-2], ...
     x, v = initial_state
-    v_prev, delta_e = 0.0, 0.0
+    v_prev, delta_e, f_prev = 0.0, 0.0, 0.0
     out = np.empty(n_samples)
     with np.errstate(over="ignore", invalid="ignore"):
         for n in range(n_samples):
@@ -644,11 +685,15 @@ def step_response(des: CompensatedDesign, n_samples: int, *, mass_kg: float | No
             q = sum(alpha[i] * xs[i] for i in range(d)) + beta * v_prev - sum(
                 e[i] * qs[i] for i in range(d))
             f = q + k1 * delta_e
-            u = 1.0 - f
             xs = [x, *xs[:-1]]
             qs = [q, *qs[:-1]]
             v_prev = v
+            if dly > 0:  # [nT - delta, nT): previous command, pilot from t = 0 on
+                u = (1.0 if n > 0 else 0.0) - f_prev
+                x, v = x + m * b1_ * v + b2_ * u, b3_ * v + b1_ * u
+            u = 1.0 - f
             x, v = x + m * a1 * v + a2 * u, a3 * v + a1 * u
+            f_prev = f
     position: FloatArray = out * des.k_effective_n_per_m
     return position
 
@@ -763,6 +808,9 @@ def summary(des: CompensatedDesign, *, frequency_hz: float = PILOT_FREQUENCY_HZ,
         "phase_lag_deg_1hz": float(np.degrees(np.angle(xc / xs))),
         "stiffness_error_1hz": abs(xc) / abs(xs) - 1.0,
         "omega_c_t_over_2pi": wc * des.period_s / (2 * math.pi),
+        "period_s": des.period_s,
+        "sample_delay_s": des.sample_delay_s,
+        "mass_kg": des.mass_kg,
     }
     if with_margins:
         mg = margins(des)

@@ -142,6 +142,9 @@ def _mode_argument(p: argparse.ArgumentParser) -> None:
     p.add_argument("--mode", choices=("legacy", "compensated"), default="legacy",
                    help="legacy: the paper's sampled loop (F = K x[n-1]); compensated: the "
                         "z-domain law of issue 12 (order 4, see loader_rt.analysis.compensated)")
+    p.add_argument("--sample-delay", type=non_negative_float("--sample-delay"), default=0.0,
+                   help="compensated mode: age of the loader's state sample at the frame "
+                        "instant [s] (default 0)")
 
 
 def _output_arguments(p: argparse.ArgumentParser) -> None:
@@ -241,7 +244,8 @@ def run_step(args: argparse.Namespace) -> int:
         actuator_lag_s=args.actuator_lag or 0.0,
     )
     if args.mode == "compensated":
-        des = _comp.design_compensated(loop, 0.7, allow_unstable_law=True)
+        des = _comp.design_compensated(loop, 0.7, allow_unstable_law=True,
+                                       sample_delay_s=args.sample_delay)
         result = compensated_step_summary(des, case=args.case, samples=args.samples)
         if args.json:
             print(json.dumps(result, indent=2))
@@ -347,7 +351,8 @@ def run_design(args: argparse.Namespace) -> int:
         if b_hw is None:
             b_hw = float(continuous_damping(loop, values["zeta"]))
         des = _comp.design_compensated(loop.replace(damping_n_s_per_m=b_hw), values["zeta"],
-                                       allow_unstable_law=True)
+                                       allow_unstable_law=True,
+                                       sample_delay_s=args.sample_delay)
         result = _comp.summary(des)
         result["law_pole_radius"] = float(np.max(np.abs(_comp.law_poles(des))))
         result["source"] = source

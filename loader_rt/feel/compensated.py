@@ -109,19 +109,24 @@ def local_spring_gradient(params: FeelParams, position_m: float = 0.0) -> float:
 def design_law(
     params: FeelParams, *, position_m: float = 0.0, gradient_n_per_m: float | None = None,
     robust: tuple[str, ...] = DEFAULT_ROBUST, min_margin: float = DEFAULT_MIN_MARGIN,
+    sample_delay_s: float = 0.0,
 ) -> CompensatedLaw:
     """Design the law on the local gradient (or a scheduled ``gradient_n_per_m``).
 
     The modelled stick is ``params.mass_kg`` with the loader's hardware damping
     ``params.hardware_damping_n_s_per_m`` (set it to ``2 zeta sqrt(K_eff m)``); the target
-    damping ratio is ``params.zeta``.
+    damping ratio is ``params.zeta``. ``sample_delay_s``: how long before the frame
+    instant the loader sampled the state the frame uses (loader sample age plus transport;
+    0 when the loader samples exactly at the frame instants). The law's structure is the
+    same; only its gains change.
     """
     k = local_spring_gradient(params, position_m) if gradient_n_per_m is None else gradient_n_per_m
     tau = _lag_s(params)
     loop = Loop(params.mass_kg, params.hardware_damping_n_s_per_m, k, params.period_s,
                 bob_weight_n_per_rad=params.bob_weight_n_per_rad,
                 gearing_rad_per_m=params.gearing_rad_per_m, actuator_lag_s=tau)
-    des = design_compensated(loop, params.zeta, robust=robust, min_margin=min_margin)
+    des = design_compensated(loop, params.zeta, robust=robust, min_margin=min_margin,
+                             sample_delay_s=sample_delay_s)
     dc, ramp = _ramp_constants(des.order, des.alpha, des.beta, des.e, params.period_s)
     return CompensatedLaw(order=des.order, alpha=des.alpha, beta=des.beta, e=des.e,
                           spring_gradient_n_per_m=k, fold_bob=tau <= 0, dc_n_per_m=dc,
