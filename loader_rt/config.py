@@ -153,6 +153,14 @@ class Profile:
     state_timeout_s: float = 0.05
     """Loader state older than this is lost: the feel computer sends the safe command."""
     supervision: SupervisionSettings = field(default_factory=SupervisionSettings)
+    compensated: bool = False
+    """Legacy wire mode (``ForceCmd``) with the compensated force law of
+    ``loader_rt.feel.compensated`` (TOML and CLI: ``mode = "compensated"``)."""
+
+    @property
+    def feel_mode(self) -> str:
+        """``legacy``, ``gradient`` or ``compensated``: the law the feel computer runs."""
+        return "compensated" if self.compensated else self.mode.name.lower()
 
     def axis(self, axis: Axis) -> AxisConfig:
         """The configuration of ``axis``; ``ConfigError`` if the profile lacks it."""
@@ -267,6 +275,8 @@ def validate(profile: Profile) -> Profile:
     if not (isinstance(sv.max_rx_frames_per_frame, int) and 8 <= sv.max_rx_frames_per_frame
             <= 100_000):
         raise ConfigError("supervision.max_rx_frames_per_frame must be an integer 8..100000")
+    if profile.compensated and profile.mode is not CommandMode.LEGACY:
+        raise ConfigError("the compensated law streams legacy force commands (mode legacy)")
     _non_negative("fade_out_s", profile.fade_out_s)
     _positive("state_timeout_s", profile.state_timeout_s)
     if not profile.bus.interface:
@@ -305,10 +315,12 @@ def from_dict(data: dict[str, Any], *, default_name: str = "config") -> Profile:
     if "period_s" not in data:
         raise ConfigError("period_s is required (the feel-computer frame period)")
     mode_text = str(data.get("mode", "legacy"))
+    compensated = mode_text.lower() == "compensated"
     try:
-        mode = CommandMode[mode_text.upper()]
+        mode = CommandMode.LEGACY if compensated else CommandMode[mode_text.upper()]
     except KeyError:
-        raise ConfigError(f"mode must be 'legacy' or 'gradient', got {mode_text!r}") from None
+        raise ConfigError(f"mode must be 'legacy', 'gradient' or 'compensated', "
+                          f"got {mode_text!r}") from None
     axes_data = data.get("axes")
     if not isinstance(axes_data, dict) or not axes_data:
         raise ConfigError("[axes.<pitch|roll|yaw>] tables are required")
@@ -378,6 +390,7 @@ def from_dict(data: dict[str, Any], *, default_name: str = "config") -> Profile:
         fade_out_s=_number("fade_out_s", data.get("fade_out_s", 0.5)),
         state_timeout_s=_number("state_timeout_s", data.get("state_timeout_s", 0.05)),
         supervision=SupervisionSettings(**sup_kwargs),
+        compensated=compensated,
     )
     return validate(profile)
 

@@ -40,8 +40,9 @@ def register(sub: Any) -> None:
     p.add_argument("--input", default=None,
                    help="pilot force with --sim: step:20, step:20@async, step:20@0.012, "
                         "sine:10@1.0, chirp:10@0.1-5:20, csv:FILE (default step:20)")
-    p.add_argument("--mode", choices=("legacy", "gradient"), default=None,
-                   help="command mode (overrides the profile)")
+    p.add_argument("--mode", choices=("legacy", "gradient", "compensated"), default=None,
+                   help="command mode (overrides the profile): legacy force commands, gradient "
+                        "commands, or force commands with the compensated law")
     p.add_argument("--period", type=positive_float("--period"), default=None,
                    help="frame period T in seconds")
     p.add_argument("--damping", type=non_negative_float("--damping"), default=None,
@@ -85,7 +86,8 @@ def build_profile(args: argparse.Namespace) -> Profile:
     profile = load_config(args.config) if args.config else load_profile(args.profile or "dms-pitch")
     top: dict[str, Any] = {}
     if args.mode:
-        top["mode"] = CommandMode[args.mode.upper()]
+        top["compensated"] = args.mode == "compensated"
+        top["mode"] = CommandMode.LEGACY if top["compensated"] else CommandMode[args.mode.upper()]
     if args.period:
         top["period_s"] = args.period
     if not args.sim:
@@ -175,7 +177,7 @@ def render(summary: dict[str, Any]) -> str:
             f"{_fmt(a.get('zeta'), '7.3f')}"
         )
     how = ("identified from the frame-rate response (sampled loop)"
-           if summary["mode"] == "legacy" else "fitted to the loader-rate response")
+           if summary["mode"] in ("legacy", "compensated") else "fitted to the loader-rate response")
     lines.append("  (overshoot: peak position / static position at frame instants; "
                  f"omega_n [rad/s] and zeta {how})")
     for text in summary["warnings"]:

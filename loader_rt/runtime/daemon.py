@@ -20,8 +20,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from loader_rt.bus import Bus, log_frame, open_bus, open_log_writer
 from loader_rt.config import BusConfig, Profile
+from loader_rt.errors import AnalysisError
 from loader_rt.messages import Axis, CommandMode
 from loader_rt.plant.dynamics import PilotForce
 from loader_rt.plant.node import VirtualLoader
@@ -97,7 +100,12 @@ class Daemon:
         self.options = options
         self.say = say or (lambda text: print(f"loader-rt run: {text}", file=sys.stderr))
         self.warnings: list[str] = []
-        if profile.mode is CommandMode.LEGACY:
+        self.designs: dict[Axis, Any] = {}
+        if profile.compensated:
+            # a refused design is a one-line StabilityError, before anything is opened
+            designs = guard.check_compensated(profile)
+            self.designs = {a.axis: d for a, d in zip(profile.axes, designs, strict=True)}
+        elif profile.mode is CommandMode.LEGACY:
             self.warnings = guard.check_legacy(profile, allow_unstable=options.allow_unstable)
         self.pilot_start_s, self.async_time_s = _pilot_timing(profile, options)
         base = parse_input(options.pilot, async_time_s=0.0)
@@ -317,6 +325,37 @@ class Daemon:
 
     # -------------------------------------------------------------- summary
 
+    def _compensated_figures(self, rt_: Any, design: Any, t_origin: float,
+                             t_end: float) -> dict[str, Any]:
+        """The compensated loop's pair, identified from the frame-rate response with an
+        ARX fit of the loop's characteristic order (the sampled loop's own order, as for
+        legacy mode), taking the root nearest the designed pair, beside the design."""
+        from loader_rt.analysis.compensated import fit_pair  # only compensated runs need it
+
+        assert self.step_time_s is not None and self.step_amplitude_n
+        t = np.asarray(rt_.trace.time_s) - t_origin
+        x = np.asarray(rt_.trace.position_m)
+        sel = (t >= self.step_time_s - 1e-9) & (t <= t_end)
+        from loader_rt.analysis.compensated import closed_loop_poles, target_s
+
+        s_target = target_s(design)
+        out: dict[str, Any] = {
+            "design_omega_n": round(abs(s_target), 4),
+            "design_zeta": round(-s_target.real / abs(s_target), 4),
+            "design_poles_abs_z": sorted((round(float(abs(z)), 4)
+                                          for z in closed_loop_poles(design)), reverse=True),
+        }
+        try:
+            mode = fit_pair(x[sel], design)
+        except AnalysisError:
+            return out
+        if math.isfinite(mode.omega_n_rad_per_s):
+            omega_c = design.omega_c_rad_per_s
+            out.update(omega_n=round(mode.omega_n_rad_per_s, 4), zeta=round(mode.zeta, 4),
+                       frequency_ratio=round(mode.omega_n_rad_per_s / omega_c, 4),
+                       response="oscillatory")
+        return out
+
     def _summary(self, loop: FeelLoop, stats: Any, t_origin: float) -> dict[str, Any]:
         profile = self.profile
         axes: dict[str, Any] = {}
@@ -349,10 +388,13 @@ class Daemon:
                         ),
                     )
                 )
+                design = self.designs.get(axis_cfg.axis) if loop.compensated else None
+                if design is not None:
+                    entry.update(self._compensated_figures(rt_, design, t_origin, t_end))
                 entry["case"] = "async" if self.options.pilot.strip().endswith("@async") else "sync"
             axes[axis_cfg.axis.label] = entry
         return {
-            "mode": loop.mode.name.lower(),
+            "mode": loop.feel_mode,
             "profile": profile.name,
             "period": profile.period_s,
             "clock": "simulated" if self.options.simulated_clock else "real",

@@ -541,8 +541,13 @@ FAULTS_CAMPAIGN: tuple[Fault, ...] = (
 # --------------------------------------------------------------------------- in-process run
 
 
-def run_in_process(fault: Fault, profile: Profile | None = None) -> Run:
-    """Run ``fault`` on the simulated clock, in one process (deterministic)."""
+def run_in_process(fault: Fault, profile: Profile | None = None, *,
+                   plant_profile: Profile | None = None) -> Run:
+    """Run ``fault`` on the simulated clock, in one process (deterministic).
+
+    ``plant_profile``: the virtual loader's own hardware when it differs from what the
+    feel computer models (a mismatch test); default the same profile.
+    """
     profile = profile or load_profile(fault.profile)
     channel = f"loader-rt-faults-{next(_run_ids)}"
     cfg = BusConfig(interface="virtual", channel=channel,
@@ -550,7 +555,8 @@ def run_in_process(fault: Fault, profile: Profile | None = None) -> Run:
     buses = [open_bus(cfg) for _ in range(3)]
     clock = SimulatedClock()
     pilot = parse_input(fault.pilot, async_time_s=0.0)
-    loader = VirtualLoader(profile, buses[1], pilot={a.axis: pilot for a in profile.axes})
+    loader = VirtualLoader(plant_profile or profile, buses[1],
+                           pilot={a.axis: pilot for a in profile.axes})
     world = SimWorld(loader, clock)
     run = Run(fault, profile)
     decoder = Codec()
@@ -570,7 +576,8 @@ def run_in_process(fault: Fault, profile: Profile | None = None) -> Run:
                                       msg.offset_force_n))
 
     loop = FeelLoop(profile, buses[0], clock=clock, after_publish=world.advance_to, sink=sent,
-                    wall_clock=clock.now)
+                    wall_clock=clock.now,
+                    trace_capacity=math.ceil(fault.duration_s / profile.period_s) + 2)
     run.loop, run.loader = loop, loader
     run.injector = Injector(buses[2], clock.now)
     if fault.setup is not None:

@@ -39,6 +39,7 @@ import numpy as np
 from loader_rt.bus import Bus, make_frame
 from loader_rt.codec import E2E_FAILURE_KINDS, Codec
 from loader_rt.config import Profile
+from loader_rt.feel import compensated as comp
 from loader_rt.feel.computer import FeelOutput, FeelParams, FeelState, step
 from loader_rt.feel.supervision import (
     AxisSupervision,
@@ -88,6 +89,7 @@ class LoopEventKind(enum.Enum):
     LOG_FAILED = "log write failed: logging disabled"
     BUS_LOST = "CAN bus lost"
     SIGNAL = "signal"
+    LAW_SWITCH = "force law switch"
 
 
 @dataclass(frozen=True, slots=True)
@@ -197,6 +199,12 @@ class AxisRuntime:
     superseded: int = 0
     breaks: deque[float] = field(default_factory=deque)
     """Times of the latest sequence breaks (WRONGSEQUENCE) on the state id."""
+    laws: comp.LawTable | None = None
+    """Compensated mode: the designs for every local gradient (made at start-up)."""
+    comp_state: comp.CompensatedState | None = None
+    """Compensated mode: the law's history (None: seed it at the next frame)."""
+    applied_n: float = 0.0
+    """The force command queued last: the force applied during the next frame."""
 
     @property
     def phase(self) -> Phase:
@@ -268,6 +276,7 @@ class FeelLoop:
         self.sink = sink
         self.blend_s = blend_s
         self.mode = profile.mode
+        self.compensated = profile.compensated
         self.period_s = profile.period_s
         cfg = SupervisionConfig.from_profile(profile)
         if rearm_after_s is not None:
@@ -280,6 +289,9 @@ class FeelLoop:
                                 initial(profile.mode), trace=Trace(trace_capacity))
             for a in profile.axes
         }
+        if self.compensated:
+            for rt in self.axes.values():
+                rt.laws = comp.LawTable.for_spring(rt.params)  # StabilityError if refused
         self.rx_errors: Counter[str] = Counter()
         """Rejected frames by kind, frames from second senders, stale states, floods."""
         self.rx_info: Counter[str] = Counter()
@@ -294,6 +306,7 @@ class FeelLoop:
         self._stopping = False
         self._rearm_requested = False
         self._mode_request: CommandMode | None = None
+        self._law_request = self.compensated
         self._max_rx = profile.supervision.max_rx_frames_per_frame
         self._flooded = False
         self._state_ids = {self.codec.frame_id(LoaderState, ax): ax for ax in self.axes}
@@ -314,9 +327,21 @@ class FeelLoop:
             self._stopping = True
             self._event(LoopEventKind.STOP_REQUESTED)
 
-    def request_mode(self, mode: CommandMode) -> None:
-        """Switch legacy/gradient at the next frame, bumplessly."""
+    def request_mode(self, mode: CommandMode, *, compensated: bool = False) -> None:
+        """Switch legacy/compensated/gradient at the next frame, bumplessly."""
+        if compensated and mode is not CommandMode.LEGACY:
+            raise ValueError("the compensated law streams legacy force commands")
+        if compensated and not self.compensated:
+            for rt in self.axes.values():
+                if rt.laws is None:
+                    rt.laws = comp.LawTable.for_spring(rt.params)
         self._mode_request = mode
+        self._law_request = compensated
+
+    @property
+    def feel_mode(self) -> str:
+        """``legacy``, ``gradient`` or ``compensated``."""
+        return "compensated" if self.compensated else self.mode.name.lower()
 
     def request_rearm(self) -> None:
         """Operator re-arm at the next frame (harmless before anything is engaged)."""
@@ -343,7 +368,13 @@ class FeelLoop:
         foreign = self._read(now)
         mode = self._mode_request
         self._mode_request = None
-        if mode is not None and mode is not self.mode:
+        law_switch = False
+        if mode is not None:
+            law_switch = self._law_request is not self.compensated
+            if law_switch:
+                self._event(LoopEventKind.LAW_SWITCH, f"{self.feel_mode} -> " + (
+                    "compensated" if self._law_request else mode.name.lower()) + " (bumpless)")
+                self.compensated = self._law_request
             self.mode = mode
         timeout = self.profile.state_timeout_s
         limit = self.profile.loader.e2e_failure_limit
@@ -366,6 +397,8 @@ class FeelLoop:
             if breaks:
                 inputs = dataclasses.replace(inputs, e2e_failures=len(rt.breaks))
             rt.sup, decision = supervise(self.supervision, rt.sup, inputs)
+            if law_switch and decision.law is Law.FEEL:
+                decision = dataclasses.replace(decision, blend=True)
             for ev in decision.events:
                 self.events.add(LoopEvent(now, ev.kind, rt.axis, ev.detail))
             self._command(rt, decision, now)
@@ -506,6 +539,7 @@ class FeelLoop:
                 limit = rt.params.force_limit_n
                 f = max(-limit, min(limit, f))
                 self._queue(ForceCommand(rt.axis, f))
+                rt.applied_n = f
             else:
                 self._queue(GradientCommand(rt.axis, k, b, f))
                 if d.blend or self.frames % self._centre_every[rt.axis] == 0:
@@ -528,10 +562,21 @@ class FeelLoop:
         g = d.gain
         if d.law is Law.SAFE:
             lc = self.profile.loader
+            rt.comp_state = None
             return g * lc.safe_gradient_n_per_m, g * lc.safe_damping_n_s_per_m, 0.0
         assert rt.state is not None, "the feel law needs a fresh state (supervision rule)"
-        rt.feel, out = step(rt.params, rt.feel, rt.state.position_m, rt.state.velocity_m_per_s)
+        x, v = rt.state.position_m, rt.state.velocity_m_per_s
+        rt.feel, out = step(rt.params, rt.feel, x, v)
         rt.last_output = out
+        if d.mode is CommandMode.LEGACY and self.compensated and rt.laws is not None:
+            law = rt.laws.law_at(rt.params, x)
+            applied = rt.applied_n
+            if rt.comp_state is None:  # switched on: continue from what is rendered now
+                rt.comp_state = comp.seed(law, rt.params, x, v)
+                applied = self._rendered_now(rt)
+            rt.comp_state, c_out = comp.step(law, rt.params, rt.comp_state, x, v, applied)
+            return 0.0, 0.0, g * c_out.force_n
+        rt.comp_state = None
         if d.mode is CommandMode.LEGACY:
             return 0.0, 0.0, g * out.force_n
         k = g * out.gradient_n_per_m
@@ -576,7 +621,7 @@ class FeelLoop:
             "frames": self.frames,
             "phases": self.phases(),
             "rx_errors": dict(self.rx_errors),
-            "mode": self.mode.name.lower(),
+            "mode": self.feel_mode,
         }
 
 
