@@ -153,6 +153,9 @@ class Profile:
     state_timeout_s: float = 0.05
     """Loader state older than this is lost: the feel computer sends the safe command."""
     supervision: SupervisionSettings = field(default_factory=SupervisionSettings)
+    flight: tuple[tuple[str, Any], ...] = field(default=(), compare=False)
+    """The ``[flight]`` table as read (nested tables as dicts): parsed and validated by
+    ``loader_rt.flight.config.flight_config_from_dict`` before anything engages."""
     compensated: bool = False
     """Legacy wire mode (``ForceCmd``) with the compensated force law of
     ``loader_rt.feel.compensated`` (TOML and CLI: ``mode = "compensated"``)."""
@@ -292,7 +295,7 @@ _LOADER_FIELDS = {f.name for f in dataclasses.fields(LoaderConfig)}
 _BUS_FIELDS = {f.name for f in dataclasses.fields(BusConfig)}
 _SUPERVISION_FIELDS = {f.name for f in dataclasses.fields(SupervisionSettings)}
 _TOP_FIELDS = {"name", "description", "period_s", "mode", "axes", "loader", "bus",
-               "fade_out_s", "state_timeout_s", "supervision"}
+               "fade_out_s", "state_timeout_s", "supervision", "flight"}
 
 
 def _check_keys(where: str, given: dict[str, Any], allowed: set[str]) -> None:
@@ -391,8 +394,17 @@ def from_dict(data: dict[str, Any], *, default_name: str = "config") -> Profile:
         state_timeout_s=_number("state_timeout_s", data.get("state_timeout_s", 0.05)),
         supervision=SupervisionSettings(**sup_kwargs),
         compensated=compensated,
+        flight=_flight_table(data.get("flight")),
     )
     return validate(profile)
+
+
+def _flight_table(value: Any) -> tuple[tuple[str, Any], ...]:
+    if value is None:
+        return ()
+    if not isinstance(value, dict):
+        raise ConfigError("flight must be a table ([flight])")
+    return tuple(value.items())
 
 
 def profile_names() -> list[str]:

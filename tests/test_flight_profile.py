@@ -1,5 +1,5 @@
-"""The t38-pitch profile: its feel part loads today, its (commented) [flight] part
-parses with flight_config_from_dict, and the stability guard accepts legacy mode
+"""The t38-pitch profile: its feel part and its [flight] table load through
+loader_rt.config and parse with flight_config_from_dict, and the stability guard accepts legacy mode
 over the whole q-feel range of its schedule."""
 
 from __future__ import annotations
@@ -17,11 +17,10 @@ from loader_rt.runtime.guard import predict
 
 
 def _flight_block() -> dict:
+    table = dict(load_profile("t38-pitch").flight)
     text = resources.files("loader_rt.profiles").joinpath("t38-pitch.toml").read_text("utf-8")
-    lines = text.splitlines()
-    start = lines.index("# [flight]")
-    block = "\n".join(line[2:] if line.startswith("# ") else "" for line in lines[start:])
-    return tomllib.loads(block)["flight"]
+    assert table == tomllib.loads(text)["flight"]  # the profile keeps the table as read
+    return table
 
 
 def test_feel_part_loads_and_flight_part_parses() -> None:

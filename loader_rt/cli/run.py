@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 from pathlib import Path
@@ -12,6 +13,7 @@ from loader_rt.bus import add_bus_arguments, bus_config_from_args
 from loader_rt.cli.common import non_negative_float, positive_float
 from loader_rt.config import Profile, load_config, load_profile
 from loader_rt.errors import ConfigError
+from loader_rt.flight.config import FlightConfig, flight_config_from_dict
 from loader_rt.messages import CommandMode
 from loader_rt.runtime import rt
 
@@ -56,6 +58,23 @@ def register(sub: Any) -> None:
     p.add_argument("--json", action="store_true", help="print one JSON summary at the end")
     p.add_argument("--switch-mode-at", type=positive_float("--switch-mode-at"), default=None,
                    help="switch legacy<->gradient at this time (s), bumplessly")
+    fl = p.add_argument_group("flight model (the profile's [flight] table, or these)")
+    fl.add_argument("--aircraft", default=None,
+                    help="JSBSim aircraft flown in-process, e.g. T38, f16, c172x (trimmed at start)")
+    fl.add_argument("--altitude-ft", type=positive_float("--altitude-ft"), default=None,
+                    help="initial altitude of the trimmed condition, ft")
+    fl.add_argument("--airspeed-kts", type=positive_float("--airspeed-kts"), default=None,
+                    help="initial calibrated airspeed of the trimmed condition, kt")
+    fl.add_argument("--flight", default=None, metavar="SPEC",
+                    help="embedded (JSBSim in-process) or fg:HOST:FDM_PORT:CTRLS_PORT "
+                         "(FlightGear native FDM in, controls out, over UDP)")
+    fl.add_argument("--bob-weight", choices=("total", "manoeuvre"), default=None,
+                    help="bob weight from the model's total n_z (Fig. 7(a)) or its manoeuvre "
+                         "part with the 1-g/trim part as a trim force (Fig. 7(b))")
+    fl.add_argument("--no-flight", action="store_true",
+                    help="ignore the profile's [flight] table (the static feel)")
+    p.add_argument("--plot", type=Path, default=None, metavar="FILE.png",
+                   help="with --sim: time histories of stick position, loader force and n_z")
     p.add_argument("--rearm-after", type=non_negative_float("--rearm-after"), default=None,
                    help="automatic recovery (re-arm a latched loader, re-engage a passive one) "
                         "after its state is healthy this long, s (default: the profile's, 1 s); "
@@ -104,6 +123,28 @@ def build_profile(args: argparse.Namespace) -> Profile:
     return profile
 
 
+def flight_from(args: argparse.Namespace, profile: Profile) -> FlightConfig | None:
+    """The flight model of the run: the profile's [flight] table with the flags on top,
+    validated here (one-line errors naming the key) before anything engages."""
+    flags = {"aircraft": args.aircraft, "altitude_ft": args.altitude_ft,
+             "airspeed_kts": args.airspeed_kts, "link": args.flight,
+             "bob_weight": args.bob_weight}
+    given = {k: v for k, v in flags.items() if v is not None}
+    if args.no_flight:
+        if given:
+            raise ConfigError("--no-flight with flight-model flags: choose one")
+        return None
+    table = dict(profile.flight)
+    if not table and not given:
+        return None
+    table.update(given)
+    where = f"{args.config}: " if args.config else ""
+    try:
+        return flight_config_from_dict(table)
+    except ConfigError as err:
+        raise ConfigError(f"{where}{err}") from None
+
+
 def options_from(args: argparse.Namespace) -> RunOptions:
     from loader_rt.runtime.daemon import RunOptions
 
@@ -128,6 +169,10 @@ def options_from(args: argparse.Namespace) -> RunOptions:
         if any(c < 0 or c >= (os.cpu_count() or 1) for c in cpus):
             raise ConfigError(f"--cpus {args.cpus}: this machine has CPUs 0..{(os.cpu_count() or 1) - 1}")
     simulated = args.sim and (args.clock or "simulated") == "simulated"
+    if args.plot is not None and not args.sim:
+        raise ConfigError("--plot draws the simulated run: it needs --sim")
+    if args.plot is not None and args.plot.suffix.lower() != ".png":
+        raise ConfigError(f"--plot writes a PNG: give a FILE.png, got {str(args.plot)!r}")
     duration = args.duration if args.duration is not None else (3.0 if args.sim else None)
     return RunOptions(
         sim=args.sim,
@@ -148,6 +193,7 @@ def options_from(args: argparse.Namespace) -> RunOptions:
         rearm_after_s=args.rearm_after,
         rearm_attempts=args.rearm_attempts,
         switch_mode_at_s=args.switch_mode_at,
+        plot_path=args.plot,
     )
 
 
@@ -180,6 +226,15 @@ def render(summary: dict[str, Any]) -> str:
            if summary["mode"] in ("legacy", "compensated") else "fitted to the loader-rate response")
     lines.append("  (overshoot: peak position / static position at frame instants; "
                  f"omega_n [rad/s] and zeta {how})")
+    ac = summary.get("aircraft")
+    if ac:
+        per_g = ac.get("stick_force_per_g_n")
+        lines.append(
+            f"  aircraft {ac['model']} ({ac['link']}) at {ac['condition']['altitude_ft']:g} ft, "
+            f"{ac['condition']['airspeed_kts']:g} kt: n_z peak {ac.get('n_z_peak_g', '-')} g, "
+            f"steady {ac.get('n_z_steady_g', '-')} g, stick force per g "
+            f"{'-' if per_g is None else format(per_g, '.1f')} N/g, flight model "
+            f"p50 {ac['frame_cost_us']['p50']:.0f} us per frame")
     for text in summary["warnings"]:
         lines.append(f"  warning: {text}")
     return "\n".join(lines)
@@ -188,11 +243,16 @@ def render(summary: dict[str, Any]) -> str:
 def main(args: argparse.Namespace) -> int:
     import asyncio
 
-    from loader_rt.runtime.daemon import run
+    from loader_rt.runtime.daemon import Daemon
 
     profile = build_profile(args)
-    options = options_from(args)
-    summary = asyncio.run(run(profile, options))
+    options = dataclasses.replace(options_from(args), flight=flight_from(args, profile))
+    daemon = Daemon(profile, options)
+    summary = asyncio.run(daemon.run())
+    if options.plot_path is not None:
+        from loader_rt.runtime.plot import plot_run
+
+        plot_run(daemon, options.plot_path)
     if args.json:
         print(json.dumps(summary, indent=2))
     else:

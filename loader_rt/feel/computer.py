@@ -137,30 +137,62 @@ def centre_gradient(params: FeelParams) -> float:
     return (spring_force(params, h) - spring_force(params, -h)) / (2 * h)
 
 
+@dataclass(frozen=True, slots=True)
+class FlightCondition:
+    """What a flight model says about this frame (``loader_rt.flight``), in the feel
+    computer's terms: it replaces the profile's static gradient and the algebraic
+    ``n_z = C1 + C2 delta_e`` bob weight."""
+
+    gradient_n_per_m: float
+    """Spring gradient at the flight condition (q-feel), or the static one."""
+    bob_fast_n: float
+    """Bob-weight force of the model's ``n_z`` in the fast path."""
+    bob_trim_n: float = 0.0
+    """Slow bob-weight trim force (a constant ``F_ff`` in gradient mode)."""
+    n_z_g: float = 1.0
+
+
 def step(
-    params: FeelParams, state: FeelState, position_m: float, velocity_m_per_s: float
+    params: FeelParams, state: FeelState, position_m: float, velocity_m_per_s: float,
+    condition: FlightCondition | None = None,
 ) -> tuple[FeelState, FeelOutput]:
     """One feel-computer frame from the sampled ``x``, ``x'``.
 
+    With a ``condition`` from a flight model, the spring gradient is the scheduled one
+    (a table is scaled by scheduled / static gradient) and the bob weight is the model's
+    (its fast part resolved into the gradient in gradient mode, its trim part ``F_ff``).
     Returns the new state and the commands to apply from the next frame on.
     """
     x = position_m
     delta_e = params.lag_a4 * state.delta_e_rad + params.lag_a5 * x
-    n_z = params.nz_c1_g + params.nz_c2_g_per_rad * delta_e
     k_b = params.bob_weight_n_per_g
-    trim_force = k_b * (params.nz_c1_g - 1.0)
-    bob_dynamic = k_b * params.nz_c2_g_per_rad * delta_e
     f_spring = spring_force(params, x)
+    scale = 1.0
+    if condition is None:
+        n_z = params.nz_c1_g + params.nz_c2_g_per_rad * delta_e
+        trim_force = k_b * (params.nz_c1_g - 1.0)
+        bob_dynamic = k_b * params.nz_c2_g_per_rad * delta_e
+        k_bob = params.bob_weight_n_per_rad * params.gearing_rad_per_m
+    else:
+        n_z = condition.n_z_g
+        trim_force, bob_dynamic = condition.bob_trim_n, condition.bob_fast_n
+        scale = (condition.gradient_n_per_m / params.gradient_n_per_m
+                 if params.gradient_n_per_m > 0 else 1.0)
+        f_spring *= scale
+        k_bob = 0.0  # the model's n_z is not linear in x: near the centre it is F_ff
     f_damp = params.software_damping_n_s_per_m * velocity_m_per_s
     limit = params.force_limit_n
     force = f_spring + f_damp + bob_dynamic + trim_force
     force = max(-limit, min(limit, force))
 
     # gradient form: resolve the position-dependent forces into K_eff
+    offset = trim_force
     if abs(x) > params.x_guard_m:
         k_eff = (f_spring + bob_dynamic) / x
     else:
-        k_eff = centre_gradient(params) + params.bob_weight_n_per_rad * params.gearing_rad_per_m
+        k_eff = centre_gradient(params) * scale + k_bob
+        if condition is not None:
+            offset += bob_dynamic  # continuous with the resolved form at the guard
     k_eff = max(0.0, min(params.gradient_max_n_per_m, k_eff))
     b_total = 2.0 * params.zeta * math.sqrt(k_eff * params.mass_kg)
     b_cmd = max(0.0, b_total - params.hardware_damping_n_s_per_m)
@@ -174,7 +206,7 @@ def step(
         gradient_n_per_m=k_eff,
         damping_n_s_per_m=b_cmd,
         centre_m=0.0,
-        offset_force_n=trim_force,
+        offset_force_n=offset,
     )
     return FeelState(delta_e_rad=delta_e), out
 

@@ -25,6 +25,9 @@ import numpy as np
 from loader_rt.bus import Bus, log_frame, open_bus, open_log_writer
 from loader_rt.config import BusConfig, Profile
 from loader_rt.errors import AnalysisError
+from loader_rt.flight.config import FlightConfig
+from loader_rt.flight.factory import open_flight_model
+from loader_rt.flight.model import FlightModel
 from loader_rt.messages import Axis, CommandMode
 from loader_rt.plant.dynamics import PilotForce
 from loader_rt.plant.node import VirtualLoader
@@ -64,6 +67,11 @@ class RunOptions:
     """Simulation: quiet time after engagement before the pilot input starts."""
     switch_mode_at_s: float | None = None
     """Simulation: switch to the other command mode at this time (bumpless test)."""
+    plot_path: Path | None = None
+    """Simulation: time histories of stick, force, n_z (and q) as a PNG."""
+    flight: FlightConfig | None = None
+    """A flight model drives the feel (``loader_rt.flight``): JSBSim in-process or a
+    simulator over FlightGear's native UDP protocols."""
     sim_interface: str = "loader-rt-inproc"
     """Simulation: python-can interface of the in-process bus (``virtual`` also works)."""
 
@@ -107,6 +115,9 @@ class Daemon:
             self.designs = {a.axis: d for a, d in zip(profile.axes, designs, strict=True)}
         elif profile.mode is CommandMode.LEGACY:
             self.warnings = guard.check_legacy(profile, allow_unstable=options.allow_unstable)
+            if options.flight is not None:  # every gradient the q-feel schedule can reach
+                self.warnings += guard.check_schedules(profile, options.flight,
+                                                       allow_unstable=options.allow_unstable)
         self.pilot_start_s, self.async_time_s = _pilot_timing(profile, options)
         base = parse_input(options.pilot, async_time_s=0.0)
         self.pilot_kind = options.pilot.split(":", 1)[0].lower()
@@ -126,6 +137,8 @@ class Daemon:
         self.loop: FeelLoop | None = None
         self.scheduler: FrameScheduler | None = None
         self._buses: list[Bus] = []
+        self.flight: FlightModel | None = None
+        self.summary: dict[str, Any] | None = None
         self._ready_sent = False
         self._stop_deadline: float | None = None
 
@@ -154,6 +167,9 @@ class Daemon:
         if options.log_path is not None:
             self._writer = open_log_writer(options.log_path)
         try:
+            if options.flight is not None:
+                # trimmed (or the simulator's first packets received) before anything engages
+                self.flight = await open_flight_model(options.flight, profile.period_s)
             if options.sim:
                 return await self._run_sim()
             bus_cfg = profile.bus
@@ -166,6 +182,8 @@ class Daemon:
                 bus.shutdown()
             if self._writer is not None:
                 self._writer.stop()
+            if self.flight is not None:
+                self.flight.close()
             self.notifier.close()
 
     async def _run_sim(self) -> dict[str, Any]:
@@ -228,8 +246,12 @@ class Daemon:
         )
         self.scheduler = scheduler
         trace_frames = 0
-        if options.sim and options.duration_s is not None and self.step_time_s is not None:
-            trace_frames = math.ceil(options.duration_s / profile.period_s) + 2
+        if options.sim and options.duration_s is not None and (
+                self.step_time_s is not None or options.flight is not None
+                or options.plot_path is not None):
+            # the run, then the fade-out (bounded by its budget): all of it in the ring
+            trace_frames = math.ceil((options.duration_s + profile.fade_out_s + 1.0)
+                                     / profile.period_s) + 2
         loop = FeelLoop(
             profile,
             bus,
@@ -241,6 +263,8 @@ class Daemon:
             rearm_attempts=options.rearm_attempts,
             wall_clock=time.time if wall else ticker.clock.now,
             trace_capacity=trace_frames,
+            flight=self.flight,
+            flight_config=options.flight,
         )
         self.loop = loop
         stop = asyncio.Event()
@@ -298,9 +322,8 @@ class Daemon:
             for sig in installed:
                 aio.remove_signal_handler(sig)
             self.notifier.stopping()
-        if self.world is None:
-            return self._summary(loop, stats, t_origin)
-        return self._summary(loop, stats, t_origin)
+        self.summary = self._summary(loop, stats, t_origin)
+        return self.summary
 
     def _on_signal(self, sig: int) -> None:
         assert self.loop is not None and self.scheduler is not None
@@ -355,6 +378,40 @@ class Daemon:
                        frequency_ratio=round(mode.omega_n_rad_per_s / omega_c, 4),
                        response="oscillatory")
         return out
+
+    def _aircraft(self, loop: FeelLoop, t_origin: float) -> dict[str, Any]:
+        """The ``aircraft`` block: model, condition, trim, n_z peak/steady, stick force
+        per g (``loader_rt.flight.summary``), the flight model's frame cost and counters."""
+        from loader_rt.flight.summary import aircraft_block
+
+        cfg, model = self.options.flight, self.flight
+        assert cfg is not None and model is not None
+        trim = getattr(model, "trim_state", None) or model.state
+        nz = loop.flight_trace.position_m  # (time, n_z, q) rows: n_z is the second
+        pitch = loop.axes.get(Axis.PITCH)
+        after = self.step_time_s if self.step_time_s is not None else 0.0
+        t = loop.flight_trace.time_s
+        nz_after = [n for tt, n in zip(t, nz, strict=True) if tt - t_origin >= after]
+        force: list[float] = []
+        if pitch is not None:
+            force = [f for tt, f in zip(pitch.trace.time_s, pitch.trace.command_n, strict=True)
+                     if tt - t_origin >= after]
+        stop = loop.events.first(LoopEventKind.STOP_REQUESTED)
+        if stop is not None:  # the steady part ends where the fade-out starts
+            n_keep = sum(1 for tt in t if after <= tt - t_origin < stop.t_s - t_origin)
+            nz_after, force = nz_after[:n_keep], force[:n_keep]
+        block = aircraft_block(
+            aircraft=cfg.aircraft, altitude_ft=cfg.altitude_ft, airspeed_kts=cfg.airspeed_kts,
+            trim_n_z_g=trim.n_z_g, pitch_trim_norm=trim.pitch_trim_norm, n_z_g=nz_after,
+            stick_force_n=force, frame_cost_us=loop.flight_cost.summary_us(), link=cfg.link)
+        block["counters"] = model.counters()
+        rate = getattr(model, "packet_rate_hz", None)
+        if rate is not None:
+            block["packet_rate_hz"] = round(float(rate), 2)
+        q = loop.flight_trace.command_n
+        if q:
+            block["dynamic_pressure_pa"] = {"min": round(min(q), 1), "max": round(max(q), 1)}
+        return block
 
     def _summary(self, loop: FeelLoop, stats: Any, t_origin: float) -> dict[str, Any]:
         profile = self.profile
@@ -419,6 +476,7 @@ class Daemon:
                 for a in loop.axes.values()
             },
             "axes": axes,
+            **({"aircraft": self._aircraft(loop, t_origin)} if self.flight is not None else {}),
         }
 
 

@@ -9,8 +9,10 @@ damping and the damping that gives zeta = 0.7.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -114,3 +116,25 @@ def check_compensated(profile: Profile) -> list[CompensatedDesign]:
             if k == float(centre.k) and len(designs) < len(profile.axes):
                 designs.append(des)
     return designs
+
+
+def check_schedules(profile: Profile, flight: Any, *, allow_unstable: bool = False) -> list[str]:
+    """:func:`check_legacy` at every gradient a flight model's q-feel schedule can reach
+    (``loader_rt.feel.schedule.schedule_points``): a schedule point that would make the
+    sampled loop unstable is refused before anything engages, naming the point."""
+    from loader_rt.feel.schedule import schedule_points
+
+    warnings: list[str] = []
+    for axis in profile.axes:
+        mapping = flight.mapping(axis.axis)
+        if mapping is None or mapping.schedule is None:
+            continue
+        for point in schedule_points(mapping.schedule):
+            at = dataclasses.replace(axis, gradient_n_per_m=point.gradient_n_per_m)
+            one = dataclasses.replace(profile, axes=(at,))
+            try:
+                warnings += check_legacy(one, allow_unstable=allow_unstable)
+            except StabilityError as err:
+                raise StabilityError(f"q-feel schedule point K = {point.gradient_n_per_m:g} N/m "
+                                     f"of axis {axis.axis.label}: {err}") from None
+    return warnings

@@ -29,6 +29,7 @@ from __future__ import annotations
 import dataclasses
 import enum
 import math
+import time
 from collections import Counter, deque
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
@@ -39,8 +40,9 @@ import numpy as np
 from loader_rt.bus import Bus, make_frame
 from loader_rt.codec import E2E_FAILURE_KINDS, Codec
 from loader_rt.config import Profile
+from loader_rt.errors import ConfigError
 from loader_rt.feel import compensated as comp
-from loader_rt.feel.computer import FeelOutput, FeelParams, FeelState, step
+from loader_rt.feel.computer import FeelOutput, FeelParams, FeelState, FlightCondition, step
 from loader_rt.feel.supervision import (
     AxisSupervision,
     Decision,
@@ -53,6 +55,10 @@ from loader_rt.feel.supervision import (
     initial,
     supervise,
 )
+from loader_rt.flight.bobweight import BobState, initial_bob_state
+from loader_rt.flight.config import BobWeightMode, FlightConfig
+from loader_rt.flight.feel_input import StaticFeel, flight_feel
+from loader_rt.flight.model import ControlInput, Controls, FlightModel, FlightState
 from loader_rt.messages import (
     Axis,
     CentreCommand,
@@ -67,9 +73,10 @@ from loader_rt.messages import (
 )
 from loader_rt.runtime.clock import Clock
 from loader_rt.runtime.scheduler import FrameTick
-from loader_rt.runtime.timing import FrameStats
+from loader_rt.runtime.timing import FrameStats, LatencyHistogram
 
 _TX_KINDS = (ForceCommand, GradientCommand, CentreCommand, ControlCommand)
+_TOTAL = BobWeightMode.TOTAL
 
 SEQUENCE_WINDOW_S = 1.0
 """``e2e_failure_limit`` breaks of a state id's alive-counter sequence within this
@@ -205,6 +212,9 @@ class AxisRuntime:
     """Compensated mode: the law's history (None: seed it at the next frame)."""
     applied_n: float = 0.0
     """The force command queued last: the force applied during the next frame."""
+    condition: FlightCondition | None = None
+    """This frame's flight condition (with a flight model)."""
+    bob_memory: BobState | None = None
 
     @property
     def phase(self) -> Phase:
@@ -248,6 +258,11 @@ class FeelLoop:
         it. None: no stamps (age from arrival, sent frames stamped with ``clock``).
     trace_capacity
         Frames of per-axis trace kept for the run summary (0: none).
+    flight, flight_config
+        A flight model (``loader_rt.flight``) and its configuration: stepped once per
+        frame right after the read, with every axis's sampled ``x[n]``, ``x'[n]``; its
+        state (q-feel gradient, bob weight from its ``n_z``) goes into the commands
+        computed this frame, published at ``t_{n+1}`` (see ``loader_rt.flight.model``).
     """
 
     def __init__(
@@ -266,6 +281,8 @@ class FeelLoop:
         wall_clock: Callable[[], float] | None = None,
         trace_capacity: int = 0,
         event_capacity: int = 10_000,
+        flight: FlightModel | None = None,
+        flight_config: FlightConfig | None = None,
     ) -> None:
         self.profile = profile
         self.bus = bus
@@ -292,6 +309,20 @@ class FeelLoop:
         if self.compensated:
             for rt in self.axes.values():
                 rt.laws = comp.LawTable.for_spring(rt.params)  # StabilityError if refused
+        self.flight = flight
+        self.flight_config = flight_config
+        self.flight_state: FlightState | None = flight.state if flight is not None else None
+        self.flight_trace = Trace(trace_capacity if flight is not None else 0)
+        self.flight_cost = LatencyHistogram()
+        """Wall time of the flight model's step per frame."""
+        """Per frame: time, n_z [g], dynamic pressure [Pa] (for the summary and plots)."""
+        if flight is not None:
+            if self.compensated:
+                raise ConfigError("the compensated law with a flight model is not supported yet "
+                                  "(its bob-weight feed-forward is the algebraic one): use "
+                                  "--mode legacy or gradient with --aircraft/--flight")
+            for rt in self.axes.values():
+                rt.bob_memory = initial_bob_state(flight.state.n_z_g)
         self.rx_errors: Counter[str] = Counter()
         """Rejected frames by kind, frames from second senders, stale states, floods."""
         self.rx_info: Counter[str] = Counter()
@@ -366,6 +397,8 @@ class FeelLoop:
             self.after_publish(tick.deadline_s)
         now = self.clock.now()
         foreign = self._read(now)
+        if self.flight is not None:
+            self._fly(now)
         mode = self._mode_request
         self._mode_request = None
         law_switch = False
@@ -514,6 +547,31 @@ class FeelLoop:
                 codec.no_new_data(arb_id)
         return foreign
 
+    def _fly(self, now: float) -> None:
+        """Step the flight model with this frame's sampled stick, then turn its state
+        into each axis's flight condition (q-feel gradient, bob weight)."""
+        assert self.flight is not None
+        controls = {rt.axis: ControlInput(rt.state.position_m, rt.state.velocity_m_per_s)
+                    for rt in self.axes.values() if rt.state is not None}
+        t0 = time.perf_counter()
+        fs = self.flight.step(Controls(now, controls))
+        self.flight_cost.record_s(time.perf_counter() - t0)
+        self.flight_state = fs
+        self.flight_trace.add(now, fs.n_z_g, fs.dynamic_pressure_pa)
+        cfg = self.flight_config
+        for rt in self.axes.values():
+            mapping = cfg.mapping(rt.axis) if cfg is not None else None
+            p = rt.params
+            static = StaticFeel(p.gradient_n_per_m, 0.0, p.software_damping_n_s_per_m,
+                                p.bob_weight_n_per_g)
+            rt.bob_memory, feel = flight_feel(
+                static, mapping.schedule if mapping is not None else None, fs,
+                rt.bob_memory or initial_bob_state(1.0),
+                mode=cfg.bob_weight if cfg is not None else _TOTAL, period_s=self.period_s,
+                trim_follow_s=cfg.trim_follow_s if cfg is not None else math.inf)
+            rt.condition = FlightCondition(feel.gradient_n_per_m, feel.bob_fast_n,
+                                           feel.bob_trim_n, fs.n_z_g)
+
     # ------------------------------------------------------------------ commands
 
     def _command(self, rt: AxisRuntime, d: Decision, now: float) -> None:
@@ -566,7 +624,7 @@ class FeelLoop:
             return g * lc.safe_gradient_n_per_m, g * lc.safe_damping_n_s_per_m, 0.0
         assert rt.state is not None, "the feel law needs a fresh state (supervision rule)"
         x, v = rt.state.position_m, rt.state.velocity_m_per_s
-        rt.feel, out = step(rt.params, rt.feel, x, v)
+        rt.feel, out = step(rt.params, rt.feel, x, v, rt.condition)
         rt.last_output = out
         if d.mode is CommandMode.LEGACY and self.compensated and rt.laws is not None:
             law = rt.laws.law_at(rt.params, x)

@@ -1,0 +1,185 @@
+"""The simulator link in the daemon (issue 11): a real flight model drives the feel over
+CAN, and the stick flies the aircraft.
+
+Embedded JSBSim on the simulated clock (deterministic), and JSBSim as its own process
+speaking FlightGear's native UDP protocols (tests/fg_peer.py) in real time.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import dataclasses
+import json
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from loader_rt.cli import main
+from loader_rt.config import load_profile
+from loader_rt.feel.schedule import evaluate
+from loader_rt.flight.config import flight_config_from_dict
+from loader_rt.messages import Axis, CommandMode
+from loader_rt.runtime.daemon import Daemon, RunOptions
+
+PEER = Path(__file__).with_name("fg_peer.py")
+T38 = load_profile("t38-pitch")
+FLIGHT = flight_config_from_dict(dict(T38.flight))
+
+
+def _run(profile=T38, flight=FLIGHT, **options):  # type: ignore[no-untyped-def]
+    opts = RunOptions(sim=True, simulated_clock=True, flight=flight, **options)
+    daemon = Daemon(profile, opts, say=lambda text: None)
+    return daemon, asyncio.run(daemon.run())
+
+
+def test_hands_off_after_trim_stays_in_trimmed_flight() -> None:
+    daemon, summary = _run(duration_s=10.0, pilot="none")
+    loop, world = daemon.loop, daemon.world
+    assert loop is not None and world is not None
+    nz = np.array(loop.flight_trace.position_m)
+    t = np.array(loop.flight_trace.time_s)
+    engaged = t >= 0.5
+    assert np.max(np.abs(nz[engaged] - 1.0)) < 0.05
+    x = np.array(world.traces[Axis.PITCH].position_m)
+    travel = T38.axis(Axis.PITCH).travel_m
+    assert np.max(np.abs(x)) < 0.02 * travel  # rests hands-off at zero force, in trim
+    ac = summary["aircraft"]
+    assert ac["model"] == "T38" and ac["link"] == "embedded"
+    assert abs(ac["trim"]["n_z_g"] - 1.0) < 0.02
+
+
+def test_pull_up_bob_weight_pushes_back_and_reports_force_per_g() -> None:
+    daemon, summary = _run(duration_s=4.0, pilot="step:20")
+    ac = summary["aircraft"]
+    assert ac["n_z_peak_g"] > 1.15  # the stick flies the aircraft
+    assert 20.0 < ac["stick_force_per_g_n"] < 200.0
+    assert ac["frame_cost_us"]["p50"] > 0
+    # the bob weight: as n_z builds, its force pushes the stick back toward the centre
+    world = daemon.world
+    assert world is not None
+    tr = world.traces[Axis.PITCH]
+    t, x = np.asarray(tr.time_s), np.asarray(tr.position_m)
+    step = daemon.step_time_s
+    assert step is not None
+    early = x[(t > step + 0.1) & (t < step + 0.2)].max()
+    later = x[(t > step + 1.2) & (t < step + 1.6)].mean()
+    assert later < 0.8 * early
+    # same input, same numbers
+    _, again = _run(duration_s=4.0, pilot="step:20")
+    assert again["aircraft"]["n_z_peak_g"] == ac["n_z_peak_g"]
+
+
+def test_q_feel_gradient_the_loader_receives_follows_dynamic_pressure() -> None:
+    """Gradient mode without bob weight: the K on the bus is the schedule at the q of the
+    model's state of that frame, through a speed change (a push: the aircraft speeds up)."""
+    profile = dataclasses.replace(T38, mode=CommandMode.GRADIENT).replace_axes(
+        bob_weight_n_per_g=0.0, hardware_damping_n_s_per_m=20.0)
+    daemon = Daemon(profile, RunOptions(sim=True, simulated_clock=True, flight=FLIGHT,
+                                        duration_s=6.0, pilot="step:-30"), say=lambda t: None)
+    sent: list[tuple[float, float]] = []
+    # record (q of this frame's flight state, K queued this frame) as the loop runs
+    from loader_rt.runtime import loop as loop_mod
+
+    orig_command = loop_mod.FeelLoop._command
+
+    def command(self, rt, d, now):  # type: ignore[no-untyped-def]
+        orig_command(self, rt, d, now)
+        if self.flight_state is not None and rt.last_output is not None and d.gain >= 1.0 \
+                and abs(rt.state.position_m) > rt.params.x_guard_m:
+            sent.append((self.flight_state.dynamic_pressure_pa, rt.last_output.gradient_n_per_m))
+
+    loop_mod.FeelLoop._command = command  # type: ignore[method-assign]
+    try:
+        asyncio.run(daemon.run())
+    finally:
+        loop_mod.FeelLoop._command = orig_command  # type: ignore[method-assign]
+    mapping = FLIGHT.mapping(Axis.PITCH)
+    assert mapping is not None and mapping.schedule is not None
+    q = np.array([s[0] for s in sent])
+    k = np.array([s[1] for s in sent])
+    want = np.array([evaluate(mapping.schedule, v).gradient_n_per_m for v in q])
+    assert np.ptp(q) > 1000.0  # a real speed change
+    assert np.ptp(k) > 50.0
+    assert np.max(np.abs(k - want)) < 0.5
+
+
+def test_aircraft_json_block_and_plot(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    png = tmp_path / "run.png"
+    assert main(["run", "--sim", "--aircraft", "T38", "--airspeed-kts", "300", "--duration",
+                 "2", "--input", "step:20", "--json", "--plot", str(png)]) == 0
+    out = json.loads(capsys.readouterr().out)
+    ac = out["aircraft"]
+    assert {"model", "condition", "trim", "n_z_peak_g", "n_z_steady_g", "stick_force_per_g_n",
+            "frame_cost_us", "counters"} <= set(ac)
+    assert ac["condition"] == {"altitude_ft": 10000.0, "airspeed_kts": 300.0}
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.mark.parametrize(("argv", "text"), [
+    (["--aircraft", "T-38"], "unknown aircraft 'T-38'"),
+    (["--aircraft", "c172x", "--airspeed-kts", "400"], "cannot trim"),
+    (["--flight", "fg:10.0.0.1:5500:5501"], "flight"),
+    (["--aircraft", "T38", "--mode", "compensated", "--damping", "120"], "compensated law with a "
+                                                                          "flight model"),
+])
+def test_bad_flight_input_is_one_line(argv: list[str], text: str,
+                                      capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["run", "--sim", "--duration", "1", *argv]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and text in err and "Traceback" not in err
+
+
+def _free_udp_ports(n: int) -> list[int]:
+    socks = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(n)]
+    for s in socks:
+        s.bind(("127.0.0.1", 0))
+    ports = [s.getsockname()[1] for s in socks]
+    for s in socks:
+        s.close()
+    return ports
+
+
+@pytest.mark.timeout(90)
+def test_udp_link_to_a_jsbsim_process_matches_embedded_then_fades_when_it_dies() -> None:
+    fdm, ctrls = _free_udp_ports(2)
+    peer = subprocess.Popen([sys.executable, str(PEER), "T38", "10000", "300", str(fdm),
+                             str(ctrls), str(1 / 128), "60"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    link = dataclasses.replace(FLIGHT, link=f"fg:127.0.0.1:{fdm}:{ctrls}")
+    daemon = Daemon(T38, RunOptions(sim=True, simulated_clock=False, flight=link,
+                                    duration_s=4.0, pilot="step:20"), say=lambda text: None)
+
+    async def go() -> dict:
+        task = asyncio.ensure_future(daemon.run())
+        while daemon.loop is None or daemon.step_time_s is None:
+            await asyncio.sleep(0.05)
+        # the pull-up is in the data; then the simulator process dies
+        t0 = asyncio.get_running_loop().time()
+        while asyncio.get_running_loop().time() - t0 < 2.5:
+            await asyncio.sleep(0.05)
+        peer.kill()
+        return await task
+
+    try:
+        summary = asyncio.run(go())
+    finally:
+        peer.kill()
+        peer.wait()
+    ac = summary["aircraft"]
+    assert ac["link"].startswith("fg:") and ac["packet_rate_hz"] > 50
+    assert ac["counters"]["stale_frames"] > 0 and ac["counters"]["fades"] >= 1
+    # no force step from the fade: the commanded force moves smoothly, frame to frame
+    loop = daemon.loop
+    assert loop is not None
+    t = np.asarray(loop.axes[Axis.PITCH].trace.time_s)
+    f = np.asarray(loop.axes[Axis.PITCH].trace.command_n)
+    steps = np.abs(np.diff(f))[t[1:] > t[0] + 2.0]  # from just before the kill on
+    assert steps.size and float(np.max(steps)) < 6.0
+    assert summary["missed"] <= 5
+    # the same scenario embedded: n_z peak within 5 % over the part before the kill
+    _, embedded = _run(duration_s=2.0, pilot="step:20")
+    assert ac["n_z_peak_g"] == pytest.approx(embedded["aircraft"]["n_z_peak_g"], rel=0.05)
