@@ -248,13 +248,25 @@ def main(args: argparse.Namespace) -> int:
     profile = build_profile(args)
     options = dataclasses.replace(options_from(args), flight=flight_from(args, profile))
     daemon = Daemon(profile, options)
-    summary = asyncio.run(daemon.run())
-    if options.plot_path is not None:
-        from loader_rt.runtime.plot import plot_run
 
-        plot_run(daemon, options.plot_path)
-    if args.json:
-        print(json.dumps(summary, indent=2))
-    else:
-        print(render(summary))
-    return 0
+    def report(summary: dict[str, Any]) -> None:  # runs with the stop signals still handled
+        if options.plot_path is not None:
+            from loader_rt.runtime.plot import plot_run
+
+            plot_run(daemon, options.plot_path)
+        print(json.dumps(summary, indent=2) if args.json else render(summary), flush=True)
+
+    summary = asyncio.run(daemon.run(report))
+    return exit_code(summary)
+
+
+EXIT_CODES = {"completed": 0, "stopped": 0, "bus_lost": 3, "log_failed": 4}
+"""``loader-rt run`` exit codes: 0 the run ended as asked (its duration, or a stop signal,
+after the fade-out); 2 a bad configuration or argument (nothing engaged); 3 the CAN bus
+was lost (summary printed, log closed, the loader left to its watchdog); 4 the log could
+not be written and ``--log-failure stop`` faded the run out; 130 interrupted before the
+run started."""
+
+
+def exit_code(summary: dict[str, Any]) -> int:
+    return EXIT_CODES.get(str(summary.get("outcome", "completed")), 1)

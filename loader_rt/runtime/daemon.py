@@ -44,6 +44,11 @@ from loader_rt.runtime.timerfd import available as timerfd_available
 
 _sim_ids = itertools.count()
 
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+"""Each one stops the daemon cleanly: fade out, DISENGAGE, summary, exit 0 (SIGHUP is
+not a reload: a feel computer does not change its configuration under a pilot's hand;
+systemd's ``reload`` is a restart)."""
+
 
 @dataclass(frozen=True)
 class RunOptions:
@@ -138,6 +143,11 @@ class Daemon:
         self.scheduler: FrameScheduler | None = None
         self._buses: list[Bus] = []
         self.flight: FlightModel | None = None
+        self._stop_signal: str | None = None
+        self.outcome = "completed"
+        """How the run ended: ``completed`` (its duration), ``stopped`` (a stop signal),
+        ``bus_lost``, ``log_failed`` (see ``loader_rt.cli.run.EXIT_CODES``)."""
+        self._fade_budget_s = profile.fade_out_s + 1.0
         self.summary: dict[str, Any] | None = None
         self._ready_sent = False
         self._stop_deadline: float | None = None
@@ -159,8 +169,25 @@ class Daemon:
 
         return sink
 
-    async def run(self) -> dict[str, Any]:
-        """Run until the duration ends or a signal arrives; return the summary."""
+    async def run(self, report: Callable[[dict[str, Any]], None] | None = None
+                  ) -> dict[str, Any]:
+        """Run until the duration ends or a signal arrives; return the summary.
+
+        The signal handlers are installed before anything is opened and removed only
+        after the buses and the log are closed and ``report`` (the CLI's printing of
+        the summary) has run: a signal in that window changes nothing."""
+        installed = self._install_signals()
+        try:
+            summary = await self._run()
+            if report is not None:
+                report(summary)
+            return summary
+        finally:
+            aio = asyncio.get_running_loop()
+            for sig in installed:
+                aio.remove_signal_handler(sig)
+
+    async def _run(self) -> dict[str, Any]:
         profile, options = self.profile, self.options
         for text in self.warnings:
             self.say(f"warning: {text}")
@@ -268,19 +295,9 @@ class Daemon:
         )
         self.loop = loop
         stop = asyncio.Event()
-        aio = asyncio.get_running_loop()
-        installed: list[signal.Signals] = []
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            try:
-                aio.add_signal_handler(sig, self._on_signal, sig)
-                installed.append(sig)
-            except (NotImplementedError, RuntimeError, ValueError):
-                pass
-        try:
-            aio.add_signal_handler(signal.SIGUSR1, loop.request_rearm)
-            installed.append(signal.SIGUSR1)
-        except (NotImplementedError, RuntimeError, ValueError):
-            pass
+        if self._stop_signal is not None:  # a signal arrived during start-up: never engage
+            loop.request_stop()
+            self._stop_deadline = ticker.clock.now() + profile.fade_out_s + 1.0
         t_origin = time_origin_s if wall else 0.0
         duration = options.duration_s
         status_every = max(1, round(1.0 / profile.period_s))
@@ -296,8 +313,9 @@ class Daemon:
                 )
                 loop.request_mode(other)
                 loop.frames_since_switch = 0
-            if duration is not None and t_rel >= duration:
+            if duration is not None and t_rel >= duration and self._stop_deadline is None:
                 loop.request_stop()
+                self._stop_deadline = tick.deadline_s + self._fade_budget_s
             if loop.stopped:
                 stop.set()
             if self._stop_deadline is not None and tick.deadline_s > self._stop_deadline:
@@ -314,22 +332,52 @@ class Daemon:
             if n % status_every == 0:
                 self.notifier.status(self._status(loop))
 
-        self._fade_budget_s = profile.fade_out_s + 1.0
         try:
             stats = await scheduler.run(frame, stop=stop)
             loop.flush()  # the disengage queued by the last frame
         finally:
-            for sig in installed:
-                aio.remove_signal_handler(sig)
             self.notifier.stopping()
         self.summary = self._summary(loop, stats, t_origin)
         return self.summary
 
     def _on_signal(self, sig: int) -> None:
-        assert self.loop is not None and self.scheduler is not None
-        self.say(f"{signal.Signals(sig).name}: fading out over {self.profile.fade_out_s:g} s")
-        self.loop.request_stop()
-        self._stop_deadline = self.scheduler.ticker.clock.now() + self._fade_budget_s
+        """SIGINT, SIGTERM, SIGHUP: a clean stop (fade out, DISENGAGE, summary, exit 0).
+        Before the loop exists the run ends before anything engages; a second signal
+        while fading changes nothing (the fade-out is what keeps the pilot safe)."""
+        name = signal.Signals(sig).name
+        if self._stop_signal is not None:
+            self.say(f"{name}: already stopping")
+            return
+        self._stop_signal = name
+        self.outcome = "stopped"
+        loop, scheduler = self.loop, self.scheduler
+        if loop is None or scheduler is None:
+            self.say(f"{name} during start-up: stopping before anything engages")
+            return
+        self.say(f"{name}: fading out over {self.profile.fade_out_s:g} s")
+        loop.request_stop()
+        self._stop_deadline = scheduler.ticker.clock.now() + self._fade_budget_s
+
+    def _on_rearm(self) -> None:
+        """SIGUSR1: the operator re-arm (harmless before anything is engaged)."""
+        if self.loop is not None:
+            self.loop.request_rearm()
+        else:
+            self.say("SIGUSR1 during start-up: nothing to re-arm yet")
+
+    def _install_signals(self) -> list[signal.Signals]:
+        aio = asyncio.get_running_loop()
+        installed: list[signal.Signals] = []
+        handlers: list[tuple[signal.Signals, Callable[..., None], tuple[Any, ...]]] = [
+            (sig, self._on_signal, (sig,)) for sig in STOP_SIGNALS]
+        handlers.append((signal.SIGUSR1, self._on_rearm, ()))
+        for sig, handler, args in handlers:
+            try:
+                aio.add_signal_handler(sig, handler, *args)
+                installed.append(sig)
+            except (NotImplementedError, RuntimeError, ValueError):  # not the main thread
+                pass
+        return installed
 
     def _event(self, t: float, kind: LoopEventKind, detail: str = "") -> None:
         assert self.loop is not None
@@ -451,6 +499,8 @@ class Daemon:
                 entry["case"] = "async" if self.options.pilot.strip().endswith("@async") else "sync"
             axes[axis_cfg.axis.label] = entry
         return {
+            "outcome": self.outcome,
+            "stop_signal": self._stop_signal,
             "mode": loop.feel_mode,
             "profile": profile.name,
             "period": profile.period_s,
