@@ -10,8 +10,11 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import signal
 import sys
+import threading
 from collections.abc import Sequence
+from typing import Any
 
 from loader_rt import __version__
 from loader_rt.errors import LoaderError
@@ -66,7 +69,30 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
     return parser
 
 
+def _stop_at_start_up(signum: int, frame: object) -> None:
+    raise KeyboardInterrupt  # ends start-up cleanly: exit code 130, no traceback
+
+
+_START_UP: dict[signal.Signals, Any] = {signal.SIGTERM: _stop_at_start_up, signal.SIGHUP: _stop_at_start_up,
+             signal.SIGUSR1: signal.SIG_IGN}
+"""Until a subcommand installs its own handlers: SIGTERM and SIGHUP end start-up like
+SIGINT (exit 130, nothing engaged), SIGUSR1 (the daemon's re-arm) is ignored."""
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    previous: dict[signal.Signals, Any] = {}
+    if threading.current_thread() is threading.main_thread():
+        previous = {sig: signal.signal(sig, handler) for sig, handler in _START_UP.items()}
+    try:
+        return _main(argv)
+    except KeyboardInterrupt:  # a stop signal before the subcommand took over
+        return 130
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+
+
+def _main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     parser = build_parser(argv)
     try:

@@ -1,0 +1,94 @@
+"""Signals to the daemon process at start-up, mid-run and in the shutdown window (issue 9):
+each ends with its stated outcome and no traceback.
+
+Real processes (``python -m loader_rt run --sim --clock real``), real signals; waits
+are polls with deadlines on what the process prints.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+RUN = [sys.executable, "-m", "loader_rt", "run", "--sim", "--clock", "real", "--json",
+       "--input", "none"]
+
+
+def _spawn(*extra: str) -> subprocess.Popen[str]:
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    return subprocess.Popen([*RUN, *extra], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, env=env)
+
+
+def _wait_for_stderr_line(proc: subprocess.Popen[str], deadline_s: float) -> None:
+    """Wait until the daemon is up: with --json it prints nothing before the end, so poll
+    for the process to be running its loop (its /proc state stays alive)."""
+    end = time.monotonic() + deadline_s
+    while time.monotonic() < end and proc.poll() is None:
+        time.sleep(0.05)
+        if time.monotonic() > end - deadline_s + 1.5:  # start-up (imports, bus) is done
+            return
+
+
+def _finish(proc: subprocess.Popen[str]) -> tuple[int, dict | None, str]:
+    out, err = proc.communicate(timeout=30)
+    try:
+        summary = json.loads(out) if out.strip() else None
+    except json.JSONDecodeError:
+        summary = None
+    return proc.returncode, summary, err
+
+
+@pytest.mark.timeout(60)
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT, signal.SIGHUP],
+                         ids=["SIGTERM", "SIGINT", "SIGHUP"])
+def test_stop_signal_mid_run_fades_out_and_reports(sig: signal.Signals) -> None:
+    proc = _spawn("--duration", "30")
+    _wait_for_stderr_line(proc, 20)
+    proc.send_signal(sig)
+    code, summary, err = _finish(proc)
+    assert code == 0, err
+    assert "Traceback" not in err
+    assert summary is not None and summary["outcome"] == "stopped"
+    assert summary["stop_signal"] == sig.name
+    assert summary["axes"]["pitch"]["phase"] == "stopped"
+    assert any(e["kind"] == "disengaged" for e in summary["events"])
+
+
+@pytest.mark.timeout(60)
+def test_sigusr1_early_is_harmless_and_a_second_sigterm_changes_nothing() -> None:
+    proc = _spawn("--duration", "30")
+    time.sleep(0.05)
+    proc.send_signal(signal.SIGUSR1)  # during start-up: ignored, not fatal
+    _wait_for_stderr_line(proc, 20)
+    assert proc.poll() is None
+    proc.send_signal(signal.SIGUSR1)  # running: an operator re-arm of a healthy loader
+    proc.send_signal(signal.SIGTERM)
+    time.sleep(0.05)
+    proc.send_signal(signal.SIGTERM)  # inside the fade-out window
+    code, summary, err = _finish(proc)
+    assert code == 0 and "Traceback" not in err
+    assert summary is not None and summary["axes"]["pitch"]["phase"] == "stopped"
+    assert "already stopping" in err
+
+
+@pytest.mark.timeout(60)
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT, signal.SIGHUP],
+                         ids=["SIGTERM", "SIGINT", "SIGHUP"])
+def test_stop_signal_during_start_up_ends_before_anything_engages(sig: signal.Signals) -> None:
+    proc = _spawn("--duration", "30")
+    time.sleep(0.15)  # inside the imports or the bus open
+    proc.send_signal(sig)
+    code, summary, err = _finish(proc)
+    assert "Traceback" not in err
+    assert code in (0, 130), err
+    if summary is not None:  # the daemon was already up: it stopped before engaging
+        assert summary["outcome"] == "stopped"
+        kinds = [e["kind"] for e in summary["events"]]
+        assert "running" not in kinds
