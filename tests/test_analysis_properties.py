@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from loader_rt.analysis import (
@@ -39,6 +39,9 @@ def _omega(m: float, k: float) -> float:
 
 @FAST
 @given(m=masses, k=gradients, zeta=zetas, k1=bobs, tau=lags)
+# issue 9: critical damping with a slower, uncoupled actuator lag (continuous poles
+# -10 and a double -14.14): the lag pole was taken as half of the stick mode
+@example(m=1.0, k=200.0, zeta=1.0, k1=0.0, tau=0.1)
 def test_small_period_approaches_continuous(m: float, k: float, zeta: float, k1: float,
                                             tau: float) -> None:
     wc = _omega(m, k + k1 * 3.2808)
@@ -48,10 +51,23 @@ def test_small_period_approaches_continuous(m: float, k: float, zeta: float, k1:
                 actuator_lag_s=tau)
     # poles: the selected sampled stick mode continues from the continuous one
     # (compared as omega_n, zeta: near critical damping the pole pair itself is
-    # ill-conditioned, a double root splits by sqrt of the perturbation)
-    ms, mc = sampled_stick_mode(loop), continuous_stick_mode(loop)
-    assert float(ms.omega_n_rad_per_s) == pytest.approx(float(mc.omega_n_rad_per_s), rel=2e-3)
-    assert float(ms.zeta) == pytest.approx(float(mc.zeta), abs=5e-3)
+    # ill-conditioned, a double root splits by sqrt of the perturbation).
+    # Within 0.2 % / 0.005 at this T, or else converging: with the lag coupled
+    # in by the bob weight, the stick and lag poles can nearly coincide and
+    # then move like T**(1/2) or T**(1/3), not T; a wrongly selected pole pair
+    # does not converge at all.
+    mc = continuous_stick_mode(loop)
+    wn_c, zeta_c = float(mc.omega_n_rad_per_s), float(mc.zeta)
+
+    def errors(period_s: float) -> tuple[float, float]:
+        ms = sampled_stick_mode(loop.replace(period_s=period_s))
+        return abs(float(ms.omega_n_rad_per_s) / wn_c - 1), abs(float(ms.zeta) - zeta_c)
+
+    err_wn, err_zeta = errors(t)
+    if err_wn > 2e-3 or err_zeta > 5e-3:
+        fine_wn, fine_zeta = errors(t / 8)
+        assert fine_wn <= max(0.6 * err_wn, 2e-3), (err_wn, fine_wn)
+        assert fine_zeta <= max(0.6 * err_zeta, 5e-3), (err_zeta, fine_zeta)
     # frequency response at 1 Hz and at omega_c
     for f in (1.0, wc / (2 * math.pi)):
         xs = complex(sampled_frequency_response(loop, f))

@@ -300,8 +300,11 @@ def continuous_poles(loop: Loop) -> ComplexArray:
     Without lag the third entry is ``nan`` (the decoupled placeholder state).
     """
     a, _ = continuous_matrix(loop)
-    poles = np.linalg.eigvals(a).astype(np.complex128)
-    # The placeholder mode of the no-lag case is exactly -1: blank it out.
+    return _blank_placeholder(loop, np.linalg.eigvals(a).astype(np.complex128))
+
+
+def _blank_placeholder(loop: Loop, poles: ComplexArray) -> ComplexArray:
+    """The placeholder mode of the no-lag case is exactly -1: blank it out."""
     no_lag = loop.tau <= 0
     if np.any(no_lag):
         idx = np.argmin(np.abs(poles + 1.0), axis=-1)
@@ -337,7 +340,23 @@ def _second_order(s1: ComplexArray, s2: ComplexArray) -> tuple[FloatArray, Float
     return wn, zeta
 
 
-def stick_mode_from_s(poles_s: ComplexArray, *, nyquist_rad_per_s: Any = np.inf) -> Mode:
+def _classify(
+    s: ComplexArray, nyq: FloatArray
+) -> tuple[ComplexArray, FloatArray, npt.NDArray[np.bool_], npt.NDArray[np.bool_]]:
+    """``(s_ok, |s|, oscillatory, real)`` masks of the stick-mode candidates."""
+    finite = np.isfinite(s)
+    s_ok = np.where(finite, s, np.inf + 0j)
+    below_nyq = np.abs(s_ok.imag) < 0.999 * nyq
+    mag = np.abs(s_ok)
+    scale = np.where(np.isfinite(mag), mag, 0.0)
+    oscill = finite & below_nyq & (s_ok.imag > 1e-9 * np.maximum(scale, 1.0))
+    real = finite & below_nyq & (np.abs(s_ok.imag) <= 1e-9 * np.maximum(scale, 1.0))
+    return s_ok, mag, oscill, real
+
+
+def stick_mode_from_s(
+    poles_s: ComplexArray, *, nyquist_rad_per_s: Any = np.inf, exclude: Any = None
+) -> Mode:
     """Pick the stick mode among s-plane poles (last axis) and describe it.
 
     Rule (tested against python-control and against the continuous limit):
@@ -348,17 +367,15 @@ def stick_mode_from_s(poles_s: ComplexArray, *, nyquist_rad_per_s: Any = np.inf)
     smallest ``|s|``; the sampled stick pair is the one that continues from
     the continuous pair as ``T -> 0`` and it stays the slowest oscillatory
     one. If no oscillatory pole remains, the two slowest real poles form an
-    overdamped equivalent (see :class:`Mode`).
+    overdamped equivalent (see :class:`Mode`), leaving out the poles marked
+    in ``exclude`` (a boolean mask like ``poles_s``: the actuator-lag pole,
+    see :func:`lag_pole_mask`).
     """
     s = np.asarray(poles_s, dtype=np.complex128)
     nyq = np.asarray(nyquist_rad_per_s, dtype=np.float64)[..., None]
-    finite = np.isfinite(s)
-    s_ok = np.where(finite, s, np.inf + 0j)
-    below_nyq = np.abs(s_ok.imag) < 0.999 * nyq
-    mag = np.abs(s_ok)
-    scale = np.where(np.isfinite(mag), mag, 0.0)
-    oscill = finite & below_nyq & (s_ok.imag > 1e-9 * np.maximum(scale, 1.0))
-    real = finite & below_nyq & (np.abs(s_ok.imag) <= 1e-9 * np.maximum(scale, 1.0))
+    s_ok, mag, oscill, real = _classify(s, nyq)
+    if exclude is not None:
+        real = real & ~np.asarray(exclude, dtype=bool)
 
     osc_mag = np.where(oscill, mag, np.inf)
     i_osc = np.argmin(osc_mag, axis=-1)
@@ -406,12 +423,69 @@ def z_to_s(poles_z: ComplexArray, period_s: Any) -> ComplexArray:
     return out
 
 
+def lag_pole_mask(
+    matrix: FloatArray, poles_s: ComplexArray, *, nyquist_rad_per_s: Any = np.inf
+) -> npt.NDArray[np.bool_]:
+    """Mark the actuator-lag pole among the real poles of a loop with lag.
+
+    Near and above critical damping the stick mode has two real poles and the
+    elevator actuator lag (brief section 1) adds a third: by position alone
+    the three cannot be told apart (with the bob weight coupled in, the lag
+    pole moves far from ``-1 / tau``), and taking "the two slowest" paired the
+    lag with half of the stick (m = 1, K = 200, zeta = 1, tau = 0.1: poles
+    -10 and a double -14.14 gave omega_n = sqrt(10 * 14.14) = 11.89).
+
+    The lag pole is the real pole in which the stick position participates
+    least: the modal participation factor ``p_i = v_0i w_i0`` (right and left
+    eigenvectors of ``matrix``, state 0 = stick position), scale-free and
+    exactly 0 for an uncoupled lag. Near a double stick root the two stick
+    factors grow large (the eigenvectors become parallel), which only makes
+    them more clearly the stick's. ``poles_s`` are the eigenvalues of
+    ``matrix`` mapped to the s plane, in the order ``np.linalg.eig`` gives.
+    """
+    s = np.asarray(poles_s, dtype=np.complex128)
+    nyq = np.asarray(nyquist_rad_per_s, dtype=np.float64)[..., None]
+    _, _, _, real = _classify(s, nyq)
+    _, vectors = np.linalg.eig(matrix)
+    left = np.linalg.pinv(vectors)  # rows: left eigenvectors (no raise if near-defective)
+    share = np.abs(vectors[..., 0, :] * left[..., :, 0])
+    share = np.where(real, share, np.inf)
+    i_lag = np.argmin(share, axis=-1)[..., None]
+    found = np.isfinite(np.take_along_axis(share, i_lag, -1)) & (real.sum(-1) >= 3)[..., None]
+    mask = np.zeros(s.shape, dtype=bool)
+    np.put_along_axis(mask, i_lag, found, axis=-1)
+    return mask
+
+
+def _with_lag_set_aside(
+    loop: Loop, matrix: FloatArray, to_s: Any, nyquist_rad_per_s: Any
+) -> Mode:
+    """The stick mode of ``matrix``; where lagged and overdamped, without the lag pole."""
+    poles_s = to_s(np.linalg.eigvals(matrix).astype(np.complex128))
+    mode = stick_mode_from_s(poles_s, nyquist_rad_per_s=nyquist_rad_per_s)
+    overdamped = (mode.omega_d_rad_per_s == 0.0) & (loop.tau > 0)
+    if not np.any(overdamped):
+        return mode
+    # Rare path (eigenvectors cost more): recompute poles and vectors together so
+    # the mask lines up with the poles it marks.
+    values = np.linalg.eig(matrix)[0].astype(np.complex128)
+    poles_s = to_s(values)
+    mask = lag_pole_mask(matrix, poles_s, nyquist_rad_per_s=nyquist_rad_per_s)
+    mask &= (loop.tau > 0)[..., None]
+    return stick_mode_from_s(poles_s, nyquist_rad_per_s=nyquist_rad_per_s, exclude=mask)
+
+
 def sampled_stick_mode(loop: Loop) -> Mode:
     """The stick mode of the sampled loop from its closed-loop eigenvalues."""
-    s = z_to_s(closed_loop_poles(loop), loop.period)
-    return stick_mode_from_s(s, nyquist_rad_per_s=np.pi / loop.period)
+    return _with_lag_set_aside(
+        loop,
+        closed_loop_matrix(loop),
+        lambda z: z_to_s(z, loop.period),
+        np.pi / loop.period,
+    )
 
 
 def continuous_stick_mode(loop: Loop) -> Mode:
     """The stick mode of the all-analog loop (same selection rule, no Nyquist limit)."""
-    return stick_mode_from_s(continuous_poles(loop))
+    a, _ = continuous_matrix(loop)
+    return _with_lag_set_aside(loop, a, lambda p: _blank_placeholder(loop, p), np.inf)
