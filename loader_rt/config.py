@@ -7,6 +7,50 @@ Every value is checked here, before anything engages: a bad value raises
 :class:`~loader_rt.errors.ConfigError` naming the key.
 
 Units are SI and the unit is in each key's name.
+
+Types are strict: a number is a TOML integer or float (never a bool or a
+string), an integer key needs a TOML integer, a flag needs a TOML bool.
+Every number has a physical range, kept as data in :data:`RANGES` (one table
+for TOML files and command-line overrides, which go through
+:meth:`Profile.replace` and :func:`validate` too):
+
+==================================  ==================  ===================================
+key                                  range               why the limit
+==================================  ==================  ===================================
+period_s                             (0, 1] s            a feel computer, not a batch job
+fade_out_s                           [0, 10] s           a stop must end (SIGTERM, systemd)
+state_timeout_s                      (0, 1] s            longer is no supervision at all
+loader.sample_period_s               (0, 1] s, <= T      the loader reports at least per frame
+loader.inner_rate_hz                 (0, 1e6] Hz         and <= 1000 inner steps per sample:
+                                                         the plant keeps real time
+loader.transport_delay_s             [0, 1] s
+loader.watchdog_timeout_s            (0, 1] s            the loader's own safety net
+loader.e2e_failure_limit             1 .. 1000 (int)
+loader.fade_in_s                     [0, 10] s
+loader.safe_gradient_n_per_m         [0, 1e6] N/m
+loader.safe_damping_n_s_per_m        [0, 1e5] N s/m
+bus.bitrate                          1 .. 1e7 bit/s (int)
+axes.*.mass_kg                       (0, 1000] kg
+axes.*.hardware_damping_n_s_per_m    [0, 1e5] N s/m
+axes.*.gradient_n_per_m              [0, 1e7] N/m
+axes.*.software_damping_n_s_per_m    [0, 1e5] N s/m
+axes.*.bob_weight_n_per_g            [0, 1e4] N/g
+axes.*.nz_c1_g                       [-10, 10] g
+axes.*.nz_c2_g_per_rad               [0, 100] g/rad
+axes.*.gearing_rad_per_m             [0, 1000] rad/m
+axes.*.actuator_lag_s                [0, 10] s
+axes.*.zeta                          (0, 2)
+axes.*.force_limit_n                 (0, 1e5] N
+axes.*.slew_limit_n_per_s            (0, inf] N/s        inf = no slew limit
+axes.*.travel_m                      (0, 2] m
+axes.*.stop_gradient_n_per_m         [0, 1e8] N/m
+axes.*.friction_n, breakout_n        [0, 1e4] N          breakout 0 or >= friction
+axes.*.dead_band_m                   [0, 1] m, < travel
+axes.*.gradient_table                >= 2 finite points, increasing position
+==================================  ==================  ===================================
+
+A config file is read only if it is a regular file of at most
+:data:`MAX_CONFIG_BYTES` (``--config /dev/zero`` is refused at once).
 """
 
 from __future__ import annotations
@@ -14,6 +58,8 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import math
+import os
+import stat
 import tomllib
 from dataclasses import dataclass, field
 from importlib import resources
@@ -140,46 +186,119 @@ class Profile:
 # --------------------------------------------------------------------------- validation
 
 
-def _positive(where: str, value: float) -> None:
-    if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
-        raise ConfigError(f"{where} must be a positive number, got {value!r}")
+@dataclass(frozen=True)
+class Range:
+    """The allowed values of one numeric key (a row of :data:`RANGES`)."""
+
+    lo: float
+    hi: float
+    unit: str = ""
+    lo_open: bool = False
+    """``lo`` itself is not allowed (``(lo, hi]``)."""
+    hi_open: bool = False
+    integer: bool = False
+    """A TOML integer (and a Python ``int``, not a ``bool``)."""
+
+    def describe(self) -> str:
+        """``(0, 1] s``-style text for error messages."""
+        left = "(" if self.lo_open else "["
+        right = ")" if self.hi_open else "]"
+        unit = f" {self.unit}" if self.unit else ""
+        return f"{left}{self.lo:g}, {self.hi:g}{right}{unit}"
+
+    def check(self, where: str, value: object) -> None:
+        """``ConfigError`` naming ``where`` unless ``value`` is of the right type and range."""
+        if self.integer:
+            if isinstance(value, bool) or not isinstance(value, int):
+                raise ConfigError(f"{where} must be an integer, got {value!r}")
+        elif isinstance(value, bool) or not isinstance(value, int | float):
+            raise ConfigError(f"{where} must be a number, got {value!r}")
+        v = float(value)
+        below = v <= self.lo if self.lo_open else v < self.lo
+        above = v >= self.hi if self.hi_open else v > self.hi
+        if math.isnan(v) or below or above:
+            raise ConfigError(f"{where} must be in {self.describe()}, got {value!r}")
 
 
-def _non_negative(where: str, value: float, *, allow_inf: bool = False) -> None:
-    ok = isinstance(value, int | float) and not math.isnan(value) and value >= 0
-    if ok and not allow_inf and math.isinf(value):
-        ok = False
-    if not ok:
-        raise ConfigError(f"{where} must be a non-negative number, got {value!r}")
+def _r(lo: float, hi: float, unit: str = "", **kw: Any) -> Range:
+    return Range(lo, hi, unit, **kw)
+
+
+#: Numeric keys and their ranges. Top-level keys by name, the others as
+#: ``loader.<key>``, ``bus.<key>`` and ``axes.<key>`` (every axis). A new numeric
+#: field needs a row here (tests/test_config.py checks that every field has one).
+RANGES: dict[str, Range] = {
+    "period_s": _r(0, 1, "s", lo_open=True),
+    "fade_out_s": _r(0, 10, "s"),
+    "state_timeout_s": _r(0, 1, "s", lo_open=True),
+    "loader.sample_period_s": _r(0, 1, "s", lo_open=True),
+    "loader.inner_rate_hz": _r(0, 1e6, "Hz", lo_open=True),
+    "loader.transport_delay_s": _r(0, 1, "s"),
+    "loader.watchdog_timeout_s": _r(0, 1, "s", lo_open=True),
+    "loader.e2e_failure_limit": _r(1, 1000, integer=True),
+    "loader.fade_in_s": _r(0, 10, "s"),
+    "loader.safe_gradient_n_per_m": _r(0, 1e6, "N/m"),
+    "loader.safe_damping_n_s_per_m": _r(0, 1e5, "N s/m"),
+    "bus.bitrate": _r(1, 10_000_000, "bit/s", integer=True),
+    "axes.mass_kg": _r(0, 1000, "kg", lo_open=True),
+    "axes.hardware_damping_n_s_per_m": _r(0, 1e5, "N s/m"),
+    "axes.gradient_n_per_m": _r(0, 1e7, "N/m"),
+    "axes.software_damping_n_s_per_m": _r(0, 1e5, "N s/m"),
+    "axes.bob_weight_n_per_g": _r(0, 1e4, "N/g"),
+    "axes.nz_c1_g": _r(-10, 10, "g"),
+    "axes.nz_c2_g_per_rad": _r(0, 100, "g/rad"),
+    "axes.gearing_rad_per_m": _r(0, 1000, "rad/m"),
+    "axes.actuator_lag_s": _r(0, 10, "s"),
+    "axes.zeta": _r(0, 2, lo_open=True, hi_open=True),
+    "axes.force_limit_n": _r(0, 1e5, "N", lo_open=True),
+    "axes.slew_limit_n_per_s": _r(0, math.inf, "N/s", lo_open=True),
+    "axes.travel_m": _r(0, 2, "m", lo_open=True),
+    "axes.stop_gradient_n_per_m": _r(0, 1e8, "N/m"),
+    "axes.friction_n": _r(0, 1e4, "N"),
+    "axes.breakout_n": _r(0, 1e4, "N"),
+    "axes.dead_band_m": _r(0, 1, "m"),
+}
+
+#: Flags: must be ``bool`` (a TOML bool).
+FLAGS = frozenset({"loader.ideal_continuous", "bus.fd"})
+
+#: Text keys: must be ``str`` (a TOML string); those marked required non-empty.
+TEXTS = {"name": False, "description": False, "bus.interface": True, "bus.channel": True}
+
+#: Inner servo steps per loader sample, at most: beyond, the plant cannot keep real time.
+MAX_INNER_STEPS_PER_SAMPLE = 1000
+
+
+def _check_table(obj: object, prefix: str, where: str) -> None:
+    """Check every field of the dataclass ``obj`` that has a row in the tables."""
+    for f in dataclasses.fields(obj):  # type: ignore[arg-type]
+        key = f"{prefix}{f.name}"
+        value = getattr(obj, f.name)
+        at = f"{where}{f.name}"
+        if key in RANGES:
+            RANGES[key].check(at, value)
+        elif key in FLAGS:
+            if not isinstance(value, bool):
+                raise ConfigError(f"{at} must be true or false, got {value!r}")
+        elif key in TEXTS:
+            if not isinstance(value, str):
+                raise ConfigError(f"{at} must be a string, got {value!r}")
+            if TEXTS[key] and not value:
+                raise ConfigError(f"{at} must not be empty")
 
 
 def _validate_axis(a: AxisConfig, where: str) -> None:
-    _positive(f"{where}.mass_kg", a.mass_kg)
-    _non_negative(f"{where}.hardware_damping_n_s_per_m", a.hardware_damping_n_s_per_m)
-    _non_negative(f"{where}.gradient_n_per_m", a.gradient_n_per_m)
-    _non_negative(f"{where}.software_damping_n_s_per_m", a.software_damping_n_s_per_m)
-    _non_negative(f"{where}.bob_weight_n_per_g", a.bob_weight_n_per_g)
-    _non_negative(f"{where}.nz_c2_g_per_rad", a.nz_c2_g_per_rad)
-    _non_negative(f"{where}.gearing_rad_per_m", a.gearing_rad_per_m)
-    _non_negative(f"{where}.actuator_lag_s", a.actuator_lag_s)
-    if not math.isfinite(a.nz_c1_g):
-        raise ConfigError(f"{where}.nz_c1_g must be finite, got {a.nz_c1_g!r}")
-    if not (0 < a.zeta < 2):
-        raise ConfigError(f"{where}.zeta must be in (0, 2), got {a.zeta!r}")
-    _positive(f"{where}.force_limit_n", a.force_limit_n)
-    if not (a.slew_limit_n_per_s > 0):
-        raise ConfigError(f"{where}.slew_limit_n_per_s must be positive (inf = off)")
-    _positive(f"{where}.travel_m", a.travel_m)
-    _non_negative(f"{where}.stop_gradient_n_per_m", a.stop_gradient_n_per_m)
-    _non_negative(f"{where}.friction_n", a.friction_n)
-    _non_negative(f"{where}.breakout_n", a.breakout_n)
+    _check_table(a, "axes.", f"{where}.")
     if a.breakout_n and a.breakout_n < a.friction_n:
         raise ConfigError(f"{where}.breakout_n must be >= friction_n (or 0 for none)")
-    _non_negative(f"{where}.dead_band_m", a.dead_band_m)
     if a.dead_band_m >= a.travel_m:
         raise ConfigError(f"{where}.dead_band_m must be smaller than travel_m")
     if a.gradient_table:
-        xs = [p[0] for p in a.gradient_table]
+        pts = a.gradient_table
+        if not all(len(p) == 2 and all(isinstance(c, int | float) and not isinstance(c, bool)
+                                       and math.isfinite(c) for c in p) for p in pts):
+            raise ConfigError(f"{where}.gradient_table points must be finite [position_m, force_n]")
+        xs = [p[0] for p in pts]
         if len(xs) < 2 or any(b <= a_ for a_, b in itertools.pairwise(xs)):
             raise ConfigError(
                 f"{where}.gradient_table needs at least two points with increasing position"
@@ -187,10 +306,14 @@ def _validate_axis(a: AxisConfig, where: str) -> None:
 
 
 def validate(profile: Profile) -> Profile:
-    """Check every value of ``profile``; return it unchanged or raise ``ConfigError``."""
-    _positive("period_s", profile.period_s)
-    if profile.period_s > 1.0:
-        raise ConfigError(f"period_s must be at most 1 s, got {profile.period_s!r}")
+    """Check every value of ``profile``; return it unchanged or raise ``ConfigError``.
+
+    Types and ranges come from :data:`RANGES`, :data:`FLAGS` and :data:`TEXTS`;
+    the cross-field rules follow.
+    """
+    _check_table(profile, "", "")
+    if not isinstance(profile.mode, CommandMode):
+        raise ConfigError(f"mode must be 'legacy' or 'gradient', got {profile.mode!r}")
     if not profile.axes:
         raise ConfigError("a profile needs at least one axis")
     seen: set[Axis] = set()
@@ -200,22 +323,24 @@ def validate(profile: Profile) -> Profile:
         seen.add(a.axis)
         _validate_axis(a, f"axes.{a.axis.label}")
     lc = profile.loader
-    _positive("loader.sample_period_s", lc.sample_period_s)
+    _check_table(lc, "loader.", "loader.")
     if lc.sample_period_s > profile.period_s:
         raise ConfigError("loader.sample_period_s must not exceed the frame period period_s")
-    _positive("loader.inner_rate_hz", lc.inner_rate_hz)
-    _non_negative("loader.transport_delay_s", lc.transport_delay_s)
-    _positive("loader.watchdog_timeout_s", lc.watchdog_timeout_s)
-    if lc.e2e_failure_limit < 1:
-        raise ConfigError("loader.e2e_failure_limit must be at least 1")
-    _non_negative("loader.fade_in_s", lc.fade_in_s)
-    _non_negative("loader.safe_gradient_n_per_m", lc.safe_gradient_n_per_m)
-    _non_negative("loader.safe_damping_n_s_per_m", lc.safe_damping_n_s_per_m)
-    _non_negative("fade_out_s", profile.fade_out_s)
-    _positive("state_timeout_s", profile.state_timeout_s)
-    if not profile.bus.interface:
+    steps = lc.sample_period_s * lc.inner_rate_hz
+    if steps > MAX_INNER_STEPS_PER_SAMPLE:
+        raise ConfigError(
+            f"loader.inner_rate_hz {lc.inner_rate_hz:g} Hz is {steps:.0f} inner steps per "
+            f"loader sample (at most {MAX_INNER_STEPS_PER_SAMPLE}: the plant could not keep "
+            "real time)"
+        )
+    bus = profile.bus
+    if not isinstance(bus.interface, str) or not bus.interface:
         raise ConfigError("bus.interface must be set (e.g. 'socketcan', 'virtual', 'remote')")
-    _positive("bus.bitrate", profile.bus.bitrate)
+    _check_table(bus, "bus.", "bus.")
+    if not isinstance(bus.kwargs, tuple) or not all(
+        isinstance(kv, tuple) and len(kv) == 2 and isinstance(kv[0], str) for kv in bus.kwargs
+    ):
+        raise ConfigError(f"bus.kwargs must be a table of name = value, got {bus.kwargs!r}")
     return profile
 
 
@@ -224,8 +349,10 @@ def validate(profile: Profile) -> Profile:
 _AXIS_FIELDS = {f.name for f in dataclasses.fields(AxisConfig)} - {"axis"}
 _LOADER_FIELDS = {f.name for f in dataclasses.fields(LoaderConfig)}
 _BUS_FIELDS = {f.name for f in dataclasses.fields(BusConfig)}
-_TOP_FIELDS = {"name", "description", "period_s", "mode", "axes", "loader", "bus",
-               "fade_out_s", "state_timeout_s"}
+_TOP_FIELDS = {f.name for f in dataclasses.fields(Profile)}
+
+#: Largest config file read (a profile is a few hundred bytes).
+MAX_CONFIG_BYTES = 1 << 20
 
 
 def _check_keys(where: str, given: dict[str, Any], allowed: set[str]) -> None:
@@ -242,16 +369,53 @@ def _number(where: str, value: Any) -> float:
     return float(value)
 
 
+def _table(where: str, value: Any) -> dict[str, Any]:
+    if not isinstance(value, dict):
+        raise ConfigError(f"{where} must be a table, got {value!r}")
+    return value
+
+
+def _convert(key: str, where: str, value: Any) -> Any:
+    """A TOML value for ``key`` (a :data:`RANGES`/:data:`FLAGS`/:data:`TEXTS` name),
+    type-checked; floats are made ``float`` (TOML ``1`` for ``1.0`` is fine)."""
+    if key in RANGES:
+        if RANGES[key].integer:
+            if isinstance(value, bool) or not isinstance(value, int):
+                raise ConfigError(f"{where} must be an integer, got {value!r}")
+            return value
+        return _number(where, value)
+    if key in FLAGS:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{where} must be true or false, got {value!r}")
+        return value
+    if key in TEXTS and not isinstance(value, str):
+        raise ConfigError(f"{where} must be a string, got {value!r}")
+    return value
+
+
+def _section(data: dict[str, Any], name: str, allowed: set[str]) -> dict[str, Any]:
+    """The ``[name]`` table, keys checked and values converted."""
+    values = _table(name, data.get(name, {}))
+    _check_keys(name, values, allowed)
+    out = {}
+    for key, value in values.items():
+        if name == "bus" and key == "kwargs":
+            kwargs = _table("bus.kwargs", value)
+            out[key] = tuple(sorted(kwargs.items()))
+        else:
+            out[key] = _convert(f"{name}.{key}", f"{name}.{key}", value)
+    return out
+
+
 def from_dict(data: dict[str, Any], *, default_name: str = "config") -> Profile:
-    """Build and validate a :class:`Profile` from parsed TOML."""
+    """Build and validate a :class:`Profile` from parsed TOML (types checked strictly)."""
     _check_keys("top level", data, _TOP_FIELDS)
     if "period_s" not in data:
         raise ConfigError("period_s is required (the feel-computer frame period)")
-    mode_text = str(data.get("mode", "legacy"))
-    try:
-        mode = CommandMode[mode_text.upper()]
-    except KeyError:
-        raise ConfigError(f"mode must be 'legacy' or 'gradient', got {mode_text!r}") from None
+    mode_text = data.get("mode", "legacy")
+    if not isinstance(mode_text, str) or mode_text.upper() not in CommandMode.__members__:
+        raise ConfigError(f"mode must be 'legacy' or 'gradient', got {mode_text!r}")
+    mode = CommandMode[mode_text.upper()]
     axes_data = data.get("axes")
     if not isinstance(axes_data, dict) or not axes_data:
         raise ConfigError("[axes.<pitch|roll|yaw>] tables are required")
@@ -272,38 +436,32 @@ def from_dict(data: dict[str, Any], *, default_name: str = "config") -> Profile:
         for key, value in values.items():
             if key == "gradient_table":
                 try:
-                    kwargs[key] = tuple((float(p[0]), float(p[1])) for p in value)
-                except (TypeError, ValueError, IndexError):
+                    kwargs[key] = tuple(
+                        (_number(where, p[0]), _number(where, p[1])) for p in value
+                        if len(p) == 2
+                    )
+                    if len(kwargs[key]) != len(value):
+                        raise IndexError
+                except (TypeError, ValueError, IndexError, KeyError):
                     raise ConfigError(
                         f"{where}.gradient_table must be a list of [position_m, force_n] pairs"
                     ) from None
             else:
-                kwargs[key] = _number(f"{where}.{key}", value)
+                kwargs[key] = _convert(f"axes.{key}", f"{where}.{key}", value)
         axes.append(AxisConfig(axis=axis, **kwargs))
-    loader_data = data.get("loader", {})
-    _check_keys("loader", loader_data, _LOADER_FIELDS)
-    loader_kwargs: dict[str, Any] = {}
-    for key, value in loader_data.items():
-        if key == "ideal_continuous":
-            loader_kwargs[key] = bool(value)
-        elif key == "e2e_failure_limit":
-            loader_kwargs[key] = int(value)
-        else:
-            loader_kwargs[key] = _number(f"loader.{key}", value)
-    bus_data = dict(data.get("bus", {}))
-    _check_keys("bus", bus_data, _BUS_FIELDS)
-    if "kwargs" in bus_data:
-        bus_data["kwargs"] = tuple(sorted(dict(bus_data["kwargs"]).items()))
+    top: dict[str, Any] = {}
+    for key, value in data.items():
+        if key in ("mode", "axes", "loader", "bus"):
+            continue
+        top[key] = _convert(key, key, value)
+    top.setdefault("name", default_name)
+    top.setdefault("description", "")
     profile = Profile(
-        name=str(data.get("name", default_name)),
-        description=str(data.get("description", "")),
-        period_s=_number("period_s", data["period_s"]),
         mode=mode,
         axes=tuple(sorted(axes, key=lambda a: a.axis)),
-        loader=LoaderConfig(**loader_kwargs),
-        bus=BusConfig(**bus_data),
-        fade_out_s=_number("fade_out_s", data.get("fade_out_s", 0.5)),
-        state_timeout_s=_number("state_timeout_s", data.get("state_timeout_s", 0.05)),
+        loader=LoaderConfig(**_section(data, "loader", _LOADER_FIELDS)),
+        bus=BusConfig(**_section(data, "bus", _BUS_FIELDS)),
+        **top,
     )
     return validate(profile)
 
@@ -327,11 +485,41 @@ def load_profile(name: str) -> Profile:
 def load_config(path: str | Path) -> Profile:
     """A profile from a TOML file; ``ConfigError`` if unreadable or invalid."""
     p = Path(path)
+    return _parse(_read_bounded(p), where=str(p), default_name=p.stem)
+
+
+def _read_bounded(p: Path) -> str:
+    """The text of ``p``: a regular file of at most :data:`MAX_CONFIG_BYTES`, UTF-8.
+
+    Opened non-blocking so that a FIFO cannot stall start-up; devices, FIFOs and
+    directories are refused before anything is read.
+    """
     try:
-        text = p.read_text("utf-8")
+        fd = os.open(p, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_CLOEXEC", 0))
     except OSError as err:
         raise ConfigError(f"cannot read config {str(p)!r}: {err.strerror}") from err
-    return _parse(text, where=str(p), default_name=p.stem)
+    try:
+        info = os.fstat(fd)
+        if not stat.S_ISREG(info.st_mode):
+            raise ConfigError(f"config {str(p)!r} is not a regular file")
+        if info.st_size > MAX_CONFIG_BYTES:
+            raise ConfigError(
+                f"config {str(p)!r} is {info.st_size} bytes (at most {MAX_CONFIG_BYTES})"
+            )
+        with os.fdopen(fd, "rb", closefd=True) as f:
+            fd = -1
+            data = f.read(MAX_CONFIG_BYTES + 1)
+    except OSError as err:
+        raise ConfigError(f"cannot read config {str(p)!r}: {err.strerror}") from err
+    finally:
+        if fd >= 0:
+            os.close(fd)
+    if len(data) > MAX_CONFIG_BYTES:
+        raise ConfigError(f"config {str(p)!r} is larger than {MAX_CONFIG_BYTES} bytes")
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as err:
+        raise ConfigError(f"config {str(p)!r} is not UTF-8 text: {err.reason}") from None
 
 
 def _parse(text: str, *, where: str, default_name: str) -> Profile:
