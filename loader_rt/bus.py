@@ -3,11 +3,34 @@
 Buses are opened exactly as configured: python-can's implicit configuration
 (``~/.canrc``, ``CAN_*`` environment variables) is ignored, because a daemon
 must open the bus it was told to and no other.
+
+Every python-can call that can fail at run time goes through a helper here,
+which turns whatever the backend raises into the project's error root:
+
+==========================  =================================================
+call                        raises (all :class:`~loader_rt.errors.BusError`)
+==========================  =================================================
+``send_frame(bus, frame)``  ``BusClosedError`` if the transport is gone,
+                            ``BusSendError`` otherwise (full queue, timeout)
+``recv_frame(bus, t)``      ``BusClosedError`` / ``BusReceiveError``
+``shutdown_bus(bus)``       ``BusError``; the bus is marked shut down anyway
+==========================  =================================================
+
+Logs are written through :class:`LogWriter` (``open_log_writer``): it flushes
+to the operating system at least every ``flush_interval_s`` of frame time, so
+a SIGKILL or a crash loses at most that much of the record, refuses to
+overwrite an existing file unless ``force=True``, refuses formats that could
+not be read back, and raises :class:`~loader_rt.errors.LogWriteError` when the
+disk fails.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import errno
+import importlib.util
+import os
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -16,21 +39,34 @@ import can
 import can.cli
 
 from loader_rt.config import BusConfig
-from loader_rt.errors import BusError, LogFormatError
+from loader_rt.errors import (
+    BusClosedError,
+    BusError,
+    BusReceiveError,
+    BusSendError,
+    LogFormatError,
+    LogWriteError,
+)
 
 Bus = can.BusABC
 Frame = can.Message
 
 __all__ = [
+    "DEFAULT_FLUSH_INTERVAL_S",
     "Bus",
     "Frame",
+    "LogWriter",
     "add_bus_arguments",
     "bus_config_from_args",
+    "check_log_path",
     "log_frame",
     "make_frame",
     "open_bus",
     "open_log_writer",
     "read_log",
+    "recv_frame",
+    "send_frame",
+    "shutdown_bus",
 ]
 
 
@@ -92,21 +128,298 @@ def make_frame(
     )
 
 
-_LOG_SUFFIXES = (".asc", ".blf", ".csv", ".db", ".log", ".mf4", ".trc", ".txt")
+#: errno values that mean the transport itself is gone, not one frame lost
+_GONE_ERRNOS = frozenset({errno.ENETDOWN, errno.ENODEV, errno.ENXIO, errno.EBADF, errno.EPIPE,
+                          errno.ENOTCONN, errno.ECONNRESET, errno.ESHUTDOWN})
+#: backend exception names meaning "closed" (python-can-remote's websocket)
+_GONE_NAMES = frozenset({"WebsocketClosed"})
 
 
-def open_log_writer(path: str | Path) -> can.io.generic.MessageWriter:
-    """A python-can writer chosen by the file suffix (``.blf``, ``.asc``, ``.log`` ...)."""
-    p = Path(path)
-    if p.suffix.lower() not in _LOG_SUFFIXES:
-        raise LogFormatError(
-            f"unknown log format {p.suffix!r} for {str(p)!r} "
-            f"(use one of {', '.join(_LOG_SUFFIXES)})"
-        )
+def _transport_gone(bus: can.BusABC, err: BaseException) -> bool:
+    if getattr(bus, "_is_shutdown", False):
+        return True
+    seen: BaseException | None = err
+    for _ in range(4):  # the error and the errors it wraps
+        if seen is None:
+            break
+        if isinstance(seen, ConnectionError | EOFError):
+            return True
+        if type(seen).__name__ in _GONE_NAMES:
+            return True
+        code = getattr(seen, "error_code", None) or getattr(seen, "errno", None)
+        if code in _GONE_ERRNOS:
+            return True
+        if isinstance(seen, ValueError) and "closed" in str(seen):  # I/O on a closed socket
+            return True
+        seen = seen.__cause__ or seen.__context__
+    return False
+
+
+def _where(bus: can.BusABC) -> str:
+    return f"CAN bus {getattr(bus, 'channel_info', type(bus).__name__)}"
+
+
+def send_frame(bus: can.BusABC, frame: can.Message, timeout: float | None = None) -> None:
+    """Send one frame; python-can's many error types become one of ours.
+
+    Raises
+    ------
+    BusClosedError
+        The transport is gone (interface down, remote server stopped, bus shut
+        down): stop using this bus.
+    BusSendError
+        This frame was not sent (full transmit queue, timeout); later ones may be.
+    """
     try:
-        return can.Logger(str(p))
-    except OSError as err:
-        raise LogFormatError(f"cannot write log {str(p)!r}: {err.strerror}") from err
+        bus.send(frame, timeout=timeout)
+    except Exception as err:  # backends raise CanError, OSError and their own types
+        if _transport_gone(bus, err):
+            raise BusClosedError(f"{_where(bus)} is gone: {err}") from err
+        raise BusSendError(
+            f"{_where(bus)}: cannot send frame 0x{frame.arbitration_id:X}: {err}"
+        ) from err
+
+
+def recv_frame(bus: can.BusABC, timeout: float | None = 0.0) -> can.Message | None:
+    """The next received frame, or ``None`` if none arrives within ``timeout`` seconds.
+
+    Raises
+    ------
+    BusClosedError
+        The transport is gone.
+    BusReceiveError
+        Reading failed otherwise.
+    """
+    try:
+        return bus.recv(timeout=timeout)
+    except Exception as err:  # backends raise CanError, OSError and their own types
+        if _transport_gone(bus, err):
+            raise BusClosedError(f"{_where(bus)} is gone: {err}") from err
+        raise BusReceiveError(f"{_where(bus)}: receive failed: {err}") from err
+
+
+def shutdown_bus(bus: can.BusABC) -> None:
+    """Shut the bus down; ``BusError`` if the backend fails (the bus counts as shut down).
+
+    Call it after closing the log (or catch ``BusError``): a dead transport
+    often fails here too, and that must not cost the record.
+    """
+    try:
+        bus.shutdown()
+    except Exception as err:  # backends raise CanError, OSError and their own types
+        # mark it shut down so python-can does not warn (or retry) at garbage collection,
+        # and release a network backend's socket (python-can-remote keeps it as .socket)
+        with contextlib.suppress(Exception):
+            can.BusABC.shutdown(bus)
+        sock = getattr(bus, "socket", None)
+        if callable(getattr(sock, "close", None)):
+            with contextlib.suppress(OSError):
+                sock.close()
+        raise BusError(f"{_where(bus)}: shutdown failed: {err}") from err
+
+
+#: Formats python-can both writes and reads back, by suffix
+_LOG_SUFFIXES = (".asc", ".blf", ".csv", ".db", ".log", ".mf4", ".trc")
+#: Formats python-can can gzip (``run.asc.gz``): the text ones
+_GZ_SUFFIXES = (".asc", ".csv", ".log", ".trc")
+#: A SIGKILL loses at most this much frame time of a log (the durable-log bound)
+DEFAULT_FLUSH_INTERVAL_S = 0.05
+
+
+def _log_format(p: Path) -> str:
+    """The format suffix of ``p`` (``.blf``, or ``.asc.gz`` ...); ``LogFormatError`` if
+    python-can could not write it and read it back here."""
+    suffixes = [x.lower() for x in p.suffixes]
+    choices = ", ".join([*_LOG_SUFFIXES, *(f"{x}.gz" for x in _GZ_SUFFIXES)])
+    if suffixes and suffixes[-1] == ".gz":
+        inner = suffixes[-2] if len(suffixes) >= 2 else ""
+        if inner not in _GZ_SUFFIXES or len(suffixes) != 2:
+            raise LogFormatError(
+                f"log {str(p)!r}: python-can gzips only {', '.join(_GZ_SUFFIXES)} logs named "
+                "NAME.SUFFIX.gz (no other dots)"
+            )
+        return f"{inner}.gz"
+    suffix = p.suffix.lower()
+    if suffix not in _LOG_SUFFIXES:
+        raise LogFormatError(
+            f"unknown log format {p.suffix!r} for {str(p)!r} (use one of {choices})"
+        )
+    if suffix == ".mf4" and importlib.util.find_spec("asammdf") is None:
+        raise LogFormatError(f"log {str(p)!r}: .mf4 needs the asammdf package (pip install "
+                             "asammdf), or use .blf")
+    return suffix
+
+
+def check_log_path(path: str | Path, *, force: bool = False) -> Path:
+    """Check up front that a log can be written at ``path``; return it as a ``Path``.
+
+    ``LogFormatError`` (one line) for a format that could not be read back, a
+    missing directory, or an existing file without ``force``.
+    """
+    p = Path(path)
+    _log_format(p)
+    if not force and (p.exists() or p.is_symlink()):
+        raise LogFormatError(f"log {str(p)!r} exists (use --force to overwrite it)")
+    if not p.parent.is_dir():
+        raise LogFormatError(f"log {str(p)!r}: no such directory {str(p.parent)!r}")
+    return p
+
+
+class LogWriter:
+    """A python-can log writer that survives a SIGKILL to within ``flush_interval_s``.
+
+    Every :meth:`write` checks the frame time: once ``flush_interval_s`` has
+    passed since the last flush, the frames buffered in the process are handed
+    to the operating system (a BLF container is closed early, a text file is
+    flushed, the SQLite writer commits that often). The caller may also call
+    :meth:`maybe_flush` from a timer off the frame path, so a silent bus is
+    flushed too. Any failure of the file raises :class:`LogWriteError`; the
+    writer then stays failed and :meth:`close` only releases the file.
+
+    Parameters
+    ----------
+    path
+        The log file; the format is chosen by suffix (:func:`check_log_path`).
+    force
+        Overwrite an existing file (otherwise ``LogFormatError``).
+    flush_interval_s
+        Longest stretch of frame time held in the process (``> 0``).
+    """
+
+    def __init__(self, path: str | Path, *, force: bool = False,
+                 flush_interval_s: float = DEFAULT_FLUSH_INTERVAL_S) -> None:
+        if not flush_interval_s > 0:
+            raise LogFormatError(f"flush interval must be positive, got {flush_interval_s!r}")
+        self.path = check_log_path(path, force=force)
+        self.format = _log_format(self.path)
+        self.flush_interval_s = float(flush_interval_s)
+        self.frames_written = 0
+        self.failed: LogWriteError | None = None
+        self._last_flush_s: float | None = None
+        self._closed = False
+        if not force:
+            # claim the name atomically: a file created since the check is not overwritten
+            try:
+                os.close(os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644))
+            except FileExistsError:
+                raise LogFormatError(
+                    f"log {str(self.path)!r} exists (use --force to overwrite it)"
+                ) from None
+            except OSError as err:
+                raise LogFormatError(f"cannot write log {str(self.path)!r}: {err.strerror}") \
+                    from err
+        try:
+            self._writer: Any = can.Logger(str(self.path))
+        except OSError as err:
+            raise LogFormatError(f"cannot write log {str(self.path)!r}: {err.strerror}") from err
+        if isinstance(self._writer, can.SqliteWriter):
+            # its own thread commits at most this long after a frame (documented attribute)
+            self._writer.MAX_TIME_BETWEEN_WRITES = self.flush_interval_s
+
+    # ------------------------------------------------------------------ writing
+
+    def _fail(self, what: str, err: BaseException) -> LogWriteError:
+        reason = getattr(err, "strerror", None) or str(err)
+        self.failed = LogWriteError(f"log {str(self.path)!r}: {what} failed: {reason}")
+        return self.failed
+
+    def on_message_received(self, msg: can.Message) -> None:
+        """Write one python-can message (the python-can ``Listener`` interface)."""
+        if self.failed is not None:
+            raise self.failed
+        if self._closed:
+            raise LogWriteError(f"log {str(self.path)!r} is closed")
+        try:
+            self._writer.on_message_received(msg)
+        except (OSError, ValueError) as err:  # ValueError: I/O on a closed file
+            raise self._fail("write", err) from err
+        self.frames_written += 1
+        self.maybe_flush(msg.timestamp)
+
+    __call__ = on_message_received
+
+    def write(self, arbitration_id: int, data: bytes, timestamp_s: float, *, is_rx: bool,
+              channel: str | None = None) -> None:
+        """Write one frame (standard id); flush if ``flush_interval_s`` has passed."""
+        self.on_message_received(can.Message(
+            arbitration_id=arbitration_id, data=data, is_extended_id=False,
+            timestamp=timestamp_s, is_rx=is_rx, channel=channel,
+        ))
+
+    def maybe_flush(self, now_s: float) -> bool:
+        """Flush if ``flush_interval_s`` has passed since the last flush; ``True`` if it did.
+
+        ``now_s`` is on the clock of the frame timestamps (only differences matter;
+        a clock that goes back restarts the interval).
+        """
+        last = self._last_flush_s
+        if last is None or now_s < last:
+            self._last_flush_s = now_s
+            return False
+        if now_s - last < self.flush_interval_s:
+            return False
+        self.flush()
+        self._last_flush_s = now_s
+        return True
+
+    def flush(self) -> None:
+        """Hand every buffered frame to the operating system now."""
+        if self.failed is not None:
+            raise self.failed
+        if self._closed:
+            return
+        w = self._writer
+        try:
+            if isinstance(w, can.BLFWriter):
+                # close the open container early (python-can only does so at 128 KiB)
+                w._flush()
+            file = getattr(w, "file", None)
+            if file is not None and not file.closed:
+                file.flush()
+        except (OSError, ValueError) as err:
+            raise self._fail("flush", err) from err
+
+    def close(self) -> None:
+        """Finish the file (BLF header, gzip trailer) and close it.
+
+        Raises ``LogWriteError`` if that fails; the file is released either way.
+        Closing twice is harmless.
+        """
+        if self._closed:
+            return
+        self._closed = True
+        w = self._writer
+        try:
+            if self.failed is None:
+                w.stop()
+        except (OSError, ValueError) as err:
+            raise self._fail("close", err) from err
+        finally:
+            file = getattr(w, "file", None)
+            if file is not None:
+                with contextlib.suppress(OSError, ValueError):
+                    file.close()
+        if self.failed is not None:
+            raise self.failed
+
+    stop = close
+    """python-can's name for :meth:`close` (a ``Listener``)."""
+
+    def __enter__(self) -> LogWriter:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def open_log_writer(path: str | Path, *, force: bool = False,
+                    flush_interval_s: float = DEFAULT_FLUSH_INTERVAL_S) -> LogWriter:
+    """A durable :class:`LogWriter` chosen by the file suffix (``.blf``, ``.asc``, ``.log`` ...).
+
+    Refuses (``LogFormatError``, one line) an existing file unless ``force``, and
+    a format that could not be read back.
+    """
+    return LogWriter(path, force=force, flush_interval_s=flush_interval_s)
 
 
 def read_log(path: str | Path) -> Iterator[can.Message]:
@@ -114,11 +427,7 @@ def read_log(path: str | Path) -> Iterator[can.Message]:
     p = Path(path)
     if not p.is_file():
         raise LogFormatError(f"cannot read log {str(p)!r}: no such file")
-    if p.suffix.lower() not in _LOG_SUFFIXES:
-        raise LogFormatError(
-            f"unknown log format {p.suffix!r} for {str(p)!r} "
-            f"(use one of {', '.join(_LOG_SUFFIXES)})"
-        )
+    _log_format(p)
     try:
         with can.LogReader(str(p)) as reader:
             yield from reader
@@ -129,7 +438,7 @@ def read_log(path: str | Path) -> Iterator[can.Message]:
 
 
 def log_frame(
-    writer: can.io.generic.MessageWriter,
+    writer: LogWriter | can.io.generic.MessageWriter,
     arbitration_id: int,
     data: bytes,
     timestamp_s: float,
@@ -137,7 +446,14 @@ def log_frame(
     is_rx: bool,
     channel: str | None = None,
 ) -> None:
-    """Write one frame to a python-can log writer."""
+    """Write one frame to a log writer (a :class:`LogWriter` or any python-can writer).
+
+    With a :class:`LogWriter` this flushes as :meth:`LogWriter.write` does and
+    raises ``LogWriteError`` when the file fails.
+    """
+    if isinstance(writer, LogWriter):
+        writer.write(arbitration_id, data, timestamp_s, is_rx=is_rx, channel=channel)
+        return
     msg = can.Message(
         arbitration_id=arbitration_id,
         data=data,

@@ -38,3 +38,20 @@ class CodecError(LoaderError, ValueError):
 
 class LogFormatError(LoaderError, ValueError):
     """A CAN log file could not be read (unknown format, unreadable, corrupt)."""
+
+
+class BusClosedError(BusError, ConnectionError):
+    """The CAN transport is gone (interface down, python-can-remote server stopped,
+    bus already shut down): no further frame can be sent or received."""
+
+
+class BusSendError(BusError):
+    """One frame could not be sent (e.g. a full transmit queue); the bus may recover."""
+
+
+class BusReceiveError(BusError):
+    """Reading from the bus failed, but the transport is not known to be gone."""
+
+
+class LogWriteError(LoaderError, OSError):
+    """A CAN log could not be written or closed (disk full, I/O error, closed file)."""

@@ -1,16 +1,24 @@
-"""Shared test set-up: hypothesis profiles.
+"""Shared test set-up: hypothesis profiles and a python-can-remote server.
 
-``ci`` is derandomized (the same examples on every run, so a CI failure is
-reproducible and a pass is not luck) and has no deadline (the CI machine is
-shared); ``dev`` keeps hypothesis' random exploration for local runs. The
-profile is ``$HYPOTHESIS_PROFILE`` if set, else ``ci`` when ``CI=true`` (as
-``.ci/run`` and most CI services set it), else ``dev``.
+Hypothesis: ``ci`` is derandomized (the same examples on every run, so a CI
+failure is reproducible and a pass is not luck) and has no deadline (the CI
+machine is shared); ``dev`` keeps hypothesis' random exploration for local
+runs. The profile is ``$HYPOTHESIS_PROFILE`` if set, else ``ci`` when
+``CI=true`` (as ``.ci/run`` and most CI services set it), else ``dev``.
 """
 
 from __future__ import annotations
 
 import os
+import socket
+import subprocess
+import sys
+import time
+import uuid
+from collections.abc import Iterator
+from dataclasses import dataclass
 
+import pytest
 from hypothesis import settings
 
 settings.register_profile("ci", derandomize=True, deadline=None, database=None,
@@ -26,3 +34,60 @@ def _profile() -> str:
 
 
 settings.load_profile(_profile())
+
+
+# --------------------------------------------------------------- python-can-remote
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def stop_process(proc: subprocess.Popen[bytes] | subprocess.Popen[str]) -> None:
+    """Terminate ``proc`` if it still runs (cleanup only: no assertion)."""
+    if proc.poll() is None:
+        proc.terminate()
+        try:
+            proc.wait(5)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(5)
+
+
+@dataclass
+class RemoteServer:
+    """A python-can-remote server on 127.0.0.1 (virtual bus behind it)."""
+
+    url: str
+    proc: subprocess.Popen[bytes]
+
+    def stop(self) -> None:
+        """Stop the server (the transport failure the tests provoke)."""
+        stop_process(self.proc)
+
+
+@pytest.fixture
+def can_remote_server() -> Iterator[RemoteServer]:
+    """A fresh python-can-remote server; ``.url`` is the bus channel, ``.stop()`` kills it."""
+    port = _free_port()
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "can_remote", "--interface", "virtual", "--channel",
+         f"conftest-remote-{uuid.uuid4().hex}", "-H", "127.0.0.1", "-p", str(port)],
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+    )
+    try:
+        deadline = time.monotonic() + 10.0
+        while True:
+            assert proc.poll() is None, "can_remote server exited"
+            try:
+                socket.create_connection(("127.0.0.1", port), timeout=0.2).close()
+                break
+            except OSError:
+                if time.monotonic() > deadline:
+                    pytest.fail("can_remote server did not start listening")
+                time.sleep(0.02)  # polling a port, not waiting for a result
+        yield RemoteServer(f"ws://127.0.0.1:{port}/", proc)
+    finally:
+        stop_process(proc)
