@@ -7,6 +7,7 @@ python-can-remote across processes with its server stopped.
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import time
 from typing import Any
@@ -149,7 +150,6 @@ def test_a_stopped_remote_server_is_a_closed_bus(can_remote_server: RemoteServer
                 send_frame(bus, FRAME)
                 time.sleep(0.01)  # let the peer's reset arrive (not waiting for a result)
     finally:
-        try:
+        # a dead transport may fail to shut down: that is what the helper reports
+        with contextlib.suppress(BusError):
             shutdown_bus(bus)
-        except BusError:
-            pass  # a dead transport may fail to shut down: that is the point of the helper
