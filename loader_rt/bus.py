@@ -220,17 +220,21 @@ def shutdown_bus(bus: can.BusABC) -> None:
 
 #: Formats python-can both writes and reads back, by suffix
 _LOG_SUFFIXES = (".asc", ".blf", ".csv", ".db", ".log", ".mf4", ".trc")
+#: Read, but not written: python-can's SQLite writer commits from its own thread,
+#: each commit an fsync, so no flush interval can bound what a SIGKILL loses
+_READ_ONLY_SUFFIXES = (".db",)
 #: Formats python-can can gzip (``run.asc.gz``): the text ones
 _GZ_SUFFIXES = (".asc", ".csv", ".log", ".trc")
 #: A SIGKILL loses at most this much frame time of a log (the durable-log bound)
 DEFAULT_FLUSH_INTERVAL_S = 0.05
 
 
-def _log_format(p: Path) -> str:
+def _log_format(p: Path, *, writing: bool = True) -> str:
     """The format suffix of ``p`` (``.blf``, or ``.asc.gz`` ...); ``LogFormatError`` if
-    python-can could not write it and read it back here."""
+    python-can could not write it durably (``writing``) and read it back here."""
     suffixes = [x.lower() for x in p.suffixes]
-    choices = ", ".join([*_LOG_SUFFIXES, *(f"{x}.gz" for x in _GZ_SUFFIXES)])
+    usable = [x for x in _LOG_SUFFIXES if not (writing and x in _READ_ONLY_SUFFIXES)]
+    choices = ", ".join([*usable, *(f"{x}.gz" for x in _GZ_SUFFIXES)])
     if suffixes and suffixes[-1] == ".gz":
         inner = suffixes[-2] if len(suffixes) >= 2 else ""
         if inner not in _GZ_SUFFIXES or len(suffixes) != 2:
@@ -243,6 +247,11 @@ def _log_format(p: Path) -> str:
     if suffix not in _LOG_SUFFIXES:
         raise LogFormatError(
             f"unknown log format {p.suffix!r} for {str(p)!r} (use one of {choices})"
+        )
+    if writing and suffix in _READ_ONLY_SUFFIXES:
+        raise LogFormatError(
+            f"log {str(p)!r}: {suffix} logs are read, not written (python-can's SQLite writer "
+            f"cannot be flushed on time); use one of {choices}"
         )
     if suffix == ".mf4" and importlib.util.find_spec("asammdf") is None:
         raise LogFormatError(f"log {str(p)!r}: .mf4 needs the asammdf package (pip install "
@@ -312,9 +321,6 @@ class LogWriter:
             self._writer: Any = can.Logger(str(self.path))
         except OSError as err:
             raise LogFormatError(f"cannot write log {str(self.path)!r}: {err.strerror}") from err
-        if isinstance(self._writer, can.SqliteWriter):
-            # its own thread commits at most this long after a frame (documented attribute)
-            self._writer.MAX_TIME_BETWEEN_WRITES = self.flush_interval_s
 
     # ------------------------------------------------------------------ writing
 
@@ -383,7 +389,8 @@ class LogWriter:
         """Finish the file (BLF header, gzip trailer) and close it.
 
         Raises ``LogWriteError`` if that fails; the file is released either way.
-        Closing twice is harmless.
+        After an earlier failure (already raised by :meth:`write`/:meth:`flush`) it
+        only releases the file. Closing twice is harmless.
         """
         if self._closed:
             return
@@ -399,8 +406,6 @@ class LogWriter:
             if file is not None:
                 with contextlib.suppress(OSError, ValueError):
                     file.close()
-        if self.failed is not None:
-            raise self.failed
 
     stop = close
     """python-can's name for :meth:`close` (a ``Listener``)."""
@@ -427,7 +432,7 @@ def read_log(path: str | Path) -> Iterator[can.Message]:
     p = Path(path)
     if not p.is_file():
         raise LogFormatError(f"cannot read log {str(p)!r}: no such file")
-    _log_format(p)
+    _log_format(p, writing=False)
     try:
         with can.LogReader(str(p)) as reader:
             yield from reader
