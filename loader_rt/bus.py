@@ -211,10 +211,10 @@ def shutdown_bus(bus: can.BusABC) -> None:
         # and release a network backend's socket (python-can-remote keeps it as .socket)
         with contextlib.suppress(Exception):
             can.BusABC.shutdown(bus)
-        sock = getattr(bus, "socket", None)
-        if callable(getattr(sock, "close", None)):
+        close = getattr(getattr(bus, "socket", None), "close", None)
+        if callable(close):
             with contextlib.suppress(OSError):
-                sock.close()
+                close()
         raise BusError(f"{_where(bus)}: shutdown failed: {err}") from err
 
 
