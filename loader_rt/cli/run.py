@@ -5,11 +5,10 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
-import os
 from pathlib import Path
 from typing import Any
 
-from loader_rt.bus import add_bus_arguments, bus_config_from_args
+from loader_rt.bus import add_bus_arguments, bus_config_from_args, check_log_path
 from loader_rt.cli.common import non_negative_float, positive_float
 from loader_rt.config import Profile, load_config, load_profile
 from loader_rt.errors import ConfigError
@@ -50,7 +49,9 @@ def register(sub: Any) -> None:
     p.add_argument("--allow-unstable", action="store_true",
                    help="run a legacy configuration the analysis predicts unstable")
     p.add_argument("--log", type=Path, default=None,
-                   help="record every frame (.blf, .asc, .log, .csv, .trc: by suffix)")
+                   help="record every frame (.blf, .asc, .log, .csv, .trc, or .asc.gz ...: by "
+                        "suffix; flushed every 50 ms; an existing file is refused)")
+    p.add_argument("--force", action="store_true", help="overwrite an existing --log file")
     p.add_argument("--json", action="store_true", help="print one JSON summary at the end")
     p.add_argument("--switch-mode-at", type=positive_float("--switch-mode-at"), default=None,
                    help="switch legacy<->gradient at this time (s), bumplessly")
@@ -61,12 +62,14 @@ def register(sub: Any) -> None:
     rtg.add_argument("--ticker", choices=("auto", "timerfd", "sleep"), default="auto",
                      help="frame timer: timerfd (Linux) or asyncio sleep (portable)")
     rtg.add_argument("--spin-us", type=non_negative_float("--spin-us"), default=0.0,
-                     help="busy-wait this long before each deadline (not with --fifo)")
+                     help="busy-wait this long before each deadline (at most half the frame "
+                          "period; not with --fifo)")
     rtg.add_argument("--fifo", type=int, default=None, metavar="PRIO",
                      help="SCHED_FIFO priority (1-99)")
     rtg.add_argument("--cpus", default=None, help="CPU affinity, e.g. 1 or 2,3")
     rtg.add_argument("--mlock", action="store_true", help="mlockall(MCL_CURRENT|MCL_FUTURE)")
-    rtg.add_argument("--timer-slack-ns", type=int, default=None, help="prctl timer slack")
+    rtg.add_argument("--timer-slack-ns", type=int, default=None,
+                     help="prctl timer slack, 1..1e9 ns")
     rtg.add_argument("--freeze-gc", action="store_true",
                      help="gc.freeze() after start-up; collect only between frames")
     add_bus_arguments(p)
@@ -95,13 +98,18 @@ def build_profile(args: argparse.Namespace) -> Profile:
     return profile
 
 
-def options_from(args: argparse.Namespace) -> RunOptions:
+def options_from(args: argparse.Namespace, profile: Profile | None = None) -> RunOptions:
+    """The run options from the command line, every value checked (``ConfigError``).
+
+    ``profile`` (default: :func:`build_profile`) gives the frame period that
+    bounds ``--spin-us``.
+    """
+    if profile is None:
+        profile = build_profile(args)
     if args.clock is not None and not args.sim and args.clock == "simulated":
         raise ConfigError("--clock simulated needs --sim (a real loader runs in real time)")
     if args.input is not None and not args.sim:
         raise ConfigError("--input drives the virtual loader's pilot: it needs --sim")
-    if args.fifo is not None and not 1 <= args.fifo <= 99:
-        raise ConfigError(f"--fifo must be 1..99, got {args.fifo}")
     if args.fifo is not None and args.spin_us:
         raise ConfigError("--spin-us with --fifo: RT throttling would stall the process; "
                           "use one or the other")
@@ -112,8 +120,9 @@ def options_from(args: argparse.Namespace) -> RunOptions:
         except ValueError:
             raise ConfigError(f"--cpus must be a comma-separated list of CPU numbers, "
                               f"got {args.cpus!r}") from None
-        if any(c < 0 or c >= (os.cpu_count() or 1) for c in cpus):
-            raise ConfigError(f"--cpus {args.cpus}: this machine has CPUs 0..{(os.cpu_count() or 1) - 1}")
+    spin_s = rt.check_spin(args.spin_us * 1e-6, profile.period_s)
+    if args.log is not None:
+        check_log_path(args.log, force=getattr(args, "force", False))
     simulated = args.sim and (args.clock or "simulated") == "simulated"
     duration = args.duration if args.duration is not None else (3.0 if args.sim else None)
     return RunOptions(
@@ -123,14 +132,14 @@ def options_from(args: argparse.Namespace) -> RunOptions:
         pilot=args.input if args.input is not None else ("step:20" if args.sim else "none"),
         log_path=args.log,
         ticker=args.ticker,
-        spin_s=args.spin_us * 1e-6,
-        rt=rt.RtOptions(
+        spin_s=spin_s,
+        rt=rt.check(rt.RtOptions(
             fifo_priority=args.fifo,
             cpus=cpus,
             lock_memory=args.mlock,
             timer_slack_ns=args.timer_slack_ns,
             freeze_gc=args.freeze_gc,
-        ),
+        )),
         allow_unstable=args.allow_unstable,
         rearm_after_s=args.rearm_after if args.rearm_after > 0 else None,
         switch_mode_at_s=args.switch_mode_at,
