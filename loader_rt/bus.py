@@ -54,6 +54,7 @@ Frame = can.Message
 __all__ = [
     "DEFAULT_FLUSH_INTERVAL_S",
     "Bus",
+    "ContainedBus",
     "Frame",
     "LogWriter",
     "add_bus_arguments",
@@ -216,6 +217,51 @@ def shutdown_bus(bus: can.BusABC) -> None:
             with contextlib.suppress(OSError):
                 close()
         raise BusError(f"{_where(bus)}: shutdown failed: {err}") from err
+
+
+class ContainedBus:
+    """A python-can bus whose ``send``/``recv``/``shutdown`` raise only loader-rt errors.
+
+    For code that calls ``bus.send(frame)`` and ``bus.recv(timeout)`` directly
+    (the virtual loader's node): wrap the bus once, and a dead transport is a
+    :class:`~loader_rt.errors.BusClosedError` instead of whatever the backend
+    raises. With ``tolerate=True`` a failed send (full transmit queue) drops
+    that frame and a failed read returns ``None``, each counted in
+    :attr:`send_failures`/:attr:`recv_failures`, as real hardware would lose a
+    frame; ``BusClosedError`` is always raised. Other attributes are the bus's.
+    """
+
+    def __init__(self, bus: can.BusABC, *, tolerate: bool = False) -> None:
+        self.inner = bus
+        self.tolerate = tolerate
+        self.send_failures = 0
+        self.recv_failures = 0
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        """:func:`send_frame`; a ``BusSendError`` is counted instead when tolerated."""
+        try:
+            send_frame(self.inner, msg, timeout)
+        except BusSendError:
+            if not self.tolerate:
+                raise
+            self.send_failures += 1
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        """:func:`recv_frame`; a ``BusReceiveError`` is counted (and ``None``) when tolerated."""
+        try:
+            return recv_frame(self.inner, timeout)
+        except BusReceiveError:
+            if not self.tolerate:
+                raise
+            self.recv_failures += 1
+            return None
+
+    def shutdown(self) -> None:
+        """:func:`shutdown_bus`."""
+        shutdown_bus(self.inner)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.inner, name)
 
 
 #: Formats python-can both writes and reads back, by suffix

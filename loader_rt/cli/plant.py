@@ -2,8 +2,15 @@
 
 Runs :class:`~loader_rt.plant.node.VirtualLoader` at the loader's sample period on
 absolute monotonic deadlines (the runtime's frame scheduler: timerfd on Linux,
-asyncio sleep elsewhere) until ``--duration`` ends or SIGINT/SIGTERM arrives; then
-closes the bus and exits 0.
+asyncio sleep elsewhere) until ``--duration`` ends or a signal arrives, then
+closes the bus.
+
+Exit codes: 0 when the duration ends or on SIGINT, SIGTERM or SIGHUP (each a
+clean stop: the summary line, the bus shut down); 2 for a bad argument or
+configuration; 3 when the CAN transport goes away (interface down,
+python-can-remote server stopped): one error line, no traceback. A frame the
+bus refuses to send (full transmit queue) is dropped and counted, as the
+hardware would lose it.
 """
 
 from __future__ import annotations
@@ -17,10 +24,10 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from loader_rt.bus import add_bus_arguments, bus_config_from_args, open_bus
+from loader_rt.bus import ContainedBus, add_bus_arguments, bus_config_from_args, open_bus
 from loader_rt.cli.common import positive_float
 from loader_rt.config import Profile, load_config, load_profile
-from loader_rt.errors import ConfigError
+from loader_rt.errors import BusClosedError, BusError, ConfigError
 from loader_rt.messages import Axis
 from loader_rt.plant.dynamics import PilotForce
 from loader_rt.plant.node import VirtualLoader
@@ -115,47 +122,83 @@ def _ticker(choice: str) -> Ticker:
     return SleepTicker()
 
 
-async def _run(loader: VirtualLoader, ticker: Ticker, duration_s: float | None) -> int:
+#: Exit code when the CAN transport goes away mid-run
+EXIT_BUS_LOST = 3
+_STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+
+
+class _Stopped(BaseException):
+    """A stop signal before the frame loop runs (start-up): exit cleanly."""
+
+
+def _stop_early(signum: int, _frame: object) -> None:
+    raise _Stopped(signum)
+
+
+async def _serve(profile: Profile, axes: tuple[Axis, ...], pilots: dict[Axis, PilotForce],
+                 ticker: Ticker, duration_s: float | None) -> None:
     stop = asyncio.Event()
     aio = asyncio.get_running_loop()
     installed: list[signal.Signals] = []
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        with contextlib.suppress(NotImplementedError, RuntimeError):
+    for sig in _STOP_SIGNALS:  # before the bus opens; kept until it is closed
+        with contextlib.suppress(NotImplementedError, RuntimeError, ValueError):
             aio.add_signal_handler(sig, stop.set)
             installed.append(sig)
-    scheduler = FrameScheduler(loader.period_s, ticker)
-    max_frames = None if duration_s is None else max(1, round(duration_s / loader.period_s))
+    lost = False
     try:
-        stats = await scheduler.run(lambda tick: loader.sample(tick.deadline_s), stop=stop,
+        bus = ContainedBus(open_bus(profile.bus), tolerate=True)
+        try:
+            loader = VirtualLoader(profile, bus, pilot=pilots, axes=axes)
+            print(
+                f"loader-rt plant: {profile.name}, axes {','.join(a.label for a in axes)}, "
+                f"sample {loader.period_s * 1e3:g} ms, inner {1 / loader.inner_step_s:g} Hz"
+                f"{' (ideal)' if profile.loader.ideal_continuous else ''}, on "
+                f"{profile.bus.interface}:{profile.bus.channel}",
+                file=sys.stderr, flush=True,
+            )
+            scheduler = FrameScheduler(loader.period_s, ticker)
+            max_frames = None if duration_s is None else max(1, round(duration_s / loader.period_s))
+            try:
+                await scheduler.run(lambda tick: loader.sample(tick.deadline_s), stop=stop,
                                     max_frames=max_frames)
+            except BusClosedError:
+                lost = True
+                raise
+            finally:
+                errors = sum(loader.rx_errors.values())
+                print(
+                    f"loader-rt plant: stopped after {loader.samples} samples, "
+                    f"{loader.rx_commands} commands, {errors} rejected frames, "
+                    f"{scheduler.stats.overruns} overruns, {bus.send_failures} failed sends",
+                    file=sys.stderr, flush=True,
+                )
+        finally:
+            try:
+                bus.shutdown()
+            except BusError as err:
+                if not lost:  # a lost transport fails here too: its error line says it all
+                    print(f"loader-rt plant: warning: {err}", file=sys.stderr, flush=True)
     finally:
         for sig in installed:
             aio.remove_signal_handler(sig)
-    return stats.overruns
 
 
 def main(args: argparse.Namespace) -> int:
-    profile = build_profile(args)
-    axes = parse_axes(args.axes, profile)
-    pilots = parse_inputs(args.input, axes)
-    ticker = _ticker(args.ticker)
-    bus = open_bus(profile.bus)
+    previous = {sig: signal.signal(sig, _stop_early) for sig in _STOP_SIGNALS}
     try:
-        loader = VirtualLoader(profile, bus, pilot=pilots, axes=axes)
-        print(
-            f"loader-rt plant: {profile.name}, axes {','.join(a.label for a in axes)}, "
-            f"sample {loader.period_s * 1e3:g} ms, inner {1 / loader.inner_step_s:g} Hz"
-            f"{' (ideal)' if profile.loader.ideal_continuous else ''}, on "
-            f"{profile.bus.interface}:{profile.bus.channel}",
-            file=sys.stderr, flush=True,
-        )
-        overruns = asyncio.run(_run(loader, ticker, args.duration))
-        errors = sum(loader.rx_errors.values())
-        print(
-            f"loader-rt plant: stopped after {loader.samples} samples, "
-            f"{loader.rx_commands} commands, {errors} rejected frames, {overruns} overruns",
-            file=sys.stderr, flush=True,
-        )
+        profile = build_profile(args)
+        axes = parse_axes(args.axes, profile)
+        pilots = parse_inputs(args.input, axes)
+        ticker = _ticker(args.ticker)
+        asyncio.run(_serve(profile, axes, pilots, ticker, args.duration))
+    except _Stopped:
+        return 0
+    except BusClosedError as err:
+        if args.debug:
+            raise
+        print(f"loader-rt plant: error: {err}", file=sys.stderr, flush=True)
+        return EXIT_BUS_LOST
     finally:
-        bus.shutdown()
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
     return 0
