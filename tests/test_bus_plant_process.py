@@ -4,6 +4,7 @@ one error line and exit code 3 (python-can-remote on 127.0.0.1, server stopped).
 from __future__ import annotations
 
 import signal
+import socket
 import subprocess
 import sys
 import threading
@@ -78,3 +79,27 @@ def test_a_stopped_remote_server_ends_the_plant_with_exit_3(
     assert not any("Traceback" in x or x.startswith(" ") for x in plant.lines), plant.lines
     # the stop summary is still printed
     assert any(x.startswith("loader-rt plant: stopped after") for x in plant.lines)
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT, signal.SIGHUP],
+                         ids=["SIGTERM", "SIGINT", "SIGHUP"])
+def test_a_signal_during_a_blocked_start_up_is_a_clean_exit(sig: signal.Signals) -> None:
+    """Start-up window: the bus open hangs (a server that accepts and never answers the
+    websocket handshake); the signal must still end the process, cleanly."""
+    with socket.socket() as server:
+        server.bind(("127.0.0.1", 0))
+        server.listen(1)
+        server.settimeout(60)
+        port = server.getsockname()[1]
+        plant = Plant("-i", "remote", "-c", f"ws://127.0.0.1:{port}/")
+        try:
+            conn, _ = server.accept()
+            with conn:
+                conn.settimeout(60)
+                assert b"Upgrade" in conn.recv(4096)  # the plant now waits for the answer
+                plant.proc.send_signal(sig)
+                code = plant.finish()
+        finally:
+            stop_process(plant.proc)
+    assert code == 0, plant.lines
+    assert not any("Traceback" in x or "error" in x for x in plant.lines), plant.lines

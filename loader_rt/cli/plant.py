@@ -24,7 +24,14 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from loader_rt.bus import ContainedBus, add_bus_arguments, bus_config_from_args, open_bus
+from loader_rt.bus import (
+    Bus,
+    ContainedBus,
+    add_bus_arguments,
+    bus_config_from_args,
+    open_bus,
+    shutdown_bus,
+)
 from loader_rt.cli.common import positive_float
 from loader_rt.config import Profile, load_config, load_profile
 from loader_rt.errors import BusClosedError, BusError, ConfigError
@@ -140,47 +147,52 @@ async def _serve(profile: Profile, axes: tuple[Axis, ...], pilots: dict[Axis, Pi
     stop = asyncio.Event()
     aio = asyncio.get_running_loop()
     installed: list[signal.Signals] = []
-    for sig in _STOP_SIGNALS:  # before the bus opens; kept until it is closed
-        with contextlib.suppress(NotImplementedError, RuntimeError, ValueError):
-            aio.add_signal_handler(sig, stop.set)
-            installed.append(sig)
     lost = False
+    raw: Bus | None = None
     try:
-        bus = ContainedBus(open_bus(profile.bus), tolerate=True)
+        # Opening may block (a python-can-remote server that accepts but never
+        # answers): main()'s handlers stay until it returns, so a signal here ends
+        # start-up at once (_Stopped) instead of waiting for an event loop turn.
+        raw = open_bus(profile.bus)
+        for sig in _STOP_SIGNALS:  # from here on a signal is a clean stop of the loop
+            with contextlib.suppress(NotImplementedError, RuntimeError, ValueError):
+                aio.add_signal_handler(sig, stop.set)
+                installed.append(sig)
+        bus = ContainedBus(raw, tolerate=True)
+        loader = VirtualLoader(profile, bus, pilot=pilots, axes=axes)
+        print(
+            f"loader-rt plant: {profile.name}, axes {','.join(a.label for a in axes)}, "
+            f"sample {loader.period_s * 1e3:g} ms, inner {1 / loader.inner_step_s:g} Hz"
+            f"{' (ideal)' if profile.loader.ideal_continuous else ''}, on "
+            f"{profile.bus.interface}:{profile.bus.channel}",
+            file=sys.stderr, flush=True,
+        )
+        scheduler = FrameScheduler(loader.period_s, ticker)
+        max_frames = None if duration_s is None else max(1, round(duration_s / loader.period_s))
         try:
-            loader = VirtualLoader(profile, bus, pilot=pilots, axes=axes)
+            await scheduler.run(lambda tick: loader.sample(tick.deadline_s), stop=stop,
+                                max_frames=max_frames)
+        except BusClosedError:
+            lost = True
+            raise
+        finally:
+            errors = sum(loader.rx_errors.values())
             print(
-                f"loader-rt plant: {profile.name}, axes {','.join(a.label for a in axes)}, "
-                f"sample {loader.period_s * 1e3:g} ms, inner {1 / loader.inner_step_s:g} Hz"
-                f"{' (ideal)' if profile.loader.ideal_continuous else ''}, on "
-                f"{profile.bus.interface}:{profile.bus.channel}",
+                f"loader-rt plant: stopped after {loader.samples} samples, "
+                f"{loader.rx_commands} commands, {errors} rejected frames, "
+                f"{scheduler.stats.overruns} overruns, {bus.send_failures} failed sends",
                 file=sys.stderr, flush=True,
             )
-            scheduler = FrameScheduler(loader.period_s, ticker)
-            max_frames = None if duration_s is None else max(1, round(duration_s / loader.period_s))
+    finally:
+        if raw is not None:
             try:
-                await scheduler.run(lambda tick: loader.sample(tick.deadline_s), stop=stop,
-                                    max_frames=max_frames)
-            except BusClosedError:
-                lost = True
-                raise
-            finally:
-                errors = sum(loader.rx_errors.values())
-                print(
-                    f"loader-rt plant: stopped after {loader.samples} samples, "
-                    f"{loader.rx_commands} commands, {errors} rejected frames, "
-                    f"{scheduler.stats.overruns} overruns, {bus.send_failures} failed sends",
-                    file=sys.stderr, flush=True,
-                )
-        finally:
-            try:
-                bus.shutdown()
+                shutdown_bus(raw)
             except BusError as err:
                 if not lost:  # a lost transport fails here too: its error line says it all
                     print(f"loader-rt plant: warning: {err}", file=sys.stderr, flush=True)
-    finally:
-        for sig in installed:
+        for sig in installed:  # kept until the bus is closed and the summary printed
             aio.remove_signal_handler(sig)
+            signal.signal(sig, _stop_early)  # main() restores the original handlers
 
 
 def main(args: argparse.Namespace) -> int:
