@@ -271,6 +271,8 @@ _LOG_SUFFIXES = (".asc", ".blf", ".csv", ".db", ".log", ".mf4", ".trc")
 _READ_ONLY_SUFFIXES = (".db",)
 #: Formats python-can can gzip (``run.asc.gz``): the text ones
 _GZ_SUFFIXES = (".asc", ".csv", ".log", ".trc")
+#: Size of a BLF file header (python-can writes it when the file is opened)
+_BLF_HEADER_BYTES = 144
 #: A SIGKILL loses at most this much frame time of a log (the durable-log bound)
 DEFAULT_FLUSH_INTERVAL_S = 0.05
 
@@ -326,10 +328,12 @@ class LogWriter:
     Every :meth:`write` checks the frame time: once ``flush_interval_s`` has
     passed since the last flush, the frames buffered in the process are handed
     to the operating system (a BLF container is closed early, a text file is
-    flushed, the SQLite writer commits that often). The caller may also call
-    :meth:`maybe_flush` from a timer off the frame path, so a silent bus is
-    flushed too. Any failure of the file raises :class:`LogWriteError`; the
-    writer then stays failed and :meth:`close` only releases the file.
+    flushed). With ``auto_flush=False`` writes never flush and the caller calls
+    :meth:`maybe_flush` itself, e.g. after the frame's work so that the flush
+    stays off the frame path (a BLF flush is ~0.1 ms, a gzip one ~0.9 ms: see
+    ``tools/bench_logs.py``); calling it from a timer also flushes a silent bus.
+    Any failure of the file raises :class:`LogWriteError`; the writer then stays
+    failed and :meth:`close` only releases the file.
 
     Parameters
     ----------
@@ -339,15 +343,20 @@ class LogWriter:
         Overwrite an existing file (otherwise ``LogFormatError``).
     flush_interval_s
         Longest stretch of frame time held in the process (``> 0``).
+    auto_flush
+        Flush from :meth:`write` (default); ``False``: only :meth:`maybe_flush`
+        and :meth:`flush` do.
     """
 
     def __init__(self, path: str | Path, *, force: bool = False,
-                 flush_interval_s: float = DEFAULT_FLUSH_INTERVAL_S) -> None:
+                 flush_interval_s: float = DEFAULT_FLUSH_INTERVAL_S,
+                 auto_flush: bool = True) -> None:
         if not flush_interval_s > 0:
             raise LogFormatError(f"flush interval must be positive, got {flush_interval_s!r}")
         self.path = check_log_path(path, force=force)
         self.format = _log_format(self.path)
         self.flush_interval_s = float(flush_interval_s)
+        self.auto_flush = auto_flush
         self.frames_written = 0
         self.failed: LogWriteError | None = None
         self._last_flush_s: float | None = None
@@ -363,10 +372,19 @@ class LogWriter:
             except OSError as err:
                 raise LogFormatError(f"cannot write log {str(self.path)!r}: {err.strerror}") \
                     from err
+        # BLF: zlib level 1 compresses a 50 ms container 2.4x faster than python-can's
+        # default level 6, to within 2 % of its size
+        options = {"compression_level": 1} if self.format == ".blf" else {}
         try:
-            self._writer: Any = can.Logger(str(self.path))
+            self._writer: Any = can.Logger(str(self.path), **options)
         except OSError as err:
             raise LogFormatError(f"cannot write log {str(self.path)!r}: {err.strerror}") from err
+        try:
+            self.flush()  # the file header on disk at once: killed before any frame, still a log
+        except LogWriteError as err:
+            self.close()
+            raise LogFormatError(f"cannot write log {str(self.path)!r}: {err.__cause__}") \
+                from err
 
     # ------------------------------------------------------------------ writing
 
@@ -386,7 +404,8 @@ class LogWriter:
         except (OSError, ValueError) as err:  # ValueError: I/O on a closed file
             raise self._fail("write", err) from err
         self.frames_written += 1
-        self.maybe_flush(msg.timestamp)
+        if self.auto_flush:
+            self.maybe_flush(msg.timestamp)
 
     __call__ = on_message_received
 
@@ -464,13 +483,15 @@ class LogWriter:
 
 
 def open_log_writer(path: str | Path, *, force: bool = False,
-                    flush_interval_s: float = DEFAULT_FLUSH_INTERVAL_S) -> LogWriter:
+                    flush_interval_s: float = DEFAULT_FLUSH_INTERVAL_S,
+                    auto_flush: bool = True) -> LogWriter:
     """A durable :class:`LogWriter` chosen by the file suffix (``.blf``, ``.asc``, ``.log`` ...).
 
     Refuses (``LogFormatError``, one line) an existing file unless ``force``, and
     a format that could not be read back.
     """
-    return LogWriter(path, force=force, flush_interval_s=flush_interval_s)
+    return LogWriter(path, force=force, flush_interval_s=flush_interval_s,
+                     auto_flush=auto_flush)
 
 
 def read_log(path: str | Path) -> Iterator[can.Message]:
@@ -478,7 +499,10 @@ def read_log(path: str | Path) -> Iterator[can.Message]:
     p = Path(path)
     if not p.is_file():
         raise LogFormatError(f"cannot read log {str(p)!r}: no such file")
-    _log_format(p, writing=False)
+    fmt = _log_format(p, writing=False)
+    if fmt == ".blf" and p.stat().st_size < _BLF_HEADER_BYTES:
+        # python-can's reader would fail on the header and leave the file open
+        raise LogFormatError(f"cannot parse log {str(p)!r}: shorter than a BLF file header")
     try:
         with can.LogReader(str(p)) as reader:
             yield from reader

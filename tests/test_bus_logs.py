@@ -88,6 +88,20 @@ def test_maybe_flush_from_a_timer_flushes_a_silent_bus(tmp_path: Path) -> None:
         w.close()
 
 
+def test_without_auto_flush_only_maybe_flush_flushes(tmp_path: Path) -> None:
+    path = tmp_path / "manual.blf"
+    w = LogWriter(path, flush_interval_s=0.05, auto_flush=False)
+    try:
+        for i in range(200):  # 200 ms of frame time, never flushed by write()
+            w.write(0x100, _payload(i), i * FRAME_PERIOD_S, is_rx=True)
+        assert _frames_of(path) == []
+        assert not w.maybe_flush(0.0)  # first call starts the interval
+        assert w.maybe_flush(0.2)
+        assert len(_frames_of(path)) == 200
+    finally:
+        w.close()
+
+
 def test_an_existing_log_is_not_overwritten(tmp_path: Path) -> None:
     path = tmp_path / "old.blf"
     path.write_bytes(b"precious")
@@ -128,14 +142,17 @@ def test_mf4_without_asammdf_is_refused(tmp_path: Path) -> None:
 
 @pytest.mark.skipif(not os.path.exists("/dev/full"), reason="no /dev/full")
 @pytest.mark.parametrize("suffix", [".blf", ".asc", ".log", ".csv", ".trc", ".asc.gz"])
-def test_a_full_disk_raises_log_write_error(tmp_path: Path, suffix: str) -> None:
-    """The issue's reproduction: --log is a symlink to /dev/full."""
+def test_a_full_disk_is_a_one_line_project_error(tmp_path: Path, suffix: str) -> None:
+    """The issue's reproduction: --log is a symlink to /dev/full. A format with a file
+    header fails at open (LogFormatError, before the run); the others at the first
+    flush (LogWriteError, which the loop catches)."""
     link = tmp_path / f"full{suffix}"
     link.symlink_to("/dev/full")
     try:
         w = open_log_writer(link, force=True)
-    except LogFormatError:
-        pytest.fail("opening /dev/full must work; the first flush fails")
+    except LogFormatError as err:
+        assert "No space left" in str(err) and "\n" not in str(err)
+        return
     with pytest.raises(LogWriteError, match="No space left") as info:
         for i in range(10_000):
             w.write(0x100, _payload(i), i * FRAME_PERIOD_S, is_rx=True)
@@ -145,6 +162,16 @@ def test_a_full_disk_raises_log_write_error(tmp_path: Path, suffix: str) -> None
     with pytest.raises(LogWriteError):
         w.write(0x100, b"", 100.0, is_rx=True)
     w.close()
+    w.close()
+
+
+def test_a_full_disk_mid_run_raises_log_write_error_for_blf(tmp_path: Path) -> None:
+    """BLF fails at open on /dev/full; mid-run the disk fills under an open writer."""
+    w = open_log_writer(tmp_path / "run.blf")
+    w._writer.file = _FullDisk(w._writer.file)
+    with pytest.raises(LogWriteError, match="No space left"):
+        for i in range(200):
+            w.write(0x100, _payload(i), i * FRAME_PERIOD_S, is_rx=True)
     w.close()
 
 
