@@ -7,7 +7,6 @@ import math
 import os
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -238,11 +237,10 @@ def test_cli_run_period_override_is_range_checked(capsys: pytest.CaptureFixture[
     assert code == 2 and "period_s" in err and err.count("\n") == 1
 
 
-def test_plant_with_dev_zero_config_exits_quickly_across_processes() -> None:
-    """The real command in a subprocess: refused at once, one line, no traceback."""
-    t0 = time.monotonic()
+def test_plant_with_dev_zero_config_is_refused_across_processes() -> None:
+    """The real command in a subprocess: refused (it read without bound before; the
+    subprocess timeout turns a hang into a failure), one line, no traceback."""
     proc = subprocess.run([sys.executable, "-m", "loader_rt", "plant", "--config", "/dev/zero"],
                           capture_output=True, text=True, timeout=60, check=False)
     assert proc.returncode == 2
     assert proc.stderr.count("\n") == 1 and "Traceback" not in proc.stderr
-    assert time.monotonic() - t0 < 60  # bounded by the timeout, not a timing claim
