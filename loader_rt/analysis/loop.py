@@ -369,7 +369,7 @@ def stick_mode_from_s(
     one. If no oscillatory pole remains, the two slowest real poles form an
     overdamped equivalent (see :class:`Mode`), leaving out the poles marked
     in ``exclude`` (a boolean mask like ``poles_s``: the actuator-lag pole,
-    see :func:`lag_pole_mask`).
+    see :func:`_lag_pole_mask`).
     """
     s = np.asarray(poles_s, dtype=np.complex128)
     nyq = np.asarray(nyquist_rad_per_s, dtype=np.float64)[..., None]
@@ -423,8 +423,8 @@ def z_to_s(poles_z: ComplexArray, period_s: Any) -> ComplexArray:
     return out
 
 
-def lag_pole_mask(
-    matrix: FloatArray, poles_s: ComplexArray, *, nyquist_rad_per_s: Any = np.inf
+def _lag_pole_mask(
+    vectors: ComplexArray, poles_s: ComplexArray, nyquist_rad_per_s: Any
 ) -> npt.NDArray[np.bool_]:
     """Mark the actuator-lag pole among the real poles of a loop with lag.
 
@@ -436,17 +436,17 @@ def lag_pole_mask(
     -10 and a double -14.14 gave omega_n = sqrt(10 * 14.14) = 11.89).
 
     The lag pole is the real pole in which the stick position participates
-    least: the modal participation factor ``p_i = v_0i w_i0`` (right and left
-    eigenvectors of ``matrix``, state 0 = stick position), scale-free and
-    exactly 0 for an uncoupled lag. Near a double stick root the two stick
-    factors grow large (the eigenvectors become parallel), which only makes
-    them more clearly the stick's. ``poles_s`` are the eigenvalues of
-    ``matrix`` mapped to the s plane, in the order ``np.linalg.eig`` gives.
+    least: the modal participation factor ``p_i = v_0i w_i0`` (right
+    eigenvectors ``vectors`` as columns, left ones the rows of their inverse;
+    state 0 = stick position), scale-free and exactly 0 for an uncoupled lag.
+    Near a double stick root the two stick factors grow large (the
+    eigenvectors become parallel), which only makes them more clearly the
+    stick's. ``poles_s`` are the eigenvalues in the s plane, in the order of
+    ``vectors``' columns.
     """
     s = np.asarray(poles_s, dtype=np.complex128)
     nyq = np.asarray(nyquist_rad_per_s, dtype=np.float64)[..., None]
     _, _, _, real = _classify(s, nyq)
-    _, vectors = np.linalg.eig(matrix)
     left = np.linalg.pinv(vectors)  # rows: left eigenvectors (no raise if near-defective)
     share = np.abs(vectors[..., 0, :] * left[..., :, 0])
     share = np.where(real, share, np.inf)
@@ -457,35 +457,43 @@ def lag_pole_mask(
     return mask
 
 
-def _with_lag_set_aside(
-    loop: Loop, matrix: FloatArray, to_s: Any, nyquist_rad_per_s: Any
-) -> Mode:
-    """The stick mode of ``matrix``; where lagged and overdamped, without the lag pole."""
-    poles_s = to_s(np.linalg.eigvals(matrix).astype(np.complex128))
-    mode = stick_mode_from_s(poles_s, nyquist_rad_per_s=nyquist_rad_per_s)
-    overdamped = (mode.omega_d_rad_per_s == 0.0) & (loop.tau > 0)
-    if not np.any(overdamped):
+def _with_lag_set_aside(loop: Loop, matrix: FloatArray, *, sampled: bool) -> Mode:
+    """The stick mode of ``matrix`` (sampled z-plane or continuous s-plane loop);
+    where the loop has a lag and no oscillatory pair, without the lag pole."""
+    period = loop.period
+    if sampled:
+        poles_s = z_to_s(np.linalg.eigvals(matrix).astype(np.complex128), period)
+        nyq: Any = np.pi / period
+    else:
+        poles_s = _blank_placeholder(loop, np.linalg.eigvals(matrix).astype(np.complex128))
+        nyq = np.inf
+    mode = stick_mode_from_s(poles_s, nyquist_rad_per_s=nyq)
+    need = (mode.omega_d_rad_per_s == 0.0) & (loop.tau > 0)
+    if not np.any(need):
         return mode
-    # Rare path (eigenvectors cost more): recompute poles and vectors together so
-    # the mask lines up with the poles it marks.
-    values = np.linalg.eig(matrix)[0].astype(np.complex128)
-    poles_s = to_s(values)
-    mask = lag_pole_mask(matrix, poles_s, nyquist_rad_per_s=nyquist_rad_per_s)
-    mask &= (loop.tau > 0)[..., None]
-    return stick_mode_from_s(poles_s, nyquist_rad_per_s=nyquist_rad_per_s, exclude=mask)
+    # Rare path, only where needed (eigenvectors cost more): poles and vectors
+    # together, so the mask lines up with the poles it marks. A lagged loop has
+    # no placeholder pole to blank.
+    values, vectors = np.linalg.eig(matrix[need])
+    values = values.astype(np.complex128)
+    sub_poles = z_to_s(values, period[need]) if sampled else values
+    sub_nyq = np.pi / period[need] if sampled else np.inf
+    mask = _lag_pole_mask(vectors.astype(np.complex128), sub_poles, sub_nyq)
+    sub = stick_mode_from_s(sub_poles, nyquist_rad_per_s=sub_nyq, exclude=mask)
+    fields = {}
+    for f in dataclasses.fields(Mode):
+        merged = np.array(getattr(mode, f.name), copy=True)
+        merged[need] = getattr(sub, f.name)
+        fields[f.name] = merged
+    return Mode(**fields)
 
 
 def sampled_stick_mode(loop: Loop) -> Mode:
     """The stick mode of the sampled loop from its closed-loop eigenvalues."""
-    return _with_lag_set_aside(
-        loop,
-        closed_loop_matrix(loop),
-        lambda z: z_to_s(z, loop.period),
-        np.pi / loop.period,
-    )
+    return _with_lag_set_aside(loop, closed_loop_matrix(loop), sampled=True)
 
 
 def continuous_stick_mode(loop: Loop) -> Mode:
     """The stick mode of the all-analog loop (same selection rule, no Nyquist limit)."""
     a, _ = continuous_matrix(loop)
-    return _with_lag_set_aside(loop, a, lambda p: _blank_placeholder(loop, p), np.inf)
+    return _with_lag_set_aside(loop, a, sampled=False)
