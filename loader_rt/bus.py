@@ -396,7 +396,7 @@ class LogWriter:
     def on_message_received(self, msg: can.Message) -> None:
         """Write one python-can message (the python-can ``Listener`` interface)."""
         if self.failed is not None:
-            raise self.failed
+            raise LogWriteError(str(self.failed))  # a fresh one: no traceback pile-up
         if self._closed:
             raise LogWriteError(f"log {str(self.path)!r} is closed")
         try:
@@ -436,7 +436,7 @@ class LogWriter:
     def flush(self) -> None:
         """Hand every buffered frame to the operating system now."""
         if self.failed is not None:
-            raise self.failed
+            raise LogWriteError(str(self.failed))  # a fresh one: no traceback pile-up
         if self._closed:
             return
         w = self._writer
