@@ -96,6 +96,8 @@ def test_small_period_step_overshoot_approaches_continuous(m: float, k: float,
 @FAST
 @given(m=masses, k=gradients, x=st.floats(0.01, 0.25), k1=bobs, tau=lags,
        b1=st.sampled_from([0.0, 10.0]))
+# found by a random seed: b_min = 3.4e-4 N s/m, radius 1 - 1.1e-10 at 1.001 b_min
+@example(m=2.58203125, k=3495.0, x=0.01, k1=24.465, tau=0.02, b1=10.0)
 def test_stability_is_monotone_in_damping(m: float, k: float, x: float, k1: float, tau: float,
                                           b1: float) -> None:
     wc = _omega(m, k + k1 * 3.2808)
@@ -110,8 +112,11 @@ def test_stability_is_monotone_in_damping(m: float, k: float, x: float, k1: floa
     assert stable[first] and stable[first:].all()
     assert not stable[:first].any()
     if b_min > 0:
-        assert bool(is_stable(base.replace(damping_n_s_per_m=b_min * 1.001)))
-        assert not bool(is_stable(base.replace(damping_n_s_per_m=b_min * 0.999)))
+        # b_min is where the spectral radius crosses 1 exactly: test that boundary with
+        # margin 0 (with the default 1e-9 margin a loop whose radius hardly moves with b,
+        # e.g. b_min = 3e-4 N s/m, is still within the margin 0.1 % above b_min)
+        assert bool(is_stable(base.replace(damping_n_s_per_m=b_min * 1.001), margin=0.0))
+        assert not bool(is_stable(base.replace(damping_n_s_per_m=b_min * 0.999), margin=0.0))
 
 
 @settings(max_examples=10, deadline=None)
