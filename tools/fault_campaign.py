@@ -400,8 +400,9 @@ class Seen:
     """(arrival, force) of the daemon's ForceCmd_Pitch."""
     gradients: list[tuple[float, tuple[float, float, float]]] = field(default_factory=list)
     controls: list[tuple[float, ControlCommand]] = field(default_factory=list)
-    timing: list[tuple[float, int]] = field(default_factory=list)
-    """(arrival, frame index) of the daemon's FeelTiming frames (its frame clock)."""
+    timing: list[tuple[float, int, float]] = field(default_factory=list)
+    """(arrival, frame index, wake latency of the frame before, s) of the daemon's
+    FeelTiming frames (its frame clock)."""
     injected_seen: int = 0
     injected_last_s: float | None = None
     """When the recorder saw the last injected frame (the bridge's lag behind the sender)."""
@@ -464,7 +465,7 @@ def observe(ctx: Ctx) -> Seen:
                 index = last + (msg.frame_counter - last) % 65536
             else:
                 index = msg.frame_counter
-            seen.timing.append((t, index))
+            seen.timing.append((t, index, msg.wake_latency_us * 1e-6))
             continue
         if getattr(msg, "axis", None) is not P:
             continue
@@ -512,29 +513,46 @@ class FrameClock:
     frames): in the recorder's stream a command decided in frame k follows
     FeelTiming k. An event of frame k is stamped on the daemon's clock at
     ``s0 + k T + wake latency``; ``s0`` comes from events whose frame is seen on the
-    bus (the first ENGAGE, the final DISENGAGE): the smallest ``t - k T`` of them.
+    bus (the first ENGAGE, every REARM, the final DISENGAGE): the smallest
+    ``t - k T - wake latency of frame k`` of them (FeelTiming carries the latency).
     """
 
     def __init__(self, ctx: Ctx, seen: Seen) -> None:
         self.period_s = ctx.period_s
-        self.arrivals = [a for a, _ in seen.timing]
-        self.index = [k for _, k in seen.timing]
+        self.arrivals = [a for a, _, _ in seen.timing]
+        self.index = [k for _, k, _ in seen.timing]
+        # FeelTiming k carries the wake latency of frame k - 1
+        wake = {k - 1: w for _, k, w in seen.timing}
         cycle = Codec().cycle_time_s(Codec().frame_id(FeelTiming)) or 0.0
         self.every = max(1, round(cycle / ctx.period_s))
         if not self.arrivals:
             raise CampaignError(f"{ctx.fault.name}: the recorder saw no FeelTiming frame")
-        anchors: list[float] = []
         events = ctx.summary.get("events", [])
-        pairs = ((ControlRequest.ENGAGE, "engage_sent", 0), (ControlRequest.DISENGAGE,
-                                                             "disengaged", -1))
-        for request, kind, which in pairs:
-            frames = [t for t, c in seen.controls if c.request is request]
-            times = [e["t_s"] for e in events if e["kind"] == kind and e["axis"] == P.label]
-            if frames and times:
-                anchors.append(times[which] - self.decided(frames[which]) * self.period_s)
-        if not anchors:
-            raise CampaignError(f"{ctx.fault.name}: no ENGAGE or DISENGAGE to anchor the "
-                                "daemon's clock")
+
+        def times(*kinds: str) -> list[float]:
+            return [e["t_s"] for e in events if e["kind"] in kinds and e["axis"] == P.label]
+
+        def frames(request: ControlRequest) -> list[float]:
+            return [t for t, c in seen.controls if c.request is request]
+
+        pairs: list[tuple[float, float]] = []  # (event stamp, arrival of its frame)
+        engage, engage_sent = frames(ControlRequest.ENGAGE), times("engage_sent")
+        if engage and engage_sent:
+            pairs.append((engage_sent[0], engage[0]))
+        rearm, rearm_sent = frames(ControlRequest.REARM), times("rearm_sent", "operator_rearm")
+        if len(rearm) == len(rearm_sent):  # one REARM frame per re-arm, no re-sends
+            pairs += zip(rearm_sent, rearm, strict=True)
+        disengage, disengaged = frames(ControlRequest.DISENGAGE), times("disengaged")
+        if disengage and disengaged:
+            pairs.append((disengaged[-1], disengage[-1]))
+        if not pairs:
+            raise CampaignError(f"{ctx.fault.name}: no ENGAGE, REARM or DISENGAGE to anchor "
+                                "the daemon's clock")
+        anchors = []
+        for t_ev, arrival in pairs:
+            k = self.decided(arrival)
+            anchors.append(t_ev - k * self.period_s - wake.get(k, 0.0))
+        self.anchors = anchors
         self.s0 = min(anchors)
 
     def _last_timing(self, arrival_s: float) -> int:
@@ -871,7 +889,7 @@ def run_fault(fault: Fault, args: argparse.Namespace) -> dict[str, Any]:
             return {"fault": fault.name, "expected": fault.expected, "observed": observed,
                     "passed": ok, "profile": note,
                     "daemon": {k: ctx.summary.get(k) for k in ("frames", "overruns", "missed")},
-                    "plant": ctx.plant_line}
+                    "plant": ctx.plant_line, "frames": _frame_record(verdict)}
         finally:
             if recorder is not None:
                 recorder.close()
@@ -883,6 +901,15 @@ def run_fault(fault: Fault, args: argparse.Namespace) -> dict[str, Any]:
                 for stream in (p.stdout, p.stderr):
                     if stream is not None:
                         stream.close()
+
+
+def _frame_record(v: Verdict) -> dict[str, Any]:
+    """Where the verdict's frame counts come from (to check a surprising row)."""
+    at = v.k_inject
+    near = [[k - at, e["kind"]] for k, e in v.events(FAULT_KINDS | {"stop_requested"}, at - 3)]
+    return {"inject_frame": at, "anchors": len(v.clock.anchors),
+            "anchor_spread_ms": round((max(v.clock.anchors) - min(v.clock.anchors)) * 1e3, 2),
+            "events_from_injection": near[:6]}
 
 
 def _communicate(proc: subprocess.Popen[str], inj: TimedInjector, timeout_s: float
