@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import importlib.util
 import json
+import math
 import subprocess
 import sys
 from pathlib import Path
@@ -69,8 +70,9 @@ def _recording(frames: list[tuple[float, int, bytes]], injected: list[tuple[floa
     recorder = SimpleNamespace(since=lambda i: recorded[i:])
     inj = SimpleNamespace(sent=[(a, d) for _, a, d in injected],
                           sent_at=[t - 1e-4 for t, _, _ in injected])
-    return SimpleNamespace(fc=fc, ctx=SimpleNamespace(profile=profile, period_s=profile.period_s,
-                                                       recorder=recorder, inj=inj))
+    ctx = SimpleNamespace(profile=profile, period_s=profile.period_s, recorder=recorder, inj=inj,
+                          t_engaged=-math.inf, t_exit=math.inf)
+    return SimpleNamespace(fc=fc, ctx=ctx)
 
 
 def _state(codec: Codec, force_n: float) -> tuple[int, bytes]:

@@ -25,7 +25,10 @@ recorder's decode of the bus: the force the loader reports between
 consecutive ``LoaderState`` samples, its peak, the loader's
 engaged/fault/latched bits, whether the force it reports is explained by the
 daemon's own latest commands (not the injected ones), and the time from the
-injection to the daemon's first fault event in frames.
+injection to the daemon's first fault event in frames. Samples are judged from
+the loader's first engaged report to the daemon's exit (before it, the plant
+already runs with the pilot's input on a passive stick, which the in-process run
+never sees).
 
 Reaction times are counted in the daemon's own frames: its FeelTiming frame
 carries the frame index, so the recorder knows during which daemon frame an
@@ -260,6 +263,11 @@ class Ctx:
     t_inject: float | None = None
     """When the fault reached the bus (first injected frame sent, or SIGSTOP)."""
     t_term: float | None = None
+    t_engaged: float = -math.inf
+    """The loader's first engaged report: the judged samples start here (before it,
+    the stick is passive under the pilot's input, as before the in-process run)."""
+    t_exit: float = math.inf
+    """The daemon's exit: the judged samples end here."""
     summary: dict[str, Any] = field(default_factory=dict)
     plant_line: str = ""
     daemon_rc: int | None = None
@@ -500,7 +508,8 @@ def observe(ctx: Ctx) -> Seen:
                 if preds:
                     residual = min(abs(msg.force_n - p) for p in preds)
                     explained = residual <= EXPLAIN_TOLERANCE_N
-            seen.states.append(State(t, msg, explained, residual))
+            if ctx.t_engaged <= t <= ctx.t_exit:
+                seen.states.append(State(t, msg, explained, residual))
     seen.counter_jumps = codec.counter_jumps
     return seen
 
@@ -861,9 +870,11 @@ def run_fault(fault: Fault, args: argparse.Namespace) -> dict[str, Any]:
                 return bool(engaged)
 
             _wait("the loader to report engaged", confirmed, procs, 30.0)
+            ctx.t_engaged = engaged[0]
             ctx.t_at = engaged[0] + (fault.at_s - t_confirm_in)
             cross.inject(ctx)
             out, err = _communicate(daemon, inj, duration + profile.fade_out_s + 15.0)
+            ctx.t_exit = time.monotonic()
             ctx.daemon_rc = daemon.returncode
             try:
                 ctx.summary = json.loads(out)
