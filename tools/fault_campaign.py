@@ -678,15 +678,22 @@ def _j_stop_while_safe(v: Verdict) -> tuple[str, bool]:
                  and m.request is ControlRequest.DISENGAGE]
     fade = c.profile.fade_out_s
     t_stop = (stopped[0][0] - at) * period if stopped else None
+    # the safe law (a gradient command) faded out: K non-increasing from SIGTERM to 0
+    term = c.t_term if c.t_term is not None else math.inf
+    ks = [g[0] for t, g in s.gradients if t > term]
+    faded = bool(ks) and ks[0] > 0 and ks[-1] == 0.0 and all(
+        b <= a + 1e-9 for a, b in itertools.pairwise(ks))
     ok = (not late and t_stop is not None and phase == "stopped" and bool(disengage)
-          and bool(lost) and c.daemon_rc == 0 and t_stop <= 0.3 + fade + 2 * period + 1e-9)
+          and bool(lost) and faded and c.daemon_rc == 0
+          and t_stop <= 0.3 + fade + 2 * period + 1e-9)
     lost_text = f"state lost after {lost[0][0] - at} frames" if lost else "state never lost"
     stop_text = "never stopped" if t_stop is None else \
         f"stopped {t_stop:.3f} s after the loader fell silent (SIGTERM at 0.3 s)"
-    laws = {m.mode.name.lower() for t, m in s.controls if t > v.t_inject}
+    fade_text = (f"the safe law faded out (K {ks[0]:.0f} -> {ks[-1]:.0f} N/m in {len(ks)} "
+                 "frames)") if faded else f"no fade of the safe law ({len(ks)} gradient commands)"
     return (f"{lost_text}; {len(late)} force commands computed after the state was lost; "
-            f"{stop_text}, fading the {'safe (gradient)' if 'gradient' in laws else 'feel'} "
-            f"law out; DISENGAGE {'sent' if disengage else 'missing'}; exit {c.daemon_rc}", ok)
+            f"{stop_text}; {fade_text}; DISENGAGE {'sent' if disengage else 'missing'}; "
+            f"exit {c.daemon_rc}", ok)
 
 
 def _j_replay(v: Verdict) -> tuple[str, bool]:
@@ -710,7 +717,7 @@ def _j_second_state_sender(v: Verdict) -> tuple[str, bool]:
 def _j_foreign_force(v: Verdict) -> tuple[str, bool]:
     peak = v.seen.peak_n()
     text, ok = v.bounded()
-    return _both(v.reacted(1), (f"peak reported force {peak:.1f} N; {text}", peak < 200.0 and ok),
+    return _both(v.reacted(1), (f"peak reported force {peak:.1f} N; {text}", peak < 400.0 / 2 and ok),
                  (v.loader_text(), True), (v.counters(), True))
 
 
