@@ -26,14 +26,34 @@ def _spawn(*extra: str) -> subprocess.Popen[str]:
                             text=True, env=env)
 
 
-def _wait_for_stderr_line(proc: subprocess.Popen[str], deadline_s: float) -> None:
-    """Wait until the daemon is up: with --json it prints nothing before the end, so poll
-    for the process to be running its loop (its /proc state stays alive)."""
+def _caught(pid: int, sig: signal.Signals, field: str = "SigCgt") -> bool:
+    """True once the process has a handler for ``sig`` (``SigIgn``: ignores it), read from
+    /proc: a deterministic 'the CLI has started' instead of a sleep."""
+    try:
+        with open(f"/proc/{pid}/status", encoding="ascii") as f:
+            for line in f:
+                if line.startswith(field + ":"):
+                    return bool(int(line.split()[1], 16) >> (sig - 1) & 1)
+    except OSError:
+        pass
+    return False
+
+
+def _wait_started(proc: subprocess.Popen[str], deadline_s: float = 20.0) -> None:
+    """Wait until the CLI handles SIGTERM (its start-up handlers are in place)."""
     end = time.monotonic() + deadline_s
-    while time.monotonic() < end and proc.poll() is None:
+    while not _caught(proc.pid, signal.SIGTERM):
+        assert proc.poll() is None and time.monotonic() < end, "the CLI did not start"
+        time.sleep(0.005)
+
+
+def _wait_running(proc: subprocess.Popen[str]) -> None:
+    """Wait until the simulated loop is running (engaged within 0.5 s of start-up)."""
+    _wait_started(proc)
+    end = time.monotonic() + 2.0
+    while time.monotonic() < end:
+        assert proc.poll() is None
         time.sleep(0.05)
-        if time.monotonic() > end - deadline_s + 1.5:  # start-up (imports, bus) is done
-            return
 
 
 def _finish(proc: subprocess.Popen[str]) -> tuple[int, dict | None, str]:
@@ -50,7 +70,7 @@ def _finish(proc: subprocess.Popen[str]) -> tuple[int, dict | None, str]:
                          ids=["SIGTERM", "SIGINT", "SIGHUP"])
 def test_stop_signal_mid_run_fades_out_and_reports(sig: signal.Signals) -> None:
     proc = _spawn("--duration", "30")
-    _wait_for_stderr_line(proc, 20)
+    _wait_running(proc)
     proc.send_signal(sig)
     code, summary, err = _finish(proc)
     assert code == 0, err
@@ -64,9 +84,10 @@ def test_stop_signal_mid_run_fades_out_and_reports(sig: signal.Signals) -> None:
 @pytest.mark.timeout(60)
 def test_sigusr1_early_is_harmless_and_a_second_sigterm_changes_nothing() -> None:
     proc = _spawn("--duration", "30")
-    time.sleep(0.05)
+    _wait_started(proc)
+    assert _caught(proc.pid, signal.SIGUSR1, "SigIgn")
     proc.send_signal(signal.SIGUSR1)  # during start-up: ignored, not fatal
-    _wait_for_stderr_line(proc, 20)
+    _wait_running(proc)
     assert proc.poll() is None
     proc.send_signal(signal.SIGUSR1)  # running: an operator re-arm of a healthy loader
     proc.send_signal(signal.SIGTERM)
@@ -83,7 +104,7 @@ def test_sigusr1_early_is_harmless_and_a_second_sigterm_changes_nothing() -> Non
                          ids=["SIGTERM", "SIGINT", "SIGHUP"])
 def test_stop_signal_during_start_up_ends_before_anything_engages(sig: signal.Signals) -> None:
     proc = _spawn("--duration", "30")
-    time.sleep(0.15)  # inside the imports or the bus open
+    _wait_started(proc)  # the CLI is up: parsing, imports, opening the simulated bus
     proc.send_signal(sig)
     code, summary, err = _finish(proc)
     assert "Traceback" not in err

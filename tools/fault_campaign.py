@@ -210,18 +210,11 @@ class TimedInjector(Injector):
     def __init__(self, bus: Bus) -> None:
         super().__init__(bus, time.time)
         self.sent_at: list[float] = []
-        self.keep = 64
+        self.heard_limit = 64  # only the newest frames matter here (counters to forge)
 
     def send_raw(self, arb_id: int, data: bytes) -> None:
         self.sent_at.append(time.monotonic())
         super().send_raw(arb_id, data)
-
-    def sniff(self) -> None:
-        super().sniff()
-        # keep heard[-1] the newest frame (Injector.heard is bounded at 4096 per id by
-        # overwriting its first entry: past that, heard[-1] would be stale)
-        for heard in self.heard.values():
-            del heard[:-self.keep]
 
     def next_frame(self, arb_id: int, deadline_s: float) -> bool:
         """Sniff until a new frame on ``arb_id`` arrives (True) or ``deadline_s`` passes."""
@@ -229,10 +222,10 @@ class TimedInjector(Injector):
             frame = self.bus.recv(timeout=min(left, 0.05))
             if frame is None:
                 continue
-            heard = self.heard.setdefault(frame.arbitration_id, [])
+            heard = self.heard.get(frame.arbitration_id)
+            if heard is None:
+                heard = self.heard[frame.arbitration_id] = deque(maxlen=self.heard_limit)
             heard.append(bytes(frame.data))
-            if len(heard) > 2 * self.keep:
-                del heard[:-self.keep]
             if frame.arbitration_id == arb_id:
                 return True
         return False

@@ -19,6 +19,7 @@ from __future__ import annotations
 import itertools
 import math
 import random
+from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -67,8 +68,8 @@ class Injector:
         self.codec = Codec()
         self.stamp = stamp
         self.sent: list[tuple[int, bytes]] = []
-        self.heard: dict[int, list[bytes]] = {}
-        """Frames overheard per id (bounded per id), for replays and counter forging."""
+        self.heard: dict[int, deque[bytes]] = {}
+        """The newest frames overheard per id (bounded), for replays and counter forging."""
         self.heard_limit = 4096
 
     def send_raw(self, arb_id: int, data: bytes) -> None:
@@ -82,11 +83,10 @@ class Injector:
     def sniff(self) -> None:
         """Read what the bus carried since the last call."""
         while (frame := self.bus.recv(timeout=0.0)) is not None:
-            heard = self.heard.setdefault(frame.arbitration_id, [])
-            if len(heard) < self.heard_limit:
-                heard.append(bytes(frame.data))
-            else:
-                heard[len(heard) % self.heard_limit] = bytes(frame.data)
+            heard = self.heard.get(frame.arbitration_id)
+            if heard is None:
+                heard = self.heard[frame.arbitration_id] = deque(maxlen=self.heard_limit)
+            heard.append(bytes(frame.data))
 
     def forge(self, msg: Message, *, raw: dict[str, int] | None = None) -> tuple[int, bytes]:
         """``msg`` with the counter that follows the last one overheard on its id (a
@@ -335,7 +335,7 @@ def _replay(run: Run, t: float) -> None:
     if at - 0.5 <= t < at:
         inj.sniff()
     elif at <= t < at + 0.5:
-        heard = inj.heard.get(state_id, [])
+        heard = list(inj.heard.get(state_id, ()))
         per_frame = max(1, round(run.profile.period_s / run.profile.loader.sample_period_s))
         k = round((t - at) / run.profile.period_s) * per_frame
         for data in heard[k:k + per_frame]:

@@ -599,10 +599,11 @@ class FeelLoop:
                 self._queue(ForceCommand(rt.axis, f))
                 rt.applied_n = f
             else:
-                self._queue(GradientCommand(rt.axis, k, b, f))
+                # the loader renders K (x - x0) + b x' + F_ff: F here has -K x0 folded in
+                centre = rt.last_output.centre_m if (
+                    d.law is Law.FEEL and rt.last_output is not None) else 0.0
+                self._queue(GradientCommand(rt.axis, k, b, f + k * centre))
                 if d.blend or self.frames % self._centre_every[rt.axis] == 0:
-                    centre = rt.last_output.centre_m if (
-                        d.law is Law.FEEL and rt.last_output is not None) else 0.0
                     self._queue(CentreCommand(rt.axis, centre))
             rt.sent = (k, b, f)
             rt.last_rendered_n = k * x + b * v + f
