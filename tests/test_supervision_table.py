@@ -73,6 +73,7 @@ INPUTS: dict[str, Inputs] = {
     "stale": dataclasses.replace(HEALTHY, evidence=Evidence.STALE, state_age_s=0.08),
     "e2e": dataclasses.replace(HEALTHY, e2e_ok=False, e2e_failures=5),
     "foreign": dataclasses.replace(HEALTHY, foreign=True),
+    "tx-failed": dataclasses.replace(HEALTHY, tx_ok=False),
     "stop": dataclasses.replace(HEALTHY, stop=True),
     "stop-stale": dataclasses.replace(HEALTHY, stop=True, evidence=Evidence.STALE),
     "rearm-latched": dataclasses.replace(HEALTHY, rearm=True,
@@ -104,7 +105,7 @@ for name in ("healthy", "passive", "other-mode", "rearm-passive"):
 row("waiting", "mode", Phase.ENGAGING, Law.FEEL, ENGAGE, E.MODE_SWITCH, E.ENGAGE_SENT)
 row("waiting", "latched", Phase.LATCHED, Law.SAFE, NONE, E.REARM_NEEDED)
 row("waiting", "fault", Phase.LATCHED, Law.SAFE, NONE, E.REARM_NEEDED)
-for name in ("stale", "e2e", "foreign"):
+for name in ("stale", "e2e", "foreign", "tx-failed"):
     row("waiting", name, Phase.WAITING, Law.NONE, None)
 row("waiting", "stop", Phase.STOPPED, Law.NONE, DISENGAGE, S, E.DISENGAGED)
 row("waiting", "stop-stale", Phase.STOPPED, Law.NONE, DISENGAGE, S, E.DISENGAGED)
@@ -119,7 +120,8 @@ row("engaging", "rearm-passive", Phase.ENGAGING, Law.FEEL, None)
 row("engaging", "mode", Phase.ENGAGING, Law.FEEL, NONE, E.MODE_SWITCH)
 for name, kind in (("latched", E.LOADER_LATCHED), ("fault", E.LOADER_LATCHED),
                    ("rearm-latched", E.LOADER_LATCHED), ("stale", E.STATE_LOST),
-                   ("e2e", E.E2E_FAILURES), ("foreign", E.FOREIGN_SENDER)):
+                   ("e2e", E.E2E_FAILURES), ("foreign", E.FOREIGN_SENDER),
+                   ("tx-failed", E.SEND_FAILURES)):
     safe("engaging", name, kind)
 row("engaging", "stop", Phase.STOPPED, Law.NONE, DISENGAGE, S, E.DISENGAGED)
 row("engaging", "stop-stale", Phase.STOPPED, Law.NONE, DISENGAGE, S, E.DISENGAGED)
@@ -133,7 +135,7 @@ safe("fading-in", "rearm-passive", E.LOADER_DISENGAGED)
 for name, kind in (("absent", E.STATE_LOST), ("latched", E.LOADER_LATCHED),
                    ("fault", E.LOADER_LATCHED), ("rearm-latched", E.LOADER_LATCHED),
                    ("stale", E.STATE_LOST), ("e2e", E.E2E_FAILURES),
-                   ("foreign", E.FOREIGN_SENDER)):
+                   ("foreign", E.FOREIGN_SENDER), ("tx-failed", E.SEND_FAILURES)):
     safe("fading-in", name, kind)
 row("fading-in", "stop", Phase.STOPPING, Law.FEEL, None, S)
 row("fading-in", "stop-stale", Phase.STOPPING, Law.SAFE, None, S, E.STATE_LOST)
@@ -147,14 +149,14 @@ safe("running", "other-mode", E.MODE_MISMATCH)
 for name, kind in (("absent", E.STATE_LOST), ("latched", E.LOADER_LATCHED),
                    ("fault", E.LOADER_LATCHED), ("rearm-latched", E.LOADER_LATCHED),
                    ("stale", E.STATE_LOST), ("e2e", E.E2E_FAILURES),
-                   ("foreign", E.FOREIGN_SENDER)):
+                   ("foreign", E.FOREIGN_SENDER), ("tx-failed", E.SEND_FAILURES)):
     safe("running", name, kind)
 row("running", "stop", Phase.STOPPING, Law.FEEL, None, S)
 row("running", "stop-stale", Phase.STOPPING, Law.SAFE, None, S, E.STATE_LOST)
 
 # SAFE (healthy hold not yet served): the safe law; recovery waits; operator re-arm acts
 for name in ("absent", "healthy", "passive", "other-mode", "latched", "fault", "stale", "e2e",
-             "foreign"):
+             "foreign", "tx-failed"):
     row("safe", name, Phase.SAFE, Law.SAFE, None)
 row("safe", "mode", Phase.SAFE, Law.SAFE, None, E.MODE_SWITCH)
 row("safe", "stop", Phase.STOPPING, Law.SAFE, None, S)
@@ -164,7 +166,7 @@ row("safe", "rearm-passive", Phase.ENGAGING, Law.FEEL, ENGAGE, E.OPERATOR_REARM,
 
 # LATCHED: only an operator re-arm leaves it
 for name in ("absent", "healthy", "passive", "other-mode", "latched", "fault", "stale", "e2e",
-             "foreign"):
+             "foreign", "tx-failed"):
     row("latched", name, Phase.LATCHED, Law.SAFE, None)
 row("latched", "mode", Phase.LATCHED, Law.SAFE, None, E.MODE_SWITCH)
 row("latched", "stop", Phase.STOPPING, Law.SAFE, None, S)
@@ -177,7 +179,7 @@ row("latched", "rearm-passive", Phase.ENGAGING, Law.FEEL, ENGAGE, E.OPERATOR_REA
 for name in ("healthy", "passive", "other-mode", "stop", "mode", "rearm-passive"):
     row("stopping", name, Phase.STOPPING, Law.FEEL, None)
 for name in ("absent", "latched", "fault", "stale", "e2e", "foreign", "stop-stale",
-             "rearm-latched"):
+             "rearm-latched", "tx-failed"):
     row("stopping", name, Phase.STOPPING, Law.SAFE, None, E.STOP_ON_SAFE_LAW)
 for name in INPUTS:
     row("stopping-safe", name, Phase.STOPPING, Law.SAFE, None)

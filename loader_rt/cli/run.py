@@ -56,6 +56,9 @@ def register(sub: Any) -> None:
                    help="record every frame (.blf, .asc, .log, .csv, .trc, or .asc.gz ...: by "
                         "suffix; flushed every 50 ms; an existing file is refused)")
     p.add_argument("--force", action="store_true", help="overwrite an existing --log file")
+    p.add_argument("--log-failure", choices=("continue", "stop"), default="continue",
+                   help="when the log cannot be written (disk full): keep controlling without "
+                        "it (default; a loud warning and an event) or fade out and exit 4")
     p.add_argument("--json", action="store_true", help="print one JSON summary at the end")
     p.add_argument("--switch-mode-at", type=positive_float("--switch-mode-at"), default=None,
                    help="switch legacy<->gradient at this time (s), bumplessly")
@@ -203,6 +206,8 @@ def options_from(args: argparse.Namespace, profile: Profile | None = None) -> Ru
         rearm_attempts=args.rearm_attempts,
         switch_mode_at_s=args.switch_mode_at,
         plot_path=args.plot,
+        force_log=args.force,
+        log_failure=args.log_failure,
     )
 
 

@@ -24,7 +24,8 @@ Rules (each one a row of the table test):
   reports another mode than commanded (beyond ``mode_confirm_s`` after a
   switch), is a fault.
 - **Faults** (state absent or older than the state timeout, consecutive E2E
-  failures at the limit, a latched loader, a second sender on the axis's ids)
+  failures at the limit, a latched loader, a second sender on the axis's ids,
+  commands that cannot be sent)
   put the axis on the safe law: a soft centring spring the loader renders
   from its own position (so it needs no state from us), started from the
   force being rendered (``Decision.blend``).
@@ -102,6 +103,7 @@ class EventKind(enum.Enum):
     E2E_FAILURES = "consecutive bad loader frames"
     LOADER_LATCHED = "loader fault latched"
     FOREIGN_SENDER = "second sender on this axis's ids"
+    SEND_FAILURES = "commands cannot be sent"
     REARM_SENT = "re-arm sent"
     REARM_NEEDED = "loader latched at start-up: operator re-arm needed"
     REARM_EXHAUSTED = "recovery attempts used up: operator re-arm needed"
@@ -115,7 +117,7 @@ class EventKind(enum.Enum):
 FAULTS = frozenset({
     EventKind.ENGAGE_TIMEOUT, EventKind.LOADER_DISENGAGED, EventKind.MODE_MISMATCH,
     EventKind.STATE_LOST, EventKind.E2E_FAILURES, EventKind.LOADER_LATCHED,
-    EventKind.FOREIGN_SENDER,
+    EventKind.FOREIGN_SENDER, EventKind.SEND_FAILURES,
 })
 """Event kinds that put an engaged axis on the safe law."""
 
@@ -180,6 +182,8 @@ class Inputs:
     """The newest usable loader state (its status bits are the loader's word)."""
     e2e_ok: bool = True
     """Consecutive E2E failures below the limit."""
+    tx_ok: bool = True
+    """Sending works (fewer consecutive frames with a failed send than the limit)."""
     foreign: bool = False
     """A frame from a second sender on this axis's ids arrived this frame."""
     stop: bool = False
@@ -238,6 +242,8 @@ def _fault(inp: Inputs) -> Event | None:
     """The data fault of this frame, if any (the loader's engaged/mode bits aside)."""
     if inp.foreign:
         return Event(EventKind.FOREIGN_SENDER)
+    if not inp.tx_ok:
+        return Event(EventKind.SEND_FAILURES)
     if inp.evidence is Evidence.ABSENT:
         return Event(EventKind.STATE_LOST, "no loader state")
     if inp.evidence is Evidence.STALE:
@@ -254,7 +260,7 @@ def _fault(inp: Inputs) -> Event | None:
 
 def _data_ok(inp: Inputs) -> bool:
     return (inp.evidence is Evidence.FRESH and inp.e2e_ok and not inp.foreign
-            and inp.loader is not None)
+            and inp.tx_ok and inp.loader is not None)
 
 
 def _latched(inp: Inputs) -> bool:

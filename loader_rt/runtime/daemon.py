@@ -22,9 +22,9 @@ from typing import Any
 
 import numpy as np
 
-from loader_rt.bus import Bus, log_frame, open_bus, open_log_writer
+from loader_rt.bus import Bus, log_frame, open_bus, open_log_writer, shutdown_bus
 from loader_rt.config import BusConfig, Profile
-from loader_rt.errors import AnalysisError
+from loader_rt.errors import AnalysisError, BusClosedError, BusError, LogWriteError
 from loader_rt.flight.config import FlightConfig
 from loader_rt.flight.factory import open_flight_model
 from loader_rt.flight.model import FlightModel
@@ -72,6 +72,11 @@ class RunOptions:
     """Simulation: quiet time after engagement before the pilot input starts."""
     switch_mode_at_s: float | None = None
     """Simulation: switch to the other command mode at this time (bumpless test)."""
+    force_log: bool = False
+    """Overwrite an existing ``log_path`` (refused otherwise)."""
+    log_failure: str = "continue"
+    """A log that cannot be written: ``continue`` controlling without it (loud warning,
+    an event) or ``stop`` (fade out, exit 4)."""
     plot_path: Path | None = None
     """Simulation: time histories of stick, force, n_z (and q) as a PNG."""
     flight: FlightConfig | None = None
@@ -145,6 +150,8 @@ class Daemon:
         self.flight: FlightModel | None = None
         self._stop_signal: str | None = None
         self.outcome = "completed"
+        self.log_failure: str | None = None
+        self.log_frames = 0
         """How the run ended: ``completed`` (its duration), ``stopped`` (a stop signal),
         ``bus_lost``, ``log_failed`` (see ``loader_rt.cli.run.EXIT_CODES``)."""
         self._fade_budget_s = profile.fade_out_s + 1.0
@@ -160,14 +167,35 @@ class Daemon:
         return bus
 
     def _sink(self, channel: str) -> Callable[[int, bytes, float, bool], None] | None:
-        writer = self._writer
-        if writer is None:
+        if self._writer is None:
             return None
 
         def sink(arb_id: int, data: bytes, t: float, is_rx: bool) -> None:
-            log_frame(writer, arb_id, data, t, is_rx=is_rx, channel=channel)
+            writer = self._writer
+            if writer is None or self.log_failure is not None:
+                return
+            try:
+                log_frame(writer, arb_id, data, t, is_rx=is_rx, channel=channel)
+                self.log_frames += 1
+            except LogWriteError as err:
+                self._log_failed(err)
 
         return sink
+
+    def _log_failed(self, err: LogWriteError) -> None:
+        """The log cannot be written (full disk, I/O error): an event, a loud warning,
+        and the loop keeps controlling; with ``log_failure = "stop"`` it fades out."""
+        self.log_failure = str(err)
+        policy = self.options.log_failure
+        self.say(f"warning: {err}: logging disabled"
+                 + ("; fading out (--log-failure stop)" if policy == "stop" else
+                    "; the run goes on (--log-failure stop to fade out instead)"))
+        if self.loop is not None:
+            self.loop.events.add(LoopEvent(self.loop.clock.now(), LoopEventKind.LOG_FAILED,
+                                           None, str(err)))
+            if policy == "stop":
+                self.outcome = "log_failed"
+                self.loop.request_stop()
 
     async def run(self, report: Callable[[dict[str, Any]], None] | None = None
                   ) -> dict[str, Any]:
@@ -192,7 +220,7 @@ class Daemon:
         for text in self.warnings:
             self.say(f"warning: {text}")
         if options.log_path is not None:
-            self._writer = open_log_writer(options.log_path)
+            self._writer = open_log_writer(options.log_path, force=options.force_log)
         try:
             if options.flight is not None:
                 # trimmed (or the simulator's first packets received) before anything engages
@@ -205,10 +233,18 @@ class Daemon:
             return await self._run_loop(bus, ticker, sink=self._sink(bus_cfg.channel), wall=True,
                                         time_origin_s=time.monotonic())
         finally:
-            for bus in self._buses:
-                bus.shutdown()
+            # the record first: a dead transport often fails its shutdown too
             if self._writer is not None:
-                self._writer.stop()
+                try:
+                    self._writer.stop()
+                except LogWriteError as err:
+                    if self.log_failure is None:
+                        self.say(f"warning: {err}")
+            for bus in self._buses:
+                try:
+                    shutdown_bus(bus)
+                except BusError as err:
+                    self.say(f"warning: {err}")
             if self.flight is not None:
                 self.flight.close()
             self.notifier.close()
@@ -335,6 +371,13 @@ class Daemon:
         try:
             stats = await scheduler.run(frame, stop=stop)
             loop.flush()  # the disengage queued by the last frame
+        except BusClosedError as err:
+            # the transport is gone: nothing more can be sent; the loader's own watchdog
+            # takes it to its safe state. End with the record and the summary intact.
+            self.outcome = "bus_lost"
+            self.say(f"error: {err}")
+            loop.events.add(LoopEvent(ticker.clock.now(), LoopEventKind.BUS_LOST, None, str(err)))
+            stats = scheduler.stats
         finally:
             self.notifier.stopping()
         self.summary = self._summary(loop, stats, t_origin)
@@ -500,6 +543,9 @@ class Daemon:
             axes[axis_cfg.axis.label] = entry
         return {
             "outcome": self.outcome,
+            "log": None if self.options.log_path is None else {
+                "path": str(self.options.log_path), "frames": self.log_frames,
+                "failed": self.log_failure},
             "stop_signal": self._stop_signal,
             "mode": loop.feel_mode,
             "profile": profile.name,

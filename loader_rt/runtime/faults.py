@@ -257,8 +257,8 @@ def _lost_engage_setup(run: Run) -> None:
                     continue
                 return frame
 
-        def send(self, msg: Any) -> None:
-            bus.send(msg)
+        def send(self, msg: Any, timeout: float | None = None) -> None:
+            bus.send(msg, timeout=timeout)
 
     run.loader.bus = Lossy()
 
@@ -386,8 +386,8 @@ def _delay_setup(run: Run) -> None:
                 return held.pop(0)
             return None
 
-        def send(self, msg: Any) -> None:
-            bus.send(msg)
+        def send(self, msg: Any, timeout: float | None = None) -> None:
+            bus.send(msg, timeout=timeout)
 
     run.loop.bus = Delayed()  # type: ignore[assignment]
 

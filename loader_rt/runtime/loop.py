@@ -37,10 +37,10 @@ from typing import Any
 
 import numpy as np
 
-from loader_rt.bus import Bus, make_frame
+from loader_rt.bus import Bus, make_frame, recv_frame, send_frame
 from loader_rt.codec import E2E_FAILURE_KINDS, Codec
 from loader_rt.config import Profile
-from loader_rt.errors import ConfigError
+from loader_rt.errors import BusReceiveError, BusSendError, ConfigError
 from loader_rt.feel import compensated as comp
 from loader_rt.feel.computer import FeelOutput, FeelParams, FeelState, FlightCondition, step
 from loader_rt.feel.supervision import (
@@ -332,6 +332,9 @@ class FeelLoop:
         self.frames = 0
         self.frames_since_switch: int | None = None
         self.tx_failures = 0
+        """Frames that could not be sent."""
+        self.tx_fail_frames = 0
+        """Consecutive frames in which a send failed."""
         self._wall_clock = wall_clock
         self._pending: list[tuple[int, bytes]] = []
         self._stopping = False
@@ -423,6 +426,7 @@ class FeelLoop:
             inputs = Inputs(
                 now_s=now, evidence=evidence, loader=rt.state,
                 e2e_ok=rt.consecutive_errors < limit and not breaks,
+                tx_ok=self.tx_fail_frames < limit,
                 foreign=rt.axis in foreign,
                 stop=self._stopping, rearm=self._rearm_requested, mode=mode,
                 state_age_s=age, e2e_failures=rt.consecutive_errors,
@@ -454,13 +458,28 @@ class FeelLoop:
 
     def flush(self) -> None:
         """Send every queued frame now (also called once after the last frame, so
-        the final disengage goes out before the bus closes)."""
+        the final disengage goes out before the bus closes).
+
+        A frame that cannot be sent (``BusSendError``: a full transmit queue) is
+        dropped and counted; ``tx_failure_limit`` frames in a row with a failed send
+        put every axis on the safe law. A transport that is gone
+        (``BusClosedError``) ends the run: it propagates to the daemon.
+        """
         stamp = self._wall_clock() if self._wall_clock is not None else self.clock.now()
+        failed = False
         for arb_id, data in self._pending:
-            self.bus.send(make_frame(arb_id, data, timestamp=stamp))
+            try:
+                send_frame(self.bus, make_frame(arb_id, data, timestamp=stamp))
+            except BusSendError as err:
+                self.tx_failures += 1
+                if not failed and self.tx_fail_frames == 0:  # once per run of failures
+                    self._event(LoopEventKind.SEND_FAILED, str(err))
+                failed = True
+                continue
             if self.sink is not None:
                 self.sink(arb_id, data, stamp, False)
         self._pending.clear()
+        self.tx_fail_frames = self.tx_fail_frames + 1 if failed else 0
 
     def _read(self, now: float) -> set[Axis]:
         """Drain the bus (bounded), keep the newest usable state per axis.
@@ -470,12 +489,16 @@ class FeelLoop:
         foreign: set[Axis] = set()
         seen: set[int] = set()
         newest: dict[Axis, tuple[LoaderState, float]] = {}
-        codec, recv, sink = self.codec, self.bus.recv, self.sink
+        codec, bus, sink = self.codec, self.bus, self.sink
         wall = self._wall_clock() if self._wall_clock is not None else None
         timeout = self.profile.state_timeout_s
         n = 0
         while n < self._max_rx:
-            frame = recv(timeout=0.0)
+            try:
+                frame = recv_frame(bus, 0.0)
+            except BusReceiveError:
+                self.rx_errors["recv_failed"] += 1
+                break
             if frame is None:
                 break
             n += 1
