@@ -18,6 +18,7 @@ Frames (GenMsgCycleTime = design rate of the 1 kHz three-axis profile)::
     GradientCentre_<Axis> 0x13a  4    10 ms   FeelComputer  gradient
     Control_<Axis>        0x30a  2    20 ms   FeelComputer  any mode
     FeelTiming            0x380  8    10 ms   FeelComputer  any mode
+    FeelConfig            0x381  5    1000 ms FeelComputer  any mode
 
 with ``a`` = 0, 1, 2 for Pitch, Roll, Yaw and E2E data id = 0x1000 + frame id.
 
@@ -29,10 +30,16 @@ and the resolutions used (K 20 bit signed at 0.05 N/m, b 17 bit at 0.02 N s/m,
 x0 20 bit at 1 um) make 72. Hence GradientCmd carries K, b, F_ff (52 bits, full)
 and x0 travels in GradientCentre at the trim rate.
 
+The cycle times are the contract's fastest rates. A feel computer at frame
+period T sends its per-frame messages every T and a message of cycle time c
+every ``max(1, round(c / T))`` frames (:func:`frames_per_send`); it declares T in
+``FeelConfig``, so a monitor judges periods against the declared rate.
+
 Bus load, 1 Mbit/s, three axes, 11-bit ids: a frame is 47 + 8 DLC bits
 unstuffed plus at most floor((34 + 8 DLC - 1) / 4) stuff bits (DLC 8: 111/135,
-DLC 4: 79/95, DLC 2: 63/75). Gradient mode 71.0 % unstuffed, 86.3 % worst-case
-stuffing (13.7 % headroom); legacy mode 59.1 % / 71.5 %. Streaming both command
+DLC 4: 79/95, DLC 2: 63/75, DLC 5: 87/105). Gradient mode, FeelConfig at 1 Hz
+included, 71.0 % unstuffed, 86.3 % worst-case stuffing (13.7 % headroom); legacy
+mode 59.1 % / 71.5 %. Streaming both command
 kinds at once would need 94.7 % / 114.8 %, so the modes are exclusive
 (:meth:`Codec.bus_load` recomputes these from the DBC).
 """
@@ -58,6 +65,7 @@ from loader_rt.messages import (
     CentreCommand,
     CommandMode,
     ControlCommand,
+    FeelConfig,
     FeelTiming,
     ForceCommand,
     GradientCommand,
@@ -101,6 +109,9 @@ _BINDINGS: dict[str, tuple[type[Message], dict[str, str]]] = {
     "FeelTiming": (FeelTiming, {
         "frame_counter": "FrameCounter", "wake_latency_us": "WakeLatency",
         "compute_us": "ComputeTime", "overruns": "Overruns", "missed": "Missed"}),
+    "FeelConfig": (FeelConfig, {
+        "frame_period_s": "FramePeriod", "mode": "Mode", "pitch": "Pitch", "roll": "Roll",
+        "yaw": "Yaw"}),
 }
 
 _FLOAT, _BOOL, _ENUM, _INT, _WRAP = range(5)
@@ -223,6 +234,23 @@ def frame_bits(dlc: int, *, worst_case: bool = False) -> int:
     return bits
 
 
+FEEL_SENDER = "FeelComputer"
+"""The DBC node that declares its frame period (FeelConfig)."""
+
+
+def frames_per_send(cycle_s: float, frame_period_s: float) -> int:
+    """Every how many frames a sender at ``frame_period_s`` sends a message of cycle ``cycle_s``.
+
+    ``max(1, round(cycle_s / frame_period_s))``: the DBC cycle time is the
+    contract's fastest rate, so a message is never sent more often than once a
+    frame, and a slower one (GradientCentre 10 ms, Control 20 ms) every so many
+    frames. One rule for the sender (the frame loop's decimation) and the monitor.
+    """
+    if not (frame_period_s > 0 and math.isfinite(frame_period_s)):
+        raise ValueError(f"frame period must be positive, got {frame_period_s!r}")
+    return max(1, round(cycle_s / frame_period_s))
+
+
 def unwrap_counter(total: int, raw: int, modulus: int) -> int:
     """Cumulative count from a counter sent modulo ``modulus`` (FeelTiming's counters).
 
@@ -245,8 +273,35 @@ def unwrap_counter(total: int, raw: int, modulus: int) -> int:
 
 
 # --------------------------------------------------------------------------- compiled tables
-_Dec = tuple[int, int, int, int, int, float, float, "tuple[object, ...] | None"]
-_Enc = tuple[str, int, int, int, int, float, float, int]
+class FieldDecoder(typing.NamedTuple):
+    """How one field is read from the frame's little-endian integer (compiled once)."""
+
+    shift: int
+    """Start bit (cantools ``Signal.start``)."""
+    mask: int
+    sign_bit: int
+    """``1 << (length - 1)`` for a signed signal, 0 for unsigned."""
+    raw_lo: int
+    raw_hi: int
+    """Raw limits: the DBC's [min|max] intersected with what the bits can hold."""
+    scale: float
+    offset: float
+    table: tuple[object, ...] | None
+    """bool/enum value per raw value ``raw_lo..raw_hi``; None for numbers."""
+
+
+class FieldEncoder(typing.NamedTuple):
+    """How one field is written into the frame (compiled once)."""
+
+    field: str
+    shift: int
+    mask: int
+    raw_lo: int
+    raw_hi: int
+    scale: float
+    offset: float
+    kind: int
+    """``_FLOAT``, ``_BOOL``, ``_ENUM``, ``_INT`` or ``_WRAP`` (a wrapping counter)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -257,10 +312,10 @@ class _Frame:
     """The dataclass constructor, typed for positional field values."""
     prefix: tuple[Axis, ...]
     data_id: int  # -1 without E2E
-    decoder: tuple[_Dec, ...]
-    """(shift, mask, sign_bit, raw_lo, raw_hi, scale, offset, table) per field in field order."""
-    encoder: tuple[_Enc, ...]
-    """(field, shift, mask, raw_lo, raw_hi, scale, offset, kind) per field."""
+    decoder: tuple[FieldDecoder, ...]
+    """One per field, in field order (unpacked positionally on the frame path)."""
+    encoder: tuple[FieldEncoder, ...]
+    """One per field, in field order."""
     limits: dict[str, str]
     """field -> human-readable physical range, for error messages."""
 
@@ -293,7 +348,7 @@ def _enum_attr(db: typing.Any, msg: typing.Any, name: str) -> str | None:
 
 
 def _compile_signal(msg: typing.Any, sig: typing.Any, field: str,
-                    hint: typing.Any, wraps: bool) -> tuple[_Dec, _Enc, str]:
+                    hint: typing.Any, wraps: bool) -> tuple[FieldDecoder, FieldEncoder, str]:
     where = f"DBC message {msg.name} signal {sig.name}"
     if sig.byte_order != "little_endian":
         raise CodecError(f"{where}: only little-endian (Intel) signals are supported")
@@ -330,8 +385,8 @@ def _compile_signal(msg: typing.Any, sig: typing.Any, field: str,
         else:
             raise CodecError(f"{where}: field {field} has unsupported type {hint!r}")
     start = sig.start
-    decode = (start, mask, sign, lo, hi, scale, offset, table)
-    encode = (field, start, mask, lo, hi, scale, offset, kind)
+    decode = FieldDecoder(start, mask, sign, lo, hi, scale, offset, table)
+    encode = FieldEncoder(field, start, mask, lo, hi, scale, offset, kind)
     return decode, encode, limits
 
 
@@ -368,7 +423,9 @@ def _compile_message(db: typing.Any, msg: typing.Any) -> _Frame:
     if payload != set(binding.values()):
         raise CodecError(f"DBC message {msg.name}: signals {sorted(payload)} do not match the "
                          f"{cls.__name__} binding {sorted(binding.values())}")
-    decoder, encoder, limits = [], [], {}
+    decoder: list[FieldDecoder] = []
+    encoder: list[FieldEncoder] = []
+    limits: dict[str, str] = {}
     for field in [f for f in hints if f != "axis"]:
         sig = signals[binding[field]]
         wraps = _enum_attr(db, sig, "CounterWraps") == "Yes" if sig.dbc else False
@@ -415,42 +472,27 @@ def default_dbc_text() -> str:
     return (resources.files("loader_rt") / "data" / "control_loader.dbc").read_text("utf-8")
 
 
-# --------------------------------------------------------------------------- codec
-class Codec:
-    """Encode and decode the typed messages as DBC frames, with E2E protection.
+# --------------------------------------------------------------------------- contract
+class Contract:
+    """The immutable contract of a DBC: messages, layouts, cycle times, bus-load bits.
 
-    One instance per node: it owns the transmit alive counters (per frame id)
-    and the receive-side counter history, and counts accepted and rejected
-    frames. Not thread-safe; use it from one task.
+    Shared by every node (compiled once per distinct DBC text); it holds no
+    state. The per-node E2E channel state (alive counters, P01 receivers,
+    accept/reject tallies) lives in :class:`Codec`, which classifies every
+    received frame through :meth:`Codec.receive`, so the daemon, the virtual
+    loader and the monitor judge a frame by the same rule.
 
     Parameters
     ----------
     dbc_path
-        DBC file to use instead of the packaged one (parsed and compiled once
-        per distinct text).
+        DBC file to use instead of the packaged one.
     """
 
-    def __init__(self, dbc_path: str | Path | None = None, *,
-                 e2e: P01Config | None = None) -> None:
+    def __init__(self, dbc_path: str | Path | None = None) -> None:
         text = default_dbc_text() if dbc_path is None else Path(dbc_path).read_text("utf-8")
-        self._c = _compile(text)
-        self._by_id = self._c.by_id
-        self._by_key = self._c.by_key
-        self._tx_counter: dict[int, int] = {}
-        self._rx_counter: dict[int, int] = {}
-        self.accepted = 0
-        """Frames decoded and returned (including those after a counter jump)."""
-        self.counter_jumps = 0
-        """Frames lost in total, as seen from alive-counter jumps."""
-        self.rejected: dict[str, int] = dict.fromkeys(REJECT_KINDS, 0)
-        """Rejected frames per :data:`REJECT_KINDS` kind."""
-        self._e2e_config = e2e or P01Config()
-        self._usable = self._e2e_config.usable
-        self._receivers: dict[int, P01Receiver] = {}
-        self._last_data: dict[int, bytes] = {}
-        self.syncing = 0
-        """Frames that passed every check but arrived while the P01 receiver was
-        (re-)synchronising (INITIAL, SYNC): valid, not yet trusted."""
+        self._compiled = _compile(text)
+        self._by_id = self._compiled.by_id
+        self._by_key = self._compiled.by_key
 
     # ---------------------------------------------------------------- lookups
     def frame_id(self, message_type: type[Message], axis: Axis | None = None) -> int:
@@ -515,11 +557,104 @@ class Codec:
         float
             Bus load as a fraction (1.0 = saturated).
         """
-        bitrate = self._c.bitrate if bitrate_bit_per_s is None else bitrate_bit_per_s
+        bitrate = self._compiled.bitrate if bitrate_bit_per_s is None else bitrate_bit_per_s
         bits_per_s = sum(frame_bits(m.length, worst_case=worst_case) / m.cycle_time_s
                          for m in self.messages()
                          if m.cycle_time_s and (mode is None or m.streamed_in in (None, mode)))
         return bits_per_s / bitrate
+
+    def info(self, arb_id: int, *, is_extended_id: bool = False) -> MessageInfo | None:
+        """The DBC message of a frame id, None if unknown (extended ids never match)."""
+        frame = None if is_extended_id else self._by_id.get(arb_id)
+        return None if frame is None else frame.info
+
+    def sender_period_s(self, arb_id: int, frame_period_s: float | None) -> float | None:
+        """Period at which the sender sends ``arb_id`` when it runs at ``frame_period_s``.
+
+        ``frames_per_send(cycle, T) * T`` for a message of the feel computer (the
+        sender that declares its frame period in FeelConfig); the DBC cycle time for
+        any other message or without a declared period; None if not cyclic.
+        """
+        info = self._frame(arb_id).info
+        cycle = info.cycle_time_s
+        if not cycle or frame_period_s is None or info.sender != FEEL_SENDER:
+            return cycle
+        return frames_per_send(cycle, frame_period_s) * frame_period_s
+
+
+# --------------------------------------------------------------------------- codec
+class Codec:
+    """Encode and decode the typed messages as DBC frames, with E2E protection.
+
+    One instance per node (and, in the monitor, per bus channel): the E2E channel
+    state, i.e. the transmit alive counters (per frame id), the receive-side P01
+    receivers and counter history, and the accept/reject tallies, over a shared
+    immutable :class:`Contract`. Not thread-safe; use it from one task.
+
+    Parameters
+    ----------
+    dbc_path
+        DBC file to use instead of the packaged one (parsed and compiled once
+        per distinct text).
+    e2e
+        The E2E Profile 1 receiver parameters of this node.
+    contract
+        A :class:`Contract` to share instead of ``dbc_path``.
+    """
+
+    def __init__(self, dbc_path: str | Path | None = None, *,
+                 e2e: P01Config | None = None, contract: Contract | None = None) -> None:
+        if contract is not None and dbc_path is not None:
+            raise CodecError("give a DBC path or a contract, not both")
+        self.contract = contract if contract is not None else Contract(dbc_path)
+        """The immutable part (shared; see :class:`Contract`)."""
+        self._by_id = self.contract._by_id
+        self._by_key = self.contract._by_key
+        self._tx_counter: dict[int, int] = {}
+        self._rx_counter: dict[int, int] = {}
+        self.accepted = 0
+        """Frames decoded and returned (including those after a counter jump)."""
+        self.counter_jumps = 0
+        """Frames lost in total, as seen from alive-counter jumps."""
+        self.rejected: dict[str, int] = dict.fromkeys(REJECT_KINDS, 0)
+        """Rejected frames per :data:`REJECT_KINDS` kind."""
+        self._e2e_config = e2e or P01Config()
+        self._usable = self._e2e_config.usable
+        self._receivers: dict[int, P01Receiver] = {}
+        self._last_data: dict[int, bytes] = {}
+        self.syncing = 0
+        """Frames that passed every check but arrived while the P01 receiver was
+        (re-)synchronising (INITIAL, SYNC): valid, not yet trusted."""
+
+    # ---------------------------------------------------------------- contract lookups
+    def frame_id(self, message_type: type[Message], axis: Axis | None = None) -> int:
+        """See :meth:`Contract.frame_id`."""
+        return self.contract.frame_id(message_type, axis)
+
+    def _frame(self, arb_id: int) -> _Frame:
+        return self.contract._frame(arb_id)
+
+    def message_name(self, arb_id: int) -> str:
+        """See :meth:`Contract.message_name`."""
+        return self.contract.message_name(arb_id)
+
+    def cycle_time_s(self, arb_id: int) -> float | None:
+        """See :meth:`Contract.cycle_time_s`."""
+        return self.contract.cycle_time_s(arb_id)
+
+    def counter_modulus(self, message_type: type[Message], field: str) -> int | None:
+        """See :meth:`Contract.counter_modulus`."""
+        return self.contract.counter_modulus(message_type, field)
+
+    def messages(self) -> list[MessageInfo]:
+        """See :meth:`Contract.messages`."""
+        return self.contract.messages()
+
+    def bus_load(self, mode: CommandMode | None = None, *, worst_case: bool = False,
+                 bitrate_bit_per_s: float | None = None) -> float:
+        """See :meth:`Contract.bus_load`."""
+        return self.contract.bus_load(mode, worst_case=worst_case,
+                                      bitrate_bit_per_s=bitrate_bit_per_s)
 
     # ---------------------------------------------------------------- encode
     def encode(self, msg: Message, *, clip: bool = False) -> tuple[int, bytes]:

@@ -119,4 +119,29 @@ class FeelTiming:
     missed: int
 
 
-Message = LoaderState | ForceCommand | GradientCommand | CentreCommand | ControlCommand | FeelTiming
+@dataclass(frozen=True, slots=True)
+class FeelConfig:
+    """Feel computer -> monitor: the announcement of its frame rate (on start, then 1 Hz).
+
+    A monitor judges the per-frame messages against ``frame_period_s`` (the rate
+    the sender declares) instead of the DBC's fastest cycle time; a message with
+    DBC cycle time ``c`` is sent every ``max(1, round(c / frame_period_s))`` frames.
+    """
+
+    frame_period_s: float
+    mode: CommandMode
+    """Command mode streamed at this moment (which command frames to expect)."""
+    pitch: bool
+    roll: bool
+    yaw: bool
+    """Axes the feel computer runs."""
+
+    @property
+    def axes(self) -> tuple[Axis, ...]:
+        """The axes the feel computer runs, in axis order."""
+        flags = (self.pitch, self.roll, self.yaw)
+        return tuple(a for a, on in zip(Axis, flags, strict=True) if on)
+
+
+Message = (LoaderState | ForceCommand | GradientCommand | CentreCommand | ControlCommand
+           | FeelTiming | FeelConfig)

@@ -28,6 +28,7 @@ from loader_rt.messages import (
     CommandMode,
     ControlCommand,
     ControlRequest,
+    FeelConfig,
     FeelTiming,
     ForceCommand,
     GradientCommand,
@@ -345,7 +346,8 @@ def test_messages_cover_every_kind_and_axis(codec: Codec) -> None:
     assert [m.frame_id for m in infos] == sorted(m.frame_id for m in infos)
     per_axis = {LoaderState, ForceCommand, GradientCommand, CentreCommand, ControlCommand}
     keys = {(m.message_type, m.axis) for m in infos}
-    assert keys == {(t, a) for t in per_axis for a in Axis} | {(FeelTiming, None)}
+    assert keys == {(t, a) for t in per_axis for a in Axis} | {(FeelTiming, None),
+                                                                        (FeelConfig, None)}
     assert all(m.has_e2e for m in infos)
     assert len({m.data_id for m in infos}) == len(infos)
     senders = {m.message_type: m.sender for m in infos}

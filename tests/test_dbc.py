@@ -47,7 +47,7 @@ def _ids(messages: list) -> list[str]:  # type: ignore[type-arg]
 
 # ----------------------------------------------------------------- loading
 def test_loads_in_strict_mode_and_has_every_frame() -> None:
-    expected = {f"{kind}_{axis}" for kind in PER_AXIS for axis in AXES} | {"FeelTiming"}
+    expected = {f"{kind}_{axis}" for kind in PER_AXIS for axis in AXES} | {"FeelTiming", "FeelConfig"}
     assert set(BY_NAME) == expected
     assert {n.name for n in DB.nodes} == {"FeelComputer", "Loader", "Monitor"}
 
@@ -141,12 +141,15 @@ def test_cycle_times_and_senders() -> None:
         for kind in ("GradientCmd", "ForceCmd", "GradientCentre", "Control"):
             assert BY_NAME[f"{kind}_{axis}"].senders == ["FeelComputer"]
     assert BY_NAME["FeelTiming"].senders == ["FeelComputer"]
+    assert BY_NAME["FeelConfig"].senders == ["FeelComputer"]
+    assert BY_NAME["FeelConfig"].cycle_time == 1000  # announced on start, then 1 Hz
 
 
 def test_state_and_commands_have_priority_over_control_and_timing() -> None:
     fast = [m.frame_id for m in MESSAGES if m.name.split("_")[0] in
             ("LoaderState", "GradientCmd", "ForceCmd", "GradientCentre")]
-    slow = [m.frame_id for m in MESSAGES if m.name.split("_")[0] in ("Control", "FeelTiming")]
+    slow = [m.frame_id for m in MESSAGES if m.name.split("_")[0] in ("Control", "FeelTiming",
+                                                                            "FeelConfig")]
     assert max(fast) < min(slow)
 
 
@@ -224,9 +227,10 @@ def _load(mode: str | None, worst: bool) -> float:
 
 
 @pytest.mark.parametrize(("mode", "worst", "expected"), [
-    ("Gradient", False, 0.71025), ("Gradient", True, 0.86325),
-    ("Legacy", False, 0.59055), ("Legacy", True, 0.71475),
-    (None, False, 0.94725), (None, True, 1.14825),
+    # by hand: + FeelConfig, DLC 5 at 1 Hz = 87 bits/s (105 worst case)
+    ("Gradient", False, 0.710337), ("Gradient", True, 0.863355),
+    ("Legacy", False, 0.590637), ("Legacy", True, 0.714855),
+    (None, False, 0.947337), (None, True, 1.148355),
 ], ids=["gradient", "gradient-worst", "legacy", "legacy-worst", "both", "both-worst"])
 def test_bus_load(mode: str | None, worst: bool, expected: float) -> None:
     load = _load(mode, worst)
@@ -278,7 +282,7 @@ def test_codec_refuses_a_dbc_that_breaks_the_contract(tmp_path: Path, old: str, 
 def test_codec_docstring_frame_table_matches_the_dbc() -> None:
     rows = re.findall(r"^\s{4}(\w+?)(?:_<Axis>)?\s+0x(\w+)\s+(\d)\s+(\d+) ms\s+(\w+)\s+(.+?)\s*$",
                       codec_module.__doc__ or "", flags=re.MULTILINE)
-    assert len(rows) == len(PER_AXIS) + 1
+    assert len(rows) == len(PER_AXIS) + 2
     for kind, hex_id, dlc, cycle_ms, sender, streamed in rows:
         names = [f"{kind}_{a}" for a in AXES] if kind in PER_AXIS else [kind]
         for i, name in enumerate(names):
@@ -287,3 +291,29 @@ def test_codec_docstring_frame_table_matches_the_dbc() -> None:
             assert (msg.length, msg.cycle_time, msg.senders) == (int(dlc), int(cycle_ms), [sender])
             label = _enum_label(msg, "StreamedInMode").lower()
             assert streamed == ("any mode" if label == "any" else label), name
+
+
+# ----------------------------------------------------------------- the frame-rate announcement
+def test_feel_config_declares_the_frame_period_at_1_us() -> None:
+    msg = BY_NAME["FeelConfig"]
+    period = msg.get_signal_by_name("FramePeriod")
+    assert (period.scale, period.unit, period.length) == (1e-6, "s", 24)
+    # every built-in frame period is an exact number of microseconds
+    for hz in (32, 64, 1000):
+        assert round(1e6 / hz) * 1e-6 == pytest.approx(1 / hz, abs=1e-12)
+    assert {s.name for s in msg.signals} == {"Crc", "AliveCounter", "FramePeriod", "Mode",
+                                             "Pitch", "Roll", "Yaw"}
+    encoded = msg.encode({"Crc": 0, "AliveCounter": 0, "FramePeriod": 0.03125, "Mode": 0,
+                          "Pitch": 1, "Roll": 0, "Yaw": 0})
+    assert int.from_bytes(encoded, "little") >> 12 & 0xFFFFFF == 31250
+
+
+def test_feel_config_round_trips_through_the_codec() -> None:
+    from loader_rt.messages import FeelConfig
+
+    codec = Codec()
+    sent = FeelConfig(0.015625, CommandMode.GRADIENT, True, False, True)
+    arb_id, data = codec.encode(sent)
+    assert (arb_id, len(data)) == (0x381, 5)
+    assert Codec().decode(arb_id, data) == sent
+    assert [a.label for a in sent.axes] == ["pitch", "yaw"]

@@ -23,6 +23,7 @@ from loader_rt.messages import (
     CommandMode,
     ControlCommand,
     ControlRequest,
+    FeelConfig,
     FeelTiming,
     ForceCommand,
     GradientCommand,
@@ -34,7 +35,7 @@ from loader_rt.monitor.analyzer import Frame
 T0_S = 1000.0
 LATENCY_US = {  # offset of each message kind after the loader state of the same cycle
     LoaderState: 0, GradientCommand: 300, ForceCommand: 300, CentreCommand: 350,
-    ControlCommand: 400, FeelTiming: 450,
+    ControlCommand: 400, FeelTiming: 450, FeelConfig: 500,
 }
 
 
@@ -55,6 +56,8 @@ def _sample(kind: type, axis: Axis | None, k: int, mode: CommandMode) -> Message
     if kind is ControlCommand:
         assert axis is not None
         return ControlCommand(axis, ControlRequest.NONE, mode)
+    if kind is FeelConfig:  # the rate these frames are made at: the DBC's fastest, 1 ms
+        return FeelConfig(0.001, mode, True, True, True)
     assert kind is FeelTiming
     return FeelTiming(k * 10 % 65536, 20 + k % 7, 120 + k % 11, 0, 0)
 

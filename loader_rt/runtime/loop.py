@@ -58,6 +58,7 @@ from loader_rt.messages import (
     CommandMode,
     ControlCommand,
     ControlRequest,
+    FeelConfig,
     FeelTiming,
     ForceCommand,
     GradientCommand,
@@ -303,6 +304,8 @@ class FeelLoop:
             for kind in _TX_KINDS:
                 self._own_ids[self.codec.frame_id(kind, ax)] = ax
         self._timing_every = self._decimation(FeelTiming, None)
+        # the frame-rate announcement for monitors: in the first frame, then every 1 s
+        self._config_every = self._decimation(FeelConfig, None)
         self._centre_every = {ax: self._decimation(CentreCommand, ax) for ax in self.axes}
         self._control_every = {ax: self._decimation(ControlCommand, ax) for ax in self.axes}
 
@@ -373,6 +376,10 @@ class FeelLoop:
         self.frames += 1
 
     def _publish(self, tick: FrameTick) -> None:
+        if self.frames % self._config_every == 0:
+            on = {a: a in self.axes for a in Axis}
+            self._queue(FeelConfig(frame_period_s=self.period_s, mode=self.mode,
+                                   pitch=on[Axis.PITCH], roll=on[Axis.ROLL], yaw=on[Axis.YAW]))
         if self.frames % self._timing_every == 0:
             st = self.stats
             self._queue(
