@@ -55,8 +55,9 @@ def test_json_shape(capsys: pytest.CaptureFixture[str], logs: dict[str, Path]) -
 
 @pytest.mark.parametrize(
     ("log", "gates", "expected"),
-    [("clean", "late,missed,e2e", 0), ("lossy", "", 0), ("lossy", "late", 1),
-     ("lossy", "missed", 1), ("lossy", "e2e", 1), ("lossy", "late,missed,e2e", 1)],
+    [("clean", "late,missed,e2e,stopped,absent,errors", 0), ("lossy", "", 0),
+     ("lossy", "late", 0), ("lossy", "missed", 1), ("lossy", "e2e", 0),
+     ("lossy", "late,missed,e2e", 1)],
     ids=["clean-all-gates", "lossy-no-gate", "lossy-late", "lossy-missed", "lossy-e2e",
          "lossy-all"],
 )
@@ -65,10 +66,14 @@ def test_fail_on_exit_codes(capsys: pytest.CaptureFixture[str], logs: dict[str, 
     code, out, err = run(capsys, str(logs[log]), "--json", "--fail-on", gates)
     assert code == expected
     report = json.loads(out)
-    assert report["totals"] == ({"late": 0, "missed": 0, "e2e": 0} if log == "clean"
-                                else {"late": 1, "missed": 1, "e2e": 1})
+    totals = {k: report["totals"][k] for k in ("late", "lost", "missed", "e2e", "stopped")}
+    # one deleted state frame: the alive counter shows it lost; the next frame is on
+    # time (not late) and usable (OKSOMELOST, not an E2E error)
+    assert totals == ({"late": 0, "lost": 0, "missed": 0, "e2e": 0, "stopped": 0}
+                      if log == "clean" else
+                      {"late": 0, "lost": 1, "missed": 1, "e2e": 0, "stopped": 0})
     if expected:
-        assert "gated condition occurred" in err
+        assert "gated condition occurred: missed" in err
 
 
 def test_interval_json_lines(capsys: pytest.CaptureFixture[str], logs: dict[str, Path]) -> None:
@@ -87,7 +92,7 @@ def test_plain_pipe_has_no_control_codes(capsys: pytest.CaptureFixture[str],
     assert code == 0
     assert "\x1b" not in out
     assert out.splitlines()[0].startswith("t=")
-    assert "LoaderState_Pitch" in out and "missed" in out
+    assert "LoaderState_Pitch" in out and "lost=1" in out
 
 
 @pytest.mark.parametrize(
@@ -138,6 +143,7 @@ def test_plot_writes_a_png(capsys: pytest.CaptureFixture[str], logs: dict[str, P
 def _analyzer(frames: list[Frame]) -> Analyzer:
     analyzer = Analyzer(Codec())
     analyzer.feed_all(frames)
+    analyzer.finish()
     return analyzer
 
 
@@ -147,11 +153,13 @@ def test_rich_view_shows_the_key_figures() -> None:
     assert "\x1b" not in text
     row = next(line for line in text.splitlines() if line.strip().startswith("LoaderState_Pitch"))
     cells = row.split()
-    # message, cycle, count, rate, p50, p99, max, jitter p99, late, missed, e2e
-    assert cells == ["LoaderState_Pitch", "1.0", "200", "1000.0", "1.000", "1.000", "1.000",
-                     "0.000", "0", "0", "0"]
+    # message, expected (ms, from), count, rate, p50, p99, max, jitter p99, late, lost,
+    # missed~ (none: the counter measures loss), stopped, e2e
+    assert cells == ["LoaderState_Pitch", "1", "dbc", "200", "1000.0", "1.000", "1.000",
+                     "1.000", "0.000", "0", "0", "-", "0", "0"]
     assert "bus load" in text and "loop latency pitch" in text and "feel computer" in text
-    assert "ForceCmd_Pitch" in text  # legacy-mode frames listed as never seen
+    # gradient-mode traffic: the legacy frames are not expected, so not "never seen"
+    assert "ForceCmd_Pitch" not in text and "never seen" not in text
 
 
 def test_rich_view_marks_a_bad_message_red() -> None:
@@ -165,13 +173,15 @@ def test_rich_view_marks_a_bad_message_red() -> None:
     assert not any("LoaderState_Roll" in line for line in red_lines)
     row = next(line for line in render_text(_analyzer(lossy), width=160).splitlines()
                if line.strip().startswith("LoaderState_Pitch"))
-    assert row.split()[-3:] == ["1", "2", "1"]  # late, missed, e2e
+    # two states deleted: lost 2 (counter 3 ahead: P01 OKSOMELOST, usable), the next
+    # frame on time (not late), 3 cycles of silence is not yet a stop
+    assert row.split()[-5:] == ["0", "2", "-", "0", "0"]  # late, lost, missed~, stopped, e2e
 
 
 def test_plain_line_and_sparkline() -> None:
     line = plain_line(_analyzer(clean_traffic(0.1)))
     assert line.split()[:2] == ["t=0.10s", "frames=655"]  # 3x100 + 3x100 + 3x10 + 3x5 + 10
-    assert "late=0 missed=0 e2e=0" in line
+    assert "late=0 lost=0 missed_est=0 stopped=0 e2e=0 errors=0 rtr=0" in line
     assert sparkline([0, 1, 4, 8]) == " ▁▄█"
     assert sparkline([0, 0]) == "  "
 

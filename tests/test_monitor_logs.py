@@ -48,8 +48,11 @@ def check_clean(report: dict, frames: list[Frame], codec: Codec, *, exact_timest
         tol = 1e-6 if exact_timestamps else 2e-3  # ms: HDR records integer microseconds
         for key in ("p50", "p99", "max", "min"):
             assert msg["period_ms"][key] == pytest.approx(cycle_ms, abs=tol), key
-        assert (msg["late"], msg["missed"], msg["e2e_errors"]) == (0, 0, 0)
-    assert report["totals"] == {"late": 0, "missed": 0, "e2e": 0}
+        assert (msg["late"], msg["missed"], msg["e2e_errors"], msg["stopped"]) == (0, 0, 0, 0)
+        assert msg["lost"] == 0 and msg["missed_estimated"] is None  # the counter measures
+    assert report["totals"] == {"late": 0, "lost": 0, "missed_estimated": 0, "missed": 0,
+                                "e2e": 0, "stopped": 0, "absent": 0, "errors": 0,
+                                "remote": 0, "silent": 0}
     assert report["events"] == []
     duration = frames[-1].timestamp_s - frames[0].timestamp_s
     unstuffed, actual, worst = independent_bits(frames)
@@ -80,10 +83,11 @@ def test_in_process_feed_is_exact(frames: list[Frame]) -> None:
     analyzer = Analyzer(codec)
     for f in frames:
         analyzer.feed(f.arbitration_id, f.data, f.timestamp_s)
+    analyzer.finish()
     check_clean(analyzer.report(), frames, codec, exact_timestamps=True)
     # every bit accounted for, exactly as the independent bit streams say
-    assert (analyzer.bits_unstuffed, analyzer.bits_actual, analyzer.bits_worst) == (
-        independent_bits(frames))
+    ch = analyzer.primary
+    assert (ch.bits_unstuffed, ch.bits_actual, ch.bits_worst) == independent_bits(frames)
 
 
 @pytest.mark.parametrize("suffix", [".blf", ".asc", ".log", ".csv"])
@@ -92,6 +96,7 @@ def test_clean_log_round_trip(frames: list[Frame], tmp_path: Path, suffix: str) 
     codec = Codec()
     analyzer = Analyzer(codec)
     n = analyzer.feed_all(log_frames(path))
+    analyzer.finish()
     assert n == len(frames)
     check_clean(analyzer.report(), frames, codec, exact_timestamps=False)
 
@@ -140,54 +145,61 @@ def duplicate(name: str, k: int, after_s: float):  # type: ignore[no-untyped-def
 
 
 DEFECTS = [
+    # isolated loss: the counter says lost, the next frame is on time and usable
     pytest.param(delete("LoaderState_Pitch", 100), 0.5, "LoaderState_Pitch",
-                 dict(late=1, missed=1, counter_jumps=1, frames_lost=1), id="delete-one"),
+                 dict(lost=1), id="delete-one"),
+    # 3 in a row: counter 4 ahead, beyond P01's MaxDeltaCounter 3: the daemon's checker
+    # rejects the frame (sequence) as the monitor does; 4 silent cycles are a stop
     pytest.param(delete("GradientCmd_Roll", 200, 3), 0.5, "GradientCmd_Roll",
-                 dict(late=1, missed=3, counter_jumps=1, frames_lost=3), id="delete-three"),
-    # 15 lost frames wrap the P01 counter exactly: only the timing can see them
+                 dict(lost=3, stopped=1, rejected={"sequence": 1}), id="delete-three"),
+    # 15 lost frames wrap the P01 counter exactly: the counter cannot count them; the
+    # silence is a stop and the first frame after it is late
     pytest.param(delete("LoaderState_Yaw", 50, 15), 0.5, "LoaderState_Yaw",
-                 dict(late=1, missed=15), id="delete-fifteen-counter-blind"),
+                 dict(late=1, stopped=1, unresolved_gaps=1), id="delete-fifteen-counter-blind"),
     pytest.param(shift("GradientCentre_Roll", 20, 0.003), 0.2, "GradientCentre_Roll",
                  dict(late=1), id="shift-late-3ms"),
     pytest.param(shift("FeelTiming", 30, -0.004), 0.2, "FeelTiming",
                  dict(late=1), id="shift-early-4ms"),  # the period after it is 14 ms
+    # a corrupt frame arrived: an E2E error, not a lost frame
     pytest.param(flip("GradientCmd_Yaw", 77, 5, 3), 0.5, "GradientCmd_Yaw",
-                 dict(crc_errors=1), id="bitflip-payload"),
+                 dict(rejected={"crc": 1}), id="bitflip-payload"),
     pytest.param(flip("LoaderState_Roll", 300, 1, 0), 0.5, "LoaderState_Roll",
-                 dict(crc_errors=1), id="bitflip-counter"),
+                 dict(rejected={"crc": 1}), id="bitflip-counter"),
     pytest.param(duplicate("GradientCentre_Pitch", 10, 0.005), 0.5, "GradientCentre_Pitch",
-                 dict(counter_repeats=1, count=1), id="counter-repeat"),
+                 dict(rejected={"repeated": 1}, count=1), id="counter-repeat"),
 ]
 
-FLAGS = ("late", "missed", "counter_jumps", "frames_lost", "counter_repeats", "crc_errors",
-         "length_errors", "invalid_counters")
+FLAGS = ("late", "lost", "stopped", "unresolved_gaps")
 
 
 @pytest.mark.parametrize(("defect", "tolerance", "target", "expected"), DEFECTS)
 def test_injected_defect_found_exactly(frames: list[Frame], defect, tolerance: float,  # type: ignore[no-untyped-def]
-                                       target: str, expected: dict[str, int]) -> None:
+                                       target: str, expected: dict) -> None:
     codec = Codec()
     bad = defect(frames, codec)
     clean = Analyzer(codec, MonitorSettings(late_tolerance=tolerance))
     clean.feed_all(frames)
     analyzer = Analyzer(Codec(), MonitorSettings(late_tolerance=tolerance))
     analyzer.feed_all(bad)
+    analyzer.finish()
     report = analyzer.report()
     for name, msg in report["messages"].items():
         want = expected if name == target else {}
         for flag in FLAGS:
             assert msg[flag] == want.get(flag, 0), f"{name}.{flag}"
-        e2e = sum(want.get(k, 0) for k in ("counter_jumps", "counter_repeats", "crc_errors"))
-        assert msg["e2e_errors"] == e2e, name
+        assert msg["rejected"] == want.get("rejected", {}), name
+        assert msg["e2e_errors"] == sum(want.get("rejected", {}).values()), name
         base = clean.message(name).count
         change = len(bad) - len(frames) if name == target else 0
         assert msg["count"] == base + change, name
     totals = report["totals"]
     assert totals["late"] == expected.get("late", 0)
-    assert totals["missed"] == expected.get("missed", 0)
+    assert totals["missed"] == totals["lost"] == expected.get("lost", 0)
+    assert totals["stopped"] == expected.get("stopped", 0)
     kinds = {e["kind"] for e in report["events"]}
     assert all(e["message"] == target for e in report["events"])
     assert ("late" in kinds) == bool(expected.get("late"))
+    assert ("stopped" in kinds) == ("resumed" in kinds) == bool(expected.get("stopped"))
     if expected.get("late"):
         t_late = report["messages"][target]["late_times_s"]
         assert len(t_late) == 1 and frames[0].timestamp_s < t_late[0] < frames[-1].timestamp_s
@@ -200,9 +212,11 @@ def test_defects_survive_a_log_file(frames: list[Frame], tmp_path: Path) -> None
     path = write_log(bad, tmp_path / "bad.blf")
     analyzer = Analyzer(Codec())
     analyzer.feed_all(log_frames(path))
-    assert analyzer.totals() == {"late": 1, "missed": 1, "e2e": 2}
-    assert analyzer.message("LoaderState_Pitch").frames_lost == 1
-    assert analyzer.message("GradientCmd_Yaw").crc_errors == 1
+    analyzer.finish()
+    totals = analyzer.totals()
+    assert (totals["late"], totals["lost"], totals["e2e"], totals["stopped"]) == (0, 1, 1, 0)
+    assert analyzer.message("LoaderState_Pitch").lost == 1
+    assert analyzer.message("GradientCmd_Yaw").rejects["crc"] == 1
 
 
 def test_settings_are_validated() -> None:

@@ -42,3 +42,53 @@ def require(condition: bool, message: str) -> None:
     """Raise ``ConfigError(message)`` unless ``condition``."""
     if not condition:
         raise ConfigError(message)
+
+
+# ---------------------------------------------------------------- naming the bus
+BUS_HINT = ("name the bus with -i INTERFACE -c CHANNEL (e.g. -i socketcan -c can0, "
+            "-i remote -c ws://127.0.0.1:54701, -i virtual -c NAME for an in-process bus)")
+"""How to name a bus, for error messages and ``--help``."""
+
+
+def bus_named(args: argparse.Namespace) -> bool:
+    """True if ``-i`` or ``-c`` was given (python-can's arguments default to absent)."""
+    values = vars(args)
+    return values.get("interface") is not None or values.get("channel") is not None
+
+
+def require_named_bus(args: argparse.Namespace, command: str, *,
+                      default_named: bool = False) -> None:
+    """Refuse to guess a bus: ``ConfigError`` unless ``-i/-c`` name one (or the profile does).
+
+    python-can would fall back to ``~/.canrc``, ``can.ini`` or ``CAN_*`` variables,
+    and loader-rt's own default is a private in-process bus: either way a
+    command could watch or drive a bus nobody chose. loader-rt opens exactly
+    the bus it is told (STYLE.md), so a command without one stops here with a
+    one-line error saying how to name one.
+
+    Parameters
+    ----------
+    args
+        Parsed arguments with python-can's bus arguments.
+    command
+        Subcommand name, for the message.
+    default_named
+        True if the command's configuration already names a bus (e.g. a
+        profile's ``[bus]`` table given explicitly, or ``--sim``).
+    """
+    if bus_named(args) or default_named:
+        return
+    raise ConfigError(f"{command}: no CAN bus given: {BUS_HINT}; python-can's "
+                      "~/.canrc, can.ini and CAN_* variables are not used")
+
+
+def tell_the_truth_about_bus_help(parser: argparse.ArgumentParser, *,
+                                  without: str = "refuses to start") -> None:
+    """Replace python-can's ``-i`` help ("fall back to configuration files"), which
+    is not what loader-rt does, by what it does: ``without`` says what happens
+    when no bus is named."""
+    for action in parser._actions:  # argparse has no public way to edit a help text
+        if action.dest == "interface":
+            action.help = (f"python-can interface of the bus. Without -i/-c the command "
+                           f"{without}; python-can's ~/.canrc, can.ini and CAN_* "
+                           "variables are ignored (a bus is opened only as named)")

@@ -1,39 +1,66 @@
-"""``loader-rt monitor``: frame timing, E2E health, loop latency and bus load.
+"""``loader-rt monitor``: frame timing, loss, timeouts, E2E health, loop latency, bus load.
 
-Reads a live bus (python-can's ``-i/-c/-b``) or a log file (any format
-python-can reads), judges every DBC message against its declared cycle time
-and shows a live table (on a terminal), plain lines (in a pipe) or JSON.
+Reads a live bus (python-can's ``-i/-c/-b``, which must be given) or a log file
+(any format python-can reads, ``.gz`` compressed, or ``-`` for standard
+input), judges every DBC message against the rate its sender declares
+(FeelConfig), the DBC or ``--cycle``, and shows a live table (on a terminal),
+plain lines (in a pipe) or JSON.
 
 Exit codes: 0 = nothing gated occurred, 1 = a condition named in
-``--fail-on`` occurred, 2 = an error (bad argument, unreadable log or DBC,
-bus that cannot be opened), 130 = interrupted before a result.
+``--fail-on`` occurred, 2 = an error before or instead of a result (bad
+argument, no bus named, unreadable log or DBC, bus that cannot be opened),
+3 = the live bus failed during the run (the report of what was seen is
+printed first), 130 = interrupted before a result. SIGINT, SIGTERM and SIGHUP
+end a live run normally: the report is printed and the exit code is 0 or 1.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
+import signal
 import sys
 import time
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any, TextIO
 
 from loader_rt.bus import add_bus_arguments, bus_config_from_args
-from loader_rt.cli.common import non_negative_float, positive_float
+from loader_rt.cli.common import (
+    non_negative_float,
+    positive_float,
+    require_named_bus,
+    tell_the_truth_about_bus_help,
+)
 from loader_rt.config import BusConfig
-from loader_rt.errors import ConfigError, LogFormatError
+from loader_rt.errors import BusError, ConfigError, LogFormatError
 from loader_rt.monitor.analyzer import GATES, Analyzer, MonitorSettings
 from loader_rt.monitor.sources import LiveSource, log_frames
 from loader_rt.monitor.view import plain_line, render, render_text
 
+EXIT_OK, EXIT_GATED, EXIT_ERROR, EXIT_BUS_LOST, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
+
 EPILOG = """\
-definitions: a period over (1 + late-tolerance) x the DBC cycle time is one late frame;
-such a gap of ~k cycles also counts k-1 missed frames. E2E errors = alive-counter jumps +
-repeats + CRC failures + wrong lengths. Loop latency = LoaderState_<Axis> to the next
-ForceCmd_/GradientCmd_<Axis>. Bus load counts each frame's real bits (47 + 8 DLC for an
-11-bit id incl. the 3-bit intermission) plus its actual stuff bits (typical) or the
-worst-case (34 + 8 DLC - 1) // 4 (worst).
-exit codes: 0 ok, 1 a --fail-on condition occurred, 2 error, 130 interrupted.
+verdicts (README, "Gating a test rig on the monitor"):
+  lost      frames the E2E alive counter skipped (the evidence; JSON "lost")
+  missed    lost + "missed_estimated": for messages without a counter, gaps of ~k cycles
+            count k-1 (an estimate, labelled so)
+  late      a frame more than --late-tolerance cycles after its expected time (one cycle
+            after the previous frame, plus one per lost frame): a burst after a delay is
+            one late frame, not loss
+  stopped   no frame for more than --stop-cycles (+ tolerance) cycles: an event with the
+            stop time (and the resume time); a log is judged to its end, a live bus to
+            now; a run that sees no frame at all also fails --fail-on stopped
+  absent    an expected DBC message (declared axes and mode) never seen
+  e2e       frames the E2E Profile 1 receiver rejects (CRC, length, counter, repeated,
+            out of sequence, conflict, range): the daemon's own checker
+  errors    CAN error frames (counted on their own, like remote frames)
+expected period: --cycle NAME=MS, else the feel computer's declared frame period
+(FeelConfig), else the DBC cycle time, else none (periods without a verdict).
+channels are analysed separately (bus load per channel); -c selects one of a log.
+exit codes: 0 ok, 1 a --fail-on condition occurred, 2 error, 3 bus lost during the run,
+130 interrupted before a result. SIGINT/SIGTERM/SIGHUP end a live run with its report.
 """
 
 
@@ -41,20 +68,40 @@ def register(subparsers: Any) -> None:
     """Add the ``monitor`` subcommand."""
     parser = subparsers.add_parser(
         "monitor",
-        help="frame-timing monitor: periods, late/missed frames, E2E, loop latency, bus load",
+        help="frame-timing monitor: periods, loss, timeouts, E2E, loop latency, bus load",
         description="Frame-timing monitor of the control-loading bus (live or from a log).",
         epilog=EPILOG,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     parser.add_argument("log", nargs="?", metavar="LOG",
-                        help="log file to analyse (.blf .asc .log .csv .trc ...); "
-                             "without it, monitor the live bus given by -i/-c")
+                        help="log file to analyse (.blf .asc .log .csv .trc ..., also .gz; "
+                             "- = standard input); without it, monitor the live bus -i/-c")
     parser.add_argument("--dbc", metavar="FILE", help="DBC file (default: the packaged DBC)")
     parser.add_argument("--late-tolerance", type=non_negative_float("--late-tolerance"),
                         default=0.5, metavar="F",
-                        help="a period over (1 + F) x cycle is late (default 0.5 = 50%%)")
+                        help="a frame more than F cycles after its expected time is late "
+                             "(default 0.5)")
+    parser.add_argument("--stop-cycles", type=positive_float("--stop-cycles"), default=3.0,
+                        metavar="K", help="a message silent for more than K cycles "
+                                          "(+ tolerance) is stopped (default 3)")
+    parser.add_argument("--cycle", action="append", default=[], metavar="NAME=MS",
+                        help="expected period of a DBC message in ms (repeatable), e.g. "
+                             "ForceCmd_Pitch=31.25; overrides FeelConfig and the DBC")
+    parser.add_argument("--ignore-declared", action="store_true",
+                        help="judge against the DBC cycle times even if the feel computer "
+                             "declares its frame period (FeelConfig)")
+    parser.add_argument("--id", metavar="LIST", default="",
+                        help="analyse only these ids: comma list of hex ids (0x120,121); "
+                             "an x suffix marks an extended id (18FF00FEx)")
+    parser.add_argument("--filter", nargs="+", default=[], metavar="ID:MASK",
+                        help="python-can filters: <can_id>:<can_mask> keeps ids with "
+                             "id & mask == can_id & mask, <can_id>~<can_mask> the others "
+                             "(hex); a frame kept by any filter is analysed")
     parser.add_argument("--duration", type=positive_float("--duration"), metavar="S",
-                        help="live: stop after S seconds (default: until Ctrl-C)")
+                        help="live: stop after S seconds (default: until Ctrl-C/SIGTERM)")
+    parser.add_argument("--silence-warning", type=positive_float("--silence-warning"),
+                        default=3.0, metavar="S",
+                        help="live: warn on stderr when no frame came for S s (default 3)")
     parser.add_argument("--once", action="store_true",
                         help="no live view: print only the final summary")
     parser.add_argument("--interval", type=positive_float("--interval"), metavar="S",
@@ -70,6 +117,9 @@ def register(subparsers: Any) -> None:
     parser.add_argument("--refresh", type=positive_float("--refresh"), default=4.0,
                         metavar="HZ", help="live view refresh rate (default 4 Hz)")
     add_bus_arguments(parser)
+    tell_the_truth_about_bus_help(
+        parser, without="reads LOG, and without LOG refuses to start; with a LOG, -c "
+                        "selects that channel of the log")
     parser.set_defaults(func=run)
 
 
@@ -83,16 +133,81 @@ def parse_gates(text: str) -> list[str]:
     return gates
 
 
-def _codec(dbc: str | None) -> Any:
-    from loader_rt.codec import Codec
+def parse_cycles(items: list[str]) -> tuple[tuple[str, float], ...]:
+    """``["ForceCmd_Pitch=31.25"]`` -> ``(("ForceCmd_Pitch", 0.03125),)``."""
+    out = []
+    for item in items:
+        name, sep, ms = item.partition("=")
+        try:
+            value = float(ms)
+        except ValueError:
+            value = float("nan")
+        if not sep or not name.strip() or not value > 0 or value == float("inf"):
+            raise ConfigError(f"--cycle: expected NAME=MS with a positive period, got {item!r}")
+        out.append((name.strip(), value * 1e-3))
+    return tuple(out)
+
+
+def _hex(text: str, what: str) -> int:
+    try:
+        value = int(text, 16)
+    except ValueError:
+        raise ConfigError(f"{what}: {text!r} is not a hex number") from None
+    if not 0 <= value < 1 << 29:
+        raise ConfigError(f"{what}: {text!r} is outside 0..1FFFFFFF")
+    return value
+
+
+def parse_id_filter(ids: str, filters: list[str]) -> Callable[[int, bool], bool] | None:
+    """A ``keep(arbitration_id, extended)`` predicate from ``--id`` and ``--filter``.
+
+    ``--id`` entries are hex with an optional ``0x``; an ``x`` suffix marks an
+    extended id (a standard and an extended id with the same number are
+    different frames). ``--filter`` follows python-can (``can.logger``): hex
+    ``can_id:can_mask`` matches ``id & mask == can_id & mask`` and
+    ``can_id~can_mask`` the opposite. A frame passes if ``--id`` lists it or any
+    filter matches; None if neither option is given.
+    """
+    wanted: set[tuple[int, bool]] = set()
+    for raw in (t.strip() for t in ids.split(",") if t.strip()):
+        text = raw.lower()
+        ext = text.endswith("x")
+        body = text[:-1] if ext else text
+        value = _hex(body[2:] if body.startswith("0x") else body, "--id")
+        if not ext and value > 0x7FF:
+            raise ConfigError(f"--id: {raw!r} is over 0x7FF; mark an extended id with x "
+                              f"({raw}x)")
+        wanted.add((value, ext))
+    rules: list[tuple[int, int, bool]] = []
+    for item in filters:
+        sep = ":" if ":" in item else "~" if "~" in item else None
+        if sep is None:
+            raise ConfigError(f"--filter: expected <can_id>:<can_mask> or "
+                              f"<can_id>~<can_mask>, got {item!r}")
+        can_id, mask = item.split(sep, 1)
+        rules.append((_hex(can_id, "--filter"), _hex(mask, "--filter"), sep == "~"))
+    if not wanted and not rules:
+        return None
+
+    def keep(arbitration_id: int, extended: bool) -> bool:
+        if (arbitration_id, extended) in wanted:
+            return True
+        return any(((arbitration_id & mask) == (can_id & mask)) != invert
+                   for can_id, mask, invert in rules)
+
+    return keep
+
+
+def _contract(dbc: str | None) -> Any:
+    from loader_rt.codec import Contract
 
     if dbc is None:
-        return Codec()
+        return Contract()
     path = Path(dbc)
     if not path.is_file():
         raise ConfigError(f"--dbc: cannot read DBC {dbc!r}: no such file")
     try:
-        return Codec(dbc_path=path)
+        return Contract(dbc_path=path)
     except Exception as err:  # cantools raises parser-specific errors
         raise ConfigError(f"--dbc: cannot load DBC {dbc!r}: {err}") from err
 
@@ -105,36 +220,47 @@ def run(args: argparse.Namespace, *, stdout: TextIO | None = None) -> int:
         from loader_rt.monitor.plot import _pyplot
 
         _pyplot()  # fail before monitoring for an hour, not after
+    if not args.log:
+        require_named_bus(args, "monitor")
+    log_channel = getattr(args, "channel", None) if args.log else None
     bus = bus_config_from_args(args, BusConfig())
     data_bitrate = getattr(args, "data_bitrate", None)
     settings = MonitorSettings(bitrate=bus.bitrate, late_tolerance=args.late_tolerance,
+                               stop_cycles=args.stop_cycles,
+                               cycle_overrides=parse_cycles(args.cycle),
+                               use_declared=not args.ignore_declared,
                                data_bitrate=int(data_bitrate) if data_bitrate else None)
-    analyzer = Analyzer(_codec(args.dbc), settings)
+    keep = parse_id_filter(args.id, args.filter)
+    analyzer = Analyzer(_contract(args.dbc), settings, keep=keep)
     tty = bool(getattr(out, "isatty", lambda: False)())
+    lost: BusError | None = None
     if args.log:
-        _run_log(args, analyzer, out)
+        _run_log(args, analyzer, out, None if log_channel is None else str(log_channel))
     else:
-        _run_live(args, analyzer, bus, out, live_view=tty and not args.json and not args.once)
+        lost = _run_live(args, analyzer, bus, out,
+                         live_view=tty and not args.json and not args.once)
     if args.json:
         if not args.interval:
             print(json.dumps(analyzer.report()), file=out)
-    else:
-        if tty:
-            from rich.console import Console
+    elif tty:
+        from rich.console import Console
 
-            Console(file=out).print(render(analyzer))
-        else:
-            out.write(render_text(analyzer))
+        Console(file=out).print(render(analyzer))
+    else:
+        out.write(render_text(analyzer))
     if args.plot:
         from loader_rt.monitor.plot import write_plot
 
         write_plot(analyzer, args.plot)
+    if lost is not None:
+        print(f"loader-rt monitor: error: {lost}", file=sys.stderr)
+        return EXIT_BUS_LOST
     occurred = analyzer.gated(gates)
     if occurred:
         print(f"loader-rt monitor: gated condition occurred: {', '.join(occurred)}",
               file=sys.stderr)
-        return 1
-    return 0
+        return EXIT_GATED
+    return EXIT_OK
 
 
 def _emit(args: argparse.Namespace, analyzer: Analyzer, out: TextIO, index: int) -> None:
@@ -146,12 +272,18 @@ def _emit(args: argparse.Namespace, analyzer: Analyzer, out: TextIO, index: int)
         print(plain_line(analyzer), file=out, flush=True)
 
 
-def _run_log(args: argparse.Namespace, analyzer: Analyzer, out: TextIO) -> None:
+def _run_log(args: argparse.Namespace, analyzer: Analyzer, out: TextIO,
+             channel: str | None) -> None:
     interval = args.interval
     next_at: float | None = None
     index = 0
     n = 0
-    for n, frame in enumerate(log_frames(args.log), 1):  # noqa: B007 - n counts frames
+    channels: set[str] = set()
+    for frame in log_frames(args.log):
+        n += 1
+        if channel is not None and frame.channel != channel:
+            channels.add(frame.channel)
+            continue
         if interval:
             if next_at is None:
                 next_at = frame.timestamp_s + interval
@@ -162,44 +294,106 @@ def _run_log(args: argparse.Namespace, analyzer: Analyzer, out: TextIO) -> None:
         analyzer.feed_frame(frame)
     if not n:
         raise LogFormatError(f"log {args.log!r} holds no CAN frames")
+    if channel is not None and not analyzer.frames:
+        names = ", ".join(repr(c) for c in sorted(channels))
+        raise ConfigError(f"-c {channel}: the log has no frames on that channel "
+                          f"(its channels: {names})")
+    analyzer.finish()
     if interval:
         _emit(args, analyzer, out, index)
 
 
-def _run_live(args: argparse.Namespace, analyzer: Analyzer, bus: BusConfig, out: TextIO,
-              *, live_view: bool) -> None:
-    interval = args.interval
-    with LiveSource(bus) as source:
-        frames = source.frames(duration_s=args.duration)
-        index = 0
-        next_emit = time.monotonic() + interval if interval else None
-        try:
-            if live_view:
-                from rich.console import Console
-                from rich.live import Live
+@contextlib.contextmanager
+def _stop_on_signals(source: LiveSource) -> Iterator[None]:
+    """SIGTERM and SIGHUP end the live run like Ctrl-C: the report is still printed."""
 
-                period = 1.0 / args.refresh
-                next_draw = time.monotonic() + period
-                with Live(render(analyzer), console=Console(file=out),
-                          auto_refresh=False, transient=True) as live:
+    def stop(signum: int, _frame: object) -> None:
+        source.stop_requested = True
+
+    wanted = [signal.SIGTERM, signal.SIGINT, signal.SIGHUP]
+    previous = {}
+    try:
+        for sig in wanted:
+            previous[sig] = signal.signal(sig, stop)
+    except ValueError:  # not the main thread: no handlers, Ctrl-C still raises
+        previous.clear()
+    try:
+        yield
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+
+
+def _run_live(args: argparse.Namespace, analyzer: Analyzer, bus: BusConfig, out: TextIO,
+              *, live_view: bool) -> BusError | None:
+    """Monitor the live bus; returns the error if the bus failed during the run."""
+    interval = args.interval
+    source = LiveSource(bus)
+    warned = False
+    index = 0
+    next_emit = time.monotonic() + interval if interval else None
+
+    def on_idle() -> None:
+        nonlocal warned
+        now = source.now_bus_s()
+        if now is not None:
+            analyzer.check_timeouts(now)
+        silent = source.silent_for_s()
+        if silent >= args.silence_warning and not warned:
+            warned = True
+            print(f"loader-rt monitor: warning: no CAN frame for {silent:.1f} s on "
+                  f"interface {bus.interface!r} channel {bus.channel!r}",
+                  file=sys.stderr, flush=True)
+        elif silent < args.silence_warning:
+            warned = False
+
+    try:
+        with _stop_on_signals(source):
+            frames = source.frames(duration_s=args.duration)
+            try:
+                if live_view:
+                    from rich.console import Console
+                    from rich.live import Live
+
+                    period = 1.0 / args.refresh
+                    next_draw = time.monotonic() + period
+                    with Live(render(analyzer), console=Console(file=out),
+                              auto_refresh=False, transient=True) as live:
+                        for frame in frames:
+                            if frame is not None:
+                                analyzer.feed_frame(frame)
+                            else:
+                                on_idle()
+                            now = time.monotonic()
+                            if now >= next_draw:
+                                live.update(render(analyzer), refresh=True)
+                                next_draw = now + period
+                else:
                     for frame in frames:
                         if frame is not None:
                             analyzer.feed_frame(frame)
-                        now = time.monotonic()
-                        if now >= next_draw:
-                            live.update(render(analyzer), refresh=True)
-                            next_draw = now + period
-                return
-            for frame in frames:
-                if frame is not None:
-                    analyzer.feed_frame(frame)
-                if next_emit is not None and time.monotonic() >= next_emit:
+                        else:
+                            on_idle()
+                        if next_emit is not None and time.monotonic() >= next_emit:
+                            _emit(args, analyzer, out, index)
+                            index += 1
+                            next_emit += interval
+            except KeyboardInterrupt:
+                pass  # Ctrl-C outside the handler's reach: report what was seen
+            except BusError as err:
+                _finish_live(analyzer, source)
+                if interval and not live_view:
                     _emit(args, analyzer, out, index)
-                    index += 1
-                    next_emit += interval
-            if interval:
-                _emit(args, analyzer, out, index)
-        except KeyboardInterrupt:
-            # Ctrl-C is how a live monitor normally ends: report what was seen
-            if interval:
-                _emit(args, analyzer, out, index)
+                return err
+    finally:
+        source.close()
+    _finish_live(analyzer, source)
+    if interval and not live_view:
+        _emit(args, analyzer, out, index)
+    return None
+
+
+def _finish_live(analyzer: Analyzer, source: LiveSource) -> None:
+    """Judge the live run up to now (timeouts of messages silent at the end)."""
+    now = source.now_bus_s()
+    analyzer.finish(now)

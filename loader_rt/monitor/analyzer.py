@@ -1,48 +1,46 @@
-"""The frame-timing analyzer: frames in (with their bus timestamps), statistics out.
+"""The frame-timing analyzer: frames in (with their bus timestamps), verdicts out.
 
 Feed it every frame seen on the bus, in timestamp order, from a live bus, a
-log file or in-process from the daemon::
+log file or in-process::
 
-    analyzer = Analyzer(Codec())
+    analyzer = Analyzer(Contract())
     analyzer.feed(arbitration_id, data, timestamp_s)
+    analyzer.finish()                   # end of the log: raises the open timeouts
     report = analyzer.report()          # the JSON-shaped dict
 
-Definitions (per message with a DBC cycle time ``c``; tolerance ``tau``):
+Frames are analysed per bus channel (:class:`~loader_rt.monitor.channel.ChannelAnalyzer`):
+each channel has its own E2E receivers, timing, bus load and loop latency, so
+a log of several buses (or one bus copied onto two channels) is never merged.
+Extended ids never match the DBC's 11-bit ids and are listed apart.
 
-- *period*: time between consecutive frames of the message.
-- *late*: a period longer than ``(1 + tau) c``. One late frame per such gap.
-- *missed*: a late gap of ``p`` spans ``k = round(p / c)`` cycles, of which
-  ``k - 1`` had no frame at all. So one lost frame counts late 1, missed 1;
-  a frame delayed by more than ``tau c`` but less than ``c / 2`` counts late 1,
-  missed 0 (with ``tau >= 0.5`` such a delay cannot be told from a lost frame
-  by one period alone and also counts missed 1).
-- *jitter*: ``|p - c|``.
-- E2E (messages with a counter/CRC): ``counter_jumps`` (events; ``frames_lost``
-  is the sum of the skipped counter values), ``counter_repeats`` (the same
-  counter again: a stale frame; the expected counter does not advance),
-  ``crc_errors`` (the counter of a frame that fails its CRC is not trusted:
-  the expected counter advances by one), ``length_errors``.
-- *loop latency* per axis: from a ``LoaderState_<Axis>`` frame to the next
-  ``ForceCmd_<Axis>``/``GradientCmd_<Axis>`` frame; if several state frames
-  come before the command, the newest one counts (the command can only answer
-  the newest state), so the figure is the age of the newest state at the
-  moment the command appears.
-- *bus load*: bits of all frames (see :mod:`loader_rt.monitor.busload`)
-  divided by ``bitrate * (t_last - t_first)``.
+Expected period of a message (what late, missed and stopped are judged against):
+
+1. ``--cycle NAME=MS`` (:attr:`MonitorSettings.cycle_overrides`), for foreign senders;
+2. for the feel computer's messages, the frame period it declares in
+   ``FeelConfig`` (on start, then every second): a message of DBC cycle ``c``
+   is sent every ``max(1, round(c / T))`` frames
+   (:func:`loader_rt.codec.frames_per_send`). Until the first FeelConfig (at
+   most :attr:`MonitorSettings.declaration_grace_s`) its periods are kept and
+   judged when the rate is known;
+3. the DBC's GenMsgCycleTime (the contract's fastest rate);
+4. none: periods are reported without a late/missed/stopped verdict.
+
+See :mod:`loader_rt.monitor.channel` for the definitions of lost, missed
+(estimated), late and stopped.
 """
 
 from __future__ import annotations
 
 import math
-from collections import deque
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
-from typing import Any, NamedTuple, Protocol
+from typing import Any, NamedTuple
 
-from loader_rt.codec import P01_COUNTER_MODULUS
-from loader_rt.messages import FeelTiming
-from loader_rt.monitor.busload import frame_bits
-from loader_rt.monitor.stats import DecimatedSeries, DurationStats, Event, EventLog
+from loader_rt.codec import Codec, Contract
+from loader_rt.e2e import P01Config
+from loader_rt.errors import ConfigError
+from loader_rt.monitor.channel import ChannelAnalyzer, MessageStats, Verdict
+from loader_rt.monitor.stats import DurationStats, EventLog
 
 __all__ = [
     "GATES",
@@ -50,12 +48,11 @@ __all__ = [
     "Frame",
     "MessageStats",
     "MonitorSettings",
+    "Verdict",
 ]
 
-GATES = ("late", "missed", "e2e")
+GATES = ("late", "missed", "e2e", "stopped", "absent", "errors")
 """Conditions ``--fail-on`` can gate on."""
-
-_AXIS_LABELS = ("pitch", "roll", "yaw")
 
 
 class Frame(NamedTuple):
@@ -69,14 +66,10 @@ class Frame(NamedTuple):
     bitrate_switch: bool = False
     is_remote: bool = False
     is_error: bool = False
-
-
-class CodecLike(Protocol):
-    """What the analyzer needs of :class:`loader_rt.codec.Codec`."""
-
-    def messages(self) -> Any: ...
-    def inspect(self, arbitration_id: int, data: bytes) -> Any: ...
-    def decode(self, arbitration_id: int, data: bytes) -> Any: ...
+    channel: str = ""
+    """Bus channel the frame was seen on (``""`` if the source names none)."""
+    dlc: int | None = None
+    """The DLC field (differs from ``len(data)`` only for a remote frame)."""
 
 
 @dataclass(frozen=True)
@@ -88,199 +81,111 @@ class MonitorSettings:
     data_bitrate: int | None = None
     """CAN FD data-phase bit rate, bit/s (None: same as ``bitrate``)."""
     late_tolerance: float = 0.5
-    """A period over ``(1 + late_tolerance) * cycle`` is late."""
+    """A frame more than ``late_tolerance`` cycles after its expected time is late."""
+    stop_cycles: float = 3.0
+    """A message silent for more than ``stop_cycles + late_tolerance`` cycles is stopped."""
+    cycle_overrides: tuple[tuple[str, float], ...] = ()
+    """``(message name, expected period in s)`` pairs that replace every other source."""
+    use_declared: bool = True
+    """Judge the feel computer's messages against the rate it declares in FeelConfig."""
+    declaration_grace_s: float = 1.5
+    """How long to wait for a FeelConfig before judging against the DBC (1 s + 50 %)."""
+    e2e: P01Config = field(default_factory=P01Config)
+    """E2E P01 receiver parameters: the feel computer's (the daemon's default)."""
     max_events: int = 200
     """Most recent events kept (totals are always complete)."""
     event_times_per_message: int = 20
-    """Most recent late/missed times kept per message."""
+    """Most recent late times and stop spans kept per message."""
     series_points: int = 2000
     """Points kept per time series (for ``--plot``); 0 disables the series."""
     load_window_s: float = 1.0
     """Window of the peak bus-load figure."""
+    label_channels: bool = False
+    """Name events ``Message@channel`` (set once a second channel appears)."""
 
     def __post_init__(self) -> None:
-        from loader_rt.errors import ConfigError
-
         if self.bitrate <= 0:
             raise ConfigError(f"bitrate must be positive, got {self.bitrate}")
         if not (math.isfinite(self.late_tolerance) and self.late_tolerance >= 0):
             raise ConfigError(f"late tolerance must be >= 0, got {self.late_tolerance}")
+        if not (math.isfinite(self.stop_cycles) and self.stop_cycles >= 1):
+            raise ConfigError(f"stop cycles must be >= 1, got {self.stop_cycles}")
         if self.load_window_s <= 0:
             raise ConfigError(f"load window must be positive, got {self.load_window_s}")
-
-
-@dataclass
-class MessageStats:
-    """Everything tracked for one DBC message."""
-
-    name: str
-    frame_id: int
-    cycle_s: float | None
-    has_e2e: bool
-    counter_modulus: int | None
-    axis: str | None
-    count: int = 0
-    first_s: float = math.nan
-    last_s: float = math.nan
-    period: DurationStats = field(default_factory=DurationStats)
-    jitter: DurationStats = field(default_factory=DurationStats)
-    late: int = 0
-    missed: int = 0
-    out_of_order: int = 0
-    counter_jumps: int = 0
-    frames_lost: int = 0
-    counter_repeats: int = 0
-    crc_errors: int = 0
-    length_errors: int = 0
-    invalid_counters: int = 0
-    last_counter: int | None = None
-    late_times_s: deque[float] = field(default_factory=lambda: deque(maxlen=20))
-    missed_times_s: deque[float] = field(default_factory=lambda: deque(maxlen=20))
-    series: DecimatedSeries | None = None
-
-    @property
-    def e2e_errors(self) -> int:
-        """Counter jumps + repeats + invalid counters + CRC errors + length errors."""
-        return (self.counter_jumps + self.counter_repeats + self.invalid_counters
-                + self.crc_errors + self.length_errors)
-
-    @property
-    def rate_hz(self) -> float:
-        """Frames per second between the first and the last frame."""
-        span = self.last_s - self.first_s
-        return (self.count - 1) / span if self.count > 1 and span > 0 else 0.0
+        for name, period in self.cycle_overrides:
+            if not (math.isfinite(period) and period > 0):
+                raise ConfigError(f"--cycle {name}: the period must be positive, got {period}")
 
 
 class Analyzer:
-    """Consumes frames, tracks timing, E2E health, loop latency and bus load.
+    """Consumes frames of any number of channels; judges each channel on its own.
 
     Parameters
     ----------
-    codec
-        A :class:`loader_rt.codec.Codec` (its DBC names the messages, gives
-        their cycle times and E2E layout). Its receive-side counter state is
-        used only to decode ``FeelTiming``.
+    contract
+        The DBC contract (a :class:`loader_rt.codec.Contract`, or a
+        :class:`loader_rt.codec.Codec` whose contract is used; its own E2E state
+        is not touched: every channel gets a fresh one).
     settings
-        Tolerances and the bus bit rate.
+        Tolerances, expected-period sources, the bus bit rate.
+    keep
+        Optional id filter ``(arbitration_id, is_extended) -> bool``; frames it
+        refuses count only in the bus load and ``filtered_out``.
     """
 
-    def __init__(self, codec: CodecLike, settings: MonitorSettings | None = None) -> None:
-        self.codec = codec
+    def __init__(self, contract: Contract | Codec | None = None,
+                 settings: MonitorSettings | None = None, *,
+                 keep: Callable[[int, bool], bool] | None = None) -> None:
+        if isinstance(contract, Codec):
+            contract = contract.contract
+        self.contract = contract or Contract()
         self.settings = settings or MonitorSettings()
-        self._by_id: dict[int, MessageStats] = {}
-        self._state_ids: dict[int, str] = {}
-        self._command_ids: dict[int, str] = {}
-        self._timing_ids: set[int] = set()
-        for info in codec.messages():
-            stats = MessageStats(
-                name=info.name,
-                frame_id=info.frame_id,
-                cycle_s=info.cycle_time_s,
-                has_e2e=bool(info.has_e2e),
-                counter_modulus=_counter_modulus(info),
-                axis=_axis_label(info),
-            )
-            stats.late_times_s = deque(maxlen=self.settings.event_times_per_message)
-            stats.missed_times_s = deque(maxlen=self.settings.event_times_per_message)
-            if self.settings.series_points:
-                stats.series = DecimatedSeries(self.settings.series_points)
-            self._by_id[info.frame_id] = stats
-            if stats.axis is not None:
-                if info.name.startswith("LoaderState"):
-                    self._state_ids[info.frame_id] = stats.axis
-                elif info.name.startswith(("ForceCmd", "GradientCmd")):
-                    self._command_ids[info.frame_id] = stats.axis
-            if info.name.startswith("FeelTiming"):
-                self._timing_ids.add(info.frame_id)
+        known = {m.name for m in self.contract.messages()}
+        for name, _ in self.settings.cycle_overrides:
+            if name not in known:
+                raise ConfigError(f"--cycle: the DBC has no message {name!r}")
+        self.keep = keep
         self.events = EventLog(self.settings.max_events)
-        self.unknown_ids: dict[int, int] = {}
-        self.error_frames = 0
+        self.channels: dict[str, ChannelAnalyzer] = {}
         self.frames = 0
         self.first_s = math.nan
         self.last_s = math.nan
-        self.bits_unstuffed = 0.0
-        self.bits_actual = 0.0
-        self.bits_worst = 0.0
-        self._window_start = math.nan
-        self._window_bits = 0.0
-        self.load_windows: deque[float] = deque(maxlen=600)
-        """Bus load (actual stuffing) of each completed window, percent."""
-        self.peak_load_percent = math.nan
-        self._pending_state: dict[str, float] = {}
-        self.loop_latency: dict[str, DurationStats] = {a: DurationStats(1.0) for a in
-                                                        sorted(set(self._state_ids.values()))}
-        self.loop_latency_all = DurationStats(1.0)
-        self.latency_series: dict[str, DecimatedSeries] = (
-            {a: DecimatedSeries(self.settings.series_points) for a in self.loop_latency}
-            if self.settings.series_points else {}
-        )
-        self.wake_latency = DurationStats(1.0)
-        self.compute = DurationStats(1.0)
-        self.feel_frames = 0
-        self.feel_decode_errors = 0
-        self.feel_latest: Any = None
-        self._overruns_mod = _wrap_modulus(codec, "overruns")
-        self._missed_mod = _wrap_modulus(codec, "missed")
-        self.feel_overruns = 0
-        """Overruns the feel computer reported while monitored (unwrapped)."""
-        self.feel_missed = 0
-        """Frames the feel computer reported missed while monitored (unwrapped)."""
 
     # ----------------------------------------------------------------- feeding
+    def channel(self, name: str = "") -> ChannelAnalyzer:
+        """The analyzer of channel ``name`` (created on its first frame)."""
+        ch = self.channels.get(name)
+        if ch is None:
+            if self.channels and not self.settings.label_channels:
+                import dataclasses
 
-    def feed(
-        self,
-        arbitration_id: int,
-        data: bytes,
-        timestamp_s: float,
-        *,
-        is_extended_id: bool = False,
-        is_fd: bool = False,
-        bitrate_switch: bool = False,
-        is_remote: bool = False,
-    ) -> None:
-        """Account one frame seen on the bus at ``timestamp_s`` (the bus's own time).
+                self.settings = dataclasses.replace(self.settings, label_channels=True)
+                for other in self.channels.values():
+                    other.settings = self.settings
+            ch = self.channels[name] = ChannelAnalyzer(name, self.contract, self.settings,
+                                                       self.events)
+        return ch
 
-        This is the in-process API: the daemon calls it for every frame it
-        sends or receives, with the frame's timestamp in seconds.
-        """
+    def feed(self, arbitration_id: int, data: bytes, timestamp_s: float, *,
+             is_extended_id: bool = False, is_fd: bool = False, bitrate_switch: bool = False,
+             is_remote: bool = False, is_error: bool = False, channel: str = "",
+             dlc: int | None = None) -> Verdict:
+        """Account one frame seen on the bus at ``timestamp_s`` (the bus's own time)."""
         self.frames += 1
         if self.frames == 1:
             self.first_s = timestamp_s
-            self._window_start = timestamp_s
-        self.last_s = max(self.last_s, timestamp_s) if self.frames > 1 else timestamp_s
-        self._account_bits(arbitration_id, data, timestamp_s, is_extended_id, is_fd,
-                           bitrate_switch, is_remote)
-        stats = None if is_extended_id else self._by_id.get(arbitration_id)
-        if stats is None:
-            self.unknown_ids[arbitration_id] = self.unknown_ids.get(arbitration_id, 0) + 1
-            return
-        self._timing(stats, timestamp_s)
-        if stats.has_e2e:
-            self._e2e(stats, arbitration_id, data, timestamp_s)
-        if arbitration_id in self._state_ids:
-            self._pending_state[self._state_ids[arbitration_id]] = timestamp_s
-        elif arbitration_id in self._command_ids:
-            axis = self._command_ids[arbitration_id]
-            sent = self._pending_state.pop(axis, None)
-            if sent is not None:
-                latency = timestamp_s - sent
-                self.loop_latency[axis].record(latency)
-                self.loop_latency_all.record(latency)
-                if axis in self.latency_series:
-                    self.latency_series[axis].add(timestamp_s, latency)
-        elif arbitration_id in self._timing_ids:
-            self._feel_timing(arbitration_id, data)
+        self.last_s = timestamp_s if self.frames == 1 else max(self.last_s, timestamp_s)
+        return self.channel(channel).feed(
+            arbitration_id, data, timestamp_s, extended=is_extended_id, fd=is_fd,
+            brs=bitrate_switch, remote=is_remote, error=is_error, dlc=dlc, keep=self.keep)
 
-    def feed_frame(self, frame: Any) -> None:
+    def feed_frame(self, frame: Any) -> Verdict:
         """Account a :class:`Frame` or a python-can ``Message`` (duck-typed)."""
-        if getattr(frame, "is_error_frame", False) or getattr(frame, "is_error", False):
-            self.error_frames += 1
-            return
         timestamp = getattr(frame, "timestamp_s", None)
         if timestamp is None:
             timestamp = frame.timestamp
-        self.feed(
+        channel = getattr(frame, "channel", "")
+        return self.feed(
             frame.arbitration_id,
             bytes(frame.data),
             float(timestamp),
@@ -289,6 +194,10 @@ class Analyzer:
             bitrate_switch=bool(frame.bitrate_switch),
             is_remote=bool(getattr(frame, "is_remote_frame", False)
                            or getattr(frame, "is_remote", False)),
+            is_error=bool(getattr(frame, "is_error_frame", False)
+                          or getattr(frame, "is_error", False)),
+            channel="" if channel is None else str(channel),
+            dlc=getattr(frame, "dlc", None),
         )
 
     def feed_all(self, frames: Iterable[Any]) -> int:
@@ -299,242 +208,104 @@ class Analyzer:
             n += 1
         return n
 
-    # ----------------------------------------------------------------- internals
+    def check_timeouts(self, now_s: float) -> None:
+        """Raise ``stopped`` events for messages silent at ``now_s`` (bus time)."""
+        for ch in self.channels.values():
+            ch.check_timeouts(now_s)
 
-    def _account_bits(self, arbitration_id: int, data: bytes, t: float, extended: bool,
-                      fd: bool, brs: bool, remote: bool) -> None:
-        bits = frame_bits(arbitration_id, data, extended=extended, remote=remote, fd=fd,
-                          bitrate_switch=brs, nominal_bitrate=self.settings.bitrate,
-                          data_bitrate=self.settings.data_bitrate)
-        self.bits_unstuffed += bits.unstuffed
-        self.bits_actual += bits.actual
-        self.bits_worst += bits.worst
-        window = self.settings.load_window_s
-        while t >= self._window_start + window:
-            load = 100.0 * self._window_bits / (self.settings.bitrate * window)
-            self.load_windows.append(load)
-            if not load <= self.peak_load_percent:  # NaN-safe max
-                self.peak_load_percent = load
-            self._window_start += window
-            self._window_bits = 0.0
-            if t >= self._window_start + 1000 * window:  # long silence: skip ahead
-                self._window_start = t
-        self._window_bits += bits.actual
-
-    def _timing(self, stats: MessageStats, t: float) -> None:
-        stats.count += 1
-        if stats.count == 1:
-            stats.first_s = stats.last_s = t
-            return
-        period = t - stats.last_s
-        if period < 0:
-            stats.out_of_order += 1
-            return
-        stats.last_s = t
-        stats.period.record(period)
-        if stats.series is not None:
-            stats.series.add(t, period)
-        cycle = stats.cycle_s
-        if not cycle:
-            return
-        stats.jitter.record(abs(period - cycle))
-        if period > (1.0 + self.settings.late_tolerance) * cycle:
-            stats.late += 1
-            stats.late_times_s.append(t)
-            slots = round(period / cycle)
-            detail = f"period {period * 1e3:.3f} ms (cycle {cycle * 1e3:g} ms)"
-            self.events.add(Event(t, "late", stats.name, detail))
-            if slots >= 2:
-                stats.missed += slots - 1
-                stats.missed_times_s.append(t)
-                self.events.add(Event(t, "missed", stats.name,
-                                      f"{slots - 1} frame(s) missing before this one",
-                                      slots - 1))
-
-    def _e2e(self, stats: MessageStats, arbitration_id: int, data: bytes, t: float) -> None:
-        check = self.codec.inspect(arbitration_id, data)
-        if check.length_ok is False:
-            stats.length_errors += 1
-            self.events.add(Event(t, "length", stats.name, f"{len(data)} data bytes"))
-            return
-        modulus = stats.counter_modulus
-        if check.crc_ok is False:
-            stats.crc_errors += 1
-            self.events.add(Event(t, "crc", stats.name, "E2E CRC does not match"))
-            if stats.last_counter is not None and modulus:
-                stats.last_counter = (stats.last_counter + 1) % modulus
-            return
-        counter = check.counter
-        if counter is None or not modulus:
-            return
-        if counter >= modulus:
-            stats.invalid_counters += 1
-            self.events.add(Event(t, "counter_invalid", stats.name,
-                                  f"alive counter {counter} is invalid"))
-            if stats.last_counter is not None:
-                stats.last_counter = (stats.last_counter + 1) % modulus
-            return
-        last = stats.last_counter
-        if last is not None:
-            step = (counter - last) % modulus
-            if step == 0:
-                stats.counter_repeats += 1
-                self.events.add(Event(t, "counter_repeat", stats.name,
-                                      f"counter {counter} again"))
-                return
-            if step != 1:
-                stats.counter_jumps += 1
-                stats.frames_lost += step - 1
-                self.events.add(Event(t, "counter_jump", stats.name,
-                                      f"counter {last} -> {counter}", step - 1))
-        stats.last_counter = counter
-
-    def _feel_timing(self, arbitration_id: int, data: bytes) -> None:
-        try:
-            timing = self.codec.decode(arbitration_id, data)
-        except ValueError:  # CodecError/FrameError: already counted by the E2E check
-            self.feel_decode_errors += 1
-            return
-        self.feel_frames += 1
-        previous = self.feel_latest
-        if previous is not None:
-            # cumulative counts sent modulo 2^length (DBC CounterWraps): unwrap
-            self.feel_overruns += (timing.overruns - previous.overruns) % self._overruns_mod
-            self.feel_missed += (timing.missed - previous.missed) % self._missed_mod
-        self.feel_latest = timing
-        self.wake_latency.record(timing.wake_latency_us * 1e-6)
-        self.compute.record(timing.compute_us * 1e-6)
+    def finish(self, end_s: float | None = None) -> None:
+        """The end of the observation (a log's last frame by default): judge what is
+        still waiting for a FeelConfig against the DBC, raise the open timeouts."""
+        end = self.last_s if end_s is None else end_s
+        for ch in self.channels.values():
+            ch.fall_back()
+            if not math.isnan(end):
+                ch.check_timeouts(end)
 
     # ----------------------------------------------------------------- results
+    @property
+    def primary(self) -> ChannelAnalyzer:
+        """The busiest channel (an empty one if no frame was seen)."""
+        if not self.channels:
+            return ChannelAnalyzer("", self.contract, self.settings, EventLog(1))
+        return max(self.channels.values(), key=lambda c: c.frames)
+
+    @property
+    def loop_latency(self) -> dict[str, DurationStats]:
+        """Loop latency per axis of the busiest channel."""
+        return self.primary.loop_latency
 
     @property
     def duration_s(self) -> float:
         """Time from the first to the last frame (frame timestamps)."""
         return self.last_s - self.first_s if self.frames > 1 else 0.0
 
-    def bus_load_percent(self, *, worst: bool = False, unstuffed: bool = False) -> float:
-        """Mean bus load over :attr:`duration_s`, percent of the nominal bit rate."""
-        duration = self.duration_s
-        if duration <= 0:
-            return 0.0
-        bits = self.bits_unstuffed if unstuffed else self.bits_worst if worst else self.bits_actual
-        return 100.0 * bits / (self.settings.bitrate * duration)
-
     def seen(self) -> list[MessageStats]:
-        """Statistics of the DBC messages that appeared, in frame-id order."""
-        return [s for _, s in sorted(self._by_id.items()) if s.count]
+        """Statistics of every DBC message that appeared, channel by channel."""
+        return [s for _, ch in sorted(self.channels.items()) for s in ch.seen()]
 
     def absent(self) -> list[str]:
-        """DBC messages with a cycle time that never appeared."""
-        return [s.name for _, s in sorted(self._by_id.items()) if not s.count and s.cycle_s]
+        """Expected DBC messages never seen (``Name@channel`` with several channels)."""
+        if not self.channels:
+            return self.primary.absent()
+        return [n if len(self.channels) == 1 else f"{n}@{name}"
+                for name, ch in sorted(self.channels.items()) for n in ch.absent()]
 
-    def message(self, name: str) -> MessageStats:
-        """Statistics of the DBC message ``name`` (``KeyError`` if unknown)."""
-        for stats in self._by_id.values():
+    def message(self, name: str, channel: str | None = None) -> MessageStats:
+        """Statistics of the DBC message ``name`` (of ``channel``, default the busiest)."""
+        ch = self.primary if channel is None else self.channels[channel]
+        for stats in ch.messages.values():
             if stats.name == name:
                 return stats
         raise KeyError(name)
 
     def totals(self) -> dict[str, int]:
-        """Late, missed and E2E error totals over all messages."""
-        seen = self.seen()
-        return {
-            "late": sum(s.late for s in seen),
-            "missed": sum(s.missed for s in seen),
-            "e2e": sum(s.e2e_errors for s in seen),
-        }
+        """Verdict totals over all channels (``stopped`` also counts a silent run)."""
+        out: dict[str, int] = {}
+        for ch in self.channels.values():
+            for key, value in ch.totals().items():
+                out[key] = out.get(key, 0) + value
+        if not self.channels:
+            out = {k: 0 for k in ("late", "lost", "missed_estimated", "missed", "e2e",
+                                  "stopped", "errors", "remote")}
+            out["absent"] = len(self.absent())
+        out["silent"] = int(self.frames == 0)
+        return out
 
     def gated(self, conditions: Iterable[str]) -> list[str]:
         """Those of ``conditions`` (names from :data:`GATES`) that occurred."""
         totals = self.totals()
-        return [c for c in conditions if totals[c] > 0]
+        hits = []
+        for c in conditions:
+            value = totals[c] + (totals["silent"] if c in ("stopped", "absent") else 0)
+            if value > 0:
+                hits.append(c)
+        return hits
 
     def report(self) -> dict[str, Any]:
-        """The JSON-shaped summary (see ``loader-rt monitor --help``)."""
-        messages: dict[str, Any] = {}
-        for s in self.seen():
-            period = s.period.summary_ms()
-            jitter = s.jitter.summary_ms()
-            messages[s.name] = {
-                "frame_id": s.frame_id,
-                "count": s.count,
-                "rate_hz": round(s.rate_hz, 6),
-                "cycle_ms": None if s.cycle_s is None else round(s.cycle_s * 1e3, 6),
-                "period_ms": {k: period[k] for k in ("p50", "p99", "max", "mean", "min")},
-                "jitter_ms": {k: jitter[k] for k in ("p50", "p99", "max")},
-                "late": s.late,
-                "missed": s.missed,
-                "e2e_errors": s.e2e_errors,
-                "counter_jumps": s.counter_jumps,
-                "frames_lost": s.frames_lost,
-                "counter_repeats": s.counter_repeats,
-                "crc_errors": s.crc_errors,
-                "length_errors": s.length_errors,
-                "invalid_counters": s.invalid_counters,
-                "out_of_order": s.out_of_order,
-                "late_times_s": [round(t, 6) for t in s.late_times_s],
-                "missed_times_s": [round(t, 6) for t in s.missed_times_s],
-            }
-        latency: dict[str, Any] = dict(self.loop_latency_all.summary_ms())
-        for axis, stats in self.loop_latency.items():
-            if stats.count:
-                latency[axis] = stats.summary_ms()
-        feel: dict[str, Any] = {"frames": self.feel_frames,
-                                "decode_errors": self.feel_decode_errors}
-        if self.feel_latest is not None:
-            latest = self.feel_latest
-            feel.update({
-                "wake_latency_ms": self.wake_latency.summary_ms(),
-                "compute_ms": self.compute.summary_ms(),
-                "frame_counter": latest.frame_counter,
-                "overruns": latest.overruns,
-                "missed": latest.missed,
-                "overruns_during_monitor": self.feel_overruns,
-                "missed_during_monitor": self.feel_missed,
-            })
-        return {
+        """The JSON-shaped summary (see ``loader-rt monitor --help`` and the README).
+
+        The top level carries the busiest channel's figures (the only channel's,
+        on a single bus) and the totals of all; ``channels`` has each channel's.
+        """
+        channels = {name: ch.report() for name, ch in sorted(self.channels.items())}
+        main = self.primary.report()
+        out: dict[str, Any] = dict(main)
+        out.update({
             "duration_s": round(self.duration_s, 6),
             "frames": self.frames,
-            "bus_load_percent": round(self.bus_load_percent(), 4),
-            "bus_load_percent_worst": round(self.bus_load_percent(worst=True), 4),
-            "bus_load_percent_unstuffed": round(self.bus_load_percent(unstuffed=True), 4),
-            "bus_load_percent_peak": (None if math.isnan(self.peak_load_percent)
-                                      else round(self.peak_load_percent, 4)),
             "bitrate": self.settings.bitrate,
             "late_tolerance": self.settings.late_tolerance,
-            "messages": messages,
+            "stop_cycles": self.settings.stop_cycles,
+            "channel": self.primary.name,
+            "channels": channels,
             "absent": self.absent(),
-            "unknown_ids": {f"0x{i:03X}": n for i, n in sorted(self.unknown_ids.items())},
-            "error_frames": self.error_frames,
-            "loop_latency_ms": latency,
-            "feel_timing": feel,
+            "silent": self.frames == 0,
             "totals": self.totals(),
             "events": [
                 {"t_s": round(e.timestamp_s, 6), "kind": e.kind, "message": e.message,
                  "detail": e.detail, "count": e.count}
                 for e in self.events
             ],
-        }
-
-
-def _axis_label(info: Any) -> str | None:
-    axis = getattr(info, "axis", None)
-    if axis is not None:
-        label = getattr(axis, "label", None)
-        return str(label) if label is not None else str(axis).lower()
-    suffix = info.name.rsplit("_", 1)[-1].lower()
-    return suffix if suffix in _AXIS_LABELS else None
-
-
-def _counter_modulus(info: Any) -> int | None:
-    """How many values the E2E alive counter takes before wrapping (Profile 1: 15)."""
-    return P01_COUNTER_MODULUS if info.has_e2e else None
-
-
-def _wrap_modulus(codec: Any, field: str) -> int:
-    """Modulus of a wrapping FeelTiming counter, from the DBC (64 if it does not say)."""
-    try:
-        value = codec.counter_modulus(FeelTiming, field)
-    except (AttributeError, ValueError):
-        return 64
-    return int(value) if value else 64
+        })
+        return out

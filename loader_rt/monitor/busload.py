@@ -15,7 +15,11 @@ EOF                      7
 intermission (IFS)       3
 ====================  ====  =============================================
 
-= ``47 + 8 n`` bits without stuff bits. Bit stuffing (a complementary bit
+= ``47 + 8 n`` bits without stuff bits (:func:`loader_rt.codec.frame_bits`, the
+one formula the DBC's bus-load figures use too; this module adds the real
+stuff bits of each frame). A remote frame has no data field but its DLC is
+sent as it is: it counts ``47`` bits whatever the DLC, and the DLC's bits
+enter the stuffing. Bit stuffing (a complementary bit
 after five equal bits) applies from SOF to the end of the CRC sequence,
 ``34 + 8 n`` bits, so it adds at most ``(34 + 8 n - 1) // 4`` bits (worst
 case); the *actual* number is found by building the frame's real bit stream
@@ -33,6 +37,8 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass
 
+from loader_rt.codec import frame_bits
+
 __all__ = [
     "CAN_CRC15_POLY",
     "FrameBits",
@@ -40,8 +46,8 @@ __all__ = [
     "classic_frame_bits",
     "count_stuff_bits",
     "fd_frame_bits",
-    "frame_bits",
     "stuff_bits_worst_case",
+    "wire_bits",
 ]
 
 CAN_CRC15_POLY = 0x4599
@@ -167,7 +173,9 @@ def classic_frame_bits(
     crc = can_crc15(stream, nbits)
     region = (stream << 15) | crc
     region_bits = nbits + 15
-    unstuffed = region_bits + tail_bits
+    # the codec's formula for the 11-bit frame, plus SRR, IDE and 18 id bits if extended
+    unstuffed = frame_bits(n) + (20 if extended else 0)
+    assert unstuffed == region_bits + tail_bits
     return FrameBits(
         unstuffed=unstuffed,
         actual=unstuffed + count_stuff_bits(region, region_bits),
@@ -208,7 +216,7 @@ def fd_frame_bits(
     return FrameBits(unstuffed=unstuffed, actual=stuffed, worst=stuffed)
 
 
-def frame_bits(
+def wire_bits(
     arbitration_id: int,
     data: bytes,
     *,
@@ -216,10 +224,14 @@ def frame_bits(
     remote: bool = False,
     fd: bool = False,
     bitrate_switch: bool = False,
+    dlc: int | None = None,
     nominal_bitrate: int = 1_000_000,
     data_bitrate: int | None = None,
 ) -> FrameBits:
-    """Bit length of any frame: :func:`classic_frame_bits` or :func:`fd_frame_bits`."""
+    """Bits any frame occupies: :func:`classic_frame_bits` or :func:`fd_frame_bits`.
+
+    ``dlc`` is the DLC field of a remote frame (python-can's ``Message.dlc``).
+    """
     if fd:
         return fd_frame_bits(
             len(data),
@@ -228,4 +240,5 @@ def frame_bits(
             nominal_bitrate=nominal_bitrate,
             data_bitrate=data_bitrate,
         )
-    return classic_frame_bits(arbitration_id, data, extended=extended, remote=remote)
+    return classic_frame_bits(arbitration_id, data, extended=extended, remote=remote,
+                              dlc=dlc if remote else None)

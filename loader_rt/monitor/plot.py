@@ -52,13 +52,13 @@ def write_plot(analyzer: Analyzer, path: str | Path, *, max_messages: int = 6) -
         if hist:
             ax_phist.step([e * 1e3 for e, _ in hist], [c for _, c in hist], where="pre",
                           label=stats.name)
-        if stats.cycle_s:
-            budget = (1 + analyzer.settings.late_tolerance) * stats.cycle_s * 1e3
+        if stats.expected_s:
+            budget = (1 + analyzer.settings.late_tolerance) * stats.expected_s * 1e3
             ax_period.axhline(budget, color="red", lw=0.6, ls="--")
     ax_period.set(title="period per message (max of each decimated group)",
                   xlabel="time since first frame (s)", ylabel="period (ms)")
     ax_phist.set(title="period histogram", xlabel="period (ms)", ylabel="frames", yscale="log")
-    for axis, series in analyzer.latency_series.items():
+    for axis, series in analyzer.primary.latency_series.items():
         if not len(series):
             continue
         t, v = series.points()
@@ -80,7 +80,8 @@ def write_plot(analyzer: Analyzer, path: str | Path, *, max_messages: int = 6) -
     fig.suptitle(
         f"loader-rt monitor: {report['duration_s']:.2f} s, {report['frames']} frames, "
         f"bus load {report['bus_load_percent']:.1f} % (worst {report['bus_load_percent_worst']:.1f} %), "
-        f"late {totals['late']}, missed {totals['missed']}, e2e {totals['e2e']}"
+        f"late {totals['late']}, lost {totals['lost']}, missed (est.) "
+        f"{totals['missed_estimated']}, stopped {totals['stopped']}, e2e {totals['e2e']}"
     )
     try:
         fig.savefig(out, dpi=100)

@@ -39,80 +39,121 @@ def _fmt(value: float | None, digits: int = 3) -> str:
 
 
 def _over_budget(msg: dict[str, Any], tolerance: float) -> bool:
-    cycle = msg["cycle_ms"]
+    expected = msg["expected_ms"]
     p99 = msg["period_ms"]["p99"]
-    return bool(cycle and p99 is not None and p99 > (1 + tolerance) * cycle)
+    return bool(expected and p99 is not None and p99 > (1 + tolerance) * expected)
 
 
-def render(analyzer: Analyzer, *, title: str = "loader-rt monitor") -> RenderableType:
-    """The live view: per-message table, bus load, loop latency, feel-computer timing.
+_SOURCE = {"declared": "decl", "dbc": "dbc", "override": "set", "pending": "?", "none": ""}
 
-    Rows turn red when a message had late, missed or E2E-failed frames or its
-    p99 period is over the late budget.
-    """
-    report = analyzer.report()
-    tolerance = report["late_tolerance"]
-    table = Table(title=title, box=box.SIMPLE_HEAD, title_justify="left")
-    for name, justify in (("message", "left"), ("cycle ms", "right"), ("count", "right"),
-                          ("rate Hz", "right"), ("p50 ms", "right"), ("p99 ms", "right"),
-                          ("max ms", "right"), ("jit99 ms", "right"), ("late", "right"),
-                          ("missed", "right"), ("e2e", "right")):
-        table.add_column(name, justify=justify)  # type: ignore[arg-type]
-    for name, msg in report["messages"].items():
-        bad = msg["late"] or msg["missed"] or msg["e2e_errors"] or _over_budget(msg, tolerance)
+
+def _loss_cells(msg: dict[str, Any]) -> tuple[str, str]:
+    lost = "-" if msg["lost"] is None else str(msg["lost"])
+    missed = "-" if msg["missed_estimated"] is None else f"~{msg['missed_estimated']}"
+    return lost, missed
+
+
+def _channel_lines(ch: dict[str, Any], name: str, tolerance: float,
+                   title: str) -> list[RenderableType]:
+    table = Table(title=title if not name else f"{title}: channel {name}",
+                  box=box.SIMPLE_HEAD, title_justify="left")
+    for col, justify in (("message", "left"), ("expect ms", "right"), ("count", "right"),
+                         ("rate Hz", "right"), ("p50 ms", "right"), ("p99 ms", "right"),
+                         ("max ms", "right"), ("jit99 ms", "right"), ("late", "right"),
+                         ("lost", "right"), ("missed~", "right"), ("stopped", "right"),
+                         ("e2e", "right")):
+        table.add_column(col, justify=justify)  # type: ignore[arg-type]
+    for msg_name, msg in ch["messages"].items():
+        bad = (msg["late"] or msg["lost"] or msg["missed_estimated"] or msg["stopped"]
+               or msg["e2e_errors"] or _over_budget(msg, tolerance))
         period = msg["period_ms"]
+        expected = (f"{msg['expected_ms']:g} {_SOURCE[msg['expected_from']]}".strip()
+                    if msg["expected_ms"] else "- none")
+        lost, missed = _loss_cells(msg)
+        stopped = str(msg["stopped"]) + ("*" if msg["stopped_now"] else "")
         table.add_row(
-            name, _fmt(msg["cycle_ms"], 1) if msg["cycle_ms"] else "-", str(msg["count"]),
+            msg_name, expected, str(msg["count"]),
             f"{msg['rate_hz']:.1f}", _fmt(period["p50"]), _fmt(period["p99"]),
             _fmt(period["max"]), _fmt(msg["jitter_ms"]["p99"]), str(msg["late"]),
-            str(msg["missed"]), str(msg["e2e_errors"]),
+            lost, missed, stopped, str(msg["e2e_errors"]),
             style="bold red" if bad else None,
         )
     lines: list[RenderableType] = [table]
-    load = report["bus_load_percent"]
-    worst = report["bus_load_percent_worst"]
+    declared = ch["declared"]
+    if declared:
+        lines.append(Text(f"feel computer declares T = {declared['frame_period_ms']:g} ms, "
+                          f"{declared['mode']} mode, axes {', '.join(declared['axes'])}",
+                          style="dim"))
+    if any(m["expected_from"] == "none" for m in ch["messages"].values()):
+        lines.append(Text("expect '- none': no declared rate and no DBC cycle time: periods "
+                          "only, no late/missed/stopped verdict", style="dim"))
+    load = ch["bus_load_percent"]
+    worst = ch["bus_load_percent_worst"]
     load_style = "bold red" if worst > 100 else "yellow" if load > 80 else "green"
     lines.append(Text.assemble(
         ("bus load ", "bold"), (f"{load:.1f} %", load_style),
         f" typical, {worst:.1f} % worst-case stuffing, "
-        f"{report['bus_load_percent_unstuffed']:.1f} % unstuffed of "
-        f"{report['bitrate'] / 1e6:g} Mbit/s over {report['duration_s']:.2f} s, "
-        f"{report['frames']} frames",
+        f"{ch['bus_load_percent_unstuffed']:.1f} % unstuffed over {ch['duration_s']:.2f} s, "
+        f"{ch['frames']} frames",
     ))
-    latency = report["loop_latency_ms"]
-    for axis, stats in analyzer.loop_latency.items():
-        if not stats.count:
+    remote = sum(ch["remote_frames"].values())
+    if ch["error_frames"] or remote:
+        lines.append(Text(f"error frames {ch['error_frames']}, remote (RTR) frames {remote}"
+                          + (": " + ", ".join(f"{k} x{v}" for k, v in
+                                              ch["remote_frames"].items()) if remote else ""),
+                          style="bold red" if ch["error_frames"] else "yellow"))
+    latency = ch["loop_latency_ms"]
+    for axis, summary in latency.items():
+        if not isinstance(summary, dict):
             continue
-        summary = latency[axis]
-        hist = stats.buckets_s(24)
-        upper_ms = hist[-1][0] * 1e3 if hist else 0.0
         lines.append(Text.assemble(
             (f"loop latency {axis:<5} ", "bold"),
             f"p50 {_fmt(summary['p50'])}  p99 {_fmt(summary['p99'])}  "
-            f"max {_fmt(summary['max'])} ms  ",
-            ("0|", "dim"), (sparkline([c for _, c in hist]), "cyan"),
-            (f"|{upper_ms:.2f} ms", "dim"),
+            f"max {_fmt(summary['max'])} ms",
         ))
-    feel = report["feel_timing"]
+    feel = ch["feel_timing"]
     if feel.get("wake_latency_ms"):
         wake, comp = feel["wake_latency_ms"], feel["compute_ms"]
-        bad = feel["overruns_during_monitor"] or feel["missed_during_monitor"]
+        bad_feel = feel["overruns_during_monitor"] or feel["missed_during_monitor"]
         lines.append(Text.assemble(
             ("feel computer ", "bold"),
             f"wake p99 {_fmt(wake['p99'])} max {_fmt(wake['max'])} ms, "
             f"compute p99 {_fmt(comp['p99'])} max {_fmt(comp['max'])} ms, ",
             (f"overruns +{feel['overruns_during_monitor']} missed "
-             f"+{feel['missed_during_monitor']}", "bold red" if bad else "green"),
+             f"+{feel['missed_during_monitor']}", "bold red" if bad_feel else "green"),
             f" (frame {feel['frame_counter']})",
         ))
-    if report["absent"]:
-        lines.append(Text("never seen: " + ", ".join(report["absent"]), style="dim"))
-    if report["unknown_ids"]:
-        ids = ", ".join(f"{k} x{v}" for k, v in report["unknown_ids"].items())
-        lines.append(Text(f"ids not in the DBC: {ids}", style="yellow"))
-    events = report["events"][-5:]
-    for e in events:
-        lines.append(Text(f"  {e['t_s']:.6f} {e['kind']:<14} {e['message']}: {e['detail']}",
+    if ch["absent"]:
+        lines.append(Text("expected, never seen: " + ", ".join(ch["absent"]), style="yellow"))
+    if ch["unknown_ids"]:
+        ids = ", ".join(f"{k} x{v}" for k, v in list(ch["unknown_ids"].items())[:12])
+        more = len(ch["unknown_ids"]) - 12
+        lines.append(Text(f"ids not in the DBC (x = extended): {ids}"
+                          + (f" and {more} more" if more > 0 else ""), style="yellow"))
+    return lines
+
+
+def render(analyzer: Analyzer, *, title: str = "loader-rt monitor") -> RenderableType:
+    """The live view: per channel a message table, bus load, frame kinds, loop latency,
+    feel-computer timing; then the latest events.
+
+    Rows turn red when a message had late, lost, missed, stopped or E2E-failed
+    frames or its p99 period is over the late budget. ``lost`` is counted from
+    the alive counter, ``missed~`` estimated from gaps (messages without one).
+    """
+    report = analyzer.report()
+    tolerance = report["late_tolerance"]
+    lines: list[RenderableType] = []
+    channels = report["channels"]
+    if not channels:
+        lines.append(Text(f"{title}: no CAN frame seen", style="bold red"))
+    for name, ch in channels.items():
+        lines.extend(_channel_lines(ch, name if len(channels) > 1 else "", tolerance, title))
+    if report["absent"] and not channels:
+        lines.append(Text("expected, never seen: " + ", ".join(report["absent"]),
+                          style="yellow"))
+    for e in report["events"][-5:]:
+        lines.append(Text(f"  {e['t_s']:.6f} {e['kind']:<16} {e['message']}: {e['detail']}",
                           style="red"))
     return Group(*lines)
 
@@ -132,15 +173,20 @@ def plain_line(analyzer: Analyzer) -> str:
     """One status line for a pipe or a log (no control codes)."""
     report = analyzer.report()
     totals = report["totals"]
-    latency = report["loop_latency_ms"]
-    p99 = latency.get("p99")
+    p99 = report["loop_latency_ms"].get("p99")
     parts = [
         f"t={report['duration_s']:.2f}s",
         f"frames={report['frames']}",
         f"load={report['bus_load_percent']:.1f}%",
         f"late={totals['late']}",
-        f"missed={totals['missed']}",
+        f"lost={totals['lost']}",
+        f"missed_est={totals['missed_estimated']}",
+        f"stopped={totals['stopped']}",
         f"e2e={totals['e2e']}",
+        f"errors={totals['errors']}",
+        f"rtr={totals['remote']}",
         f"latency_p99={_fmt(p99)}ms",
     ]
+    if len(report["channels"]) > 1:
+        parts.insert(2, f"channels={len(report['channels'])}")
     return " ".join(parts)
