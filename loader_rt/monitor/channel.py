@@ -251,6 +251,10 @@ class ChannelAnalyzer:
         lost = self._loss(stats, data, rec.status, t)
         self._timing(stats, t, lost)
         if rec.kind is not None:
+            if rec.status is None and stats.has_counter:
+                # a frame the P01 check never saw (wrong length): a receive cycle without
+                # new data for this id, as the daemon's frame loop counts it
+                self.codec.no_new_data(arbitration_id)
             stats.rejects[rec.kind] += 1
             self.events.add(Event(t, rec.kind, self._label(stats.name),
                                   _REJECT_TEXT.get(rec.kind, rec.kind)))
