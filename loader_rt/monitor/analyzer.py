@@ -246,8 +246,9 @@ class Analyzer:
 
     def absent(self) -> list[str]:
         """Expected DBC messages never seen (``Name@channel`` with several channels)."""
-        if not self.channels:
-            return self.primary.absent()
+        if not any(ch.seen() or ch.declared for ch in self.channels.values()):
+            # no DBC message on any channel (or no frame at all): every one is absent
+            return [s.name for s in self.primary.expected()]
         return [n if len(self.channels) == 1 else f"{n}@{name}"
                 for name, ch in sorted(self.channels.items()) for n in ch.absent()]
 

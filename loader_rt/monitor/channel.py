@@ -489,7 +489,8 @@ class ChannelAnalyzer:
         With a FeelConfig: the messages of the declared axes and of the command
         mode streamed (StreamedInMode), plus the axis-less ones. Without: the
         axes and modes seen in any frame (every mode if no mode-specific frame
-        was seen); every cyclic message if no DBC message was seen at all.
+        was seen); every cyclic message if no DBC message was seen at all (but
+        :meth:`absent` names them only for a channel that carried DBC traffic).
         """
         seen = self.seen()
         cyclic = [s for _, s in sorted(self.messages.items()) if s.info.cycle_time_s]
@@ -511,6 +512,8 @@ class ChannelAnalyzer:
     def absent(self) -> list[str]:
         """Expected messages (see :meth:`expected`) that never appeared although the
         observation lasted more than one of their periods (plus the tolerance)."""
+        if not self.seen() and self.declared is None:
+            return []  # not a loader bus (see Analyzer.absent for a run without any)
         span = self.duration_s
         tau = self.settings.late_tolerance
         return [s.name for s in self.expected() if not s.count
