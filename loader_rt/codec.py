@@ -18,7 +18,7 @@ Frames (GenMsgCycleTime = design rate of the 1 kHz three-axis profile)::
     GradientCentre_<Axis> 0x13a  4    10 ms   FeelComputer  gradient
     Control_<Axis>        0x30a  2    20 ms   FeelComputer  any mode
     FeelTiming            0x380  8    10 ms   FeelComputer  any mode
-    FeelConfig            0x381  5    1000 ms FeelComputer  any mode
+    FeelConfig            0x381  8    1000 ms FeelComputer  any mode
 
 with ``a`` = 0, 1, 2 for Pitch, Roll, Yaw and E2E data id = 0x1000 + frame id.
 
@@ -37,7 +37,7 @@ every ``max(1, round(c / T))`` frames (:func:`frames_per_send`); it declares T i
 
 Bus load, 1 Mbit/s, three axes, 11-bit ids: a frame is 47 + 8 DLC bits
 unstuffed plus at most floor((34 + 8 DLC - 1) / 4) stuff bits (DLC 8: 111/135,
-DLC 4: 79/95, DLC 2: 63/75, DLC 5: 87/105). Gradient mode, FeelConfig at 1 Hz
+DLC 4: 79/95, DLC 2: 63/75). Gradient mode, FeelConfig at 1 Hz
 included, 71.0 % unstuffed, 86.3 % worst-case stuffing (13.7 % headroom); legacy
 mode 59.1 % / 71.5 %. Streaming both command
 kinds at once would need 94.7 % / 114.8 %, so the modes are exclusive
@@ -111,7 +111,7 @@ _BINDINGS: dict[str, tuple[type[Message], dict[str, str]]] = {
         "compute_us": "ComputeTime", "overruns": "Overruns", "missed": "Missed"}),
     "FeelConfig": (FeelConfig, {
         "frame_period_s": "FramePeriod", "mode": "Mode", "pitch": "Pitch", "roll": "Roll",
-        "yaw": "Yaw"}),
+        "yaw": "Yaw", "state_period_s": "StatePeriod"}),
 }
 
 _FLOAT, _BOOL, _ENUM, _INT, _WRAP = range(5)
@@ -568,18 +568,30 @@ class Contract:
         frame = None if is_extended_id else self._by_id.get(arb_id)
         return None if frame is None else frame.info
 
-    def sender_period_s(self, arb_id: int, frame_period_s: float | None) -> float | None:
-        """Period at which the sender sends ``arb_id`` when it runs at ``frame_period_s``.
+    def expected_period_s(self, arb_id: int, declared: FeelConfig | None) -> float | None:
+        """Period at which ``arb_id`` is due, given the feel computer's announcement.
 
-        ``frames_per_send(cycle, T) * T`` for a message of the feel computer (the
-        sender that declares its frame period in FeelConfig); the DBC cycle time for
-        any other message or without a declared period; None if not cyclic.
+        The feel computer's messages: every ``frames_per_send(cycle, T)`` frames of
+        its declared frame period T. ``LoaderState``: the period at which the feel
+        computer consumes it (``state_period_s``), never faster than the DBC cycle.
+        Without an announcement (or for any other message): the DBC cycle time;
+        None if the message is not cyclic.
         """
         info = self._frame(arb_id).info
         cycle = info.cycle_time_s
-        if not cycle or frame_period_s is None or info.sender != FEEL_SENDER:
+        if not cycle or declared is None:
             return cycle
-        return frames_per_send(cycle, frame_period_s) * frame_period_s
+        if info.sender == FEEL_SENDER:
+            return frames_per_send(cycle, declared.frame_period_s) * declared.frame_period_s
+        if info.message_type is LoaderState:
+            return max(cycle, declared.state_period_s)
+        return cycle
+
+    def follows_declaration(self, arb_id: int) -> bool:
+        """True if :meth:`expected_period_s` depends on the FeelConfig announcement."""
+        info = self._frame(arb_id).info
+        return bool(info.cycle_time_s) and (info.sender == FEEL_SENDER
+                                            or info.message_type is LoaderState)
 
 
 # --------------------------------------------------------------------------- codec

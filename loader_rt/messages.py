@@ -135,6 +135,9 @@ class FeelConfig:
     roll: bool
     yaw: bool
     """Axes the feel computer runs."""
+    state_period_s: float
+    """Period at which it consumes ``LoaderState`` (the newest state once a frame):
+    a monitor judges the states' timeliness against it."""
 
     @property
     def axes(self) -> tuple[Axis, ...]:

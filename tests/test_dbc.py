@@ -227,10 +227,10 @@ def _load(mode: str | None, worst: bool) -> float:
 
 
 @pytest.mark.parametrize(("mode", "worst", "expected"), [
-    # by hand: + FeelConfig, DLC 5 at 1 Hz = 87 bits/s (105 worst case)
-    ("Gradient", False, 0.710337), ("Gradient", True, 0.863355),
-    ("Legacy", False, 0.590637), ("Legacy", True, 0.714855),
-    (None, False, 0.947337), (None, True, 1.148355),
+    # by hand: + FeelConfig, DLC 8 at 1 Hz = 111 bits/s (135 worst case)
+    ("Gradient", False, 0.710361), ("Gradient", True, 0.863385),
+    ("Legacy", False, 0.590661), ("Legacy", True, 0.714885),
+    (None, False, 0.947361), (None, True, 1.148385),
 ], ids=["gradient", "gradient-worst", "legacy", "legacy-worst", "both", "both-worst"])
 def test_bus_load(mode: str | None, worst: bool, expected: float) -> None:
     load = _load(mode, worst)
@@ -302,18 +302,19 @@ def test_feel_config_declares_the_frame_period_at_1_us() -> None:
     for hz in (32, 64, 1000):
         assert round(1e6 / hz) * 1e-6 == pytest.approx(1 / hz, abs=1e-12)
     assert {s.name for s in msg.signals} == {"Crc", "AliveCounter", "FramePeriod", "Mode",
-                                             "Pitch", "Roll", "Yaw"}
+                                             "Pitch", "Roll", "Yaw", "StatePeriod"}
     encoded = msg.encode({"Crc": 0, "AliveCounter": 0, "FramePeriod": 0.03125, "Mode": 0,
-                          "Pitch": 1, "Roll": 0, "Yaw": 0})
+                          "Pitch": 1, "Roll": 0, "Yaw": 0, "StatePeriod": 0.015625})
     assert int.from_bytes(encoded, "little") >> 12 & 0xFFFFFF == 31250
+    assert int.from_bytes(encoded, "little") >> 40 == 15625
 
 
 def test_feel_config_round_trips_through_the_codec() -> None:
     from loader_rt.messages import FeelConfig
 
     codec = Codec()
-    sent = FeelConfig(0.015625, CommandMode.GRADIENT, True, False, True)
+    sent = FeelConfig(0.015625, CommandMode.GRADIENT, True, False, True, 0.015625)
     arb_id, data = codec.encode(sent)
-    assert (arb_id, len(data)) == (0x381, 5)
+    assert (arb_id, len(data)) == (0x381, 8)
     assert Codec().decode(arb_id, data) == sent
     assert [a.label for a in sent.axes] == ["pitch", "yaw"]

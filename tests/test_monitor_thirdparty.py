@@ -26,9 +26,9 @@ LOGS = sorted(p for p in DATA.iterdir() if p.suffix in (".asc", ".blf", ".trc", 
 def reference_counts(path: Path) -> dict[str, int]:
     """Frame kinds as python-can itself reads the file (``.gz`` decompressed here)."""
     if path.suffix == ".gz":
-        inner = path.with_suffix("")
-        messages = list(can.ASCReader(io.TextIOWrapper(gzip.open(path), "utf-8")))
-        assert inner.suffix == ".asc"
+        assert path.with_suffix("").suffix == ".asc"
+        with gzip.open(path) as raw, io.TextIOWrapper(raw, "utf-8") as text:
+            messages = list(can.ASCReader(text))
     else:
         with can.LogReader(str(path)) as reader:
             messages = list(reader)

@@ -57,7 +57,7 @@ def _sample(kind: type, axis: Axis | None, k: int, mode: CommandMode) -> Message
         assert axis is not None
         return ControlCommand(axis, ControlRequest.NONE, mode)
     if kind is FeelConfig:  # the rate these frames are made at: the DBC's fastest, 1 ms
-        return FeelConfig(0.001, mode, True, True, True)
+        return FeelConfig(0.001, mode, True, True, True, 0.001)
     assert kind is FeelTiming
     return FeelTiming(k * 10 % 65536, 20 + k % 7, 120 + k % 11, 0, 0)
 

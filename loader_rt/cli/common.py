@@ -78,16 +78,20 @@ def require_named_bus(args: argparse.Namespace, command: str, *,
     """
     if bus_named(args) or default_named:
         return
-    raise ConfigError(f"{command}: no CAN bus given: {BUS_HINT}; python-can's "
-                      "~/.canrc, can.ini and CAN_* variables are not used")
+    raise ConfigError(f"no CAN bus given ({command} opens only a bus it is told): "
+                      f"{BUS_HINT}; python-can's ~/.canrc, can.ini and CAN_* variables "
+                      "are not used")
 
 
 def tell_the_truth_about_bus_help(parser: argparse.ArgumentParser, *,
-                                  without: str = "refuses to start") -> None:
+                                  without: str = "refuses to start",
+                                  channel: str | None = None) -> None:
     """Replace python-can's ``-i`` help ("fall back to configuration files"), which
     is not what loader-rt does, by what it does: ``without`` says what happens
-    when no bus is named."""
+    when no bus is named; ``channel`` replaces the ``-c`` help if given."""
     for action in parser._actions:  # argparse has no public way to edit a help text
+        if action.dest == "channel" and channel is not None:
+            action.help = channel
         if action.dest == "interface":
             action.help = (f"python-can interface of the bus. Without -i/-c the command "
                            f"{without}; python-can's ~/.canrc, can.ini and CAN_* "

@@ -118,8 +118,9 @@ def register(subparsers: Any) -> None:
                         metavar="HZ", help="live view refresh rate (default 4 Hz)")
     add_bus_arguments(parser)
     tell_the_truth_about_bus_help(
-        parser, without="reads LOG, and without LOG refuses to start; with a LOG, -c "
-                        "selects that channel of the log")
+        parser, without="reads LOG, and without LOG refuses to start",
+        channel="live: the bus channel (socketcan can0, remote ws://127.0.0.1:54701/ ...); "
+                "with a LOG: analyse only this channel of the log (as the report names it)")
     parser.set_defaults(func=run)
 
 

@@ -44,7 +44,6 @@ from loader_rt.codec import (
     Codec,
     Contract,
     MessageInfo,
-    frames_per_send,
 )
 from loader_rt.e2e import P01Status
 from loader_rt.messages import (
@@ -174,7 +173,7 @@ class ChannelAnalyzer:
                 stats.series = DecimatedSeries(settings.series_points)
             if info.name in overrides:
                 stats.expected_s, stats.source = overrides[info.name], "override"
-            elif info.sender == FEEL_SENDER and info.cycle_time_s and settings.use_declared:
+            elif contract.follows_declaration(info.frame_id) and settings.use_declared:
                 stats.source = "pending"
             elif info.cycle_time_s:
                 stats.expected_s, stats.source = info.cycle_time_s, "dbc"
@@ -304,7 +303,7 @@ class ChannelAnalyzer:
         missing = (counter - last - 1) % P01_COUNTER_MODULUS
         if (counter - last) % P01_COUNTER_MODULUS == 0:
             return 0  # repeated: not new, nothing lost
-        cycle = stats.expected_s
+        cycle = _send_period(stats)
         gap = t - stats.last_s if stats.count else 0.0
         if cycle and gap >= (P01_COUNTER_MODULUS - 0.5) * cycle:
             stats.unresolved_gaps += 1  # the counter wrapped at least once: cannot tell
@@ -378,8 +377,8 @@ class ChannelAnalyzer:
             stats.stop_spans[-1] = (stats.stop_spans[-1][0], t)
         silent = t - since if since is not None else 0.0
         detail = f"after {silent * 1e3:.3f} ms"
-        if stats.has_counter and stats.expected_s and \
-                silent >= (P01_COUNTER_MODULUS - 0.5) * stats.expected_s:
+        send = _send_period(stats)
+        if stats.has_counter and send and silent >= (P01_COUNTER_MODULUS - 0.5) * send:
             detail += " (longer than the counter's 15 frames: loss cannot be counted)"
         self.events.add(Event(t, "resumed", self._label(stats.name), detail))
 
@@ -421,14 +420,14 @@ class ChannelAnalyzer:
                     self.latency_series[axis].add(t, latency)
 
     def _declare(self, cfg: FeelConfig, t: float) -> None:
-        if self.declared is None or cfg.frame_period_s != self.declared.frame_period_s:
+        old = self.declared
+        if old is None or (cfg.frame_period_s, cfg.state_period_s) != \
+                (old.frame_period_s, old.state_period_s):
             for stats in self.messages.values():
-                info = stats.info
+                fid = stats.frame_id
                 if stats.source in ("pending", "declared", "dbc") and \
-                        info.sender == FEEL_SENDER and info.cycle_time_s and \
-                        self.settings.use_declared:
-                    stats.expected_s = frames_per_send(info.cycle_time_s, cfg.frame_period_s) \
-                        * cfg.frame_period_s
+                        self.contract.follows_declaration(fid) and self.settings.use_declared:
+                    stats.expected_s = self.contract.expected_period_s(fid, cfg)
                     if stats.source == "pending":
                         stats.source = "declared"
                         self._replay(stats)
@@ -603,7 +602,8 @@ class ChannelAnalyzer:
         if self.declared is not None:
             declared = {"frame_period_ms": round(self.declared.frame_period_s * 1e3, 6),
                         "mode": self.declared.mode.name.lower(),
-                        "axes": [a.label for a in self.declared.axes]}
+                        "axes": [a.label for a in self.declared.axes],
+                        "state_period_ms": round(self.declared.state_period_s * 1e3, 6)}
         return {
             "duration_s": round(self.duration_s, 6),
             "frames": self.frames,
@@ -635,6 +635,15 @@ _REJECT_TEXT = {
     "sequence": "alive counter outside the accepted window (P01 WRONGSEQUENCE)",
     "conflict": "alive counter repeated with other content (two senders?)",
 }
+
+
+def _send_period(stats: MessageStats) -> float | None:
+    """How often the sender sends the message (what its 15-value counter wraps over):
+    the declared rate for the feel computer's messages, else the DBC cycle time
+    (LoaderState's expected period is its consumer's, the loader sends faster)."""
+    if stats.info.sender == FEEL_SENDER:
+        return stats.expected_s if stats.source != "pending" else None
+    return stats.info.cycle_time_s
 
 
 def _ms(value_s: float | None) -> float | None:

@@ -188,8 +188,12 @@ class LiveSource:
 
     def close(self) -> None:
         """Shut the bus down (a failure to do so is not worth a traceback at the end)."""
-        with contextlib.suppress(Exception):  # the bus may already be gone
+        try:
             self._bus.shutdown()
+        except Exception:  # the transport may already be gone (server stopped)
+            # python-can would retry in BusABC.__del__ and print a traceback at exit
+            with contextlib.suppress(AttributeError):
+                self._bus._is_shutdown = True
 
     def __enter__(self) -> LiveSource:
         return self

@@ -379,7 +379,8 @@ class FeelLoop:
         if self.frames % self._config_every == 0:
             on = {a: a in self.axes for a in Axis}
             self._queue(FeelConfig(frame_period_s=self.period_s, mode=self.mode,
-                                   pitch=on[Axis.PITCH], roll=on[Axis.ROLL], yaw=on[Axis.YAW]))
+                                   pitch=on[Axis.PITCH], roll=on[Axis.ROLL], yaw=on[Axis.YAW],
+                                   state_period_s=self.period_s))
         if self.frames % self._timing_every == 0:
             st = self.stats
             self._queue(
