@@ -334,6 +334,23 @@ def _run_live(args: argparse.Namespace, analyzer: Analyzer, bus: BusConfig, out:
     index = 0
     next_emit = time.monotonic() + interval if interval else None
 
+    next_check = 0.0
+
+    def on_frame(frame: Any) -> None:
+        """Feed a frame; every 0.1 s also judge the timeouts (a message can stop while
+        others keep the bus busy)."""
+        nonlocal next_check
+        if frame is None:
+            on_idle()
+            return
+        analyzer.feed_frame(frame)
+        local = time.monotonic()
+        if local >= next_check:
+            next_check = local + 0.1
+            now = source.now_bus_s()
+            if now is not None:
+                analyzer.check_timeouts(now)
+
     def on_idle() -> None:
         nonlocal warned
         now = source.now_bus_s()
@@ -361,20 +378,14 @@ def _run_live(args: argparse.Namespace, analyzer: Analyzer, bus: BusConfig, out:
                     with Live(render(analyzer), console=Console(file=out),
                               auto_refresh=False, transient=True) as live:
                         for frame in frames:
-                            if frame is not None:
-                                analyzer.feed_frame(frame)
-                            else:
-                                on_idle()
+                            on_frame(frame)
                             now = time.monotonic()
                             if now >= next_draw:
                                 live.update(render(analyzer), refresh=True)
                                 next_draw = now + period
                 else:
                     for frame in frames:
-                        if frame is not None:
-                            analyzer.feed_frame(frame)
-                        else:
-                            on_idle()
+                        on_frame(frame)
                         if next_emit is not None and time.monotonic() >= next_emit:
                             _emit(args, analyzer, out, index)
                             index += 1
