@@ -340,20 +340,23 @@ class ChannelAnalyzer:
         cycle = stats.expected_s
         if not cycle:
             return
+        # lost frames are counted at the sender's period (LoaderState: the loader's
+        # 1 ms), lateness at the expected one (LoaderState: its consumer's period)
+        send = _send_period(stats) or cycle
         slots = lost + 1
-        stats.jitter.record(abs(period - slots * cycle))
+        stats.jitter.record(abs(period - slots * send))
         tau = self.settings.late_tolerance
         if stats.stopped_since is not None:
             self._resume(stats, t)
         elif period > (self.settings.stop_cycles + tau) * cycle and not self._suspended(stats):
             self._stop(stats, previous)
             self._resume(stats, t)
-        if period - (slots - 1) * cycle > (1.0 + tau) * cycle:
+        if period - lost * send > (1.0 + tau) * cycle:
             stats.late += 1
             stats.late_times_s.append(t)
             self.events.add(Event(t, "late", self._label(stats.name),
                                   f"period {period * 1e3:.3f} ms (expected "
-                                  f"{slots * cycle * 1e3:g} ms, {stats.source})"))
+                                  f"{(lost * send + cycle) * 1e3:g} ms, {stats.source})"))
             if not stats.has_counter:
                 slots_seen = round(period / cycle)
                 if slots_seen >= 2:

@@ -62,7 +62,8 @@ def _channel_lines(ch: dict[str, Any], name: str, tolerance: float,
                          ("max ms", "right"), ("jit99 ms", "right"), ("late", "right"),
                          ("lost", "right"), ("missed~", "right"), ("stopped", "right"),
                          ("e2e", "right")):
-        table.add_column(col, justify=justify)  # type: ignore[arg-type]
+        table.add_column(col, justify=justify,  # type: ignore[arg-type]
+                         no_wrap=col in ("message", "expect ms"))
     for msg_name, msg in ch["messages"].items():
         bad = (msg["late"] or msg["lost"] or msg["missed_estimated"] or msg["stopped"]
                or msg["e2e_errors"] or _over_budget(msg, tolerance))
@@ -158,7 +159,7 @@ def render(analyzer: Analyzer, *, title: str = "loader-rt monitor") -> Renderabl
     return Group(*lines)
 
 
-def render_text(analyzer: Analyzer, *, width: int = 120, color: bool = False,
+def render_text(analyzer: Analyzer, *, width: int = 160, color: bool = False,
                 title: str = "loader-rt monitor") -> str:
     """The view as a string; without ``color`` it holds no control codes (for pipes)."""
     buffer = io.StringIO()
