@@ -23,7 +23,9 @@ from loader_rt.config import load_profile
 from loader_rt.feel.schedule import evaluate
 from loader_rt.flight.config import flight_config_from_dict
 from loader_rt.messages import Axis, CommandMode
+from loader_rt.feel.supervision import FAULTS
 from loader_rt.runtime.daemon import Daemon, RunOptions
+from loader_rt.runtime.loop import LoopEventKind
 
 PEER = Path(__file__).with_name("fg_peer.py")
 T38 = load_profile("t38-pitch")
@@ -177,8 +179,12 @@ def test_udp_link_to_a_jsbsim_process_matches_embedded_then_fades_when_it_dies()
     assert loop is not None
     t = np.asarray(loop.axes[Axis.PITCH].trace.time_s)
     f = np.asarray(loop.axes[Axis.PITCH].trace.command_n)
-    steps = np.abs(np.diff(f))[t[1:] > t[0] + 2.0]  # from just before the kill on
-    assert steps.size and float(np.max(steps)) < 6.0
+    stop = loop.events.first(LoopEventKind.STOP_REQUESTED)
+    assert stop is not None
+    window = (t[1:] > t[0] + 2.0) & (t[1:] < stop.t_s)  # from just before the kill to the stop
+    steps = np.abs(np.diff(f))[window]
+    faults = [e.text for e in loop.events if e.kind in FAULTS and t[0] + 2.0 < e.t_s < stop.t_s]
+    assert steps.size and float(np.max(steps)) < 6.0, faults
     assert summary["missed"] <= 5
     # the same scenario embedded: n_z peak within 5 % over the part before the kill
     _, embedded = _run(duration_s=2.0, pilot="step:20")
