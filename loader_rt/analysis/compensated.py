@@ -450,8 +450,9 @@ def check_law(des: CompensatedDesign) -> None:
     raise StabilityError(
         f"compensated law refused at T = {des.period_s:g} s: the law itself is unstable "
         f"(pole at |z| = {radius:.3f}), so a clamped stick or a stop would run the command "
-        f"to the force limit; raise the hardware damping above "
-        f"{des.hardware_damping_n_s_per_m:.1f} N s/m (b_c = {des.b_continuous_n_s_per_m:.1f})")
+        f"to the force limit; the hardware damping {des.hardware_damping_n_s_per_m:.1f} N s/m "
+        f"is outside the range where it is (about 1 to 2 b_c, b_c = "
+        f"{des.b_continuous_n_s_per_m:.1f} N s/m: more at slower frames, less at faster)")
 
 
 def _pad(cols: FloatArray, size: int) -> FloatArray:
