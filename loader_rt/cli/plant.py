@@ -32,7 +32,7 @@ from loader_rt.bus import (
     open_bus,
     shutdown_bus,
 )
-from loader_rt.cli.common import positive_float
+from loader_rt.cli.common import positive_float, require_named_bus, tell_the_truth_about_bus_help
 from loader_rt.config import Profile, load_config, load_profile
 from loader_rt.errors import BusClosedError, BusError, ConfigError
 from loader_rt.messages import Axis
@@ -74,6 +74,8 @@ def register(sub: Any) -> None:
     p.add_argument("--ticker", choices=("auto", "timerfd", "sleep"), default="auto",
                    help="sample timer: timerfd (Linux) or asyncio sleep (portable)")
     add_bus_arguments(p)
+    tell_the_truth_about_bus_help(p, without="refuses to start unless a --config names a real "
+                                  "interface in its [bus]")
     p.set_defaults(func=main)
 
 
@@ -199,6 +201,8 @@ def main(args: argparse.Namespace) -> int:
     previous = {sig: signal.signal(sig, _stop_early) for sig in _STOP_SIGNALS}
     try:
         profile = build_profile(args)
+        require_named_bus(args, "plant", default_named=(
+            getattr(args, "config", None) is not None and profile.bus.interface != "virtual"))
         axes = parse_axes(args.axes, profile)
         pilots = parse_inputs(args.input, axes)
         ticker = _ticker(args.ticker)

@@ -9,7 +9,12 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from loader_rt.bus import add_bus_arguments, bus_config_from_args, check_log_path
-from loader_rt.cli.common import non_negative_float, positive_float
+from loader_rt.cli.common import (
+    non_negative_float,
+    positive_float,
+    require_named_bus,
+    tell_the_truth_about_bus_help,
+)
 from loader_rt.config import Profile, load_config, load_profile
 from loader_rt.errors import ConfigError
 from loader_rt.flight.config import FlightConfig, flight_config_from_dict
@@ -103,6 +108,8 @@ def register(sub: Any) -> None:
     rtg.add_argument("--freeze-gc", action="store_true",
                      help="gc.freeze() after start-up; collect only between frames")
     add_bus_arguments(p)
+    tell_the_truth_about_bus_help(p, without="refuses to start unless --sim (or a --config "
+                                  "whose [bus] names a real interface)")
     p.set_defaults(func=main)
 
 
@@ -261,6 +268,9 @@ def main(args: argparse.Namespace) -> int:
 
     profile = build_profile(args)
     options = dataclasses.replace(options_from(args, profile), flight=flight_from(args, profile))
+    # a daemon on an in-process bus of its own would wait for a loader that cannot exist
+    require_named_bus(args, "run", default_named=args.sim or (
+        args.config is not None and profile.bus.interface != "virtual"))
     daemon = Daemon(profile, options)
 
     def report(summary: dict[str, Any]) -> None:  # runs with the stop signals still handled
