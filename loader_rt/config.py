@@ -435,7 +435,8 @@ _TOP_FIELDS = {f.name for f in dataclasses.fields(Profile)} - {"compensated"}
 MAX_CONFIG_BYTES = 1 << 20
 
 
-def _check_keys(where: str, given: dict[str, Any], allowed: set[str]) -> None:
+def check_keys(where: str, given: dict[str, Any], allowed: set[str]) -> None:
+    """``ConfigError`` naming the first key of ``given`` not in ``allowed`` (and the allowed)."""
     unknown = sorted(set(given) - allowed)
     if unknown:
         raise ConfigError(
@@ -443,7 +444,8 @@ def _check_keys(where: str, given: dict[str, Any], allowed: set[str]) -> None:
         )
 
 
-def _number(where: str, value: Any) -> float:
+def number(where: str, value: Any) -> float:
+    """``value`` as a float if it is a TOML number (not a bool), else ``ConfigError``."""
     if isinstance(value, bool) or not isinstance(value, int | float):
         raise ConfigError(f"{where} must be a number, got {value!r}")
     return float(value)
@@ -463,7 +465,7 @@ def _convert(key: str, where: str, value: Any) -> Any:
             if isinstance(value, bool) or not isinstance(value, int):
                 raise ConfigError(f"{where} must be an integer, got {value!r}")
             return value
-        return _number(where, value)
+        return number(where, value)
     if key in FLAGS:
         if not isinstance(value, bool):
             raise ConfigError(f"{where} must be true or false, got {value!r}")
@@ -476,7 +478,7 @@ def _convert(key: str, where: str, value: Any) -> Any:
 def _section(data: dict[str, Any], name: str, allowed: set[str]) -> dict[str, Any]:
     """The ``[name]`` table, keys checked and values converted."""
     values = _table(name, data.get(name, {}))
-    _check_keys(name, values, allowed)
+    check_keys(name, values, allowed)
     out = {}
     for key, value in values.items():
         if name == "bus" and key == "kwargs":
@@ -489,7 +491,7 @@ def _section(data: dict[str, Any], name: str, allowed: set[str]) -> dict[str, An
 
 def from_dict(data: dict[str, Any], *, default_name: str = "config") -> Profile:
     """Build and validate a :class:`Profile` from parsed TOML (types checked strictly)."""
-    _check_keys("top level", data, _TOP_FIELDS)
+    check_keys("top level", data, _TOP_FIELDS)
     if "period_s" not in data:
         raise ConfigError("period_s is required (the feel-computer frame period)")
     mode_text = data.get("mode", "legacy")
@@ -511,7 +513,7 @@ def from_dict(data: dict[str, Any], *, default_name: str = "config") -> Profile:
         where = f"axes.{label}"
         if not isinstance(values, dict):
             raise ConfigError(f"{where} must be a table")
-        _check_keys(where, values, _AXIS_FIELDS)
+        check_keys(where, values, _AXIS_FIELDS)
         for required in ("mass_kg", "hardware_damping_n_s_per_m", "gradient_n_per_m"):
             if required not in values:
                 raise ConfigError(f"{where}.{required} is required")
@@ -520,7 +522,7 @@ def from_dict(data: dict[str, Any], *, default_name: str = "config") -> Profile:
             if key == "gradient_table":
                 try:
                     kwargs[key] = tuple(
-                        (_number(where, p[0]), _number(where, p[1])) for p in value
+                        (number(where, p[0]), number(where, p[1])) for p in value
                         if len(p) == 2
                     )
                     if len(kwargs[key]) != len(value):

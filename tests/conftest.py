@@ -91,3 +91,9 @@ def can_remote_server() -> Iterator[RemoteServer]:
         yield RemoteServer(f"ws://127.0.0.1:{port}/", proc)
     finally:
         stop_process(proc)
+
+
+@pytest.fixture
+def remote_server(can_remote_server: RemoteServer) -> str:
+    """The URL of a fresh python-can-remote server (the bus channel to give ``-c``)."""
+    return can_remote_server.url

@@ -11,17 +11,16 @@ from __future__ import annotations
 import itertools
 import json
 import signal
-import socket
 import statistics
 import subprocess
 import sys
 import threading
 import time
-import uuid
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import pytest
+from conftest import stop_process
 
 from loader_rt.bus import open_bus
 from loader_rt.codec import Codec, FrameError
@@ -37,49 +36,6 @@ from loader_rt.messages import (
 
 PROFILE = load_profile("dms-pitch")
 PILOT_N = 20.0
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def _wait_listening(port: int, proc: subprocess.Popen[bytes], deadline_s: float) -> None:
-    while time.monotonic() < deadline_s:
-        assert proc.poll() is None, "can_remote server exited"
-        try:
-            socket.create_connection(("127.0.0.1", port), timeout=0.2).close()
-            return
-        except OSError:
-            time.sleep(0.02)  # polling a port, not waiting for a result
-    pytest.fail("can_remote server did not start listening")
-
-
-def _stop(proc: subprocess.Popen[str] | subprocess.Popen[bytes]) -> None:
-    """Terminate ``proc`` if it still runs (cleanup only: no assertion)."""
-    if proc.poll() is None:
-        proc.terminate()
-        try:
-            proc.wait(5)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(5)
-
-
-@pytest.fixture
-def remote_server() -> Iterator[str]:
-    port = _free_port()
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "can_remote", "--interface", "virtual", "--channel",
-         f"daemon-remote-{uuid.uuid4().hex}", "-H", "127.0.0.1", "-p", str(port)],
-        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-    )
-    try:
-        _wait_listening(port, proc, time.monotonic() + 10.0)
-        yield f"ws://127.0.0.1:{port}/"
-    finally:
-        _stop(proc)
 
 
 @dataclass(frozen=True, slots=True)
@@ -247,7 +203,7 @@ def test_daemon_fades_out_and_disengages_on_sigterm_over_remote_bus(remote_serve
         if recorder is not None:
             recorder.close()
         if daemon is not None:
-            _stop(daemon)
-        _stop(plant)
+            stop_process(daemon)
+        stop_process(plant)
         if plant.stderr:
             plant.stderr.close()

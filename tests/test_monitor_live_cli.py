@@ -8,17 +8,15 @@ from __future__ import annotations
 
 import json
 import signal
-import socket
 import subprocess
 import sys
-import time
 import uuid
 from collections import Counter
-from collections.abc import Iterator
 from pathlib import Path
 
 import can
 import pytest
+from conftest import RemoteServer, stop_process
 
 from loader_rt.cli import main
 from loader_rt.codec import Contract
@@ -26,48 +24,10 @@ from loader_rt.codec import Contract
 MONITOR = [sys.executable, "-m", "loader_rt", "monitor"]
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def _stop(proc: subprocess.Popen[bytes] | subprocess.Popen[str]) -> None:
-    """Terminate ``proc`` if it still runs (cleanup only)."""
-    if proc.poll() is None:
-        proc.terminate()
-        try:
-            proc.wait(5)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(5)
-
-
-def _start_server() -> tuple[subprocess.Popen[bytes], str]:
-    port = _free_port()
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "can_remote", "--interface", "virtual", "--channel",
-         f"monitor-live-{uuid.uuid4().hex}", "-H", "127.0.0.1", "-p", str(port)],
-        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    deadline = time.monotonic() + 10.0
-    while time.monotonic() < deadline:
-        assert proc.poll() is None, "can_remote server exited"
-        try:
-            socket.create_connection(("127.0.0.1", port), timeout=0.2).close()
-            return proc, f"ws://127.0.0.1:{port}/"
-        except OSError:
-            time.sleep(0.02)  # polling a port, not waiting for a result
-    _stop(proc)
-    pytest.fail("can_remote server did not start listening")
-
-
 @pytest.fixture
-def can_remote() -> Iterator[tuple[subprocess.Popen[bytes], str]]:
-    proc, url = _start_server()
-    try:
-        yield proc, url
-    finally:
-        _stop(proc)
+def can_remote(can_remote_server: RemoteServer) -> tuple[subprocess.Popen[bytes], str]:
+    """The shared python-can-remote server (tests/conftest.py) as (process, url)."""
+    return can_remote_server.proc, can_remote_server.url
 
 
 def _wait_for_line(proc: subprocess.Popen[str], needle: str) -> str:
@@ -128,7 +88,7 @@ def test_signal_ends_the_live_run_with_its_report(sig: signal.Signals) -> None:
         proc.send_signal(sig)
         out, err = proc.communicate(timeout=20)
     finally:
-        _stop(proc)
+        stop_process(proc)
     assert proc.returncode == 0, err
     assert "Traceback" not in err
     assert json.loads(out)["frames"] == 0
@@ -147,7 +107,7 @@ def test_lost_transport_is_one_line_and_exit_3(
         server.wait(10)
         out, err = proc.communicate(timeout=30)
     finally:
-        _stop(proc)
+        stop_process(proc)
     assert proc.returncode == 3
     lines = err.strip().splitlines()
     assert len(lines) == 1, err
@@ -180,7 +140,7 @@ def test_can_player_replay_through_remote_loses_nothing(
         proc.send_signal(signal.SIGTERM)
         out, err = proc.communicate(timeout=20)
     finally:
-        _stop(proc)
+        stop_process(proc)
     assert proc.returncode == 0, err
     report = json.loads(out)
     contract = Contract()
@@ -210,8 +170,8 @@ def test_live_cross_process_run_at_32_hz(
         daemon.send_signal(signal.SIGTERM)
         out, _ = daemon.communicate(timeout=30)
     finally:
-        _stop(daemon)
-        _stop(plant)
+        stop_process(daemon)
+        stop_process(plant)
     assert monitor.returncode == 0, monitor.stderr
     report = json.loads(monitor.stdout)
     assert report["declared"]["frame_period_ms"] == 31.25

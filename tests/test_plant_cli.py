@@ -4,13 +4,11 @@ from __future__ import annotations
 
 import itertools
 import signal
-import socket
 import statistics
 import subprocess
 import sys
 import time
 import uuid
-from collections.abc import Iterator
 
 import pytest
 
@@ -67,44 +65,6 @@ def test_plant_cli_errors_are_one_line(
     assert needle in err and err.count("\n") == 1
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def _wait_listening(port: int, proc: subprocess.Popen[bytes], deadline_s: float) -> None:
-    while time.monotonic() < deadline_s:
-        assert proc.poll() is None, "can_remote server exited"
-        try:
-            socket.create_connection(("127.0.0.1", port), timeout=0.2).close()
-            return
-        except OSError:
-            time.sleep(0.02)  # polling a port, not waiting for a result
-    pytest.fail("can_remote server did not start listening")
-
-
-@pytest.fixture
-def remote_server() -> Iterator[str]:
-    port = _free_port()
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "can_remote", "--interface", "virtual", "--channel",
-         f"smoke-{uuid.uuid4().hex}", "-H", "127.0.0.1", "-p", str(port)],
-        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-    )
-    try:
-        _wait_listening(port, proc, time.monotonic() + 5.0)
-        yield f"ws://127.0.0.1:{port}/"
-    finally:
-        proc.terminate()
-        try:
-            proc.wait(5)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(5)
-
-
-@pytest.mark.timeout(30)
 def test_plant_process_over_remote_bus_streams_at_its_period(remote_server: str) -> None:
     plant = subprocess.Popen(
         [sys.executable, "-m", "loader_rt", "plant", "-i", "remote", "-c", remote_server,

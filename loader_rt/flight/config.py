@@ -39,6 +39,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
+from loader_rt.config import check_keys, number
 from loader_rt.errors import ConfigError
 from loader_rt.feel.schedule import FeelSchedule, make_schedule
 from loader_rt.messages import Axis
@@ -234,31 +235,17 @@ _AXIS = {"control", "travel_m", "sign", "schedule"}
 _SCHEDULE = {"over", "at", "gradient_n_per_m", "breakout_n", "damping_n_s_per_m"}
 
 
-def _check_keys(where: str, given: dict[str, Any], allowed: set[str]) -> None:
-    unknown = sorted(set(given) - allowed)
-    if unknown:
-        raise ConfigError(
-            f"{where}: unknown key {unknown[0]!r} (allowed: {', '.join(sorted(allowed))})"
-        )
-
-
-def _num(key: str, value: Any) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        raise ConfigError(f"{key} must be a number, got {value!r}")
-    return float(value)
-
-
 def _column(key: str, value: Any) -> tuple[float, ...]:
     if not isinstance(value, list | tuple):
         raise ConfigError(f"{key} must be a list of numbers, got {value!r}")
-    return tuple(_num(key, v) for v in value)
+    return tuple(number(key, v) for v in value)
 
 
 def schedule_from_dict(data: Any, *, where: str) -> FeelSchedule:
     """A validated :class:`FeelSchedule` from its TOML table."""
     if not isinstance(data, dict):
         raise ConfigError(f"{where} must be a table")
-    _check_keys(where, data, _SCHEDULE)
+    check_keys(where, data, _SCHEDULE)
     for required in ("over", "at", "gradient_n_per_m"):
         if required not in data:
             raise ConfigError(f"{where}.{required} is required")
@@ -276,12 +263,12 @@ def flight_config_from_dict(data: dict[str, Any]) -> FlightConfig:
     """Build and validate a :class:`FlightConfig` from the ``[flight]`` TOML table."""
     if not isinstance(data, dict):
         raise ConfigError("flight must be a table")
-    _check_keys("flight", data, _TOP)
+    check_keys("flight", data, _TOP)
     kwargs: dict[str, Any] = {}
     for key in ("altitude_ft", "airspeed_kts", "trim_follow_s", "substep_rate_hz",
                 "fade_after_s", "fade_s"):
         if key in data:
-            kwargs[key] = _num(f"flight.{key}", data[key])
+            kwargs[key] = number(f"flight.{key}", data[key])
     for key in ("aircraft", "link"):
         if key in data:
             if not isinstance(data[key], str):
@@ -312,14 +299,14 @@ def flight_config_from_dict(data: dict[str, Any]) -> FlightConfig:
             where = f"flight.axes.{label}"
             if not isinstance(values, dict):
                 raise ConfigError(f"{where} must be a table")
-            _check_keys(where, values, _AXIS)
+            check_keys(where, values, _AXIS)
             sign = values.get("sign", DEFAULT_SIGN[axis])
             if isinstance(sign, bool) or not isinstance(sign, int | float) or sign not in (1, -1):
                 raise ConfigError(f"{where}.sign must be 1 or -1, got {sign!r}")
             axes.append(AxisMapping(
                 axis=axis,
                 control=str(values.get("control", DEFAULT_CONTROL[axis])),
-                travel_m=_num(f"{where}.travel_m", values.get("travel_m", 0.15)),
+                travel_m=number(f"{where}.travel_m", values.get("travel_m", 0.15)),
                 sign=int(sign),
                 schedule=(schedule_from_dict(values["schedule"], where=f"{where}.schedule")
                           if "schedule" in values else None),
