@@ -59,9 +59,12 @@ async def test_timerfd_expiration_count_detects_missed_frames() -> None:
     sched = FrameScheduler(period, TimerfdTicker())
     seen: list[FrameTick] = []
 
+    blocked: list[int] = []
+
     def frame(tick: FrameTick) -> None:
         seen.append(tick)
-        if tick.index == 3:
+        if tick.index >= 3 and not blocked:  # (a loaded machine may skip frame 3 itself)
+            blocked.append(tick.index)
             end = time.monotonic() + 4 * period  # block the loop: timer keeps expiring
             while time.monotonic() < end:
                 pass
