@@ -563,6 +563,41 @@ class Contract:
                          if m.cycle_time_s and (mode is None or m.streamed_in in (None, mode)))
         return bits_per_s / bitrate
 
+    def quantiser(self, message_type: type[Message], field: str,
+                  axis: Axis | None = None) -> Callable[[float], float]:
+        """The value a receiver decodes when ``field`` is sent as ``x`` (``clip=True``).
+
+        Exactly the codec's arithmetic: ``raw = round((x - offset) / scale)``,
+        saturated at the signal's raw limits (an infinity at the limit of its sign),
+        decoded as ``raw * scale + offset``. The simulated world records its
+        loader-rate traces from the plant with it, bit-identical to decoding a
+        ``LoaderState`` frame of every sample.
+
+        Raises
+        ------
+        CodecError
+            No DBC message for this type and axis, or ``field`` is not a number.
+        """
+        frame = self._by_key.get((message_type, axis))
+        if frame is None:
+            raise CodecError(f"the DBC has no message for {message_type.__name__} {axis!r}")
+        enc = next((e for e in frame.encoder if e.field == field), None)
+        if enc is None or enc.kind != _FLOAT:
+            raise CodecError(f"{frame.info.name} has no numeric field {field!r}")
+        lo, hi, scale, offset = enc.raw_lo, enc.raw_hi, enc.scale, enc.offset
+
+        def quantise(x: float) -> float:
+            try:
+                raw = round((x - offset) / scale)
+            except (OverflowError, ValueError):
+                if math.isnan(x):
+                    raise CodecError(f"{frame.info.name}: {field} is NaN") from None
+                raw = hi if x > 0 else lo
+            raw = lo if raw < lo else hi if raw > hi else raw
+            return raw * scale + offset
+
+        return quantise
+
     def info(self, arb_id: int, *, is_extended_id: bool = False) -> MessageInfo | None:
         """The DBC message of a frame id, None if unknown (extended ids never match)."""
         frame = None if is_extended_id else self._by_id.get(arb_id)
@@ -661,6 +696,11 @@ class Codec:
     def messages(self) -> list[MessageInfo]:
         """See :meth:`Contract.messages`."""
         return self.contract.messages()
+
+    def quantiser(self, message_type: type[Message], field: str,
+                  axis: Axis | None = None) -> Callable[[float], float]:
+        """See :meth:`Contract.quantiser`."""
+        return self.contract.quantiser(message_type, field, axis)
 
     def bus_load(self, mode: CommandMode | None = None, *, worst_case: bool = False,
                  bitrate_bit_per_s: float | None = None) -> float:

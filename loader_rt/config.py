@@ -24,7 +24,19 @@ loader.sample_period_s               (0, 1] s, <= T      the loader reports at l
 loader.inner_rate_hz                 (0, 1e6] Hz         and <= 1000 inner steps per sample:
                                                          the plant keeps real time
 loader.transport_delay_s             [0, 1] s
-loader.watchdog_timeout_s            (0, 1] s            the loader's own safety net
+loader.watchdog_timeout_s            (0, 1] s            the loader's own safety net,
+                                                         >= 2 x the gradient refresh period
+                                                         when that is longer than T
+loader.state_period_s                [0, 0.5] s           LoaderState period; 0 = one per frame
+                                                         (T); a whole number of loader
+                                                         samples, T / S or S / T whole,
+                                                         <= T outside gradient mode,
+                                                         if > T: <= state_timeout_s / 2
+gradient_refresh_s                   (0, 0.5] s           GradientCmd sent on change and at
+                                                         least this often (the watchdog feed)
+gradient_min_period_s                [0, 0.5] s           on-change GradientCmd at most this
+                                                         often (0 = every frame), <= refresh
+bus.load_limit                       (0, 1]              worst-case bus load refused above
 loader.e2e_failure_limit             1 .. 1000 (int)
 loader.fade_in_s                     [0, 10] s
 loader.safe_gradient_n_per_m         [0, 1e6] N/m
@@ -158,6 +170,10 @@ class LoaderConfig:
     force being rendered by more than this is rejected (no stick slams on one frame)."""
     implausible_limit: int = 3
     """Consecutive implausible commands that latch the loader's fault."""
+    state_period_s: float = 0.0
+    """Period of the loader's ``LoaderState`` frames; 0 = one per feel-computer frame
+    (``T``). The loader still integrates at ``sample_period_s`` and reports every
+    ``state_period_s / sample_period_s``-th sample (see :func:`state_period_s`)."""
 
 
 @dataclass(frozen=True)
@@ -192,6 +208,8 @@ class BusConfig:
     channel: str = "loader-rt"
     bitrate: int = 1_000_000
     fd: bool = False
+    load_limit: float = 0.8
+    """Worst-case (stuffed) bus load above which the daemon refuses to start."""
     kwargs: tuple[tuple[str, Any], ...] = ()
 
 
@@ -214,6 +232,12 @@ class Profile:
     flight: tuple[tuple[str, Any], ...] = field(default=(), compare=False)
     """The ``[flight]`` table as read (nested tables as dicts): parsed and validated by
     ``loader_rt.flight.config.flight_config_from_dict`` before anything engages."""
+    gradient_refresh_s: float = 0.02
+    """Gradient mode: ``GradientCmd`` is sent when its content changes and at least
+    every this long (the loader's command watchdog is fed by it)."""
+    gradient_min_period_s: float = 0.0
+    """Gradient mode: on-change ``GradientCmd`` at most every this long (0: every
+    frame). Bounds the message's worst-case rate for the bus budget."""
     compensated: bool = False
     """Legacy wire mode (``ForceCmd``) with the compensated force law of
     ``loader_rt.feel.compensated`` (TOML and CLI: ``mode = "compensated"``)."""
@@ -301,6 +325,10 @@ RANGES: dict[str, Range] = {
     "loader.max_damping_n_s_per_m": _r(0, 1e5, "N s/m"),
     "loader.command_step_limit_n": _r(0, 1e5, "N", lo_open=True),
     "loader.implausible_limit": _r(1, 1000, integer=True),
+    "loader.state_period_s": _r(0, 0.5, "s"),
+    "gradient_refresh_s": _r(0, 0.5, "s", lo_open=True),
+    "gradient_min_period_s": _r(0, 0.5, "s"),
+    "bus.load_limit": _r(0, 1, lo_open=True),
     "supervision.engage_timeout_s": _r(0, 10, "s", lo_open=True),
     "supervision.engage_retry_s": _r(0, 10, "s", lo_open=True),
     "supervision.mode_confirm_s": _r(0, 10, "s"),
@@ -376,6 +404,71 @@ def _validate_axis(a: AxisConfig, where: str) -> None:
             )
 
 
+WATCHDOG_MARGIN = 2.0
+"""The loader's watchdog timeout must be at least this many command refresh periods:
+one lost refresh frame (or one frame of scheduling jitter) never trips it."""
+
+
+def _whole(ratio: float) -> bool:
+    return abs(ratio - round(ratio)) < 1e-6 and round(ratio) >= 1
+
+
+def state_period_s(profile: Profile) -> float:
+    """The configured ``LoaderState`` period: ``loader.state_period_s`` or, if 0, ``T``."""
+    return profile.loader.state_period_s or profile.period_s
+
+
+def state_samples(profile: Profile) -> int:
+    """Loader samples per ``LoaderState`` frame (the loader reports every k-th sample)."""
+    return max(1, round(state_period_s(profile) / profile.loader.sample_period_s))
+
+
+def state_frames(profile: Profile) -> int:
+    """Feel-computer frames per ``LoaderState`` (1 when states come at least per frame)."""
+    return max(1, round(state_period_s(profile) / profile.period_s))
+
+
+def frames_every(period_s: float, frame_period_s: float) -> int:
+    """Frames between two sends of a message due every ``period_s`` (at least 1)."""
+    return max(1, round(period_s / frame_period_s))
+
+
+def command_refresh_s(profile: Profile) -> float:
+    """The longest gap between two commands the watchdog sees: the gradient refresh
+    (rounded to whole frames, as the loop sends it) or one frame (legacy)."""
+    t = profile.period_s
+    return max(t, frames_every(profile.gradient_refresh_s, t) * t)
+
+
+def _validate_rates(profile: Profile) -> None:
+    """The bus-budget rules: state period, command refresh and the watchdog."""
+    lc, t = profile.loader, profile.period_s
+    s = state_period_s(profile)
+    if not _whole(s / lc.sample_period_s):
+        raise ConfigError(f"loader.state_period_s {s:g} s must be a whole number of loader "
+                          f"samples (loader.sample_period_s {lc.sample_period_s:g} s)")
+    if not (_whole(s / t) or _whole(t / s)):
+        raise ConfigError(f"loader.state_period_s {s:g} s and the frame period {t:g} s must "
+                          "divide one another (states land on frame instants)")
+    if s > t + 1e-12 and (profile.mode is not CommandMode.GRADIENT or profile.compensated):
+        raise ConfigError(f"loader.state_period_s {s:g} s is longer than the frame period: "
+                          "only gradient mode (the loader renders the spring) allows that")
+    if s > t + 1e-12 and s > profile.state_timeout_s / 2 + 1e-12:
+        raise ConfigError(f"loader.state_period_s {s:g} s must be at most half of "
+                          f"state_timeout_s ({profile.state_timeout_s:g} s): one lost state "
+                          "must not make the axis stale")
+    if profile.gradient_min_period_s > profile.gradient_refresh_s:
+        raise ConfigError("gradient_min_period_s must not exceed gradient_refresh_s")
+    refresh = command_refresh_s(profile)
+    # commands every frame (legacy, or a refresh of one frame) are the contract as it
+    # was; a refresh of several frames must leave the watchdog its margin
+    if refresh > t + 1e-12 and lc.watchdog_timeout_s < WATCHDOG_MARGIN * refresh - 1e-12:
+        raise ConfigError(
+            f"loader.watchdog_timeout_s {lc.watchdog_timeout_s:g} s must be at least "
+            f"{WATCHDOG_MARGIN:g} x the command refresh period ({refresh:g} s): a refresh "
+            "frame lost or late would trip the watchdog")
+
+
 def validate(profile: Profile) -> Profile:
     """Check every value of ``profile``; return it unchanged or raise ``ConfigError``.
 
@@ -404,6 +497,7 @@ def validate(profile: Profile) -> Profile:
             f"loader sample (at most {MAX_INNER_STEPS_PER_SAMPLE}: the plant could not keep "
             "real time)"
         )
+    _validate_rates(profile)
     if lc.safe_gradient_n_per_m > lc.max_gradient_n_per_m:
         raise ConfigError("loader.safe_gradient_n_per_m must not exceed max_gradient_n_per_m")
     if lc.safe_damping_n_s_per_m > lc.max_damping_n_s_per_m:

@@ -126,6 +126,11 @@ def _profile_with(key: str, value: float) -> Profile:
     if RANGES[key].integer:
         value = int(value)
     section, _, name = key.rpartition(".")
+    # the bus-budget rates: a long state period needs a long state timeout, a long
+    # gradient refresh a long watchdog (config._validate_rates)
+    if name in ("state_period_s", "gradient_refresh_s", "gradient_min_period_s"):
+        base = base.replace(state_timeout_s=1.0, gradient_refresh_s=0.5, loader=dataclasses.replace(
+            base.loader, watchdog_timeout_s=1.0, state_period_s=0.0))
     if section == "":
         return base.replace(**{name: value})
     if section == "loader":

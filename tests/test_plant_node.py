@@ -40,11 +40,15 @@ LDT = load_profile("dms-pitch").loader.sample_period_s  # 1/1024 s: divides T = 
 class Rig:
     """Feel-computer side of the lockstep: its own bus and codec."""
 
-    def __init__(self, profile: Profile, pilot: dict[Axis, PilotForce] | None = None) -> None:
+    def __init__(self, profile: Profile, pilot: dict[Axis, PilotForce] | None = None,
+                 state_every: int | None = 1) -> None:
+        # state_every=1: a state frame per sample, so every sample can be inspected
+        # (the reporting rate itself is tested in test_plant_state_rate.py)
         channel = f"plant-test-{uuid.uuid4().hex}"
         self.loader_bus = open_bus(BusConfig(interface="virtual", channel=channel))
         self.fc_bus = open_bus(BusConfig(interface="virtual", channel=channel))
-        self.loader = VirtualLoader(profile, self.loader_bus, pilot=pilot)
+        self.loader = VirtualLoader(profile, self.loader_bus, pilot=pilot,
+                                    state_every=state_every)
         self.codec = Codec()
         self.states: list[tuple[float, LoaderState]] = []
 

@@ -14,8 +14,16 @@ Timing of a sample at ``now_s``:
    act from ``now_s`` on. So in the lockstep, a command sent at exactly ``t`` before
    ``sample(t)`` acts from ``t`` and one sent between samples acts from the next sample
    (the DAC's zero-order hold);
-4. run the watchdog, then send one ``LoaderState`` per axis stamped ``now_s`` (sensor
-   quantisation = the DBC resolution, applied by the codec's encode).
+4. run the watchdog, then, on a reporting sample, send one ``LoaderState`` per axis
+   stamped ``now_s`` (sensor quantisation = the DBC resolution, applied by the codec's
+   encode). The loader reports every ``k``-th sample, ``k = state period / sample
+   period`` (``loader.state_period_s``, default one state per feel-computer frame
+   ``T``: :func:`loader_rt.config.state_samples`), on the samples whose index since
+   the time origin is a multiple of ``k``: in the lockstep those are the frame instants
+   ``nT`` (or every ``S / T``-th of them), so the feel computer reads exactly the state
+   it read when every sample was sent, and the bus carries only what it consumes.
+   An optional ``observer`` sees every sample of every axis (the simulated world's
+   loader-rate traces), reported or not.
 
 The plant integrates on its own inner-loop grid: a whole number of inner steps per
 sample period (``ceil(sample_period_s * inner_rate_hz)``, so the inner rate is at least
@@ -31,13 +39,13 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections import Counter, deque
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
 from loader_rt.bus import make_frame
 from loader_rt.codec import E2E_FAILURE_KINDS, Codec
-from loader_rt.config import LoaderConfig, Profile
+from loader_rt.config import LoaderConfig, Profile, state_samples
 from loader_rt.e2e import P01Config
 from loader_rt.errors import BusError, ConfigError
 from loader_rt.messages import (
@@ -60,7 +68,10 @@ from loader_rt.plant.dynamics import (
 )
 from loader_rt.plant.supervisor import AxisSupervisor, Command
 
-__all__ = ["E2E_KINDS", "AxisReport", "VirtualLoader"]
+__all__ = ["E2E_KINDS", "AxisReport", "SampleObserver", "VirtualLoader"]
+
+SampleObserver = Callable[[Axis, float, float, float], None]
+"""``(axis, now_s, position_m, force_n)`` of every sample (unquantised plant values)."""
 
 E2E_KINDS = E2E_FAILURE_KINDS
 """Frame-error kinds that count as E2E failures for the watchdog."""
@@ -134,6 +145,11 @@ class VirtualLoader:
     time_origin_s
         ``now_s`` that is time 0 of the plant and the pilot inputs (default: the first
         sample's ``now_s``).
+    state_every
+        Report every this many samples (default :func:`loader_rt.config.state_samples`
+        of the profile: one state per ``loader.state_period_s``, or per frame ``T``).
+    observer
+        Called with every sample of every axis (see :data:`SampleObserver`).
     """
 
     def __init__(
@@ -145,8 +161,14 @@ class VirtualLoader:
         codec: Codec | None = None,
         axes: Sequence[Axis] | None = None,
         time_origin_s: float | None = None,
+        state_every: int | None = None,
+        observer: SampleObserver | None = None,
     ) -> None:
         self.profile = profile
+        self.state_every = state_every if state_every is not None else state_samples(profile)
+        if self.state_every < 1:
+            raise ConfigError(f"state_every must be >= 1, got {self.state_every!r}")
+        self.observer = observer
         self.bus = bus
         self.codec = codec if codec is not None else Codec(e2e=loader_e2e(profile.loader))
         self.period_s = profile.loader.sample_period_s
@@ -210,7 +232,8 @@ class VirtualLoader:
         """One loader sample at ``now_s`` (monotonic seconds, real or simulated).
 
         Drains the bus, integrates up to ``now_s``, applies the commands due at
-        ``now_s`` and sends one ``LoaderState`` per axis stamped ``now_s``.
+        ``now_s`` and, on a reporting sample, sends one ``LoaderState`` per axis
+        stamped ``now_s``.
         """
         if self._origin_s is None:
             self._origin_s = now_s
@@ -256,13 +279,19 @@ class VirtualLoader:
             a = axes[ax]
             a.sup.command(msg, t_now, self._law_now(a, t_now),
                           a.state.position_m, a.state.velocity_m_per_s)
-        # 4. watchdog, report
+        # 4. watchdog, report (every state_every-th sample since the origin)
+        every = self.state_every
+        report = every == 1 or round(t_rel / self.period_s) % every == 0
+        observer = self.observer
         for a in axes.values():
             if a.sup.watchdog_expired(t_now):
                 a.sup.tick(t_now, self._law_now(a, t_now))
             f_law = self._law_now(a, t_now)
             a.force_n = f_law + stop_force(a.params, a.state.position_m)
-            self._send(a, now_s)
+            if observer is not None:
+                observer(a.axis, now_s, a.state.position_m, a.force_n)
+            if report:
+                self._send(a, now_s)
         self.samples += 1
         self.last_sample_s = now_s
 

@@ -10,7 +10,11 @@ synchronous hybrid. Sample instants are integer multiples of the loader
 period, so nothing drifts.
 
 A tap bus on the same channel sees every frame; the world stamps each with
-the simulated time it was sent, for the log and the loader-rate trace.
+the simulated time it was sent, for the log. The loader-rate traces come from
+the plant itself at every loader sample (the loader sends ``LoaderState`` only
+every ``loader.state_period_s``), quantised exactly as the codec quantises a
+state frame (:meth:`loader_rt.codec.Contract.quantiser`): the same numbers a
+decode of a state frame of every sample would give.
 """
 
 from __future__ import annotations
@@ -19,7 +23,7 @@ from array import array
 from collections.abc import Callable
 
 from loader_rt.bus import Bus
-from loader_rt.codec import Codec, FrameError
+from loader_rt.codec import Codec
 from loader_rt.messages import Axis, LoaderState
 from loader_rt.plant.dynamics import PilotForce
 from loader_rt.plant.node import VirtualLoader
@@ -31,7 +35,7 @@ FrameSink = Callable[[int, bytes, float, bool], None]
 
 
 class LoaderTrace:
-    """Loader-rate samples of one axis, decoded from its state frames.
+    """Loader-rate samples of one axis, as its state frames would carry them.
 
     Compact and bounded: three ``array('d')`` (8 bytes a sample, no per-sample
     objects), at most ``limit`` samples. The arrays support ``len``, indexing,
@@ -77,7 +81,12 @@ class Shifted:
 
 
 class SimWorld:
-    """Drives a :class:`VirtualLoader` on a simulated clock."""
+    """Drives a :class:`VirtualLoader` on a simulated clock.
+
+    With a ``tap``, every loader sample of every axis is traced (``traces``),
+    quantised at the DBC's ``LoaderState`` resolution, whether or not the loader
+    sent a state frame at that sample.
+    """
 
     def __init__(
         self,
@@ -98,9 +107,20 @@ class SimWorld:
         self.traces: dict[Axis, LoaderTrace] = {}
         self._trace_limit = trace_limit
         self._k = 0
-        self._state_ids = {
-            self.codec.frame_id(LoaderState, axis): axis for axis in Axis
-        }
+        if tap is not None:
+            quant = {axis: (self.codec.quantiser(LoaderState, "position_m", axis),
+                            self.codec.quantiser(LoaderState, "force_n", axis))
+                     for axis in loader.axes}
+            traces = self.traces
+
+            def observe(axis: Axis, t_s: float, position_m: float, force_n: float) -> None:
+                tr = traces.get(axis)
+                if tr is None:
+                    tr = traces[axis] = LoaderTrace(trace_limit)
+                qx, qf = quant[axis]
+                tr.add(t_s, qx(position_m), qf(force_n))
+
+            loader.observer = observe
 
     def _run_until(self, t_s: float, *, inclusive: bool) -> None:
         limit = t_s + _EPS_S if inclusive else t_s - _EPS_S
@@ -123,22 +143,11 @@ class SimWorld:
         self._run_until(t_s, inclusive=True)
 
     def drain_tap(self, t_s: float) -> None:
-        """Read every frame the tap saw, stamp it ``t_s``, log and trace it."""
+        """Read every frame the tap saw, stamp it ``t_s`` and log it."""
         tap = self.tap
         if tap is None:
             return
-        recv, sink, states, decode = tap.recv, self.sink, self._state_ids, self.codec.decode
+        recv, sink = tap.recv, self.sink
         while (frame := recv(timeout=0.0)) is not None:
-            arb_id = frame.arbitration_id
             if sink is not None:
-                sink(arb_id, bytes(frame.data), t_s, False)
-            if arb_id in states:
-                try:
-                    msg = decode(arb_id, frame.data)
-                except FrameError:
-                    continue
-                if isinstance(msg, LoaderState):
-                    tr = self.traces.get(msg.axis)
-                    if tr is None:
-                        tr = self.traces[msg.axis] = LoaderTrace(self._trace_limit)
-                    tr.add(t_s, msg.position_m, msg.force_n)
+                sink(frame.arbitration_id, bytes(frame.data), t_s, False)
