@@ -9,11 +9,12 @@ E2E protection is AUTOSAR E2E Profile 1 from the compiled ``autosar-e2e``
 package: CRC8-SAE-J1850 over the 16-bit data id and bytes 1..DLC-1 in byte 0,
 alive counter 0..14 in the low nibble of byte 1.
 
-Frames (GenMsgCycleTime = design rate of the 1 kHz three-axis profile)::
+Frames (GenMsgCycleTime = design rate of the 1 kHz three-axis profile; for the
+on-change GradientCmd its refresh period)::
 
     name                  id     DLC  cycle   sender        streamed in
     LoaderState_<Axis>    0x10a  8    1 ms    Loader        any mode
-    GradientCmd_<Axis>    0x11a  8    1 ms    FeelComputer  gradient
+    GradientCmd_<Axis>    0x11a  8    20 ms   FeelComputer  gradient
     ForceCmd_<Axis>       0x12a  4    1 ms    FeelComputer  legacy
     GradientCentre_<Axis> 0x13a  4    10 ms   FeelComputer  gradient
     Control_<Axis>        0x30a  2    20 ms   FeelComputer  any mode
@@ -30,18 +31,25 @@ and the resolutions used (K 20 bit signed at 0.05 N/m, b 17 bit at 0.02 N s/m,
 x0 20 bit at 1 um) make 72. Hence GradientCmd carries K, b, F_ff (52 bits, full)
 and x0 travels in GradientCentre at the trim rate.
 
-The cycle times are the contract's fastest rates. A feel computer at frame
-period T sends its per-frame messages every T and a message of cycle time c
-every ``max(1, round(c / T))`` frames (:func:`frames_per_send`); it declares T in
-``FeelConfig``, so a monitor judges periods against the declared rate.
+The cycle times are the contract's fastest rates (GradientCmd: its refresh). A
+feel computer at frame period T sends its per-frame messages every T and a
+message of cycle time c every ``max(1, round(c / T))`` frames
+(:func:`frames_per_send`); it declares T in ``FeelConfig``, so a monitor judges
+periods against the declared rate. GradientCmd goes out on change (at most every
+``gradient_min_period_s``) and at least every 20 ms; LoaderState at
+``loader.state_period_s`` (default one per frame).
 
 Bus load, 1 Mbit/s, three axes, 11-bit ids: a frame is 47 + 8 DLC bits
 unstuffed plus at most floor((34 + 8 DLC - 1) / 4) stuff bits (DLC 8: 111/135,
-DLC 4: 79/95, DLC 2: 63/75). Gradient mode, FeelConfig at 1 Hz
-included, 71.0 % unstuffed, 86.3 % worst-case stuffing (13.7 % headroom); legacy
+DLC 4: 79/95, DLC 2: 63/75). At the DBC's cycle times (GradientCmd at its
+refresh), gradient mode, FeelConfig at 1 Hz
+included, 39.4 % unstuffed, 47.9 % worst-case stuffing (52.1 % headroom); legacy
 mode 59.1 % / 71.5 %. Streaming both command
-kinds at once would need 94.7 % / 114.8 %, so the modes are exclusive
-(:meth:`Codec.bus_load` recomputes these from the DBC).
+kinds at once would need 63.1 % / 76.4 % (:meth:`Codec.bus_load` recomputes
+these from the DBC). What a configuration puts on the bus, with its own rates
+(LoaderState period, GradientCmd's worst on-change rate), is
+:meth:`Contract.configured_budget`, checked at start-up against
+``bus.load_limit``.
 """
 
 from __future__ import annotations
@@ -58,6 +66,7 @@ from pathlib import Path
 import cantools
 from e2e.p01 import e2e_p01_check, e2e_p01_protect
 
+from loader_rt.config import Profile, frames_every, state_period_s
 from loader_rt.e2e import P01Config, P01Receiver, P01Status
 from loader_rt.errors import CodecError
 from loader_rt.messages import (
@@ -249,6 +258,62 @@ def frames_per_send(cycle_s: float, frame_period_s: float) -> int:
     if not (frame_period_s > 0 and math.isfinite(frame_period_s)):
         raise ValueError(f"frame period must be positive, got {frame_period_s!r}")
     return max(1, round(cycle_s / frame_period_s))
+
+
+@dataclass(frozen=True, slots=True)
+class LoadShare:
+    """One message's part of a bus budget."""
+
+    name: str
+    period_s: float
+    """Shortest period at which the configuration sends it (its worst-case rate)."""
+    bits: int
+    """Bits a frame occupies unstuffed (:func:`frame_bits`)."""
+    worst_bits: int
+    """... with worst-case stuffing."""
+
+    def load(self, bitrate_bit_per_s: float, *, worst_case: bool = False) -> float:
+        """Fraction of the bus this message takes."""
+        return (self.worst_bits if worst_case else self.bits) / self.period_s / bitrate_bit_per_s
+
+
+@dataclass(frozen=True, slots=True)
+class BusBudget:
+    """The bus load a configuration puts on its bus (see :meth:`Contract.budget`)."""
+
+    bitrate_bit_per_s: float
+    shares: tuple[LoadShare, ...]
+
+    @property
+    def typical(self) -> float:
+        """Load without stuff bits (fraction of the bit rate)."""
+        return sum(m.load(self.bitrate_bit_per_s) for m in self.shares)
+
+    @property
+    def worst(self) -> float:
+        """Load with worst-case stuffing (fraction of the bit rate)."""
+        return sum(m.load(self.bitrate_bit_per_s, worst_case=True) for m in self.shares)
+
+    def largest(self, n: int = 3) -> list[LoadShare]:
+        """The ``n`` messages that take the most of the bus (worst case)."""
+        return sorted(self.shares, key=lambda m: (-m.worst_bits / m.period_s, m.name))[:n]
+
+    def describe(self, n: int = 3) -> str:
+        """``LoaderState_Pitch 3.4 %, ...``: the largest contributors, worst case."""
+        return ", ".join(f"{m.name} {100 * m.load(self.bitrate_bit_per_s, worst_case=True):.1f} %"
+                         for m in self.largest(n))
+
+    def as_dict(self) -> dict[str, object]:
+        """The run summary's ``bus_load`` block (percent, per message at worst case)."""
+        rate = self.bitrate_bit_per_s
+        return {
+            "bitrate": rate,
+            "typical_percent": round(100 * self.typical, 2),
+            "worst_percent": round(100 * self.worst, 2),
+            "messages": {m.name: {"period_ms": round(m.period_s * 1e3, 6),
+                                  "worst_percent": round(100 * m.load(rate, worst_case=True), 3)}
+                         for m in self.shares},
+        }
 
 
 def unwrap_counter(total: int, raw: int, modulus: int) -> int:
@@ -538,6 +603,61 @@ class Contract:
         """Every DBC message, in frame-id order."""
         return [self._by_id[i].info for i in sorted(self._by_id)]
 
+    def budget(self, periods: dict[int, float], *,
+               bitrate_bit_per_s: float | None = None) -> BusBudget:
+        """The bus load of frames sent at the given periods (frame id -> seconds).
+
+        Parameters
+        ----------
+        periods
+            Shortest send period of every frame on the bus (a message absent from it
+            is not sent).
+        bitrate_bit_per_s
+            Bus bit rate; default the DBC's ``Baudrate`` (1 Mbit/s).
+        """
+        rate = float(self._compiled.bitrate if bitrate_bit_per_s is None else bitrate_bit_per_s)
+        shares = []
+        for arb_id in sorted(periods):
+            info = self._frame(arb_id).info
+            period = periods[arb_id]
+            if not period > 0:
+                raise ValueError(f"{info.name}: period must be positive, got {period!r}")
+            shares.append(LoadShare(info.name, period, frame_bits(info.length),
+                                    frame_bits(info.length, worst_case=True)))
+        return BusBudget(rate, tuple(shares))
+
+    def configured_periods(self, profile: Profile) -> dict[int, float]:
+        """The shortest period at which each frame is sent under ``profile``.
+
+        ``LoaderState`` at the loader's state period (:func:`loader_rt.config.state_period_s`);
+        the feel computer's messages of the configured mode at their decimated DBC
+        cycle (``frames_per_send(c, T) T``), except ``GradientCmd``, which is sent on
+        change: its worst case is every ``gradient_min_period_s`` (whole frames, at
+        least one frame), its refresh period is the DBC cycle time. Only the loaded
+        axes. One daemon's traffic: sum the periods of several for a shared bus.
+        """
+        t = profile.period_s
+        mode = profile.mode
+        axes = {a.axis for a in profile.axes}
+        out: dict[int, float] = {}
+        for info in self.messages():
+            if info.axis is not None and info.axis not in axes:
+                continue
+            if info.streamed_in is not None and info.streamed_in is not mode:
+                continue
+            if info.message_type is LoaderState:
+                out[info.frame_id] = state_period_s(profile)
+            elif info.message_type is GradientCommand:
+                out[info.frame_id] = frames_every(profile.gradient_min_period_s or t, t) * t
+            elif info.cycle_time_s:
+                out[info.frame_id] = frames_per_send(info.cycle_time_s, t) * t
+        return out
+
+    def configured_budget(self, profile: Profile) -> BusBudget:
+        """:meth:`budget` of :meth:`configured_periods` at the profile's ``bus.bitrate``."""
+        return self.budget(self.configured_periods(profile),
+                           bitrate_bit_per_s=profile.bus.bitrate)
+
     def bus_load(self, mode: CommandMode | None = None, *, worst_case: bool = False,
                  bitrate_bit_per_s: float | None = None) -> float:
         """Fraction of the bus the declared cycle times occupy.
@@ -696,6 +816,10 @@ class Codec:
     def messages(self) -> list[MessageInfo]:
         """See :meth:`Contract.messages`."""
         return self.contract.messages()
+
+    def configured_budget(self, profile: Profile) -> BusBudget:
+        """See :meth:`Contract.configured_budget`."""
+        return self.contract.configured_budget(profile)
 
     def quantiser(self, message_type: type[Message], field: str,
                   axis: Axis | None = None) -> Callable[[float], float]:

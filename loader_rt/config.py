@@ -30,7 +30,7 @@ loader.watchdog_timeout_s            (0, 1] s            the loader's own safety
 loader.state_period_s                [0, 0.5] s           LoaderState period; 0 = one per frame
                                                          (T); a whole number of loader
                                                          samples, T / S or S / T whole,
-                                                         <= T outside gradient mode,
+                                                         (at most T outside gradient mode),
                                                          if > T: <= state_timeout_s / 2
 gradient_refresh_s                   (0, 0.5] s           GradientCmd sent on change and at
                                                          least this often (the watchdog feed)
@@ -413,9 +413,45 @@ def _whole(ratio: float) -> bool:
     return abs(ratio - round(ratio)) < 1e-6 and round(ratio) >= 1
 
 
+MAX_DEFAULT_STATE_PERIOD_S = 0.005
+"""The default state period is at most this. The DBC's LoaderState cycle is 1 ms, so a
+receiver that knows only the DBC (a monitor without the loader's configuration) can
+count lost states from the 4-bit alive counter only across gaps shorter than 14.5
+cycles; and at the paper's frame periods (T = 1/64 .. 1/16 s) at least three states
+arrive per frame, so the feel computer's E2E receiver (INITIAL, then SyncCounterInit = 2
+good frames) trusts the sequence after the same frame as when every sample was sent:
+engagement starts on the same frame."""
+
+
 def state_period_s(profile: Profile) -> float:
-    """The configured ``LoaderState`` period: ``loader.state_period_s`` or, if 0, ``T``."""
-    return profile.loader.state_period_s or profile.period_s
+    """The ``LoaderState`` period in force.
+
+    ``loader.state_period_s`` if set; by default one state per frame ``T``, or, for
+    ``T`` above :data:`MAX_DEFAULT_STATE_PERIOD_S`, ``T / m`` with the smallest whole
+    ``m`` that is a whole number of loader samples and at most that long (every
+    sample if ``T`` is not a whole number of samples). Either way a state is sent at
+    every frame instant ``nT`` of the lockstep, so the feel computer reads the state
+    it read when the loader reported every sample.
+
+    A period longer than ``T`` is a gradient-mode budget (the loader renders the
+    spring from its own position, brief section 6); in legacy and compensated mode the
+    force law needs a state every frame, so the period is at most ``T`` there.
+    """
+    t, sample = profile.period_s, profile.loader.sample_period_s
+    s = profile.loader.state_period_s
+    if not s:
+        per_frame = t / sample
+        n = round(per_frame)
+        if abs(per_frame - n) > 1e-6 or n < 1:
+            return sample
+        s = sample
+        for m in range(1, n + 1):
+            if n % m == 0 and t / m <= MAX_DEFAULT_STATE_PERIOD_S + 1e-12:
+                s = t / m
+                break
+    if profile.mode is not CommandMode.GRADIENT or profile.compensated:
+        return min(s, t)
+    return s
 
 
 def state_samples(profile: Profile) -> int:
@@ -444,19 +480,23 @@ def _validate_rates(profile: Profile) -> None:
     """The bus-budget rules: state period, command refresh and the watchdog."""
     lc, t = profile.loader, profile.period_s
     s = state_period_s(profile)
+    if not lc.state_period_s:
+        return _validate_refresh(profile)  # the default is valid by construction
     if not _whole(s / lc.sample_period_s):
         raise ConfigError(f"loader.state_period_s {s:g} s must be a whole number of loader "
                           f"samples (loader.sample_period_s {lc.sample_period_s:g} s)")
     if not (_whole(s / t) or _whole(t / s)):
         raise ConfigError(f"loader.state_period_s {s:g} s and the frame period {t:g} s must "
                           "divide one another (states land on frame instants)")
-    if s > t + 1e-12 and (profile.mode is not CommandMode.GRADIENT or profile.compensated):
-        raise ConfigError(f"loader.state_period_s {s:g} s is longer than the frame period: "
-                          "only gradient mode (the loader renders the spring) allows that")
     if s > t + 1e-12 and s > profile.state_timeout_s / 2 + 1e-12:
         raise ConfigError(f"loader.state_period_s {s:g} s must be at most half of "
                           f"state_timeout_s ({profile.state_timeout_s:g} s): one lost state "
                           "must not make the axis stale")
+    _validate_refresh(profile)
+
+
+def _validate_refresh(profile: Profile) -> None:
+    lc, t = profile.loader, profile.period_s
     if profile.gradient_min_period_s > profile.gradient_refresh_s:
         raise ConfigError("gradient_min_period_s must not exceed gradient_refresh_s")
     refresh = command_refresh_s(profile)

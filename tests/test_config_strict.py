@@ -156,7 +156,8 @@ def test_each_range_bound_holds_exactly(key: str, value: float, ok: bool) -> Non
     if key in ("period_s", "loader.sample_period_s") and ok and value > 0:
         # the frame period bounds the loader period and vice versa: move both
         base = load_profile("three-axis-1khz")
-        lc = dataclasses.replace(base.loader, sample_period_s=value, inner_rate_hz=1.0)
+        lc = dataclasses.replace(base.loader, sample_period_s=value, inner_rate_hz=1.0,
+                                 state_period_s=0.0)
         p = base.replace(period_s=value, loader=lc)
         assert p.period_s == value
         return

@@ -140,12 +140,14 @@ def test_log_records_every_frame_on_the_simulated_time_base(tmp_path: Path, suff
     states = [f.timestamp for f in frames if f.arbitration_id == state_id]
     forces = [f.timestamp for f in frames if f.arbitration_id == force_id]
     assert len(states) > 40 and len(forces) > 40
-    # one state per loader.state_period_s (default: per frame, on the frame instants;
-    # the loader integrates at 1/1024 s but reports every 32nd sample), to the
-    # format's timestamp resolution, 1 us
+    # one state per state period (default: per frame T = 1/32 s, but at most 5 ms
+    # apart: T / 8 = 1/256 s; the loader integrates at 1/1024 s and reports every 4th
+    # sample), so one on every frame instant; to the format's timestamp resolution, 1 us
     gaps = [b - a for a, b in itertools.pairwise(states)]
-    assert max(abs(g - 1 / 32) for g in gaps) < 2e-6
-    assert all(abs(t * 32 - round(t * 32)) < 1e-4 for t in states)
+    assert max(abs(g - 1 / 256) for g in gaps) < 2e-6
+    t0 = states[0]  # the formats' time origin differs (absolute, relative)
+    assert all(abs((t - t0) * 256 - round((t - t0) * 256)) < 1e-3 for t in states)
+    assert {round((t - t0) * 32) for t in forces} <= {round((t - t0) * 32) for t in states}
     fgaps = [b - a for a, b in itertools.pairwise(forces)]
     assert max(abs(g - 1 / 32) for g in fgaps) < 2e-6
     for f in frames:  # real, decodable frames

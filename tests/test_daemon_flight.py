@@ -21,9 +21,9 @@ import pytest
 from loader_rt.cli import main
 from loader_rt.config import load_profile
 from loader_rt.feel.schedule import evaluate
+from loader_rt.feel.supervision import FAULTS
 from loader_rt.flight.config import flight_config_from_dict
 from loader_rt.messages import Axis, CommandMode
-from loader_rt.feel.supervision import FAULTS
 from loader_rt.runtime.daemon import Daemon, RunOptions
 from loader_rt.runtime.loop import LoopEventKind
 

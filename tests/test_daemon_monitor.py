@@ -8,6 +8,8 @@ from pathlib import Path
 import pytest
 
 from loader_rt.cli import main
+from loader_rt.codec import Codec
+from loader_rt.config import load_profile
 
 
 @pytest.mark.parametrize("suffix", [".blf", ".asc"])
@@ -20,14 +22,23 @@ def test_monitor_on_a_simulated_daemon_log(tmp_path: Path, suffix: str,
     assert main(["monitor", str(log), "--json", "--fail-on", "late,missed,e2e,stopped"]) == 0
     report = json.loads(capsys.readouterr().out)
     msgs = report["messages"]
+    # the bus budget of the profile: LoaderState every loader.state_period_s (4 ms),
+    # GradientCmd on change, at most every 4 ms, at least every 20 ms
     for axis in ("Pitch", "Roll", "Yaw"):
-        for name in (f"LoaderState_{axis}", f"GradientCmd_{axis}"):
-            m = msgs[name]
-            assert m["period_ms"]["p50"] == pytest.approx(1.0, abs=2e-3)
-            assert m["period_ms"]["max"] == pytest.approx(1.0, abs=2e-3)
+        m = msgs[f"LoaderState_{axis}"]
+        assert m["period_ms"]["p50"] == pytest.approx(4.0, abs=2e-3)
+        assert m["period_ms"]["max"] == pytest.approx(4.0, abs=2e-3)
+        g = msgs[f"GradientCmd_{axis}"]
+        assert g["period_ms"]["min"] >= 4.0 - 2e-3
+        assert g["period_ms"]["max"] <= 20.0 + 2e-3
+        for m in (msgs[f"LoaderState_{axis}"], g):
             assert (m["late"], m["missed"], m["e2e_errors"]) == (0, 0, 0)
     assert {k: report["totals"][k] for k in ("late", "missed", "e2e", "stopped", "absent")} == \
         {"late": 0, "missed": 0, "e2e": 0, "stopped": 0, "absent": 0}
-    # the latched output: a command answers the state of the previous frame, one T later
-    assert report["loop_latency_ms"]["p50"] == pytest.approx(1.0, abs=2e-3)
-    assert 60 < report["bus_load_percent"] < 90
+    # the latched output: a command answers the newest state at least one T later,
+    # and (states every 4 ms, commands on change) at most one state period later
+    assert 1.0 - 2e-3 <= report["loop_latency_ms"]["p50"] <= 4.0 + 2e-3
+    # the measured load stays inside the configured budget (86 % before the budget)
+    budget = Codec().configured_budget(load_profile("three-axis-1khz"))
+    assert 10 < report["bus_load_percent_worst"] <= 100 * budget.worst
+    assert report["bus_load_percent_unstuffed"] <= 100 * budget.typical

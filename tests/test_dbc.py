@@ -134,10 +134,15 @@ def test_cycle_times_and_senders() -> None:
     for axis in AXES:
         assert BY_NAME[f"LoaderState_{axis}"].cycle_time == 1  # every loader sample
         assert BY_NAME[f"LoaderState_{axis}"].senders == ["Loader"]
-        assert BY_NAME[f"GradientCmd_{axis}"].cycle_time == 1
+        # on change with a refresh: the cycle time is the refresh, the longest gap,
+        # well inside the loader's default 100 ms watchdog (at least twice)
+        grad = BY_NAME[f"GradientCmd_{axis}"]
+        assert grad.cycle_time == 20
+        assert _enum_label(grad, "GenMsgSendType") == "OnChangeWithRefresh"
+        assert 2 * grad.cycle_time <= 100
         assert BY_NAME[f"ForceCmd_{axis}"].cycle_time == 1
-        # the trim centre is slower than the command it belongs to
-        assert BY_NAME[f"GradientCentre_{axis}"].cycle_time > BY_NAME[f"GradientCmd_{axis}"].cycle_time
+        # the trim centre is faster than the command's refresh, slower than a frame
+        assert 1 < BY_NAME[f"GradientCentre_{axis}"].cycle_time < grad.cycle_time
         for kind in ("GradientCmd", "ForceCmd", "GradientCentre", "Control"):
             assert BY_NAME[f"{kind}_{axis}"].senders == ["FeelComputer"]
     assert BY_NAME["FeelTiming"].senders == ["FeelComputer"]
@@ -214,23 +219,27 @@ def test_frame_bits_against_the_classic_figures() -> None:
         frame_bits(9)
 
 
-def _load(mode: str | None, worst: bool) -> float:
-    """Bus load computed here from the DBC, independently of the codec."""
+def _load(mode: str | None, worst: bool, cycle_ms: dict[str, float] | None = None) -> float:
+    """Bus load computed here from the DBC, independently of the codec (``cycle_ms``
+    overrides the cycle time of messages whose name starts with a key)."""
     total = 0.0
     for m in MESSAGES:
         streamed = _enum_label(m, "StreamedInMode")
         if mode is not None and streamed not in ("Any", mode):
             continue
         bits = 47 + 8 * m.length + ((34 + 8 * m.length - 1) // 4 if worst else 0)
-        total += bits * 1000.0 / m.cycle_time
+        cycle = next((v for k, v in (cycle_ms or {}).items() if m.name.startswith(k)),
+                     m.cycle_time)
+        total += bits * 1000.0 / cycle
     return total / float(_attr(DB, "Baudrate"))  # type: ignore[arg-type]
 
 
 @pytest.mark.parametrize(("mode", "worst", "expected"), [
     # by hand: + FeelConfig, DLC 8 at 1 Hz = 111 bits/s (135 worst case)
-    ("Gradient", False, 0.710361), ("Gradient", True, 0.863385),
+    # GradientCmd at its 20 ms refresh: 3 x 111 x 50 = 16650 bit/s (20250 worst case)
+    ("Gradient", False, 0.394011), ("Gradient", True, 0.478635),
     ("Legacy", False, 0.590661), ("Legacy", True, 0.714885),
-    (None, False, 0.947361), (None, True, 1.148385),
+    (None, False, 0.631011), (None, True, 0.763635),
 ], ids=["gradient", "gradient-worst", "legacy", "legacy-worst", "both", "both-worst"])
 def test_bus_load(mode: str | None, worst: bool, expected: float) -> None:
     load = _load(mode, worst)
@@ -245,18 +254,28 @@ def test_bus_load_below_100_percent_with_headroom_in_every_mode() -> None:
         worst = _load(mode, worst=True)
         assert worst < 1.0
         assert 1.0 - worst >= 0.10, f"{mode}: only {100 * (1 - worst):.1f} % headroom"
-    # streaming both command kinds would not fit: the modes must stay exclusive
-    assert _load(None, worst=True) > 1.0
+    # the old contract (GradientCmd every 1 ms frame) in gradient mode: 86.3 % worst
+    # case, and streaming both command kinds at that rate would not fit at all
+    assert _load("Gradient", True, {"GradientCmd": 1}) == pytest.approx(0.863385, abs=1e-9)
+    assert _load(None, worst=True, cycle_ms={"GradientCmd": 1}) > 1.0
 
 
 def test_stated_bus_load_figures_match_the_computation() -> None:
-    figures = [f"{100 * _load(m, w):.1f} %" for m in ("Gradient", "Legacy") for w in (False, True)]
+    figures = [f"{100 * _load(m, w):.1f} %" for m in ("Gradient", "Legacy", None)
+               for w in (False, True)]
     figures.append(f"{100 * (1 - _load('Gradient', True)):.1f} % headroom")
     bus_comment = DB.buses[0].comment if DB.buses else ""
     docstring = codec_module.__doc__ or ""
     for figure in figures:
         assert figure in bus_comment, figure
         assert figure in re.sub(r"\s+", " ", docstring), figure
+    # the configured figures of the bus comment: the old contract and the three-axis
+    # profile's budget (LoaderState 4 ms, GradientCmd at most every 4 ms)
+    old = [_load("Gradient", w, {"GradientCmd": 1}) for w in (False, True)]
+    new = [_load("Gradient", w, {"GradientCmd": 4, "LoaderState": 4}) for w in (False, True)]
+    assert f"{100 * old[0]:.1f} % / {100 * old[1]:.1f} %" in bus_comment
+    assert f"{100 * new[0]:.1f} % / {100 * new[1]:.1f} %" in bus_comment
+    assert f"{200 * new[1]:.1f} % worst case" in bus_comment  # two cockpits on one bus
 
 
 # ----------------------------------------------------------------- the codec refuses a broken DBC

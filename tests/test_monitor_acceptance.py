@@ -15,6 +15,7 @@ import can
 import pytest
 
 from loader_rt.cli import main
+from loader_rt.codec import Codec, frames_per_send
 from loader_rt.config import load_profile, profile_names
 from loader_rt.monitor.analyzer import Frame
 from loader_rt.monitor.sources import log_frames
@@ -81,12 +82,18 @@ def test_daemon_log_passes_the_strict_gates(capsys: pytest.CaptureFixture[str],
     profile = load_profile("dms-pitch" if name == "default" else name)
     declared = report["declared"]
     assert declared["frame_period_ms"] == pytest.approx(profile.period_s * 1e3)
+    codec = Codec()
     for msg_name, msg in report["messages"].items():
         if msg_name.startswith(("ForceCmd", "GradientCmd")):
-            # judged against the rate the feel computer declares, not the DBC's 1 ms
+            # judged against the rate the feel computer declares, not the DBC's cycle
+            # (ForceCmd every frame; GradientCmd on change, refreshed every 20 ms or
+            # every frame if T is longer)
+            arb_id = next(m.frame_id for m in codec.messages() if m.name == msg_name)
+            every = frames_per_send(codec.cycle_time_s(arb_id), profile.period_s)
             assert msg["expected_from"] == "declared"
-            assert msg["expected_ms"] == pytest.approx(profile.period_s * 1e3)
-            assert msg["period_ms"]["max"] == pytest.approx(profile.period_s * 1e3, abs=2e-3)
+            assert msg["expected_ms"] == pytest.approx(every * profile.period_s * 1e3)
+            assert msg["period_ms"]["max"] == pytest.approx(every * profile.period_s * 1e3,
+                                                            abs=2e-3)
 
 
 # --------------------------------------------------------------------------- defects
@@ -126,7 +133,7 @@ def cut_off(frames: list[Frame]) -> list[Frame]:
 
 def flip_state(frames: list[Frame]) -> list[Frame]:
     out = list(frames)
-    i = ids_of(frames, STATE)[700]
+    i = ids_of(frames, STATE)[200]
     data = bytearray(out[i].data)
     data[6] ^= 0x10
     out[i] = out[i]._replace(data=bytes(data))

@@ -48,8 +48,9 @@ def test_json_shape(capsys: pytest.CaptureFixture[str], logs: dict[str, Path]) -
         assert key in msg
     assert set(msg["period_ms"]) >= {"p50", "p99", "max"}
     assert msg["count"] == 300 and msg["period_ms"]["p99"] == pytest.approx(1.0, abs=2e-3)
-    # first frame LoaderState at 0, last GradientCmd at 299 ms + 0.3 ms
-    assert report["duration_s"] == pytest.approx(0.2993, abs=1e-5)
+    # first frame LoaderState at 0, last LoaderState at 299 ms (GradientCmd, every
+    # 20 ms, last at 280.3 ms)
+    assert report["duration_s"] == pytest.approx(0.299, abs=1e-5)
     assert report["loop_latency_ms"]["p99"] == pytest.approx(0.3, abs=2e-3)
 
 
@@ -180,7 +181,7 @@ def test_rich_view_marks_a_bad_message_red() -> None:
 
 def test_plain_line_and_sparkline() -> None:
     line = plain_line(_analyzer(clean_traffic(0.1)))
-    assert line.split()[:2] == ["t=0.10s", "frames=655"]  # 3x100 + 3x100 + 3x10 + 3x5 + 10
+    assert line.split()[:2] == ["t=0.10s", "frames=370"]  # 3x100 + 3x5 + 3x10 + 3x5 + 10
     assert "late=0 lost=0 missed_est=0 stopped=0 e2e=0 errors=0 rtr=0" in line
     assert sparkline([0, 1, 4, 8]) == " ▁▄█"
     assert sparkline([0, 0]) == "  "

@@ -10,7 +10,7 @@ from test_monitor_busload import frame_stream, stuff_by_insertion
 from test_monitor_traffic import clean_traffic, write_log
 
 from loader_rt.codec import Codec
-from loader_rt.messages import CommandMode
+from loader_rt.messages import Axis, CommandMode, GradientCommand
 from loader_rt.monitor.analyzer import Analyzer, Frame, MonitorSettings
 from loader_rt.monitor.sources import log_frames
 
@@ -66,8 +66,11 @@ def check_clean(report: dict, frames: list[Frame], codec: Codec, *, exact_timest
     assert report["bus_load_percent_unstuffed"] == pytest.approx(
         100 * codec.bus_load(CommandMode.GRADIENT), rel=0.01)
     latency = report["loop_latency_ms"]
+    grad_s = codec.cycle_time_s(codec.frame_id(GradientCommand, Axis.PITCH))
     for axis in ("pitch", "roll", "yaw"):
-        assert latency[axis]["count"] == DURATION_S * 1000
+        # one latency per GradientCmd (on change with a 20 ms refresh: the generator
+        # sends it at its DBC cycle time)
+        assert latency[axis]["count"] == round(DURATION_S / grad_s)
         for key in ("p50", "p99", "max", "min"):
             assert latency[axis][key] == pytest.approx(0.3, abs=2e-3)
     feel = report["feel_timing"]
@@ -150,7 +153,7 @@ DEFECTS = [
                  dict(lost=1), id="delete-one"),
     # 3 in a row: counter 4 ahead, beyond P01's MaxDeltaCounter 3: the daemon's checker
     # rejects the frame (sequence) as the monitor does; 4 silent cycles are a stop
-    pytest.param(delete("GradientCmd_Roll", 200, 3), 0.5, "GradientCmd_Roll",
+    pytest.param(delete("GradientCmd_Roll", 10, 3), 0.5, "GradientCmd_Roll",
                  dict(lost=3, stopped=1, rejected={"sequence": 1}), id="delete-three"),
     # 15 lost frames wrap the P01 counter exactly: the counter cannot count them; the
     # silence is a stop and the first frame after it is late
@@ -161,7 +164,7 @@ DEFECTS = [
     pytest.param(shift("FeelTiming", 30, -0.004), 0.2, "FeelTiming",
                  dict(late=1), id="shift-early-4ms"),  # the period after it is 14 ms
     # a corrupt frame arrived: an E2E error, not a lost frame
-    pytest.param(flip("GradientCmd_Yaw", 77, 5, 3), 0.5, "GradientCmd_Yaw",
+    pytest.param(flip("GradientCmd_Yaw", 7, 5, 3), 0.5, "GradientCmd_Yaw",
                  dict(rejected={"crc": 1}), id="bitflip-payload"),
     pytest.param(flip("LoaderState_Roll", 300, 1, 0), 0.5, "LoaderState_Roll",
                  dict(rejected={"crc": 1}), id="bitflip-counter"),
@@ -208,7 +211,7 @@ def test_injected_defect_found_exactly(frames: list[Frame], defect, tolerance: f
 def test_defects_survive_a_log_file(frames: list[Frame], tmp_path: Path) -> None:
     codec = Codec()
     bad = delete("LoaderState_Pitch", 100)(frames, codec)
-    bad = flip("GradientCmd_Yaw", 77, 5, 3)(bad, codec)
+    bad = flip("GradientCmd_Yaw", 7, 5, 3)(bad, codec)
     path = write_log(bad, tmp_path / "bad.blf")
     analyzer = Analyzer(Codec())
     analyzer.feed_all(log_frames(path))

@@ -17,10 +17,10 @@ import pytest
 from loader_rt.bus import open_bus
 from loader_rt.cli import main
 from loader_rt.codec import Codec
-from loader_rt.config import BusConfig, load_profile
+from loader_rt.config import BusConfig, load_profile, state_period_s
 from loader_rt.messages import Axis, LoaderState
 
-PERIOD_S = load_profile("dms-pitch").loader.sample_period_s
+PERIOD_S = state_period_s(load_profile("dms-pitch"))  # one state per 4 samples
 
 
 def test_plant_cli_on_virtual_bus_sends_one_state_frame_per_sample(
@@ -43,7 +43,8 @@ def test_plant_cli_on_virtual_bus_sends_one_state_frame_per_sample(
     err = capsys.readouterr().err
     assert err.startswith("loader-rt plant: three-axis-1khz, axes pitch,yaw")
     assert "stopped after 100 samples" in err
-    assert len(frames) == 2 * 100  # --duration 0.1 s at 1 kHz, two axes
+    # --duration 0.1 s: 100 samples at 1 kHz, a state every 4th (loader.state_period_s)
+    assert len(frames) == 2 * 100 // 4
     assert codec.counter_jumps == 0
     yaw = [m for m in frames if m.axis is Axis.YAW]
     assert yaw[-1].position_m > 0  # the pilot pushed the (passive) yaw pedals

@@ -33,6 +33,7 @@ from loader_rt.plant.dynamics import PilotForce
 from loader_rt.plant.node import VirtualLoader
 from loader_rt.plant.pilot import Sine, Step, parse_input
 from loader_rt.runtime import guard, rt
+from loader_rt.runtime.budget import check_budget
 from loader_rt.runtime.clock import SimulatedClock, SimulatedTicker, SleepTicker, Ticker
 from loader_rt.runtime.loop import FeelLoop, LoopEvent, LoopEventKind
 from loader_rt.runtime.notify import Notifier
@@ -119,6 +120,9 @@ class Daemon:
         self.say = say or (lambda text: print(f"loader-rt run: {text}", file=sys.stderr))
         self.warnings: list[str] = []
         self.designs: dict[Axis, Any] = {}
+        # the bus budget, before anything is opened (one-line ConfigError above the limit)
+        self.budget = check_budget(profile, switch_mode=options.switch_mode_at_s is not None
+                                   and profile.mode is CommandMode.GRADIENT)
         if profile.compensated:
             # a refused design is a one-line StabilityError, before anything is opened
             designs = guard.check_compensated(profile)
@@ -572,6 +576,7 @@ class Daemon:
                 for a in loop.axes.values()
             },
             "axes": axes,
+            "bus_load": self.budget.as_dict(),
             **({"aircraft": self._aircraft(loop, t_origin)} if self.flight is not None else {}),
         }
 

@@ -28,7 +28,7 @@ from e2e.p01 import e2e_p01_protect
 
 from loader_rt.bus import Bus, make_frame, open_bus
 from loader_rt.codec import Codec
-from loader_rt.config import BusConfig, Profile, load_profile
+from loader_rt.config import BusConfig, Profile, load_profile, state_period_s
 from loader_rt.feel.supervision import FAULTS, EventKind, Phase
 from loader_rt.messages import (
     Axis,
@@ -327,7 +327,8 @@ def _judge_stop_while_safe(run: Run) -> tuple[str, bool]:
 
 
 def _replay(run: Run, t: float) -> None:
-    """Record 0.5 s of the loader's state frames, replay them from ``at_s``, one per sample."""
+    """Record 0.5 s of the loader's state frames, replay them from ``at_s`` at the rate
+    the loader sent them."""
     inj = run.injector
     assert inj is not None
     state_id = inj.codec.frame_id(LoaderState, P)
@@ -336,7 +337,9 @@ def _replay(run: Run, t: float) -> None:
         inj.sniff()
     elif at <= t < at + 0.5:
         heard = list(inj.heard.get(state_id, ()))
-        per_frame = max(1, round(run.profile.period_s / run.profile.loader.sample_period_s))
+        # the loader's state frames per feel-computer frame (one per state period,
+        # loader.state_period_s: one per frame by default), replayed at that rate
+        per_frame = max(1, round(run.profile.period_s / state_period_s(run.profile)))
         k = round((t - at) / run.profile.period_s) * per_frame
         for data in heard[k:k + per_frame]:
             inj.send_raw(state_id, data)
@@ -413,7 +416,9 @@ def _second_state_sender(run: Run, t: float) -> None:
     inj = run.injector
     assert inj is not None
     if run.fault.at_s <= t < run.fault.at_s + 0.3:
-        per_frame = max(1, round(run.profile.period_s / run.profile.loader.sample_period_s))
+        # the loader's state frames per feel-computer frame (one per state period,
+        # loader.state_period_s: one per frame by default), replayed at that rate
+        per_frame = max(1, round(run.profile.period_s / state_period_s(run.profile)))
         for _ in range(per_frame):
             inj.send(LoaderState(P, 0.1, 0.0, 0.0, True, run.profile.mode, False, False))
 

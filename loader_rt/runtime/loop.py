@@ -39,7 +39,7 @@ import numpy as np
 
 from loader_rt.bus import Bus, make_frame, recv_frame, send_frame
 from loader_rt.codec import E2E_FAILURE_KINDS, Codec
-from loader_rt.config import Profile
+from loader_rt.config import Profile, frames_every, state_frames, state_period_s
 from loader_rt.errors import BusReceiveError, BusSendError, ConfigError
 from loader_rt.feel import compensated as comp
 from loader_rt.feel.computer import FeelOutput, FeelParams, FeelState, FlightCondition, step
@@ -216,6 +216,16 @@ class AxisRuntime:
     condition: FlightCondition | None = None
     """This frame's flight condition (with a flight model)."""
     bob_memory: BobState | None = None
+    gradient_sent: tuple[float, float, float] | None = None
+    """Gradient mode: the quantised (K, b, F_ff) of the last GradientCmd sent (None:
+    the next one goes out at once)."""
+    gradient_law: Law | None = None
+    """The law of the last GradientCmd sent (a change of law is sent at once)."""
+    frames_since_gradient: int = 0
+    """Frames since the last GradientCmd."""
+    gradient_sends: int = 0
+    gradient_skipped: int = 0
+    """Frames whose GradientCmd was not sent (unchanged, or held by the minimum period)."""
 
     @property
     def phase(self) -> Phase:
@@ -355,6 +365,26 @@ class FeelLoop:
         self._config_every = self._decimation(FeelConfig, None)
         self._centre_every = {ax: self._decimation(CentreCommand, ax) for ax in self.axes}
         self._control_every = {ax: self._decimation(ControlCommand, ax) for ax in self.axes}
+        # the bus budget: LoaderState every state_frames frames (1: every frame), and
+        # GradientCmd on change (one LSB of its encoding) with a bounded refresh
+        self.state_period_s = max(self.period_s, state_period_s(profile))
+        """The period at which this loop consumes LoaderState (announced in FeelConfig)."""
+        self._state_frames = state_frames(profile)
+        self._missing = dict.fromkeys(self._state_ids, 0)
+        self._refresh_frames = frames_every(profile.gradient_refresh_s, self.period_s)
+        self._min_frames = frames_every(profile.gradient_min_period_s or self.period_s,
+                                        self.period_s)
+        refresh_s = self._refresh_frames * self.period_s
+        contract_s = self._decimation(GradientCommand, next(iter(self.axes))) * self.period_s
+        if refresh_s > contract_s + 1e-9:
+            raise ConfigError(
+                f"gradient_refresh_s {profile.gradient_refresh_s:g} s sends GradientCmd every "
+                f"{refresh_s * 1e3:g} ms, slower than the DBC's cycle time allows "
+                f"({contract_s * 1e3:g} ms at this frame period): a monitor would judge it late")
+        self._quant = {ax: (self.codec.quantiser(GradientCommand, "gradient_n_per_m", ax),
+                            self.codec.quantiser(GradientCommand, "damping_n_s_per_m", ax),
+                            self.codec.quantiser(GradientCommand, "offset_force_n", ax))
+                       for ax in self.axes}
 
     # ------------------------------------------------------------------ requests
 
@@ -368,6 +398,11 @@ class FeelLoop:
         """Switch legacy/compensated/gradient at the next frame, bumplessly."""
         if compensated and mode is not CommandMode.LEGACY:
             raise ValueError("the compensated law streams legacy force commands")
+        if mode is CommandMode.LEGACY and self._state_frames > 1:
+            raise ConfigError(
+                f"legacy force commands need a loader state every frame; the loader reports "
+                f"every {self.state_period_s * 1e3:g} ms (loader.state_period_s): stay in "
+                "gradient mode or configure loader.state_period_s = 0")
         if compensated and not self.compensated:
             for rt in self.axes.values():
                 if rt.laws is None:
@@ -450,7 +485,7 @@ class FeelLoop:
             on = {a: a in self.axes for a in Axis}
             self._queue(FeelConfig(frame_period_s=self.period_s, mode=self.mode,
                                    pitch=on[Axis.PITCH], roll=on[Axis.ROLL], yaw=on[Axis.YAW],
-                                   state_period_s=self.period_s))
+                                   state_period_s=self.state_period_s))
         if self.frames % self._timing_every == 0:
             st = self.stats
             self._queue(
@@ -573,9 +608,17 @@ class FeelLoop:
             self._flooded = True
         else:
             self._flooded = False
+        # a receive cycle of a state id is its state period: NONEWDATA only when a
+        # whole state period (state_frames frames) passed without a frame on it
+        missing, every = self._missing, self._state_frames
         for arb_id in self._state_ids:
-            if arb_id not in seen:
-                codec.no_new_data(arb_id)
+            if arb_id in seen:
+                missing[arb_id] = 0
+            else:
+                missing[arb_id] += 1
+                if missing[arb_id] >= every:
+                    missing[arb_id] = 0
+                    codec.no_new_data(arb_id)
         return foreign
 
     def _fly(self, now: float) -> None:
@@ -633,18 +676,49 @@ class FeelLoop:
                 # the loader renders K (x - x0) + b x' + F_ff: F here has -K x0 folded in
                 centre = rt.last_output.centre_m if (
                     d.law is Law.FEEL and rt.last_output is not None) else 0.0
-                self._queue(GradientCommand(rt.axis, k, b, f + k * centre))
+                if not self._gradient(rt, d, k, b, f, f + k * centre):
+                    k, b, f = rt.sent if rt.sent is not None else (k, b, f)
                 if d.blend or self.frames % self._centre_every[rt.axis] == 0:
                     self._queue(CentreCommand(rt.axis, centre))
             rt.sent = (k, b, f)
             rt.last_rendered_n = k * x + b * v + f
             rt.trace.add(now, x, rt.last_rendered_n)
+        if d.law is Law.NONE or d.mode is CommandMode.LEGACY:
+            rt.gradient_sent = rt.gradient_law = None  # the next GradientCmd goes out at once
         if control is ControlRequest.DISENGAGE:
             self._queue(ControlCommand(rt.axis, control, d.mode))
             rt.sent = None
         elif control is None and d.law is not Law.NONE \
                 and self.frames % self._control_every[rt.axis] == 0:
             self._queue(ControlCommand(rt.axis, ControlRequest.NONE, d.mode))
+
+    def _gradient(self, rt: AxisRuntime, d: Decision, k: float, b: float, f: float,
+                  f_ff: float) -> bool:
+        """Queue this frame's GradientCmd if it is due; False if held back (the loader
+        keeps rendering the last one sent).
+
+        Sent when its encoding changes (K, b or F_ff by one LSB or more of the DBC:
+        0.05 N/m, 0.02 N s/m, 0.05 N: a smaller change would send the same bytes), but
+        at most every ``gradient_min_period_s``; always at least every
+        ``gradient_refresh_s`` (the loader's command watchdog), and at once for the first
+        command, a change of law (feel/safe) and a blend.
+        """
+        qk, qb, qf = self._quant[rt.axis]
+        q = (qk(k), qb(b), qf(f_ff))
+        rt.frames_since_gradient += 1
+        changed = q != rt.gradient_sent
+        due = (rt.gradient_sent is None or d.blend or d.law is not rt.gradient_law
+               or rt.frames_since_gradient >= self._refresh_frames
+               or (changed and rt.frames_since_gradient >= self._min_frames))
+        if due:
+            self._queue(GradientCommand(rt.axis, k, b, f_ff))
+            rt.gradient_sent, rt.gradient_law = q, d.law
+            rt.frames_since_gradient = 0
+            rt.gradient_sends += 1
+            return True
+        rt.gradient_skipped += 1
+        # unchanged bytes: the loader renders exactly this law already
+        return not changed
 
     def _law(self, rt: AxisRuntime, d: Decision) -> tuple[float, float, float]:
         """``(K, b, F)`` of the law at gain: the loader renders ``K x + b x' + F``
