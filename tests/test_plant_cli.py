@@ -43,8 +43,10 @@ def test_plant_cli_on_virtual_bus_sends_one_state_frame_per_sample(
     err = capsys.readouterr().err
     assert err.startswith("loader-rt plant: three-axis-1khz, axes pitch,yaw")
     assert "stopped after 100 samples" in err
-    # --duration 0.1 s: 100 samples at 1 kHz, a state every 4th (loader.state_period_s)
-    assert len(frames) == 2 * 100 // 4
+    # --duration 0.1 s: 100 samples at 1 kHz, a state per slot of 4 samples
+    # (loader.state_period_s = 4 ms); real time: a late last sample may open one more slot
+    pitch = [m for m in frames if m.axis is Axis.PITCH]
+    assert len(frames) == 2 * len(pitch) and len(pitch) in (25, 26)
     assert codec.counter_jumps == 0
     yaw = [m for m in frames if m.axis is Axis.YAW]
     assert yaw[-1].position_m > 0  # the pilot pushed the (passive) yaw pedals

@@ -43,7 +43,7 @@ class Rig:
     def __init__(self, profile: Profile, pilot: dict[Axis, PilotForce] | None = None,
                  state_every: int | None = 1) -> None:
         # state_every=1: a state frame per sample, so every sample can be inspected
-        # (the reporting rate itself is tested in test_plant_state_rate.py)
+        # (the reporting rate itself: tests/test_plant_state_rate.py)
         channel = f"plant-test-{uuid.uuid4().hex}"
         self.loader_bus = open_bus(BusConfig(interface="virtual", channel=channel))
         self.fc_bus = open_bus(BusConfig(interface="virtual", channel=channel))

@@ -19,7 +19,8 @@ Timing of a sample at ``now_s``:
    encode). The loader reports every ``k``-th sample, ``k = state period / sample
    period`` (``loader.state_period_s``, default one state per feel-computer frame
    ``T``: :func:`loader_rt.config.state_samples`), on the samples whose index since
-   the time origin is a multiple of ``k``: in the lockstep those are the frame instants
+   the time origin is a multiple of ``k`` (or the first sample after it, if a real-time
+   loader skipped that one): in the lockstep those are the frame instants
    ``nT`` (or every ``S / T``-th of them), so the feel computer reads exactly the state
    it read when every sample was sent, and the bus carries only what it consumes.
    An optional ``observer`` sees every sample of every axis (the simulated world's
@@ -204,6 +205,7 @@ class VirtualLoader:
         self._inbox: list[tuple[Axis, Command | str | None]] = []
         self._origin_s = time_origin_s
         self._inner_index = 0
+        self._state_slot: int | None = None
         self._started = False
         self.rx_errors: Counter[str] = Counter()
         """Rejected frames by kind (``crc``, ``counter``, ``length``, ``range``, ``unknown_id``)."""
@@ -280,8 +282,12 @@ class VirtualLoader:
             a.sup.command(msg, t_now, self._law_now(a, t_now),
                           a.state.position_m, a.state.velocity_m_per_s)
         # 4. watchdog, report (every state_every-th sample since the origin)
-        every = self.state_every
-        report = every == 1 or round(t_rel / self.period_s) % every == 0
+        # a state at the first sample of each slot of state_every samples: the
+        # multiples of state_every in a lockstep; a skipped sample in real time
+        # (an overrun) moves the state to the next sample, it is never lost
+        slot = round(t_rel / self.period_s) // self.state_every
+        report = slot != self._state_slot
+        self._state_slot = slot
         observer = self.observer
         for a in axes.values():
             if a.sup.watchdog_expired(t_now):

@@ -19,6 +19,14 @@ Each frame, in this order:
    control requests; a blend from the force being rendered where the law
    changes) and queue them for the next frame's publish.
 
+Rates (the bus budget, ``dbc/control_loader.dbc``): states arrive every
+``loader.state_period_s`` (``max(T, S)`` is announced in ``FeelConfig``); a state
+id's P01 receive cycle is its state period, so ``no_new_data`` is called only after
+a whole state period without a frame (no NONEWDATA-driven re-synchronisation when
+states come every few frames). ``GradientCmd`` goes out when its encoding changes,
+at most every ``gradient_min_period_s``, at least every ``gradient_refresh_s`` (the
+DBC cycle time, the loader's watchdog feed), and at once for a new law or a blend.
+
 The loop never raises on bad traffic: malformed frames are rejected by the
 codec and counted. Everything it keeps per frame (traces, events) has a
 fixed capacity chosen at construction.
