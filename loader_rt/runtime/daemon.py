@@ -35,6 +35,7 @@ from loader_rt.plant.pilot import Sine, Step, parse_input
 from loader_rt.runtime import guard, rt
 from loader_rt.runtime.clock import SimulatedClock, SimulatedTicker, SleepTicker, Ticker
 from loader_rt.runtime.loop import FeelLoop, LoopEvent, LoopEventKind
+from loader_rt.runtime.metrics import BusTally, MetricsAddress, MetricsServer
 from loader_rt.runtime.notify import Notifier
 from loader_rt.runtime.scheduler import FrameScheduler, FrameTick
 from loader_rt.runtime.sim import Shifted, SimWorld
@@ -79,6 +80,10 @@ class RunOptions:
     simulator over FlightGear's native UDP protocols."""
     sim_interface: str = "loader-rt-inproc"
     """Simulation: python-can interface of the in-process bus (``virtual`` also works)."""
+    metrics: MetricsAddress | None = None
+    """Serve Prometheus metrics here for the whole run (``loader_rt.runtime.metrics``)."""
+    metrics_instance: str = ""
+    """The metrics' ``instance`` label (empty: the profile's name)."""
 
 
 def _ticker(options: RunOptions) -> Ticker:
@@ -151,6 +156,7 @@ class Daemon:
         self.summary: dict[str, Any] | None = None
         self._ready_sent = False
         self._stop_deadline: float | None = None
+        self._tally: BusTally | None = BusTally() if options.metrics is not None else None
 
     # -------------------------------------------------------------- set-up
 
@@ -160,11 +166,13 @@ class Daemon:
         return bus
 
     def _sink(self, channel: str) -> Callable[[int, bytes, float, bool], None] | None:
-        writer = self._writer
+        writer, tally = self._writer, self._tally
         if writer is None:
-            return None
+            return tally
 
         def sink(arb_id: int, data: bytes, t: float, is_rx: bool) -> None:
+            if tally is not None:  # the metrics' bus load
+                tally(arb_id, data, t, is_rx)
             log_frame(writer, arb_id, data, t, is_rx=is_rx, channel=channel)
 
         return sink
@@ -175,7 +183,10 @@ class Daemon:
 
         The signal handlers are installed before anything is opened and removed only
         after the buses and the log are closed and ``report`` (the CLI's printing of
-        the summary) has run: a signal in that window changes nothing."""
+        the summary) has run: a signal in that window changes nothing. The metrics
+        server (``options.metrics``) listens before anything is opened (a port in use
+        is a one-line ``ConfigError``) until after ``report``."""
+        metrics = self._serve_metrics()
         installed = self._install_signals()
         try:
             summary = await self._run()
@@ -186,6 +197,28 @@ class Daemon:
             aio = asyncio.get_running_loop()
             for sig in installed:
                 aio.remove_signal_handler(sig)
+            if metrics is not None:
+                metrics.close()
+
+    def _serve_metrics(self) -> MetricsServer | None:
+        address = self.options.metrics
+        if address is None or self._tally is None:
+            return None
+        from loader_rt.runtime.exporter import DaemonCollector  # prometheus-client: only here
+        from loader_rt.runtime.metrics import serve_metrics
+
+        profile = self.profile
+        collector = DaemonCollector(
+            self.options.metrics_instance or profile.name,
+            loop=lambda: self.loop,
+            stats=lambda: self.scheduler.stats if self.scheduler is not None else None,
+            log=lambda: self._writer, tally=self._tally,
+            bitrate_bps=profile.bus.bitrate,
+            info={"profile": profile.name,
+                  "clock": "simulated" if self.options.simulated_clock else "real"})
+        server = serve_metrics(address, [collector])
+        self.say(f"metrics on {server.url}")
+        return server
 
     async def _run(self) -> dict[str, Any]:
         profile, options = self.profile, self.options
@@ -230,8 +263,8 @@ class Daemon:
             tap = self._open(cfg)
             self.world = SimWorld(loader, clock, tap=tap, sink=self._sink(channel))
             ticker = SimulatedTicker(clock, advance_before=self.world.advance_before)
-            return await self._run_loop(
-                fc_bus, ticker, after_publish=self.world.advance_to, sink=None, wall=False
+            return await self._run_loop(  # the tap logs; the loop's own frames feed the metrics
+                fc_bus, ticker, after_publish=self.world.advance_to, sink=self._tally, wall=False
             )
         # real time: the loader runs on its own scheduler in the same event loop
         loader_sched = FrameScheduler(loader.period_s, _ticker(RunOptions()))

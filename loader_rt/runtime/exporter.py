@@ -1,0 +1,379 @@
+"""Prometheus collectors over the live objects of the daemon (``run``) and the plant.
+
+Nothing here runs on the frame path: :class:`DaemonCollector` and
+:class:`PlantCollector` read the objects the frame loop updates only when a
+scrape calls ``collect()`` (in the metrics server's thread, see
+:mod:`loader_rt.runtime.metrics`).
+
+Reading from another thread
+---------------------------
+The frame path mutates these objects under the GIL; a scrape reads them under the
+GIL too, so what matters is what one read can see half-done:
+
+- ints and floats (``frames``, ``overruns``, ``last_rendered_n`` ...) are read in
+  one bytecode: always a value the frame path wrote;
+- the per-axis supervision state and the loader state are immutable objects the
+  frame path *replaces* (``rt.sup, decision = supervise(...)``): taken once
+  (``sup = rt.sup``), their fields are consistent with each other;
+- the ``Counter`` objects (``rx_errors`` by kind) gain keys on the frame path, so
+  they are never iterated in place: ``dict(counter)`` copies them in one C call
+  (``PyDict_Merge``'s fast path: ``Counter`` does not override ``__iter__``), which
+  no other thread can interleave with;
+- the HDR histograms' count arrays are copied with one numpy copy of the ctypes
+  buffer (a memcpy of aligned 8-byte words) and the buckets, count and sum are all
+  derived from that one copy, so ``_count`` always equals the ``+Inf`` bucket;
+- ``loop.axes`` is built once at construction and never changes size.
+
+Histograms
+----------
+The frame wake latency and compute time are Prometheus histograms (type
+``histogram``: cumulative ``le`` buckets, ``_count``, ``_sum``; prometheus-client
+exposes the classic form, which every Prometheus and Grafana reads) with
+:data:`BUCKETS_S`, 1-1.5-2-3-5-7.5 per decade from 10 us to 10 ms, derived at scrape
+time from the scheduler's HDR histograms (3 significant figures: a bucket edge is
+resolved to 0.1 %, so a value within 0.1 % above an edge may be counted in it).
+The frame path keeps recording only what it already records.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Iterator, Sequence
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from prometheus_client.core import (
+    CounterMetricFamily,
+    GaugeMetricFamily,
+    HistogramMetricFamily,
+    InfoMetricFamily,
+    StateSetMetricFamily,
+)
+from prometheus_client.registry import Collector
+from prometheus_client.utils import floatToGoString
+
+from loader_rt.codec import frame_bits
+from loader_rt.feel.supervision import Phase
+from loader_rt.messages import LoaderState
+from loader_rt.runtime.metrics import BusTally
+from loader_rt.runtime.timing import FrameStats, LatencyHistogram
+
+if TYPE_CHECKING:
+    from prometheus_client.metrics_core import Metric
+
+    from loader_rt.bus import LogWriter
+    from loader_rt.plant.node import VirtualLoader
+    from loader_rt.runtime.loop import FeelLoop
+
+BUCKETS_S: tuple[float, ...] = (
+    10e-6, 15e-6, 20e-6, 30e-6, 50e-6, 75e-6,
+    100e-6, 150e-6, 200e-6, 300e-6, 500e-6, 750e-6,
+    1e-3, 1.5e-3, 2e-3, 3e-3, 5e-3, 7.5e-3, 10e-3)
+"""Histogram bucket upper bounds (seconds), 10 us to 10 ms."""
+
+_LE = tuple(floatToGoString(le) for le in BUCKETS_S)  # type: ignore[no-untyped-call]
+"""The ``le`` label values, formatted as prometheus-client formats its own."""
+
+PHASES = tuple(p.value for p in Phase)
+"""The phase state set: one series per value of :class:`~loader_rt.feel.supervision.Phase`."""
+
+# ------------------------------------------------------------------ histograms
+
+
+class _Layout:
+    """Per HDR layout: the count index of each bucket edge and each index's value (s)."""
+
+    __slots__ = ("edge_index", "value_s")
+
+    def __init__(self, h: Any) -> None:
+        self.edge_index = np.array([h.get_counts_array_index(round(le * 1e9))
+                                    for le in BUCKETS_S])
+        # the middle of each index's range of equivalent values (what HDR's mean uses);
+        # once per process (~30k indices), at start-up, not during a scrape
+        lo = [h.get_value_from_index(i) for i in range(h.counts_len)]
+        hi = [h.get_highest_equivalent_value(v) for v in lo]
+        self.value_s = (np.asarray(lo, dtype=float) + np.asarray(hi, dtype=float)) * 0.5e-9
+
+
+_layouts: dict[tuple[int, int, int], _Layout] = {}
+
+
+def _layout(h: Any) -> _Layout:
+    key = (h.counts_len, h.unit_magnitude, h.sub_bucket_half_count_magnitude)
+    layout = _layouts.get(key)
+    if layout is None:
+        layout = _layouts[key] = _Layout(h)
+    return layout
+
+
+def prepare(hist: LatencyHistogram) -> None:
+    """Compute the bucket layout of ``hist``'s kind now (before the frames start)."""
+    _layout(hist._h)
+
+
+def histogram_buckets(hist: LatencyHistogram) -> tuple[list[tuple[str, float]], float]:
+    """Cumulative ``(le, count)`` buckets (with ``+Inf``) and the sum in seconds.
+
+    Everything comes from one copy of the HDR count array (see the module docstring).
+    """
+    h = hist._h  # the HDR histogram of LatencyHistogram (its counts are the data)
+    layout = _layout(h)
+    # float64 holds counts exactly up to 2**53 and makes the sum one BLAS dot product
+    counts = np.ctypeslib.as_array(h.counts).astype(np.float64)
+    edge = layout.edge_index
+    edges = np.cumsum(counts[:edge[-1] + 1])[edge]
+    buckets = [(le, float(n)) for le, n in zip(_LE, edges, strict=True)]
+    buckets.append(("+Inf", float(counts.sum())))
+    return buckets, float(counts @ layout.value_s)
+
+
+def latency_family(name: str, doc: str, labels: Sequence[str],
+                   rows: Sequence[tuple[Sequence[str], LatencyHistogram]]) -> HistogramMetricFamily:
+    """One histogram family, a series per ``(label values, histogram)`` row."""
+    fam = HistogramMetricFamily(name, doc, labels=list(labels), unit="seconds")
+    for values, hist in rows:
+        buckets, total_s = histogram_buckets(hist)
+        fam.add_metric(list(values), buckets, total_s)
+    return fam
+
+
+def counter(name: str, doc: str, labels: Sequence[str],
+            rows: Sequence[tuple[Sequence[str], float]]) -> CounterMetricFamily:
+    fam = CounterMetricFamily(name, doc, labels=list(labels))
+    for values, v in rows:
+        fam.add_metric(list(values), v)
+    return fam
+
+
+def gauge(name: str, doc: str, labels: Sequence[str],
+          rows: Sequence[tuple[Sequence[str], float]], unit: str = "") -> GaugeMetricFamily:
+    fam = GaugeMetricFamily(name, doc, labels=list(labels), unit=unit)
+    for values, v in rows:
+        fam.add_metric(list(values), v)
+    return fam
+
+
+def frame_families(prefix: str, instance: str, stats: FrameStats) -> Iterator[Metric]:
+    """The scheduler's counters and histograms (``run``, ``plant``, and the monitor's own)."""
+    lab, row = ["instance"], [instance]
+    yield counter(f"{prefix}_frames", "Frames run on the fixed-period grid.", lab,
+                  [(row, stats.frames)])
+    yield counter(f"{prefix}_frame_overruns", "Frames whose work ran past the next deadline.",
+                  lab, [(row, stats.overruns)])
+    yield counter(f"{prefix}_frames_missed", "Grid frames that never ran (woke too late).",
+                  lab, [(row, stats.missed)])
+    yield latency_family(f"{prefix}_frame_wake_latency",
+                         "Frame start minus its deadline (scheduler).", lab,
+                         [(row, stats.wake_latency)])
+    yield latency_family(f"{prefix}_frame_compute", "Time spent in the frame's work.", lab,
+                         [(row, stats.compute)])
+    yield gauge(f"{prefix}_frame_last_wake_latency", "Wake latency of the latest frame.", lab,
+                [(row, stats.last_wake_latency_s)], unit="seconds")
+    yield gauge(f"{prefix}_frame_last_compute", "Compute time of the latest frame.", lab,
+                [(row, stats.last_compute_s)], unit="seconds")
+
+
+def bus_families(prefix: str, instance: str, tally: BusTally,
+                 bitrate_bps: float) -> Iterator[Metric]:
+    """Frames and bits sent and received (``rate()`` of these is the bus load)."""
+    lab = ["instance", "direction"]
+    frames: list[tuple[Sequence[str], float]] = []
+    bits: list[tuple[Sequence[str], float]] = []
+    worst: list[tuple[Sequence[str], float]] = []
+    for direction, counts in (("rx", list(tally.rx)), ("tx", list(tally.tx))):
+        row = [instance, direction]
+        frames.append((row, sum(counts)))
+        bits.append((row, sum(n * frame_bits(dlc) for dlc, n in enumerate(counts[:9]))))
+        worst.append((row, sum(n * frame_bits(dlc, worst_case=True)
+                               for dlc, n in enumerate(counts[:9]))))
+    yield counter(f"{prefix}_bus_frames", "CAN frames this process sent (tx) and received (rx).",
+                  lab, frames)
+    yield counter(f"{prefix}_bus_bits", "Bus bits of those frames without stuff bits "
+                  "(loader_rt.codec.frame_bits: 47 + 8 DLC per classic frame).", lab, bits)
+    yield counter(f"{prefix}_bus_bits_worst_case", "Bus bits of those frames with the "
+                  "worst-case stuff bits.", lab, worst)
+    yield gauge(f"{prefix}_bus_bitrate", "Nominal bit rate of the bus (load = rate(bits) / this).",
+                ["instance"], [([instance], bitrate_bps)], unit="bits_per_second")
+
+
+def _phase_family(name: str, rows: Sequence[tuple[Sequence[str], str]]) -> StateSetMetricFamily:
+    fam = StateSetMetricFamily(name, "Supervision phase of the axis (one series per phase, "
+                               "1 for the current one).", labels=["instance", "axis"])
+    for values, phase in rows:
+        fam.add_metric(list(values), {p: p == phase for p in PHASES})
+    return fam
+
+
+# ------------------------------------------------------------------ the daemon
+
+
+class DaemonCollector(Collector):
+    """The metrics of ``loader-rt run`` (see the module docstring for the reads).
+
+    Parameters
+    ----------
+    instance
+        The ``instance`` label (the configuration's name or ``--metrics-instance``).
+    loop, stats, log
+        Return the live :class:`~loader_rt.runtime.loop.FeelLoop`, the scheduler's
+        :class:`FrameStats` and the log writer (each None until it exists).
+    tally
+        The frame-path :class:`BusTally` of the frames sent and received.
+    bitrate_bps
+        The bus's nominal bit rate.
+    info
+        Constant labels of the ``loader_rt_build`` info metric (profile, clock ...).
+    """
+
+    def __init__(self, instance: str, *, loop: Callable[[], FeelLoop | None],
+                 stats: Callable[[], FrameStats | None], log: Callable[[], LogWriter | None],
+                 tally: BusTally, bitrate_bps: float, info: dict[str, str] | None = None) -> None:
+        self.instance = instance
+        self._loop, self._stats, self._log = loop, stats, log
+        self.tally = tally
+        self.bitrate_bps = float(bitrate_bps)
+        self.info = dict(info or {})
+        prepare(LatencyHistogram())
+
+    def collect(self) -> Iterator[Metric]:
+        inst = self.instance
+        loop, stats = self._loop(), self._stats()
+        info = dict(self.info)
+        if loop is not None:
+            info["mode"] = loop.feel_mode
+        fam = InfoMetricFamily("loader_rt_run", "The daemon's configuration.",
+                               labels=["instance"])
+        fam.add_metric([inst], info)
+        yield fam
+        if stats is not None:
+            yield from frame_families("loader_rt", inst, stats)
+        if loop is not None:
+            yield from self._loop_families(inst, loop)
+        yield from bus_families("loader_rt", inst, self.tally, self.bitrate_bps)
+        yield from self._log_families(inst, self._log())
+
+    def _loop_families(self, inst: str, loop: FeelLoop) -> Iterator[Metric]:
+        lab = ["instance"]
+        errors, unused = dict(loop.rx_errors), dict(loop.rx_info)  # one C call each
+        yield counter("loader_rt_rx_errors", "Rejected received frames by kind (E2E crc/"
+                      "sequence/..., foreign, stale, flood_deferred, error_frame ...).",
+                      ["instance", "kind"], [([inst, k], v) for k, v in sorted(errors.items())])
+        yield counter("loader_rt_rx_unused", "Valid frames not used, by kind (syncing, "
+                      "superseded).", ["instance", "kind"],
+                      [([inst, k], v) for k, v in sorted(unused.items())])
+        yield counter("loader_rt_tx_failures", "Frames the bus refused to send.", lab,
+                      [([inst], getattr(loop, "tx_failures", 0))])
+        yield counter("loader_rt_events_dropped", "Events dropped from the bounded event log.",
+                      lab, [([inst], loop.events.dropped)])
+        axes = list(loop.axes.values())  # built once, never resized
+        ax_lab = ["instance", "axis"]
+        phases, attempts, gain, force, position = [], [], [], [], []
+        foreign, stale, superseded = [], [], []
+        for rt in axes:
+            row = [inst, rt.axis.label]
+            sup, state = rt.sup, rt.state  # immutable, replaced whole by the frame path
+            phases.append((row, sup.phase.value))
+            attempts.append((row, float(sup.attempts)))
+            gain.append((row, sup.gain))
+            force.append((row, rt.last_rendered_n))
+            position.append((row, state.position_m if isinstance(state, LoaderState)
+                             else math.nan))
+            foreign.append((row, rt.foreign))
+            stale.append((row, rt.stale))
+            superseded.append((row, rt.superseded))
+        yield _phase_family("loader_rt_axis_phase", phases)
+        yield gauge("loader_rt_axis_recovery_attempts", "Automatic recovery attempts used "
+                    "(forgiven after attempts_reset_s RUNNING).", ax_lab, attempts)
+        yield gauge("loader_rt_axis_feel_gain", "Fade gain of the law (0..1).", ax_lab, gain)
+        yield gauge("loader_rt_axis_rendered_force", "Force the loader renders under the last "
+                    "command (K x + b x' + F at the sampled state).", ax_lab, force,
+                    unit="newtons")
+        yield gauge("loader_rt_axis_position", "Stick position of the newest usable loader "
+                    "state (NaN before the first).", ax_lab, position, unit="meters")
+        yield counter("loader_rt_axis_foreign_frames", "Frames from a second sender on this "
+                      "axis's ids.", ax_lab, foreign)
+        yield counter("loader_rt_axis_stale_states", "Loader states dropped as too old.",
+                      ax_lab, stale)
+        yield counter("loader_rt_axis_superseded_states", "Valid loader states replaced by a "
+                      "newer one in the same frame.", ax_lab, superseded)
+
+    @staticmethod
+    def _log_families(inst: str, writer: LogWriter | None) -> Iterator[Metric]:
+        lab = [([inst], 1.0 if writer is not None else 0.0)]
+        yield gauge("loader_rt_log_enabled", "1 when frames are logged (--log).", ["instance"],
+                    lab)
+        failed = writer is not None and writer.failed is not None
+        yield gauge("loader_rt_log_failed", "1 once the log could not be written (disk "
+                    "full, I/O error).", ["instance"], [([inst], 1.0 if failed else 0.0)])
+        written = writer.frames_written if writer is not None else 0
+        yield counter("loader_rt_log_frames_written", "Frames handed to the log writer.",
+                      ["instance"], [([inst], written)])
+
+
+# ------------------------------------------------------------------ the plant
+
+
+class PlantCollector(Collector):
+    """The metrics of ``loader-rt plant``: the virtual loader's counters and timing.
+
+    ``send_failures`` returns the bus's dropped sends (``ContainedBus.send_failures``).
+    """
+
+    def __init__(self, instance: str, loader: VirtualLoader, stats: FrameStats, *,
+                 send_failures: Callable[[], int] = lambda: 0,
+                 bitrate_bps: float = 0.0) -> None:
+        self.instance = instance
+        self.loader = loader
+        self.stats = stats
+        self._send_failures = send_failures
+        self.bitrate_bps = float(bitrate_bps)
+        self._state_dlc = next(m.length for m in loader.codec.messages()
+                               if m.message_type is LoaderState)
+        prepare(LatencyHistogram())
+
+    def collect(self) -> Iterator[Metric]:
+        inst, ld = self.instance, self.loader
+        lab, row = ["instance"], [inst]
+        yield from frame_families("loader_rt_plant", inst, self.stats)
+        yield counter("loader_rt_plant_samples", "Loader samples run.", lab, [(row, ld.samples)])
+        yield counter("loader_rt_plant_rx_commands", "Command frames accepted.", lab,
+                      [(row, ld.rx_commands)])
+        yield counter("loader_rt_plant_bus_frames", "CAN frames sent (tx: LoaderState) and "
+                      "received (rx: data frames).", ["instance", "direction"],
+                      [([inst, "rx"], ld.rx_frames), ([inst, "tx"], ld.tx_frames)])
+        yield counter("loader_rt_plant_bus_bits_tx", "Bus bits of the LoaderState frames sent "
+                      "(no stuff bits).", lab, [(row, ld.tx_frames * frame_bits(self._state_dlc))])
+        yield gauge("loader_rt_plant_bus_bitrate", "Nominal bit rate of the bus.", lab,
+                    [(row, self.bitrate_bps)], unit="bits_per_second")
+        yield counter("loader_rt_plant_foreign_frames", "Frames from a second sender.", lab,
+                      [(row, ld.foreign_frames)])
+        yield counter("loader_rt_plant_tx_failures", "Frames the bus refused to send.", lab,
+                      [(row, self._send_failures())])
+        errors = dict(ld.rx_errors)  # one C call (see the module docstring)
+        yield counter("loader_rt_plant_rx_errors", "Rejected frames by kind.",
+                      ["instance", "kind"], [([inst, k], v) for k, v in sorted(errors.items())])
+        ax_lab = ["instance", "axis"]
+        engaged, latched, fault, force, position = [], [], [], [], []
+        for axis in ld.axes:
+            r = ld.axis_state(axis)
+            arow = [inst, axis.label]
+            engaged.append((arow, float(r.engaged)))
+            latched.append((arow, float(r.watchdog_latched)))
+            fault.append((arow, float(r.fault)))
+            force.append((arow, r.force_n))
+            position.append((arow, r.position_m))
+        yield gauge("loader_rt_plant_axis_engaged", "1 while the axis is engaged.", ax_lab,
+                    engaged)
+        yield gauge("loader_rt_plant_axis_latched", "1 while the axis's fault is latched.",
+                    ax_lab, latched)
+        yield gauge("loader_rt_plant_axis_fault", "1 while the axis reports a fault.", ax_lab,
+                    fault)
+        yield gauge("loader_rt_plant_axis_force", "Loader force applied (law + end stop).",
+                    ax_lab, force, unit="newtons")
+        yield gauge("loader_rt_plant_axis_position", "Stick position (unquantised).", ax_lab,
+                    position, unit="meters")
+
+
+__all__ = ["BUCKETS_S", "PHASES", "DaemonCollector", "PlantCollector", "bus_families",
+           "counter", "frame_families", "gauge", "histogram_buckets", "latency_family",
+           "prepare"]
