@@ -41,6 +41,12 @@ from loader_rt.plant.node import VirtualLoader
 from loader_rt.plant.pilot import parse_input
 from loader_rt.runtime import timerfd
 from loader_rt.runtime.clock import SleepTicker, Ticker
+from loader_rt.runtime.metrics import (
+    MetricsServer,
+    add_metrics_arguments,
+    metrics_options,
+    serve_metrics,
+)
 from loader_rt.runtime.scheduler import FrameScheduler
 
 
@@ -73,6 +79,7 @@ def register(sub: Any) -> None:
                    help="inner servo-loop rate in Hz (overrides the profile)")
     p.add_argument("--ticker", choices=("auto", "timerfd", "sleep"), default="auto",
                    help="sample timer: timerfd (Linux) or asyncio sleep (portable)")
+    add_metrics_arguments(p)
     add_bus_arguments(p)
     p.set_defaults(func=main)
 
@@ -142,13 +149,40 @@ def _stop_early(signum: int, _frame: object) -> None:
     raise _Stopped(signum)
 
 
+def _serve_metrics(metrics: dict[str, Any], profile: Profile,
+                   live: dict[str, Any]) -> MetricsServer | None:
+    """The ``--metrics`` server over what ``live`` will hold (before the bus opens: a
+    port in use is a one-line error before anything is opened)."""
+    if not metrics:
+        return None
+    from loader_rt.runtime.exporter import PlantCollector  # prometheus-client: only here
+
+    def stats() -> Any:
+        scheduler = live.get("scheduler")
+        return scheduler.stats if scheduler is not None else None
+
+    def send_failures() -> int:
+        bus = live.get("bus")
+        return int(bus.send_failures) if bus is not None else 0
+
+    collector = PlantCollector(metrics["metrics_instance"], loader=lambda: live.get("loader"),
+                               stats=stats, send_failures=send_failures,
+                               bitrate_bps=profile.bus.bitrate)
+    server = serve_metrics(metrics["metrics"], [collector])
+    print(f"loader-rt plant: metrics on {server.url}", file=sys.stderr, flush=True)
+    return server
+
+
 async def _serve(profile: Profile, axes: tuple[Axis, ...], pilots: dict[Axis, PilotForce],
-                 ticker: Ticker, duration_s: float | None) -> None:
+                 ticker: Ticker, duration_s: float | None,
+                 metrics: dict[str, Any] | None = None) -> None:
     stop = asyncio.Event()
     aio = asyncio.get_running_loop()
     installed: list[signal.Signals] = []
     lost = False
     raw: Bus | None = None
+    live: dict[str, Any] = {}  # what the metrics read, once it exists
+    server = _serve_metrics(metrics or {}, profile, live)
     try:
         # Opening may block (a python-can-remote server that accepts but never
         # answers): main()'s handlers stay until it returns, so a signal here ends
@@ -160,6 +194,7 @@ async def _serve(profile: Profile, axes: tuple[Axis, ...], pilots: dict[Axis, Pi
                 installed.append(sig)
         bus = ContainedBus(raw, tolerate=True)
         loader = VirtualLoader(profile, bus, pilot=pilots, axes=axes)
+        live.update(bus=bus, loader=loader)
         print(
             f"loader-rt plant: {profile.name}, axes {','.join(a.label for a in axes)}, "
             f"sample {loader.period_s * 1e3:g} ms, inner {1 / loader.inner_step_s:g} Hz"
@@ -168,6 +203,7 @@ async def _serve(profile: Profile, axes: tuple[Axis, ...], pilots: dict[Axis, Pi
             file=sys.stderr, flush=True,
         )
         scheduler = FrameScheduler(loader.period_s, ticker)
+        live["scheduler"] = scheduler
         max_frames = None if duration_s is None else max(1, round(duration_s / loader.period_s))
         try:
             await scheduler.run(lambda tick: loader.sample(tick.deadline_s), stop=stop,
@@ -193,6 +229,8 @@ async def _serve(profile: Profile, axes: tuple[Axis, ...], pilots: dict[Axis, Pi
         for sig in installed:  # kept until the bus is closed and the summary printed
             aio.remove_signal_handler(sig)
             signal.signal(sig, _stop_early)  # main() restores the original handlers
+        if server is not None:
+            server.close()
 
 
 def main(args: argparse.Namespace) -> int:
@@ -202,7 +240,8 @@ def main(args: argparse.Namespace) -> int:
         axes = parse_axes(args.axes, profile)
         pilots = parse_inputs(args.input, axes)
         ticker = _ticker(args.ticker)
-        asyncio.run(_serve(profile, axes, pilots, ticker, args.duration))
+        metrics = metrics_options(args, profile.name)
+        asyncio.run(_serve(profile, axes, pilots, ticker, args.duration, metrics))
     except _Stopped:
         return 0
     except BusClosedError as err:

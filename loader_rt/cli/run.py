@@ -15,6 +15,7 @@ from loader_rt.errors import ConfigError
 from loader_rt.flight.config import FlightConfig, flight_config_from_dict
 from loader_rt.messages import CommandMode
 from loader_rt.runtime import rt
+from loader_rt.runtime.metrics import add_metrics_arguments, metrics_options
 
 if TYPE_CHECKING:  # the daemon (asyncio, the bus, the codec ...) is imported when a run starts
     from loader_rt.runtime.daemon import RunOptions
@@ -102,34 +103,6 @@ def register(sub: Any) -> None:
                      help="gc.freeze() after start-up; collect only between frames")
     add_bus_arguments(p)
     p.set_defaults(func=main)
-
-
-def add_metrics_arguments(p: argparse.ArgumentParser) -> None:
-    """``--metrics`` and ``--metrics-instance`` (``run`` and ``plant``)."""
-    m = p.add_argument_group("Prometheus metrics")
-    m.add_argument("--metrics", default=None, metavar="ADDR:PORT",
-                   help="serve Prometheus metrics at http://ADDR:PORT/metrics (':PORT' or "
-                        "'PORT': 127.0.0.1; port 0: a free one, announced on stderr)")
-    m.add_argument("--metrics-instance", default=None, metavar="NAME",
-                   help="the metrics' instance label (default: the --config file's name, "
-                        "else the profile's)")
-
-
-def metrics_from(args: argparse.Namespace, default_instance: str) -> dict[str, Any]:
-    """``RunOptions`` fields of ``--metrics`` (checked: one-line ``ConfigError``)."""
-    from loader_rt.runtime.metrics import parse_metrics_address
-
-    if args.metrics is None:
-        if args.metrics_instance is not None:
-            raise ConfigError("--metrics-instance names the metrics: it needs --metrics")
-        return {}
-    instance = args.metrics_instance
-    if instance is None:
-        instance = args.config.stem if getattr(args, "config", None) else default_instance
-    if not instance.strip() or len(instance) > 200 or not instance.isprintable():
-        raise ConfigError(f"--metrics-instance must be a printable name of 1..200 characters, "
-                          f"got {instance!r}")
-    return {"metrics": parse_metrics_address(args.metrics), "metrics_instance": instance}
 
 
 def build_profile(args: argparse.Namespace) -> Profile:
@@ -232,7 +205,7 @@ def options_from(args: argparse.Namespace, profile: Profile | None = None) -> Ru
         rearm_attempts=args.rearm_attempts,
         switch_mode_at_s=args.switch_mode_at,
         plot_path=args.plot,
-        **metrics_from(args, profile.name),
+        **metrics_options(args, profile.name),
     )
 
 

@@ -316,25 +316,32 @@ class DaemonCollector(Collector):
 class PlantCollector(Collector):
     """The metrics of ``loader-rt plant``: the virtual loader's counters and timing.
 
-    ``send_failures`` returns the bus's dropped sends (``ContainedBus.send_failures``).
+    ``loader`` and ``stats`` return the live :class:`~loader_rt.plant.node.VirtualLoader`
+    and its scheduler's :class:`FrameStats` (None until they exist: the server starts
+    before the bus is opened); ``send_failures`` the bus's dropped sends
+    (``ContainedBus.send_failures``).
     """
 
-    def __init__(self, instance: str, loader: VirtualLoader, stats: FrameStats, *,
+    def __init__(self, instance: str, *, loader: Callable[[], VirtualLoader | None],
+                 stats: Callable[[], FrameStats | None],
                  send_failures: Callable[[], int] = lambda: 0,
                  bitrate_bps: float = 0.0) -> None:
         self.instance = instance
-        self.loader = loader
-        self.stats = stats
+        self._loader, self._stats = loader, stats
         self._send_failures = send_failures
         self.bitrate_bps = float(bitrate_bps)
-        self._state_dlc = next(m.length for m in loader.codec.messages()
-                               if m.message_type is LoaderState)
         prepare(LatencyHistogram())
 
     def collect(self) -> Iterator[Metric]:
-        inst, ld = self.instance, self.loader
+        inst, ld, stats = self.instance, self._loader(), self._stats()
         lab, row = ["instance"], [inst]
-        yield from frame_families("loader_rt_plant", inst, self.stats)
+        yield gauge("loader_rt_plant_bus_bitrate", "Nominal bit rate of the bus.", lab,
+                    [(row, self.bitrate_bps)], unit="bits_per_second")
+        if stats is not None:
+            yield from frame_families("loader_rt_plant", inst, stats)
+        if ld is None:
+            return
+        dlc = next(m.length for m in ld.codec.messages() if m.message_type is LoaderState)
         yield counter("loader_rt_plant_samples", "Loader samples run.", lab, [(row, ld.samples)])
         yield counter("loader_rt_plant_rx_commands", "Command frames accepted.", lab,
                       [(row, ld.rx_commands)])
@@ -342,9 +349,7 @@ class PlantCollector(Collector):
                       "received (rx: data frames).", ["instance", "direction"],
                       [([inst, "rx"], ld.rx_frames), ([inst, "tx"], ld.tx_frames)])
         yield counter("loader_rt_plant_bus_bits_tx", "Bus bits of the LoaderState frames sent "
-                      "(no stuff bits).", lab, [(row, ld.tx_frames * frame_bits(self._state_dlc))])
-        yield gauge("loader_rt_plant_bus_bitrate", "Nominal bit rate of the bus.", lab,
-                    [(row, self.bitrate_bps)], unit="bits_per_second")
+                      "(no stuff bits).", lab, [(row, ld.tx_frames * frame_bits(dlc))])
         yield counter("loader_rt_plant_foreign_frames", "Frames from a second sender.", lab,
                       [(row, ld.foreign_frames)])
         yield counter("loader_rt_plant_tx_failures", "Frames the bus refused to send.", lab,

@@ -28,10 +28,12 @@ start-up; ``run`` without ``--metrics`` does not pay it).
 
 from __future__ import annotations
 
+import argparse
 import errno
 import re
 from collections.abc import Iterable
 from dataclasses import dataclass
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from loader_rt.errors import ConfigError
@@ -87,6 +89,39 @@ def parse_metrics_address(text: str, *, flag: str = "--metrics") -> MetricsAddre
     if port > 65535:
         raise ConfigError(f"{flag}: port must be 0..65535, got {port}")
     return MetricsAddress(host, port)
+
+
+def add_metrics_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--metrics`` and ``--metrics-instance`` (``run``, ``plant``; the monitor too), as
+    :func:`loader_rt.bus.add_bus_arguments` adds the bus arguments to every command."""
+    m = parser.add_argument_group("Prometheus metrics")
+    m.add_argument("--metrics", default=None, metavar="ADDR:PORT",
+                   help="serve Prometheus metrics at http://ADDR:PORT/metrics (':PORT' or "
+                        "'PORT': 127.0.0.1; port 0: a free one, announced on stderr)")
+    m.add_argument("--metrics-instance", default=None, metavar="NAME",
+                   help="the metrics' instance label (default: the --config file's name, "
+                        "else the profile's)")
+
+
+def metrics_options(args: argparse.Namespace, default_instance: str) -> dict[str, Any]:
+    """``{"metrics": MetricsAddress, "metrics_instance": str}`` from the parsed arguments
+    (empty without ``--metrics``), every value checked (one-line ``ConfigError``).
+
+    The instance defaults to the ``--config`` file's stem (the systemd instance name
+    of ``loader-rt@NAME``, unique per unit), else ``default_instance``.
+    """
+    given = getattr(args, "metrics_instance", None)
+    if getattr(args, "metrics", None) is None:
+        if given is not None:
+            raise ConfigError("--metrics-instance names the metrics: it needs --metrics")
+        return {}
+    config = getattr(args, "config", None)
+    instance = given if given is not None else (
+        Path(config).stem if config else default_instance)
+    if not instance.strip() or len(instance) > 200 or not instance.isprintable():
+        raise ConfigError("--metrics-instance must be a printable name of 1..200 characters, "
+                          f"got {instance!r}")
+    return {"metrics": parse_metrics_address(args.metrics), "metrics_instance": instance}
 
 
 class BusTally:
@@ -175,4 +210,4 @@ def serve_metrics(address: MetricsAddress, collectors: Iterable[Any], *,
 
 
 __all__ = ["DEFAULT_HOST", "BusTally", "MetricsAddress", "MetricsServer",
-           "parse_metrics_address", "serve_metrics"]
+           "add_metrics_arguments", "metrics_options", "parse_metrics_address", "serve_metrics"]
