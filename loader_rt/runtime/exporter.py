@@ -88,11 +88,11 @@ class _Layout:
     def __init__(self, h: Any) -> None:
         self.edge_index = np.array([h.get_counts_array_index(round(le * 1e9))
                                     for le in BUCKETS_S])
-        # the middle of each index's range of equivalent values (what HDR's mean uses);
-        # once per process (~30k indices), at start-up, not during a scrape
+        # the median equivalent value of each index, as HDR's own mean takes it; once per
+        # process (~30k indices, ~20 ms), at start-up, never during a scrape
         lo = [h.get_value_from_index(i) for i in range(h.counts_len)]
-        hi = [h.get_highest_equivalent_value(v) for v in lo]
-        self.value_s = (np.asarray(lo, dtype=float) + np.asarray(hi, dtype=float)) * 0.5e-9
+        mid = [v + ((h.get_highest_equivalent_value(v) - v + 1) >> 1) for v in lo]
+        self.value_s = np.asarray(mid, dtype=float) * 1e-9
 
 
 _layouts: dict[tuple[int, int, int], _Layout] = {}
