@@ -168,8 +168,9 @@ def test_scraped_daemon_metrics_match_its_summary_log_and_histograms(tmp_path: P
         line = next(s for s in said if s.startswith("metrics on "))
         return line.removeprefix("metrics on ")
 
-    def report(summary: dict[str, Any]) -> None:
-        got["final"] = scrape(url())  # blocking GET: the server thread answers it
+    async def report(summary: dict[str, Any]) -> None:
+        # the last scrape before the server closes: the loop serves it while we wait
+        got["final"] = await asyncio.to_thread(scrape, url())
 
     async def inject() -> None:
         deadline = time.monotonic() + 30

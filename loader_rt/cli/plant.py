@@ -42,10 +42,10 @@ from loader_rt.plant.pilot import parse_input
 from loader_rt.runtime import timerfd
 from loader_rt.runtime.clock import SleepTicker, Ticker
 from loader_rt.runtime.metrics import (
-    MetricsServer,
+    LoopMetricsServer,
     add_metrics_arguments,
     metrics_options,
-    serve_metrics,
+    serve_metrics_loop,
 )
 from loader_rt.runtime.scheduler import FrameScheduler
 
@@ -149,8 +149,8 @@ def _stop_early(signum: int, _frame: object) -> None:
     raise _Stopped(signum)
 
 
-def _serve_metrics(metrics: dict[str, Any], profile: Profile,
-                   live: dict[str, Any]) -> MetricsServer | None:
+async def _serve_metrics(metrics: dict[str, Any], profile: Profile,
+                         live: dict[str, Any]) -> LoopMetricsServer | None:
     """The ``--metrics`` server over what ``live`` will hold (before the bus opens: a
     port in use is a one-line error before anything is opened)."""
     if not metrics:
@@ -168,7 +168,7 @@ def _serve_metrics(metrics: dict[str, Any], profile: Profile,
     collector = PlantCollector(metrics["metrics_instance"], loader=lambda: live.get("loader"),
                                stats=stats, send_failures=send_failures,
                                bitrate_bps=profile.bus.bitrate)
-    server = serve_metrics(metrics["metrics"], [collector])
+    server = await serve_metrics_loop(metrics["metrics"], [collector])  # between samples
     print(f"loader-rt plant: metrics on {server.url}", file=sys.stderr, flush=True)
     return server
 
@@ -182,7 +182,7 @@ async def _serve(profile: Profile, axes: tuple[Axis, ...], pilots: dict[Axis, Pi
     lost = False
     raw: Bus | None = None
     live: dict[str, Any] = {}  # what the metrics read, once it exists
-    server = _serve_metrics(metrics or {}, profile, live)
+    server = await _serve_metrics(metrics or {}, profile, live)
     try:
         # Opening may block (a python-can-remote server that accepts but never
         # answers): main()'s handlers stay until it returns, so a signal here ends
@@ -230,7 +230,7 @@ async def _serve(profile: Profile, axes: tuple[Axis, ...], pilots: dict[Axis, Pi
             aio.remove_signal_handler(sig)
             signal.signal(sig, _stop_early)  # main() restores the original handlers
         if server is not None:
-            server.close()
+            await server.aclose()
 
 
 def main(args: argparse.Namespace) -> int:

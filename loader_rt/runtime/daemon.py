@@ -9,13 +9,14 @@ scheduler.
 from __future__ import annotations
 
 import asyncio
+import inspect
 import itertools
 import math
 import os
 import signal
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Awaitable, Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -35,7 +36,7 @@ from loader_rt.plant.pilot import Sine, Step, parse_input
 from loader_rt.runtime import guard, rt
 from loader_rt.runtime.clock import SimulatedClock, SimulatedTicker, SleepTicker, Ticker
 from loader_rt.runtime.loop import FeelLoop, LoopEvent, LoopEventKind
-from loader_rt.runtime.metrics import BusTally, MetricsAddress, MetricsServer
+from loader_rt.runtime.metrics import BusTally, LoopMetricsServer, MetricsAddress
 from loader_rt.runtime.notify import Notifier
 from loader_rt.runtime.scheduler import FrameScheduler, FrameTick
 from loader_rt.runtime.sim import Shifted, SimWorld
@@ -177,7 +178,7 @@ class Daemon:
 
         return sink
 
-    async def run(self, report: Callable[[dict[str, Any]], None] | None = None
+    async def run(self, report: Callable[[dict[str, Any]], Awaitable[None] | None] | None = None
                   ) -> dict[str, Any]:
         """Run until the duration ends or a signal arrives; return the summary.
 
@@ -186,26 +187,28 @@ class Daemon:
         the summary) has run: a signal in that window changes nothing. The metrics
         server (``options.metrics``) listens before anything is opened (a port in use
         is a one-line ``ConfigError``) until after ``report``."""
-        metrics = self._serve_metrics()
+        metrics = await self._serve_metrics()
         installed = self._install_signals()
         try:
             summary = await self._run()
             if report is not None:
-                report(summary)
+                done = report(summary)
+                if inspect.isawaitable(done):  # e.g. a last scrape of the final figures
+                    await done
             return summary
         finally:
             aio = asyncio.get_running_loop()
             for sig in installed:
                 aio.remove_signal_handler(sig)
             if metrics is not None:
-                metrics.close()
+                await metrics.aclose()
 
-    def _serve_metrics(self) -> MetricsServer | None:
+    async def _serve_metrics(self) -> LoopMetricsServer | None:
         address = self.options.metrics
         if address is None or self._tally is None:
             return None
         from loader_rt.runtime.exporter import DaemonCollector  # prometheus-client: only here
-        from loader_rt.runtime.metrics import serve_metrics
+        from loader_rt.runtime.metrics import serve_metrics_loop
 
         profile = self.profile
         collector = DaemonCollector(
@@ -216,7 +219,7 @@ class Daemon:
             bitrate_bps=profile.bus.bitrate,
             info={"profile": profile.name,
                   "clock": "simulated" if self.options.simulated_clock else "real"})
-        server = serve_metrics(address, [collector])
+        server = await serve_metrics_loop(address, [collector])  # frames run between families
         self.say(f"metrics on {server.url}")
         return server
 

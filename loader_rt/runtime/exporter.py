@@ -37,6 +37,7 @@ The frame path keeps recording only what it already records.
 
 from __future__ import annotations
 
+import ctypes
 import math
 from collections.abc import Callable, Iterator, Sequence
 from typing import TYPE_CHECKING, Any
@@ -83,9 +84,10 @@ PHASES = tuple(p.value for p in Phase)
 class _Layout:
     """Per HDR layout: the count index of each bucket edge and each index's value (s)."""
 
-    __slots__ = ("edge_index", "value_s")
+    __slots__ = ("dtype", "edge_index", "value_s")
 
     def __init__(self, h: Any) -> None:
+        self.dtype = np.dtype(f"u{ctypes.sizeof(h.counts._type_)}")
         self.edge_index = np.array([h.get_counts_array_index(round(le * 1e9))
                                     for le in BUCKETS_S])
         # the median equivalent value of each index, as HDR's own mean takes it; once per
@@ -114,17 +116,25 @@ def prepare(hist: LatencyHistogram) -> None:
 def histogram_buckets(hist: LatencyHistogram) -> tuple[list[tuple[str, float]], float]:
     """Cumulative ``(le, count)`` buckets (with ``+Inf``) and the sum in seconds.
 
-    Everything comes from one copy of the HDR count array (see the module docstring).
+    Works on the few hundred occupied indices of the ~30k-entry count array, and on
+    no BLAS routine: a BLAS
+    dot product of the whole array was measured to cost milliseconds on a loaded
+    machine (OpenBLAS wakes, then spins, its worker threads beside the frame loop).
+    Everything derives from one copy of the count array (see the module docstring).
     """
     h = hist._h  # the HDR histogram of LatencyHistogram (its counts are the data)
     layout = _layout(h)
-    # float64 holds counts exactly up to 2**53 and makes the sum one BLAS dot product
-    counts = np.ctypeslib.as_array(h.counts).astype(np.float64)
-    edge = layout.edge_index
-    edges = np.cumsum(counts[:edge[-1] + 1])[edge]
-    buckets = [(le, float(n)) for le, n in zip(_LE, edges, strict=True)]
-    buckets.append(("+Inf", float(counts.sum())))
-    return buckets, float(counts @ layout.value_s)
+    # one copy of the whole buffer first (numpy may release the GIL in nonzero(), and
+    # the frame thread of a threaded server must not change what it counts)
+    snapshot = np.frombuffer(h.counts, dtype=layout.dtype).copy()
+    occupied = np.flatnonzero(snapshot)
+    counts = snapshot[occupied].astype(np.float64)
+    cum = np.cumsum(counts)
+    total = float(cum[-1]) if cum.size else 0.0
+    upto = np.searchsorted(occupied, layout.edge_index, side="right")  # indices <= each edge
+    buckets = [(le, float(cum[n - 1]) if n else 0.0) for le, n in zip(_LE, upto, strict=True)]
+    buckets.append(("+Inf", total))
+    return buckets, float(np.multiply(counts, layout.value_s[occupied]).sum())
 
 
 def latency_family(name: str, doc: str, labels: Sequence[str],

@@ -29,9 +29,10 @@ start-up; ``run`` without ``--metrics`` does not pay it).
 from __future__ import annotations
 
 import argparse
+import asyncio
 import errno
 import re
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -188,26 +189,182 @@ def serve_metrics(address: MetricsAddress, collectors: Iterable[Any], *,
         The address cannot be bound (in use, not local, permission): one line,
         raised before anything is opened by the caller.
     """
-    from prometheus_client import CollectorRegistry, GCCollector, ProcessCollector
+    from prometheus_client import CollectorRegistry
     from prometheus_client.exposition import start_http_server
 
     registry = CollectorRegistry(auto_describe=False)
-    for collector in collectors:
+    for collector in [*collectors, *_extra_collectors(process)]:
         registry.register(collector)
-    if process:
-        ProcessCollector(registry=registry)
-        GCCollector(registry=registry)
     try:
         httpd, thread = start_http_server(address.port, address.host, registry=registry)
     except OSError as err:
-        why = {errno.EADDRINUSE: "address already in use (another daemon or exporter on it?)",
-               errno.EADDRNOTAVAIL: "not an address of this host",
-               errno.EACCES: "permission denied (ports below 1024 need privileges)"}.get(
-                   err.errno or 0, err.strerror or str(err))
-        raise ConfigError(f"--metrics {address}: cannot listen: {why}") from err
+        raise _bind_error(address, err) from err
     port = int(httpd.server_port)
     return MetricsServer(httpd, thread, MetricsAddress(address.host, port))
 
 
-__all__ = ["DEFAULT_HOST", "BusTally", "MetricsAddress", "MetricsServer",
-           "add_metrics_arguments", "metrics_options", "parse_metrics_address", "serve_metrics"]
+def _bind_error(address: MetricsAddress, err: OSError) -> ConfigError:
+    why = {errno.EADDRINUSE: "address already in use (another daemon or exporter on it?)",
+           errno.EADDRNOTAVAIL: "not an address of this host",
+           errno.EACCES: "permission denied (ports below 1024 need privileges)"}.get(
+               err.errno or 0, err.strerror or str(err))
+    return ConfigError(f"--metrics {address}: cannot listen: {why}")
+
+
+def _extra_collectors(process: bool) -> list[Any]:
+    if not process:
+        return []
+    from prometheus_client import CollectorRegistry, GCCollector, ProcessCollector
+
+    scratch = CollectorRegistry(auto_describe=False)  # the collectors register themselves
+    return [ProcessCollector(registry=scratch), GCCollector(registry=scratch)]
+
+
+class _One:
+    """One metric family as a collector (``generate_latest`` formats one at a time)."""
+
+    __slots__ = ("family",)
+
+    def __init__(self, family: Any) -> None:
+        self.family = family
+
+    def collect(self) -> list[Any]:
+        return [self.family]
+
+
+_REQUEST_TIMEOUT_S = 5.0
+_MAX_CONNECTIONS = 8
+_CONTENT_TYPE = b"text/plain; version=0.0.4; charset=utf-8"
+
+
+class LoopMetricsServer:
+    """The metrics HTTP server on the frame loop's own asyncio event loop.
+
+    A scrape is rendered in the loop *between frames*, one metric family at a
+    time: after each family the render yields (``await asyncio.sleep(0)``), so a
+    frame whose timer fires during a scrape waits for at most the family being
+    rendered and the next one (a few hundred microseconds at most), never for the
+    whole scrape, and never for another thread's hold on the GIL (see the module
+    docstring). The live objects are read in the loop's own thread: no reads
+    race the frame path. Use :func:`serve_metrics_loop` to start it.
+    """
+
+    def __init__(self, collectors: Sequence[Any], address: MetricsAddress) -> None:
+        self._collectors = list(collectors)
+        self.address = address
+        """The bound address (the actual port when 0 was asked for)."""
+        self._server: asyncio.Server | None = None
+        self._handlers: dict[asyncio.Task[None], asyncio.StreamWriter] = {}
+        self._closing = False
+        self._render_lock = asyncio.Lock()
+        self.scrapes = 0
+        self.render_errors = 0
+
+    @property
+    def url(self) -> str:
+        return f"http://{self.address}/metrics"
+
+    async def _start(self, requested: MetricsAddress) -> None:
+        try:
+            self._server = await asyncio.start_server(
+                self._handle, requested.host, requested.port, limit=16384)
+        except OSError as err:
+            raise _bind_error(requested, err) from err
+        port = int(self._server.sockets[0].getsockname()[1])
+        self.address = MetricsAddress(requested.host, port)
+
+    async def render(self) -> bytes:
+        """The exposition text, one family per loop turn (frames run in between)."""
+        from prometheus_client.exposition import generate_latest
+
+        parts: list[bytes] = []
+        async with self._render_lock:  # one scrape at a time (an HA pair of scrapers)
+            for collector in self._collectors:
+                for family in collector.collect():
+                    parts.append(generate_latest(_One(family)))
+                    await asyncio.sleep(0)  # a due frame runs now, not after the scrape
+                    if self._closing:
+                        raise ConnectionAbortedError("the metrics server is closing")
+        return b"".join(parts)
+
+    async def _handle(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        task = asyncio.current_task()
+        if task is not None:
+            self._handlers[task] = writer
+        try:
+            if len(self._handlers) > _MAX_CONNECTIONS or self._closing:
+                return  # closed at once: a scraper retries, a flood costs nothing
+            async with asyncio.timeout(_REQUEST_TIMEOUT_S):
+                request = await reader.readline()
+                while await reader.readline() not in (b"\r\n", b"\n", b""):
+                    pass  # the headers: nothing in them changes the answer
+                writer.write(await self._respond(request))
+                await writer.drain()
+        except (OSError, TimeoutError, ValueError, asyncio.IncompleteReadError):
+            pass  # a client that went away, stalled, or sent an overlong line
+        finally:
+            writer.close()
+            if task is not None:
+                self._handlers.pop(task, None)
+
+    async def _respond(self, request: bytes) -> bytes:
+        parts = request.split()
+        if len(parts) < 2 or parts[0] not in (b"GET", b"HEAD"):
+            return _reply(b"405 Method Not Allowed", b"GET /metrics\n")
+        if parts[1].split(b"?", 1)[0] not in (b"/metrics", b"/"):
+            return _reply(b"404 Not Found", b"metrics are at /metrics\n")
+        try:
+            body = await self.render()
+        except Exception as err:  # a collector's bug must cost a scrape, never the daemon
+            self.render_errors += 1
+            return _reply(b"500 Internal Server Error", f"{type(err).__name__}: {err}\n".encode())
+        self.scrapes += 1
+        return _reply(b"200 OK", body if parts[0] == b"GET" else b"", _CONTENT_TYPE,
+                      length=len(body))
+
+    async def aclose(self) -> None:
+        """Stop listening, end the requests in flight, release the port (idempotent)."""
+        server, self._server = self._server, None
+        if server is None:
+            return
+        self._closing = True
+        server.close()
+        # no task.cancel(): Python 3.11's streams log a cancelled connection task as an
+        # error. Aborting the transport ends a read or write in flight (an OSError the
+        # handler expects), the closing flag a render at its next family.
+        handlers = dict(self._handlers)
+        for writer in handlers.values():
+            writer.transport.abort()
+        if handlers:
+            await asyncio.wait(handlers, timeout=_REQUEST_TIMEOUT_S)
+        await server.wait_closed()
+
+
+def _reply(status: bytes, body: bytes, content_type: bytes = b"text/plain; charset=utf-8",
+           *, length: int | None = None) -> bytes:
+    head = (b"HTTP/1.1 " + status + b"\r\nContent-Type: " + content_type
+            + b"\r\nContent-Length: " + str(len(body) if length is None else length).encode()
+            + b"\r\nConnection: close\r\n\r\n")
+    return head + body
+
+
+async def serve_metrics_loop(address: MetricsAddress, collectors: Iterable[Any], *,
+                             process: bool = True) -> LoopMetricsServer:
+    """Serve ``collectors`` at ``address`` from the running asyncio loop (the daemon's and
+    the plant's choice: see :class:`LoopMetricsServer`). With ``process``, also
+    prometheus-client's process and garbage-collector collectors.
+
+    Raises
+    ------
+    ConfigError
+        The address cannot be bound (in use, not local, permission): one line,
+        raised before anything is opened by the caller.
+    """
+    server = LoopMetricsServer([*collectors, *_extra_collectors(process)], address)
+    await server._start(address)
+    return server
+
+
+__all__ = ["DEFAULT_HOST", "BusTally", "LoopMetricsServer", "MetricsAddress", "MetricsServer",
+           "add_metrics_arguments", "metrics_options", "parse_metrics_address", "serve_metrics",
+           "serve_metrics_loop"]
