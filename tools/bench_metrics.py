@@ -39,22 +39,30 @@ from loader_rt.runtime.exporter import DaemonCollector
 from loader_rt.runtime.metrics import BusTally, MetricsAddress, serve_metrics
 
 SCRAPER = r"""
-import select, sys, time, urllib.request
-url, hz = sys.argv[1], float(sys.argv[2])
+import select, socket, sys, time
+host, port, hz = sys.argv[1], int(sys.argv[2]), float(sys.argv[3])
 period, t0, k, times, failed, size, why = 1.0 / hz, time.monotonic(), 0, [], 0, 0, set()
+request = f"GET /metrics HTTP/1.1\r\nHost: {host}\r\nConnection: close\r\n\r\n".encode()
 while True:
     k += 1
     wait = t0 + k * period - time.monotonic()
     if wait > 0 and select.select([sys.stdin], [], [], wait)[0]:
         break  # the parent says stop
     t = time.perf_counter()
-    try:
-        with urllib.request.urlopen(url, timeout=2.0) as r:
-            size = len(r.read())
+    try:  # a raw GET: the client's own CPU use stays small (and alike in every condition)
+        with socket.create_connection((host, port), timeout=2.0) as c:
+            c.sendall(request)
+            chunks = []
+            while data := c.recv(65536):
+                chunks.append(data)
+        reply = b"".join(chunks)
+        if not reply.startswith(b"HTTP/1.") or b" 200 " not in reply[:16]:
+            raise OSError(reply[:40])
+        size = len(reply)
         times.append(time.perf_counter() - t)
     except OSError as err:
         failed += 1
-        why.add(type(getattr(err, "reason", err)).__name__)
+        why.add(type(err).__name__)
 print(len(times), failed, size, ",".join(sorted(why)) or "-",
       " ".join(f"{x:.6f}" for x in times), flush=True)
 """
@@ -92,7 +100,7 @@ def _one(seconds: float, cond: str, scrape_hz: float) -> dict[str, Any]:
                                     bitrate_bps=profile.bus.bitrate)
         server = serve_metrics(MetricsAddress("127.0.0.1", port), [collector])
     scraper = subprocess.Popen(
-        [sys.executable, "-c", SCRAPER, f"http://127.0.0.1:{port}/metrics", str(scrape_hz)],
+        [sys.executable, "-c", SCRAPER, "127.0.0.1", str(port), str(scrape_hz)],
         stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
     try:
         summary = asyncio.run(daemon.run())

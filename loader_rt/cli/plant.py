@@ -42,6 +42,7 @@ from loader_rt.plant.pilot import parse_input
 from loader_rt.runtime import timerfd
 from loader_rt.runtime.clock import SleepTicker, Ticker
 from loader_rt.runtime.metrics import (
+    FramePace,
     LoopMetricsServer,
     add_metrics_arguments,
     metrics_options,
@@ -168,7 +169,9 @@ async def _serve_metrics(metrics: dict[str, Any], profile: Profile,
     collector = PlantCollector(metrics["metrics_instance"], loader=lambda: live.get("loader"),
                                stats=stats, send_failures=send_failures,
                                bitrate_bps=profile.bus.bitrate)
-    server = await serve_metrics_loop(metrics["metrics"], [collector])  # between samples
+    period_s = profile.loader.sample_period_s  # scrapes render right after samples
+    server = await serve_metrics_loop(metrics["metrics"], [collector],
+                                      pace=FramePace(stats, period_s))
     print(f"loader-rt plant: metrics on {server.url}", file=sys.stderr, flush=True)
     return server
 

@@ -208,7 +208,7 @@ class Daemon:
         if address is None or self._tally is None:
             return None
         from loader_rt.runtime.exporter import DaemonCollector  # prometheus-client: only here
-        from loader_rt.runtime.metrics import serve_metrics_loop
+        from loader_rt.runtime.metrics import FramePace, serve_metrics_loop
 
         profile = self.profile
         collector = DaemonCollector(
@@ -219,7 +219,10 @@ class Daemon:
             bitrate_bps=profile.bus.bitrate,
             info={"profile": profile.name,
                   "clock": "simulated" if self.options.simulated_clock else "real"})
-        server = await serve_metrics_loop(address, [collector])  # frames run between families
+        pace = None if self.options.simulated_clock else FramePace(  # right after frames
+            lambda: self.scheduler.stats if self.scheduler is not None else None,
+            profile.period_s)
+        server = await serve_metrics_loop(address, [collector], pace=pace)
         self.say(f"metrics on {server.url}")
         return server
 

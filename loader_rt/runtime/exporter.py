@@ -126,7 +126,8 @@ def histogram_buckets(hist: LatencyHistogram) -> tuple[list[tuple[str, float]], 
     layout = _layout(h)
     # one copy of the whole buffer first (numpy may release the GIL in nonzero(), and
     # the frame thread of a threaded server must not change what it counts)
-    snapshot = np.frombuffer(h.counts, dtype=layout.dtype).copy()
+    top = h.get_counts_array_index(h.max_value) + 1 if h.max_value else 0  # nothing above
+    snapshot = np.frombuffer(h.counts, dtype=layout.dtype)[:top].copy()
     occupied = np.flatnonzero(snapshot)
     counts = snapshot[occupied].astype(np.float64)
     cum = np.cumsum(counts)

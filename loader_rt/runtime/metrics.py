@@ -32,7 +32,8 @@ import argparse
 import asyncio
 import errno
 import re
-from collections.abc import Iterable, Sequence
+import time
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -41,6 +42,8 @@ from loader_rt.errors import ConfigError
 
 if TYPE_CHECKING:
     import threading
+
+    from loader_rt.runtime.timing import FrameStats
 
 DEFAULT_HOST = "127.0.0.1"
 """Bound to loopback unless an address is given: metrics name the loaders, their
@@ -237,20 +240,84 @@ _MAX_CONNECTIONS = 8
 _CONTENT_TYPE = b"text/plain; version=0.0.4; charset=utf-8"
 
 
+class FramePace:
+    """Where the frames of the loop are, so that a scrape's work goes right after one.
+
+    Parameters
+    ----------
+    stats
+        The frame scheduler's live :class:`~loader_rt.runtime.timing.FrameStats`
+        (None before the frames start: the render then runs without pacing).
+    period_s
+        The frame period T.
+    budget
+        Fraction of T one burst of rendering may take, right after a frame ends:
+        a metric family is rendered in this burst only if its cost at the last
+        scrapes fits in what is left, otherwise after the next frame.
+    """
+
+    def __init__(self, stats: Callable[[], FrameStats | None], period_s: float, *,
+                 budget: float = 0.4) -> None:
+        if not (period_s > 0 and 0 < budget < 1):
+            raise ValueError(f"period_s > 0 and 0 < budget < 1, got {period_s!r}, {budget!r}")
+        self.stats = stats
+        self.period_s = period_s
+        self.budget = budget
+        self._next_deadline_s: float | None = None
+
+    async def after_frame(self) -> float:
+        """Return right after a frame has ended; the result is when this burst ends.
+
+        The first call of a scrape polls the loop (``sleep(0)``: a frame's timer is
+        served at the next turn) until the frame count moves, at most three periods;
+        later calls sleep until just after the next frame's deadline, predicted from
+        the last frame's wake latency and compute time, and poll the rest. A frame
+        and this task wake in the same loop turn in that order (the timer's I/O event
+        is handled before timers), so the burst starts after the frame, not before.
+        """
+        stats = self.stats()
+        period = self.period_s
+        if stats is None:
+            await asyncio.sleep(0)
+            self._next_deadline_s = None
+            return time.monotonic() + self.budget * period
+        frames = stats.frames
+        now = time.monotonic()
+        if self._next_deadline_s is not None and self._next_deadline_s > now:
+            await asyncio.sleep(self._next_deadline_s + 0.1 * period - now)
+        give_up = time.monotonic() + 3 * period
+        while stats.frames == frames and time.monotonic() < give_up:
+            await asyncio.sleep(0)
+        now = time.monotonic()
+        # the frame that just ended began at its deadline plus its wake latency
+        deadline = now - stats.last_compute_s - stats.last_wake_latency_s
+        self._next_deadline_s = deadline + period
+        return now + self.budget * period
+
+    def reset(self) -> None:
+        """A new scrape: the grid is found again (frames may have been missed since)."""
+        self._next_deadline_s = None
+
+
 class LoopMetricsServer:
     """The metrics HTTP server on the frame loop's own asyncio event loop.
 
-    A scrape is rendered in the loop *between frames*, one metric family at a
-    time: after each family the render yields (``await asyncio.sleep(0)``), so a
-    frame whose timer fires during a scrape waits for at most the family being
-    rendered and the next one (a few hundred microseconds at most), never for the
-    whole scrape, and never for another thread's hold on the GIL (see the module
-    docstring). The live objects are read in the loop's own thread: no reads
-    race the frame path. Use :func:`serve_metrics_loop` to start it.
+    A scrape is rendered in the loop *between frames*: with a :class:`FramePace`, in
+    bursts that start right after a frame ends and hold only the metric families
+    whose cost (measured at the previous scrapes) fits in ``budget * T``, so a
+    frame's wake does not wait for a scrape; without one, one metric family per
+    loop turn (``await asyncio.sleep(0)`` between families). Either way no frame
+    ever waits for another thread's hold on the GIL (see the module docstring), and
+    the live objects are read in the loop's own thread: no reads race the frame
+    path. Use :func:`serve_metrics_loop` to start it.
     """
 
-    def __init__(self, collectors: Sequence[Any], address: MetricsAddress) -> None:
+    def __init__(self, collectors: Sequence[Any], address: MetricsAddress,
+                 pace: FramePace | None = None) -> None:
         self._collectors = list(collectors)
+        self._pace = pace
+        self._costs: list[float] = []
+        """Render time of each family at the last scrapes (seconds, by position)."""
         self.address = address
         """The bound address (the actual port when 0 was asked for)."""
         self._server: asyncio.Server | None = None
@@ -274,17 +341,38 @@ class LoopMetricsServer:
         self.address = MetricsAddress(requested.host, port)
 
     async def render(self) -> bytes:
-        """The exposition text, one family per loop turn (frames run in between)."""
+        """The exposition text, rendered between frames (see the class docstring)."""
         from prometheus_client.exposition import generate_latest
 
         parts: list[bytes] = []
+        pace, costs = self._pace, self._costs
         async with self._render_lock:  # one scrape at a time (an HA pair of scrapers)
+            burst_end = 0.0
+            if pace is not None:
+                pace.reset()
+                burst_end = await pace.after_frame()
+            i = 0
             for collector in self._collectors:
-                for family in collector.collect():
-                    parts.append(generate_latest(_One(family)))
-                    await asyncio.sleep(0)  # a due frame runs now, not after the scrape
+                families = iter(collector.collect())
+                while True:
                     if self._closing:
                         raise ConnectionAbortedError("the metrics server is closing")
+                    if pace is None:
+                        await asyncio.sleep(0)  # a due frame runs now, not after the scrape
+                    elif time.monotonic() + (costs[i] if i < len(costs) else 0.0) > burst_end:
+                        burst_end = await pace.after_frame()  # would not fit: next frame
+                    t0 = time.monotonic()
+                    family = next(families, None)  # the collector reads the live objects
+                    if family is None:
+                        break
+                    parts.append(generate_latest(_One(family)))
+                    cost = time.monotonic() - t0
+                    # the next scrape's estimate of this family: its cost, forgotten slowly
+                    if i < len(costs):
+                        costs[i] = max(cost, 0.8 * costs[i])
+                    else:
+                        costs.append(cost)
+                    i += 1
         return b"".join(parts)
 
     async def _handle(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
@@ -349,6 +437,7 @@ def _reply(status: bytes, body: bytes, content_type: bytes = b"text/plain; chars
 
 
 async def serve_metrics_loop(address: MetricsAddress, collectors: Iterable[Any], *,
+                             pace: FramePace | None = None,
                              process: bool = True) -> LoopMetricsServer:
     """Serve ``collectors`` at ``address`` from the running asyncio loop (the daemon's and
     the plant's choice: see :class:`LoopMetricsServer`). With ``process``, also
@@ -360,11 +449,11 @@ async def serve_metrics_loop(address: MetricsAddress, collectors: Iterable[Any],
         The address cannot be bound (in use, not local, permission): one line,
         raised before anything is opened by the caller.
     """
-    server = LoopMetricsServer([*collectors, *_extra_collectors(process)], address)
+    server = LoopMetricsServer([*collectors, *_extra_collectors(process)], address, pace)
     await server._start(address)
     return server
 
 
-__all__ = ["DEFAULT_HOST", "BusTally", "LoopMetricsServer", "MetricsAddress", "MetricsServer",
+__all__ = ["DEFAULT_HOST", "BusTally", "FramePace", "LoopMetricsServer", "MetricsAddress", "MetricsServer",
            "add_metrics_arguments", "metrics_options", "parse_metrics_address", "serve_metrics",
            "serve_metrics_loop"]
