@@ -257,6 +257,7 @@ def test_scraped_daemon_metrics_match_its_summary_log_and_histograms(tmp_path: P
     assert value(final, "loader_rt_log_enabled", **inst) == 1.0
     assert value(final, "loader_rt_log_failed", **inst) == 0.0
     assert value(final, "loader_rt_log_frames_written_total", **inst) == len(frames)
+    assert value(final, "process_cpu_seconds_total", **inst) > 0  # labelled like the rest
     # the port is released when the run ends
     with pytest.raises(urllib.error.URLError):
         urllib.request.urlopen(url(), timeout=2.0)

@@ -171,7 +171,8 @@ async def _serve_metrics(metrics: dict[str, Any], profile: Profile,
                                bitrate_bps=profile.bus.bitrate)
     period_s = profile.loader.sample_period_s  # scrapes render right after samples
     server = await serve_metrics_loop(metrics["metrics"], [collector],
-                                      pace=FramePace(stats, period_s))
+                                      pace=FramePace(stats, period_s),
+                                      instance=metrics["metrics_instance"])
     print(f"loader-rt plant: metrics on {server.url}", file=sys.stderr, flush=True)
     return server
 

@@ -211,8 +211,9 @@ class Daemon:
         from loader_rt.runtime.metrics import FramePace, serve_metrics_loop
 
         profile = self.profile
+        instance = self.options.metrics_instance or profile.name
         collector = DaemonCollector(
-            self.options.metrics_instance or profile.name,
+            instance,
             loop=lambda: self.loop,
             stats=lambda: self.scheduler.stats if self.scheduler is not None else None,
             log=lambda: self._writer, tally=self._tally,
@@ -222,7 +223,7 @@ class Daemon:
         pace = None if self.options.simulated_clock else FramePace(  # right after frames
             lambda: self.scheduler.stats if self.scheduler is not None else None,
             profile.period_s)
-        server = await serve_metrics_loop(address, [collector], pace=pace)
+        server = await serve_metrics_loop(address, [collector], pace=pace, instance=instance)
         self.say(f"metrics on {server.url}")
         return server
 

@@ -2,13 +2,15 @@
 
 Nothing here runs on the frame path: :class:`DaemonCollector` and
 :class:`PlantCollector` read the objects the frame loop updates only when a
-scrape calls ``collect()`` (in the metrics server's thread, see
-:mod:`loader_rt.runtime.metrics`).
+scrape calls ``collect()`` (see :mod:`loader_rt.runtime.metrics` for where).
 
-Reading from another thread
----------------------------
-The frame path mutates these objects under the GIL; a scrape reads them under the
-GIL too, so what matters is what one read can see half-done:
+Reading the live objects
+------------------------
+``run`` and ``plant`` render scrapes in the frame loop's own thread, between
+frames: every read sees the objects as a frame left them. The collectors are also
+safe behind a server thread (:func:`~loader_rt.runtime.metrics.serve_metrics`),
+where the frame path mutates them concurrently under the GIL; what one read can
+see half-done there:
 
 - ints and floats (``frames``, ``overruns``, ``last_rendered_n`` ...) are read in
   one bytecode: always a value the frame path wrote;
@@ -19,10 +21,13 @@ GIL too, so what matters is what one read can see half-done:
   they are never iterated in place: ``dict(counter)`` copies them in one C call
   (``PyDict_Merge``'s fast path: ``Counter`` does not override ``__iter__``), which
   no other thread can interleave with;
-- the HDR histograms' count arrays are copied with one numpy copy of the ctypes
-  buffer (a memcpy of aligned 8-byte words) and the buckets, count and sum are all
-  derived from that one copy, so ``_count`` always equals the ``+Inf`` bucket;
+- the HDR histograms' count arrays are copied once (numpy, up to the highest
+  recorded index) and the buckets, count and sum all derive from that copy, so
+  ``_count`` always equals the ``+Inf`` bucket;
 - ``loop.axes`` is built once at construction and never changes size.
+
+Figures of different families may come from different frames (a scrape spans a
+few frames); each family is consistent in itself.
 
 Histograms
 ----------

@@ -7,20 +7,26 @@ from the frame path's objects is in :mod:`loader_rt.runtime.exporter`.
 
 Where the work happens, and why there
 -------------------------------------
-prometheus-client's HTTP server runs in its own thread; a scrape reads the live
-objects only then (a custom collector), so the frame path does nothing for the
-metrics except :class:`BusTally`'s one list increment per frame sent or received
-(the bus load has no other source: nothing else counts the frames and their
-lengths). The alternative, serving from the asyncio loop between frames, has the
-same exposure to the frame timing -- a scrape is Python work holding the GIL (or
-the loop) for its duration, and a frame whose deadline falls inside it wakes late
-by what is left of it -- but it would need a hook in the frame loop and would put
-the HTTP parsing and the socket writes on the loop thread too. With the thread, a
-frame never waits for more than the Python work of one scrape (the frame thread
-blocks in its timer wait between frames, so it is never preempted by the
-scraper: CPython forces a GIL hand-over only after the 5 ms switch interval, far
-longer than a frame's work). ``tools/bench_metrics.py`` measures the effect on
-wake latency and compute time against a run without metrics in the same process.
+A scrape reads the live objects only then (custom collectors), so the frame path
+does nothing for the metrics except :class:`BusTally`'s one list increment per
+frame sent or received (the bus load has no other source: nothing else counts the
+frames and their lengths). Rendering a scrape is ~1-2 ms of Python (prometheus-
+client formats ~250 samples), and both places it could run delay a frame:
+
+- prometheus-client's HTTP server *thread* holds the GIL while it renders; a frame
+  whose timer fires then waits until the thread blocks or CPython's 5 ms switch
+  interval forces a hand-over -- and longer if the OS deschedules the thread
+  while it holds the GIL on a loaded machine;
+- the frame loop's own *asyncio loop* (what ``run`` and ``plant`` use,
+  :func:`serve_metrics_loop`) renders in bursts that start right after a frame
+  ends (:class:`FramePace`) and take only the metric families whose measured cost
+  fits in 0.4 T, so a frame's wake does not wait for a scrape; the live objects
+  are read in the loop's own thread, so no read races the frame path.
+
+``tools/bench_metrics.py`` runs both against a run without metrics in the same
+process, scraped at 10 Hz from another process, and prints the ratios (README,
+measured figures). The thread server (:func:`serve_metrics`) remains for a
+process without a frame loop of its own (the monitor).
 
 prometheus-client is imported only when a server starts (it costs ~80 ms of
 start-up; ``run`` without ``--metrics`` does not pay it).
@@ -33,7 +39,7 @@ import asyncio
 import errno
 import re
 import time
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -174,12 +180,13 @@ class MetricsServer:
 
 
 def serve_metrics(address: MetricsAddress, collectors: Iterable[Any], *,
-                  process: bool = True) -> MetricsServer:
+                  process: bool = True, instance: str | None = None) -> MetricsServer:
     """Serve ``collectors`` (prometheus-client ``Collector`` objects) at ``address``.
 
     Each scrape calls every collector's ``collect()`` in the server's thread. With
     ``process`` the registry also has prometheus-client's process (CPU, memory,
-    file descriptors) and garbage-collector collectors.
+    file descriptors) and garbage-collector collectors, labelled ``instance`` when
+    one is given.
 
     This is what the monitor calls for ``monitor --metrics``: build a collector
     over its live objects (see :mod:`loader_rt.runtime.exporter` for the family
@@ -196,7 +203,7 @@ def serve_metrics(address: MetricsAddress, collectors: Iterable[Any], *,
     from prometheus_client.exposition import start_http_server
 
     registry = CollectorRegistry(auto_describe=False)
-    for collector in [*collectors, *_extra_collectors(process)]:
+    for collector in [*collectors, *_extra_collectors(process, instance)]:
         registry.register(collector)
     try:
         httpd, thread = start_http_server(address.port, address.host, registry=registry)
@@ -214,13 +221,35 @@ def _bind_error(address: MetricsAddress, err: OSError) -> ConfigError:
     return ConfigError(f"--metrics {address}: cannot listen: {why}")
 
 
-def _extra_collectors(process: bool) -> list[Any]:
+class _Labelled:
+    """A collector whose samples all get ``labels`` too (the process metrics, so that
+    they carry the daemon's ``instance`` like everything else it exports)."""
+
+    def __init__(self, collector: Any, labels: dict[str, str]) -> None:
+        self._collector = collector
+        self._labels = labels
+
+    def collect(self) -> Iterator[Any]:
+        from prometheus_client.metrics_core import Metric
+
+        for fam in self._collector.collect():
+            out = Metric(fam.name, fam.documentation, fam.type, fam.unit)
+            for sample in fam.samples:
+                out.add_sample(sample.name, {**sample.labels, **self._labels}, sample.value,
+                               sample.timestamp, sample.exemplar)
+            yield out
+
+
+def _extra_collectors(process: bool, instance: str | None) -> list[Any]:
     if not process:
         return []
     from prometheus_client import CollectorRegistry, GCCollector, ProcessCollector
 
     scratch = CollectorRegistry(auto_describe=False)  # the collectors register themselves
-    return [ProcessCollector(registry=scratch), GCCollector(registry=scratch)]
+    extra = [ProcessCollector(registry=scratch), GCCollector(registry=scratch)]
+    if instance is None:
+        return extra
+    return [_Labelled(c, {"instance": instance}) for c in extra]
 
 
 class _One:
@@ -437,11 +466,12 @@ def _reply(status: bytes, body: bytes, content_type: bytes = b"text/plain; chars
 
 
 async def serve_metrics_loop(address: MetricsAddress, collectors: Iterable[Any], *,
-                             pace: FramePace | None = None,
-                             process: bool = True) -> LoopMetricsServer:
+                             pace: FramePace | None = None, process: bool = True,
+                             instance: str | None = None) -> LoopMetricsServer:
     """Serve ``collectors`` at ``address`` from the running asyncio loop (the daemon's and
     the plant's choice: see :class:`LoopMetricsServer`). With ``process``, also
-    prometheus-client's process and garbage-collector collectors.
+    prometheus-client's process and garbage-collector collectors (labelled
+    ``instance`` when one is given).
 
     Raises
     ------
@@ -449,7 +479,8 @@ async def serve_metrics_loop(address: MetricsAddress, collectors: Iterable[Any],
         The address cannot be bound (in use, not local, permission): one line,
         raised before anything is opened by the caller.
     """
-    server = LoopMetricsServer([*collectors, *_extra_collectors(process)], address, pace)
+    server = LoopMetricsServer([*collectors, *_extra_collectors(process, instance)], address,
+                               pace)
     await server._start(address)
     return server
 
