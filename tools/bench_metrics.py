@@ -1,24 +1,27 @@
-"""Does serving Prometheus metrics move the frame timing? A same-run comparison.
+"""Does serving Prometheus metrics move the frame timing? Scraped and idle seconds
+of the same run, compared.
 
-    .venv/bin/python tools/bench_metrics.py [--seconds 10] [--rounds 3] [--scrape-hz 10]
+    .venv/bin/python tools/bench_metrics.py [--seconds 40] [--scrape-hz 10] [--window 1]
 
 Runs the real-time daemon (``run --sim --clock real``: the feel computer of the
 three-axis 1 kHz profile on its timerfd scheduler, the virtual loader beside it in
-the same event loop) in three conditions, rotated over ``--rounds`` rounds of
-``--seconds`` each: without metrics (``base``); with ``--metrics`` as the daemon
-serves it, from its asyncio loop between frames (``loop``); and with the same
-collector behind prometheus-client's HTTP server thread (``thread``, the design
-not taken). A scraper in *another process* (as Prometheus is) GETs ``/metrics``
-every ``1 / --scrape-hz`` s on absolute deadlines during every run -- against a
-port nobody serves in the baseline, so all see the same load. The feel computer's
-wake-latency and compute-time histograms of each condition are merged over its
-rounds; the table prints p50/p99/p99.9/max of each and the ratios to the
-baseline, then missed frames, overruns and the scrape response times.
+the same event loop) with its metrics server, once per server design:
 
-Ratios near 1 (within the round-to-round spread this prints) mean the metrics do
-not move the frame timing; a scrape is Python work, so what it can do is delay
-the wake of a frame whose timer fires during it (see ``loader_rt.runtime.metrics``):
-that would show in p99.9/max and missed frames first.
+- ``loop``: ``--metrics`` as the daemon serves it, rendered in its asyncio loop
+  right after frames (``loader_rt.runtime.metrics.FramePace``);
+- ``thread``: the same collector behind prometheus-client's HTTP server thread
+  (``serve_metrics``), the design not taken.
+
+A scraper in *another process* (as Prometheus is; a raw-socket GET, so its own CPU
+use is small) scrapes at ``--scrape-hz`` during every other ``--window`` of the
+run and stays silent in the windows between. Every window boundary, a task in the
+daemon's loop snapshots the scheduler's HDR counts and counters, so each window has
+its own wake-latency and compute-time histogram, missed frames and overruns. The
+table compares the scraped windows with the silent ones *of the same run* (the
+load of a shared machine changes from run to run far more than from one second to
+the next), and prints the scrape response time as the scraper saw it. The idle
+windows still have the server listening and the frame path's bus tally counting:
+its cost is printed separately, per frame, against the frame's compute time.
 """
 
 from __future__ import annotations
@@ -29,34 +32,50 @@ import socket
 import statistics
 import subprocess
 import sys
+import time
+import timeit
 from typing import Any
 
-from hdrh.histogram import HdrHistogram
+import numpy as np
 
 from loader_rt.config import load_profile
 from loader_rt.runtime.daemon import Daemon, RunOptions
-from loader_rt.runtime.exporter import DaemonCollector
+from loader_rt.runtime.exporter import DaemonCollector, _layout
 from loader_rt.runtime.metrics import BusTally, MetricsAddress, serve_metrics
+from loader_rt.runtime.timing import LatencyHistogram
 
 SCRAPER = r"""
 import select, socket, sys, time
-host, port, hz = sys.argv[1], int(sys.argv[2]), float(sys.argv[3])
-period, t0, k, times, failed, size, why = 1.0 / hz, time.monotonic(), 0, [], 0, 0, set()
+host, port, hz, t0, window = sys.argv[1], int(sys.argv[2]), float(sys.argv[3]), \
+    float(sys.argv[4]), float(sys.argv[5])
 request = f"GET /metrics HTTP/1.1\r\nHost: {host}\r\nConnection: close\r\n\r\n".encode()
+times, failed, size, why = [], 0, 0, set()
+
+def due():  # the next scrape instant: inside a scraped window, clear of its edges
+    now = time.monotonic()
+    k = max(0, int((now - t0) // window))
+    while True:
+        start = t0 + k * window
+        if k % 2 == 0:
+            j = max(0, int((now - start - 0.05) * hz) + 1)
+            t = start + 0.05 + j / hz
+            if t < start + window - 0.1:
+                return t
+        k += 1
+
 while True:
-    k += 1
-    wait = t0 + k * period - time.monotonic()
+    wait = due() - time.monotonic()
     if wait > 0 and select.select([sys.stdin], [], [], wait)[0]:
         break  # the parent says stop
     t = time.perf_counter()
-    try:  # a raw GET: the client's own CPU use stays small (and alike in every condition)
+    try:
         with socket.create_connection((host, port), timeout=2.0) as c:
             c.sendall(request)
             chunks = []
             while data := c.recv(65536):
                 chunks.append(data)
         reply = b"".join(chunks)
-        if not reply.startswith(b"HTTP/1.") or b" 200 " not in reply[:16]:
+        if b" 200 " not in reply[:16]:
             raise OSError(reply[:40])
         size = len(reply)
         times.append(time.perf_counter() - t)
@@ -67,6 +86,9 @@ print(len(times), failed, size, ",".join(sorted(why)) or "-",
       " ".join(f"{x:.6f}" for x in times), flush=True)
 """
 
+SETTLE_S = 1.5
+"""Windows start after engagement (fade-in) and end before the fade-out."""
+
 
 def _free_port() -> int:
     with socket.socket() as s:
@@ -74,111 +96,136 @@ def _free_port() -> int:
         return int(s.getsockname()[1])
 
 
-def _hist() -> HdrHistogram:
-    return HdrHistogram(1, 60_000_000_000, 3)
+def _counts(hist: LatencyHistogram) -> np.ndarray:
+    h = hist._h
+    return np.frombuffer(h.counts, dtype=_layout(h).dtype).astype(np.int64)
 
 
-CONDITIONS = ("base", "loop", "thread")
-"""``base``: no metrics; ``loop``: ``--metrics`` as the daemon serves it (its asyncio
-loop, between frames); ``thread``: the same collector behind prometheus-client's own
-HTTP server thread (``serve_metrics``), for comparison."""
+def _pct(counts: np.ndarray, value_s: np.ndarray, q: float) -> float:
+    """The ``q`` quantile (0..1) of a count array, in microseconds."""
+    cum = np.cumsum(counts)
+    if not cum[-1]:
+        return float("nan")
+    return float(value_s[int(np.searchsorted(cum, q * cum[-1]))]) * 1e6
 
 
-def _one(seconds: float, cond: str, scrape_hz: float) -> dict[str, Any]:
-    """One real-time run; returns its scheduler's HDR histograms and the scraper's view."""
+def _run(kind: str, seconds: float, scrape_hz: float, window_s: float) -> dict[str, Any]:
     port = _free_port()
     profile = load_profile("three-axis-1khz")
     options = RunOptions(sim=True, simulated_clock=False, duration_s=seconds, pilot="step:20",
-                         metrics=MetricsAddress("127.0.0.1", port) if cond == "loop" else None,
+                         metrics=MetricsAddress("127.0.0.1", port) if kind == "loop" else None,
                          metrics_instance="bench")
     daemon = Daemon(profile, options, say=lambda _text: None)
     server = None
-    if cond == "thread":
-        collector = DaemonCollector("bench", loop=lambda: daemon.loop,
-                                    stats=lambda: daemon.scheduler.stats if daemon.scheduler
-                                    else None, log=lambda: None, tally=BusTally(),
-                                    bitrate_bps=profile.bus.bitrate)
+    if kind == "thread":
+        collector = DaemonCollector(
+            "bench", loop=lambda: daemon.loop, log=lambda: None, tally=BusTally(),
+            stats=lambda: daemon.scheduler.stats if daemon.scheduler else None,
+            bitrate_bps=profile.bus.bitrate)
         server = serve_metrics(MetricsAddress("127.0.0.1", port), [collector])
+    t_start = time.monotonic()
+    t0 = t_start + SETTLE_S
+    n_windows = int((seconds - SETTLE_S) // window_s)
     scraper = subprocess.Popen(
-        [sys.executable, "-c", SCRAPER, "127.0.0.1", str(port), str(scrape_hz)],
-        stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+        [sys.executable, "-c", SCRAPER, "127.0.0.1", str(port), str(scrape_hz), repr(t0),
+         repr(window_s)], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    value_s = _layout(LatencyHistogram()._h).value_s
+    acc = {w: {"wake": np.zeros(len(value_s), np.int64), "compute": np.zeros(len(value_s),
+                                                                             np.int64),
+               "frames": 0, "missed": 0, "overruns": 0, "windows": 0} for w in ("on", "off")}
+
+    def snapshot() -> tuple[np.ndarray, np.ndarray, int, int, int]:
+        st = daemon.scheduler.stats  # type: ignore[union-attr]
+        return _counts(st.wake_latency), _counts(st.compute), st.frames, st.missed, st.overruns
+
+    async def sampler() -> None:
+        while daemon.scheduler is None:
+            await asyncio.sleep(0.01)
+        await asyncio.sleep(max(0.0, t0 - time.monotonic()))
+        prev = snapshot()
+        for k in range(n_windows):
+            await asyncio.sleep(max(0.0, t0 + (k + 1) * window_s - time.monotonic()))
+            cur = snapshot()
+            a = acc["on" if k % 2 == 0 else "off"]
+            a["wake"] += cur[0] - prev[0]
+            a["compute"] += cur[1] - prev[1]
+            a["frames"] += cur[2] - prev[2]
+            a["missed"] += cur[3] - prev[3]
+            a["overruns"] += cur[4] - prev[4]
+            a["windows"] += 1
+            prev = cur
+
+    async def main() -> dict[str, Any]:
+        async with asyncio.TaskGroup() as tg:
+            tg.create_task(sampler())
+            run = tg.create_task(daemon.run())
+        return run.result()
+
     try:
-        summary = asyncio.run(daemon.run())
+        asyncio.run(main())
     finally:
         out, _ = scraper.communicate("stop\n", timeout=30)
         if server is not None:
             server.close()
     n_ok, n_failed, size, why, *times = out.split()
-    stats = daemon.scheduler.stats  # type: ignore[union-attr]
-    return {"wake": stats.wake_latency._h, "compute": stats.compute._h,
-            "frames": summary["frames"], "missed": summary["missed"],
-            "overruns": summary["overruns"], "scrapes": int(n_ok), "refused": int(n_failed),
-            "bytes": int(size), "why": why, "scrape_s": [float(t) for t in times],
-            "p99_wake_us": stats.wake_latency.percentile_us(99)}
+    res: dict[str, Any] = {"kind": kind, "scrapes": int(n_ok), "failed": int(n_failed),
+                           "why": why, "bytes": int(size), "scrape_s": [float(t) for t in times]}
+    for w, a in acc.items():
+        res[w] = {"frames": a["frames"], "missed": a["missed"], "overruns": a["overruns"],
+                  "windows": a["windows"],
+                  **{f"{what}_{name}": _pct(a[what], value_s, q)
+                     for what in ("wake", "compute")
+                     for name, q in (("p50", 0.5), ("p99", 0.99), ("p999", 0.999))}}
+    return res
 
 
-def _pcts(h: HdrHistogram) -> dict[str, float]:
-    return {"p50": h.get_value_at_percentile(50) / 1e3, "p99": h.get_value_at_percentile(99) / 1e3,
-            "p999": h.get_value_at_percentile(99.9) / 1e3, "max": h.get_max_value() / 1e3}
+def _tally_cost_us() -> float:
+    """One BusTally call (what the frame path does per frame sent or received)."""
+    tally, data = BusTally(), bytes(8)
+    n = 200_000
+    return min(timeit.repeat(lambda: tally(0x100, data, 0.0, False), number=n, repeat=5)) / n * 1e6
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--seconds", type=float, default=10.0, help="length of each run")
-    ap.add_argument("--rounds", type=int, default=3, help="runs per condition, alternating")
+    ap.add_argument("--seconds", type=float, default=40.0, help="length of each run")
     ap.add_argument("--scrape-hz", type=float, default=10.0, help="scrapes per second")
+    ap.add_argument("--window", type=float, default=1.0, help="scraped/silent window, s")
+    ap.add_argument("--kinds", default="loop,thread", help="server designs to run")
     args = ap.parse_args()
-    if not (0 < args.seconds <= 600 and 1 <= args.rounds <= 20 and 0 < args.scrape_hz <= 1000):
-        ap.error("--seconds 0..600, --rounds 1..20, --scrape-hz 0..1000")
-    merged = {c: {"wake": _hist(), "compute": _hist()} for c in CONDITIONS}
-    rows: dict[str, list[dict[str, Any]]] = {c: [] for c in CONDITIONS}
-    for r in range(args.rounds):
-        order = CONDITIONS[r % 3:] + CONDITIONS[:r % 3]  # rotate: each goes first once
-        for cond in order:
-            res = _one(args.seconds, cond, args.scrape_hz)
-            rows[cond].append(res)
-            merged[cond]["wake"].add(res["wake"])
-            merged[cond]["compute"].add(res["compute"])
-            print(f"  round {r + 1} {cond:<7} frames {res['frames']:>6}  missed {res['missed']:>4}"
-                  f"  overruns {res['overruns']:>3}  wake p99 {res['p99_wake_us']:7.1f} us  "
-                  f"scrapes {res['scrapes']} ok / {res['refused']} failed ({res['why']})", flush=True)
-    print(f"\nthree-axis-1khz, run --sim --clock real, {args.rounds} x {args.seconds:g} s per "
-          f"condition, scraped at {args.scrape_hz:g} Hz from another process (us)")
-    print(f"  {'':<24}{'p50':>8}{'p99':>8}{'p99.9':>9}{'max':>9}")
-    for what in ("wake", "compute"):
-        b = _pcts(merged["base"][what])
-        for cond in CONDITIONS:
-            p = _pcts(merged[cond][what])
-            print(f"  {what + ': ' + cond:<24}{p['p50']:>8.1f}{p['p99']:>8.1f}{p['p999']:>9.1f}"
-                  f"{p['max']:>9.1f}")
-        for cond in CONDITIONS[1:]:
-            m = _pcts(merged[cond][what])
-            print(f"  {what + ': ' + cond + '/base':<24}" + "".join(
-                f"{m[k] / b[k] if b[k] else float('nan'):>{w}.2f}"
-                for k, w in (("p50", 8), ("p99", 8), ("p999", 9), ("max", 9))))
-    print("  median over rounds of each round's figure (robust to one bad round):")
-    med: dict[str, dict[str, float]] = {}
-    for cond in CONDITIONS:
-        med[cond] = {f"{w}_{k}": statistics.median(_pcts(r[w])[k] for r in rows[cond])
-                     for w in ("wake", "compute") for k in ("p50", "p99")}
-        print(f"  {cond:<8}" + "  ".join(f"{k} {v:7.1f}" for k, v in med[cond].items()))
-    for cond in CONDITIONS[1:]:
-        print(f"  {cond + '/base':<8}" + "  ".join(
-            f"{k} {med[cond][k] / med['base'][k]:7.2f}" for k in med[cond]))
-    spread = [r["p99_wake_us"] for r in rows["base"]]
-    print(f"  baseline wake p99 round to round: {min(spread):.1f}..{max(spread):.1f} us")
-    for cond in CONDITIONS:
-        n = sum(r["frames"] for r in rows[cond])
-        missed = sum(r["missed"] for r in rows[cond])
-        over = sum(r["overruns"] for r in rows[cond])
-        times = [t for r in rows[cond] for t in r["scrape_s"]]
-        line = f"  {cond:<7} frames {n}, missed {missed}, overruns {over}"
-        if times:
-            q = statistics.quantiles(times, n=100) if len(times) > 1 else [times[0]] * 99
-            line += (f"; scrape response median {statistics.median(times) * 1e3:.2f} ms, "
-                     f"p99 {q[98] * 1e3:.2f} ms ({len(times)} scrapes, "
-                     f"{rows[cond][-1]['bytes']} bytes)")
-        print(line)
+    kinds = [k for k in args.kinds.split(",") if k]
+    if not (SETTLE_S + 2 * args.window <= args.seconds <= 3600 and 0 < args.scrape_hz <= 100
+            and 0.5 <= args.window <= 60 and set(kinds) <= {"loop", "thread"} and kinds):
+        ap.error("--seconds >= 1.5 + 2 windows (<= 3600), --scrape-hz 0..100, "
+                 "--window 0.5..60, --kinds loop,thread")
+    cols = ("wake_p50", "wake_p99", "wake_p999", "compute_p50", "compute_p99", "compute_p999")
+    print(f"three-axis-1khz, run --sim --clock real, {args.seconds:g} s per design; scraped "
+          f"at {args.scrape_hz:g} Hz from another process in every other {args.window:g} s "
+          "window (us)")
+    print(f"  {'':<15}" + "".join(f"{c:>13}" for c in cols) + f"{'missed':>8}{'overruns':>9}")
+    results = []
+    for kind in kinds:
+        r = _run(kind, args.seconds, args.scrape_hz, args.window)
+        results.append(r)
+        for w, label in (("off", "silent"), ("on", "scraped")):
+            row = r[w]
+            print(f"  {kind + ' ' + label:<15}" + "".join(f"{row[c]:>13.1f}" for c in cols)
+                  + f"{row['missed']:>8}{row['overruns']:>9}")
+        print(f"  {kind + ' ratio':<15}" + "".join(
+            f"{r['on'][c] / r['off'][c]:>13.2f}" for c in cols))
+        t = r["scrape_s"]
+        if t:
+            print(f"  {'':<15}{r['on']['windows']} + {r['off']['windows']} windows, "
+                  f"{r['on']['frames']} + {r['off']['frames']} frames; {len(t)} scrapes "
+                  f"({r['failed']} failed: {r['why']}), response median "
+                  f"{statistics.median(t) * 1e3:.2f} ms, max {max(t) * 1e3:.2f} ms, "
+                  f"{r['bytes']} bytes", flush=True)
+    cost = _tally_cost_us()
+    per_frame = 11  # a three-axis gradient frame: ~8 frames sent, 3 received
+    compute = statistics.median(r["off"]["compute_p50"] for r in results)
+    print(f"  bus tally on the frame path: {cost:.3f} us per frame sent or received, "
+          f"~{cost * per_frame:.1f} us per frame = {cost * per_frame / compute * 100:.2f} % of "
+          f"the frame's p50 compute time ({compute:.0f} us)")
     return 0
 
 

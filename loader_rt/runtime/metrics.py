@@ -20,7 +20,7 @@ client formats ~250 samples), and both places it could run delay a frame:
 - the frame loop's own *asyncio loop* (what ``run`` and ``plant`` use,
   :func:`serve_metrics_loop`) renders in bursts that start right after a frame
   ends (:class:`FramePace`) and take only the metric families whose measured cost
-  fits in 0.4 T, so a frame's wake does not wait for a scrape; the live objects
+  fits before the next deadline (at most 0.5 T), so a frame's wake does not wait for a scrape; the live objects
   are read in the loop's own thread, so no read races the frame path.
 
 ``tools/bench_metrics.py`` runs both against a run without metrics in the same
@@ -265,6 +265,8 @@ class _One:
 
 
 _REQUEST_TIMEOUT_S = 5.0
+_MAX_WAITS = 4
+"""Frames a metric family waits for one with room for it, then it goes after the next."""
 _MAX_CONNECTIONS = 8
 _CONTENT_TYPE = b"text/plain; version=0.0.4; charset=utf-8"
 
@@ -280,13 +282,15 @@ class FramePace:
     period_s
         The frame period T.
     budget
-        Fraction of T one burst of rendering may take, right after a frame ends:
-        a metric family is rendered in this burst only if its cost at the last
-        scrapes fits in what is left, otherwise after the next frame.
+        Fraction of T one burst of rendering may take, right after a frame ends
+        (less if the next deadline, predicted from that frame, is nearer: a burst
+        ends 0.15 T before it): a metric family is rendered in this burst only if
+        its cost at the last scrapes fits in what is left, otherwise after a later
+        frame with room for it (at most 4 frames later).
     """
 
     def __init__(self, stats: Callable[[], FrameStats | None], period_s: float, *,
-                 budget: float = 0.4) -> None:
+                 budget: float = 0.5) -> None:
         if not (period_s > 0 and 0 < budget < 1):
             raise ValueError(f"period_s > 0 and 0 < budget < 1, got {period_s!r}, {budget!r}")
         self.stats = stats
@@ -321,7 +325,9 @@ class FramePace:
         # the frame that just ended began at its deadline plus its wake latency
         deadline = now - stats.last_compute_s - stats.last_wake_latency_s
         self._next_deadline_s = deadline + period
-        return now + self.budget * period
+        # this burst: what is left before the next deadline (less a margin), at most
+        # budget * T (the loop has other work: the bus, a simulated loader ...)
+        return min(now + self.budget * period, self._next_deadline_s - 0.15 * period)
 
     def reset(self) -> None:
         """A new scrape: the grid is found again (frames may have been missed since)."""
@@ -388,8 +394,12 @@ class LoopMetricsServer:
                         raise ConnectionAbortedError("the metrics server is closing")
                     if pace is None:
                         await asyncio.sleep(0)  # a due frame runs now, not after the scrape
-                    elif time.monotonic() + (costs[i] if i < len(costs) else 0.0) > burst_end:
-                        burst_end = await pace.after_frame()  # would not fit: next frame
+                    else:
+                        est = costs[i] if i < len(costs) else 0.0
+                        for _ in range(_MAX_WAITS):  # would not fit: after a later frame
+                            if time.monotonic() + est <= burst_end:
+                                break
+                            burst_end = await pace.after_frame()
                     t0 = time.monotonic()
                     family = next(families, None)  # the collector reads the live objects
                     if family is None:
