@@ -20,6 +20,7 @@ from loader_rt.errors import ConfigError
 from loader_rt.flight.config import FlightConfig, flight_config_from_dict
 from loader_rt.messages import CommandMode
 from loader_rt.runtime import rt
+from loader_rt.runtime.metrics import add_metrics_arguments, metrics_options
 
 if TYPE_CHECKING:  # the daemon (asyncio, the bus, the codec ...) is imported when a run starts
     from loader_rt.runtime.daemon import RunOptions
@@ -93,6 +94,7 @@ def register(sub: Any) -> None:
                         "(default: the profile's, 3; 0: operator only). A loader found latched "
                         "at start-up always waits for the operator unless the profile sets "
                         "supervision.rearm_at_startup")
+    add_metrics_arguments(p)
     rtg = p.add_argument_group("real-time options (the systemd unit sets these)")
     rtg.add_argument("--ticker", choices=("auto", "timerfd", "sleep"), default="auto",
                      help="frame timer: timerfd (Linux) or asyncio sleep (portable)")
@@ -215,6 +217,7 @@ def options_from(args: argparse.Namespace, profile: Profile | None = None) -> Ru
         plot_path=args.plot,
         force_log=args.force,
         log_failure=args.log_failure,
+        **metrics_options(args, profile.name),
     )
 
 

@@ -9,13 +9,14 @@ scheduler.
 from __future__ import annotations
 
 import asyncio
+import inspect
 import itertools
 import math
 import os
 import signal
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Awaitable, Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -36,6 +37,7 @@ from loader_rt.runtime import guard, rt
 from loader_rt.runtime.budget import check_budget
 from loader_rt.runtime.clock import SimulatedClock, SimulatedTicker, SleepTicker, Ticker
 from loader_rt.runtime.loop import FeelLoop, LoopEvent, LoopEventKind
+from loader_rt.runtime.metrics import BusTally, LoopMetricsServer, MetricsAddress
 from loader_rt.runtime.notify import Notifier
 from loader_rt.runtime.scheduler import FrameScheduler, FrameTick
 from loader_rt.runtime.sim import Shifted, SimWorld
@@ -85,6 +87,10 @@ class RunOptions:
     simulator over FlightGear's native UDP protocols."""
     sim_interface: str = "loader-rt-inproc"
     """Simulation: python-can interface of the in-process bus (``virtual`` also works)."""
+    metrics: MetricsAddress | None = None
+    """Serve Prometheus metrics here for the whole run (``loader_rt.runtime.metrics``)."""
+    metrics_instance: str = ""
+    """The metrics' ``instance`` label (empty: the profile's name)."""
 
 
 def _ticker(options: RunOptions) -> Ticker:
@@ -162,6 +168,7 @@ class Daemon:
         self.summary: dict[str, Any] | None = None
         self._ready_sent = False
         self._stop_deadline: float | None = None
+        self._tally: BusTally | None = BusTally() if options.metrics is not None else None
 
     # -------------------------------------------------------------- set-up
 
@@ -171,10 +178,13 @@ class Daemon:
         return bus
 
     def _sink(self, channel: str) -> Callable[[int, bytes, float, bool], None] | None:
+        tally = self._tally
         if self._writer is None:
-            return None
+            return tally
 
         def sink(arb_id: int, data: bytes, t: float, is_rx: bool) -> None:
+            if tally is not None:  # the metrics' bus load
+                tally(arb_id, data, t, is_rx)
             writer = self._writer
             if writer is None or self.log_failure is not None:
                 return
@@ -201,23 +211,54 @@ class Daemon:
                 self.outcome = "log_failed"
                 self.loop.request_stop()
 
-    async def run(self, report: Callable[[dict[str, Any]], None] | None = None
+    async def run(self, report: Callable[[dict[str, Any]], Awaitable[None] | None] | None = None
                   ) -> dict[str, Any]:
         """Run until the duration ends or a signal arrives; return the summary.
 
         The signal handlers are installed before anything is opened and removed only
         after the buses and the log are closed and ``report`` (the CLI's printing of
-        the summary) has run: a signal in that window changes nothing."""
+        the summary) has run: a signal in that window changes nothing. The metrics
+        server (``options.metrics``) listens before anything is opened (a port in use
+        is a one-line ``ConfigError``) until after ``report``."""
+        metrics = await self._serve_metrics()
         installed = self._install_signals()
         try:
             summary = await self._run()
             if report is not None:
-                report(summary)
+                done = report(summary)
+                if inspect.isawaitable(done):  # e.g. a last scrape of the final figures
+                    await done
             return summary
         finally:
             aio = asyncio.get_running_loop()
             for sig in installed:
                 aio.remove_signal_handler(sig)
+            if metrics is not None:
+                await metrics.aclose()
+
+    async def _serve_metrics(self) -> LoopMetricsServer | None:
+        address = self.options.metrics
+        if address is None or self._tally is None:
+            return None
+        from loader_rt.runtime.exporter import DaemonCollector  # prometheus-client: only here
+        from loader_rt.runtime.metrics import FramePace, serve_metrics_loop
+
+        profile = self.profile
+        instance = self.options.metrics_instance or profile.name
+        collector = DaemonCollector(
+            instance,
+            loop=lambda: self.loop,
+            stats=lambda: self.scheduler.stats if self.scheduler is not None else None,
+            log=lambda: self._writer, tally=self._tally,
+            bitrate_bps=profile.bus.bitrate,
+            info={"profile": profile.name,
+                  "clock": "simulated" if self.options.simulated_clock else "real"})
+        pace = None if self.options.simulated_clock else FramePace(  # right after frames
+            lambda: self.scheduler.stats if self.scheduler is not None else None,
+            profile.period_s)
+        server = await serve_metrics_loop(address, [collector], pace=pace, instance=instance)
+        self.say(f"metrics on {server.url}")
+        return server
 
     async def _run(self) -> dict[str, Any]:
         profile, options = self.profile, self.options
@@ -270,8 +311,8 @@ class Daemon:
             tap = self._open(cfg)
             self.world = SimWorld(loader, clock, tap=tap, sink=self._sink(channel))
             ticker = SimulatedTicker(clock, advance_before=self.world.advance_before)
-            return await self._run_loop(
-                fc_bus, ticker, after_publish=self.world.advance_to, sink=None, wall=False
+            return await self._run_loop(  # the tap logs; the loop's own frames feed the metrics
+                fc_bus, ticker, after_publish=self.world.advance_to, sink=self._tally, wall=False
             )
         # real time: the loader runs on its own scheduler in the same event loop
         loader_sched = FrameScheduler(loader.period_s, _ticker(RunOptions()))
