@@ -346,3 +346,40 @@ def test_plant_metrics_smoke() -> None:
             reader.join(5)
         assert proc.stderr is not None
         proc.stderr.close()
+
+
+@pytest.mark.timeout(60)
+def test_monitor_metrics_serve_its_verdicts(can_remote_server: Any) -> None:
+    url_bus = can_remote_server.url
+    plant = subprocess.Popen([sys.executable, "-m", "loader_rt", "plant", "-i", "remote", "-c",
+                              url_bus, "--duration", "30"],
+                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    mon = subprocess.Popen([sys.executable, "-m", "loader_rt", "monitor", "-i", "remote", "-c",
+                            url_bus, "--duration", "30", "--json", "--metrics", "127.0.0.1:0",
+                            "--metrics-instance", "rig1"],
+                           stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    reader: threading.Thread | None = None
+    try:
+        url, _lines, reader = _read_port(mon, 30)
+        deadline = time.monotonic() + 20
+        while True:  # bounded: until the monitor has seen the loader's states
+            got = scrape(url)
+            rows = series(got, "loader_rt_monitor_message_frames_total")
+            seen = next((v for lab, v in rows.items()
+                         if ("message", "LoaderState_Pitch") in lab
+                         and ("instance", "rig1") in lab), 0.0)
+            if seen > 5 or time.monotonic() > deadline:
+                break
+            time.sleep(0.05)
+        assert seen > 5
+        assert value(got, "loader_rt_monitor_frames_total", instance="rig1") >= seen
+        assert value(got, "loader_rt_monitor_verdict", instance="rig1", verdict="e2e") == 0.0
+    finally:
+        for p in (mon, plant):
+            if p.poll() is None:
+                p.terminate()
+                p.wait(10)
+        if reader is not None:
+            reader.join(10)
+        assert mon.stderr is not None
+        mon.stderr.close()

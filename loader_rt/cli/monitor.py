@@ -21,6 +21,7 @@ import contextlib
 import json
 import signal
 import sys
+import threading
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -38,6 +39,10 @@ from loader_rt.errors import BusError, ConfigError, LogFormatError
 from loader_rt.monitor.analyzer import GATES, Analyzer, MonitorSettings
 from loader_rt.monitor.sources import LiveSource, log_frames
 from loader_rt.monitor.view import plain_line, render, render_text
+from loader_rt.runtime.metrics import add_metrics_arguments, metrics_options
+
+_ANALYZER_LOCK = threading.Lock()
+"""Held while the live loop feeds the analyzer and while a metrics scrape reads it."""
 
 EXIT_OK, EXIT_GATED, EXIT_ERROR, EXIT_BUS_LOST, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
 
@@ -117,6 +122,7 @@ def register(subparsers: Any) -> None:
     parser.add_argument("--refresh", type=positive_float("--refresh"), default=4.0,
                         metavar="HZ", help="live view refresh rate (default 4 Hz)")
     add_bus_arguments(parser)
+    add_metrics_arguments(parser)
     tell_the_truth_about_bus_help(
         parser, without="reads LOG, and without LOG refuses to start",
         channel="live: the bus channel (socketcan can0, remote ws://127.0.0.1:54701/ ...); "
@@ -235,11 +241,28 @@ def run(args: argparse.Namespace, *, stdout: TextIO | None = None) -> int:
     analyzer = Analyzer(_contract(args.dbc), settings, keep=keep)
     tty = bool(getattr(out, "isatty", lambda: False)())
     lost: BusError | None = None
+    metrics = metrics_options(args, "monitor")
     if args.log:
+        if metrics:
+            raise ConfigError("--metrics serves a live monitor: give -i/-c, not a log")
         _run_log(args, analyzer, out, None if log_channel is None else str(log_channel))
     else:
-        lost = _run_live(args, analyzer, bus, out,
-                         live_view=tty and not args.json and not args.once)
+        server = None
+        if metrics:  # verdicts on /metrics, read under the lock the live loop feeds under
+            from loader_rt.monitor.metrics import MonitorCollector
+            from loader_rt.runtime.metrics import serve_metrics
+
+            inst = metrics["metrics_instance"]
+            server = serve_metrics(metrics["metrics"],
+                                   [MonitorCollector(analyzer, inst, _ANALYZER_LOCK)],
+                                   instance=inst)
+            print(f"loader-rt monitor: metrics on {server.url}", file=sys.stderr, flush=True)
+        try:
+            lost = _run_live(args, analyzer, bus, out,
+                             live_view=tty and not args.json and not args.once)
+        finally:
+            if server is not None:
+                server.close()
     if args.json:
         if not args.interval:
             print(json.dumps(analyzer.report()), file=out)
@@ -343,19 +366,22 @@ def _run_live(args: argparse.Namespace, analyzer: Analyzer, bus: BusConfig, out:
         if frame is None:
             on_idle()
             return
-        analyzer.feed_frame(frame)
+        with _ANALYZER_LOCK:
+            analyzer.feed_frame(frame)
         local = time.monotonic()
         if local >= next_check:
             next_check = local + 0.1
             now = source.now_bus_s()
             if now is not None:
-                analyzer.check_timeouts(now)
+                with _ANALYZER_LOCK:
+                    analyzer.check_timeouts(now)
 
     def on_idle() -> None:
         nonlocal warned
         now = source.now_bus_s()
         if now is not None:
-            analyzer.check_timeouts(now)
+            with _ANALYZER_LOCK:
+                analyzer.check_timeouts(now)
         silent = source.silent_for_s()
         if silent >= args.silence_warning and not warned:
             warned = True
