@@ -107,6 +107,7 @@ class SimWorld:
         self.traces: dict[Axis, LoaderTrace] = {}
         self._trace_limit = trace_limit
         self._k = 0
+        self._loader_ids = frozenset(self.codec.frame_id(LoaderState, axis) for axis in Axis)
         if tap is not None:
             quant = {axis: (self.codec.quantiser(LoaderState, "position_m", axis),
                             self.codec.quantiser(LoaderState, "force_n", axis))
@@ -143,11 +144,13 @@ class SimWorld:
         self._run_until(t_s, inclusive=True)
 
     def drain_tap(self, t_s: float) -> None:
-        """Read every frame the tap saw, stamp it ``t_s`` and log it."""
+        """Read every frame the tap saw, stamp it ``t_s`` and log it, as the feel computer
+        sees the bus: the loader's frames (``LoaderState``) received, its own sent."""
         tap = self.tap
         if tap is None:
             return
-        recv, sink = tap.recv, self.sink
+        recv, sink, rx_ids = tap.recv, self.sink, self._loader_ids
         while (frame := recv(timeout=0.0)) is not None:
             if sink is not None:
-                sink(frame.arbitration_id, bytes(frame.data), t_s, False)
+                arb_id = frame.arbitration_id
+                sink(arb_id, bytes(frame.data), t_s, arb_id in rx_ids)
