@@ -475,10 +475,9 @@ class FeelLoop:
                 tx_ok=self.tx_fail_frames < limit,
                 foreign=rt.axis in foreign,
                 stop=self._stopping, rearm=self._rearm_requested, mode=mode,
-                state_age_s=age, e2e_failures=rt.consecutive_errors,
+                state_age_s=age,
+                e2e_failures=len(rt.breaks) if breaks else rt.consecutive_errors,
             )
-            if breaks:
-                inputs = dataclasses.replace(inputs, e2e_failures=len(rt.breaks))
             rt.sup, decision = supervise(self.supervision, rt.sup, inputs)
             if law_switch and decision.law is Law.FEEL:
                 decision = dataclasses.replace(decision, blend=True)
