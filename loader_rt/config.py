@@ -85,6 +85,7 @@ import math
 import os
 import stat
 import tomllib
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -578,6 +579,22 @@ def check_keys(where: str, given: dict[str, Any], allowed: set[str]) -> None:
         )
 
 
+def axis_tables(prefix: str, tables: dict[str, Any], allowed: set[str]
+                ) -> Iterator[tuple[Axis, str, dict[str, Any]]]:
+    """``(axis, "prefix.label", table)`` for each ``[prefix.<pitch|roll|yaw>]`` table,
+    the axis name, the table type and its keys checked (``ConfigError`` naming it)."""
+    for label, values in tables.items():
+        try:
+            axis = Axis.parse(label)
+        except ValueError as err:
+            raise ConfigError(f"{prefix}: {err}") from None
+        where = f"{prefix}.{label}"
+        if not isinstance(values, dict):
+            raise ConfigError(f"{where} must be a table")
+        check_keys(where, values, allowed)
+        yield axis, where, values
+
+
 def number(where: str, value: Any) -> float:
     """``value`` as a float if it is a TOML number (not a bool), else ``ConfigError``."""
     if isinstance(value, bool) or not isinstance(value, int | float):
@@ -639,15 +656,7 @@ def from_dict(data: dict[str, Any], *, default_name: str = "config") -> Profile:
     if not isinstance(axes_data, dict) or not axes_data:
         raise ConfigError("[axes.<pitch|roll|yaw>] tables are required")
     axes = []
-    for label, values in axes_data.items():
-        try:
-            axis = Axis.parse(label)
-        except ValueError as err:
-            raise ConfigError(f"axes: {err}") from None
-        where = f"axes.{label}"
-        if not isinstance(values, dict):
-            raise ConfigError(f"{where} must be a table")
-        check_keys(where, values, _AXIS_FIELDS)
+    for axis, where, values in axis_tables("axes", axes_data, _AXIS_FIELDS):
         for required in ("mass_kg", "hardware_damping_n_s_per_m", "gradient_n_per_m"):
             if required not in values:
                 raise ConfigError(f"{where}.{required} is required")

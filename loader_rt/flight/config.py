@@ -39,7 +39,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
-from loader_rt.config import check_keys, number
+from loader_rt.config import axis_tables, check_keys, number
 from loader_rt.errors import ConfigError
 from loader_rt.feel.schedule import FeelSchedule, make_schedule
 from loader_rt.messages import Axis
@@ -291,15 +291,7 @@ def flight_config_from_dict(data: dict[str, Any]) -> FlightConfig:
         if not isinstance(axes_data, dict):
             raise ConfigError("flight.axes must be a table of [flight.axes.<pitch|roll|yaw>]")
         axes = []
-        for label, values in axes_data.items():
-            try:
-                axis = Axis.parse(label)
-            except ValueError as err:
-                raise ConfigError(f"flight.axes: {err}") from None
-            where = f"flight.axes.{label}"
-            if not isinstance(values, dict):
-                raise ConfigError(f"{where} must be a table")
-            check_keys(where, values, _AXIS)
+        for axis, where, values in axis_tables("flight.axes", axes_data, _AXIS):
             sign = values.get("sign", DEFAULT_SIGN[axis])
             if isinstance(sign, bool) or not isinstance(sign, int | float) or sign not in (1, -1):
                 raise ConfigError(f"{where}.sign must be 1 or -1, got {sign!r}")
