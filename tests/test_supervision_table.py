@@ -66,20 +66,20 @@ HEALTHY = Inputs(NOW, Evidence.FRESH, loader())
 INPUTS: dict[str, Inputs] = {
     "absent": Inputs(NOW, Evidence.ABSENT),
     "healthy": HEALTHY,
-    "passive": dataclasses.replace(HEALTHY, loader=loader(engaged=False)),
-    "other-mode": dataclasses.replace(HEALTHY, loader=loader(mode=GRAD)),
-    "latched": dataclasses.replace(HEALTHY, loader=loader(engaged=False, latched=True)),
-    "fault": dataclasses.replace(HEALTHY, loader=loader(engaged=False, fault=True)),
-    "stale": dataclasses.replace(HEALTHY, evidence=Evidence.STALE, state_age_s=0.08),
-    "e2e": dataclasses.replace(HEALTHY, e2e_ok=False, e2e_failures=5),
-    "foreign": dataclasses.replace(HEALTHY, foreign=True),
-    "tx-failed": dataclasses.replace(HEALTHY, tx_ok=False),
-    "stop": dataclasses.replace(HEALTHY, stop=True),
-    "stop-stale": dataclasses.replace(HEALTHY, stop=True, evidence=Evidence.STALE),
-    "rearm-latched": dataclasses.replace(HEALTHY, rearm=True,
+    "passive": HEALTHY._replace(loader=loader(engaged=False)),
+    "other-mode": HEALTHY._replace(loader=loader(mode=GRAD)),
+    "latched": HEALTHY._replace(loader=loader(engaged=False, latched=True)),
+    "fault": HEALTHY._replace(loader=loader(engaged=False, fault=True)),
+    "stale": HEALTHY._replace(evidence=Evidence.STALE, state_age_s=0.08),
+    "e2e": HEALTHY._replace(e2e_ok=False, e2e_failures=5),
+    "foreign": HEALTHY._replace(foreign=True),
+    "tx-failed": HEALTHY._replace(tx_ok=False),
+    "stop": HEALTHY._replace(stop=True),
+    "stop-stale": HEALTHY._replace(stop=True, evidence=Evidence.STALE),
+    "rearm-latched": HEALTHY._replace(rearm=True,
                                          loader=loader(engaged=False, latched=True)),
-    "rearm-passive": dataclasses.replace(HEALTHY, rearm=True, loader=loader(engaged=False)),
-    "mode": dataclasses.replace(HEALTHY, mode=GRAD),
+    "rearm-passive": HEALTHY._replace(rearm=True, loader=loader(engaged=False)),
+    "mode": HEALTHY._replace(mode=GRAD),
 }
 
 SAFE_ = (Phase.SAFE, Law.SAFE, NONE)  # entering SAFE switches the loader to gradient mode
@@ -262,7 +262,7 @@ def test_defect_rearm_is_bounded_with_backoff_then_waits_for_the_operator() -> N
     t, sent = NOW, []
     inp = INPUTS["latched"]
     for _ in range(round(60 / CFG.period_s)):
-        s, d = supervise(CFG, s, dataclasses.replace(inp, now_s=t))
+        s, d = supervise(CFG, s, inp._replace(now_s=t))
         if d.control is REARM:
             sent.append(t)
         if s.engage_when_clear and t - s.rearm_sent_s > 0.3:
@@ -273,7 +273,7 @@ def test_defect_rearm_is_bounded_with_backoff_then_waits_for_the_operator() -> N
     assert gaps == sorted(gaps) and gaps[-1] > gaps[0] * 1.5  # back-off
     assert s.phase is Phase.LATCHED
     # then only an operator re-arm acts
-    s, d = supervise(CFG, s, dataclasses.replace(INPUTS["rearm-latched"], now_s=t))
+    s, d = supervise(CFG, s, INPUTS["rearm-latched"]._replace(now_s=t))
     assert d.control is REARM and s.attempts == 0
 
 
@@ -281,7 +281,7 @@ def test_defect_fresh_daemon_does_not_rearm_a_latched_loader() -> None:
     """Old: a freshly started daemon re-armed a latched loader after 1.1 s on its own."""
     s, t = STATES["waiting"], NOW
     for _ in range(round(30 / CFG.period_s)):
-        s, d = supervise(CFG, s, dataclasses.replace(INPUTS["latched"], now_s=t))
+        s, d = supervise(CFG, s, INPUTS["latched"]._replace(now_s=t))
         assert d.control in (None, NONE)
         t += CFG.period_s
     assert s.phase is Phase.LATCHED
@@ -289,7 +289,7 @@ def test_defect_fresh_daemon_does_not_rearm_a_latched_loader() -> None:
     on = dataclasses.replace(CFG, rearm_at_startup=True)
     s, t, rearms = STATES["waiting"], NOW, 0
     for _ in range(round(30 / CFG.period_s)):
-        s, d = supervise(on, s, dataclasses.replace(INPUTS["latched"], now_s=t))
+        s, d = supervise(on, s, INPUTS["latched"]._replace(now_s=t))
         rearms += d.control is REARM
         t += CFG.period_s
     assert rearms == on.rearm_attempts
@@ -298,7 +298,7 @@ def test_defect_fresh_daemon_does_not_rearm_a_latched_loader() -> None:
 def test_recovery_after_rearm_engages_when_the_latch_clears() -> None:
     s, d = _run("safe", "rearm-latched")
     assert s.engage_when_clear
-    s, d = supervise(CFG, s, dataclasses.replace(INPUTS["passive"], now_s=NOW + 0.03))
+    s, d = supervise(CFG, s, INPUTS["passive"]._replace(now_s=NOW + 0.03))
     assert s.phase is Phase.ENGAGING and d.control is ENGAGE
 
 

@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 from loader_rt.analysis.model import table_force
 from loader_rt.config import AxisConfig
@@ -91,17 +92,18 @@ class FeelParams:
         return self.bob_weight_n_per_g * self.nz_c2_g_per_rad
 
 
-@dataclass(frozen=True, slots=True)
-class FeelState:
-    """What the feel computer remembers between frames."""
+class FeelState(NamedTuple):
+    """What the feel computer remembers between frames (immutable; a named tuple, as
+    :class:`FeelOutput`: built every frame of every axis, and a frozen dataclass costs
+    several times more to construct)."""
 
     delta_e_rad: float = 0.0
     """Elevator deflection ``delta_e[n-1]``."""
 
 
-@dataclass(frozen=True, slots=True)
-class FeelOutput:
-    """One frame's result: the legacy force and the gradient set, plus parts."""
+class FeelOutput(NamedTuple):
+    """One frame's result: the legacy force and the gradient set, plus parts
+    (immutable; a named tuple for the cost of building one every frame)."""
 
     force_n: float
     """Legacy force command (spring + software damping + bob weight), limited."""
@@ -196,19 +198,10 @@ def step(
     k_eff = max(0.0, min(params.gradient_max_n_per_m, k_eff))
     b_total = 2.0 * params.zeta * math.sqrt(k_eff * params.mass_kg)
     b_cmd = max(0.0, b_total - params.hardware_damping_n_s_per_m)
-    out = FeelOutput(
-        force_n=force,
-        spring_force_n=f_spring,
-        damping_force_n=f_damp,
-        bob_force_n=bob_dynamic + trim_force,
-        n_z_g=n_z,
-        delta_e_rad=delta_e,
-        gradient_n_per_m=k_eff,
-        damping_n_s_per_m=b_cmd,
-        centre_m=0.0,
-        offset_force_n=offset,
-    )
-    return FeelState(delta_e_rad=delta_e), out
+    # force, spring, damping, bob weight, n_z, delta_e, K_eff, b, x0, F_ff
+    out = FeelOutput(force, f_spring, f_damp, bob_dynamic + trim_force, n_z, delta_e,
+                     k_eff, b_cmd, 0.0, offset)
+    return FeelState(delta_e), out
 
 
 def gradient_force(out: FeelOutput, position_m: float, velocity_m_per_s: float) -> float:

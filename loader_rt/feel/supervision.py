@@ -44,8 +44,10 @@ Rules (each one a row of the table test):
 from __future__ import annotations
 
 import enum
+import functools
 import math
 from dataclasses import dataclass, replace
+from typing import NamedTuple
 
 from loader_rt.config import Profile
 from loader_rt.messages import CommandMode, ControlRequest, LoaderState
@@ -172,9 +174,9 @@ class SupervisionConfig:
         )
 
 
-@dataclass(frozen=True, slots=True)
-class Inputs:
-    """What the loop knows about one axis this frame."""
+class Inputs(NamedTuple):
+    """What the loop knows about one axis this frame (immutable; a named tuple, as it
+    is built for every axis every frame: a frozen dataclass costs three times more)."""
 
     now_s: float
     evidence: Evidence
@@ -443,12 +445,26 @@ def supervise(
         return s, Decision(s.stop_law, gain, _wire(s.stop_law, s.mode), control, blend,
                            tuple(events))
 
-    law = {Phase.WAITING: Law.NONE, Phase.STOPPED: Law.NONE, Phase.ENGAGING: Law.FEEL,
-           Phase.RUNNING: Law.FEEL, Phase.SAFE: Law.SAFE, Phase.LATCHED: Law.SAFE}[s.phase]
+    law = _PHASE_LAW[s.phase]
     if law is Law.SAFE and before.phase not in (Phase.SAFE, Phase.LATCHED):
         control = ControlRequest.NONE if control is None else control  # loader to gradient mode
     gain = s.gain if law is Law.FEEL else (1.0 if law is Law.SAFE else 0.0)
+    if not events and control is None and not blend:
+        return s, _quiet(law, gain, _wire(law, s.mode))
     return s, Decision(law, gain, _wire(law, s.mode), control, blend, tuple(events))
+
+
+_PHASE_LAW = {Phase.WAITING: Law.NONE, Phase.STOPPED: Law.NONE, Phase.ENGAGING: Law.FEEL,
+              Phase.RUNNING: Law.FEEL, Phase.SAFE: Law.SAFE, Phase.LATCHED: Law.SAFE,
+              Phase.STOPPING: Law.NONE}
+"""The law of a phase outside STOPPING (which renders its ``stop_law``)."""
+
+
+@functools.lru_cache(maxsize=256)
+def _quiet(law: Law, gain: float, mode: CommandMode) -> Decision:
+    """The decision of a frame with nothing to send or say (one shared, frozen object
+    per law, gain and mode: a steady frame allocates none)."""
+    return Decision(law, gain, mode)
 
 
 __all__ = [
