@@ -38,12 +38,11 @@ import dataclasses
 import enum
 import math
 import time
+from array import array
 from collections import Counter, deque
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from typing import Any
-
-import numpy as np
 
 from loader_rt.bus import Bus, make_frame, recv_frame, send_frame
 from loader_rt.codec import E2E_FAILURE_KINDS, Codec
@@ -152,30 +151,32 @@ class Trace:
     """Per-frame samples of one axis for the run summary, in a preallocated ring.
 
     ``capacity = 0`` keeps nothing (the real daemon, whose summary needs no trace).
+    Three preallocated ``array('d')`` rows (8 bytes a value; a store is a plain
+    item assignment, several times cheaper than a numpy element's).
     """
 
-    __slots__ = ("_buf", "_n", "capacity")
+    __slots__ = ("_n", "_rows", "capacity")
 
     def __init__(self, capacity: int = 0) -> None:
         self.capacity = capacity
-        self._buf = np.zeros((3, capacity))
+        self._rows = tuple(array("d", bytes(8 * capacity)) for _ in range(3))
         self._n = 0
 
     def add(self, t: float, x: float, f: float) -> None:
         if self.capacity:
             i = self._n % self.capacity
-            buf = self._buf
-            buf[0, i] = t
-            buf[1, i] = x
-            buf[2, i] = f
+            rt, rx, rf = self._rows
+            rt[i] = t
+            rx[i] = x
+            rf[i] = f
             self._n += 1
 
     def _ordered(self, row: int) -> list[float]:
-        n, cap = self._n, self.capacity
+        n, cap, buf = self._n, self.capacity, self._rows[row]
         if n <= cap:
-            return [float(v) for v in self._buf[row, :n]]
+            return buf[:n].tolist()
         i = n % cap
-        return [float(v) for v in np.concatenate([self._buf[row, i:], self._buf[row, :i]])]
+        return buf[i:].tolist() + buf[:i].tolist()
 
     @property
     def time_s(self) -> list[float]:
@@ -430,12 +431,18 @@ class FeelLoop:
     @property
     def stopped(self) -> bool:
         """True once every axis has faded out and been disengaged."""
-        return all(rt.phase is Phase.STOPPED for rt in self.axes.values())
+        return self._all_in(Phase.STOPPED)
 
     @property
     def confirmed(self) -> bool:
         """True while every axis runs with the loader confirming it (READY/WATCHDOG)."""
-        return all(rt.phase is Phase.RUNNING for rt in self.axes.values())
+        return self._all_in(Phase.RUNNING)
+
+    def _all_in(self, phase: Phase) -> bool:
+        for rt in self.axes.values():  # (asked every frame: no generator)
+            if rt.sup.phase is not phase:
+                return False
+        return True
 
     # ------------------------------------------------------------------ the frame
 
@@ -515,6 +522,9 @@ class FeelLoop:
         put every axis on the safe law. A transport that is gone
         (``BusClosedError``) ends the run: it propagates to the daemon.
         """
+        if not self._pending:
+            self.tx_fail_frames = 0  # a frame with nothing to send has no failed send
+            return
         stamp = self._wall_clock() if self._wall_clock is not None else self.clock.now()
         failed = False
         for arb_id, data in self._pending:
