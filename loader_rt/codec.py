@@ -1008,7 +1008,7 @@ class Codec:
             msg = self._values(frame, data)
         except FrameError as err:
             return Reception(None, status, err.kind, False)
-        usable = status is None or status in self._usable
+        usable = status is None or status is P01Status.OK or status in self._usable
         if not usable:
             self.syncing += 1
         return Reception(msg, status, None, usable)

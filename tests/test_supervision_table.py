@@ -313,3 +313,40 @@ def test_supervision_config_from_the_profile() -> None:
     cfg = SupervisionConfig.from_profile(profile)
     assert cfg.period_s == profile.period_s and cfg.fade_out_s == profile.fade_out_s
     assert cfg.rearm_at_startup is False and cfg.rearm_attempts == 3
+
+
+# --------------------------------------------------------------------------- the steady shortcut
+
+def _full_rules(state: AxisSupervision, inp: Inputs) -> tuple[AxisSupervision, Decision]:
+    from loader_rt.feel.supervision import _supervise
+    return _supervise(CFG, state, inp)
+
+
+@pytest.mark.parametrize(("state", "inp"), list(itertools.product(STATES, INPUTS)))
+def test_steady_shortcut_decides_as_the_rules(state: str, inp: str) -> None:
+    """``supervise`` skips the rules on a steady RUNNING frame; on every table pair it
+    returns exactly what the full rules return."""
+    assert supervise(CFG, STATES[state], INPUTS[inp]) == _full_rules(STATES[state], INPUTS[inp])
+
+
+def test_steady_shortcut_every_running_frame() -> None:
+    """Every combination of the loader's bits, the data verdicts, the requests and the
+    running state's timers (attempts reset due or not, a mode mismatch timed out or not):
+    the shortcut and the full rules agree (exhaustive: a random sample would rarely hit
+    the one combination that matters)."""
+    checked = 0
+    for (engaged, mode, latched, fault, evidence, e2e_ok, tx_ok, foreign, stop, rearm, request,
+         attempts, state_mode, no_loader, running_for_s, mode_for_s) in itertools.product(
+            (True, False), (LEG, GRAD), (False, True), (False, True), list(Evidence),
+            (True, False), (True, False), (False, True), (False, True), (False, True),
+            (None, LEG, GRAD), (0, 2), (LEG, GRAD), (False, True), (0.5, 61.0), (0.1, 0.5)):
+        state = dataclasses.replace(STATES["running"], mode=state_mode, attempts=attempts,
+                                    running_since_s=NOW - running_for_s,
+                                    mode_since_s=NOW - mode_for_s)
+        lv = None if no_loader else loader(engaged=engaged, mode=mode, latched=latched,
+                                           fault=fault)
+        inp = Inputs(NOW, evidence, lv, e2e_ok=e2e_ok, tx_ok=tx_ok, foreign=foreign, stop=stop,
+                     rearm=rearm, mode=request)
+        assert supervise(CFG, state, inp) == _full_rules(state, inp), (state, inp)
+        checked += 1
+    assert checked == 2 ** 14 * 3 * 3  # 9 flags, 5 two-way choices, 2 three-way

@@ -168,13 +168,15 @@ def step(
     x = position_m
     delta_e = params.lag_a4 * state.delta_e_rad + params.lag_a5 * x
     k_b = params.bob_weight_n_per_g
-    f_spring = spring_force(params, x)
+    xs = params.table_x_m  # (spring_force and centre_gradient inlined: every frame)
+    f_spring = table_force(xs, params.table_f_n, x) if xs else params.gradient_n_per_m * x
     scale = 1.0
     if condition is None:
-        n_z = params.nz_c1_g + params.nz_c2_g_per_rad * delta_e
+        c2 = params.nz_c2_g_per_rad
+        n_z = params.nz_c1_g + c2 * delta_e
         trim_force = k_b * (params.nz_c1_g - 1.0)
-        bob_dynamic = k_b * params.nz_c2_g_per_rad * delta_e
-        k_bob = params.bob_weight_n_per_rad * params.gearing_rad_per_m
+        bob_dynamic = k_b * c2 * delta_e
+        k_bob = k_b * c2 * params.gearing_rad_per_m
     else:
         n_z = condition.n_z_g
         trim_force, bob_dynamic = condition.bob_trim_n, condition.bob_fast_n
@@ -192,7 +194,7 @@ def step(
     if abs(x) > params.x_guard_m:
         k_eff = (f_spring + bob_dynamic) / x
     else:
-        k_eff = centre_gradient(params) * scale + k_bob
+        k_eff = (centre_gradient(params) if xs else params.gradient_n_per_m) * scale + k_bob
         if condition is not None:
             offset += bob_dynamic  # continuous with the resolved form at the guard
     k_eff = max(0.0, min(params.gradient_max_n_per_m, k_eff))

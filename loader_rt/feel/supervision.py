@@ -291,6 +291,22 @@ def supervise(
     cfg: SupervisionConfig, s: AxisSupervision, inp: Inputs
 ) -> tuple[AxisSupervision, Decision]:
     """One frame of supervision for one axis (see the module docstring)."""
+    if (s.phase is Phase.RUNNING and not inp.stop and not s.attempts
+            and (inp.mode is None or inp.mode is s.mode) and inp.evidence is Evidence.FRESH
+            and inp.e2e_ok and inp.tx_ok and not inp.foreign):
+        lv = inp.loader
+        if (lv is not None and lv.engaged and lv.mode is s.mode and not lv.watchdog_latched
+                and not lv.fault):
+            # the steady frame, most of a run: exactly what the rules below decide for
+            # it (no fault, nothing to send or say), without walking them
+            return s, _quiet(Law.FEEL, s.gain, s.mode)
+    return _supervise(cfg, s, inp)
+
+
+def _supervise(
+    cfg: SupervisionConfig, s: AxisSupervision, inp: Inputs
+) -> tuple[AxisSupervision, Decision]:
+    """:func:`supervise`, every rule."""
     now = inp.now_s
     events: list[Event] = []
     control: ControlRequest | None = None
@@ -445,7 +461,8 @@ def supervise(
         return s, Decision(s.stop_law, gain, _wire(s.stop_law, s.mode), control, blend,
                            tuple(events))
 
-    law = _PHASE_LAW[s.phase]
+    phase = s.phase
+    law = Law.FEEL if phase is Phase.RUNNING or phase is Phase.ENGAGING else _PHASE_LAW[phase]
     if law is Law.SAFE and before.phase not in (Phase.SAFE, Phase.LATCHED):
         control = ControlRequest.NONE if control is None else control  # loader to gradient mode
     gain = s.gain if law is Law.FEEL else (1.0 if law is Law.SAFE else 0.0)

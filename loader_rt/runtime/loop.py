@@ -191,7 +191,7 @@ class Trace:
         return self._ordered(2)
 
 
-@dataclass
+@dataclass(slots=True)
 class AxisRuntime:
     """Everything the loop tracks for one axis."""
 
@@ -465,31 +465,33 @@ class FeelLoop:
                     "compensated" if self._law_request else mode.name.lower()) + " (bumpless)")
                 self.compensated = self._law_request
             self.mode = mode
-        timeout = self.profile.state_timeout_s
+        timeout = self.profile.state_timeout_s + 1e-12
         limit = self.profile.loader.e2e_failure_limit
+        cfg, stopping, rearm = self.supervision, self._stopping, self._rearm_requested
+        tx_ok = self.tx_fail_frames < limit
         for rt in self.axes.values():
-            if rt.state_time_s is None:
+            state_time = rt.state_time_s
+            if state_time is None:
                 evidence, age = Evidence.ABSENT, None
             else:
-                age = now - rt.state_time_s
-                evidence = Evidence.FRESH if age <= timeout + 1e-12 else Evidence.STALE
+                age = now - state_time
+                evidence = Evidence.FRESH if age <= timeout else Evidence.STALE
             # a replayed block or a second sender passes P01 in runs between breaks of
             # the sequence: e2e_failure_limit breaks within SEQUENCE_WINDOW_S are a fault
-            breaks = len(rt.breaks) >= limit and now - rt.breaks[0] <= SEQUENCE_WINDOW_S
+            br, errors = rt.breaks, rt.consecutive_errors
+            breaks = len(br) >= limit and now - br[0] <= SEQUENCE_WINDOW_S
             inputs = Inputs(
                 now_s=now, evidence=evidence, loader=rt.state,
-                e2e_ok=rt.consecutive_errors < limit and not breaks,
-                tx_ok=self.tx_fail_frames < limit,
-                foreign=rt.axis in foreign,
-                stop=self._stopping, rearm=self._rearm_requested, mode=mode,
-                state_age_s=age,
-                e2e_failures=len(rt.breaks) if breaks else rt.consecutive_errors,
+                e2e_ok=errors < limit and not breaks, tx_ok=tx_ok, foreign=rt.axis in foreign,
+                stop=stopping, rearm=rearm, mode=mode, state_age_s=age,
+                e2e_failures=len(br) if breaks else errors,
             )
-            rt.sup, decision = supervise(self.supervision, rt.sup, inputs)
+            rt.sup, decision = supervise(cfg, rt.sup, inputs)
             if law_switch and decision.law is Law.FEEL:
                 decision = dataclasses.replace(decision, blend=True)
-            for ev in decision.events:
-                self.events.add(LoopEvent(now, ev.kind, rt.axis, ev.detail))
+            if decision.events:
+                for ev in decision.events:
+                    self.events.add(LoopEvent(now, ev.kind, rt.axis, ev.detail))
             self._command(rt, decision, now)
         self._rearm_requested = False
         self.frames += 1
@@ -667,47 +669,46 @@ class FeelLoop:
 
     def _command(self, rt: AxisRuntime, d: Decision, now: float) -> None:
         """Queue what ``d`` asks for (see :class:`~loader_rt.feel.supervision.Decision`)."""
-        period = self.period_s
         if rt.blend_offset_n:
-            decay = rt.blend_rate_n_per_s * period
+            decay = rt.blend_rate_n_per_s * self.period_s
             if abs(rt.blend_offset_n) <= decay:
                 rt.blend_offset_n = 0.0
             else:
                 rt.blend_offset_n -= decay if rt.blend_offset_n > 0 else -decay
-        control = d.control
+        control, law_kind, mode = d.control, d.law, d.mode
         if control is not None and control is not ControlRequest.DISENGAGE:
-            self._queue(ControlCommand(rt.axis, control, d.mode))
-        if d.law is not Law.NONE:
-            law = self._law(rt, d)
-            x, v = (rt.state.position_m, rt.state.velocity_m_per_s) if rt.state else (0.0, 0.0)
-            target = law[0] * x + law[1] * v + law[2]
+            self._queue(ControlCommand(rt.axis, control, mode))
+        if law_kind is not Law.NONE:
+            k, b, f = self._law(rt, d)
+            state = rt.state
+            x, v = (state.position_m, state.velocity_m_per_s) if state else (0.0, 0.0)
             if d.blend:
-                self._start_blend(rt, self._rendered_now(rt) - target)
-            k, b, f = law[0], law[1], law[2] + rt.blend_offset_n
-            if d.mode is CommandMode.LEGACY:
+                self._start_blend(rt, self._rendered_now(rt) - (k * x + b * v + f))
+            f += rt.blend_offset_n
+            if mode is CommandMode.LEGACY:
                 limit = rt.params.force_limit_n
                 f = max(-limit, min(limit, f))
                 self._queue(ForceCommand(rt.axis, f))
                 rt.applied_n = f
             else:
                 # the loader renders K (x - x0) + b x' + F_ff: F here has -K x0 folded in
-                centre = rt.last_output.centre_m if (
-                    d.law is Law.FEEL and rt.last_output is not None) else 0.0
+                out = rt.last_output
+                centre = out.centre_m if law_kind is Law.FEEL and out is not None else 0.0
                 if not self._gradient(rt, d, k, b, f, f + k * centre):
                     k, b, f = rt.sent if rt.sent is not None else (k, b, f)
                 if d.blend or self.frames % self._centre_every[rt.axis] == 0:
                     self._queue(CentreCommand(rt.axis, centre))
             rt.sent = (k, b, f)
-            rt.last_rendered_n = k * x + b * v + f
-            rt.trace.add(now, x, rt.last_rendered_n)
-        if d.law is Law.NONE or d.mode is CommandMode.LEGACY:
+            rendered = rt.last_rendered_n = k * x + b * v + f
+            rt.trace.add(now, x, rendered)
+        if law_kind is Law.NONE or mode is CommandMode.LEGACY:
             rt.gradient_sent = rt.gradient_law = None  # the next GradientCmd goes out at once
         if control is ControlRequest.DISENGAGE:
-            self._queue(ControlCommand(rt.axis, control, d.mode))
+            self._queue(ControlCommand(rt.axis, control, mode))
             rt.sent = None
-        elif control is None and d.law is not Law.NONE \
+        elif control is None and law_kind is not Law.NONE \
                 and self.frames % self._control_every[rt.axis] == 0:
-            self._queue(ControlCommand(rt.axis, ControlRequest.NONE, d.mode))
+            self._queue(ControlCommand(rt.axis, ControlRequest.NONE, mode))
 
     def _gradient(self, rt: AxisRuntime, d: Decision, k: float, b: float, f: float,
                   f_ff: float) -> bool:
