@@ -439,7 +439,7 @@ class FeelLoop:
         return self._all_in(Phase.RUNNING)
 
     def _all_in(self, phase: Phase) -> bool:
-        for rt in self.axes.values():  # (asked every frame: no generator)
+        for rt in self.axes.values():  # noqa: SIM110 (every frame: no generator)
             if rt.sup.phase is not phase:
                 return False
         return True
