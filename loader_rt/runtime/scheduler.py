@@ -13,15 +13,14 @@ from __future__ import annotations
 import asyncio
 import gc
 from collections.abc import Callable
-from dataclasses import dataclass
+from typing import NamedTuple
 
 from loader_rt.runtime.clock import Ticker
 from loader_rt.runtime.timing import FrameStats
 
 
-@dataclass(frozen=True, slots=True)
-class FrameTick:
-    """The frame being run."""
+class FrameTick(NamedTuple):
+    """The frame being run (immutable; a named tuple: one is built every frame)."""
 
     index: int
     """Grid index k of this frame (deadline = t0 + k T)."""
