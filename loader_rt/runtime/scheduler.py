@@ -13,14 +13,15 @@ from __future__ import annotations
 import asyncio
 import gc
 from collections.abc import Callable
-from typing import NamedTuple
+from dataclasses import dataclass
 
 from loader_rt.runtime.clock import Ticker
 from loader_rt.runtime.timing import FrameStats
 
 
-class FrameTick(NamedTuple):
-    """The frame being run (immutable; a named tuple: one is built every frame)."""
+@dataclass(frozen=True, slots=True)
+class FrameTick:
+    """The frame being run."""
 
     index: int
     """Grid index k of this frame (deadline = t0 + k T)."""
