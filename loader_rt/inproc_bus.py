@@ -238,6 +238,11 @@ class InProcBus(BusABC):
 
     # ------------------------------------------------------------------ life cycle
 
+    def rx_ready(self) -> bool:
+        """True if ``recv(timeout=0)`` would do more than return ``None``: a frame is
+        queued, or the bus is closed (``recv`` raises). A poller's cheap test."""
+        return bool(self._rx) or not self._open
+
     @property
     def pending(self) -> int:
         """Frames queued for this bus and not yet received."""

@@ -50,6 +50,8 @@ __all__ = [
     "PlantState",
     "advance",
     "discretise",
+    "flat_span",
+    "held_law_map",
     "law_force",
     "stop_force",
 ]
@@ -104,8 +106,29 @@ class ConstantPilot:
         """Always constant."""
         return True
 
+    def flat_until(self, t0_s: float) -> tuple[float, float] | None:
+        """Constant for ever (see :func:`flat_span`)."""
+        return self.value_n, math.inf
+
 
 ZERO_PILOT = ConstantPilot(0.0)
+
+
+def flat_span(pilot: PilotForce, t0_s: float) -> tuple[float, float] | None:
+    """``(value_n, end_s)``: the pilot force is exactly ``value_n`` on ``[t0_s, end_s)``.
+
+    An optional method of a pilot input, ``flat_until(t0_s)``, with a strong meaning:
+    for every ``t0_s <= a < b < end_s``, ``force_n(a)`` and ``force_n(b)`` are
+    ``value_n`` (the same float), ``constant_between(a, b)`` is true and
+    ``breaks(a, b)`` is empty -- what :func:`advance` asks of the input before its
+    closed-form sample, so a caller may skip those calls (conservative: a shorter span
+    is always allowed). ``None`` (also for inputs without the method) promises nothing.
+    """
+    flat = getattr(pilot, "flat_until", None)
+    if flat is None:
+        return None
+    span: tuple[float, float] | None = flat(t0_s)
+    return span
 
 
 # --------------------------------------------------------------------------- parameters
@@ -471,6 +494,9 @@ _MapKey = tuple[float, float, float, float, float, int]
 _MAPS: dict[_MapKey, tuple[float, ...]] = {}
 _SEEN: set[_MapKey] = set()
 _MAPS_LIMIT = 4096
+MAPS_GENERATION = [0]
+"""Bumped whenever the map cache is cleared: a copy of a map taken with :func:`held_law_map`
+is what :func:`_sample_map` returns for its key as long as this has not changed."""
 
 
 def _sample_map(
@@ -525,8 +551,22 @@ def _sample_map(
     out = (p00, p01, p10, p11, s0, s1, *prev, bx0, bx1, bxs, bf0, bf1, bfs)
     if len(_MAPS) >= _MAPS_LIMIT:
         _MAPS.clear()
+        MAPS_GENERATION[0] += 1
     _MAPS[key] = out
     return out
+
+
+def held_law_map(
+    mass_kg: float, damping_n_s_per_m: float, k: float, c: float, span_s: float, n: int
+) -> tuple[float, ...] | None:
+    """The cached map :func:`_held_law_interval` uses for ``n`` inner steps over ``span_s``
+    (see :func:`_sample_map`), or ``None`` if it is not built yet.
+
+    A pure look-up with no side effect on the cache (unlike :func:`_sample_map`, which
+    counts a first use), for callers that run the same closed form inline and must
+    leave the cache exactly as :func:`advance` alone would.
+    """
+    return _MAPS.get((mass_kg, damping_n_s_per_m, k, c, _step_key(span_s / n), n))
 
 
 def _held_law_interval(

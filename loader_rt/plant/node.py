@@ -59,11 +59,15 @@ from loader_rt.messages import (
     LoaderState,
 )
 from loader_rt.plant.dynamics import (
+    MAPS_GENERATION,
     ZERO_PILOT,
+    Drive,
     PilotForce,
     PlantParams,
     PlantState,
     advance,
+    flat_span,
+    held_law_map,
     law_force,
     stop_force,
 )
@@ -115,7 +119,57 @@ class AxisReport:
 
 
 class _Axis:
-    __slots__ = ("axis", "force_n", "params", "pilot", "state", "sup", "tx_id")
+    """One loaded axis: hardware, supervisor, pilot, and the plant state as floats.
+
+    The state lives in plain floats (``x``, ``v``, ``law``, ``stuck``, ``t``) so the
+    lean sample path (:meth:`VirtualLoader._lean`) creates no object per sample;
+    :attr:`state` builds the :class:`PlantState` when somebody asks for it. The
+    ``d_*``, ``p_*`` and ``m_*`` slots cache what does not change between two
+    commands: the drive's coefficients, the pilot's flat span, the held-law map.
+    """
+
+    __slots__ = (
+        "_state",
+        "axis",
+        "c",
+        "d_coeffs",
+        "d_drive",
+        "d_settled_s",
+        "f",
+        "force_n",
+        "k",
+        "kstop",
+        "law",
+        "lean_advance",
+        "lean_law",
+        "lim",
+        "lim_in",
+        "m_gen",
+        "m_map",
+        "m_n",
+        "m_span",
+        "p_from",
+        "p_pilot",
+        "p_to",
+        "p_value",
+        "params",
+        "pilot",
+        "stuck",
+        "sup",
+        "t",
+        "travel",
+        "travel_in",
+        "tx_id",
+        "v",
+        "x",
+    )
+
+    _state: PlantState | None
+    x: float
+    v: float
+    law: float
+    stuck: bool
+    t: float
 
     def __init__(self, axis: Axis, params: PlantParams, sup: AxisSupervisor,
                  pilot: PilotForce, tx_id: int) -> None:
@@ -126,6 +180,137 @@ class _Axis:
         self.state = PlantState()
         self.force_n = 0.0
         self.tx_id = tx_id
+        p = params
+        # what advance() and law_force() do in closed form needs these (else: general path)
+        self.lean_law = p.slew_limit_n_per_s == math.inf
+        self.lean_advance = (self.lean_law and not p.ideal_continuous
+                             and not (p.friction_n > 0.0 or p.breakout_n > 0.0))
+        self.travel, self.kstop, self.lim = p.travel_m, p.stop_gradient_n_per_m, p.force_limit_n
+        self.travel_in = p.travel_m * (1.0 - 1e-9)  # the bounds _held_law_interval checks
+        self.lim_in = p.force_limit_n * (1.0 - 1e-9)
+        self.d_drive: Drive | None = None
+        self.d_coeffs = False
+        self.d_settled_s = math.inf
+        self.k = self.c = self.f = 0.0
+        self.m_span = math.nan
+        self.m_n = 1
+        self.m_map: tuple[float, ...] | None = None
+        self.m_gen = -1
+        self.p_pilot: PilotForce | None = None
+        self.p_from = math.inf
+        self.p_to = -math.inf
+        self.p_value = 0.0
+
+    @property
+    def state(self) -> PlantState:
+        s = self._state
+        if s is None:
+            s = self._state = PlantState(self.x, self.v, self.law, self.stuck, self.t)
+        return s
+
+    @state.setter
+    def state(self, s: PlantState) -> None:
+        self._state = s
+        self.x, self.v, self.law = s.position_m, s.velocity_m_per_s, s.law_force_n
+        self.stuck, self.t = s.stuck, s.time_s
+
+    def set_drive(self, drive: Drive) -> None:
+        """Cache what ``drive`` renders once its fade is over (coefficients, map)."""
+        self.d_drive = drive
+        dbm = self.params.dead_band_m
+        # a dead band makes the coefficients depend on x: general path (as advance does)
+        self.d_coeffs = not (dbm > 0.0 and (drive.target.dead_band or drive.start.dead_band))
+        if self.d_coeffs:
+            self.k, self.c, self.f = drive.target.coefficients(0.0, dbm)
+        self.d_settled_s = -math.inf if drive.fade_s <= 0.0 else math.inf
+        self.m_span = math.nan
+        self.m_map = None
+
+    def settled(self, t_s: float) -> bool:
+        """True if the drive is its target law from ``t_s`` on: no fade left in any
+        interval starting at ``t_s`` and the blend weight exactly 1 at every later
+        instant (both tests are monotone in ``t_s``, so the first success is cached)."""
+        if t_s >= self.d_settled_s:
+            return True
+        d = self.d_drive
+        assert d is not None
+        if t_s >= d.fade_start_s + d.fade_s and (t_s - d.fade_start_s) / d.fade_s >= 1.0:
+            self.d_settled_s = t_s
+            return True
+        return False
+
+    def advance(self, t0: float, t1: float, gen: int) -> None:
+        """:func:`advance` of the state from ``t0`` to ``t1``, bit for bit: its closed-form
+        held-law sample inline when every condition it checks holds, else the call."""
+        sup_drive = self.sup.drive
+        if sup_drive is not self.d_drive:
+            self.set_drive(sup_drive)
+        if self.lean_advance and self.d_coeffs and not self.stuck and self.settled(t0):
+            if not (self.pilot is self.p_pilot and self.p_from <= t0 and t1 < self.p_to):
+                self._refresh_pilot(t0)
+            if self.pilot is self.p_pilot and self.p_from <= t0 and t1 < self.p_to:
+                span = t1 - t0
+                mp = self.m_map
+                if span != self.m_span or gen != self.m_gen or mp is None:
+                    p = self.params
+                    n = max(1, math.ceil(span / p.inner_step_s - 1e-6))
+                    mp = held_law_map(p.mass_kg, p.hardware_damping_n_s_per_m, self.k,
+                                      self.c, span, n)
+                    if mp is None:  # not built yet: advance() counts its use
+                        self.state = advance(self.state, p, sup_drive, self.pilot, t0, t1)
+                        self.m_span = span
+                        self.m_gen = gen
+                        self.m_map = held_law_map(p.mass_kg, p.hardware_damping_n_s_per_m,
+                                                  self.k, self.c, span, n)
+                        return
+                    self.m_span, self.m_gen, self.m_map = span, gen, mp
+                x, v = self.x, self.v
+                k, c, f = self.k, self.c, self.f
+                u = self.p_value - f
+                ax, av, au = abs(x), abs(v), abs(u)
+                if (mp[12] * ax + mp[13] * av + mp[14] * au <= self.travel_in
+                        and abs(f) + mp[15] * ax + mp[16] * av + mp[17] * au <= self.lim_in):
+                    self.x = mp[0] * x + mp[1] * v + mp[4] * u
+                    self.v = mp[2] * x + mp[3] * v + mp[5] * u
+                    if k == 0.0 and c == 0.0:
+                        self.law = f
+                    else:
+                        xl = mp[6] * x + mp[7] * v + mp[10] * u
+                        vl = mp[8] * x + mp[9] * v + mp[11] * u
+                        self.law = k * xl + c * vl + f
+                    self.t = t1
+                    self._state = None
+                    return
+        self.state = advance(self.state, self.params, sup_drive, self.pilot, t0, t1)
+
+    def _refresh_pilot(self, t0: float) -> None:
+        span = flat_span(self.pilot, t0)
+        if span is None:
+            self.p_pilot = None
+        else:
+            self.p_pilot, self.p_from = self.pilot, t0
+            self.p_value, self.p_to = span
+
+    def law_now(self, t: float) -> float:
+        """:func:`law_force` at ``t`` (the state's own), bit for bit."""
+        sup_drive = self.sup.drive
+        if sup_drive is not self.d_drive:
+            self.set_drive(sup_drive)
+        if self.lean_law and self.d_coeffs and not self.stuck and self.settled(t):
+            # law_force with no slew limit: the law clipped to the force limit
+            f_law = self.k * self.x + self.c * self.v + self.f
+            lim = self.lim
+            return lim if f_law > lim else -lim if f_law < -lim else f_law
+        return law_force(self.state, self.params, sup_drive, t)
+
+    def stop_force_n(self) -> float:
+        """:func:`stop_force` at the state's position."""
+        x, travel = self.x, self.travel
+        if x > travel:
+            return self.kstop * (x - travel)
+        if x < -travel:
+            return self.kstop * (x + travel)
+        return 0.0
 
 
 class VirtualLoader:
@@ -214,6 +399,8 @@ class VirtualLoader:
         self.tx_frames = 0
         self.samples = 0
         self.last_sample_s: float | None = None
+        ready = getattr(bus, "rx_ready", None)
+        self._rx_ready: Callable[[], bool] | None = ready if callable(ready) else None
 
     # ------------------------------------------------------------------ public
 
@@ -242,45 +429,49 @@ class VirtualLoader:
         t_rel = now_s - self._origin_s
         t_prev = self._inner_index * self.inner_step_s
         axes = self._axes
-        # 1. receive (frames are taken as arrived at this sample)
-        recv = self.bus.recv
-        while (frame := recv(timeout=0)) is not None:
-            if frame.is_error_frame or frame.is_remote_frame:
-                self.rx_errors["error_frame" if frame.is_error_frame else "remote_frame"] += 1
-                continue
-            self._receive(frame.arbitration_id, bytes(frame.data), extended=frame.is_extended_id)
+        # 1. receive (frames are taken as arrived at this sample); a bus that can say
+        # it has nothing for us (the in-process bus) spares the empty recv
+        ready = self._rx_ready
+        if ready is None or ready():
+            recv = self.bus.recv
+            while (frame := recv(timeout=0)) is not None:
+                if frame.is_error_frame or frame.is_remote_frame:
+                    self.rx_errors["error_frame" if frame.is_error_frame else "remote_frame"] += 1
+                    continue
+                self._receive(frame.arbitration_id, bytes(frame.data), extended=frame.is_extended_id)
         # 2. integrate with the laws that held since the previous sample
         if self._started:
             steps = round((t_rel - t_prev) / self.inner_step_s)
             if steps > 0:
                 self._inner_index += steps
                 t_now = self._inner_index * self.inner_step_s
+                gen = MAPS_GENERATION[0]
                 for a in axes.values():
-                    a.state = advance(a.state, a.params, a.sup.drive, a.pilot, t_prev, t_now)
+                    a.advance(t_prev, t_now, gen)
         else:
             self._started = True
             self._inner_index = round(t_rel / self.inner_step_s)
         t_now = self._inner_index * self.inner_step_s
         # 3. E2E results in arrival order; commands due now act from now on
         pending = self._pending
-        for ax, maybe in self._inbox:
-            a = axes[ax]
-            if maybe is None:
-                a.sup.frame_error(t_now, self._law_now(a, t_now))
-                continue
-            if isinstance(maybe, str):  # "foreign" (own state id) or "conflict" (command id)
-                where = self.codec.message_name(a.tx_id) if maybe == "foreign" else \
-                    "a command id (same alive counter, other content)"
-                a.sup.foreign_sender(t_now, self._law_now(a, t_now), where)
-                continue
-            a.sup.frame_ok()
-            pending.append((t_rel + self._delay_s, ax, maybe))
-        self._inbox.clear()
+        if self._inbox:
+            for ax, maybe in self._inbox:
+                a = axes[ax]
+                if maybe is None:
+                    a.sup.frame_error(t_now, a.law_now(t_now))
+                    continue
+                if isinstance(maybe, str):  # "foreign" (own state id) or "conflict" (command id)
+                    where = self.codec.message_name(a.tx_id) if maybe == "foreign" else \
+                        "a command id (same alive counter, other content)"
+                    a.sup.foreign_sender(t_now, a.law_now(t_now), where)
+                    continue
+                a.sup.frame_ok()
+                pending.append((t_rel + self._delay_s, ax, maybe))
+            self._inbox.clear()
         while pending and pending[0][0] <= t_rel + 1e-9:
             _, ax, msg = pending.popleft()
             a = axes[ax]
-            a.sup.command(msg, t_now, self._law_now(a, t_now),
-                          a.state.position_m, a.state.velocity_m_per_s)
+            a.sup.command(msg, t_now, a.law_now(t_now), a.x, a.v)
         # 4. watchdog, report (every state_every-th sample since the origin)
         # a state at the first sample of each slot of state_every samples: the
         # multiples of state_every in a lockstep; a skipped sample in real time
@@ -291,11 +482,10 @@ class VirtualLoader:
         observer = self.observer
         for a in axes.values():
             if a.sup.watchdog_expired(t_now):
-                a.sup.tick(t_now, self._law_now(a, t_now))
-            f_law = self._law_now(a, t_now)
-            a.force_n = f_law + stop_force(a.params, a.state.position_m)
+                a.sup.tick(t_now, a.law_now(t_now))
+            a.force_n = a.law_now(t_now) + a.stop_force_n()
             if observer is not None:
-                observer(a.axis, now_s, a.state.position_m, a.force_n)
+                observer(a.axis, now_s, a.x, a.force_n)
             if report:
                 self._send(a, now_s)
         self.samples += 1
@@ -306,7 +496,7 @@ class VirtualLoader:
         a = self._ax(axis)
         s, sup = a.state, a.sup
         t = self._inner_index * self.inner_step_s
-        f_law = self._law_now(a, t)
+        f_law = a.law_now(t)
         return AxisReport(
             axis=axis,
             time_s=t,
@@ -333,9 +523,6 @@ class VirtualLoader:
             return self._axes[axis]
         except KeyError:
             raise ConfigError(f"axis {axis.label!r} is not loaded by this virtual loader") from None
-
-    def _law_now(self, a: _Axis, t: float) -> float:
-        return law_force(a.state, a.params, a.sup.drive, t)
 
     def _receive(self, arb_id: int, data: bytes, *, extended: bool = False) -> None:
         self.rx_frames += 1
@@ -366,11 +553,11 @@ class VirtualLoader:
             self._inbox.append((msg.axis, msg))
 
     def _send(self, a: _Axis, now_s: float) -> None:
-        s, sup = a.state, a.sup
+        sup = a.sup
         msg = LoaderState(
             axis=a.axis,
-            position_m=s.position_m,
-            velocity_m_per_s=s.velocity_m_per_s,
+            position_m=a.x,
+            velocity_m_per_s=a.v,
             force_n=a.force_n,
             engaged=sup.engaged,
             mode=sup.mode,

@@ -70,6 +70,12 @@ class Step:
         """True unless the step falls inside ``(t0_s, t1_s)``."""
         return not (t0_s < self.t_step_s < t1_s)
 
+    def flat_until(self, t0_s: float) -> tuple[float, float] | None:
+        """0 until the step, the amplitude after it (see :func:`~loader_rt.plant.dynamics.flat_span`)."""
+        if t0_s >= self.t_step_s:
+            return self.amplitude_n, math.inf
+        return 0.0, self.t_step_s
+
 
 @dataclass(frozen=True, slots=True)
 class Sine:
@@ -96,6 +102,10 @@ class Sine:
     def constant_between(self, t0_s: float, t1_s: float) -> bool:
         """Only before it starts."""
         return t1_s <= self.start_s or self.amplitude_n == 0.0
+
+    def flat_until(self, t0_s: float) -> tuple[float, float] | None:
+        """0 before the start, then nothing promised (``0 sin`` may be ``-0.0``)."""
+        return (0.0, self.start_s) if t0_s < self.start_s else None
 
 
 @dataclass(frozen=True, slots=True)
@@ -132,6 +142,18 @@ class Chirp:
     def constant_between(self, t0_s: float, t1_s: float) -> bool:
         """Only outside the sweep."""
         return t1_s <= self.start_s or t0_s >= self.start_s + self.duration_s
+
+    def flat_until(self, t0_s: float) -> tuple[float, float] | None:
+        """0 before the sweep and after it (both of :meth:`force_n`'s and
+        :meth:`constant_between`'s tests of the end hold from ``t0_s`` on)."""
+        if self.duration_s <= 0.0:
+            return None
+        if t0_s < self.start_s:
+            return 0.0, self.start_s
+        if (t0_s >= self.start_s + self.duration_s
+                and t0_s - self.start_s >= self.duration_s):
+            return 0.0, math.inf
+        return None
 
 
 @dataclass(frozen=True, slots=True)
@@ -176,6 +198,15 @@ class RecordedProfile:
         i0 = max(0, bisect.bisect_right(ts, t0_s) - 1)
         i1 = min(len(ts) - 1, bisect.bisect_left(ts, t1_s))
         return all(f == fs[i0] for f in fs[i0:i1 + 1])
+
+    def flat_until(self, t0_s: float) -> tuple[float, float] | None:
+        """The first value before the first sample, the last one after the last."""
+        ts, fs = self.times_s, self.forces_n
+        if t0_s >= ts[-1]:
+            return fs[-1], math.inf
+        if t0_s < ts[0]:
+            return fs[0], ts[0]
+        return None
 
 
 def read_profile_csv(path: str | Path) -> RecordedProfile:

@@ -19,13 +19,14 @@ decode of a state frame of every sample would give.
 
 from __future__ import annotations
 
+import math
 from array import array
 from collections.abc import Callable
 
 from loader_rt.bus import Bus
 from loader_rt.codec import Codec
 from loader_rt.messages import Axis, LoaderState
-from loader_rt.plant.dynamics import PilotForce
+from loader_rt.plant.dynamics import PilotForce, flat_span
 from loader_rt.plant.node import VirtualLoader
 from loader_rt.runtime.clock import SimulatedClock
 
@@ -78,6 +79,19 @@ class Shifted:
 
     def constant_between(self, t0_s: float, t1_s: float) -> bool:
         return self.pilot.constant_between(t0_s - self.delay_s, t1_s - self.delay_s)
+
+    def flat_until(self, t0_s: float) -> tuple[float, float] | None:
+        # the inner input is asked at t - delay_s: the end moves by the delay, less a
+        # margin far above the rounding of that subtraction, so that t < end implies
+        # t - delay_s < the inner end (flat_span's promise holds exactly)
+        d = self.delay_s
+        span = flat_span(self.pilot, t0_s - d)
+        if span is None:
+            return None
+        value, end = span
+        if end == math.inf:
+            return value, end
+        return value, end + d - 1e-9 * (1.0 + abs(end) + abs(d))
 
 
 class SimWorld:
