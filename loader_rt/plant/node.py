@@ -217,14 +217,16 @@ class _Axis:
     def set_drive(self, drive: Drive) -> None:
         """Cache what ``drive`` renders once its fade is over (coefficients, map)."""
         self.d_drive = drive
+        k_was, c_was = self.k, self.c
         dbm = self.params.dead_band_m
         # a dead band makes the coefficients depend on x: general path (as advance does)
         self.d_coeffs = not (dbm > 0.0 and (drive.target.dead_band or drive.start.dead_band))
         if self.d_coeffs:
             self.k, self.c, self.f = drive.target.coefficients(0.0, dbm)
         self.d_settled_s = -math.inf if drive.fade_s <= 0.0 else math.inf
-        self.m_span = math.nan
-        self.m_map = None
+        if not self.d_coeffs or (self.k, self.c) != (k_was, c_was):
+            self.m_span = math.nan  # the held-law map depends on k and c only
+            self.m_map = None
 
     def settled(self, t_s: float) -> bool:
         """True if the drive is its target law from ``t_s`` on: no fade left in any
@@ -384,6 +386,7 @@ class VirtualLoader:
                 self._rx_axis[self.codec.frame_id(kind, ax)] = ax
         # ids only this loader transmits: a frame received on one is a second sender
         self._own_ids = {a.tx_id: ax for ax, a in self._axes.items()}
+        self._axis_list = tuple(self._axes.values())
         self.foreign_frames = 0
         self._delay_s = profile.loader.transport_delay_s
         self._pending: deque[tuple[float, Axis, Command]] = deque()
@@ -424,6 +427,139 @@ class VirtualLoader:
         ``now_s`` and, on a reporting sample, sends one ``LoaderState`` per axis
         stamped ``now_s``.
         """
+        self._sample(now_s, None)
+
+    def run_samples(
+        self,
+        times_s: Sequence[float],
+        *,
+        before_send: Callable[[float], None] | None = None,
+        after_send: Callable[[float], None] | None = None,
+    ) -> None:
+        """The samples at ``times_s`` (increasing), bit for bit ``sample(t)`` for each.
+
+        For a caller that knows nothing reaches the loader's bus between them except
+        what it checks here (the simulated world between two feel-computer frames):
+        while the bus has nothing queued, no command is due, no watchdog runs out and
+        every axis stays in the held-law regime of its settled drive with a flat pilot
+        force (no fade, stop, limit, friction, dead band, pilot break), a run of
+        samples goes through one tight loop that carries the state in floats; any
+        other sample goes through :meth:`sample`'s own code. Needs a bus with
+        ``rx_ready()`` (the in-process bus) for the tight loop; any bus works.
+
+        Parameters
+        ----------
+        times_s
+            Sample instants, as :meth:`sample` takes them.
+        before_send
+            Called with the sample instant before the state frames of a reporting
+            sample are sent (a simulated world sets its clock there).
+        after_send
+            Called with the sample instant after a sample that sent frames.
+        """
+        i, n = 0, len(times_s)
+        while i < n:
+            i = self._run_lean(times_s, i, before_send, after_send)
+            if i < n:
+                t = times_s[i]
+                sent = self.tx_frames
+                self._sample(t, before_send)
+                if after_send is not None and self.tx_frames != sent:
+                    after_send(t)
+                i += 1
+
+    def _run_lean(self, times_s: Sequence[float], i: int,
+                  before_send: Callable[[float], None] | None,
+                  after_send: Callable[[float], None] | None) -> int:
+        """Run ``times_s[i:]`` through the tight loop while it applies; return the index of
+        the first sample it did not run. Every test below is one that :meth:`_sample` (and
+        the functions it calls) would make, evaluated with the same floats, before any
+        state changes for that sample."""
+        rx_ready, origin = self._rx_ready, self._origin_s
+        if rx_ready is None or origin is None or not self._started or self._inbox:
+            return i
+        axes = self._axis_list
+        gen = MAPS_GENERATION[0]
+        for a in axes:
+            drive = a.sup.drive
+            if drive is not a.d_drive:
+                a.set_drive(drive)
+            if (not (a.lean_advance and a.d_coeffs) or a.stuck or a.m_map is None
+                    or a.m_gen != gen or a.p_pilot is not a.pilot):
+                return i
+        h, period, every = self.inner_step_s, self.period_s, self.state_every
+        pending = self._pending
+        due = pending[0][0] if pending else math.inf
+        observer = self.observer
+        idx = self._inner_index
+        j, n = i, len(times_s)
+        while j < n:
+            now_s = times_s[j]
+            if rx_ready():
+                break
+            t_rel = now_s - origin
+            t_prev = idx * h
+            steps = round((t_rel - t_prev) / h)
+            if steps <= 0 or due <= t_rel + 1e-9:
+                break
+            t_now = (idx + steps) * h
+            span = t_now - t_prev
+            for a in axes:
+                mp = a.m_map
+                assert mp is not None
+                sup = a.sup
+                if (span != a.m_span or t_prev < a.d_settled_s or a.p_from > t_prev
+                        or t_now >= a.p_to
+                        or (sup.engaged and not sup.latched and sup.last_command_s is not None
+                            and t_now - sup.last_command_s
+                            >= sup.loader.watchdog_timeout_s - 1e-12)):
+                    break
+                ax, av, au = abs(a.x), abs(a.v), abs(a.p_value - a.f)
+                if (mp[12] * ax + mp[13] * av + mp[14] * au > a.travel_in
+                        or abs(a.f) + mp[15] * ax + mp[16] * av + mp[17] * au > a.lim_in):
+                    break
+            else:
+                # 2. advance: _held_law_interval's closed form (as _Axis.advance)
+                for a in axes:
+                    mp = a.m_map
+                    assert mp is not None
+                    x, v, k, c, f = a.x, a.v, a.k, a.c, a.f
+                    u = a.p_value - f
+                    a.x = mp[0] * x + mp[1] * v + mp[4] * u
+                    a.v = mp[2] * x + mp[3] * v + mp[5] * u
+                    if k == 0.0 and c == 0.0:
+                        a.law = f
+                    else:
+                        a.law = (k * (mp[6] * x + mp[7] * v + mp[10] * u)
+                                 + c * (mp[8] * x + mp[9] * v + mp[11] * u) + f)
+                    a.t = t_now
+                    a._state = None
+                self._inner_index = idx = idx + steps
+                # 4. report (no command, no watchdog: checked above)
+                slot = round(t_rel / period) // every
+                report = slot != self._state_slot
+                self._state_slot = slot
+                if report and before_send is not None:
+                    before_send(now_s)
+                for a in axes:
+                    f_law = a.k * a.x + a.c * a.v + a.f  # law_force, no slew limit
+                    lim = a.lim
+                    f_law = lim if f_law > lim else -lim if f_law < -lim else f_law
+                    a.force_n = f_law + a.stop_force_n()
+                    if observer is not None:
+                        observer(a.axis, now_s, a.x, a.force_n)
+                    if report:
+                        self._send(a, now_s)
+                self.samples += 1
+                self.last_sample_s = now_s
+                if report and axes and after_send is not None:
+                    after_send(now_s)
+                j += 1
+                continue
+            break
+        return j
+
+    def _sample(self, now_s: float, before_send: Callable[[float], None] | None) -> None:
         if self._origin_s is None:
             self._origin_s = now_s
         t_rel = now_s - self._origin_s
@@ -480,6 +616,8 @@ class VirtualLoader:
         report = slot != self._state_slot
         self._state_slot = slot
         observer = self.observer
+        if report and before_send is not None:
+            before_send(now_s)
         for a in axes.values():
             if a.sup.watchdog_expired(t_now):
                 a.sup.tick(t_now, a.law_now(t_now))

@@ -136,17 +136,67 @@ class SimWorld:
                 tr.add(t_s, qx(position_m), qf(force_n))
 
             loader.observer = observe
+        self._observe = loader.observer if tap is not None else None
+        ready = getattr(tap, "rx_ready", None)
+        self._tap_ready: Callable[[], bool] | None = ready if callable(ready) else None
 
     def _run_until(self, t_s: float, *, inclusive: bool) -> None:
         limit = t_s + _EPS_S if inclusive else t_s - _EPS_S
         period, clock, sample, drain = self.period_s, self.clock, self.loader.sample, self.drain_tap
         k = self._k
+        if self._batchable():
+            times: list[float] = []
+            while (t := k * period) <= limit:
+                times.append(t)
+                k += 1
+            if not times:
+                return
+            if self._tap_ready is not None and self._tap_ready():
+                # frames already on the tap are stamped with the first sample (as below)
+                clock.set(max(times[0], clock.now()))
+                sample(times[0])
+                self._k += 1
+                drain(times[0])
+                times = times[1:]
+            if times:
+                self.loader.run_samples(times, before_send=self._set_clock,
+                                        after_send=self._drain_at if self.tap is not None
+                                        else None)
+                clock.set(max(times[-1], clock.now()))
+            self._k = k
+            return
         while (t := k * period) <= limit:
             clock.set(max(t, clock.now()))
             sample(t)
             k += 1
             self._k = k
             drain(t)
+
+    def _batchable(self) -> bool:
+        """True if the loader's samples may run as a batch (:meth:`VirtualLoader.run_samples`)
+        with the same results as one :meth:`~VirtualLoader.sample` call each, the clock
+        set before each and the tap drained after each.
+
+        In the lockstep nothing but the loader sends while it samples, so the tap holds
+        frames only after a sample that sent some (or at the start, checked); the clock
+        is read only by a bus that stamps from it (set before the loader's sends) and by
+        the sink (set before each drain). Not batched: a loader whose ``sample`` was
+        replaced (a test's or the fault campaign's wrapper), an observer other than the
+        world's own, or a tap that cannot say whether it holds frames.
+        """
+        loader = self.loader
+        return (getattr(loader.sample, "__func__", None) is VirtualLoader.sample
+                and (loader.observer is None or loader.observer is self._observe)
+                and (self.tap is None or self._tap_ready is not None))
+
+    def _set_clock(self, t_s: float) -> None:
+        clock = self.clock
+        clock.set(max(t_s, clock.now()))
+
+    def _drain_at(self, t_s: float) -> None:
+        clock = self.clock
+        clock.set(max(t_s, clock.now()))
+        self.drain_tap(t_s)
 
     def advance_before(self, t_s: float) -> None:
         """Run every loader sample strictly before ``t_s``."""
