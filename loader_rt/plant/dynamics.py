@@ -53,6 +53,7 @@ __all__ = [
     "flat_span",
     "held_law_map",
     "law_force",
+    "reset_map_cache",
     "stop_force",
 ]
 
@@ -554,6 +555,19 @@ def _sample_map(
         MAPS_GENERATION[0] += 1
     _MAPS[key] = out
     return out
+
+
+def reset_map_cache() -> None:
+    """Forget every held-law map (and which laws were seen once).
+
+    :func:`advance` integrates the first sample of a new law step by step and the
+    later ones with the cached closed form (equal up to rounding), so a run's last
+    bits depend on the laws seen earlier in the process; two runs compared bit for
+    bit start from here.
+    """
+    _MAPS.clear()
+    _SEEN.clear()
+    MAPS_GENERATION[0] += 1
 
 
 def held_law_map(

@@ -172,7 +172,7 @@ class _Axis:
     t: float
 
     def __init__(self, axis: Axis, params: PlantParams, sup: AxisSupervisor,
-                 pilot: PilotForce, tx_id: int) -> None:
+                 pilot: PilotForce, tx_id: int, *, lean: bool = True) -> None:
         self.axis = axis
         self.params = params
         self.sup = sup
@@ -182,7 +182,7 @@ class _Axis:
         self.tx_id = tx_id
         p = params
         # what advance() and law_force() do in closed form needs these (else: general path)
-        self.lean_law = p.slew_limit_n_per_s == math.inf
+        self.lean_law = lean and p.slew_limit_n_per_s == math.inf
         self.lean_advance = (self.lean_law and not p.ideal_continuous
                              and not (p.friction_n > 0.0 or p.breakout_n > 0.0))
         self.travel, self.kstop, self.lim = p.travel_m, p.stop_gradient_n_per_m, p.force_limit_n
@@ -338,6 +338,10 @@ class VirtualLoader:
         of the profile: one state per ``loader.state_period_s``, or per frame ``T``).
     observer
         Called with every sample of every axis (see :data:`SampleObserver`).
+    lean
+        Take the lean paths (closed forms inline, :meth:`run_samples`'s tight loop)
+        wherever they give the same floats as the general code (default). ``False``
+        runs the general code only: the reference the lean paths are tested against.
     """
 
     def __init__(
@@ -351,8 +355,10 @@ class VirtualLoader:
         time_origin_s: float | None = None,
         state_every: int | None = None,
         observer: SampleObserver | None = None,
+        lean: bool = True,
     ) -> None:
         self.profile = profile
+        self.lean = lean
         self.state_every = state_every if state_every is not None else state_samples(profile)
         if self.state_every < 1:
             raise ConfigError(f"state_every must be >= 1, got {self.state_every!r}")
@@ -379,6 +385,7 @@ class VirtualLoader:
                 AxisSupervisor(profile.loader, profile.mode, axis=cfg),
                 pilots.get(ax, ZERO_PILOT),
                 self.codec.frame_id(LoaderState, ax),
+                lean=lean,
             )
         self._rx_axis: dict[int, Axis] = {}
         for ax in Axis:
@@ -401,6 +408,8 @@ class VirtualLoader:
         self.rx_commands = 0
         self.tx_frames = 0
         self.samples = 0
+        self.tight_samples = 0
+        """Samples that :meth:`run_samples` ran in its tight loop (diagnostics, tests)."""
         self.last_sample_s: float | None = None
         ready = getattr(bus, "rx_ready", None)
         self._rx_ready: Callable[[], bool] | None = ready if callable(ready) else None
@@ -476,7 +485,8 @@ class VirtualLoader:
         the functions it calls) would make, evaluated with the same floats, before any
         state changes for that sample."""
         rx_ready, origin = self._rx_ready, self._origin_s
-        if rx_ready is None or origin is None or not self._started or self._inbox:
+        if (rx_ready is None or origin is None or not self._started or self._inbox
+                or not self.lean):
             return i
         axes = self._axis_list
         gen = MAPS_GENERATION[0]
@@ -557,6 +567,7 @@ class VirtualLoader:
                 j += 1
                 continue
             break
+        self.tight_samples += j - i
         return j
 
     def _sample(self, now_s: float, before_send: Callable[[float], None] | None) -> None:

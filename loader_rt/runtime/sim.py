@@ -100,6 +100,10 @@ class SimWorld:
     With a ``tap``, every loader sample of every axis is traced (``traces``),
     quantised at the DBC's ``LoaderState`` resolution, whether or not the loader
     sent a state frame at that sample.
+
+    ``batch`` (default): the loader samples between two deadlines run as one
+    :meth:`VirtualLoader.run_samples` call where that gives the same results
+    (see :meth:`_batchable`); ``False``: one ``sample`` call each (the reference).
     """
 
     def __init__(
@@ -111,8 +115,10 @@ class SimWorld:
         sink: FrameSink | None = None,
         codec: Codec | None = None,
         trace_limit: int = 2_000_000,
+        batch: bool = True,
     ) -> None:
         self.loader = loader
+        self.batch = batch
         self.clock = clock
         self.tap = tap
         self.sink = sink
@@ -185,7 +191,7 @@ class SimWorld:
         world's own, or a tap that cannot say whether it holds frames.
         """
         loader = self.loader
-        return (getattr(loader.sample, "__func__", None) is VirtualLoader.sample
+        return (self.batch and getattr(loader.sample, "__func__", None) is VirtualLoader.sample
                 and (loader.observer is None or loader.observer is self._observe)
                 and (self.tap is None or self._tap_ready is not None))
 
