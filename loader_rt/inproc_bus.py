@@ -89,6 +89,25 @@ def _frame(msg: Message, timestamp: float, channel: Any, is_rx: bool) -> Message
     return m
 
 
+def _data_frame(msg: tuple[int, bytes], timestamp: float, channel: Any, is_rx: bool) -> Message:
+    """:func:`_frame` of ``make_frame(arbitration_id, data)`` (a classic standard frame)."""
+    arbitration_id, data = msg
+    m = _new_message(Message)
+    m.timestamp = timestamp
+    m.arbitration_id = arbitration_id
+    m.is_extended_id = False
+    m.is_remote_frame = False
+    m.is_error_frame = False
+    m.channel = channel
+    m.dlc = len(data)
+    m.data = bytearray(data)
+    m.is_fd = False
+    m.is_rx = is_rx
+    m.bitrate_switch = False
+    m.error_state_indicator = False
+    return m
+
+
 class InProcBus(BusABC):
     """An in-process bus on ``channel`` (see the module docstring).
 
@@ -148,12 +167,28 @@ class InProcBus(BusABC):
         ``receive_own_messages``); ``timeout`` is accepted and unused (never blocks)."""
         if not self._open:
             raise CanOperationError("Cannot operate on a closed bus")
+        self._deliver(msg, self._stamp(msg.timestamp), _frame)
+
+    def send_data(self, arbitration_id: int, data: bytes, timestamp: float = 0.0) -> None:
+        """``send(make_frame(arbitration_id, data, timestamp=timestamp))`` without the
+        intermediate message: a classic frame, standard id, ``dlc = len(data)``.
+
+        The receivers get exactly the frames :meth:`send` would give them (same fields,
+        same stamps, same filters and queue limits); a sender's fast path.
+        """
+        if not self._open:
+            raise CanOperationError("Cannot operate on a closed bus")
+        self._deliver((arbitration_id, data), self._stamp(timestamp), _data_frame)
+
+    def _stamp(self, sender_stamp: float) -> float:
         if self._clock is not None:
-            stamp = self._clock()
-        elif self.preserve_timestamps:
-            stamp = msg.timestamp
-        else:
-            stamp = time.time()
+            return self._clock()
+        if self.preserve_timestamps:
+            return sender_stamp
+        return time.time()
+
+    def _deliver(self, msg: Any, stamp: float,
+                 make: Callable[[Any, float, Any, bool], Message]) -> None:
         chan = self._channel
         name = chan.name
         shared: Message | None = None
@@ -162,10 +197,10 @@ class InProcBus(BusABC):
             if member is self:
                 if not self.receive_own_messages:
                     continue
-                frame = _frame(msg, stamp, name, False)
+                frame = make(msg, stamp, name, False)
             else:
                 if shared is None:
-                    shared = _frame(msg, stamp, name, True)
+                    shared = make(msg, stamp, name, True)
                 frame = shared
             if member._filters is not None and not member._matches_filters(frame):
                 continue
@@ -179,6 +214,15 @@ class InProcBus(BusABC):
                 chan.cond.notify_all()
         if full:
             raise CanOperationError("Could not send message to one or more recipients")
+
+    def discard_rx(self) -> int:
+        """Drop every queued frame (what receiving them all and ignoring them does);
+        the number dropped. Raises on a closed bus, as :meth:`recv` does."""
+        if not self._open:
+            raise CanOperationError("Cannot operate on a closed bus")
+        n = len(self._rx)
+        self._rx.clear()
+        return n
 
     # ------------------------------------------------------------------ receive
 

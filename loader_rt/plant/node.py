@@ -413,6 +413,9 @@ class VirtualLoader:
         self.last_sample_s: float | None = None
         ready = getattr(bus, "rx_ready", None)
         self._rx_ready: Callable[[], bool] | None = ready if callable(ready) else None
+        send_data = getattr(bus, "send_data", None)
+        self._send_data: Callable[[int, bytes, float], None] | None = (
+            send_data if callable(send_data) else None)
 
     # ------------------------------------------------------------------ public
 
@@ -501,6 +504,10 @@ class VirtualLoader:
         pending = self._pending
         due = pending[0][0] if pending else math.inf
         observer = self.observer
+        if len(axes) == 1:
+            j = self._run_lean_one(axes[0], times_s, i, due, before_send, after_send)
+            self.tight_samples += j - i
+            return j
         idx = self._inner_index
         j, n = i, len(times_s)
         while j < n:
@@ -569,6 +576,95 @@ class VirtualLoader:
             break
         self.tight_samples += j - i
         return j
+
+    def _run_lean_one(self, a: _Axis, times_s: Sequence[float], i: int, due: float,
+                      before_send: Callable[[float], None] | None,
+                      after_send: Callable[[float], None] | None) -> int:
+        """:meth:`_run_lean` for one axis, its state and constants in locals (the same
+        tests and the same floats; written back before anything can look at them)."""
+        rx_ready, origin = self._rx_ready, self._origin_s
+        assert rx_ready is not None and origin is not None
+        mp = a.m_map
+        assert mp is not None
+        m0, m1, m2, m3, m4, m5 = mp[:6]  # A^n, S_n g (A^(n-1), S_(n-1) g: _write_back)
+        b0, b1, b2, b3, b4, b5 = mp[12:]
+        k, c, f, lim, travel, kstop = a.k, a.c, a.f, a.lim, a.travel, a.kstop
+        u = a.p_value - f
+        au, af = abs(u), abs(f)
+        travel_in, lim_in = a.travel_in, a.lim_in
+        span, settled, p_from, p_to = a.m_span, a.d_settled_s, a.p_from, a.p_to
+        sup = a.sup
+        armed = sup.engaged and not sup.latched and sup.last_command_s is not None
+        last = sup.last_command_s if sup.last_command_s is not None else 0.0
+        wd_s = sup.loader.watchdog_timeout_s - 1e-12
+        h, period, every = self.inner_step_s, self.period_s, self.state_every
+        observer, axis = self.observer, a.axis
+        idx, slot_was = self._inner_index, self._state_slot
+        x, v = a.x, a.v
+        x_was = v_was = 0.0
+        t_now = a.t
+        j, n = i, len(times_s)
+        while j < n:
+            now_s = times_s[j]
+            if rx_ready():
+                break
+            t_rel = now_s - origin
+            t_prev = idx * h
+            steps = round((t_rel - t_prev) / h)
+            if steps <= 0 or due <= t_rel + 1e-9:
+                break
+            t1 = (idx + steps) * h
+            if (t1 - t_prev != span or t_prev < settled or p_from > t_prev or t1 >= p_to
+                    or (armed and t1 - last >= wd_s)):
+                break
+            ax, av = abs(x), abs(v)
+            if b0 * ax + b1 * av + b2 * au > travel_in or af + b3 * ax + b4 * av + b5 * au > lim_in:
+                break
+            x_was, v_was = x, v
+            x = m0 * x_was + m1 * v_was + m4 * u
+            v = m2 * x_was + m3 * v_was + m5 * u
+            idx += steps
+            t_now = t1
+            f_law = k * x + c * v + f  # law_force, no slew limit
+            f_law = lim if f_law > lim else -lim if f_law < -lim else f_law
+            force = f_law + (kstop * (x - travel) if x > travel else
+                             kstop * (x + travel) if x < -travel else 0.0)
+            if observer is not None:
+                observer(axis, now_s, x, force)
+            slot = round(t_rel / period) // every
+            j += 1
+            if slot != slot_was:
+                slot_was = slot
+                self._write_back(a, j - i, x, v, x_was, v_was, t_now, force, idx, slot, now_s)
+                i = j
+                if before_send is not None:
+                    before_send(now_s)
+                self._send(a, now_s)
+                if after_send is not None:
+                    after_send(now_s)
+        if j > i:
+            self._write_back(a, j - i, x, v, x_was, v_was, t_now, force, idx, slot_was,
+                             times_s[j - 1])
+        return j
+
+    def _write_back(self, a: _Axis, count: int, x: float, v: float, x_was: float,
+                    v_was: float, t_s: float, force_n: float, idx: int, slot: int | None,
+                    now_s: float) -> None:
+        """The state after ``count`` tight-loop samples of one axis (the held law's force
+        over the last inner step from the state before it, as _held_law_interval)."""
+        a.x, a.v, a.t, a.force_n, a._state = x, v, t_s, force_n, None
+        if a.k == 0.0 and a.c == 0.0:
+            a.law = a.f
+        else:
+            mp = a.m_map
+            assert mp is not None
+            u = a.p_value - a.f
+            a.law = (a.k * (mp[6] * x_was + mp[7] * v_was + mp[10] * u)
+                     + a.c * (mp[8] * x_was + mp[9] * v_was + mp[11] * u) + a.f)
+        self._inner_index = idx
+        self._state_slot = slot
+        self.samples += count
+        self.last_sample_s = now_s
 
     def _sample(self, now_s: float, before_send: Callable[[float], None] | None) -> None:
         if self._origin_s is None:
@@ -715,7 +811,10 @@ class VirtualLoader:
         )
         arb_id, data = self.codec.encode(msg, clip=True)
         try:
-            self.bus.send(make_frame(arb_id, data, timestamp=now_s))
+            if self._send_data is not None:  # the in-process bus: no intermediate message
+                self._send_data(arb_id, data, now_s)
+            else:
+                self.bus.send(make_frame(arb_id, data, timestamp=now_s))
         except Exception as err:  # python-can backends raise their own error types
             raise BusError(f"virtual loader cannot send {self.codec.message_name(arb_id)}: "
                            f"{err}") from err

@@ -59,6 +59,18 @@ Command = ForceCommand | GradientCommand | CentreCommand | ControlCommand
 _DEFAULT_SAFE_FADE_S = 0.2
 
 
+def _same_law(a: Law, b: Law) -> bool:
+    """``a`` and ``b`` are the same floats (``==`` would also match ``0.0`` and ``-0.0``)."""
+    if a is b:
+        return True
+    for x, y in ((a.gradient_n_per_m, b.gradient_n_per_m),
+                 (a.damping_n_s_per_m, b.damping_n_s_per_m),
+                 (a.centre_m, b.centre_m), (a.force_n, b.force_n)):
+        if x != y or math.copysign(1.0, x) != math.copysign(1.0, y):
+            return False
+    return a.dead_band == b.dead_band
+
+
 class AxisSupervisor:
     """Command handling and safety logic of one axis (see the module docstring).
 
@@ -124,7 +136,9 @@ class AxisSupervisor:
 
     def _retarget(self) -> None:
         d = self.drive
-        self.drive = Drive(self.target_law(), d.start, d.fade_start_s, d.fade_s)
+        target = self.target_law()
+        if not _same_law(target, d.target):  # (a refresh of the same command: same drive)
+            self.drive = Drive(target, d.start, d.fade_start_s, d.fade_s)
 
     def _latch(self, now_s: float, force_now_n: float, reason: str, *, fault: bool) -> None:
         self.latched = True
@@ -158,7 +172,8 @@ class AxisSupervisor:
             if not abs(ff) <= limit:
                 return f"offset force {ff:g} N beyond {limit:g} N"
             if self.engaged and self.mode is CommandMode.GRADIENT:
-                new = Law.gradient(k, b, self.centre_m, ff).value_n(x_m, v_m_per_s, 0.0)
+                # Law.gradient(k, b, x0, ff).value_n(x, v, 0.0), the same floats, no Law
+                new = k * x_m + b * v_m_per_s + (ff - k * self.centre_m)
                 step = new - force_now_n
                 if not abs(step) <= lc.command_step_limit_n:
                     return f"force step {step:+.1f} N at x = {x_m * 1e3:.1f} mm"

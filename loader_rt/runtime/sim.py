@@ -133,30 +133,42 @@ class SimWorld:
                             self.codec.quantiser(LoaderState, "force_n", axis))
                      for axis in loader.axes}
             traces = self.traces
+            # per axis: (time, position, force) appends and the quantisers, bound once
+            sinks: dict[Axis, tuple[Callable[[float], None], Callable[[float], None],
+                                    Callable[[float], None], array[float],
+                                    Callable[[float], float], Callable[[float], float]]] = {}
 
             def observe(axis: Axis, t_s: float, position_m: float, force_n: float) -> None:
-                tr = traces.get(axis)
-                if tr is None:
+                got = sinks.get(axis)
+                if got is None:
                     tr = traces[axis] = LoaderTrace(trace_limit)
-                qx, qf = quant[axis]
-                tr.add(t_s, qx(position_m), qf(force_n))
+                    got = sinks[axis] = (tr.time_s.append, tr.position_m.append,
+                                         tr.force_n.append, tr.time_s, *quant[axis])
+                add_t, add_x, add_f, times, qx, qf = got
+                x_q, f_q = qx(position_m), qf(force_n)  # (LoaderTrace.add, inline)
+                if len(times) < trace_limit:
+                    add_t(t_s)
+                    add_x(x_q)
+                    add_f(f_q)
 
             loader.observer = observe
         self._observe = loader.observer if tap is not None else None
         ready = getattr(tap, "rx_ready", None)
         self._tap_ready: Callable[[], bool] | None = ready if callable(ready) else None
+        discard = getattr(tap, "discard_rx", None)
+        self._tap_discard: Callable[[], int] | None = discard if callable(discard) else None
 
     def _run_until(self, t_s: float, *, inclusive: bool) -> None:
         limit = t_s + _EPS_S if inclusive else t_s - _EPS_S
         period, clock, sample, drain = self.period_s, self.clock, self.loader.sample, self.drain_tap
         k = self._k
+        if k * period > limit:
+            return  # no sample before the deadline (the loader runs at the frame rate)
         if self._batchable():
             times: list[float] = []
             while (t := k * period) <= limit:
                 times.append(t)
                 k += 1
-            if not times:
-                return
             if self._tap_ready is not None and self._tap_ready():
                 # frames already on the tap are stamped with the first sample (as below)
                 clock.set(max(times[0], clock.now()))
@@ -218,6 +230,9 @@ class SimWorld:
         sees the bus: the loader's frames (``LoaderState``) received, its own sent."""
         tap = self.tap
         if tap is None:
+            return
+        if self.sink is None and self._tap_discard is not None:
+            self._tap_discard()  # nobody logs them: receiving them all is dropping them
             return
         recv, sink, rx_ids = tap.recv, self.sink, self._loader_ids
         while (frame := recv(timeout=0.0)) is not None:
