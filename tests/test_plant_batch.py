@@ -222,6 +222,7 @@ def _loader_alone(script: list[tuple[int, Any]], pilot: PilotForce, n: int, stat
     """A feel computer that sends ``script`` (sample index, command) on a real bus; the
     lean loader runs the samples between two sends with run_samples, the reference
     one sample() each."""
+    reset_map_cache()  # (see _closed_loop)
     cfg = BusConfig(interface="loader-rt-inproc", channel=f"plant-batch-{next(_ids)}",
                     kwargs=(("preserve_timestamps", True),))
     fc, lb = open_bus(cfg), open_bus(cfg)

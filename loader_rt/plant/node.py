@@ -146,7 +146,7 @@ class _Axis:
         "lim_in",
         "m_gen",
         "m_map",
-        "m_n",
+        "m_maps",
         "m_span",
         "p_from",
         "p_pilot",
@@ -193,8 +193,9 @@ class _Axis:
         self.d_settled_s = math.inf
         self.k = self.c = self.f = 0.0
         self.m_span = math.nan
-        self.m_n = 1
         self.m_map: tuple[float, ...] | None = None
+        self.m_maps: dict[float, tuple[float, ...]] = {}
+        """Held-law maps by sample span (the span varies in its last bits; same map)."""
         self.m_gen = -1
         self.p_pilot: PilotForce | None = None
         self.p_from = math.inf
@@ -227,6 +228,7 @@ class _Axis:
         if not self.d_coeffs or (self.k, self.c) != (k_was, c_was):
             self.m_span = math.nan  # the held-law map depends on k and c only
             self.m_map = None
+            self.m_maps.clear()
 
     def settled(self, t_s: float) -> bool:
         """True if the drive is its target law from ``t_s`` on: no fade left in any
@@ -254,18 +256,12 @@ class _Axis:
                 span = t1 - t0
                 mp = self.m_map
                 if span != self.m_span or gen != self.m_gen or mp is None:
-                    p = self.params
-                    n = max(1, math.ceil(span / p.inner_step_s - 1e-6))
-                    mp = held_law_map(p.mass_kg, p.hardware_damping_n_s_per_m, self.k,
-                                      self.c, span, n)
+                    mp = self._map_for(span, gen)
                     if mp is None:  # not built yet: advance() counts its use
-                        self.state = advance(self.state, p, sup_drive, self.pilot, t0, t1)
-                        self.m_span = span
-                        self.m_gen = gen
-                        self.m_map = held_law_map(p.mass_kg, p.hardware_damping_n_s_per_m,
-                                                  self.k, self.c, span, n)
+                        self.state = advance(self.state, self.params, sup_drive, self.pilot,
+                                             t0, t1)
+                        self._map_for(span, gen)
                         return
-                    self.m_span, self.m_gen, self.m_map = span, gen, mp
                 x, v = self.x, self.v
                 k, c, f = self.k, self.c, self.f
                 u = self.p_value - f
@@ -284,6 +280,25 @@ class _Axis:
                     self._state = None
                     return
         self.state = advance(self.state, self.params, sup_drive, self.pilot, t0, t1)
+
+    def _map_for(self, span: float, gen: int) -> tuple[float, ...] | None:
+        """The held-law map of ``span`` if built (a pure look-up), made the current one."""
+        maps = self.m_maps
+        if gen != self.m_gen:
+            maps.clear()
+            self.m_gen = gen
+        mp = maps.get(span)
+        if mp is None:
+            p = self.params
+            n = max(1, math.ceil(span / p.inner_step_s - 1e-6))
+            mp = held_law_map(p.mass_kg, p.hardware_damping_n_s_per_m, self.k, self.c, span, n)
+            if mp is None:
+                return None
+            if len(maps) >= 64:
+                maps.clear()
+            maps[span] = mp
+        self.m_span, self.m_map = span, mp
+        return mp
 
     def _refresh_pilot(self, t0: float) -> None:
         span = flat_span(self.pilot, t0)
@@ -522,10 +537,12 @@ class VirtualLoader:
             t_now = (idx + steps) * h
             span = t_now - t_prev
             for a in axes:
-                mp = a.m_map
-                assert mp is not None
+                mp = a.m_maps.get(span)
+                if mp is None:
+                    break
+                a.m_span, a.m_map = span, mp
                 sup = a.sup
-                if (span != a.m_span or t_prev < a.d_settled_s or a.p_from > t_prev
+                if (t_prev < a.d_settled_s or a.p_from > t_prev
                         or t_now >= a.p_to
                         or (sup.engaged and not sup.latched and sup.last_command_s is not None
                             and t_now - sup.last_command_s
@@ -592,7 +609,7 @@ class VirtualLoader:
         u = a.p_value - f
         au, af = abs(u), abs(f)
         travel_in, lim_in = a.travel_in, a.lim_in
-        span, settled, p_from, p_to = a.m_span, a.d_settled_s, a.p_from, a.p_to
+        maps_get, settled, p_from, p_to = a.m_maps.get, a.d_settled_s, a.p_from, a.p_to
         sup = a.sup
         armed = sup.engaged and not sup.latched and sup.last_command_s is not None
         last = sup.last_command_s if sup.last_command_s is not None else 0.0
@@ -614,7 +631,7 @@ class VirtualLoader:
             if steps <= 0 or due <= t_rel + 1e-9:
                 break
             t1 = (idx + steps) * h
-            if (t1 - t_prev != span or t_prev < settled or p_from > t_prev or t1 >= p_to
+            if (maps_get(t1 - t_prev) is not mp or t_prev < settled or p_from > t_prev or t1 >= p_to
                     or (armed and t1 - last >= wd_s)):
                 break
             ax, av = abs(x), abs(v)
