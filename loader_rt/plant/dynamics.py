@@ -664,6 +664,14 @@ def _integrate(
     # A law without dead band and without fade has the same coefficients everywhere.
     has_db = dbm > 0.0 and (drive.target.dead_band or drive.start.dead_band)
     fixed = None if (fading or has_db) else drive.coefficients(0.0, grid[-1], dbm)
+    # A fade without dead band: Drive.coefficients inline (the same floats), from the
+    # two laws' x-independent coefficients.
+    blend = fading and not has_db
+    tk = tc = tf = sk = sc = sf = 0.0
+    if blend:
+        tk, tc, tf = drive.target.coefficients(0.0, dbm)
+        sk, sc, sf = drive.start.coefficients(0.0, dbm)
+    fade_t0, fade_s = drive.fade_start_s, drive.fade_s
 
     x, v = state.position_m, state.velocity_m_per_s
     fprev = state.law_force_n
@@ -677,10 +685,18 @@ def _integrate(
     for tb in grid[1:]:
         h = tb - ta
         fb = left(tb)
-        if fixed is None:
-            k, c, f = drive.coefficients(x, 0.5 * (ta + tb), dbm)
-        else:
+        if fixed is not None:
             k, c, f = fixed
+        elif blend:
+            # Drive.alpha (fade_s > 0 while fading) and _smoothstep
+            w = (0.5 * (ta + tb) - fade_t0) / fade_s
+            a = 0.0 if w <= 0.0 else 1.0 if w >= 1.0 else w * w * (3.0 - 2.0 * w)
+            if a >= 1.0:
+                k, c, f = tk, tc, tf
+            else:
+                k, c, f = sk + a * (tk - sk), sc + a * (tc - sc), sf + a * (tf - sf)
+        else:
+            k, c, f = drive.coefficients(x, 0.5 * (ta + tb), dbm)
         if x > travel:
             ks, fs = kstop, -kstop * travel
         elif x < -travel:
