@@ -249,7 +249,8 @@ class _Axis:
         sup_drive = self.sup.drive
         if sup_drive is not self.d_drive:
             self.set_drive(sup_drive)
-        if self.lean_advance and self.d_coeffs and not self.stuck and self.settled(t0):
+        if (self.lean_advance and self.d_coeffs and not self.stuck
+                and (t0 >= self.d_settled_s or self.settled(t0))):
             if not (self.pilot is self.p_pilot and self.p_from <= t0 and t1 < self.p_to):
                 self._refresh_pilot(t0)
             if self.pilot is self.p_pilot and self.p_from <= t0 and t1 < self.p_to:
@@ -313,12 +314,23 @@ class _Axis:
         sup_drive = self.sup.drive
         if sup_drive is not self.d_drive:
             self.set_drive(sup_drive)
-        if self.lean_law and self.d_coeffs and not self.stuck and self.settled(t):
+        if (self.lean_law and self.d_coeffs and not self.stuck
+                and (t >= self.d_settled_s or self.settled(t))):
             # law_force with no slew limit: the law clipped to the force limit
             f_law = self.k * self.x + self.c * self.v + self.f
             lim = self.lim
             return lim if f_law > lim else -lim if f_law < -lim else f_law
         return law_force(self.state, self.params, sup_drive, t)
+
+    def force_now(self, t: float) -> float:
+        """The loader's force from ``t`` on: :meth:`law_now` plus :meth:`stop_force_n`."""
+        f_law = self.law_now(t)
+        x, travel = self.x, self.travel
+        if x > travel:
+            return f_law + self.kstop * (x - travel)
+        if x < -travel:
+            return f_law + self.kstop * (x + travel)
+        return f_law + 0.0
 
     def stop_force_n(self) -> float:
         """:func:`stop_force` at the state's position."""
@@ -745,7 +757,7 @@ class VirtualLoader:
         for a in axes.values():
             if a.sup.watchdog_expired(t_now):
                 a.sup.tick(t_now, a.law_now(t_now))
-            a.force_n = a.law_now(t_now) + a.stop_force_n()
+            a.force_n = a.force_now(t_now)
             if observer is not None:
                 observer(a.axis, now_s, a.x, a.force_n)
             if report:

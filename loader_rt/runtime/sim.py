@@ -164,7 +164,7 @@ class SimWorld:
         k = self._k
         if k * period > limit:
             return  # no sample before the deadline (the loader runs at the frame rate)
-        if self._batchable():
+        if (k + 1) * period <= limit and self._batchable():
             times: list[float] = []
             while (t := k * period) <= limit:
                 times.append(t)
