@@ -287,3 +287,43 @@ def test_run_samples_covers_the_tight_loop() -> None:
     assert lean[2] == 900 and lean[3] == 900 // 4  # every sample, a state every 4th
     x_end = float(lean[5].split("position_m=")[1].split(",")[0])
     assert abs(x_end) > 1e-3
+
+
+# --------------------------------------------------------------------------- the map's bounds
+
+
+def _bounds_reference(a00: float, a01: float, a10: float, a11: float, g0: float, g1: float,
+                      k: float, c: float, n: int) -> tuple[float, ...]:
+    """The held-law map's power sequence with max/abs running bounds, as first written."""
+    p00, p01, p10, p11 = 1.0, 0.0, 0.0, 1.0
+    s0 = s1 = 0.0
+    bx0 = bx1 = bxs = bf0 = bf1 = bfs = 0.0
+    for _ in range(n):
+        bx0, bx1, bxs = max(bx0, abs(p00)), max(bx1, abs(p01)), max(bxs, abs(s0))
+        bf0 = max(bf0, abs(k * p00 + c * p10))
+        bf1 = max(bf1, abs(k * p01 + c * p11))
+        bfs = max(bfs, abs(k * s0 + c * s1))
+        p00, p01, p10, p11 = (a00 * p00 + a01 * p10, a00 * p01 + a01 * p11,
+                              a10 * p00 + a11 * p10, a10 * p01 + a11 * p11)
+        s0, s1 = a00 * s0 + a01 * s1 + g0, a10 * s0 + a11 * s1 + g1
+    return (p00, p01, p10, p11, s0, s1, bx0, bx1, bxs, bf0, bf1, bfs)
+
+
+@settings(max_examples=60, deadline=None)
+@given(m=st.floats(0.2, 5.0), b=st.floats(0.0, 400.0), k=st.floats(0.0, 20000.0),
+       c=st.floats(0.0, 2000.0), n=st.integers(1, 24))
+def test_sample_map_bounds_are_the_max_abs_ones(m: float, b: float, k: float, c: float,
+                                                n: int) -> None:
+    """The map's loop writes max(b, |q|) out as comparisons: the same floats."""
+    from loader_rt.plant.dynamics import _sample_map, discretise
+
+    reset_map_cache()
+    step = 1e-4
+    assert _sample_map(m, b, k, c, step, n) is None  # first sight: not built
+    got = _sample_map(m, b, k, c, step, n)
+    assert got is not None
+    co = discretise(m, b, 0.0, step)
+    g0, g1 = co[4], co[5]
+    want = _bounds_reference(co[0] - g0 * k, co[1] - g0 * c, co[2] - g1 * k, co[3] - g1 * c,
+                             g0, g1, k, c, n)
+    assert repr(got[:6] + got[12:]) == repr(want)

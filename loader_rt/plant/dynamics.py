@@ -541,10 +541,28 @@ def _sample_map(
     bx0 = bx1 = bxs = bf0 = bf1 = bfs = 0.0
     prev = (p00, p01, p10, p11, s0, s1)
     for _ in range(n):
-        bx0, bx1, bxs = max(bx0, abs(p00)), max(bx1, abs(p01)), max(bxs, abs(s0))
-        bf0 = max(bf0, abs(k * p00 + c * p10))
-        bf1 = max(bf1, abs(k * p01 + c * p11))
-        bfs = max(bfs, abs(k * s0 + c * s1))
+        # running maxima of the magnitudes (max(b, |q|), written out: no calls)
+        q = p00 if p00 >= 0.0 else -p00
+        if q > bx0:
+            bx0 = q
+        q = p01 if p01 >= 0.0 else -p01
+        if q > bx1:
+            bx1 = q
+        q = s0 if s0 >= 0.0 else -s0
+        if q > bxs:
+            bxs = q
+        q = k * p00 + c * p10
+        q = q if q >= 0.0 else -q
+        if q > bf0:
+            bf0 = q
+        q = k * p01 + c * p11
+        q = q if q >= 0.0 else -q
+        if q > bf1:
+            bf1 = q
+        q = k * s0 + c * s1
+        q = q if q >= 0.0 else -q
+        if q > bfs:
+            bfs = q
         prev = (p00, p01, p10, p11, s0, s1)
         p00, p01, p10, p11 = (a00 * p00 + a01 * p10, a00 * p01 + a01 * p11,
                               a10 * p00 + a11 * p10, a10 * p01 + a11 * p11)
