@@ -327,3 +327,18 @@ def test_sample_map_bounds_are_the_max_abs_ones(m: float, b: float, k: float, c:
     want = _bounds_reference(co[0] - g0 * k, co[1] - g0 * c, co[2] - g1 * k, co[3] - g1 * c,
                              g0, g1, k, c, n)
     assert repr(got[:6] + got[12:]) == repr(want)
+
+
+@pytest.mark.parametrize(("profile", "limit"), [(THREE, 3), (THREE, 1)], ids=["3", "1"])
+def test_a_full_map_cache_mid_run_changes_nothing(profile: Profile, limit: int,
+                                                  monkeypatch: pytest.MonkeyPatch) -> None:
+    """The map cache cleared whenever it is full (every few laws, between two axes
+    of one sample): the lean paths notice (MAPS_GENERATION) and give the general
+    numbers -- which do change, as the closed form and the step loop differ in the
+    last bits."""
+    from loader_rt.plant import dynamics
+
+    full = _same(profile, Step(20.0, 0.3), 0.6)
+    monkeypatch.setattr(dynamics, "_MAPS_LIMIT", limit)
+    small = _same(profile, Step(20.0, 0.3), 0.6)
+    assert repr(small["state.pitch"]) != repr(full["state.pitch"])

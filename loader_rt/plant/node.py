@@ -122,7 +122,8 @@ class _Axis:
     """One loaded axis: hardware, supervisor, pilot, and the plant state as floats.
 
     The state lives in plain floats (``x``, ``v``, ``law``, ``stuck``, ``t``) so the
-    lean sample path (:meth:`VirtualLoader._lean`) creates no object per sample;
+    lean paths (:meth:`advance`, :meth:`VirtualLoader.run_samples`) create no object
+    per sample;
     :attr:`state` builds the :class:`PlantState` when somebody asks for it. The
     ``d_*``, ``p_*`` and ``m_*`` slots cache what does not change between two
     commands: the drive's coefficients, the pilot's flat span, the held-law map.
@@ -243,9 +244,10 @@ class _Axis:
             return True
         return False
 
-    def advance(self, t0: float, t1: float, gen: int) -> None:
+    def advance(self, t0: float, t1: float) -> None:
         """:func:`advance` of the state from ``t0`` to ``t1``, bit for bit: its closed-form
         held-law sample inline when every condition it checks holds, else the call."""
+        gen = MAPS_GENERATION[0]  # (another axis's advance may have cleared the cache)
         sup_drive = self.sup.drive
         if sup_drive is not self.d_drive:
             self.set_drive(sup_drive)
@@ -285,9 +287,10 @@ class _Axis:
     def _map_for(self, span: float, gen: int) -> tuple[float, ...] | None:
         """The held-law map of ``span`` if built (a pure look-up), made the current one."""
         maps = self.m_maps
-        if gen != self.m_gen:
+        if gen != self.m_gen:  # the cache was cleared: none of ours is valid any more
             maps.clear()
             self.m_gen = gen
+            self.m_span, self.m_map = math.nan, None
         mp = maps.get(span)
         if mp is None:
             p = self.params
@@ -717,9 +720,8 @@ class VirtualLoader:
             if steps > 0:
                 self._inner_index += steps
                 t_now = self._inner_index * self.inner_step_s
-                gen = MAPS_GENERATION[0]
                 for a in axes.values():
-                    a.advance(t_prev, t_now, gen)
+                    a.advance(t_prev, t_now)
         else:
             self._started = True
             self._inner_index = round(t_rel / self.inner_step_s)
