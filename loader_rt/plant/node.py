@@ -33,6 +33,17 @@ sample is rounded to that grid, as a real loader's servo clock would: in a locks
 samples land exactly on it; in real time the plant lags ``now_s`` by under half an
 inner step. Pilot inputs run on the same time base: seconds since ``time_origin_s``
 (default: the first sample).
+
+Lean paths (same floats as the general code, bit for bit; ``lean=False`` turns them
+off and is what ``tests/test_plant_batch.py`` compares them with): the state of an
+axis lives in floats; between two commands an axis caches its drive's coefficients,
+the held-law map of :func:`~loader_rt.plant.dynamics.advance` and the pilot's flat
+span, and runs that closed form and the law force inline whenever every condition
+``advance`` and ``law_force`` check holds (else it calls them). :meth:`run_samples`
+runs a stretch of samples with nothing on the bus, no command due and no watchdog
+running out in one tight loop (the simulated world between two frames). Nothing
+here needs a particular bus; the in-process bus's ``rx_ready`` and ``send_data``
+spare the empty poll and the intermediate message.
 """
 
 from __future__ import annotations
