@@ -50,7 +50,10 @@ __all__ = [
     "PlantState",
     "advance",
     "discretise",
+    "flat_span",
+    "held_law_map",
     "law_force",
+    "reset_map_cache",
     "stop_force",
 ]
 
@@ -104,8 +107,29 @@ class ConstantPilot:
         """Always constant."""
         return True
 
+    def flat_until(self, t0_s: float) -> tuple[float, float] | None:
+        """Constant for ever (see :func:`flat_span`)."""
+        return self.value_n, math.inf
+
 
 ZERO_PILOT = ConstantPilot(0.0)
+
+
+def flat_span(pilot: PilotForce, t0_s: float) -> tuple[float, float] | None:
+    """``(value_n, end_s)``: the pilot force is exactly ``value_n`` on ``[t0_s, end_s)``.
+
+    An optional method of a pilot input, ``flat_until(t0_s)``, with a strong meaning:
+    for every ``t0_s <= a < b < end_s``, ``force_n(a)`` and ``force_n(b)`` are
+    ``value_n`` (the same float), ``constant_between(a, b)`` is true and
+    ``breaks(a, b)`` is empty -- what :func:`advance` asks of the input before its
+    closed-form sample, so a caller may skip those calls (conservative: a shorter span
+    is always allowed). ``None`` (also for inputs without the method) promises nothing.
+    """
+    flat = getattr(pilot, "flat_until", None)
+    if flat is None:
+        return None
+    span: tuple[float, float] | None = flat(t0_s)
+    return span
 
 
 # --------------------------------------------------------------------------- parameters
@@ -471,6 +495,9 @@ _MapKey = tuple[float, float, float, float, float, int]
 _MAPS: dict[_MapKey, tuple[float, ...]] = {}
 _SEEN: set[_MapKey] = set()
 _MAPS_LIMIT = 4096
+MAPS_GENERATION = [0]
+"""Bumped whenever the map cache is cleared: a copy of a map taken with :func:`held_law_map`
+is what :func:`_sample_map` returns for its key as long as this has not changed."""
 
 
 def _sample_map(
@@ -514,10 +541,28 @@ def _sample_map(
     bx0 = bx1 = bxs = bf0 = bf1 = bfs = 0.0
     prev = (p00, p01, p10, p11, s0, s1)
     for _ in range(n):
-        bx0, bx1, bxs = max(bx0, abs(p00)), max(bx1, abs(p01)), max(bxs, abs(s0))
-        bf0 = max(bf0, abs(k * p00 + c * p10))
-        bf1 = max(bf1, abs(k * p01 + c * p11))
-        bfs = max(bfs, abs(k * s0 + c * s1))
+        # running maxima of the magnitudes (max(b, |q|), written out: no calls)
+        q = p00 if p00 >= 0.0 else -p00
+        if q > bx0:
+            bx0 = q
+        q = p01 if p01 >= 0.0 else -p01
+        if q > bx1:
+            bx1 = q
+        q = s0 if s0 >= 0.0 else -s0
+        if q > bxs:
+            bxs = q
+        q = k * p00 + c * p10
+        q = q if q >= 0.0 else -q
+        if q > bf0:
+            bf0 = q
+        q = k * p01 + c * p11
+        q = q if q >= 0.0 else -q
+        if q > bf1:
+            bf1 = q
+        q = k * s0 + c * s1
+        q = q if q >= 0.0 else -q
+        if q > bfs:
+            bfs = q
         prev = (p00, p01, p10, p11, s0, s1)
         p00, p01, p10, p11 = (a00 * p00 + a01 * p10, a00 * p01 + a01 * p11,
                               a10 * p00 + a11 * p10, a10 * p01 + a11 * p11)
@@ -525,8 +570,35 @@ def _sample_map(
     out = (p00, p01, p10, p11, s0, s1, *prev, bx0, bx1, bxs, bf0, bf1, bfs)
     if len(_MAPS) >= _MAPS_LIMIT:
         _MAPS.clear()
+        MAPS_GENERATION[0] += 1
     _MAPS[key] = out
     return out
+
+
+def reset_map_cache() -> None:
+    """Forget every held-law map (and which laws were seen once).
+
+    :func:`advance` integrates the first sample of a new law step by step and the
+    later ones with the cached closed form (equal up to rounding), so a run's last
+    bits depend on the laws seen earlier in the process; two runs compared bit for
+    bit start from here.
+    """
+    _MAPS.clear()
+    _SEEN.clear()
+    MAPS_GENERATION[0] += 1
+
+
+def held_law_map(
+    mass_kg: float, damping_n_s_per_m: float, k: float, c: float, span_s: float, n: int
+) -> tuple[float, ...] | None:
+    """The cached map :func:`_held_law_interval` uses for ``n`` inner steps over ``span_s``
+    (see :func:`_sample_map`), or ``None`` if it is not built yet.
+
+    A pure look-up with no side effect on the cache (unlike :func:`_sample_map`, which
+    counts a first use), for callers that run the same closed form inline and must
+    leave the cache exactly as :func:`advance` alone would.
+    """
+    return _MAPS.get((mass_kg, damping_n_s_per_m, k, c, _step_key(span_s / n), n))
 
 
 def _held_law_interval(
@@ -610,6 +682,14 @@ def _integrate(
     # A law without dead band and without fade has the same coefficients everywhere.
     has_db = dbm > 0.0 and (drive.target.dead_band or drive.start.dead_band)
     fixed = None if (fading or has_db) else drive.coefficients(0.0, grid[-1], dbm)
+    # A fade without dead band: Drive.coefficients inline (the same floats), from the
+    # two laws' x-independent coefficients.
+    blend = fading and not has_db
+    tk = tc = tf = sk = sc = sf = 0.0
+    if blend:
+        tk, tc, tf = drive.target.coefficients(0.0, dbm)
+        sk, sc, sf = drive.start.coefficients(0.0, dbm)
+    fade_t0, fade_s = drive.fade_start_s, drive.fade_s
 
     x, v = state.position_m, state.velocity_m_per_s
     fprev = state.law_force_n
@@ -623,10 +703,18 @@ def _integrate(
     for tb in grid[1:]:
         h = tb - ta
         fb = left(tb)
-        if fixed is None:
-            k, c, f = drive.coefficients(x, 0.5 * (ta + tb), dbm)
-        else:
+        if fixed is not None:
             k, c, f = fixed
+        elif blend:
+            # Drive.alpha (fade_s > 0 while fading) and _smoothstep
+            w = (0.5 * (ta + tb) - fade_t0) / fade_s
+            a = 0.0 if w <= 0.0 else 1.0 if w >= 1.0 else w * w * (3.0 - 2.0 * w)
+            if a >= 1.0:
+                k, c, f = tk, tc, tf
+            else:
+                k, c, f = sk + a * (tk - sk), sc + a * (tc - sc), sf + a * (tf - sf)
+        else:
+            k, c, f = drive.coefficients(x, 0.5 * (ta + tb), dbm)
         if x > travel:
             ks, fs = kstop, -kstop * travel
         elif x < -travel:

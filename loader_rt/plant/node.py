@@ -33,6 +33,17 @@ sample is rounded to that grid, as a real loader's servo clock would: in a locks
 samples land exactly on it; in real time the plant lags ``now_s`` by under half an
 inner step. Pilot inputs run on the same time base: seconds since ``time_origin_s``
 (default: the first sample).
+
+Lean paths (same floats as the general code, bit for bit; ``lean=False`` turns them
+off and is what ``tests/test_plant_batch.py`` compares them with): the state of an
+axis lives in floats; between two commands an axis caches its drive's coefficients,
+the held-law map of :func:`~loader_rt.plant.dynamics.advance` and the pilot's flat
+span, and runs that closed form and the law force inline whenever every condition
+``advance`` and ``law_force`` check holds (else it calls them). :meth:`run_samples`
+runs a stretch of samples with nothing on the bus, no command due and no watchdog
+running out in one tight loop (the simulated world between two frames). Nothing
+here needs a particular bus; the in-process bus's ``rx_ready`` and ``send_data``
+spare the empty poll and the intermediate message.
 """
 
 from __future__ import annotations
@@ -59,11 +70,15 @@ from loader_rt.messages import (
     LoaderState,
 )
 from loader_rt.plant.dynamics import (
+    MAPS_GENERATION,
     ZERO_PILOT,
+    Drive,
     PilotForce,
     PlantParams,
     PlantState,
     advance,
+    flat_span,
+    held_law_map,
     law_force,
     stop_force,
 )
@@ -115,10 +130,61 @@ class AxisReport:
 
 
 class _Axis:
-    __slots__ = ("axis", "force_n", "params", "pilot", "state", "sup", "tx_id")
+    """One loaded axis: hardware, supervisor, pilot, and the plant state as floats.
+
+    The state lives in plain floats (``x``, ``v``, ``law``, ``stuck``, ``t``) so the
+    lean paths (:meth:`advance`, :meth:`VirtualLoader.run_samples`) create no object
+    per sample;
+    :attr:`state` builds the :class:`PlantState` when somebody asks for it. The
+    ``d_*``, ``p_*`` and ``m_*`` slots cache what does not change between two
+    commands: the drive's coefficients, the pilot's flat span, the held-law map.
+    """
+
+    __slots__ = (
+        "_state",
+        "axis",
+        "c",
+        "d_coeffs",
+        "d_drive",
+        "d_settled_s",
+        "f",
+        "force_n",
+        "k",
+        "kstop",
+        "law",
+        "lean_advance",
+        "lean_law",
+        "lim",
+        "lim_in",
+        "m_gen",
+        "m_map",
+        "m_maps",
+        "m_span",
+        "p_from",
+        "p_pilot",
+        "p_to",
+        "p_value",
+        "params",
+        "pilot",
+        "stuck",
+        "sup",
+        "t",
+        "travel",
+        "travel_in",
+        "tx_id",
+        "v",
+        "x",
+    )
+
+    _state: PlantState | None
+    x: float
+    v: float
+    law: float
+    stuck: bool
+    t: float
 
     def __init__(self, axis: Axis, params: PlantParams, sup: AxisSupervisor,
-                 pilot: PilotForce, tx_id: int) -> None:
+                 pilot: PilotForce, tx_id: int, *, lean: bool = True) -> None:
         self.axis = axis
         self.params = params
         self.sup = sup
@@ -126,6 +192,168 @@ class _Axis:
         self.state = PlantState()
         self.force_n = 0.0
         self.tx_id = tx_id
+        p = params
+        # what advance() and law_force() do in closed form needs these (else: general path)
+        self.lean_law = lean and p.slew_limit_n_per_s == math.inf
+        self.lean_advance = (self.lean_law and not p.ideal_continuous
+                             and not (p.friction_n > 0.0 or p.breakout_n > 0.0))
+        self.travel, self.kstop, self.lim = p.travel_m, p.stop_gradient_n_per_m, p.force_limit_n
+        self.travel_in = p.travel_m * (1.0 - 1e-9)  # the bounds _held_law_interval checks
+        self.lim_in = p.force_limit_n * (1.0 - 1e-9)
+        self.d_drive: Drive | None = None
+        self.d_coeffs = False
+        self.d_settled_s = math.inf
+        self.k = self.c = self.f = 0.0
+        self.m_span = math.nan
+        self.m_map: tuple[float, ...] | None = None
+        self.m_maps: dict[float, tuple[float, ...]] = {}
+        """Held-law maps by sample span (the span varies in its last bits; same map)."""
+        self.m_gen = -1
+        self.p_pilot: PilotForce | None = None
+        self.p_from = math.inf
+        self.p_to = -math.inf
+        self.p_value = 0.0
+
+    @property
+    def state(self) -> PlantState:
+        s = self._state
+        if s is None:
+            s = self._state = PlantState(self.x, self.v, self.law, self.stuck, self.t)
+        return s
+
+    @state.setter
+    def state(self, s: PlantState) -> None:
+        self._state = s
+        self.x, self.v, self.law = s.position_m, s.velocity_m_per_s, s.law_force_n
+        self.stuck, self.t = s.stuck, s.time_s
+
+    def set_drive(self, drive: Drive) -> None:
+        """Cache what ``drive`` renders once its fade is over (coefficients, map)."""
+        self.d_drive = drive
+        k_was, c_was = self.k, self.c
+        dbm = self.params.dead_band_m
+        # a dead band makes the coefficients depend on x: general path (as advance does)
+        self.d_coeffs = not (dbm > 0.0 and (drive.target.dead_band or drive.start.dead_band))
+        if self.d_coeffs:
+            self.k, self.c, self.f = drive.target.coefficients(0.0, dbm)
+        self.d_settled_s = -math.inf if drive.fade_s <= 0.0 else math.inf
+        if not self.d_coeffs or (self.k, self.c) != (k_was, c_was):
+            self.m_span = math.nan  # the held-law map depends on k and c only
+            self.m_map = None
+            self.m_maps.clear()
+
+    def settled(self, t_s: float) -> bool:
+        """True if the drive is its target law from ``t_s`` on: no fade left in any
+        interval starting at ``t_s`` and the blend weight exactly 1 at every later
+        instant (both tests are monotone in ``t_s``, so the first success is cached)."""
+        if t_s >= self.d_settled_s:
+            return True
+        d = self.d_drive
+        assert d is not None
+        if t_s >= d.fade_start_s + d.fade_s and (t_s - d.fade_start_s) / d.fade_s >= 1.0:
+            self.d_settled_s = t_s
+            return True
+        return False
+
+    def advance(self, t0: float, t1: float) -> None:
+        """:func:`advance` of the state from ``t0`` to ``t1``, bit for bit: its closed-form
+        held-law sample inline when every condition it checks holds, else the call."""
+        gen = MAPS_GENERATION[0]  # (another axis's advance may have cleared the cache)
+        sup_drive = self.sup.drive
+        if sup_drive is not self.d_drive:
+            self.set_drive(sup_drive)
+        if (self.lean_advance and self.d_coeffs and not self.stuck
+                and (t0 >= self.d_settled_s or self.settled(t0))):
+            if not (self.pilot is self.p_pilot and self.p_from <= t0 and t1 < self.p_to):
+                self._refresh_pilot(t0)
+            if self.pilot is self.p_pilot and self.p_from <= t0 and t1 < self.p_to:
+                span = t1 - t0
+                mp = self.m_map
+                if span != self.m_span or gen != self.m_gen or mp is None:
+                    mp = self._map_for(span, gen)
+                    if mp is None:  # not built yet: advance() counts its use
+                        self.state = advance(self.state, self.params, sup_drive, self.pilot,
+                                             t0, t1)
+                        self._map_for(span, gen)
+                        return
+                x, v = self.x, self.v
+                k, c, f = self.k, self.c, self.f
+                u = self.p_value - f
+                ax, av, au = abs(x), abs(v), abs(u)
+                if (mp[12] * ax + mp[13] * av + mp[14] * au <= self.travel_in
+                        and abs(f) + mp[15] * ax + mp[16] * av + mp[17] * au <= self.lim_in):
+                    self.x = mp[0] * x + mp[1] * v + mp[4] * u
+                    self.v = mp[2] * x + mp[3] * v + mp[5] * u
+                    if k == 0.0 and c == 0.0:
+                        self.law = f
+                    else:
+                        xl = mp[6] * x + mp[7] * v + mp[10] * u
+                        vl = mp[8] * x + mp[9] * v + mp[11] * u
+                        self.law = k * xl + c * vl + f
+                    self.t = t1
+                    self._state = None
+                    return
+        self.state = advance(self.state, self.params, sup_drive, self.pilot, t0, t1)
+
+    def _map_for(self, span: float, gen: int) -> tuple[float, ...] | None:
+        """The held-law map of ``span`` if built (a pure look-up), made the current one."""
+        maps = self.m_maps
+        if gen != self.m_gen:  # the cache was cleared: none of ours is valid any more
+            maps.clear()
+            self.m_gen = gen
+            self.m_span, self.m_map = math.nan, None
+        mp = maps.get(span)
+        if mp is None:
+            p = self.params
+            n = max(1, math.ceil(span / p.inner_step_s - 1e-6))
+            mp = held_law_map(p.mass_kg, p.hardware_damping_n_s_per_m, self.k, self.c, span, n)
+            if mp is None:
+                return None
+            if len(maps) >= 64:
+                maps.clear()
+            maps[span] = mp
+        self.m_span, self.m_map = span, mp
+        return mp
+
+    def _refresh_pilot(self, t0: float) -> None:
+        span = flat_span(self.pilot, t0)
+        if span is None:
+            self.p_pilot = None
+        else:
+            self.p_pilot, self.p_from = self.pilot, t0
+            self.p_value, self.p_to = span
+
+    def law_now(self, t: float) -> float:
+        """:func:`law_force` at ``t`` (the state's own), bit for bit."""
+        sup_drive = self.sup.drive
+        if sup_drive is not self.d_drive:
+            self.set_drive(sup_drive)
+        if (self.lean_law and self.d_coeffs and not self.stuck
+                and (t >= self.d_settled_s or self.settled(t))):
+            # law_force with no slew limit: the law clipped to the force limit
+            f_law = self.k * self.x + self.c * self.v + self.f
+            lim = self.lim
+            return lim if f_law > lim else -lim if f_law < -lim else f_law
+        return law_force(self.state, self.params, sup_drive, t)
+
+    def force_now(self, t: float) -> float:
+        """The loader's force from ``t`` on: :meth:`law_now` plus :meth:`stop_force_n`."""
+        f_law = self.law_now(t)
+        x, travel = self.x, self.travel
+        if x > travel:
+            return f_law + self.kstop * (x - travel)
+        if x < -travel:
+            return f_law + self.kstop * (x + travel)
+        return f_law + 0.0
+
+    def stop_force_n(self) -> float:
+        """:func:`stop_force` at the state's position."""
+        x, travel = self.x, self.travel
+        if x > travel:
+            return self.kstop * (x - travel)
+        if x < -travel:
+            return self.kstop * (x + travel)
+        return 0.0
 
 
 class VirtualLoader:
@@ -151,6 +379,10 @@ class VirtualLoader:
         of the profile: one state per ``loader.state_period_s``, or per frame ``T``).
     observer
         Called with every sample of every axis (see :data:`SampleObserver`).
+    lean
+        Take the lean paths (closed forms inline, :meth:`run_samples`'s tight loop)
+        wherever they give the same floats as the general code (default). ``False``
+        runs the general code only: the reference the lean paths are tested against.
     """
 
     def __init__(
@@ -164,8 +396,10 @@ class VirtualLoader:
         time_origin_s: float | None = None,
         state_every: int | None = None,
         observer: SampleObserver | None = None,
+        lean: bool = True,
     ) -> None:
         self.profile = profile
+        self.lean = lean
         self.state_every = state_every if state_every is not None else state_samples(profile)
         if self.state_every < 1:
             raise ConfigError(f"state_every must be >= 1, got {self.state_every!r}")
@@ -192,6 +426,7 @@ class VirtualLoader:
                 AxisSupervisor(profile.loader, profile.mode, axis=cfg),
                 pilots.get(ax, ZERO_PILOT),
                 self.codec.frame_id(LoaderState, ax),
+                lean=lean,
             )
         self._rx_axis: dict[int, Axis] = {}
         for ax in Axis:
@@ -199,6 +434,7 @@ class VirtualLoader:
                 self._rx_axis[self.codec.frame_id(kind, ax)] = ax
         # ids only this loader transmits: a frame received on one is a second sender
         self._own_ids = {a.tx_id: ax for ax, a in self._axes.items()}
+        self._axis_list = tuple(self._axes.values())
         self.foreign_frames = 0
         self._delay_s = profile.loader.transport_delay_s
         self._pending: deque[tuple[float, Axis, Command]] = deque()
@@ -213,7 +449,14 @@ class VirtualLoader:
         self.rx_commands = 0
         self.tx_frames = 0
         self.samples = 0
+        self.tight_samples = 0
+        """Samples that :meth:`run_samples` ran in its tight loop (diagnostics, tests)."""
         self.last_sample_s: float | None = None
+        ready = getattr(bus, "rx_ready", None)
+        self._rx_ready: Callable[[], bool] | None = ready if callable(ready) else None
+        send_data = getattr(bus, "send_data", None)
+        self._send_data: Callable[[int, bytes, float], None] | None = (
+            send_data if callable(send_data) else None)
 
     # ------------------------------------------------------------------ public
 
@@ -237,18 +480,251 @@ class VirtualLoader:
         ``now_s`` and, on a reporting sample, sends one ``LoaderState`` per axis
         stamped ``now_s``.
         """
+        self._sample(now_s, None)
+
+    def run_samples(
+        self,
+        times_s: Sequence[float],
+        *,
+        before_send: Callable[[float], None] | None = None,
+        after_send: Callable[[float], None] | None = None,
+    ) -> None:
+        """The samples at ``times_s`` (increasing), bit for bit ``sample(t)`` for each.
+
+        For a caller that knows nothing reaches the loader's bus between them except
+        what it checks here (the simulated world between two feel-computer frames):
+        while the bus has nothing queued, no command is due, no watchdog runs out and
+        every axis stays in the held-law regime of its settled drive with a flat pilot
+        force (no fade, stop, limit, friction, dead band, pilot break), a run of
+        samples goes through one tight loop that carries the state in floats; any
+        other sample goes through :meth:`sample`'s own code. Needs a bus with
+        ``rx_ready()`` (the in-process bus) for the tight loop; any bus works.
+
+        Parameters
+        ----------
+        times_s
+            Sample instants, as :meth:`sample` takes them.
+        before_send
+            Called with the sample instant before the state frames of a reporting
+            sample are sent (a simulated world sets its clock there).
+        after_send
+            Called with the sample instant after a sample that sent frames.
+        """
+        i, n = 0, len(times_s)
+        while i < n:
+            i = self._run_lean(times_s, i, before_send, after_send)
+            if i < n:
+                t = times_s[i]
+                sent = self.tx_frames
+                self._sample(t, before_send)
+                if after_send is not None and self.tx_frames != sent:
+                    after_send(t)
+                i += 1
+
+    def _run_lean(self, times_s: Sequence[float], i: int,
+                  before_send: Callable[[float], None] | None,
+                  after_send: Callable[[float], None] | None) -> int:
+        """Run ``times_s[i:]`` through the tight loop while it applies; return the index of
+        the first sample it did not run. Every test below is one that :meth:`_sample` (and
+        the functions it calls) would make, evaluated with the same floats, before any
+        state changes for that sample."""
+        rx_ready, origin = self._rx_ready, self._origin_s
+        if (rx_ready is None or origin is None or not self._started or self._inbox
+                or not self.lean):
+            return i
+        axes = self._axis_list
+        gen = MAPS_GENERATION[0]
+        for a in axes:
+            drive = a.sup.drive
+            if drive is not a.d_drive:
+                a.set_drive(drive)
+            if (not (a.lean_advance and a.d_coeffs) or a.stuck or a.m_map is None
+                    or a.m_gen != gen or a.p_pilot is not a.pilot):
+                return i
+        h, period, every = self.inner_step_s, self.period_s, self.state_every
+        pending = self._pending
+        due = pending[0][0] if pending else math.inf
+        observer = self.observer
+        if len(axes) == 1:
+            j = self._run_lean_one(axes[0], times_s, i, due, before_send, after_send)
+            self.tight_samples += j - i
+            return j
+        idx = self._inner_index
+        j, n = i, len(times_s)
+        while j < n:
+            now_s = times_s[j]
+            if rx_ready():
+                break
+            t_rel = now_s - origin
+            t_prev = idx * h
+            steps = round((t_rel - t_prev) / h)
+            if steps <= 0 or due <= t_rel + 1e-9:
+                break
+            t_now = (idx + steps) * h
+            span = t_now - t_prev
+            for a in axes:
+                mp = a.m_maps.get(span)
+                if mp is None:
+                    break
+                a.m_span, a.m_map = span, mp
+                sup = a.sup
+                if (t_prev < a.d_settled_s or a.p_from > t_prev
+                        or t_now >= a.p_to
+                        or (sup.engaged and not sup.latched and sup.last_command_s is not None
+                            and t_now - sup.last_command_s
+                            >= sup.loader.watchdog_timeout_s - 1e-12)):
+                    break
+                ax, av, au = abs(a.x), abs(a.v), abs(a.p_value - a.f)
+                if (mp[12] * ax + mp[13] * av + mp[14] * au > a.travel_in
+                        or abs(a.f) + mp[15] * ax + mp[16] * av + mp[17] * au > a.lim_in):
+                    break
+            else:
+                # 2. advance: _held_law_interval's closed form (as _Axis.advance)
+                for a in axes:
+                    mp = a.m_map
+                    assert mp is not None
+                    x, v, k, c, f = a.x, a.v, a.k, a.c, a.f
+                    u = a.p_value - f
+                    a.x = mp[0] * x + mp[1] * v + mp[4] * u
+                    a.v = mp[2] * x + mp[3] * v + mp[5] * u
+                    if k == 0.0 and c == 0.0:
+                        a.law = f
+                    else:
+                        a.law = (k * (mp[6] * x + mp[7] * v + mp[10] * u)
+                                 + c * (mp[8] * x + mp[9] * v + mp[11] * u) + f)
+                    a.t = t_now
+                    a._state = None
+                self._inner_index = idx = idx + steps
+                # 4. report (no command, no watchdog: checked above)
+                slot = round(t_rel / period) // every
+                report = slot != self._state_slot
+                self._state_slot = slot
+                if report and before_send is not None:
+                    before_send(now_s)
+                for a in axes:
+                    f_law = a.k * a.x + a.c * a.v + a.f  # law_force, no slew limit
+                    lim = a.lim
+                    f_law = lim if f_law > lim else -lim if f_law < -lim else f_law
+                    a.force_n = f_law + a.stop_force_n()
+                    if observer is not None:
+                        observer(a.axis, now_s, a.x, a.force_n)
+                    if report:
+                        self._send(a, now_s)
+                self.samples += 1
+                self.last_sample_s = now_s
+                if report and axes and after_send is not None:
+                    after_send(now_s)
+                j += 1
+                continue
+            break
+        self.tight_samples += j - i
+        return j
+
+    def _run_lean_one(self, a: _Axis, times_s: Sequence[float], i: int, due: float,
+                      before_send: Callable[[float], None] | None,
+                      after_send: Callable[[float], None] | None) -> int:
+        """:meth:`_run_lean` for one axis, its state and constants in locals (the same
+        tests and the same floats; written back before anything can look at them)."""
+        rx_ready, origin = self._rx_ready, self._origin_s
+        assert rx_ready is not None and origin is not None
+        mp = a.m_map
+        assert mp is not None
+        m0, m1, m2, m3, m4, m5 = mp[:6]  # A^n, S_n g (A^(n-1), S_(n-1) g: _write_back)
+        b0, b1, b2, b3, b4, b5 = mp[12:]
+        k, c, f, lim, travel, kstop = a.k, a.c, a.f, a.lim, a.travel, a.kstop
+        u = a.p_value - f
+        au, af = abs(u), abs(f)
+        travel_in, lim_in = a.travel_in, a.lim_in
+        maps_get, settled, p_from, p_to = a.m_maps.get, a.d_settled_s, a.p_from, a.p_to
+        sup = a.sup
+        armed = sup.engaged and not sup.latched and sup.last_command_s is not None
+        last = sup.last_command_s if sup.last_command_s is not None else 0.0
+        wd_s = sup.loader.watchdog_timeout_s - 1e-12
+        h, period, every = self.inner_step_s, self.period_s, self.state_every
+        observer, axis = self.observer, a.axis
+        idx, slot_was = self._inner_index, self._state_slot
+        x, v = a.x, a.v
+        x_was = v_was = 0.0
+        t_now = a.t
+        j, n = i, len(times_s)
+        while j < n:
+            now_s = times_s[j]
+            if rx_ready():
+                break
+            t_rel = now_s - origin
+            t_prev = idx * h
+            steps = round((t_rel - t_prev) / h)
+            if steps <= 0 or due <= t_rel + 1e-9:
+                break
+            t1 = (idx + steps) * h
+            if (maps_get(t1 - t_prev) is not mp or t_prev < settled or p_from > t_prev or t1 >= p_to
+                    or (armed and t1 - last >= wd_s)):
+                break
+            ax, av = abs(x), abs(v)
+            if b0 * ax + b1 * av + b2 * au > travel_in or af + b3 * ax + b4 * av + b5 * au > lim_in:
+                break
+            x_was, v_was = x, v
+            x = m0 * x_was + m1 * v_was + m4 * u
+            v = m2 * x_was + m3 * v_was + m5 * u
+            idx += steps
+            t_now = t1
+            f_law = k * x + c * v + f  # law_force, no slew limit
+            f_law = lim if f_law > lim else -lim if f_law < -lim else f_law
+            force = f_law + (kstop * (x - travel) if x > travel else
+                             kstop * (x + travel) if x < -travel else 0.0)
+            if observer is not None:
+                observer(axis, now_s, x, force)
+            slot = round(t_rel / period) // every
+            j += 1
+            if slot != slot_was:
+                slot_was = slot
+                self._write_back(a, j - i, x, v, x_was, v_was, t_now, force, idx, slot, now_s)
+                i = j
+                if before_send is not None:
+                    before_send(now_s)
+                self._send(a, now_s)
+                if after_send is not None:
+                    after_send(now_s)
+        if j > i:
+            self._write_back(a, j - i, x, v, x_was, v_was, t_now, force, idx, slot_was,
+                             times_s[j - 1])
+        return j
+
+    def _write_back(self, a: _Axis, count: int, x: float, v: float, x_was: float,
+                    v_was: float, t_s: float, force_n: float, idx: int, slot: int | None,
+                    now_s: float) -> None:
+        """The state after ``count`` tight-loop samples of one axis (the held law's force
+        over the last inner step from the state before it, as _held_law_interval)."""
+        a.x, a.v, a.t, a.force_n, a._state = x, v, t_s, force_n, None
+        if a.k == 0.0 and a.c == 0.0:
+            a.law = a.f
+        else:
+            mp = a.m_map
+            assert mp is not None
+            u = a.p_value - a.f
+            a.law = (a.k * (mp[6] * x_was + mp[7] * v_was + mp[10] * u)
+                     + a.c * (mp[8] * x_was + mp[9] * v_was + mp[11] * u) + a.f)
+        self._inner_index = idx
+        self._state_slot = slot
+        self.samples += count
+        self.last_sample_s = now_s
+
+    def _sample(self, now_s: float, before_send: Callable[[float], None] | None) -> None:
         if self._origin_s is None:
             self._origin_s = now_s
         t_rel = now_s - self._origin_s
         t_prev = self._inner_index * self.inner_step_s
         axes = self._axes
-        # 1. receive (frames are taken as arrived at this sample)
-        recv = self.bus.recv
-        while (frame := recv(timeout=0)) is not None:
-            if frame.is_error_frame or frame.is_remote_frame:
-                self.rx_errors["error_frame" if frame.is_error_frame else "remote_frame"] += 1
-                continue
-            self._receive(frame.arbitration_id, bytes(frame.data), extended=frame.is_extended_id)
+        # 1. receive (frames are taken as arrived at this sample); a bus that can say
+        # it has nothing for us (the in-process bus) spares the empty recv
+        ready = self._rx_ready
+        if ready is None or ready():
+            recv = self.bus.recv
+            while (frame := recv(timeout=0)) is not None:
+                if frame.is_error_frame or frame.is_remote_frame:
+                    self.rx_errors["error_frame" if frame.is_error_frame else "remote_frame"] += 1
+                    continue
+                self._receive(frame.arbitration_id, bytes(frame.data), extended=frame.is_extended_id)
         # 2. integrate with the laws that held since the previous sample
         if self._started:
             steps = round((t_rel - t_prev) / self.inner_step_s)
@@ -256,31 +732,31 @@ class VirtualLoader:
                 self._inner_index += steps
                 t_now = self._inner_index * self.inner_step_s
                 for a in axes.values():
-                    a.state = advance(a.state, a.params, a.sup.drive, a.pilot, t_prev, t_now)
+                    a.advance(t_prev, t_now)
         else:
             self._started = True
             self._inner_index = round(t_rel / self.inner_step_s)
         t_now = self._inner_index * self.inner_step_s
         # 3. E2E results in arrival order; commands due now act from now on
         pending = self._pending
-        for ax, maybe in self._inbox:
-            a = axes[ax]
-            if maybe is None:
-                a.sup.frame_error(t_now, self._law_now(a, t_now))
-                continue
-            if isinstance(maybe, str):  # "foreign" (own state id) or "conflict" (command id)
-                where = self.codec.message_name(a.tx_id) if maybe == "foreign" else \
-                    "a command id (same alive counter, other content)"
-                a.sup.foreign_sender(t_now, self._law_now(a, t_now), where)
-                continue
-            a.sup.frame_ok()
-            pending.append((t_rel + self._delay_s, ax, maybe))
-        self._inbox.clear()
+        if self._inbox:
+            for ax, maybe in self._inbox:
+                a = axes[ax]
+                if maybe is None:
+                    a.sup.frame_error(t_now, a.law_now(t_now))
+                    continue
+                if isinstance(maybe, str):  # "foreign" (own state id) or "conflict" (command id)
+                    where = self.codec.message_name(a.tx_id) if maybe == "foreign" else \
+                        "a command id (same alive counter, other content)"
+                    a.sup.foreign_sender(t_now, a.law_now(t_now), where)
+                    continue
+                a.sup.frame_ok()
+                pending.append((t_rel + self._delay_s, ax, maybe))
+            self._inbox.clear()
         while pending and pending[0][0] <= t_rel + 1e-9:
             _, ax, msg = pending.popleft()
             a = axes[ax]
-            a.sup.command(msg, t_now, self._law_now(a, t_now),
-                          a.state.position_m, a.state.velocity_m_per_s)
+            a.sup.command(msg, t_now, a.law_now(t_now), a.x, a.v)
         # 4. watchdog, report (every state_every-th sample since the origin)
         # a state at the first sample of each slot of state_every samples: the
         # multiples of state_every in a lockstep; a skipped sample in real time
@@ -289,13 +765,14 @@ class VirtualLoader:
         report = slot != self._state_slot
         self._state_slot = slot
         observer = self.observer
+        if report and before_send is not None:
+            before_send(now_s)
         for a in axes.values():
             if a.sup.watchdog_expired(t_now):
-                a.sup.tick(t_now, self._law_now(a, t_now))
-            f_law = self._law_now(a, t_now)
-            a.force_n = f_law + stop_force(a.params, a.state.position_m)
+                a.sup.tick(t_now, a.law_now(t_now))
+            a.force_n = a.force_now(t_now)
             if observer is not None:
-                observer(a.axis, now_s, a.state.position_m, a.force_n)
+                observer(a.axis, now_s, a.x, a.force_n)
             if report:
                 self._send(a, now_s)
         self.samples += 1
@@ -306,7 +783,7 @@ class VirtualLoader:
         a = self._ax(axis)
         s, sup = a.state, a.sup
         t = self._inner_index * self.inner_step_s
-        f_law = self._law_now(a, t)
+        f_law = a.law_now(t)
         return AxisReport(
             axis=axis,
             time_s=t,
@@ -333,9 +810,6 @@ class VirtualLoader:
             return self._axes[axis]
         except KeyError:
             raise ConfigError(f"axis {axis.label!r} is not loaded by this virtual loader") from None
-
-    def _law_now(self, a: _Axis, t: float) -> float:
-        return law_force(a.state, a.params, a.sup.drive, t)
 
     def _receive(self, arb_id: int, data: bytes, *, extended: bool = False) -> None:
         self.rx_frames += 1
@@ -366,11 +840,11 @@ class VirtualLoader:
             self._inbox.append((msg.axis, msg))
 
     def _send(self, a: _Axis, now_s: float) -> None:
-        s, sup = a.state, a.sup
+        sup = a.sup
         msg = LoaderState(
             axis=a.axis,
-            position_m=s.position_m,
-            velocity_m_per_s=s.velocity_m_per_s,
+            position_m=a.x,
+            velocity_m_per_s=a.v,
             force_n=a.force_n,
             engaged=sup.engaged,
             mode=sup.mode,
@@ -379,7 +853,10 @@ class VirtualLoader:
         )
         arb_id, data = self.codec.encode(msg, clip=True)
         try:
-            self.bus.send(make_frame(arb_id, data, timestamp=now_s))
+            if self._send_data is not None:  # the in-process bus: no intermediate message
+                self._send_data(arb_id, data, now_s)
+            else:
+                self.bus.send(make_frame(arb_id, data, timestamp=now_s))
         except Exception as err:  # python-can backends raise their own error types
             raise BusError(f"virtual loader cannot send {self.codec.message_name(arb_id)}: "
                            f"{err}") from err

@@ -19,13 +19,14 @@ decode of a state frame of every sample would give.
 
 from __future__ import annotations
 
+import math
 from array import array
 from collections.abc import Callable
 
 from loader_rt.bus import Bus
 from loader_rt.codec import Codec
 from loader_rt.messages import Axis, LoaderState
-from loader_rt.plant.dynamics import PilotForce
+from loader_rt.plant.dynamics import PilotForce, flat_span
 from loader_rt.plant.node import VirtualLoader
 from loader_rt.runtime.clock import SimulatedClock
 
@@ -79,6 +80,19 @@ class Shifted:
     def constant_between(self, t0_s: float, t1_s: float) -> bool:
         return self.pilot.constant_between(t0_s - self.delay_s, t1_s - self.delay_s)
 
+    def flat_until(self, t0_s: float) -> tuple[float, float] | None:
+        # the inner input is asked at t - delay_s: the end moves by the delay, less a
+        # margin far above the rounding of that subtraction, so that t < end implies
+        # t - delay_s < the inner end (flat_span's promise holds exactly)
+        d = self.delay_s
+        span = flat_span(self.pilot, t0_s - d)
+        if span is None:
+            return None
+        value, end = span
+        if end == math.inf:
+            return value, end
+        return value, end + d - 1e-9 * (1.0 + abs(end) + abs(d))
+
 
 class SimWorld:
     """Drives a :class:`VirtualLoader` on a simulated clock.
@@ -86,6 +100,10 @@ class SimWorld:
     With a ``tap``, every loader sample of every axis is traced (``traces``),
     quantised at the DBC's ``LoaderState`` resolution, whether or not the loader
     sent a state frame at that sample.
+
+    ``batch`` (default): the loader samples between two deadlines run as one
+    :meth:`VirtualLoader.run_samples` call where that gives the same results
+    (see :meth:`_batchable`); ``False``: one ``sample`` call each (the reference).
     """
 
     def __init__(
@@ -97,8 +115,10 @@ class SimWorld:
         sink: FrameSink | None = None,
         codec: Codec | None = None,
         trace_limit: int = 2_000_000,
+        batch: bool = True,
     ) -> None:
         self.loader = loader
+        self.batch = batch
         self.clock = clock
         self.tap = tap
         self.sink = sink
@@ -113,26 +133,88 @@ class SimWorld:
                             self.codec.quantiser(LoaderState, "force_n", axis))
                      for axis in loader.axes}
             traces = self.traces
+            # per axis: (time, position, force) appends and the quantisers, bound once
+            sinks: dict[Axis, tuple[Callable[[float], None], Callable[[float], None],
+                                    Callable[[float], None], array[float],
+                                    Callable[[float], float], Callable[[float], float]]] = {}
 
             def observe(axis: Axis, t_s: float, position_m: float, force_n: float) -> None:
-                tr = traces.get(axis)
-                if tr is None:
+                got = sinks.get(axis)
+                if got is None:
                     tr = traces[axis] = LoaderTrace(trace_limit)
-                qx, qf = quant[axis]
-                tr.add(t_s, qx(position_m), qf(force_n))
+                    got = sinks[axis] = (tr.time_s.append, tr.position_m.append,
+                                         tr.force_n.append, tr.time_s, *quant[axis])
+                add_t, add_x, add_f, times, qx, qf = got
+                x_q, f_q = qx(position_m), qf(force_n)  # (LoaderTrace.add, inline)
+                if len(times) < trace_limit:
+                    add_t(t_s)
+                    add_x(x_q)
+                    add_f(f_q)
 
             loader.observer = observe
+        self._observe = loader.observer if tap is not None else None
+        ready = getattr(tap, "rx_ready", None)
+        self._tap_ready: Callable[[], bool] | None = ready if callable(ready) else None
+        discard = getattr(tap, "discard_rx", None)
+        self._tap_discard: Callable[[], int] | None = discard if callable(discard) else None
 
     def _run_until(self, t_s: float, *, inclusive: bool) -> None:
         limit = t_s + _EPS_S if inclusive else t_s - _EPS_S
         period, clock, sample, drain = self.period_s, self.clock, self.loader.sample, self.drain_tap
         k = self._k
+        if k * period > limit:
+            return  # no sample before the deadline (the loader runs at the frame rate)
+        if (k + 1) * period <= limit and self._batchable():
+            times: list[float] = []
+            while (t := k * period) <= limit:
+                times.append(t)
+                k += 1
+            if self._tap_ready is not None and self._tap_ready():
+                # frames already on the tap are stamped with the first sample (as below)
+                clock.set(max(times[0], clock.now()))
+                sample(times[0])
+                self._k += 1
+                drain(times[0])
+                times = times[1:]
+            if times:
+                self.loader.run_samples(times, before_send=self._set_clock,
+                                        after_send=self._drain_at if self.tap is not None
+                                        else None)
+                clock.set(max(times[-1], clock.now()))
+            self._k = k
+            return
         while (t := k * period) <= limit:
             clock.set(max(t, clock.now()))
             sample(t)
             k += 1
             self._k = k
             drain(t)
+
+    def _batchable(self) -> bool:
+        """True if the loader's samples may run as a batch (:meth:`VirtualLoader.run_samples`)
+        with the same results as one :meth:`~VirtualLoader.sample` call each, the clock
+        set before each and the tap drained after each.
+
+        In the lockstep nothing but the loader sends while it samples, so the tap holds
+        frames only after a sample that sent some (or at the start, checked); the clock
+        is read only by a bus that stamps from it (set before the loader's sends) and by
+        the sink (set before each drain). Not batched: a loader whose ``sample`` was
+        replaced (a test's or the fault campaign's wrapper), an observer other than the
+        world's own, or a tap that cannot say whether it holds frames.
+        """
+        loader = self.loader
+        return (self.batch and getattr(loader.sample, "__func__", None) is VirtualLoader.sample
+                and (loader.observer is None or loader.observer is self._observe)
+                and (self.tap is None or self._tap_ready is not None))
+
+    def _set_clock(self, t_s: float) -> None:
+        clock = self.clock
+        clock.set(max(t_s, clock.now()))
+
+    def _drain_at(self, t_s: float) -> None:
+        clock = self.clock
+        clock.set(max(t_s, clock.now()))
+        self.drain_tap(t_s)
 
     def advance_before(self, t_s: float) -> None:
         """Run every loader sample strictly before ``t_s``."""
@@ -148,6 +230,9 @@ class SimWorld:
         sees the bus: the loader's frames (``LoaderState``) received, its own sent."""
         tap = self.tap
         if tap is None:
+            return
+        if self.sink is None and self._tap_discard is not None:
+            self._tap_discard()  # nobody logs them: receiving them all is dropping them
             return
         recv, sink, rx_ids = tap.recv, self.sink, self._loader_ids
         while (frame := recv(timeout=0.0)) is not None:
