@@ -62,6 +62,17 @@ _DECIMATED_STEP_RAD = 0.4
 _Array = np.ndarray
 
 
+def _median(a: _Array) -> float:
+    """``np.median`` of a 1-D array (same floats), without its first-call import of
+    ``numpy.ma`` (about 8 ms: a fifth of a short simulated run)."""
+    n = a.size
+    h = n // 2
+    if n % 2:
+        return float(np.partition(a, h)[h])
+    part = np.partition(a, (h - 1, h))
+    return float((part[h - 1] + part[h]) / 2.0)
+
+
 def _arx_poles(v: _Array, order: int, lag: int) -> _Array | None:
     """z-poles (per ``lag`` samples) of the least-squares ARX fit of ``v``."""
     rows = v.size - order * lag
@@ -104,7 +115,7 @@ def identify_stick_mode(
     v = np.asarray(y, dtype=float)
     if v.size < 3 * order * lag + 2:
         return None, None, None
-    dt = float(np.median(np.diff(t))) * lag
+    dt = _median(np.diff(t)) * lag
     if not dt > 0:
         return None, None, None
     poles = _arx_poles(v, order, lag)
@@ -163,7 +174,7 @@ def _peak_estimates(time_s: _Array, y: _Array, floor: float) -> tuple[float | No
     clean = np.where(np.abs(y - 1.0) <= floor, 1.0, y)
     est = estimate(StepResponse(time_s=time_s - time_s[0], position=clean))
     wn, zeta = float(est.omega_n_rad_per_s), float(est.zeta)
-    dt = float(np.median(np.diff(time_s)))
+    dt = _median(np.diff(time_s))
     if not (math.isfinite(wn) and math.isfinite(zeta)) or not 0.0 < zeta < 1.0:
         return None, None
     if wn * math.sqrt(1.0 - zeta**2) >= math.pi / dt:
@@ -230,7 +241,7 @@ def step_summary(
                                                       order=legacy_order)
     elif have_loader:
         lsel = (lt >= t_step_s - 1e-9) & (lt <= min(t_end_s, t_step_s + window))
-        dt = float(np.median(np.diff(lt[lsel]))) if np.count_nonzero(lsel) > 1 else 0.0
+        dt = _median(np.diff(lt[lsel])) if np.count_nonzero(lsel) > 1 else 0.0
         lag = max(1, round(_DECIMATED_STEP_RAD / (omega_c * dt))) if dt > 0 else 1
         omega_n, zeta, response = identify_stick_mode(lt[lsel], lx[lsel] / x_static,
                                                       order=2, lag=lag)
