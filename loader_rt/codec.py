@@ -57,6 +57,7 @@ from __future__ import annotations
 import enum
 import functools
 import math
+import operator
 import typing
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -383,6 +384,8 @@ class _Frame:
     """One per field, in field order."""
     limits: dict[str, str]
     """field -> human-readable physical range, for error messages."""
+    values_of: Callable[[Message], tuple[object, ...]]
+    """The message's field values in encoder order (one C-level attribute getter)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -507,8 +510,15 @@ def _compile_message(db: typing.Any, msg: typing.Any) -> _Frame:
         data_id=data_id if has_e2e else None,
         streamed_in=None if streamed in (None, "Any") else CommandMode[streamed.upper()],
         receivers=tuple(sorted({r for s in msg.signals for r in s.receivers})))
+    fields = [e.field for e in encoder]
+    values_of: Callable[[Message], tuple[object, ...]]
+    if len(fields) > 1:
+        values_of = operator.attrgetter(*fields)
+    else:  # attrgetter of one name returns the value itself
+        values_of = lambda m: tuple(getattr(m, f) for f in fields)  # noqa: E731
     return _Frame(info=info, cls=cls, make=cls, prefix=() if axis is None else (axis,), data_id=data_id,
-                  decoder=tuple(decoder), encoder=tuple(encoder), limits=limits)
+                  decoder=tuple(decoder), encoder=tuple(encoder), limits=limits,
+                  values_of=values_of)
 
 
 @functools.lru_cache(maxsize=8)
@@ -858,20 +868,38 @@ class Codec:
         frame = self._by_key.get((type(msg), getattr(msg, "axis", None)))
         if frame is None:
             raise CodecError(f"the DBC has no message for {msg!r}")
+        return self._encode(frame, frame.values_of(msg), clip)
+
+    def encode_values(self, message_type: type[Message], axis: Axis | None,
+                      values: typing.Sequence[object], *, clip: bool = False) -> tuple[int, bytes]:
+        """:meth:`encode` of ``message_type(axis, *values)`` without building the message
+        (a node that sends a state every sample): the same bytes.
+
+        ``values`` are the message's fields after ``axis``, in field order.
+        """
+        frame = self._by_key.get((message_type, axis))
+        if frame is None:
+            raise CodecError(f"the DBC has no message for {message_type.__name__} {axis!r}")
+        if len(values) != len(frame.encoder):
+            raise CodecError(f"{frame.info.name}: {len(values)} values for "
+                             f"{len(frame.encoder)} fields")
+        return self._encode(frame, values, clip)
+
+    def _encode(self, frame: _Frame, values: typing.Iterable[object],
+                clip: bool) -> tuple[int, bytes]:
         v = 0
-        for field, shift, mask, lo, hi, scale, offset, kind in frame.encoder:
-            x = getattr(msg, field)
+        for x, (field, shift, mask, lo, hi, scale, offset, kind) in zip(values, frame.encoder, strict=False):
             if kind == _FLOAT:
                 try:
-                    raw = round((x - offset) / scale)
+                    raw = round((x - offset) / scale)  # type: ignore[operator]
                 except (OverflowError, ValueError):  # inf, nan
-                    raw = self._non_finite(frame, field, x, lo, hi, clip)
+                    raw = self._non_finite(frame, field, x, lo, hi, clip)  # type: ignore[arg-type]
             elif kind == _WRAP:
-                raw = int(x)
+                raw = int(x)  # type: ignore[call-overload]
                 if raw >= 0:
                     raw &= mask
             else:
-                raw = int(x)
+                raw = int(x)  # type: ignore[call-overload]
             if raw < lo or raw > hi:
                 if not clip:
                     raise RangeError(f"{frame.info.name}: {field} = {x!r} outside "

@@ -18,6 +18,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from loader_rt.codec import Codec, FrameError
+from loader_rt.errors import CodecError
 from loader_rt.messages import (
     Axis,
     CentreCommand,
@@ -117,6 +118,27 @@ def test_fast_path_agrees_bit_for_bit_with_cantools(cls: type[Message],
     got = Codec().decode(arb_id, frame)
     for field, signal in SIGNALS[cls].items():
         assert getattr(got, field) == decoded[signal], field
+
+
+@pytest.mark.parametrize("cls", TYPES, ids=lambda c: c.__name__)
+@settings(max_examples=100, deadline=None)
+@given(data=st.data(), scale=st.sampled_from([1.0, 3.0, -3.0]))
+def test_encode_values_is_encode(cls: type[Message], data: st.DataObject, scale: float) -> None:
+    """``encode_values`` (no message built) gives the bytes of ``encode``, alive counter
+    included, also for values clipped at the signal limits (``scale`` pushes numbers
+    out of range)."""
+    msg = data.draw(messages(cls))
+    hints = typing.get_type_hints(cls)
+    changes = {f: getattr(msg, f) * scale for f in SIGNALS[cls]
+               if hints[f] is float}
+    msg = dataclasses.replace(msg, **changes)  # type: ignore[type-var]
+    values = tuple(getattr(msg, f.name) for f in dataclasses.fields(cls) if f.name != "axis")
+    by_message, by_values = Codec(), Codec()
+    for _ in range(3):  # the alive counters advance alike
+        assert by_values.encode_values(cls, getattr(msg, "axis", None), values, clip=True) \
+            == by_message.encode(msg, clip=True)
+    with pytest.raises(CodecError):
+        by_values.encode_values(cls, getattr(msg, "axis", None), values[:-1])
 
 
 @settings(max_examples=400, deadline=None)

@@ -609,17 +609,11 @@ class VirtualLoader:
 
     def _send(self, a: AxisPlant, now_s: float) -> None:
         sup = a.sup
-        msg = LoaderState(
-            axis=a.axis,
-            position_m=a.x,
-            velocity_m_per_s=a.v,
-            force_n=a.force_n,
-            engaged=sup.engaged,
-            mode=sup.mode,
-            fault=sup.fault,
-            watchdog_latched=sup.latched,
-        )
-        arb_id, data = self.codec.encode(msg, clip=True)
+        # LoaderState(axis, position, velocity, force, engaged, mode, fault, watchdog
+        # latched), encoded without building the message (every reporting sample)
+        arb_id, data = self.codec.encode_values(
+            LoaderState, a.axis,
+            (a.x, a.v, a.force_n, sup.engaged, sup.mode, sup.fault, sup.latched), clip=True)
         try:
             if self._send_data is not None:  # the in-process bus: no intermediate message
                 self._send_data(arb_id, data, now_s)
