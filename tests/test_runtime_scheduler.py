@@ -6,10 +6,14 @@ import asyncio
 import time
 
 import pytest
+from hdrh.histogram import HdrHistogram
+from hypothesis import given
+from hypothesis import strategies as st
 
 from loader_rt.runtime.clock import SimulatedClock, SimulatedTicker, SleepTicker
 from loader_rt.runtime.scheduler import FrameScheduler, FrameTick
 from loader_rt.runtime.timerfd import TimerfdTicker, available
+from loader_rt.runtime.timing import LatencyHistogram
 
 
 @pytest.mark.asyncio
@@ -92,3 +96,26 @@ async def test_stop_event_ends_the_run() -> None:
 
     stats = await sched.run(frame, stop=stop, max_frames=1000)
     assert stats.frames == 5
+
+
+@given(st.lists(st.sampled_from([0.0, -1.0, 2e-6, 2e-6 + 1e-12, 5e-5, 1e-3, 61.0, 120.0]),
+                max_size=60),
+       st.integers(0, 60))
+def test_latency_histogram_runs_count_as_single_records(values: list[float], read_at: int) -> None:
+    """Repeated values are kept as a run and added at once; whenever it is read (even in
+    the middle), the histogram equals one ``record_value`` per recorded duration."""
+    hist = LatencyHistogram()
+    reference = HdrHistogram(1, 60_000_000_000, 3)
+    for i, seconds in enumerate(values):
+        if i == read_at:
+            assert hist.count == reference.get_total_count()
+        hist.record_s(seconds)
+        reference.record_value(min(max(int(seconds * 1e9), 1), 60_000_000_000))
+    assert hist.count == reference.get_total_count()
+    assert list(hist._h.counts) == list(reference.counts)
+    assert hist.max_us() == (reference.get_max_value() / 1000.0 if values else 0.0)
+    assert hist.clamped == sum(1 for s in values if s > 60.0)
+    hist.reset()
+    assert hist.count == 0
+    hist.record_s(values[-1] if values else 0.0)
+    assert hist.count == 1

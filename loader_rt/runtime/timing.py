@@ -14,12 +14,20 @@ _HIGHEST_NS = 60_000_000_000  # one minute: anything later is clamped, and count
 
 
 class LatencyHistogram:
-    """An HDR histogram of durations in nanoseconds (3 significant figures)."""
+    """An HDR histogram of durations in nanoseconds (3 significant figures).
 
-    __slots__ = ("_h", "clamped")
+    A value recorded again and again (a simulated clock's frames all start on time
+    and take no time) is counted as a run and added in one ``record_value`` when the
+    value changes or somebody reads: read it in the thread that records (the loop's
+    own metrics server does).
+    """
+
+    __slots__ = ("_hdr", "_run_n", "_run_ns", "clamped")
 
     def __init__(self) -> None:
-        self._h = HdrHistogram(1, _HIGHEST_NS, 3)
+        self._hdr = HdrHistogram(1, _HIGHEST_NS, 3)
+        self._run_ns = 0
+        self._run_n = 0
         self.clamped = 0
 
     def record_s(self, seconds: float) -> None:
@@ -30,7 +38,20 @@ class LatencyHistogram:
         elif ns > _HIGHEST_NS:
             ns = _HIGHEST_NS
             self.clamped += 1
-        self._h.record_value(ns)
+        if ns == self._run_ns:
+            self._run_n += 1
+            return
+        if self._run_n:
+            self._hdr.record_value(self._run_ns, self._run_n)
+        self._run_ns, self._run_n = ns, 1
+
+    @property
+    def _h(self) -> HdrHistogram:
+        """The HDR histogram with every value recorded so far."""
+        if self._run_n:
+            self._hdr.record_value(self._run_ns, self._run_n)
+            self._run_n = 0
+        return self._hdr
 
     @property
     def count(self) -> int:
@@ -55,7 +76,8 @@ class LatencyHistogram:
         }
 
     def reset(self) -> None:
-        self._h.reset()
+        self._hdr.reset()
+        self._run_n = 0
         self.clamped = 0
 
 
