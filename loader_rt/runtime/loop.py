@@ -230,6 +230,9 @@ class AxisRuntime:
     the next one goes out at once)."""
     gradient_law: Law | None = None
     """The law of the last GradientCmd sent (a change of law is sent at once)."""
+    gradient_raw: tuple[float, float, float] | None = None
+    gradient_q: tuple[float, float, float] | None = None
+    """The last (K, b, F_ff) quantised and its encoding (to skip quantising it again)."""
     frames_since_gradient: int = 0
     """Frames since the last GradientCmd."""
     gradient_sends: int = 0
@@ -721,8 +724,13 @@ class FeelLoop:
         ``gradient_refresh_s`` (the loader's command watchdog), and at once for the first
         command, a change of law (feel/safe) and a blend.
         """
-        qk, qb, qf = self._quant[rt.axis]
-        q = (qk(k), qb(b), qf(f_ff))
+        raw = (k, b, f_ff)
+        if raw == rt.gradient_raw:  # the same floats: the same encoding
+            q = rt.gradient_q
+        else:
+            qk, qb, qf = self._quant[rt.axis]
+            q = rt.gradient_q = (qk(k), qb(b), qf(f_ff))
+            rt.gradient_raw = raw
         rt.frames_since_gradient += 1
         changed = q != rt.gradient_sent
         due = (rt.gradient_sent is None or d.blend or d.law is not rt.gradient_law
