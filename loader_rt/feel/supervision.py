@@ -299,8 +299,18 @@ def supervise(
                 and not lv.fault):
             # the steady frame, most of a run: exactly what the rules below decide for
             # it (no fault, nothing to send or say), without walking them
-            return s, _quiet(Law.FEEL, s.gain, s.mode)
+            quiet = _STEADY.get((s.gain, s.mode))
+            if quiet is None:
+                if len(_STEADY) >= 64:
+                    _STEADY.clear()
+                quiet = _STEADY[s.gain, s.mode] = _quiet(Law.FEEL, s.gain, s.mode)
+            return s, quiet
     return _supervise(cfg, s, inp)
+
+
+_STEADY: dict[tuple[float, CommandMode], Decision] = {}
+"""The steady frame's decision by gain and mode (a RUNNING axis is at gain 1: a few
+entries; ``_quiet``'s cache would hash the :class:`Law` member, a Python-level hash)."""
 
 
 def _supervise(
