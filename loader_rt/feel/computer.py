@@ -187,7 +187,10 @@ def step(
     f_damp = params.software_damping_n_s_per_m * velocity_m_per_s
     limit = params.force_limit_n
     force = f_spring + f_damp + bob_dynamic + trim_force
-    force = max(-limit, min(limit, force))
+    # max(-limit, min(limit, force)) and the clips below written out (every frame;
+    # the same result for every float, NaN included)
+    force = force if force < limit else limit
+    force = force if force > -limit else -limit
 
     # gradient form: resolve the position-dependent forces into K_eff
     offset = trim_force
@@ -197,9 +200,12 @@ def step(
         k_eff = (centre_gradient(params) if xs else params.gradient_n_per_m) * scale + k_bob
         if condition is not None:
             offset += bob_dynamic  # continuous with the resolved form at the guard
-    k_eff = max(0.0, min(params.gradient_max_n_per_m, k_eff))
+    k_max = params.gradient_max_n_per_m
+    k_eff = k_eff if k_eff < k_max else k_max
+    k_eff = k_eff if k_eff > 0.0 else 0.0
     b_total = 2.0 * params.zeta * math.sqrt(k_eff * params.mass_kg)
-    b_cmd = max(0.0, b_total - params.hardware_damping_n_s_per_m)
+    b_cmd = b_total - params.hardware_damping_n_s_per_m
+    b_cmd = b_cmd if b_cmd > 0.0 else 0.0
     # force, spring, damping, bob weight, n_z, delta_e, K_eff, b, x0, F_ff
     out = FeelOutput(force, f_spring, f_damp, bob_dynamic + trim_force, n_z, delta_e,
                      k_eff, b_cmd, 0.0, offset)
