@@ -77,6 +77,7 @@ from loader_rt.plant.dynamics import (
     PlantParams,
     stop_force,
 )
+from loader_rt.plant.lean import sample_lean
 from loader_rt.plant.supervisor import AxisSupervisor, Command
 
 __all__ = ["E2E_KINDS", "AxisReport", "SampleObserver", "VirtualLoader"]
@@ -478,6 +479,13 @@ class VirtualLoader:
         self.last_sample_s = now_s
 
     def _sample(self, now_s: float, before_send: Callable[[float], None] | None) -> None:
+        if self.lean:
+            sample_lean(self, now_s, before_send)
+        else:
+            self._sample_general(now_s, before_send)
+
+    def _sample_general(self, now_s: float, before_send: Callable[[float], None] | None) -> None:
+        """The general sample (the reference of :func:`~loader_rt.plant.lean.sample_lean`)."""
         if self._origin_s is None:
             self._origin_s = now_s
         t_rel = now_s - self._origin_s
@@ -508,19 +516,7 @@ class VirtualLoader:
         # 3. E2E results in arrival order; commands due now act from now on
         pending = self._pending
         if self._inbox:
-            for ax, maybe in self._inbox:
-                a = axes[ax]
-                if maybe is None:
-                    a.sup.frame_error(t_now, a.law_now(t_now))
-                    continue
-                if isinstance(maybe, str):  # "foreign" (own state id) or "conflict" (command id)
-                    where = self.codec.message_name(a.tx_id) if maybe == "foreign" else \
-                        "a command id (same alive counter, other content)"
-                    a.sup.foreign_sender(t_now, a.law_now(t_now), where)
-                    continue
-                a.sup.frame_ok()
-                pending.append((t_rel + self._delay_s, ax, maybe))
-            self._inbox.clear()
+            self._apply_inbox(t_rel, t_now)
         while pending and pending[0][0] <= t_rel + 1e-9:
             _, ax, msg = pending.popleft()
             a = axes[ax]
@@ -545,6 +541,24 @@ class VirtualLoader:
                 self._send(a, now_s)
         self.samples += 1
         self.last_sample_s = now_s
+
+    def _apply_inbox(self, t_rel: float, t_now: float) -> None:
+        """The E2E results of the frames received at this sample, in arrival order; the
+        commands among them are queued, due ``transport_delay_s`` after ``t_rel``."""
+        axes, pending = self._axes, self._pending
+        for ax, maybe in self._inbox:
+            a = axes[ax]
+            if maybe is None:
+                a.sup.frame_error(t_now, a.law_now(t_now))
+                continue
+            if isinstance(maybe, str):  # "foreign" (own state id) or "conflict" (command id)
+                where = self.codec.message_name(a.tx_id) if maybe == "foreign" else \
+                    "a command id (same alive counter, other content)"
+                a.sup.foreign_sender(t_now, a.law_now(t_now), where)
+                continue
+            a.sup.frame_ok()
+            pending.append((t_rel + self._delay_s, ax, maybe))
+        self._inbox.clear()
 
     def axis_state(self, axis: Axis) -> AxisReport:
         """Unquantised plant state of ``axis`` at the last sample."""
