@@ -24,6 +24,7 @@ import itertools
 from collections.abc import Callable
 from typing import Any
 
+import can
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -37,8 +38,10 @@ from loader_rt.messages import (
     CommandMode,
     ControlCommand,
     ControlRequest,
+    FeelTiming,
     ForceCommand,
     GradientCommand,
+    LoaderState,
 )
 from loader_rt.plant.dynamics import PilotForce, reset_map_cache
 from loader_rt.plant.node import VirtualLoader
@@ -137,9 +140,46 @@ def _inject_at(t_s: float, msg: Any) -> Hook:
     return hook
 
 
+def _raw_at(frames_at: dict[float, list[tuple[int, bytes, bool]]]) -> Hook:
+    """Raw frames (id, bytes, extended) sent between two feel-computer frames at the
+    given deadlines: corrupt, foreign, unknown, not for this loader."""
+    def hook(tick: FrameTick, loop: FeelLoop, injector: Any) -> None:
+        for t_s, frames in frames_at.items():
+            if abs(tick.deadline_s - t_s) < 1e-9:
+                _, bus = injector
+                for arb, data, ext in frames:
+                    bus.send(can.Message(arbitration_id=arb, data=data, timestamp=t_s,
+                                         is_extended_id=ext) if ext
+                             else make_frame(arb, data, timestamp=t_s))
+    return hook
+
+
+def _bad_frames() -> dict[float, list[tuple[int, bytes, bool]]]:
+    """Mid-run rubbish for a three-axis loader at the frame rate (each kind counted)."""
+    codec = Codec()
+    roll, pitch = Axis.ROLL, Axis.PITCH
+    arb, data = codec.encode(GradientCommand(axis=roll, gradient_n_per_m=800.0,
+                                             damping_n_s_per_m=5.0, offset_force_n=0.0))
+    crc_bad = bytes([data[0] ^ 0x5A, *data[1:]])
+    state_id, state = codec.encode(LoaderState(axis=pitch, position_m=0.0, velocity_m_per_s=0.0,
+                                               force_n=0.0, engaged=True,
+                                               mode=CommandMode.GRADIENT, fault=False,
+                                               watchdog_latched=False), clip=True)
+    timing_id, timing = codec.encode(FeelTiming(frame_counter=7, wake_latency_us=1.0,
+                                                compute_us=2.0, overruns=0, missed=0), clip=True)
+    return {
+        0.35: [(arb, crc_bad, False), (0x7FE, b"\x00" * 8, False), (arb, data[:-1], False)],
+        0.4: [(timing_id, bytes([timing[0] ^ 1, *timing[1:]]), False),
+                 (timing_id, timing, False), (arb, data, True)],
+        0.5: [(state_id, state, False)],  # a second sender on pitch's own state id
+    }
+
+
 DMS = load_profile("dms-pitch")
 F5E = load_profile("f5e-pitch")
 THREE = load_profile("three-axis-1khz")
+THREE_EVERY = dataclasses.replace(  # a state every sample: legacy mode allowed
+    THREE, loader=dataclasses.replace(THREE.loader, state_period_s=0.0))
 GRAD = dataclasses.replace(DMS, mode=CommandMode.GRADIENT)
 RECORDED = RecordedProfile((0.3, 0.6, 0.9, 1.2), (0.0, 15.0, 15.0, -5.0))
 
@@ -167,6 +207,17 @@ SCENARIOS: list[tuple[str, Profile, PilotForce, float, dict[str, Any]]] = [
     ("three-axis", THREE, Step(20.0, 0.3), 0.8, {}),
     ("three-axis-legacy", dataclasses.replace(THREE, mode=CommandMode.LEGACY),
      Step(20.0, 0.3), 0.6, {}),
+    # a loader at the frame rate: every sample is at a deadline, with frames to receive
+    ("three-axis-switch-mode", THREE_EVERY, Step(20.0, 0.3), 0.9, {"hook": _switch_at(0.5)}),
+    ("three-axis-bad-frames", THREE, Step(20.0, 0.3), 0.7, {"hook": _raw_at(_bad_frames())}),
+    ("three-axis-watchdog", THREE, Step(20.0, 0.3), 0.6, {"silent_after_s": 0.4}),
+    ("three-axis-sine", THREE, Sine(10.0, 7.0, 0.2), 0.8, {}),
+    ("three-axis-end-stop", THREE, Step(900.0, 0.3), 0.8, {}),
+    ("three-axis-friction", THREE.replace_axes(friction_n=2.0, breakout_n=4.0),
+     Step(20.0, 0.3), 0.6, {}),
+    ("three-axis-dead-band", THREE.replace_axes(dead_band_m=0.003), Step(20.0, 0.3), 0.6, {}),
+    ("three-axis-transport-delay", dataclasses.replace(THREE, loader=dataclasses.replace(
+        THREE.loader, transport_delay_s=0.00043)), Step(20.0, 0.3), 0.6, {}),
 ]
 
 
@@ -200,6 +251,16 @@ def test_scenarios_reach_the_events_they_are_named_after() -> None:
     second = _closed_loop(DMS, Step(20.0, 0.5), 1.5, lean=False,
                           hook=_inject_at(1.0, ForceCommand(axis=P, force_n=3.0)))
     assert second["rx"] > 0
+    three_stop = _closed_loop(THREE, Step(900.0, 0.3), 0.8, lean=False)
+    assert max(three_stop["loader.pitch"][1]) > THREE.axis(P).travel_m
+    bad = _closed_loop(THREE, Step(20.0, 0.3), 0.7, lean=False, hook=_raw_at(_bad_frames()))
+    for kind in ("crc", "unknown_id", "length", "foreign"):
+        assert bad["rx_errors"].get(kind, 0) >= 1, (kind, bad["rx_errors"])
+    assert bad["sup.pitch"][1] and bad["sup.pitch"][2], "the second sender did not latch pitch"
+    quiet = _closed_loop(THREE, Step(20.0, 0.3), 0.6, lean=False, silent_after_s=0.4)
+    assert all(quiet[f"sup.{a.axis.label}"][1] for a in THREE.axes), "no watchdog latch"
+    switched = _closed_loop(THREE_EVERY, Step(20.0, 0.3), 0.9, lean=False, hook=_switch_at(0.5))
+    assert switched["sup.pitch"][3] is CommandMode.LEGACY
 
 
 # --------------------------------------------------------------------------- loader alone
