@@ -690,6 +690,9 @@ def _integrate(
         tk, tc, tf = drive.target.coefficients(0.0, dbm)
         sk, sc, sf = drive.start.coefficients(0.0, dbm)
     fade_t0, fade_s = drive.fade_start_s, drive.fade_s
+    if not (friction_on or split or ideal or slew_on or has_db or state.stuck):
+        return _integrate_plain(state, params, pilot, grid, fixed, (tk, tc, tf, sk, sc, sf),
+                                fade_t0, fade_s)
 
     x, v = state.position_m, state.velocity_m_per_s
     fprev = state.law_force_n
@@ -780,3 +783,71 @@ def _integrate(
         ta = tb
         fa = pilot.force_n(tb) if split else fb
     return PlantState(x, v, fprev, stuck, grid[-1])
+
+
+def _integrate_plain(
+    state: PlantState, params: PlantParams, pilot: PilotForce, grid: list[float],
+    fixed: tuple[float, float, float] | None, laws: tuple[float, float, float, float, float, float],
+    fade_t0: float, fade_s: float,
+) -> PlantState:
+    """:func:`_integrate` where it is the plain sampled-and-held loop: no friction, no
+    slew limit, no dead band, not ideal, no pilot break, not stuck (every step its
+    ``exact = False`` branch). The same operations in the same order, the same floats;
+    ``fixed`` the held coefficients, else the fade's target and start ``laws``."""
+    m = params.mass_kg
+    chw = params.hardware_damping_n_s_per_m
+    travel = params.travel_m
+    kstop = params.stop_gradient_n_per_m
+    lim = params.force_limit_n
+    tk, tc, tf, sk, sc, sf = laws
+    x, v = state.position_m, state.velocity_m_per_s
+    fprev = state.law_force_n
+    last_ke = last_key = 0.0
+    first = True
+    co = (1.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0)
+    ta = grid[0]
+    # a pilot input flat over the whole grid (flat_span's promise): the same value at
+    # every step, no call
+    span = flat_span(pilot, ta)
+    flat = span is not None and grid[-1] < span[1]
+    fa = span[0] if span is not None and flat else pilot.force_n(ta)
+    force_n = pilot.force_n
+    k = c = f = 0.0
+    if fixed is not None:
+        k, c, f = fixed
+    for tb in grid[1:]:
+        h = tb - ta
+        fb = fa if flat else force_n(tb)
+        if fixed is None:
+            # Drive.alpha (fade_s > 0 while fading) and _smoothstep
+            w = (0.5 * (ta + tb) - fade_t0) / fade_s
+            a = 0.0 if w <= 0.0 else 1.0 if w >= 1.0 else w * w * (3.0 - 2.0 * w)
+            if a >= 1.0:
+                k, c, f = tk, tc, tf
+            else:
+                k, c, f = sk + a * (tk - sk), sc + a * (tc - sc), sf + a * (tf - sf)
+        if x > travel:
+            ks, fs = kstop, -kstop * travel
+        elif x < -travel:
+            ks, fs = kstop, kstop * travel
+        else:
+            ks = fs = 0.0
+        f_applied = k * x + c * v + f
+        if f_applied > lim:
+            f_applied = lim
+        elif f_applied < -lim:
+            f_applied = -lim
+        # _integrate's key is (chw, ks, h); discretise is a pure function of the quantised
+        # step, so a step equal after quantisation gets the same coefficients
+        key = round(h * 1e12) * 1e-12  # _step_key
+        if first or ks != last_ke or key != last_key:
+            co = discretise(m, chw, ks, key)
+            last_ke, last_key, first = ks, key, False
+        ua = fa + -(f_applied + fs)
+        du = fb - fa
+        x, v = (co[0] * x + co[1] * v + co[4] * ua + co[6] * du,
+                co[2] * x + co[3] * v + co[5] * ua + co[7] * du)
+        fprev = f_applied
+        ta = tb
+        fa = fb
+    return PlantState(x, v, fprev, False, grid[-1])
