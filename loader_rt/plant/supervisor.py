@@ -136,6 +136,20 @@ class AxisSupervisor:
 
     def _retarget(self) -> None:
         d = self.drive
+        g = self.gradient_cmd
+        if g is not None and self.mode is not CommandMode.LEGACY:
+            # the stored gradient command is the law rendered already (what _same_law of
+            # target_law() finds, without building the Law): a refresh, nothing to do
+            t = d.target
+            k, b, ff = g
+            x0, copysign = self.centre_m, math.copysign
+            if (t.dead_band is True and k == t.gradient_n_per_m and b == t.damping_n_s_per_m
+                    and x0 == t.centre_m and ff == t.force_n
+                    and copysign(1.0, k) == copysign(1.0, t.gradient_n_per_m)
+                    and copysign(1.0, b) == copysign(1.0, t.damping_n_s_per_m)
+                    and copysign(1.0, x0) == copysign(1.0, t.centre_m)
+                    and copysign(1.0, ff) == copysign(1.0, t.force_n)):
+                return
         target = self.target_law()
         if not _same_law(target, d.target):  # (a refresh of the same command: same drive)
             self.drive = Drive(target, d.start, d.fade_start_s, d.fade_s)
