@@ -41,7 +41,10 @@ the held-law map of :func:`~loader_rt.plant.dynamics.advance` and the pilot's fl
 span, and runs that closed form and the law force inline whenever every condition
 ``advance`` and ``law_force`` check holds (else it calls them). :meth:`run_samples`
 runs a stretch of samples with nothing on the bus, no command due and no watchdog
-running out in one tight loop (the simulated world between two frames). Nothing
+running out in one tight loop (the simulated world between two frames); every other
+sample (a loader at the frame rate samples only at frame deadlines) runs
+:func:`loader_rt.plant.lean.sample_lean`, the general sample with the per-axis closed
+form, watchdog test and force inline (``_sample_general`` is the reference). Nothing
 here needs a particular bus; the in-process bus's ``rx_ready`` and ``send_data``
 spare the empty poll and the intermediate message.
 """
