@@ -213,9 +213,10 @@ def bench_sim(profiles: tuple[str, ...] = SIM_PROFILES, seconds: float = 5.0,
               rounds: int = 3) -> dict[str, Any]:
     """Simulated-clock speed (multiple of real time) of whole simulated runs.
 
-    Each round runs every profile once on each bus (in-process first, then
-    ``virtual``); the best round counts (the least disturbed by other jobs),
-    the median is reported beside it. Wall time covers the whole
+    After one unmeasured warm-up run of each profile on each bus (lazy imports,
+    first-use caches), each round runs every profile once on each bus (in-process
+    first, then ``virtual``); the best round counts (the least disturbed by other
+    jobs), the median is reported beside it. Wall time covers the whole
     :meth:`Daemon.run`: buses, the stability guard, the frame loop, the summary.
     """
     if not 0.0 < seconds <= MAX_SECONDS:
@@ -226,6 +227,8 @@ def bench_sim(profiles: tuple[str, ...] = SIM_PROFILES, seconds: float = 5.0,
     for name in profiles:
         load_profile(name)  # unknown names fail before anything runs
     for name in profiles:
+        for interface in SIM_INTERFACES:  # warm-up (as hyperfine's): first-use costs
+            _sim_once(name, interface, min(seconds, 1.0))
         speeds: dict[str, list[float]] = {i: [] for i in SIM_INTERFACES}
         per_sample: dict[str, list[float]] = {i: [] for i in SIM_INTERFACES}
         simulated = 0.0
