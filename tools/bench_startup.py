@@ -6,7 +6,10 @@ Runs each command ``--runs`` times (interleaved, so all see the same machine
 load) and prints min / median / max wall time of the whole process, beside two
 same-run baselines: a bare interpreter, and one that only imports what any
 simulated run needs (numpy, python-can, cantools, asyncio) -- the floor the CLI
-cannot go below without changing those libraries. ``python -X importtime``
+cannot go below without changing those libraries. After one warm-up run of each,
+from cached bytecode as an installed package starts (``--no-bytecode`` keeps a
+``PYTHONDONTWRITEBYTECODE`` of the environment: every process then compiles the
+package from source, about 0.1 s more). ``python -X importtime``
 shows where the rest goes, e.g.::
 
     .venv/bin/python -X importtime -m loader_rt run --sim 2>&1 >/dev/null | sort -t'|' -k2 -n
@@ -15,6 +18,7 @@ shows where the rest goes, e.g.::
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import subprocess
 import sys
@@ -36,19 +40,29 @@ COMMANDS: dict[str, list[str]] = {
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=int, default=15)
+    parser.add_argument("--no-bytecode", action="store_true",
+                        help="keep PYTHONDONTWRITEBYTECODE if set (compile from source each time)")
     args = parser.parse_args()
+    env = dict(os.environ)
+    if not args.no_bytecode:
+        # as an installed package starts: from cached bytecode (a workspace that sets
+        # PYTHONDONTWRITEBYTECODE compiles every module from source in every process)
+        env.pop("PYTHONDONTWRITEBYTECODE", None)
     times: dict[str, list[float]] = {name: [] for name in COMMANDS}
+    for name, argv in COMMANDS.items():  # warm-up: the bytecode cache, the page cache
+        subprocess.run(argv, check=True, stdout=subprocess.DEVNULL, env=env)
     for _ in range(args.runs):
         for name, argv in COMMANDS.items():
             t0 = time.perf_counter()
-            subprocess.run(argv, check=True, stdout=subprocess.DEVNULL)
+            subprocess.run(argv, check=True, stdout=subprocess.DEVNULL, env=env)
             times[name].append(time.perf_counter() - t0)
     floor = statistics.median(times["import numpy, can, cantools, asyncio (floor)"])
     print(f"{'command':<62}{'min':>8}{'median':>8}{'max':>8}{'- floor':>9}")
     for name, ts in times.items():
         med = statistics.median(ts)
         print(f"{name:<62}{min(ts):>8.3f}{med:>8.3f}{max(ts):>8.3f}{med - floor:>+9.3f}")
-    print(f"(seconds of wall time, {args.runs} interleaved runs each)")
+    cached = "from source" if env.get("PYTHONDONTWRITEBYTECODE") else "cached bytecode"
+    print(f"(seconds of wall time, {args.runs} interleaved runs each after a warm-up; {cached})")
     return 0
 
 
