@@ -49,7 +49,7 @@ def main() -> int:
         # PYTHONDONTWRITEBYTECODE compiles every module from source in every process)
         env.pop("PYTHONDONTWRITEBYTECODE", None)
     times: dict[str, list[float]] = {name: [] for name in COMMANDS}
-    for name, argv in COMMANDS.items():  # warm-up: the bytecode cache, the page cache
+    for argv in COMMANDS.values():  # warm-up: the bytecode cache, the page cache
         subprocess.run(argv, check=True, stdout=subprocess.DEVNULL, env=env)
     for _ in range(args.runs):
         for name, argv in COMMANDS.items():
