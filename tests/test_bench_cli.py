@@ -57,3 +57,24 @@ def test_run_sim_imports_neither_the_monitor_view_nor_plotting() -> None:
     out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True,
                          text=True, timeout=120).stdout
     assert out.strip().splitlines()[-1] == "[]"
+
+
+def test_top_level_help_needs_no_subcommand_module() -> None:
+    """``loader-rt --help`` (and no or an unknown command) lists the subcommands from
+    the static summaries: no subcommand module, no numpy, python-can or cantools."""
+    code = ("import sys\n"
+            "from loader_rt.cli import main\n"
+            "codes = [main(['--help']), main([]), main(['nonsense'])]\n"
+            "print(codes)\n"
+            "print(sorted(m for m in sys.modules if m.startswith('loader_rt.cli.')"
+            " or m.split('.')[0] in {'numpy', 'can', 'cantools'}))\n")
+    out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True,
+                         text=True, timeout=120).stdout
+    assert out.strip().splitlines()[-2:] == ["[0, 2, 2]", "[]"]
+
+
+def test_top_level_help_is_the_full_parsers_help() -> None:
+    """The static summaries are what every subcommand's own parser says."""
+    from loader_rt.cli import build_parser
+
+    assert build_parser(["--help"]).format_help() == build_parser().format_help()

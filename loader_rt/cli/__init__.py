@@ -23,6 +23,16 @@ from loader_rt.errors import LoaderError
 # build is skipped, so the command keeps working while parts are developed.
 SUBCOMMANDS = ("run", "plant", "analyze", "monitor", "bench")
 
+SUMMARIES = {
+    "run": "run the feel computer (the daemon); --sim for the built-in closed-loop simulation",
+    "plant": "run the virtual loader (plant model of the control-loading servo) on a CAN bus",
+    "analyze": "sampled-data analysis of the feel loop (the 1977 Langley paper)",
+    "monitor": "frame-timing monitor: periods, loss, timeouts, E2E, loop latency, bus load",
+    "bench": "benchmarks: scheduler wake latency, per-frame cost, simulation speed",
+}
+"""Each subcommand's line in ``loader-rt --help`` (its module's parser uses it too), so
+the top-level help and an unknown command need none of the modules."""
+
 
 class Parser(argparse.ArgumentParser):
     """argparse with a one-line error (no usage dump), exit code 2."""
@@ -46,7 +56,9 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
 
     Given ``argv`` naming a subcommand, only that subcommand's module is imported
     (start-up cost: ``run`` does not import the monitor's terminal view, the
-    analysis charts ...); otherwise (``--help``, no or an unknown command) all are.
+    analysis charts ...); given ``argv`` naming none (``--help``, no or an unknown
+    command), none is: the subcommands are listed from :data:`SUMMARIES`. Without
+    ``argv`` every module registers its whole parser.
     """
     parser = Parser(
         prog="loader-rt",
@@ -58,6 +70,10 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     wanted = _command_of(argv) if argv is not None else None
+    if argv is not None and wanted is None:
+        for name in SUBCOMMANDS:
+            sub.add_parser(name, help=SUMMARIES[name])
+        return parser
     for name in (wanted,) if wanted else SUBCOMMANDS:
         try:
             module = importlib.import_module(f"loader_rt.cli.{name}")

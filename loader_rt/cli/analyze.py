@@ -43,6 +43,7 @@ from loader_rt.analysis.charts import (
     table_one_rows,
     write_charts,
 )
+from loader_rt.cli import SUMMARIES
 from loader_rt.cli.common import non_negative_float, positive_float
 from loader_rt.config import AxisConfig, load_profile
 from loader_rt.errors import ConfigError
@@ -77,7 +78,7 @@ def register(subparsers: Any) -> None:
     """Add ``analyze`` and its ``step``, ``design`` and ``charts`` subcommands."""
     parser = subparsers.add_parser(
         "analyze",
-        help="sampled-data analysis of the feel loop (the 1977 Langley paper)",
+        help=SUMMARIES["analyze"],
         description="Sampled-data analysis of the control-loading loop (brief sections 2-5).",
     )
     sub = parser.add_subparsers(dest="analysis", metavar="ANALYSIS")

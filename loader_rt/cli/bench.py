@@ -6,12 +6,13 @@ import argparse
 import json
 from typing import Any
 
+from loader_rt.cli import SUMMARIES
 from loader_rt.cli.common import non_negative_float, positive_float
 
 
 def register(sub: Any) -> None:
     p = sub.add_parser("bench",
-                       help="benchmarks: scheduler wake latency, per-frame cost, simulation speed")
+                       help=SUMMARIES["bench"])
     bsub = p.add_subparsers(dest="bench", metavar="BENCH", required=True)
     s = bsub.add_parser("scheduler", help="timerfd scheduler vs a plain asyncio.sleep loop")
     s.add_argument("--rate", type=positive_float("--rate"), default=1000.0, help="Hz")

@@ -28,6 +28,7 @@ from pathlib import Path
 from typing import Any, TextIO
 
 from loader_rt.bus import add_bus_arguments, bus_config_from_args
+from loader_rt.cli import SUMMARIES
 from loader_rt.cli.common import (
     non_negative_float,
     positive_float,
@@ -73,7 +74,7 @@ def register(subparsers: Any) -> None:
     """Add the ``monitor`` subcommand."""
     parser = subparsers.add_parser(
         "monitor",
-        help="frame-timing monitor: periods, loss, timeouts, E2E, loop latency, bus load",
+        help=SUMMARIES["monitor"],
         description="Frame-timing monitor of the control-loading bus (live or from a log).",
         epilog=EPILOG,
         formatter_class=argparse.RawDescriptionHelpFormatter,

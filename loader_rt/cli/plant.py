@@ -32,6 +32,7 @@ from loader_rt.bus import (
     open_bus,
     shutdown_bus,
 )
+from loader_rt.cli import SUMMARIES
 from loader_rt.cli.common import positive_float, require_named_bus, tell_the_truth_about_bus_help
 from loader_rt.config import Profile, load_config, load_profile
 from loader_rt.errors import BusClosedError, BusError, ConfigError
@@ -54,7 +55,7 @@ from loader_rt.runtime.scheduler import FrameScheduler
 def register(sub: Any) -> None:
     p = sub.add_parser(
         "plant",
-        help="run the virtual loader (plant model of the control-loading servo) on a CAN bus",
+        help=SUMMARIES["plant"],
         description=(
             "Answer on the CAN bus exactly as the control-loader hardware would: one "
             "LoaderState frame per axis every loader sample, force/gradient commands "

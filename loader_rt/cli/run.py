@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from loader_rt.bus import add_bus_arguments, bus_config_from_args, check_log_path
+from loader_rt.cli import SUMMARIES
 from loader_rt.cli.common import (
     non_negative_float,
     positive_float,
@@ -29,7 +30,7 @@ if TYPE_CHECKING:  # the daemon (asyncio, the bus, the codec ...) is imported wh
 def register(sub: Any) -> None:
     p = sub.add_parser(
         "run",
-        help="run the feel computer (the daemon); --sim for the built-in closed-loop simulation",
+        help=SUMMARIES["run"],
         description=(
             "Run the digital feel computer at a fixed frame period T over CAN. With --sim the "
             "virtual loader runs in this process; --clock simulated runs it faster than real "
