@@ -514,8 +514,11 @@ def _compile_message(db: typing.Any, msg: typing.Any) -> _Frame:
     values_of: Callable[[Message], tuple[object, ...]]
     if len(fields) > 1:
         values_of = operator.attrgetter(*fields)
-    else:  # attrgetter of one name returns the value itself
-        values_of = lambda m: tuple(getattr(m, f) for f in fields)  # noqa: E731
+    elif fields:  # attrgetter of one name returns the value itself
+        one = operator.attrgetter(fields[0])
+        values_of = lambda m: (one(m),)  # noqa: E731
+    else:
+        values_of = lambda m: ()  # noqa: E731
     return _Frame(info=info, cls=cls, make=cls, prefix=() if axis is None else (axis,), data_id=data_id,
                   decoder=tuple(decoder), encoder=tuple(encoder), limits=limits,
                   values_of=values_of)
