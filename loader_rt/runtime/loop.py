@@ -468,7 +468,7 @@ class FeelLoop:
                     "compensated" if self._law_request else mode.name.lower()) + " (bumpless)")
                 self.compensated = self._law_request
             self.mode = mode
-        timeout = self.profile.state_timeout_s + 1e-12
+        fresh_s = self.profile.state_timeout_s + 1e-12  # the oldest state still fresh
         limit = self.profile.loader.e2e_failure_limit
         cfg, stopping, rearm = self.supervision, self._stopping, self._rearm_requested
         tx_ok = self.tx_fail_frames < limit
@@ -478,7 +478,7 @@ class FeelLoop:
                 evidence, age = Evidence.ABSENT, None
             else:
                 age = now - state_time
-                evidence = Evidence.FRESH if age <= timeout else Evidence.STALE
+                evidence = Evidence.FRESH if age <= fresh_s else Evidence.STALE
             # a replayed block or a second sender passes P01 in runs between breaks of
             # the sequence: e2e_failure_limit breaks within SEQUENCE_WINDOW_S are a fault
             br, errors = rt.breaks, rt.consecutive_errors
@@ -492,9 +492,8 @@ class FeelLoop:
             rt.sup, decision = supervise(cfg, rt.sup, inputs)
             if law_switch and decision.law is Law.FEEL:
                 decision = dataclasses.replace(decision, blend=True)
-            if decision.events:
-                for ev in decision.events:
-                    self.events.add(LoopEvent(now, ev.kind, rt.axis, ev.detail))
+            for ev in decision.events:
+                self.events.add(LoopEvent(now, ev.kind, rt.axis, ev.detail))
             self._command(rt, decision, now)
         self._rearm_requested = False
         self.frames += 1
