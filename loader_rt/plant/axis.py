@@ -174,24 +174,35 @@ class AxisPlant:
                                              t0, t1)
                         self._map_for(span, gen)
                         return
-                x, v = self.x, self.v
-                k, c, f = self.k, self.c, self.f
-                u = self.p_value - f
-                ax, av, au = abs(x), abs(v), abs(u)
-                if (mp[12] * ax + mp[13] * av + mp[14] * au <= self.travel_in
-                        and abs(f) + mp[15] * ax + mp[16] * av + mp[17] * au <= self.lim_in):
-                    self.x = mp[0] * x + mp[1] * v + mp[4] * u
-                    self.v = mp[2] * x + mp[3] * v + mp[5] * u
-                    if k == 0.0 and c == 0.0:
-                        self.law = f
-                    else:
-                        xl = mp[6] * x + mp[7] * v + mp[10] * u
-                        vl = mp[8] * x + mp[9] * v + mp[11] * u
-                        self.law = k * xl + c * vl + f
-                    self.t = t1
-                    self._state = None
+                if self.held_fits(mp):
+                    self.held_step(mp, t1)
                     return
         self.state = advance(self.state, self.params, sup_drive, self.pilot, t0, t1)
+
+    def held_fits(self, mp: tuple[float, ...]) -> bool:
+        """The bounds ``_held_law_interval`` checks for the map ``mp`` from this state:
+        the stick inside the travel and the law force inside its limit at every inner
+        step (conservative; False: the general path decides)."""
+        x, v, f = self.x, self.v, self.f
+        ax, av, au = abs(x), abs(v), abs(self.p_value - f)
+        return (mp[12] * ax + mp[13] * av + mp[14] * au <= self.travel_in
+                and abs(f) + mp[15] * ax + mp[16] * av + mp[17] * au <= self.lim_in)
+
+    def held_step(self, mp: tuple[float, ...], t1: float) -> None:
+        """One sample of the held law by its map ``mp`` (``_held_law_interval``'s closed
+        form, the same floats), to time ``t1``; only after :meth:`held_fits`."""
+        x, v, k, c, f = self.x, self.v, self.k, self.c, self.f
+        u = self.p_value - f
+        self.x = mp[0] * x + mp[1] * v + mp[4] * u
+        self.v = mp[2] * x + mp[3] * v + mp[5] * u
+        if k == 0.0 and c == 0.0:
+            self.law = f
+        else:
+            xl = mp[6] * x + mp[7] * v + mp[10] * u
+            vl = mp[8] * x + mp[9] * v + mp[11] * u
+            self.law = k * xl + c * vl + f
+        self.t = t1
+        self._state = None
 
     def _map_for(self, span: float, gen: int) -> tuple[float, ...] | None:
         """The held-law map of ``span`` if built (a pure look-up), made the current one."""

@@ -60,22 +60,8 @@ def sample_lean(ld: VirtualLoader, now_s: float,
                     mp = a.m_maps.get(span)
                     if mp is not None:
                         a.m_span, a.m_map = span, mp
-                        x, v, k, c, f = a.x, a.v, a.k, a.c, a.f
-                        u = a.p_value - f
-                        ax, av, au = abs(x), abs(v), abs(u)
-                        if (mp[12] * ax + mp[13] * av + mp[14] * au <= a.travel_in
-                                and abs(f) + mp[15] * ax + mp[16] * av + mp[17] * au
-                                <= a.lim_in):
-                            a.x = mp[0] * x + mp[1] * v + mp[4] * u
-                            a.v = mp[2] * x + mp[3] * v + mp[5] * u
-                            if k == 0.0 and c == 0.0:
-                                a.law = f
-                            else:
-                                xl = mp[6] * x + mp[7] * v + mp[10] * u
-                                vl = mp[8] * x + mp[9] * v + mp[11] * u
-                                a.law = k * xl + c * vl + f
-                            a.t = t_now
-                            a._state = None
+                        if a.held_fits(mp):
+                            a.held_step(mp, t_now)
                             continue
                 a.advance(t_prev, t_now)
     else:

@@ -346,26 +346,14 @@ class VirtualLoader:
                             and t_now - sup.last_command_s
                             >= sup.loader.watchdog_timeout_s - 1e-12)):
                     break
-                ax, av, au = abs(a.x), abs(a.v), abs(a.p_value - a.f)
-                if (mp[12] * ax + mp[13] * av + mp[14] * au > a.travel_in
-                        or abs(a.f) + mp[15] * ax + mp[16] * av + mp[17] * au > a.lim_in):
+                if not a.held_fits(mp):
                     break
             else:
                 # 2. advance: _held_law_interval's closed form (as AxisPlant.advance)
                 for a in axes:
                     mp = a.m_map
                     assert mp is not None
-                    x, v, k, c, f = a.x, a.v, a.k, a.c, a.f
-                    u = a.p_value - f
-                    a.x = mp[0] * x + mp[1] * v + mp[4] * u
-                    a.v = mp[2] * x + mp[3] * v + mp[5] * u
-                    if k == 0.0 and c == 0.0:
-                        a.law = f
-                    else:
-                        a.law = (k * (mp[6] * x + mp[7] * v + mp[10] * u)
-                                 + c * (mp[8] * x + mp[9] * v + mp[11] * u) + f)
-                    a.t = t_now
-                    a._state = None
+                    a.held_step(mp, t_now)
                 self._inner_index = idx = idx + steps
                 # 4. report (no command, no watchdog: checked above)
                 slot = round(t_rel / period) // every
