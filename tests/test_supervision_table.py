@@ -126,16 +126,19 @@ for name, kind in (("latched", E.LOADER_LATCHED), ("fault", E.LOADER_LATCHED),
 row("engaging", "stop", Phase.STOPPED, Law.NONE, DISENGAGE, S, E.DISENGAGED)
 row("engaging", "stop-stale", Phase.STOPPED, Law.NONE, DISENGAGE, S, E.DISENGAGED)
 
+# the data faults of an engaged axis and the event each raises
+DATA_FAULTS = (("absent", E.STATE_LOST), ("latched", E.LOADER_LATCHED),
+               ("fault", E.LOADER_LATCHED), ("rearm-latched", E.LOADER_LATCHED),
+               ("stale", E.STATE_LOST), ("e2e", E.E2E_FAILURES),
+               ("foreign", E.FOREIGN_SENDER), ("tx-failed", E.SEND_FAILURES))
+
 # ENGAGING, confirmed, fading in
 row("fading-in", "healthy", Phase.ENGAGING, Law.FEEL, None)
 row("fading-in", "other-mode", Phase.ENGAGING, Law.FEEL, None)  # within mode_confirm_s
 row("fading-in", "mode", Phase.ENGAGING, Law.FEEL, NONE, E.MODE_SWITCH)
 safe("fading-in", "passive", E.LOADER_DISENGAGED)
 safe("fading-in", "rearm-passive", E.LOADER_DISENGAGED)
-for name, kind in (("absent", E.STATE_LOST), ("latched", E.LOADER_LATCHED),
-                   ("fault", E.LOADER_LATCHED), ("rearm-latched", E.LOADER_LATCHED),
-                   ("stale", E.STATE_LOST), ("e2e", E.E2E_FAILURES),
-                   ("foreign", E.FOREIGN_SENDER), ("tx-failed", E.SEND_FAILURES)):
+for name, kind in DATA_FAULTS:
     safe("fading-in", name, kind)
 row("fading-in", "stop", Phase.STOPPING, Law.FEEL, None, S)
 row("fading-in", "stop-stale", Phase.STOPPING, Law.SAFE, None, S, E.STATE_LOST)
@@ -146,10 +149,7 @@ row("running", "mode", Phase.RUNNING, Law.FEEL, NONE, E.MODE_SWITCH)
 safe("running", "passive", E.LOADER_DISENGAGED)
 safe("running", "rearm-passive", E.LOADER_DISENGAGED)
 safe("running", "other-mode", E.MODE_MISMATCH)
-for name, kind in (("absent", E.STATE_LOST), ("latched", E.LOADER_LATCHED),
-                   ("fault", E.LOADER_LATCHED), ("rearm-latched", E.LOADER_LATCHED),
-                   ("stale", E.STATE_LOST), ("e2e", E.E2E_FAILURES),
-                   ("foreign", E.FOREIGN_SENDER), ("tx-failed", E.SEND_FAILURES)):
+for name, kind in DATA_FAULTS:
     safe("running", name, kind)
 row("running", "stop", Phase.STOPPING, Law.FEEL, None, S)
 row("running", "stop-stale", Phase.STOPPING, Law.SAFE, None, S, E.STATE_LOST)
