@@ -37,14 +37,19 @@ gradient_refresh_s                   (0, 0.5] s           GradientCmd sent on ch
 gradient_min_period_s                [0, 0.5] s           on-change GradientCmd at most this
                                                          often (0 = every frame), <= refresh
 bus.load_limit                       (0, 1]              worst-case bus load refused above
-loader.e2e_failure_limit             1 .. 1000 (int)
+loader.e2e_failure_limit             1 .. 14 (int)      within the 4-bit alive counter's window
 loader.fade_in_s                     [0, 10] s
-loader.safe_gradient_n_per_m         [0, 1e6] N/m
-loader.safe_damping_n_s_per_m        [0, 1e5] N s/m
-loader.max_gradient_n_per_m          [0, 1e6] N/m        loader plausibility: K above is rejected
-loader.max_damping_n_s_per_m         [0, 1e5] N s/m      ... and b above
-loader.command_step_limit_n          (0, 1e5] N          a command's force step at the stick
-loader.implausible_limit             1 .. 1000 (int)     implausible commands that latch
+loader.safe_gradient_n_per_m         (0, 25000] N/m      a real spring (the DBC's ceiling)
+loader.safe_damping_n_s_per_m        (0, 2500] N s/m     ... and real damping
+loader.max_gradient_n_per_m          (0, 25000] N/m      loader plausibility: K above is rejected
+loader.max_damping_n_s_per_m         (0, 2500] N s/m     ... and b above (DBC ranges)
+loader.command_step_limit_n          (0, 400] N          a command's force step at the stick
+loader.implausible_limit             1 .. 10 (int)       implausible commands that latch
+loader.max_force_rate_n_per_s        (0, 2000] N/s       force rate of every transition
+loader.centring_speed_m_per_s        (0, 0.5] m/s        spring-centre travel in a transition
+loader.latch_fade_s                  [0, 10] s           latch-to-safe transition (at least)
+loader.disengage_fade_s              [0, 10] s           an accepted DISENGAGE ramps down
+loader.disengage_force_limit_n       (0, 50] N           DISENGAGE refused above this force
 supervision.engage_timeout_s         (0, 10] s           the loader must confirm ENGAGE
 supervision.engage_retry_s           (0, 10] s
 supervision.mode_confirm_s           [0, 10] s
@@ -52,7 +57,7 @@ supervision.recover_hold_s           [0, 3600] s         healthy time before a r
 supervision.rearm_attempts           0 .. 100 (int)      automatic attempts, then operator
 supervision.rearm_backoff            [1, 10]
 supervision.attempts_reset_s         (0, 86400] s
-supervision.max_rx_frames_per_frame  8 .. 100000 (int)   flood control
+supervision.max_rx_frames_per_frame  8 .. 4096 (int)     flood control
 bus.bitrate                          1 .. 1e7 bit/s (int)
 axes.*.mass_kg                       (0, 1000] kg
 axes.*.hardware_damping_n_s_per_m    [0, 1e5] N s/m
@@ -175,6 +180,21 @@ class LoaderConfig:
     """Period of the loader's ``LoaderState`` frames; 0 = one per feel-computer frame
     (``T``). The loader still integrates at ``sample_period_s`` and reports every
     ``state_period_s / sample_period_s``-th sample (see :func:`state_period_s`)."""
+    max_force_rate_n_per_s: float = 150.0
+    """Transitions (engage, recovery, mode switch, safe law, latch): the force at the
+    stick changes at most this fast, on both sides of the bus (the feel computer's
+    take-over; the loader's blends and its plausibility rule for gradient commands)."""
+    centring_speed_m_per_s: float = 0.1
+    """Transitions: the spring centre travels from where the stick is held to its design
+    centre at most this fast (so a released or held stick moves at most this fast)."""
+    latch_fade_s: float = 0.5
+    """The loader's latch-to-safe transition lasts at least this (longer where the force
+    rate or the centring speed need it)."""
+    disengage_fade_s: float = 0.5
+    """An accepted DISENGAGE ramps the rendered law force down over this, never drops it."""
+    disengage_force_limit_n: float = 10.0
+    """A DISENGAGE while the loader renders more law force than this is refused as
+    implausible: the feel computer always fades its force out before it disengages."""
 
 
 @dataclass(frozen=True)
@@ -307,6 +327,12 @@ def _r(lo: float, hi: float, unit: str = "", **kw: Any) -> Range:
     return Range(lo, hi, unit, **kw)
 
 
+DBC_MAX_GRADIENT_N_PER_M = 25_000.0
+"""The DBC's GradientCmd range: a plausibility ceiling above it could never be sent."""
+DBC_MAX_DAMPING_N_S_PER_M = 2_500.0
+"""The DBC's GradientCmd damping range."""
+
+
 #: Numeric keys and their ranges. Top-level keys by name, the others as
 #: ``loader.<key>``, ``bus.<key>`` and ``axes.<key>`` (every axis). A new numeric
 #: field needs a row here (tests/test_config.py checks that every field has one).
@@ -318,14 +344,19 @@ RANGES: dict[str, Range] = {
     "loader.inner_rate_hz": _r(0, 1e6, "Hz", lo_open=True),
     "loader.transport_delay_s": _r(0, 1, "s"),
     "loader.watchdog_timeout_s": _r(0, 1, "s", lo_open=True),
-    "loader.e2e_failure_limit": _r(1, 1000, integer=True),
+    "loader.e2e_failure_limit": _r(1, 14, integer=True),
     "loader.fade_in_s": _r(0, 10, "s"),
-    "loader.safe_gradient_n_per_m": _r(0, 1e6, "N/m"),
-    "loader.safe_damping_n_s_per_m": _r(0, 1e5, "N s/m"),
-    "loader.max_gradient_n_per_m": _r(0, 1e6, "N/m"),
-    "loader.max_damping_n_s_per_m": _r(0, 1e5, "N s/m"),
-    "loader.command_step_limit_n": _r(0, 1e5, "N", lo_open=True),
-    "loader.implausible_limit": _r(1, 1000, integer=True),
+    "loader.safe_gradient_n_per_m": _r(0, DBC_MAX_GRADIENT_N_PER_M, "N/m", lo_open=True),
+    "loader.safe_damping_n_s_per_m": _r(0, DBC_MAX_DAMPING_N_S_PER_M, "N s/m", lo_open=True),
+    "loader.max_gradient_n_per_m": _r(0, DBC_MAX_GRADIENT_N_PER_M, "N/m", lo_open=True),
+    "loader.max_damping_n_s_per_m": _r(0, DBC_MAX_DAMPING_N_S_PER_M, "N s/m", lo_open=True),
+    "loader.command_step_limit_n": _r(0, 400, "N", lo_open=True),
+    "loader.implausible_limit": _r(1, 10, integer=True),
+    "loader.max_force_rate_n_per_s": _r(0, 2000, "N/s", lo_open=True),
+    "loader.centring_speed_m_per_s": _r(0, 0.5, "m/s", lo_open=True),
+    "loader.latch_fade_s": _r(0, 10, "s"),
+    "loader.disengage_fade_s": _r(0, 10, "s"),
+    "loader.disengage_force_limit_n": _r(0, 50, "N", lo_open=True),
     "loader.state_period_s": _r(0, 0.5, "s"),
     "gradient_refresh_s": _r(0, 0.5, "s", lo_open=True),
     "gradient_min_period_s": _r(0, 0.5, "s"),
@@ -337,7 +368,7 @@ RANGES: dict[str, Range] = {
     "supervision.rearm_attempts": _r(0, 100, integer=True),
     "supervision.rearm_backoff": _r(1, 10),
     "supervision.attempts_reset_s": _r(0, 86400, "s", lo_open=True),
-    "supervision.max_rx_frames_per_frame": _r(8, 100_000, integer=True),
+    "supervision.max_rx_frames_per_frame": _r(8, 4096, integer=True),
     "bus.bitrate": _r(1, 10_000_000, "bit/s", integer=True),
     "axes.mass_kg": _r(0, 1000, "kg", lo_open=True),
     "axes.hardware_damping_n_s_per_m": _r(0, 1e5, "N s/m"),

@@ -78,6 +78,19 @@ HOSTILE = [
     ("axis", "force_limit_n = inf", "axes.pitch.force_limit_n"),
     ("axis", "gradient_table = [[0.0, 1.0], [0.1, nan]]", "axes.pitch.gradient_table"),
     ("axis", "gradient_table = [[0.0, 1.0], [0.1]]", "axes.pitch.gradient_table"),
+    # supervision limits that would configure the supervision away (issue 18)
+    ("loader", "command_step_limit_n = 1e5", "loader.command_step_limit_n"),
+    ("loader", "e2e_failure_limit = 1000", "loader.e2e_failure_limit"),
+    ("loader", "max_gradient_n_per_m = 1e6", "loader.max_gradient_n_per_m"),
+    ("loader", "max_damping_n_s_per_m = 1e5", "loader.max_damping_n_s_per_m"),
+    ("loader", "safe_gradient_n_per_m = 0", "loader.safe_gradient_n_per_m"),
+    ("loader", "safe_damping_n_s_per_m = 0", "loader.safe_damping_n_s_per_m"),
+    ("loader", "implausible_limit = 1000", "loader.implausible_limit"),
+    ("loader", "max_force_rate_n_per_s = 0", "loader.max_force_rate_n_per_s"),
+    ("loader", "max_force_rate_n_per_s = 1e5", "loader.max_force_rate_n_per_s"),
+    ("loader", "centring_speed_m_per_s = 0", "loader.centring_speed_m_per_s"),
+    ("loader", "disengage_force_limit_n = 500", "loader.disengage_force_limit_n"),
+    ("loader", "latch_fade_s = -1", "loader.latch_fade_s"),
 ]
 
 
@@ -95,10 +108,10 @@ def test_hostile_config_is_refused_naming_file_and_key(tmp_path: Path, section: 
 
 
 def test_integer_and_flag_kinds_accept_the_right_toml_types(tmp_path: Path) -> None:
-    f = _write(tmp_path, loader="e2e_failure_limit = 1000\nideal_continuous = true",
+    f = _write(tmp_path, loader="e2e_failure_limit = 14\nideal_continuous = true",
                bus="bitrate = 500000\nfd = false\nkwargs = { receive_own_messages = true }")
     p = load_config(f)
-    assert p.loader.e2e_failure_limit == 1000 and p.loader.ideal_continuous is True
+    assert p.loader.e2e_failure_limit == 14 and p.loader.ideal_continuous is True
     assert p.bus.bitrate == 500000 and p.bus.kwargs == (("receive_own_messages", True),)
     # a TOML integer is a fine float, and comes out a float
     g = _write(tmp_path, loader="watchdog_timeout_s = 1")
@@ -136,9 +149,9 @@ def _profile_with(key: str, value: float) -> Profile:
     if section == "loader":
         lc = base.loader
         if name.startswith("safe_"):  # the safe law must stay inside the plausibility limits
-            lc = dataclasses.replace(lc, max_gradient_n_per_m=1e6, max_damping_n_s_per_m=1e5)
+            lc = dataclasses.replace(lc, max_gradient_n_per_m=25_000.0, max_damping_n_s_per_m=2_500.0)
         if name.startswith("max_"):
-            lc = dataclasses.replace(lc, safe_gradient_n_per_m=0.0, safe_damping_n_s_per_m=0.0)
+            lc = dataclasses.replace(lc, safe_gradient_n_per_m=1e-9, safe_damping_n_s_per_m=1e-9)
         return base.replace(loader=dataclasses.replace(lc, **{name: value}))
     if section == "supervision":
         return base.replace(supervision=dataclasses.replace(base.supervision, **{name: value}))
