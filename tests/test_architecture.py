@@ -12,7 +12,7 @@ import pytest
 PKG = Path(__file__).resolve().parents[1] / "loader_rt"
 
 PURE = ("analysis", "feel", "plant/dynamics.py", "errors.py", "config.py", "messages.py",
-        "e2e.py")
+        "e2e.py", "transition.py")
 IO_LIBS = {"asyncio", "can", "cantools", "socket", "threading", "selectors"}
 
 
@@ -66,7 +66,7 @@ def test_cantools_only_in_codec_and_can_only_in_bus(path: Path) -> None:
             "backend loader_rt/inproc_bus.py) may")
 
 
-LAYERS = ["errors", "messages", "e2e", "config", "analysis", "feel", "plant.dynamics",
+LAYERS = ["errors", "messages", "e2e", "transition", "config", "analysis", "feel", "plant.dynamics",
           "codec", "bus", "inproc_bus", "plant", "flight", "runtime", "monitor", "cli"]
 
 
