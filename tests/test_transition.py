@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import pytest
@@ -29,7 +30,7 @@ def test_smoothstep_duration_keeps_the_steepest_slope_within_the_rate() -> None:
     # the numerical steepest slope of the smoothstep of 100 N over d
     u = [i / 10_000 for i in range(10_001)]
     f = [100.0 * (3 * x * x - 2 * x ** 3) for x in u]
-    slope = max(abs(b - a) / (d / 10_000) for a, b in zip(f, f[1:], strict=False))
+    slope = max(abs(b - a) / (d / 10_000) for a, b in itertools.pairwise(f))
     assert slope == pytest.approx(50.0, rel=1e-3)
     assert SMOOTHSTEP_PEAK_SLOPE * 100.0 / d == pytest.approx(50.0)
     assert smoothstep_s(0.1, 50.0, 0.2) == 0.2
