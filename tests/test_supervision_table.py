@@ -23,6 +23,7 @@ from loader_rt.feel.supervision import (
     Inputs,
     Law,
     Phase,
+    StateCheck,
     SupervisionConfig,
     initial,
     supervise,
@@ -30,7 +31,7 @@ from loader_rt.feel.supervision import (
 from loader_rt.messages import Axis, CommandMode, ControlRequest, LoaderState
 
 NOW = 10.0
-CFG = SupervisionConfig(period_s=0.03125, fade_in_s=0.2, fade_out_s=0.5, engage_timeout_s=0.5,
+CFG = SupervisionConfig(period_s=0.03125, fade_out_s=0.5, engage_timeout_s=0.5,
                         engage_retry_s=0.1, mode_confirm_s=0.2, recover_hold_s=1.0,
                         rearm_attempts=3, rearm_backoff=2.0)
 LEG, GRAD = CommandMode.LEGACY, CommandMode.GRADIENT
@@ -49,9 +50,10 @@ STATES: dict[str, AxisSupervision] = {
     "waiting": BASE,
     "engaging": dataclasses.replace(BASE, phase=Phase.ENGAGING, engage_start_s=NOW - 0.05,
                                     engage_sent_s=NOW - 0.05, mode_since_s=NOW - 0.05),
-    "fading-in": dataclasses.replace(BASE, phase=Phase.ENGAGING, gain=0.5, confirmed=True,
-                                     engage_start_s=NOW - 0.2, engage_sent_s=NOW - 0.2,
-                                     mode_since_s=NOW - 0.1),
+    # a recovery: ENGAGE sent while the safe law is rendered (a stop must fade it out)
+    "re-engaging": dataclasses.replace(BASE, phase=Phase.ENGAGING, gain=1.0, rendering=True,
+                                       attempts=1, engage_start_s=NOW - 0.05,
+                                       engage_sent_s=NOW - 0.05, mode_since_s=NOW - 0.05),
     "running": dataclasses.replace(BASE, phase=Phase.RUNNING, gain=1.0, confirmed=True,
                                    mode_since_s=5.0, running_since_s=5.0),
     "safe": dataclasses.replace(BASE, phase=Phase.SAFE, gain=1.0),
@@ -80,7 +82,13 @@ INPUTS: dict[str, Inputs] = {
                                          loader=loader(engaged=False, latched=True)),
     "rearm-passive": HEALTHY._replace(rearm=True, loader=loader(engaged=False)),
     "mode": HEALTHY._replace(mode=GRAD),
+    # the loader's word, checked (loader_rt.runtime.word)
+    "inconsistent": HEALTHY._replace(check=StateCheck.INCONSISTENT),
+    "force-mismatch": HEALTHY._replace(check=StateCheck.FORCE),
+    "frozen": HEALTHY._replace(check=StateCheck.FROZEN),
+    "overrate": HEALTHY._replace(check=StateCheck.OVERRATE),
 }
+CHECKS = ("inconsistent", "force-mismatch", "frozen", "overrate")
 
 SAFE_ = (Phase.SAFE, Law.SAFE, NONE)  # entering SAFE switches the loader to gradient mode
 S = E.STOP_REQUESTED
@@ -105,43 +113,35 @@ for name in ("healthy", "passive", "other-mode", "rearm-passive"):
 row("waiting", "mode", Phase.ENGAGING, Law.FEEL, ENGAGE, E.MODE_SWITCH, E.ENGAGE_SENT)
 row("waiting", "latched", Phase.LATCHED, Law.SAFE, NONE, E.REARM_NEEDED)
 row("waiting", "fault", Phase.LATCHED, Law.SAFE, NONE, E.REARM_NEEDED)
-for name in ("stale", "e2e", "foreign", "tx-failed"):
+for name in ("stale", "e2e", "foreign", "tx-failed", *CHECKS):
     row("waiting", name, Phase.WAITING, Law.NONE, None)
 row("waiting", "stop", Phase.STOPPED, Law.NONE, DISENGAGE, S, E.DISENGAGED)
 row("waiting", "stop-stale", Phase.STOPPED, Law.NONE, DISENGAGE, S, E.DISENGAGED)
 row("waiting", "rearm-latched", Phase.SAFE, Law.SAFE, REARM, E.OPERATOR_REARM)
 
-# ENGAGING before the loader confirms: nothing rendered yet (gain 0)
-safe("engaging", "absent", E.STATE_LOST)
-row("engaging", "healthy", Phase.ENGAGING, Law.FEEL, None, E.ENGAGE_CONFIRMED)
-row("engaging", "passive", Phase.ENGAGING, Law.FEEL, None)
-row("engaging", "other-mode", Phase.ENGAGING, Law.FEEL, None)
-row("engaging", "rearm-passive", Phase.ENGAGING, Law.FEEL, None)
-row("engaging", "mode", Phase.ENGAGING, Law.FEEL, NONE, E.MODE_SWITCH)
-for name, kind in (("latched", E.LOADER_LATCHED), ("fault", E.LOADER_LATCHED),
-                   ("rearm-latched", E.LOADER_LATCHED), ("stale", E.STATE_LOST),
-                   ("e2e", E.E2E_FAILURES), ("foreign", E.FOREIGN_SENDER),
-                   ("tx-failed", E.SEND_FAILURES)):
-    safe("engaging", name, kind)
-row("engaging", "stop", Phase.STOPPED, Law.NONE, DISENGAGE, S, E.DISENGAGED)
-row("engaging", "stop-stale", Phase.STOPPED, Law.NONE, DISENGAGE, S, E.DISENGAGED)
-
 # the data faults of an engaged axis and the event each raises
 DATA_FAULTS = (("absent", E.STATE_LOST), ("latched", E.LOADER_LATCHED),
                ("fault", E.LOADER_LATCHED), ("rearm-latched", E.LOADER_LATCHED),
                ("stale", E.STATE_LOST), ("e2e", E.E2E_FAILURES),
-               ("foreign", E.FOREIGN_SENDER), ("tx-failed", E.SEND_FAILURES))
+               ("foreign", E.FOREIGN_SENDER), ("tx-failed", E.SEND_FAILURES),
+               ("inconsistent", E.STATE_INCONSISTENT), ("force-mismatch", E.FORCE_MISMATCH),
+               ("frozen", E.STATE_FROZEN), ("overrate", E.FOREIGN_SENDER))
 
-# ENGAGING, confirmed, fading in
-row("fading-in", "healthy", Phase.ENGAGING, Law.FEEL, None)
-row("fading-in", "other-mode", Phase.ENGAGING, Law.FEEL, None)  # within mode_confirm_s
-row("fading-in", "mode", Phase.ENGAGING, Law.FEEL, NONE, E.MODE_SWITCH)
-safe("fading-in", "passive", E.LOADER_DISENGAGED)
-safe("fading-in", "rearm-passive", E.LOADER_DISENGAGED)
-for name, kind in DATA_FAULTS:
-    safe("fading-in", name, kind)
-row("fading-in", "stop", Phase.STOPPING, Law.FEEL, None, S)
-row("fading-in", "stop-stale", Phase.STOPPING, Law.SAFE, None, S, E.STATE_LOST)
+# ENGAGING before the loader confirms: the feel law at full gain, taken over from the force
+# found (the loop holds its offset until the loader confirms); confirmed -> RUNNING
+for state in ("engaging", "re-engaging"):
+    row(state, "healthy", Phase.RUNNING, Law.FEEL, None, E.ENGAGE_CONFIRMED, E.RUNNING)
+    row(state, "passive", Phase.ENGAGING, Law.FEEL, None)
+    row(state, "other-mode", Phase.ENGAGING, Law.FEEL, None)
+    row(state, "rearm-passive", Phase.ENGAGING, Law.FEEL, None)
+    row(state, "mode", Phase.ENGAGING, Law.FEEL, NONE, E.MODE_SWITCH)
+    for name, kind in DATA_FAULTS:
+        safe(state, name, kind)
+# nothing rendered yet: disengage at once; a recovery fades the rendered law out first
+row("engaging", "stop", Phase.STOPPED, Law.NONE, DISENGAGE, S, E.DISENGAGED)
+row("engaging", "stop-stale", Phase.STOPPED, Law.NONE, DISENGAGE, S, E.DISENGAGED)
+row("re-engaging", "stop", Phase.STOPPING, Law.FEEL, None, S)
+row("re-engaging", "stop-stale", Phase.STOPPING, Law.SAFE, None, S, E.STATE_LOST)
 
 # RUNNING: the loader's word is the truth
 row("running", "healthy", Phase.RUNNING, Law.FEEL, None)
@@ -156,7 +156,7 @@ row("running", "stop-stale", Phase.STOPPING, Law.SAFE, None, S, E.STATE_LOST)
 
 # SAFE (healthy hold not yet served): the safe law; recovery waits; operator re-arm acts
 for name in ("absent", "healthy", "passive", "other-mode", "latched", "fault", "stale", "e2e",
-             "foreign", "tx-failed"):
+             "foreign", "tx-failed", *CHECKS):
     row("safe", name, Phase.SAFE, Law.SAFE, None)
 row("safe", "mode", Phase.SAFE, Law.SAFE, None, E.MODE_SWITCH)
 row("safe", "stop", Phase.STOPPING, Law.SAFE, None, S)
@@ -166,7 +166,7 @@ row("safe", "rearm-passive", Phase.ENGAGING, Law.FEEL, ENGAGE, E.OPERATOR_REARM,
 
 # LATCHED: only an operator re-arm leaves it
 for name in ("absent", "healthy", "passive", "other-mode", "latched", "fault", "stale", "e2e",
-             "foreign", "tx-failed"):
+             "foreign", "tx-failed", *CHECKS):
     row("latched", name, Phase.LATCHED, Law.SAFE, None)
 row("latched", "mode", Phase.LATCHED, Law.SAFE, None, E.MODE_SWITCH)
 row("latched", "stop", Phase.STOPPING, Law.SAFE, None, S)
@@ -179,7 +179,7 @@ row("latched", "rearm-passive", Phase.ENGAGING, Law.FEEL, ENGAGE, E.OPERATOR_REA
 for name in ("healthy", "passive", "other-mode", "stop", "mode", "rearm-passive"):
     row("stopping", name, Phase.STOPPING, Law.FEEL, None)
 for name in ("absent", "latched", "fault", "stale", "e2e", "foreign", "stop-stale",
-             "rearm-latched", "tx-failed"):
+             "rearm-latched", "tx-failed", *CHECKS):
     row("stopping", name, Phase.STOPPING, Law.SAFE, None, E.STOP_ON_SAFE_LAW)
 for name in INPUTS:
     row("stopping-safe", name, Phase.STOPPING, Law.SAFE, None)
@@ -210,6 +210,9 @@ def test_supervision_table(state: str, inputs: str) -> None:
     assert d.mode is (GRAD if d.law is Law.SAFE else new.mode)
     if new.phase is Phase.SAFE and STATES[state].phase in (Phase.ENGAGING, Phase.RUNNING):
         assert d.blend, "the safe law must start from the force being rendered"
+    if new.phase is Phase.ENGAGING and STATES[state].phase is not Phase.ENGAGING:
+        assert d.blend, "an engage must take over from the force being rendered"
+        assert d.gain == 1.0
 
 
 # ------------------------------------------------------------------ the defects, as rows
@@ -336,17 +339,18 @@ def test_steady_shortcut_every_running_frame() -> None:
     the one combination that matters)."""
     checked = 0
     for (engaged, mode, latched, fault, evidence, e2e_ok, tx_ok, foreign, stop, rearm, request,
-         attempts, state_mode, no_loader, running_for_s, mode_for_s) in itertools.product(
+         attempts, state_mode, no_loader, running_for_s, mode_for_s, check) in itertools.product(
             (True, False), (LEG, GRAD), (False, True), (False, True), list(Evidence),
             (True, False), (True, False), (False, True), (False, True), (False, True),
-            (None, LEG, GRAD), (0, 2), (LEG, GRAD), (False, True), (0.5, 61.0), (0.1, 0.5)):
+            (None, LEG, GRAD), (0, 2), (LEG, GRAD), (False, True), (0.5, 61.0), (0.1, 0.5),
+            (None, StateCheck.FROZEN)):
         state = dataclasses.replace(STATES["running"], mode=state_mode, attempts=attempts,
                                     running_since_s=NOW - running_for_s,
                                     mode_since_s=NOW - mode_for_s)
         lv = None if no_loader else loader(engaged=engaged, mode=mode, latched=latched,
                                            fault=fault)
         inp = Inputs(NOW, evidence, lv, e2e_ok=e2e_ok, tx_ok=tx_ok, foreign=foreign, stop=stop,
-                     rearm=rearm, mode=request)
+                     rearm=rearm, mode=request, check=check)
         assert supervise(CFG, state, inp) == _full_rules(state, inp), (state, inp)
         checked += 1
-    assert checked == 2 ** 14 * 3 * 3  # 9 flags, 5 two-way choices, 2 three-way
+    assert checked == 2 ** 15 * 3 * 3  # 9 flags, 6 two-way choices, 2 three-way

@@ -9,7 +9,7 @@ as a table (``tests/test_supervision_table.py``).
 
 Phases::
 
-    WAITING --fresh, healthy--> ENGAGING --loader confirms, faded in--> RUNNING
+    WAITING --fresh, healthy--> ENGAGING --loader confirms--> RUNNING
     WAITING --loader latched at start-up--> LATCHED (operator re-arm)
     ENGAGING/RUNNING --any fault--> SAFE --healthy for the hold, attempt left--> ENGAGING
     SAFE --attempts used up--> LATCHED --operator re-arm--> ENGAGING (or REARM first)
@@ -19,10 +19,19 @@ Rules (each one a row of the table test):
 
 - **The loader's word is the truth.** ENGAGE is re-sent every
   ``engage_retry_s`` until the loader reports engaged in the commanded mode;
-  the feel fades in only from then on; no confirmation within
-  ``engage_timeout_s`` is a fault. A loader that drops out of engaged, or
-  reports another mode than commanded (beyond ``mode_confirm_s`` after a
-  switch), is a fault.
+  no confirmation within ``engage_timeout_s`` is a fault. A loader that drops
+  out of engaged, or reports another mode than commanded (beyond
+  ``mode_confirm_s`` after a switch), is a fault.
+- **Bumpless take-over.** ENGAGE streams the feel law at full gain with
+  ``Decision.blend``: the loop starts it from the force the loader renders now
+  (about zero for a passive loader) and removes the difference only once the
+  loader confirms, at the transition rate of ``loader_rt.transition`` (a spring
+  centre travelling from where the stick is held), never a frame-sized step.
+- **The loader's word, checked.** Besides its status bits, the loop checks the
+  state stream itself (``loader_rt.runtime.word``): position against the
+  integral of velocity, the reported force against the law of the commands
+  sent, a frozen stream, frames above the state id's declared rate. Each is a
+  :class:`StateCheck` input and a fault.
 - **Faults** (state absent or older than the state timeout, consecutive E2E
   failures at the limit, a latched loader, a second sender on the axis's ids,
   commands that cannot be sent)
@@ -106,6 +115,9 @@ class EventKind(enum.Enum):
     LOADER_LATCHED = "loader fault latched"
     FOREIGN_SENDER = "second sender on this axis's ids"
     SEND_FAILURES = "commands cannot be sent"
+    STATE_INCONSISTENT = "loader state inconsistent"
+    FORCE_MISMATCH = "loader force does not follow the commands"
+    STATE_FROZEN = "loader state frozen"
     REARM_SENT = "re-arm sent"
     REARM_NEEDED = "loader latched at start-up: operator re-arm needed"
     REARM_EXHAUSTED = "recovery attempts used up: operator re-arm needed"
@@ -119,9 +131,29 @@ class EventKind(enum.Enum):
 FAULTS = frozenset({
     EventKind.ENGAGE_TIMEOUT, EventKind.LOADER_DISENGAGED, EventKind.MODE_MISMATCH,
     EventKind.STATE_LOST, EventKind.E2E_FAILURES, EventKind.LOADER_LATCHED,
-    EventKind.FOREIGN_SENDER, EventKind.SEND_FAILURES,
+    EventKind.FOREIGN_SENDER, EventKind.SEND_FAILURES, EventKind.STATE_INCONSISTENT,
+    EventKind.FORCE_MISMATCH, EventKind.STATE_FROZEN,
 })
 """Event kinds that put an engaged axis on the safe law."""
+
+
+class StateCheck(enum.Enum):
+    """A check of the loader's state stream that failed (``loader_rt.runtime.word``)."""
+
+    INCONSISTENT = "position and velocity disagree"
+    """The position change over a window is not the integral of the reported velocity."""
+    FORCE = "reported force is not the law of the commands sent"
+    """The loader renders something else than what it was told."""
+    FROZEN = "state frozen"
+    """The state repeats to the bit while it cannot (the stick moves, the commands do)."""
+    OVERRATE = "state frames above their declared rate"
+    """The state id carries frames well above its period: a second sender (or a replay)."""
+
+
+_CHECK_EVENT = {StateCheck.INCONSISTENT: EventKind.STATE_INCONSISTENT,
+                StateCheck.FORCE: EventKind.FORCE_MISMATCH,
+                StateCheck.FROZEN: EventKind.STATE_FROZEN,
+                StateCheck.OVERRATE: EventKind.FOREIGN_SENDER}
 
 
 @dataclass(frozen=True, slots=True)
@@ -141,8 +173,6 @@ class SupervisionConfig:
     """Timing and policy of the supervision (validated by ``loader_rt.config``)."""
 
     period_s: float
-    fade_in_s: float = 0.2
-    """Feel-side fade-in once the loader confirms (0 = at once)."""
     fade_out_s: float = 0.5
     engage_timeout_s: float = 0.5
     engage_retry_s: float = 0.1
@@ -161,7 +191,6 @@ class SupervisionConfig:
         sv = profile.supervision
         return cls(
             period_s=profile.period_s,
-            fade_in_s=profile.loader.fade_in_s,
             fade_out_s=profile.fade_out_s,
             engage_timeout_s=sv.engage_timeout_s,
             engage_retry_s=sv.engage_retry_s,
@@ -197,6 +226,10 @@ class Inputs(NamedTuple):
     """For the event text only."""
     e2e_failures: int = 0
     """For the event text only."""
+    check: StateCheck | None = None
+    """A check of the state stream that failed this frame (the loader's word, checked)."""
+    check_detail: str = ""
+    """For the event text only."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -218,6 +251,9 @@ class AxisSupervision:
     engage_when_clear: bool = False
     """A REARM was sent: engage as soon as the loader reports the latch cleared."""
     rearm_sent_s: float = -math.inf
+    rendering: bool = False
+    """A law may be rendered by the loader (it confirmed an engage, or the safe law is
+    streamed): a stop must fade it out before it disengages."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -244,6 +280,9 @@ def _fault(inp: Inputs) -> Event | None:
     """The data fault of this frame, if any (the loader's engaged/mode bits aside)."""
     if inp.foreign:
         return Event(EventKind.FOREIGN_SENDER)
+    if inp.check is not None:
+        detail = inp.check.value + (f" ({inp.check_detail})" if inp.check_detail else "")
+        return Event(_CHECK_EVENT[inp.check], detail)
     if not inp.tx_ok:
         return Event(EventKind.SEND_FAILURES)
     if inp.evidence is Evidence.ABSENT:
@@ -262,7 +301,7 @@ def _fault(inp: Inputs) -> Event | None:
 
 def _data_ok(inp: Inputs) -> bool:
     return (inp.evidence is Evidence.FRESH and inp.e2e_ok and not inp.foreign
-            and inp.tx_ok and inp.loader is not None)
+            and inp.tx_ok and inp.loader is not None and inp.check is None)
 
 
 def _latched(inp: Inputs) -> bool:
@@ -276,7 +315,7 @@ def _wire(law: Law, mode: CommandMode) -> CommandMode:
 
 def _engage(s: AxisSupervision, now: float, events: list[Event]) -> AxisSupervision:
     events.append(Event(EventKind.ENGAGE_SENT, f"{s.mode.name.lower()} mode"))
-    return replace(s, phase=Phase.ENGAGING, gain=0.0, confirmed=False, engage_start_s=now,
+    return replace(s, phase=Phase.ENGAGING, gain=1.0, confirmed=False, engage_start_s=now,
                    engage_sent_s=now, mode_since_s=now, healthy_since_s=None,
                    engage_when_clear=False)
 
@@ -284,7 +323,7 @@ def _engage(s: AxisSupervision, now: float, events: list[Event]) -> AxisSupervis
 def _to_safe(s: AxisSupervision, fault: Event, events: list[Event]) -> AxisSupervision:
     events.append(fault)
     return replace(s, phase=Phase.SAFE, gain=1.0, confirmed=False, healthy_since_s=None,
-                   running_since_s=None, engage_when_clear=False)
+                   running_since_s=None, engage_when_clear=False, rendering=True)
 
 
 def supervise(
@@ -293,7 +332,7 @@ def supervise(
     """One frame of supervision for one axis (see the module docstring)."""
     if (s.phase is Phase.RUNNING and not inp.stop and not s.attempts
             and (inp.mode is None or inp.mode is s.mode) and inp.evidence is Evidence.FRESH
-            and inp.e2e_ok and inp.tx_ok and not inp.foreign):
+            and inp.e2e_ok and inp.tx_ok and not inp.foreign and inp.check is None):
         lv = inp.loader
         if (lv is not None and lv.engaged and lv.mode is s.mode and not lv.watchdog_latched
                 and not lv.fault):
@@ -326,7 +365,7 @@ def _supervise(
 
     if inp.stop and s.phase not in (Phase.STOPPING, Phase.STOPPED):
         events.append(Event(EventKind.STOP_REQUESTED))
-        if s.phase is Phase.WAITING or (s.phase is Phase.ENGAGING and s.gain <= 0.0):
+        if s.phase is Phase.WAITING or (s.phase is Phase.ENGAGING and not s.rendering):
             # nothing is rendered yet: disengage at once (in case the loader engaged unseen)
             events.append(Event(EventKind.DISENGAGED))
             s = replace(s, phase=Phase.STOPPED, gain=0.0, stop_law=Law.NONE)
@@ -366,7 +405,7 @@ def _supervise(
             else:
                 events.append(Event(EventKind.REARM_NEEDED, "SIGUSR1 re-arms"))
                 s = replace(s, phase=Phase.LATCHED, gain=1.0)
-            blend = s.phase in (Phase.SAFE, Phase.LATCHED)
+            blend = s.phase is not Phase.WAITING  # a take-over from the force found
 
     elif phase is Phase.ENGAGING:
         lv = inp.loader
@@ -374,21 +413,12 @@ def _supervise(
             s = _to_safe(s, fault, events)
             blend = True
         elif lv is not None and lv.engaged and lv.mode is s.mode:
-            if not s.confirmed:
-                events.append(Event(EventKind.ENGAGE_CONFIRMED))
-            step = cfg.period_s / cfg.fade_in_s if cfg.fade_in_s > 0 else 1.0
-            gain = min(1.0, s.gain + step) if s.confirmed or cfg.fade_in_s <= 0 else 0.0
-            s = replace(s, confirmed=True, gain=gain)
-            if gain >= 1.0:
-                events.append(Event(EventKind.RUNNING))
-                s = replace(s, phase=Phase.RUNNING, running_since_s=now)
-        elif s.confirmed and lv is not None and lv.engaged:
-            if now - s.mode_since_s > cfg.mode_confirm_s:
-                s = _to_safe(s, Event(EventKind.MODE_MISMATCH, lv.mode.name.lower()), events)
-                blend = True
-        elif s.confirmed:
-            s = _to_safe(s, Event(EventKind.LOADER_DISENGAGED), events)
-            blend = True
+            # the take-over runs from here (the loop removes its offset at the transition
+            # rate once the loader confirms): the axis runs the feel law at full gain
+            events.append(Event(EventKind.ENGAGE_CONFIRMED))
+            events.append(Event(EventKind.RUNNING))
+            s = replace(s, confirmed=True, gain=1.0, phase=Phase.RUNNING, running_since_s=now,
+                        rendering=True)
         elif now - s.engage_start_s >= cfg.engage_timeout_s - 1e-12:
             s = _to_safe(s, Event(EventKind.ENGAGE_TIMEOUT,
                                   f"{cfg.engage_timeout_s:g} s"), events)
@@ -455,6 +485,8 @@ def _supervise(
         if s.phase is Phase.ENGAGING:
             blend = True
 
+    if s.phase in (Phase.SAFE, Phase.LATCHED) and not s.rendering:
+        s = replace(s, rendering=True)
     if s.phase is Phase.STOPPING:
         if s.stop_law is Law.FEEL and fault is not None:
             events.append(Event(EventKind.STOP_ON_SAFE_LAW, fault.text))
@@ -504,6 +536,7 @@ __all__ = [
     "Inputs",
     "Law",
     "Phase",
+    "StateCheck",
     "SupervisionConfig",
     "initial",
     "supervise",

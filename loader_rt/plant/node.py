@@ -81,6 +81,7 @@ from loader_rt.plant.dynamics import (
     stop_force,
 )
 from loader_rt.plant.lean import sample_lean
+from loader_rt.plant.sensor import ReportHook
 from loader_rt.plant.supervisor import AxisSupervisor, Command
 
 __all__ = ["E2E_KINDS", "AxisReport", "SampleObserver", "VirtualLoader"]
@@ -155,6 +156,9 @@ class VirtualLoader:
         Take the lean paths (closed forms inline, :meth:`run_samples`'s tight loop)
         wherever they give the same floats as the general code (default). ``False``
         runs the general code only: the reference the lean paths are tested against.
+    report
+        A sensor fault: maps ``(axis, now_s, (x, v, F))`` to what a state reports (the
+        stick is untouched; ``loader_rt.plant.sensor``). Default: the truth.
     """
 
     def __init__(
@@ -169,8 +173,11 @@ class VirtualLoader:
         state_every: int | None = None,
         observer: SampleObserver | None = None,
         lean: bool = True,
+        report: ReportHook | None = None,
     ) -> None:
         self.profile = profile
+        self.report = report
+        """A sensor fault (``loader_rt.plant.sensor``): what the states carry instead."""
         self.lean = lean
         self.state_every = state_every if state_every is not None else state_samples(profile)
         if self.state_every < 1:
@@ -616,9 +623,12 @@ class VirtualLoader:
         sup = a.sup
         # LoaderState(axis, position, velocity, force, engaged, mode, fault, watchdog
         # latched), encoded without building the message (every reporting sample)
+        x, v, f = a.x, a.v, a.force_n
+        if self.report is not None:
+            x, v, f = self.report(a.axis, now_s, (x, v, f))
         arb_id, data = self.codec.encode_values(
-            LoaderState, a.axis,
-            (a.x, a.v, a.force_n, sup.engaged, sup.mode, sup.fault, sup.latched), clip=True)
+            LoaderState, a.axis, (x, v, f, sup.engaged, sup.mode, sup.fault, sup.latched),
+            clip=True)
         try:
             if self._send_data is not None:  # the in-process bus: no intermediate message
                 self._send_data(arb_id, data, now_s)

@@ -43,6 +43,7 @@ from loader_rt.messages import (
 )
 from loader_rt.plant.node import VirtualLoader
 from loader_rt.plant.pilot import parse_input
+from loader_rt.plant.sensor import parse_sensor_fault
 from loader_rt.runtime.clock import SimulatedClock
 from loader_rt.runtime.loop import FeelLoop
 from loader_rt.runtime.scheduler import FrameTick
@@ -140,6 +141,10 @@ class Sample:
     """The command the loader renders is one the feel computer sent (or none/safe spring)."""
     gradient_n_per_m: float
     damping_n_s_per_m: float
+    total_force_n: float = 0.0
+    """What ``LoaderState.Force`` reports: the law force plus the end stop's."""
+    position_m: float = 0.0
+    velocity_m_per_s: float = 0.0
 
 
 @dataclass
@@ -162,6 +167,23 @@ class Run:
     def max_step_n(self, t0: float = -math.inf, t1: float = math.inf) -> float:
         fs = [s.force_n for s in self.samples if t0 <= s.t_s <= t1]
         return max((abs(b - a) for a, b in itertools.pairwise(fs)), default=0.0)
+
+    def state_samples(self, t0: float = -math.inf, t1: float = math.inf) -> list[Sample]:
+        """The samples at which the loader reports a state (every state period)."""
+        every = state_period_s(self.profile)
+        return [s for s in self.samples if t0 <= s.t_s <= t1
+                and abs(s.t_s / every - round(s.t_s / every)) < 1e-6]
+
+    def transition_figures(self, t0: float, t1: float = math.inf) -> tuple[float, float, float]:
+        """(peak |reported force|, largest force step between consecutive states, peak
+        stick speed) over ``[t0, t1]``: what a pilot's hand feels of a transition."""
+        states = self.state_samples(t0, t1)
+        forces = [s.total_force_n for s in states]
+        peak = max((abs(f) for f in forces), default=0.0)
+        step = max((abs(b - a) for a, b in itertools.pairwise(forces)), default=0.0)
+        speed = max((abs(s.velocity_m_per_s) for s in self.samples if t0 <= s.t_s <= t1),
+                    default=0.0)
+        return peak, step, speed
 
     def foreign_samples(self) -> int:
         return sum(not s.ours for s in self.samples)
@@ -197,6 +219,11 @@ class Fault:
     cross_process: bool = True
     """A third node can inject it (the tool runs it across processes)."""
     setup: Callable[[Run], None] | None = None
+    loop_start_s: float = 0.0
+    """The feel computer's first frame (before it, the loader runs alone: a stick held by
+    the pilot runs to its stop)."""
+    sensor: str = ""
+    """A sensor fault of the loader (``loader_rt.plant.sensor``: ``KIND@AT_S``)."""
 
 
 def _frames(run: Run, n: float) -> float:
@@ -502,6 +529,91 @@ def _judge_random(run: Run) -> tuple[str, bool]:
             f"{step:.1f} N", ok and step <= limit and sent == RANDOM_FRAMES)
 
 
+# ---- transitions (issue 18): what the pilot's hand feels
+
+ENGAGE_PEAK_N, ENGAGE_STEP_N, ENGAGE_SPEED_M_PER_S = 45.0, 6.0, 0.25
+"""Engaging into a held stick: peak reported force, largest step between consecutive
+states, stick speed (the acceptance of issue 18)."""
+DISENGAGE_PEAK_N, DISENGAGE_STEP_N = 130.0, 15.0
+"""Forged DISENGAGE frames under a 100 N hand: peak force and largest state step."""
+
+
+def _judge_transition(peak_n: float, step_n: float, speed: float | None,
+                      start: Callable[[Run], float | None],
+                      what: str) -> Callable[[Run], tuple[str, bool]]:
+    def judge(run: Run) -> tuple[str, bool]:
+        t0 = start(run)
+        if t0 is None:
+            return f"{what}: never happened", False
+        peak, step, v = run.transition_figures(t0)
+        ok = peak <= peak_n and step <= step_n and (speed is None or v <= speed)
+        text = (f"{what} at {t0:.2f} s: peak force {peak:.1f} N, largest step between "
+                f"states {step:.1f} N, stick speed {v:.3f} m/s")
+        return text, ok
+    return judge
+
+
+def _first_event(kind: EventKind, after: Callable[[Run], float] = lambda r: 0.0
+                 ) -> Callable[[Run], float | None]:
+    def first(run: Run) -> float | None:
+        times = [t for t in run.event_times([kind]) if t >= after(run)]
+        return min(times) if times else None
+    return first
+
+
+def _hang(run: Run, t: float) -> None:
+    """The loader process hangs for 0.4 s at ``at_s`` (no sample, no state), then resumes."""
+    assert run.loader is not None
+    loader = run.loader
+    at = run.fault.at_s
+    if _at(run, t):
+        real = loader.sample
+
+        def hung(now_s: float) -> None:
+            if now_s < at + 0.4:
+                loader.last_sample_s = now_s  # stopped: nothing integrated, nothing sent
+            else:
+                real(now_s)
+
+        loader.sample = hung  # type: ignore[method-assign]
+
+
+def _switch_mode(run: Run, t: float) -> None:
+    if _at(run, t):
+        assert run.loop is not None
+        other = (CommandMode.GRADIENT if run.profile.mode is CommandMode.LEGACY
+                 else CommandMode.LEGACY)
+        run.loop.request_mode(other)
+
+
+def _forged_disengage_burst(run: Run, t: float) -> None:
+    """15 forged DISENGAGE frames, one for every alive counter (a forger that does not
+    know the counter), in one burst."""
+    inj = run.injector
+    assert inj is not None
+    if _at(run, t):
+        codec = inj.codec
+        arb_id, data = codec.encode(ControlCommand(P, ControlRequest.DISENGAGE,
+                                                   run.profile.mode), clip=True)
+        for counter in range(15):
+            inj.send_raw(arb_id, with_raw(codec, arb_id, data, {}, counter=counter))
+
+
+def _judge_word(check: str, within_frames: float) -> Callable[[Run], tuple[str, bool]]:
+    """Judge: a fault with the check's event within ``within_frames`` of the fault."""
+    kinds = {"inconsistent": EventKind.STATE_INCONSISTENT, "frozen": EventKind.STATE_FROZEN}
+
+    def judge(run: Run) -> tuple[str, bool]:
+        text, ok = _reacted(run, within_frames)
+        assert run.loop is not None
+        named = [e for e in run.loop.events if e.kind in (kinds[check], EventKind.STATE_FROZEN,
+                                                          EventKind.STATE_INCONSISTENT)]
+        reason = named[0].detail if named else "no reason named"
+        ms = ((run.first_fault_s(run.fault.at_s) or math.inf) - run.fault.at_s) * 1e3
+        return f"{text} after {ms:.0f} ms: {reason}", ok and bool(named)
+    return judge
+
+
 FAULTS_CAMPAIGN: tuple[Fault, ...] = (
     Fault("lost ENGAGE", "ENGAGE re-sent until the loader confirms; RUNNING only then",
           lambda run, t: None, _judge_lost_engage, setup=_lost_engage_setup, at_s=0.0,
@@ -540,6 +652,40 @@ FAULTS_CAMPAIGN: tuple[Fault, ...] = (
     Fault("random payloads", f"{RANDOM_FRAMES} random frames on every DBC id: rejected and "
           "counted, nothing destabilising rendered", _random_payloads, _judge_random,
           profile="three-axis-1khz", at_s=1.0, duration_s=3.2),
+    Fault("engage into a held stick", "pilot holds 20 N, stick at its stop, then the feel "
+          f"computer starts: peak <= {ENGAGE_PEAK_N:g} N, steps <= {ENGAGE_STEP_N:g} N, "
+          f"stick <= {ENGAGE_SPEED_M_PER_S:g} m/s", lambda run, t: None,
+          _judge_transition(ENGAGE_PEAK_N, ENGAGE_STEP_N, ENGAGE_SPEED_M_PER_S,
+                            _first_event(EventKind.ENGAGE_SENT), "engage"),
+          pilot="step:20", loop_start_s=2.0, at_s=2.0, duration_s=5.0),
+    Fault("recovery of a held stick", "pilot holds 20 N; the loader hangs 0.4 s: safe, then "
+          "the automatic recovery takes over within the same bounds", _hang,
+          _judge_transition(ENGAGE_PEAK_N, ENGAGE_STEP_N, ENGAGE_SPEED_M_PER_S,
+                            lambda r: r.fault.at_s, "hang and recovery"),
+          pilot="step:20", at_s=2.0, duration_s=6.0, cross_process=False),
+    Fault("mode switch while held", "pilot holds 20 N; legacy -> gradient: within the "
+          "engage bounds", _switch_mode,
+          _judge_transition(ENGAGE_PEAK_N, ENGAGE_STEP_N, ENGAGE_SPEED_M_PER_S,
+                            lambda r: r.fault.at_s, "mode switch"),
+          pilot="step:20", duration_s=4.0, cross_process=False),
+    Fault("15 forged DISENGAGE under 100 N", "a burst of DISENGAGE on every counter under a "
+          f"100 N hand: steps <= {DISENGAGE_STEP_N:g} N, peak <= {DISENGAGE_PEAK_N:g} N",
+          _forged_disengage_burst,
+          _judge_transition(DISENGAGE_PEAK_N, DISENGAGE_STEP_N, None, lambda r: r.fault.at_s,
+                            "forged DISENGAGE"),
+          pilot="step:100", duration_s=5.0),
+    Fault("stuck position, live velocity", "the loader's position reads constant while its "
+          "velocity is live: SAFE within 10 frames, the reason named", lambda run, t: None,
+          _judge_word("inconsistent", 10), pilot="sine:20@1.0", sensor="stuck-position@2.0"),
+    Fault("stuck position at 1 kHz", "the same on three-axis-1khz: SAFE within 30 ms",
+          lambda run, t: None, _judge_word("inconsistent", 30), profile="three-axis-1khz",
+          pilot="sine:20@1.0", sensor="stuck-position@2.0", duration_s=3.0),
+    Fault("frozen state stream", "the loader's states repeat with the counter running: SAFE "
+          "within 10 frames, the reason named", lambda run, t: None, _judge_word("frozen", 10),
+          pilot="sine:20@1.0", sensor="frozen@2.0"),
+    Fault("frozen state stream at 1 kHz", "the same on three-axis-1khz: SAFE within 30 ms",
+          lambda run, t: None, _judge_word("frozen", 30), profile="three-axis-1khz",
+          pilot="sine:20@1.0", sensor="frozen@2.0", duration_s=3.0),
 )
 
 
@@ -561,7 +707,8 @@ def run_in_process(fault: Fault, profile: Profile | None = None, *,
     clock = SimulatedClock()
     pilot = parse_input(fault.pilot, async_time_s=0.0)
     loader = VirtualLoader(plant_profile or profile, buses[1],
-                           pilot={a.axis: pilot for a in profile.axes})
+                           pilot={a.axis: pilot for a in profile.axes},
+                           report=parse_sensor_fault(fault.sensor) if fault.sensor else None)
     world = SimWorld(loader, clock)
     run = Run(fault, profile)
     decoder = Codec()
@@ -601,13 +748,18 @@ def run_in_process(fault: Fault, profile: Profile | None = None, *,
             elif sup.mode is CommandMode.GRADIENT and sup.gradient_cmd is not None:
                 ours = sup.gradient_cmd in run.daemon_gradients
         run.samples.append(Sample(now_s, report.law_force_n, sup.engaged, sup.latched, ours,
-                                  target.gradient_n_per_m, target.damping_n_s_per_m))
+                                  target.gradient_n_per_m, target.damping_n_s_per_m,
+                                  report.force_n, report.position_m,
+                                  report.velocity_m_per_s))
 
     loader.sample = observed_sample  # type: ignore[method-assign]
     period = profile.period_s
     try:
         for k in range(round(fault.duration_s / period)):
             deadline = k * period
+            if deadline < fault.loop_start_s - 1e-9:  # the loader alone, no feel computer
+                world.advance_to(deadline)
+                continue
             world.advance_before(deadline)
             clock.set(max(deadline, clock.now()))
             loop.frame(FrameTick(k, deadline, deadline, 0))

@@ -79,9 +79,12 @@ from loader_rt.messages import (
     LoaderState,
     Message,
 )
+from loader_rt.plant.dynamics import PlantParams, stop_force
 from loader_rt.runtime.clock import Clock
 from loader_rt.runtime.scheduler import FrameTick
 from loader_rt.runtime.timing import FrameStats, LatencyHistogram
+from loader_rt.runtime.word import StateWord
+from loader_rt.transition import ramp_step_n, transition_rate_n_per_s
 
 _TX_KINDS = (ForceCommand, GradientCommand, CentreCommand, ControlCommand)
 _TOTAL = BobWeightMode.TOTAL
@@ -97,7 +100,7 @@ class LoopEventKind(enum.Enum):
     """Events of the loop and the daemon that are not one axis's supervision."""
 
     STOP_REQUESTED = "stop requested: fading out"
-    FOREIGN_TIMING = "second sender on FeelTiming"
+    FOREIGN_TIMING = "second sender on a feel-computer broadcast (FeelTiming, FeelConfig)"
     RX_FLOOD = "receive budget exhausted: frames left for the next frame"
     READY = "engaged: READY"
     SEND_FAILED = "CAN send failed"
@@ -198,6 +201,8 @@ class AxisRuntime:
     axis: Axis
     params: FeelParams
     sup: AxisSupervision
+    word: StateWord
+    """The checks of the loader's state stream (``loader_rt.runtime.word``)."""
     feel: FeelState = field(default_factory=FeelState)
     state: LoaderState | None = None
     """The newest usable loader state."""
@@ -209,6 +214,11 @@ class AxisRuntime:
     last_output: FeelOutput | None = None
     sent: tuple[float, float, float] | None = None
     """What the loader renders now: (K, b, F) of the last command; K = b = 0 for a force."""
+    sent_laws: deque[tuple[float, float, float]] = field(
+        default_factory=lambda: deque(maxlen=3))
+    """The last three laws sent (the force check allows for a state a frame or two old)."""
+    transition_s: float = -math.inf
+    """When the law last changed by a transition (blend, mode switch, engage)."""
     last_rendered_n: float = 0.0
     trace: Trace = field(default_factory=Trace)
     foreign: int = 0
@@ -300,7 +310,7 @@ class FeelLoop:
         sink: FrameSink | None = None,
         rearm_after_s: float | None = None,
         rearm_attempts: int | None = None,
-        blend_s: float = 0.2,
+        blend_s: float | None = None,
         wall_clock: Callable[[], float] | None = None,
         trace_capacity: int = 0,
         event_capacity: int = 10_000,
@@ -314,7 +324,8 @@ class FeelLoop:
         self.stats = stats or FrameStats()
         self.after_publish = after_publish
         self.sink = sink
-        self.blend_s = blend_s
+        self.blend_s = profile.loader.fade_in_s if blend_s is None else blend_s
+        """A take-over or blend lasts at least this (``loader.fade_in_s``)."""
         self.mode = profile.mode
         self.compensated = profile.compensated
         self.period_s = profile.period_s
@@ -326,7 +337,8 @@ class FeelLoop:
         self.supervision = cfg
         self.axes = {
             a.axis: AxisRuntime(a.axis, FeelParams.from_axis(a, profile.period_s),
-                                initial(profile.mode), trace=Trace(trace_capacity))
+                                initial(profile.mode), _word(a, profile),
+                                trace=Trace(trace_capacity))
             for a in profile.axes
         }
         if self.compensated:
@@ -368,7 +380,8 @@ class FeelLoop:
         self._flooded = False
         self._state_ids = {self.codec.frame_id(LoaderState, ax): ax for ax in self.axes}
         # ids only this node transmits: a frame received on one is a second sender
-        self._own_ids: dict[int, Axis | None] = {self.codec.frame_id(FeelTiming): None}
+        self._own_ids: dict[int, Axis | None] = {self.codec.frame_id(FeelTiming): None,
+                                                 self.codec.frame_id(FeelConfig): None}
         for ax in Axis:
             for kind in _TX_KINDS:
                 self._own_ids[self.codec.frame_id(kind, ax)] = ax
@@ -483,11 +496,13 @@ class FeelLoop:
             # the sequence: e2e_failure_limit breaks within SEQUENCE_WINDOW_S are a fault
             br, errors = rt.breaks, rt.consecutive_errors
             breaks = len(br) >= limit and now - br[0] <= SEQUENCE_WINDOW_S
+            check, check_detail = rt.word.verdict
             inputs = Inputs(
                 now_s=now, evidence=evidence, loader=rt.state,
                 e2e_ok=errors < limit and not breaks, tx_ok=tx_ok, foreign=rt.axis in foreign,
                 stop=stopping, rearm=rearm, mode=mode, state_age_s=age,
-                e2e_failures=len(br) if breaks else errors,
+                e2e_failures=len(br) if breaks else errors, check=check,
+                check_detail=check_detail,
             )
             rt.sup, decision = supervise(cfg, rt.sup, inputs)
             if law_switch and decision.law is Law.FEEL:
@@ -573,6 +588,10 @@ class FeelLoop:
                 self.rx_errors["remote_frame"] += 1
                 continue
             arb_id, data = frame.arbitration_id, bytes(frame.data)
+            state_axis = self._state_ids.get(arb_id) if not frame.is_extended_id else None
+            if state_axis is not None:  # every frame on a state id counts for its rate
+                stamped = wall is not None and frame.timestamp > 0.0
+                self.axes[state_axis].word.frame(frame.timestamp if stamped else now)
             if sink is not None:
                 # real buses stamp frames on arrival (python-can timestamps, wall clock)
                 sink(arb_id, data, frame.timestamp if wall is not None else now, True)
@@ -622,6 +641,7 @@ class FeelLoop:
                 self.rx_errors["stale"] += 1
                 continue
             rt.state, rt.state_time_s = msg, now - age
+            rt.word.state(msg, rt.state_time_s, rt.sent_laws, rendering=self._rendering(rt, msg))
         if n >= self._max_rx:
             self.rx_errors["flood_deferred"] += 1
             if not self._flooded:
@@ -641,6 +661,18 @@ class FeelLoop:
                     missing[arb_id] = 0
                     codec.no_new_data(arb_id)
         return foreign
+
+    def _rendering(self, rt: AxisRuntime, st: LoaderState) -> bool:
+        """The loader runs our law as sent (its reported force must be one of our last
+        laws): RUNNING, engaged in the commanded mode, no transition of its own under way
+        (its blends last at least ``loader.fade_in_s``, a smoothstep 1.5 x longer at its
+        steepest)."""
+        if rt.sup.phase is not Phase.RUNNING or not st.engaged or st.mode is not rt.sup.mode:
+            return False
+        if st.fault or st.watchdog_latched or self.tx_fail_frames:
+            return False  # (a command that could not be sent is not the loader's error)
+        grace = 1.5 * self.profile.loader.fade_in_s + 2 * self.state_period_s
+        return self.clock.now() - rt.transition_s > grace
 
     def _fly(self, now: float) -> None:
         """Step the flight model with this frame's sampled stick, then turn its state
@@ -671,12 +703,10 @@ class FeelLoop:
 
     def _command(self, rt: AxisRuntime, d: Decision, now: float) -> None:
         """Queue what ``d`` asks for (see :class:`~loader_rt.feel.supervision.Decision`)."""
-        if rt.blend_offset_n:
-            decay = rt.blend_rate_n_per_s * self.period_s
-            if abs(rt.blend_offset_n) <= decay:
-                rt.blend_offset_n = 0.0
-            else:
-                rt.blend_offset_n -= decay if rt.blend_offset_n > 0 else -decay
+        if rt.blend_offset_n and rt.sup.phase is not Phase.ENGAGING:
+            # a take-over holds its offset until the loader confirms the engage
+            rt.blend_offset_n = ramp_step_n(rt.blend_offset_n, rt.blend_rate_n_per_s,
+                                            self.period_s)
         control, law_kind, mode = d.control, d.law, d.mode
         if control is not None and control is not ControlRequest.DISENGAGE:
             self._queue(ControlCommand(rt.axis, control, mode))
@@ -685,7 +715,8 @@ class FeelLoop:
             state = rt.state
             x, v = (state.position_m, state.velocity_m_per_s) if state else (0.0, 0.0)
             if d.blend:
-                self._start_blend(rt, self._rendered_now(rt) - (k * x + b * v + f))
+                self._start_blend(rt, self._found_n(rt) - (k * x + b * v + f),
+                                  self._law_gradient(rt, d), now)
             f += rt.blend_offset_n
             if mode is CommandMode.LEGACY:
                 limit = rt.params.force_limit_n
@@ -701,6 +732,7 @@ class FeelLoop:
                 if d.blend or self.frames % self._centre_every[rt.axis] == 0:
                     self._queue(CentreCommand(rt.axis, centre))
             rt.sent = (k, b, f)
+            rt.sent_laws.append(rt.sent)
             rendered = rt.last_rendered_n = k * x + b * v + f
             rt.trace.add(now, x, rendered)
         if law_kind is Law.NONE or mode is CommandMode.LEGACY:
@@ -771,6 +803,24 @@ class FeelLoop:
         k = g * out.gradient_n_per_m
         return k, g * out.damping_n_s_per_m, g * out.offset_force_n - k * out.centre_m
 
+    def _law_gradient(self, rt: AxisRuntime, d: Decision) -> float:
+        """The local spring gradient of the law ``d`` streams (the transition rate's K)."""
+        if d.law is Law.SAFE:
+            return d.gain * self.profile.loader.safe_gradient_n_per_m
+        out = rt.last_output
+        return d.gain * out.gradient_n_per_m if out is not None else 0.0
+
+    def _found_n(self, rt: AxisRuntime) -> float:
+        """The law force the loader renders now, as a take-over finds it: a loader that
+        reports itself disengaged renders no law (its reported force less the end stop's:
+        about zero, or what is left of its disengage ramp); else the law we sent."""
+        st = rt.state
+        if st is not None and not st.engaged and not (st.fault or st.watchdog_latched):
+            limit = rt.params.force_limit_n
+            found = st.force_n - rt.word.stop_force(st.position_m)
+            return max(-limit, min(limit, found))
+        return self._rendered_now(rt)
+
     def _rendered_now(self, rt: AxisRuntime) -> float:
         """The force the loader renders now under the last command sent."""
         if rt.sent is None:
@@ -780,11 +830,20 @@ class FeelLoop:
             return f
         return k * rt.state.position_m + b * rt.state.velocity_m_per_s + f
 
-    def _start_blend(self, rt: AxisRuntime, offset_n: float) -> None:
+    def _start_blend(self, rt: AxisRuntime, offset_n: float, gradient_n_per_m: float,
+                     now: float) -> None:
+        """Start the law ``offset_n`` away from it (the force found), removed at the
+        transition rate (``loader_rt.transition``), over ``blend_s`` at least."""
         if not math.isfinite(offset_n):
             offset_n = 0.0
+        lc = self.profile.loader
+        rate = transition_rate_n_per_s(gradient_n_per_m, lc.max_force_rate_n_per_s,
+                                       lc.centring_speed_m_per_s)
+        if self.blend_s > 0:
+            rate = min(rate, abs(offset_n) / self.blend_s)
         rt.blend_offset_n = offset_n
-        rt.blend_rate_n_per_s = abs(offset_n) / self.blend_s if self.blend_s > 0 else math.inf
+        rt.blend_rate_n_per_s = rate
+        rt.transition_s = now
 
     # ------------------------------------------------------------------ helpers
 
@@ -812,6 +871,16 @@ class FeelLoop:
             "rx_errors": dict(self.rx_errors),
             "mode": self.feel_mode,
         }
+
+
+def _word(axis: Any, profile: Profile) -> StateWord:
+    """The state checks of ``axis`` (the force check where the loader's law is plain)."""
+    params = PlantParams.from_config(axis, profile.loader)
+    plain = axis.dead_band_m == 0.0 and not math.isfinite(axis.slew_limit_n_per_s)
+    sent_every = state_period_s(profile)
+    return StateWord(max(profile.period_s, sent_every), sent_every,
+                     lambda x: stop_force(params, x), check_force=plain,
+                     frame_period_s=profile.period_s)
 
 
 __all__ = ["AxisRuntime", "EventLog", "FeelLoop", "LoopEvent", "LoopEventKind", "Phase", "Trace"]
