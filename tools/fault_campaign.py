@@ -95,7 +95,19 @@ from loader_rt.messages import (
     LoaderState,
 )
 from loader_rt.plant.dynamics import Law, PlantParams
-from loader_rt.runtime.faults import FAULTS_CAMPAIGN, RANDOM_FRAMES, Fault, Injector, run_in_process
+from loader_rt.runtime.faults import (
+    DISENGAGE_PEAK_N,
+    DISENGAGE_STEP_N,
+    ENGAGE_PEAK_N,
+    ENGAGE_SPEED_M_PER_S,
+    ENGAGE_STEP_N,
+    FAULTS_CAMPAIGN,
+    RANDOM_FRAMES,
+    Fault,
+    Injector,
+    run_in_process,
+    with_raw,
+)
 
 P = Axis.PITCH
 FAULT_KINDS = frozenset(k.name.lower() for k in FAULTS)
@@ -361,6 +373,21 @@ def _x_gradient(k_raw: int) -> Callable[[Ctx], None]:
             inj.send_raw(*inj.forge(GradientCommand(P, 100.0, 5.0, 0.0),
                                     raw={"gradient_n_per_m": k_raw}))
     return inject
+
+
+def _x_nothing(ctx: Ctx) -> None:
+    """No injection: the fault is the run's set-up (a held stick) or the loader's own
+    (``loader-rt plant --sensor-fault``)."""
+
+
+def _x_disengage_burst(ctx: Ctx) -> None:
+    """15 forged DISENGAGE frames, one on every alive counter, in one burst."""
+    inj = ctx.inj
+    inj.idle_until(ctx.t_at)
+    arb_id, data = inj.codec.encode(ControlCommand(P, ControlRequest.DISENGAGE,
+                                                   ctx.profile.mode), clip=True)
+    for counter in range(15):
+        inj.send_raw(arb_id, with_raw(inj.codec, arb_id, data, {}, counter=counter))
 
 
 def _x_random(ctx: Ctx) -> None:
@@ -746,6 +773,59 @@ def _j_random(v: Verdict) -> tuple[str, bool]:
             ok and sent == c.random_frames and s.injected_seen == sent)
 
 
+def _transition(v: Verdict, t0: float, peak_n: float, step_n: float,
+                speed: float | None, what: str) -> tuple[str, bool]:
+    """What the pilot's hand feels from ``t0`` on: peak reported force, largest step
+    between consecutive states, peak stick speed (from the states' velocity)."""
+    states = [x for x in v.seen.states if t0 <= x.t_s <= v.ctx.t_exit]
+    forces = [x.msg.force_n for x in states]
+    peak = max((abs(f) for f in forces), default=0.0)
+    step = max((abs(b - a) for a, b in itertools.pairwise(forces)), default=0.0)
+    fast = max((abs(x.msg.velocity_m_per_s) for x in states), default=0.0)
+    ok = bool(states) and peak <= peak_n and step <= step_n and (speed is None or fast <= speed)
+    return (f"{what}: peak force {peak:.1f} N, largest step between states {step:.1f} N, "
+            f"stick speed {fast:.3f} m/s ({len(states)} states)", ok)
+
+
+def _j_engage_held(v: Verdict) -> tuple[str, bool]:
+    return _transition(v, v.ctx.t_engaged, ENGAGE_PEAK_N, ENGAGE_STEP_N, ENGAGE_SPEED_M_PER_S,
+                       "engage")
+
+
+def _j_disengage_burst(v: Verdict) -> tuple[str, bool]:
+    return _both(_transition(v, v.t_inject, DISENGAGE_PEAK_N, DISENGAGE_STEP_N, None,
+                             "forged DISENGAGE"), (v.loader_text(), True), (v.counters(), True))
+
+
+def _sensor_fault_start(seen: Seen, same: Callable[[LoaderState, LoaderState], bool]
+                        ) -> float | None:
+    """Arrival of the first state of the run that lasts to the end in which every state
+    is ``same`` as that first one (the loader's sensor fault, seen on the bus)."""
+    states = seen.states
+    i = len(states) - 1
+    while i > 0 and same(states[i - 1].msg, states[-1].msg):
+        i -= 1
+    return states[i].t_s if len(states) - i >= 3 else None
+
+
+def _j_word(kind: str, within_frames: int) -> Callable[[Verdict], tuple[str, bool]]:
+    def judge(v: Verdict) -> tuple[str, bool]:
+        if kind == "state_frozen":
+            t = _sensor_fault_start(v.seen, lambda a, b: (
+                a.position_m, a.velocity_m_per_s, a.force_n) == (
+                b.position_m, b.velocity_m_per_s, b.force_n))
+        else:
+            t = _sensor_fault_start(v.seen, lambda a, b: a.position_m == b.position_m)
+        if t is None:
+            return "the sensor fault never showed on the bus", False
+        v.ctx.t_inject = t
+        text, ok = v.reacted(within_frames)
+        named = [e for _, e in v.events({kind}, v.k_inject - 1)]
+        reason = named[0]["event"] if named else f"no {kind} event"
+        return f"{text}: {reason}", ok and bool(named)
+    return judge
+
+
 @dataclass(frozen=True)
 class Cross:
     inject: Callable[[Ctx], None]
@@ -764,7 +844,15 @@ CROSS: dict[str, Cross] = {
     "negative gradient": Cross(_x_gradient(-25000 * 20), _j_gradient),
     "huge gradient": Cross(_x_gradient(25000 * 20), _j_gradient),
     "random payloads": Cross(_x_random, _j_random),
+    "engage into a held stick": Cross(_x_nothing, _j_engage_held),
+    "15 forged DISENGAGE under 100 N": Cross(_x_disengage_burst, _j_disengage_burst),
+    "stuck position, live velocity": Cross(_x_nothing, _j_word("state_inconsistent", 10)),
+    "frozen state stream": Cross(_x_nothing, _j_word("state_frozen", 10)),
 }
+
+SENSOR_FAULT_DELAY_S = 3.0
+"""A sensor fault starts this long after the fault's ``at_s`` of plant time (the plant
+starts first and the daemon engages about a second later)."""
 
 
 # --------------------------------------------------------------------------- running
@@ -839,6 +927,8 @@ def run_fault(fault: Fault, args: argparse.Namespace) -> dict[str, Any]:
     t_confirm_in = _confirm_in_process(profile, fault.pilot)
     random_span = RANDOM_FRAMES / args.random_rate if fault.name == "random payloads" else 0.0
     duration = fault.duration_s + random_span + 1.0
+    if fault.sensor:  # the plant's clock starts before the daemon's: room for both
+        duration += SENSOR_FAULT_DELAY_S
     with tempfile.TemporaryDirectory(prefix="fault-campaign-") as tmp, remote_server() as url:
         bus_args = ["-i", "remote", "-c", url]
         source = ["--config", str(_filter_config(profile_name, Path(tmp)))] \
@@ -847,15 +937,23 @@ def run_fault(fault: Fault, args: argparse.Namespace) -> dict[str, Any]:
         recorder: Recorder | None = None
         inj: TimedInjector | None = None
         try:
+            sensor: list[str] = []
+            if fault.sensor:
+                kind, _, at = fault.sensor.partition("@")
+                sensor = ["--sensor-fault", f"{kind}@{float(at) + SENSOR_FAULT_DELAY_S:g}"]
             plant = subprocess.Popen(
                 [sys.executable, "-m", "loader_rt", "plant", *bus_args, *source, "--input",
-                 fault.pilot], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
-                start_new_session=True)
+                 fault.pilot, *sensor], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                text=True, start_new_session=True)
+            t_plant = time.monotonic()
             procs.append(plant)
             recorder = Recorder(url)
             inj = TimedInjector(open_bus(BusConfig(interface="remote", channel=url)))
             rec = recorder
             _wait("the loader's state frames", lambda: len(rec) >= 50, procs, 20.0)
+            # a feel computer that starts late finds the stick where the pilot holds it
+            if fault.loop_start_s:  # (plus the plant's own start-up)
+                inj.idle_until(t_plant + fault.loop_start_s + 1.0)
             daemon = subprocess.Popen(
                 [sys.executable, "-m", "loader_rt", "run", *bus_args, "--profile", profile_name,
                  *(["--mode", mode.name.lower()] if mode else []), "--json", "--duration",

@@ -40,6 +40,7 @@ from loader_rt.messages import Axis
 from loader_rt.plant.dynamics import PilotForce
 from loader_rt.plant.node import VirtualLoader
 from loader_rt.plant.pilot import parse_input
+from loader_rt.plant.sensor import ReportHook, parse_sensor_fault
 from loader_rt.runtime import timerfd
 from loader_rt.runtime.clock import SleepTicker, Ticker
 from loader_rt.runtime.metrics import (
@@ -81,6 +82,11 @@ def register(sub: Any) -> None:
                    help="inner servo-loop rate in Hz (overrides the profile)")
     p.add_argument("--ticker", choices=("auto", "timerfd", "sleep"), default="auto",
                    help="sample timer: timerfd (Linux) or asyncio sleep (portable)")
+    p.add_argument("--sensor-fault", default=None, metavar="KIND@SECONDS",
+                   help="test rigs: from SECONDS after start the states report a failed "
+                        "sensor: stuck-position (position frozen, velocity live) or frozen "
+                        "(every state repeated, the alive counter running); the stick "
+                        "itself moves on")
     add_metrics_arguments(p)
     add_bus_arguments(p)
     tell_the_truth_about_bus_help(p, without="refuses to start unless a --config names a real "
@@ -182,7 +188,8 @@ async def _serve_metrics(metrics: dict[str, Any], profile: Profile,
 
 async def _serve(profile: Profile, axes: tuple[Axis, ...], pilots: dict[Axis, PilotForce],
                  ticker: Ticker, duration_s: float | None,
-                 metrics: dict[str, Any] | None = None) -> None:
+                 metrics: dict[str, Any] | None = None,
+                 report: ReportHook | None = None) -> None:
     stop = asyncio.Event()
     aio = asyncio.get_running_loop()
     installed: list[signal.Signals] = []
@@ -200,7 +207,7 @@ async def _serve(profile: Profile, axes: tuple[Axis, ...], pilots: dict[Axis, Pi
                 aio.add_signal_handler(sig, stop.set)
                 installed.append(sig)
         bus = ContainedBus(raw, tolerate=True)
-        loader = VirtualLoader(profile, bus, pilot=pilots, axes=axes)
+        loader = VirtualLoader(profile, bus, pilot=pilots, axes=axes, report=report)
         live.update(bus=bus, loader=loader)
         print(
             f"loader-rt plant: {profile.name}, axes {','.join(a.label for a in axes)}, "
@@ -250,7 +257,8 @@ def main(args: argparse.Namespace) -> int:
         pilots = parse_inputs(args.input, axes)
         ticker = _ticker(args.ticker)
         metrics = metrics_options(args, profile.name)
-        asyncio.run(_serve(profile, axes, pilots, ticker, args.duration, metrics))
+        report = parse_sensor_fault(args.sensor_fault) if args.sensor_fault else None
+        asyncio.run(_serve(profile, axes, pilots, ticker, args.duration, metrics, report))
     except _Stopped:
         return 0
     except BusClosedError as err:

@@ -157,8 +157,9 @@ class VirtualLoader:
         wherever they give the same floats as the general code (default). ``False``
         runs the general code only: the reference the lean paths are tested against.
     report
-        A sensor fault: maps ``(axis, now_s, (x, v, F))`` to what a state reports (the
-        stick is untouched; ``loader_rt.plant.sensor``). Default: the truth.
+        A sensor fault: maps ``(axis, t_s, (x, v, F))`` to what a state reports, ``t_s``
+        the plant's time (seconds since the time origin, as the pilot inputs'); the
+        stick is untouched (``loader_rt.plant.sensor``). Default: the truth.
     """
 
     def __init__(
@@ -625,7 +626,7 @@ class VirtualLoader:
         # latched), encoded without building the message (every reporting sample)
         x, v, f = a.x, a.v, a.force_n
         if self.report is not None:
-            x, v, f = self.report(a.axis, now_s, (x, v, f))
+            x, v, f = self.report(a.axis, a.t, (x, v, f))  # plant time, as the pilot's
         arb_id, data = self.codec.encode_values(
             LoaderState, a.axis, (x, v, f, sup.engaged, sup.mode, sup.fault, sup.latched),
             clip=True)

@@ -407,7 +407,12 @@ class Daemon:
                 self.notifier.ready(self._status(loop))
                 self._event(tick.deadline_s, LoopEventKind.READY)
             n = loop.frames
-            if (n % watchdog_every == 0 and confirmed
+            # WATCHDOG=1 says "the loop is alive and in control of its safety": frames on
+            # time and every axis in a phase the loop controls (RUNNING, a recovery, the
+            # safe law, a stop's fade), not "every axis is healthy" (a loader hang must not
+            # get the daemon killed in the middle of its recovery). Sent from the frame
+            # itself: a stuck loop sends none.
+            if (n % watchdog_every == 0 and loop.in_control
                     and scheduler.stats.last_wake_latency_s < profile.period_s):
                 self.notifier.watchdog()
             if n % status_every == 0:

@@ -679,13 +679,13 @@ FAULTS_CAMPAIGN: tuple[Fault, ...] = (
           _judge_word("inconsistent", 10), pilot="sine:20@1.0", sensor="stuck-position@2.0"),
     Fault("stuck position at 1 kHz", "the same on three-axis-1khz: SAFE within 30 ms",
           lambda run, t: None, _judge_word("inconsistent", 30), profile="three-axis-1khz",
-          pilot="sine:20@1.0", sensor="stuck-position@2.0", duration_s=3.0),
+          pilot="sine:20@1.0", sensor="stuck-position@2.0", duration_s=3.0, cross_process=False),
     Fault("frozen state stream", "the loader's states repeat with the counter running: SAFE "
           "within 10 frames, the reason named", lambda run, t: None, _judge_word("frozen", 10),
           pilot="sine:20@1.0", sensor="frozen@2.0"),
     Fault("frozen state stream at 1 kHz", "the same on three-axis-1khz: SAFE within 30 ms",
           lambda run, t: None, _judge_word("frozen", 30), profile="three-axis-1khz",
-          pilot="sine:20@1.0", sensor="frozen@2.0", duration_s=3.0),
+          pilot="sine:20@1.0", sensor="frozen@2.0", duration_s=3.0, cross_process=False),
 )
 
 

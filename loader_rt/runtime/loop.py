@@ -258,6 +258,10 @@ class AxisRuntime:
         return self.sup.gain
 
 
+_CONTROLLED = frozenset({Phase.ENGAGING, Phase.RUNNING, Phase.SAFE, Phase.LATCHED,
+                         Phase.STOPPING})
+"""Phases in which the loop is in control of an axis's safety (the systemd watchdog)."""
+
 FrameSink = Callable[[int, bytes, float, bool], None]
 """``(arbitration_id, data, timestamp_s, is_rx)``: a log writer or monitor tap."""
 
@@ -453,6 +457,16 @@ class FeelLoop:
     def confirmed(self) -> bool:
         """True while every axis runs with the loader confirming it (READY/WATCHDOG)."""
         return self._all_in(Phase.RUNNING)
+
+    @property
+    def in_control(self) -> bool:
+        """True while every axis is in a phase the loop controls (engaging, running, the
+        safe law, latched, stopping): the systemd watchdog's condition, with frames on
+        time. WAITING (nothing engaged yet) and STOPPED are not."""
+        for rt in self.axes.values():  # noqa: SIM110 (every frame: no generator)
+            if rt.sup.phase not in _CONTROLLED:
+                return False
+        return True
 
     def _all_in(self, phase: Phase) -> bool:
         for rt in self.axes.values():  # noqa: SIM110 (every frame: no generator)
