@@ -167,3 +167,45 @@ def test_without_a_counter_missed_is_an_estimate(tmp_path: Path) -> None:
     msg = analyzer.report()["messages"]["Control_Pitch"]
     assert (msg["lost"], msg["missed_estimated"], msg["missed"]) == (None, 2, 2)
     assert msg["loss_from"] == "estimated from gaps" and msg["late"] == 1
+
+
+def _forged(codec: Codec, msg: FeelConfig, *, counter: int, crc_ok: bool = True) -> tuple[
+        int, bytes]:
+    from loader_rt.runtime.faults import with_raw
+    arb_id, data = codec.encode(msg)
+    data = with_raw(codec, arb_id, data, {}, counter=counter)
+    if not crc_ok:
+        data = bytes([data[0] ^ 0xFF]) + data[1:]
+    return arb_id, data
+
+
+def test_a_forged_or_corrupt_feelconfig_does_not_set_the_periods() -> None:
+    """Issue 18: the periods every verdict is judged by come from the sender's trusted
+    word. A corrupt FeelConfig, a second sender's (same counter, other content) and a
+    forged one with the next counter (once) do not change them; the genuine sender
+    repeating a new declaration does."""
+    genuine, forger, analyzer = Codec(), Codec(), Analyzer()
+    feed(analyzer, genuine, _config(), 0.0)
+    slow = FeelConfig(4 * T, CommandMode.LEGACY, True, False, False, 4 * T)
+    # corrupt (bad CRC) and a second sender on the counter just used: rejected
+    arb_id, data = _forged(forger, slow, counter=1, crc_ok=False)
+    assert analyzer.feed(arb_id, data, 0.1).kind == "crc"
+    arb_id, data = _forged(forger, slow, counter=0)
+    assert analyzer.feed(arb_id, data, 0.2).kind == "conflict"
+    # the next counter: E2E passes, but one frame does not change the declaration
+    arb_id, data = _forged(forger, slow, counter=1)
+    assert analyzer.feed(arb_id, data, 0.3).kind in ("ok", "syncing")
+    for k in range(40):
+        feed(analyzer, genuine, ForceCommand(Axis.PITCH, 1.0), 0.5 + k * T)
+    analyzer.finish()
+    report = analyzer.report()
+    assert report["declared"]["frame_period_ms"] == pytest.approx(T * 1e3)
+    assert report["messages"]["ForceCmd_Pitch"]["late"] == 0
+    # a restarted feel computer declaring a new rate twice in a row is believed
+    restarted = Analyzer()
+    codec = Codec()
+    feed(restarted, codec, _config(), 0.0)
+    feed(restarted, codec, slow, 1.0)
+    assert restarted.report()["declared"]["frame_period_ms"] == pytest.approx(T * 1e3)
+    feed(restarted, codec, slow, 2.0)
+    assert restarted.report()["declared"]["frame_period_ms"] == pytest.approx(4 * T * 1e3)

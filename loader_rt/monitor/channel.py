@@ -198,6 +198,8 @@ class ChannelAnalyzer:
         self.error_frames = 0
         self.filtered = 0
         self.declared: FeelConfig | None = None
+        self._candidate: FeelConfig | None = None
+        """A changed declaration seen once, waiting for a second frame to confirm it."""
         self.declared_at_s: float | None = None
         self._axis_mode: dict[str, CommandMode] = {}
         self._disengaged: set[str] = set()
@@ -399,7 +401,11 @@ class ChannelAnalyzer:
     def _content(self, stats: MessageStats, msg: Message | None, t: float) -> None:
         fid = stats.frame_id
         if isinstance(msg, FeelConfig):
-            self._declare(msg, t)
+            # the rate is the sender's word: never from a frame that failed E2E or a
+            # second sender's (same counter, other content: neither reaches here), and a
+            # change of it only once two frames in a row say it (a forged frame with a
+            # guessed counter cannot change the periods every verdict is judged by)
+            self._consider(msg, t)
         elif isinstance(msg, ControlCommand):
             axis = msg.axis.label
             self._axis_mode[axis] = msg.mode
@@ -421,6 +427,18 @@ class ChannelAnalyzer:
                 self.loop_latency_all.record(latency)
                 if axis in self.latency_series:
                     self.latency_series[axis].add(t, latency)
+
+    def _consider(self, cfg: FeelConfig, t: float) -> None:
+        old = self.declared
+        if old is None or _same_rates(cfg, old) or (
+                self._candidate is not None and _same_rates(cfg, self._candidate)):
+            self._candidate = None
+            self._declare(cfg, t)
+            return
+        self._candidate = cfg
+        self.events.add(Event(t, "declaration", self._label("FeelConfig"),
+                              f"frame period {cfg.frame_period_s * 1e3:g} ms declared (was "
+                              f"{old.frame_period_s * 1e3:g} ms): taken once confirmed"))
 
     def _declare(self, cfg: FeelConfig, t: float) -> None:
         old = self.declared
@@ -656,3 +674,8 @@ def _ms(value_s: float | None) -> float | None:
 def _id_key(arb_id: int, extended: bool) -> str:
     """``0x123`` for a standard id, ``0x18FF00FEx`` for an extended one (never merged)."""
     return f"0x{arb_id:08X}x" if extended else f"0x{arb_id:03X}"
+
+
+def _same_rates(a: FeelConfig, b: FeelConfig) -> bool:
+    return (a.frame_period_s, a.state_period_s, a.mode, a.pitch, a.roll, a.yaw) == (
+        b.frame_period_s, b.state_period_s, b.mode, b.pitch, b.roll, b.yaw)

@@ -11,8 +11,9 @@ then. :class:`StateWord` checks, per axis, every state the loop uses:
   against the trapezoidal integral of the reported velocity. A frame-rate trapezoid
   cannot integrate a loop it undersamples (a stick at 20-40 rad/s sampled at 16 Hz
   reverses between two states), so the rule is the one that holds at any sampling: a
-  position that does not move (within :data:`STILL_LSB` quanta) while the velocity,
-  never changing sign, integrates to more than :data:`MOVED_M` (a stuck encoder), or a
+  position that does not move (within :data:`STILL_LSB` quanta) while a steady velocity
+  (one sign, no sample below half the fastest) integrates to more than :data:`MOVED_M`
+  (a stuck encoder under a moving stick), or a
   position that moves by more than that while every velocity reads zero (a stuck
   velocity estimate);
 - **force**: where the loader runs the law as commanded, its reported force less the
@@ -177,8 +178,13 @@ class StateWord:
         xs = [p[1] for p in h]
         vs = [p[2] for p in h]
         spread = max(xs) - min(xs)
-        one_sign = all(v > 0.0 for v in vs) or all(v < 0.0 for v in vs)
-        stuck_x = (spread <= STILL_LSB * POSITION_LSB_M + 1e-12 and one_sign
+        speeds = [abs(v) for v in vs]
+        # a steady motion (every sample one sign, none below half the fastest): what a
+        # stuck encoder under a moving stick shows; an oscillation the states undersample
+        # can alias to a still position, but not with a steady velocity as well
+        steady = (all(v > 0.0 for v in vs) or all(v < 0.0 for v in vs)) and \
+            min(speeds) >= 0.5 * max(speeds)
+        stuck_x = (spread <= STILL_LSB * POSITION_LSB_M + 1e-12 and steady
                    and abs(integral) > MOVED_M)
         stuck_v = (spread > MOVED_M and all(abs(v) <= VELOCITY_LSB_M_PER_S + 1e-12
                                             for v in vs))
