@@ -163,6 +163,12 @@ def run_engaged_legacy(rig: Rig, n_cmd: int, force_n: float) -> list[LoaderState
     return out
 
 
+def end_of_transition(rig: Rig) -> float:
+    """When the loader's present blend (a transition) is over."""
+    d = rig.loader.supervisor(P).drive
+    return d.fade_start_s + d.fade_s
+
+
 def test_watchdog_latches_on_command_timeout_without_force_step(rigs: list[Rig]) -> None:
     lc = load_profile("dms-pitch").loader
     rig = Rig(legacy_profile(fade_in_s=0.05), pilot={P: Step(25.0, 0.0)})
@@ -173,12 +179,14 @@ def test_watchdog_latches_on_command_timeout_without_force_step(rigs: list[Rig])
     last_cmd_t = 99 * LDT
     latched_at = None
     forces = [states[-1].force_n]
-    for i in range(100, 400):
+    i = 100
+    while latched_at is None or i * LDT <= end_of_transition(rig) + 10 * LDT:
         (msg,) = rig.sample(i * LDT)
         forces.append(rig.loader.axis_state(P).force_n)
         if msg.watchdog_latched and latched_at is None:
             latched_at = i * LDT
             assert not msg.engaged and not msg.fault
+        i += 1
     # the first sample at least watchdog_timeout_s after the last command
     assert latched_at == pytest.approx(
         last_cmd_t + math.ceil(lc.watchdog_timeout_s / LDT - 1e-9) * LDT, abs=1e-9)
@@ -200,7 +208,7 @@ def test_latched_loader_ignores_commands_until_rearm_then_engage(rigs: list[Rig]
     while not rig.loader.axis_state(P).watchdog_latched:
         rig.sample(t)
         t += LDT
-    for _ in range(50):  # settle on the safe spring
+    while t <= end_of_transition(rig) + 10 * LDT:  # settle on the safe spring
         rig.sample(t)
         t += LDT
     sup = rig.loader.supervisor(P)
@@ -215,7 +223,8 @@ def test_latched_loader_ignores_commands_until_rearm_then_engage(rigs: list[Rig]
     assert st.force_n == pytest.approx(  # still the safe spring, not the 80 N command
         lc.safe_gradient_n_per_m * st.position_m + lc.safe_damping_n_s_per_m * st.velocity_m_per_s,
         rel=1e-9)
-    assert abs(msg.force_n) < 5.0 and sup.ignored == 2
+    # the safe spring took over from the 15 N held, and never pushes harder than that
+    assert abs(msg.force_n) < 15.0 and sup.ignored == 2
     # Re-arm clears the latch but keeps the safe spring until engage.
     rig.send(ControlCommand(P, ControlRequest.REARM, CommandMode.LEGACY))
     (msg,) = rig.sample(t)
@@ -224,12 +233,15 @@ def test_latched_loader_ignores_commands_until_rearm_then_engage(rigs: list[Rig]
     rig.send(ForceCommand(P, 30.0))
     engage(rig)
     forces = []
-    for _ in range(40):
+    while not forces or t <= end_of_transition(rig) + 10 * LDT:
         rig.send(ForceCommand(P, 30.0))
         (msg,) = rig.sample(t)
         t += LDT
         forces.append(msg.force_n)
     assert msg.engaged
+    # taken over at the force-rate bound: 30 N at 150 N/s at the smoothstep's steepest
+    assert rig.loader.supervisor(P).drive.fade_s == pytest.approx(
+        1.5 * 30.0 / lc.max_force_rate_n_per_s, rel=0.02)
     assert forces[-1] == pytest.approx(30.0, abs=0.05)
     assert forces[0] < 1.0  # faded in from the safe state, not stepped
 
@@ -297,10 +309,12 @@ def test_gradient_watchdog_latch_has_no_force_step(rigs: list[Rig]) -> None:
     before = rig.loader.axis_state(P)
     assert before.force_n == pytest.approx(30.0, rel=1e-3)  # K x balances the pilot
     forces, latched = [before.force_n], []
-    for i in range(300, 700):
+    i = 300
+    while True not in latched or i * DT <= end_of_transition(rig) + 10 * DT:
         frames = rig.sample(i * DT)
         forces.append(rig.loader.axis_state(P).force_n)
         latched.append(next(f for f in frames if f.axis is P).watchdog_latched)
+        i += 1
     assert latched.index(True) == 99  # first sample 0.1 s after the last command
     assert max(abs(b - a) for a, b in itertools.pairwise(forces)) < 0.5  # vs 30 N held
     # ends on the soft safe spring: the 30 N pilot pushes the stick out towards 30 / 300 m

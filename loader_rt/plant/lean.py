@@ -90,7 +90,7 @@ def sample_lean(ld: VirtualLoader, now_s: float,
         # AxisSupervisor.watchdog_expired, inline
         if (sup.engaged and not sup.latched and sup.last_command_s is not None
                 and t_now - sup.last_command_s >= sup.loader.watchdog_timeout_s - 1e-12):
-            sup.tick(t_now, a.law_now(t_now))
+            sup.tick(t_now, a.law_now(t_now), a.x, a.v)
         # AxisPlant.force_now: law_now's lean branch inline when it applies
         if (sup.drive is a.d_drive and a.lean_law and a.d_coeffs and not a.stuck
                 and t_now >= a.d_settled_s):

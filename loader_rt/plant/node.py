@@ -524,7 +524,7 @@ class VirtualLoader:
             before_send(now_s)
         for a in axes.values():
             if a.sup.watchdog_expired(t_now):
-                a.sup.tick(t_now, a.law_now(t_now))
+                a.sup.tick(t_now, a.law_now(t_now), a.x, a.v)
             a.force_n = a.force_now(t_now)
             if observer is not None:
                 observer(a.axis, now_s, a.x, a.force_n)
@@ -540,12 +540,12 @@ class VirtualLoader:
         for ax, maybe in self._inbox:
             a = axes[ax]
             if maybe is None:
-                a.sup.frame_error(t_now, a.law_now(t_now))
+                a.sup.frame_error(t_now, a.law_now(t_now), a.x, a.v)
                 continue
             if isinstance(maybe, str):  # "foreign" (own state id) or "conflict" (command id)
                 where = self.codec.message_name(a.tx_id) if maybe == "foreign" else \
                     "a command id (same alive counter, other content)"
-                a.sup.foreign_sender(t_now, a.law_now(t_now), where)
+                a.sup.foreign_sender(t_now, a.law_now(t_now), where, a.x, a.v)
                 continue
             a.sup.frame_ok()
             pending.append((t_rel + self._delay_s, ax, maybe))
