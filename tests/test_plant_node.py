@@ -230,6 +230,7 @@ def test_latched_loader_ignores_commands_until_rearm_then_engage(rigs: list[Rig]
     (msg,) = rig.sample(t)
     t += LDT
     assert not msg.watchdog_latched and not msg.engaged
+    held = rig.loader.axis_state(P).law_force_n  # the safe spring's force (x != 0)
     rig.send(ForceCommand(P, 30.0))
     engage(rig)
     forces = []
@@ -239,11 +240,11 @@ def test_latched_loader_ignores_commands_until_rearm_then_engage(rigs: list[Rig]
         t += LDT
         forces.append(msg.force_n)
     assert msg.engaged
-    # taken over at the force-rate bound: 30 N at 150 N/s at the smoothstep's steepest
+    # taken over at the force-rate bound: the smoothstep's steepest slope is 150 N/s
     assert rig.loader.supervisor(P).drive.fade_s == pytest.approx(
-        1.5 * 30.0 / lc.max_force_rate_n_per_s, rel=0.02)
+        1.5 * abs(30.0 - held) / lc.max_force_rate_n_per_s, rel=1e-3)
     assert forces[-1] == pytest.approx(30.0, abs=0.05)
-    assert forces[0] < 1.0  # faded in from the safe state, not stepped
+    assert abs(forces[0] - held) < 0.5  # taken over from the safe state, not stepped
 
 
 def test_watchdog_latches_on_repeated_e2e_failures(rigs: list[Rig]) -> None:
