@@ -216,8 +216,8 @@ class AxisSupervisor:
         if not _same_law(target, d.target):  # (a refresh of the same command: same drive)
             self.drive = Drive(target, d.start, d.fade_start_s, d.fade_s)
 
-    def _latch(self, now_s: float, force_now_n: float, x_m: float, v_m_per_s: float,
-               reason: str, *, fault: bool) -> None:
+    def _latch(self, now_s: float, force_now_n: float, reason: str, *, fault: bool,
+               x_m: float = 0.0, v_m_per_s: float = 0.0) -> None:
         self.latched = True
         self.fault = fault
         self.engaged = False
@@ -293,9 +293,9 @@ class AxisSupervisor:
                 self.implausible_run += 1
                 self.last_implausible = why
                 if self.implausible_run >= self.loader.implausible_limit:
-                    self._latch(now_s, force_now_n, x_m, v_m_per_s,
+                    self._latch(now_s, force_now_n,
                                 f"{self.implausible_run} implausible commands ({why})",
-                                fault=True)
+                                fault=True, x_m=x_m, v_m_per_s=v_m_per_s)
                 return
             self.implausible_run = 0
         if self.latched:
@@ -368,8 +368,8 @@ class AxisSupervisor:
         """A frame arrived on this loader's own state id: somebody else speaks for it
         (``x_m``, ``v_m_per_s``: the stick state, for the latch's take-over)."""
         if not self.latched:
-            self._latch(now_s, force_now_n, x_m, v_m_per_s, f"second sender on {where}",
-                        fault=True)
+            self._latch(now_s, force_now_n, f"second sender on {where}", fault=True,
+                        x_m=x_m, v_m_per_s=v_m_per_s)
 
     def frame_error(self, now_s: float, force_now_n: float, x_m: float,
                     v_m_per_s: float) -> None:
@@ -377,8 +377,8 @@ class AxisSupervisor:
         self.e2e_failures += 1
         if (self.engaged and not self.latched
                 and self.e2e_failures >= self.loader.e2e_failure_limit):
-            self._latch(now_s, force_now_n, x_m, v_m_per_s,
-                        f"{self.e2e_failures} consecutive E2E failures", fault=True)
+            self._latch(now_s, force_now_n, f"{self.e2e_failures} consecutive E2E failures",
+                        fault=True, x_m=x_m, v_m_per_s=v_m_per_s)
 
     def frame_ok(self) -> None:
         """A frame addressed to this axis passed its E2E checks."""
@@ -392,5 +392,6 @@ class AxisSupervisor:
     def tick(self, now_s: float, force_now_n: float, x_m: float, v_m_per_s: float) -> None:
         """Watchdog check at a loader sample: latch the safe state if it ran out."""
         if self.watchdog_expired(now_s) and self.last_command_s is not None:
-            self._latch(now_s, force_now_n, x_m, v_m_per_s,
-                        f"no command for {now_s - self.last_command_s:.3f} s", fault=False)
+            self._latch(now_s, force_now_n,
+                        f"no command for {now_s - self.last_command_s:.3f} s", fault=False,
+                        x_m=x_m, v_m_per_s=v_m_per_s)
