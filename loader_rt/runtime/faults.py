@@ -673,7 +673,7 @@ FAULTS_CAMPAIGN: tuple[Fault, ...] = (
           _forged_disengage_burst,
           _judge_transition(DISENGAGE_PEAK_N, DISENGAGE_STEP_N, None, lambda r: r.fault.at_s,
                             "forged DISENGAGE"),
-          pilot="step:100", duration_s=5.0),
+          pilot="step:100", duration_s=8.0),
     Fault("stuck position, live velocity", "the loader's position reads constant while its "
           "velocity is live: SAFE within 10 frames, the reason named", lambda run, t: None,
           _judge_word("inconsistent", 10), pilot="sine:20@1.0", sensor="stuck-position@2.0"),

@@ -722,8 +722,6 @@ class FeelLoop:
             rt.blend_offset_n = ramp_step_n(rt.blend_offset_n, rt.blend_rate_n_per_s,
                                             self.period_s)
         control, law_kind, mode = d.control, d.law, d.mode
-        if control is not None and control is not ControlRequest.DISENGAGE:
-            self._queue(ControlCommand(rt.axis, control, mode))
         if law_kind is not Law.NONE:
             k, b, f = self._law(rt, d)
             state = rt.state
@@ -751,8 +749,11 @@ class FeelLoop:
             rt.trace.add(now, x, rendered)
         if law_kind is Law.NONE or mode is CommandMode.LEGACY:
             rt.gradient_sent = rt.gradient_law = None  # the next GradientCmd goes out at once
-        if control is ControlRequest.DISENGAGE:
+        if control is not None:
+            # after the law: an ENGAGE or a mode switch finds this frame's command stored
+            # (the loader takes over towards it, not towards an older one or none)
             self._queue(ControlCommand(rt.axis, control, mode))
+        if control is ControlRequest.DISENGAGE:
             rt.sent = None
         elif control is None and law_kind is not Law.NONE \
                 and self.frames % self._control_every[rt.axis] == 0:
@@ -825,11 +826,13 @@ class FeelLoop:
         return d.gain * out.gradient_n_per_m if out is not None else 0.0
 
     def _found_n(self, rt: AxisRuntime) -> float:
-        """The law force the loader renders now, as a take-over finds it: a loader that
-        reports itself disengaged renders no law (its reported force less the end stop's:
-        about zero, or what is left of its disengage ramp); else the law we sent."""
+        """The law force the loader renders now, as a take-over finds it: its own word
+        (the reported force less the end stop's) while its state is fresh (about zero for
+        a passive loader, its safe spring's when latched, what is left of a ramp of its
+        own); else the law we sent, at the last state."""
         st = rt.state
-        if st is not None and not st.engaged and not (st.fault or st.watchdog_latched):
+        if st is not None and rt.state_time_s is not None and \
+                self.clock.now() - rt.state_time_s <= self.profile.state_timeout_s + 1e-12:
             limit = rt.params.force_limit_n
             found = st.force_n - rt.word.stop_force(st.position_m)
             return max(-limit, min(limit, found))
