@@ -814,6 +814,8 @@ def _j_word(kind: str, within_frames: int) -> Callable[[Verdict], tuple[str, boo
             t = _sensor_fault_start(v.seen, lambda a, b: (
                 a.position_m, a.velocity_m_per_s, a.force_n) == (
                 b.position_m, b.velocity_m_per_s, b.force_n))
+        elif kind == "force_mismatch":
+            t = _sensor_fault_start(v.seen, lambda a, b: a.force_n == b.force_n == 0.0)
         else:
             t = _sensor_fault_start(v.seen, lambda a, b: a.position_m == b.position_m)
         if t is None:
@@ -848,6 +850,7 @@ CROSS: dict[str, Cross] = {
     "15 forged DISENGAGE under 100 N": Cross(_x_disengage_burst, _j_disengage_burst),
     "stuck position, live velocity": Cross(_x_nothing, _j_word("state_inconsistent", 10)),
     "frozen state stream": Cross(_x_nothing, _j_word("state_frozen", 10)),
+    "force not the commanded law": Cross(_x_nothing, _j_word("force_mismatch", 10)),
 }
 
 SENSOR_FAULT_DELAY_S = 3.0

@@ -84,9 +84,9 @@ def register(sub: Any) -> None:
                    help="sample timer: timerfd (Linux) or asyncio sleep (portable)")
     p.add_argument("--sensor-fault", default=None, metavar="KIND@SECONDS",
                    help="test rigs: from SECONDS after start the states report a failed "
-                        "sensor: stuck-position (position frozen, velocity live) or frozen "
-                        "(every state repeated, the alive counter running); the stick "
-                        "itself moves on")
+                        "sensor: stuck-position (position frozen, velocity live), frozen "
+                        "(every state repeated, the alive counter running) or dead-force "
+                        "(force reads 0 while engaged); the stick itself moves on")
     add_metrics_arguments(p)
     add_bus_arguments(p)
     tell_the_truth_about_bus_help(p, without="refuses to start unless a --config names a real "

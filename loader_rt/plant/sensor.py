@@ -52,9 +52,22 @@ class FrozenState:
         return self._held.setdefault(axis, values)
 
 
+@dataclass
+class DeadForce:
+    """From ``at_s`` the reported force reads zero while position and velocity stay live
+    (a power stage or force sense that failed while the loader still reports engaged)."""
+
+    at_s: float
+
+    def __call__(self, axis: Axis, now_s: float, values: Reported) -> Reported:
+        x, v, f = values
+        return values if now_s < self.at_s else (x, v, 0.0)
+
+
 SENSOR_FAULTS: dict[str, Callable[[float], ReportHook]] = {
     "stuck-position": StuckPosition,
     "frozen": FrozenState,
+    "dead-force": DeadForce,
 }
 
 
@@ -73,4 +86,4 @@ def parse_sensor_fault(spec: str) -> ReportHook:
     return SENSOR_FAULTS[kind](at_s)
 
 
-__all__ = ["SENSOR_FAULTS", "FrozenState", "ReportHook", "StuckPosition", "parse_sensor_fault"]
+__all__ = ["SENSOR_FAULTS", "DeadForce", "FrozenState", "ReportHook", "StuckPosition", "parse_sensor_fault"]

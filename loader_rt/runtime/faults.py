@@ -601,13 +601,13 @@ def _forged_disengage_burst(run: Run, t: float) -> None:
 
 def _judge_word(check: str, within_frames: float) -> Callable[[Run], tuple[str, bool]]:
     """Judge: a fault with the check's event within ``within_frames`` of the fault."""
-    kinds = {"inconsistent": EventKind.STATE_INCONSISTENT, "frozen": EventKind.STATE_FROZEN}
+    kinds = {"inconsistent": EventKind.STATE_INCONSISTENT, "frozen": EventKind.STATE_FROZEN,
+             "force": EventKind.FORCE_MISMATCH}
 
     def judge(run: Run) -> tuple[str, bool]:
         text, ok = _reacted(run, within_frames)
         assert run.loop is not None
-        named = [e for e in run.loop.events if e.kind in (kinds[check], EventKind.STATE_FROZEN,
-                                                          EventKind.STATE_INCONSISTENT)]
+        named = [e for e in run.loop.events if e.kind in (kinds[check], *kinds.values())]
         reason = named[0].detail if named else "no reason named"
         ms = ((run.first_fault_s(run.fault.at_s) or math.inf) - run.fault.at_s) * 1e3
         return f"{text} after {ms:.0f} ms: {reason}", ok and bool(named)
@@ -683,6 +683,10 @@ FAULTS_CAMPAIGN: tuple[Fault, ...] = (
     Fault("frozen state stream", "the loader's states repeat with the counter running: SAFE "
           "within 10 frames, the reason named", lambda run, t: None, _judge_word("frozen", 10),
           pilot="sine:20@1.0", sensor="frozen@2.0"),
+    Fault("force not the commanded law", "the loader reports engaged but its force reads "
+          "zero (a dead power stage): SAFE within 10 frames, the reason named",
+          lambda run, t: None, _judge_word("force", 10), pilot="sine:20@1.0",
+          sensor="dead-force@2.0"),
     Fault("frozen state stream at 1 kHz", "the same on three-axis-1khz: SAFE within 30 ms",
           lambda run, t: None, _judge_word("frozen", 30), profile="three-axis-1khz",
           pilot="sine:20@1.0", sensor="frozen@2.0", duration_s=3.0, cross_process=False),
