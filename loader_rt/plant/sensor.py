@@ -60,7 +60,7 @@ class DeadForce:
     at_s: float
 
     def __call__(self, axis: Axis, now_s: float, values: Reported) -> Reported:
-        x, v, f = values
+        x, v, _ = values
         return values if now_s < self.at_s else (x, v, 0.0)
 
 
