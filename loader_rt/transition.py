@@ -23,6 +23,10 @@ import math
 
 SMOOTHSTEP_PEAK_SLOPE = 1.5
 """The steepest slope of ``3u^2 - 2u^3`` on ``[0, 1]`` (at ``u = 1/2``)."""
+SOFT_SPRING_FLOOR = 0.1
+"""The rate never falls below this fraction of the force-rate bound: a spring so soft
+that ``K * speed`` is below it barely holds the stick (its centre would travel metres),
+and the force rate is then the bound that matters (a denormal ``K`` would give 0)."""
 
 
 def transition_rate_n_per_s(gradient_n_per_m: float, max_force_rate_n_per_s: float,
@@ -30,12 +34,13 @@ def transition_rate_n_per_s(gradient_n_per_m: float, max_force_rate_n_per_s: flo
     """The force rate a transition into a law of gradient ``gradient_n_per_m`` may use.
 
     ``min(max_force_rate, K * centring_speed)`` for a spring (``K > 0``), else the
-    force-rate bound alone (a force law has no centre to travel).
+    force-rate bound alone (a force law has no centre to travel); never below
+    :data:`SOFT_SPRING_FLOOR` of the force-rate bound.
     """
     rate = max_force_rate_n_per_s
     if gradient_n_per_m > 0.0 and math.isfinite(gradient_n_per_m):
         rate = min(rate, gradient_n_per_m * centring_speed_m_per_s)
-    return rate
+    return max(rate, SOFT_SPRING_FLOOR * max_force_rate_n_per_s)
 
 
 def smoothstep_s(offset_n: float, rate_n_per_s: float, min_s: float) -> float:

@@ -42,7 +42,7 @@ from loader_rt.plant.dynamics import PASSIVE, Law, PilotForce, reset_map_cache
 from loader_rt.plant.node import VirtualLoader
 from loader_rt.plant.pilot import Step
 from loader_rt.plant.supervisor import QUANTISATION_ALLOWANCE_N, AxisSupervisor, take_over
-from loader_rt.transition import smoothstep_s, transition_rate_n_per_s
+from loader_rt.transition import SOFT_SPRING_FLOOR, smoothstep_s, transition_rate_n_per_s
 
 P = Axis.PITCH
 GRADIENT, LEGACY = CommandMode.GRADIENT, CommandMode.LEGACY
@@ -554,7 +554,8 @@ def test_take_over_starts_at_the_force_now_and_keeps_the_rate(
 
 
 def test_take_over_of_a_denormal_gradient_is_no_step() -> None:
-    """``K * centring_speed`` underflows to 0: the force rate still bounds the blend."""
+    """``K * centring_speed`` underflows to 0: the soft-spring floor of the force rate
+    (``loader_rt.transition.SOFT_SPRING_FLOOR``) still bounds the blend."""
     d = take_over(Law(5e-324, 0.0, 0.0, 1.0), 0.0, 0.0, 0.0, 0.0, dead_band_m=0.0,
                   max_force_rate_n_per_s=150.0, centring_speed_m_per_s=0.1, min_s=0.0)
-    assert d.fade_s == pytest.approx(1.5 * 1.0 / 150.0)
+    assert d.fade_s == pytest.approx(1.5 * 1.0 / (SOFT_SPRING_FLOOR * 150.0))

@@ -22,6 +22,9 @@ def test_rate_is_the_smaller_of_the_force_rate_and_the_centre_speed_times_k() ->
     assert transition_rate_n_per_s(300.0, 150.0, 0.1) == pytest.approx(30.0)
     assert transition_rate_n_per_s(0.0, 150.0, 0.1) == 150.0  # a force law: no centre
     assert transition_rate_n_per_s(math.inf, 150.0, 0.1) == 150.0
+    # a spring too soft to hold the stick: the floor, never 0 (a denormal K underflows)
+    assert transition_rate_n_per_s(0.05, 150.0, 0.1) == pytest.approx(15.0)
+    assert transition_rate_n_per_s(5e-324, 150.0, 0.1) == pytest.approx(15.0)
 
 
 def test_smoothstep_duration_keeps_the_steepest_slope_within_the_rate() -> None:

@@ -109,8 +109,6 @@ def take_over(target: Law, now_s: float, force_now_n: float, x_m: float, v_m_per
     else:
         start = Law(k, b, target.centre_m, target.force_n + offset, target.dead_band)
     rate = transition_rate_n_per_s(k, max_force_rate_n_per_s, centring_speed_m_per_s)
-    if not rate > 0.0:  # K x speed underflows (a denormal K): no spring, the force rate
-        rate = max_force_rate_n_per_s
     return Drive(target=target, start=start, fade_start_s=now_s,
                  fade_s=smoothstep_s(offset, rate, min_s))
 
