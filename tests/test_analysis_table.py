@@ -59,9 +59,26 @@ def test_recursive_columns_match_table_one(table: paper.TableOne, column: str, r
         assert peaks[row] == pytest.approx(expected, abs=0.01)
 
 
-def test_fifteen_numeric_rows() -> None:
-    numeric = [c for c in _cells() if c[2] is not None]
-    assert len(numeric) == 15
+def test_the_toolkit_finds_fifteen_stable_cells_where_the_paper_prints_numbers(
+        table: paper.TableOne) -> None:
+    """The toolkit's own stability verdicts (eigenvalues of the sampled loop), not the
+    transcription: stable with a finite peak in exactly the 15 cells the paper prints a
+    number in, unstable in the 2 it marks Unstable (the blank cells are not judged)."""
+    computed = {("T32", i): (bool(table.stable_32[i]), table.recursive_32[i])
+                for i in range(len(TABLE_I))}
+    computed |= {("T16", i): (bool(table.stable_16[i]), table.recursive_16[i])
+                 for i in range(len(TABLE_I))}
+    stable_numeric = [k for k, (ok, peak) in computed.items()
+                      if ok and math.isfinite(peak) and k in _printed(numbers=True)]
+    unstable = [k for k, (ok, peak) in computed.items() if not ok and math.isnan(peak)]
+    assert len(stable_numeric) == 15
+    assert set(_printed(numbers=False)) <= set(unstable)
+    assert len(_printed(numbers=False)) == 2
+
+
+def _printed(*, numbers: bool) -> list[tuple[str, int]]:
+    """The cells the paper prints a number in (or marks Unstable)."""
+    return [(col, i) for col, i, v in _cells() if (v is not None) is numbers]
 
 
 @pytest.mark.parametrize("row", range(1, 10), ids=lambda i: f"b={TABLE_I[i][0]}")

@@ -150,5 +150,7 @@ def test_log_records_every_frame_on_the_simulated_time_base(tmp_path: Path, suff
     assert {round((t - t0) * 32) for t in forces} <= {round((t - t0) * 32) for t in states}
     fgaps = [b - a for a, b in itertools.pairwise(forces)]
     assert max(abs(g - 1 / 32) for g in fgaps) < 2e-6
-    for f in frames:  # real, decodable frames
-        codec.inspect(f.arbitration_id, bytes(f.data))
+    for f in frames:  # real frames: the DBC's length, an intact E2E CRC
+        check = codec.inspect(f.arbitration_id, bytes(f.data))
+        assert check.length_ok, f
+        assert check.crc_ok is True, f  # every message of the DBC carries E2E P01

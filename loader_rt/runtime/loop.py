@@ -551,7 +551,7 @@ class FeelLoop:
         the final disengage goes out before the bus closes).
 
         A frame that cannot be sent (``BusSendError``: a full transmit queue) is
-        dropped and counted; ``tx_failure_limit`` frames in a row with a failed send
+        dropped and counted; ``loader.e2e_failure_limit`` frames in a row with a failed send
         put every axis on the safe law. A transport that is gone
         (``BusClosedError``) ends the run: it propagates to the daemon.
         """
