@@ -9,6 +9,8 @@ runs. The profile is ``$HYPOTHESIS_PROFILE`` if set, else ``ci`` when
 
 from __future__ import annotations
 
+import gc
+import logging
 import os
 import socket
 import subprocess
@@ -97,3 +99,87 @@ def can_remote_server() -> Iterator[RemoteServer]:
 def remote_server(can_remote_server: RemoteServer) -> str:
     """The URL of a fresh python-can-remote server (the bus channel to give ``-c``)."""
     return can_remote_server.url
+
+
+# --------------------------------------------------------------------------- leaks
+
+class _Opened:
+    """Every python-can bus opened in this process, and whether it was shut down."""
+
+    def __init__(self) -> None:
+        self.live: dict[int, str] = {}
+        self.count = 0
+
+    def install(self) -> None:
+        import can
+
+        opened = self
+        init, shutdown = can.BusABC.__init__, can.BusABC.shutdown
+
+        def tracked_init(bus: can.BusABC, *args: object, **kwargs: object) -> None:
+            init(bus, *args, **kwargs)  # type: ignore[arg-type]
+            opened.live[id(bus)] = f"{type(bus).__name__}({getattr(bus, 'channel_info', '?')})"
+            opened.count += 1
+
+        def tracked_shutdown(bus: can.BusABC) -> None:
+            opened.live.pop(id(bus), None)
+            shutdown(bus)
+
+        can.BusABC.__init__ = tracked_init  # type: ignore[method-assign]
+        can.BusABC.shutdown = tracked_shutdown  # type: ignore[method-assign]
+
+
+_OPENED = _Opened()
+_OPENED.install()
+
+
+class _PendingTasks(logging.Handler):
+    """asyncio's "Task was destroyed but it is pending!": a task left behind."""
+
+    def __init__(self) -> None:
+        super().__init__(logging.ERROR)
+        self.seen: list[str] = []
+
+    def emit(self, record: logging.LogRecord) -> None:
+        text = record.getMessage()
+        if "Task was destroyed but it is pending" in text:
+            self.seen.append(text.splitlines()[0])
+
+
+_PENDING = _PendingTasks()
+logging.getLogger("asyncio").addHandler(_PENDING)
+_LOOPS = [0]
+"""Event loops created in this process (a test that made none leaves no task)."""
+
+
+def _count_loops() -> None:
+    import asyncio
+
+    init = asyncio.BaseEventLoop.__init__
+
+    def counted(loop: asyncio.BaseEventLoop, *args: object, **kwargs: object) -> None:
+        init(loop, *args, **kwargs)  # type: ignore[arg-type]
+        _LOOPS[0] += 1
+
+    asyncio.BaseEventLoop.__init__ = counted  # type: ignore[method-assign]
+
+
+_count_loops()
+
+
+@pytest.fixture(autouse=True)
+def _no_leaked_bus_or_task() -> Iterator[None]:
+    """Fail a test that leaves a python-can bus open or an asyncio task pending (the
+    daemon and the tools must close what they open; a leak in a test hides one there)."""
+    before = set(_OPENED.live)
+    pending = len(_PENDING.seen)
+    loops = _LOOPS[0]
+    yield
+    leaked = [name for key, name in _OPENED.live.items() if key not in before]
+    for key in [k for k in _OPENED.live if k not in before]:
+        del _OPENED.live[key]  # report a leak once
+    if _LOOPS[0] != loops:
+        gc.collect()  # a pending task is reported when it is collected
+    tasks = _PENDING.seen[pending:]
+    assert not leaked, f"buses left open: {leaked}"
+    assert not tasks, f"asyncio tasks left pending: {tasks}"
