@@ -36,7 +36,8 @@ def test_parse_input_builds_the_model(spec: str, want: object) -> None:
 
 
 def test_async_step_uses_the_callers_instant() -> None:
-    assert parse_input("step:20@async", async_time_s=0.015625) == Step(20.0, 0.015625)
+    assert parse_input("step:20@async", async_time_s=0.015625) == Step(20.0, 0.015625,
+                                                                       asynchronous=True)
     with pytest.raises(ConfigError, match="@async needs the frame timing"):
         parse_input("step:20@async")
 
@@ -138,3 +139,32 @@ def test_recorded_profile_stays_within_its_samples(points: list[tuple[float, flo
     for i in range(50):
         t = points[0][0] + (points[-1][0] - points[0][0]) * i / 49
         assert lo - 1e-9 <= p.force_n(t) <= hi + 1e-9
+
+
+@pytest.mark.parametrize("spec", ["step:20@async", "step:20@ASYNC", "step:20@ async",
+                                  "step:20@Async ", " step:20@async"])
+def test_async_step_is_parsed_once_whatever_the_case_and_spacing(spec: str) -> None:
+    """Issue 19's defect: ``@ASYNC`` ran async but was reported sync, ``@ async`` ran sync.
+    The flag comes from the one parse, and the run reports what it ran."""
+    from loader_rt.plant.pilot import Step
+
+    step = parse_input(spec, async_time_s=0.25)
+    assert isinstance(step, Step) and step.asynchronous and step.t_step_s == 0.25
+    import asyncio
+
+    from loader_rt.config import load_profile
+    from loader_rt.runtime.daemon import RunOptions, run
+
+    summary = asyncio.run(run(load_profile("dms-pitch"), RunOptions(
+        sim=True, simulated_clock=True, duration_s=1.5, pilot=spec), say=lambda text: None))
+    pitch = summary["axes"]["pitch"]
+    assert pitch["case"] == "async"
+    frame = load_profile("dms-pitch").period_s
+    assert (pitch["step_time_s"] / frame) % 1 == pytest.approx(0.5, abs=0.05)  # between frames
+
+
+def test_a_timed_step_is_sync() -> None:
+    from loader_rt.plant.pilot import Step
+
+    step = parse_input("step:20@0.5", async_time_s=0.25)
+    assert isinstance(step, Step) and not step.asynchronous and step.t_step_s == 0.5

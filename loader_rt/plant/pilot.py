@@ -53,6 +53,10 @@ class Step:
 
     amplitude_n: float
     t_step_s: float = 0.0
+    asynchronous: bool = False
+    """Parsed from ``@async`` (case II: the caller's instant between loader samples):
+    what the run reports as its case, decided once here, never by reading the text
+    again."""
 
     def force_n(self, t_s: float) -> float:
         """Force at ``t_s`` (the new value at ``t_step_s``)."""
@@ -294,7 +298,7 @@ def parse_input(
             if async_time_s is None:
                 raise ConfigError(f"pilot input {spec!r}: @async needs the frame timing "
                                   "(only the feel-computer daemon accepts it)")
-            return Step(amp, async_time_s)
+            return Step(amp, async_time_s, asynchronous=True)
         t = _num(when, "step time (s)", spec)
         if t < 0:
             raise ConfigError(f"pilot input {spec!r}: step time must be >= 0 s")

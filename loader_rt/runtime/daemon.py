@@ -145,9 +145,8 @@ class Daemon:
         self.step_time_s: float | None = None
         self.step_amplitude_n: float | None = None
         if isinstance(base, Step):
-            is_async = options.pilot.strip().lower().endswith("@async")
-            when = self.async_time_s if is_async else self.pilot_start_s + base.t_step_s
-            self.pilot = Step(base.amplitude_n, when)
+            when = self.async_time_s if base.asynchronous else self.pilot_start_s + base.t_step_s
+            self.pilot = Step(base.amplitude_n, when, asynchronous=base.asynchronous)
             self.step_time_s, self.step_amplitude_n = when, base.amplitude_n
         elif isinstance(base, Sine) or options.pilot.strip().lower() != "none":
             self.pilot = Shifted(base, self.pilot_start_s)
@@ -589,7 +588,9 @@ class Daemon:
                 design = self.designs.get(axis_cfg.axis) if loop.compensated else None
                 if design is not None:
                     entry.update(self._compensated_figures(rt_, design, t_origin, t_end))
-                entry["case"] = "async" if self.options.pilot.strip().endswith("@async") else "sync"
+                stepped = self.pilot
+                entry["case"] = ("async" if isinstance(stepped, Step) and stepped.asynchronous
+                                 else "sync")
             axes[axis_cfg.axis.label] = entry
         return {
             "outcome": self.outcome,
