@@ -218,12 +218,28 @@ def plant_coefficients(
     return a1, a2, a3
 
 
+def lag_coefficients(period_s: Any, actuator_lag_s: Any, gearing_rad_per_m: Any
+                     ) -> tuple[FloatArray, FloatArray]:
+    """The elevator actuator lag's ``(a4, a5)`` of brief section 2: ``a4 = exp(-T / tau)``,
+    ``a5 = K2 (1 - a4)`` (``tau = 0``: no lag, ``a4 = 0``, ``a5 = K2``), so that
+    ``delta_e[n] = a4 delta_e[n-1] + a5 x[n-1]`` is the ZOH-exact ``K2 / (tau s + 1)``.
+
+    The one definition: the analysis loop, the compensated design and the feel computer
+    all take it from here. Broadcasts over arrays (float64 arrays out; ``float()`` them
+    for one parameter set).
+    """
+    period = np.asarray(period_s, dtype=np.float64)
+    tau = np.asarray(actuator_lag_s, dtype=np.float64)
+    lagged = tau > 0
+    a4 = np.where(lagged, np.exp(-period / np.where(lagged, tau, 1.0)), 0.0)
+    a5 = gearing_rad_per_m * (1.0 - a4)
+    return a4, a5
+
+
 def coefficients(loop: Loop) -> Coefficients:
     """The recursion coefficients ``a1 .. a5`` of brief section 2."""
     a1, a2, a3 = plant_coefficients(loop.mass, loop.b, loop.period)
-    lagged = loop.tau > 0
-    a4 = np.where(lagged, np.exp(-loop.period / np.where(lagged, loop.tau, 1.0)), 0.0)
-    a5 = loop.k2 * (1.0 - a4)
+    a4, a5 = lag_coefficients(loop.period, loop.tau, loop.k2)
     return Coefficients(a1=a1, a2=a2, a3=a3, a4=a4, a5=a5)
 
 
