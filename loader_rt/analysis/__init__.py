@@ -5,9 +5,13 @@ loop (cases I and II), the all-analog loop, closed-loop eigenvalues and
 stability, the paper's step-response estimates, and the design quantities of
 its Figs. 10-13. Every function broadcasts over arrays of parameter sets.
 
-Submodules: ``compensated`` (the compensated force mode's z-domain design, issue 12),
+Submodules: ``compensated`` (the compensated force mode's z-domain design, issue 12: a
+package, one module per concern), ``identify`` (system identification: the ARX fit of a
+step response, ``fit_pair``), ``report`` (the summaries ``loader-rt analyze`` prints),
 ``model`` (the one AxisConfig -> Loop mapping, local gradient of spring tables),
-``charts`` (Table I and Figs. 10-13 as CSV/PNG, legacy and compensated), ``paper``.
+``charts`` (Table I and Figs. 10-13 as CSV/PNG, legacy and compensated), ``numeric``
+(finite-or-None), ``paper``. The actuator lag's ``a4``/``a5`` are
+:func:`~loader_rt.analysis.loop.lag_coefficients`, everywhere.
 """
 
 from loader_rt.analysis.design import (

@@ -28,6 +28,7 @@ import numpy as np
 from loader_rt.analysis import compensated as comp
 from loader_rt.analysis import paper
 from loader_rt.analysis.loop import FloatArray, Loop
+from loader_rt.analysis.numeric import finite_or_none
 from loader_rt.errors import AnalysisError, ConfigError, StabilityError
 
 #: Largest accepted pole of the compensated law on its own, for the charts.
@@ -50,11 +51,6 @@ COMPENSATED_FIELD = {"damping_ratio": "damping_ratio", "frequency_ratio": "frequ
                      "phase_lag_deg": "phase_lag_deg", "force_error": "stiffness_error"}
 
 
-def _clean(value: Any) -> float | None:
-    v = float(value)
-    return v if math.isfinite(v) else None
-
-
 def table_one_rows() -> list[dict[str, Any]]:
     """Table I as rows (``None`` = unstable by eigenvalues)."""
     t = paper.table_one()
@@ -62,9 +58,9 @@ def table_one_rows() -> list[dict[str, Any]]:
     for i, b in enumerate(t.damping_n_s_per_m):
         rows.append({
             "damping_n_s_per_m": float(b),
-            "continuous_t32": _clean(t.continuous[i]),
-            "recursive_t32": _clean(t.recursive_32[i]) if t.stable_32[i] else None,
-            "recursive_t16": _clean(t.recursive_16[i]) if t.stable_16[i] else None,
+            "continuous_t32": finite_or_none(t.continuous[i]),
+            "recursive_t32": finite_or_none(t.recursive_32[i]) if t.stable_32[i] else None,
+            "recursive_t16": finite_or_none(t.recursive_16[i]) if t.stable_16[i] else None,
         })
     return rows
 
@@ -104,7 +100,7 @@ def _accepted(loop: Loop, zeta: float) -> comp.CompensatedDesign | None:
         des = comp.design_compensated(loop, zeta, allow_unstable_law=True)
     except (StabilityError, AnalysisError):
         return None
-    if float(np.max(np.abs(comp.law_poles(des)))) > LAW_RADIUS_MAX:
+    if comp.law_pole_radius(des) > LAW_RADIUS_MAX:
         return None
     return des
 

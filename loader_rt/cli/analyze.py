@@ -11,27 +11,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from loader_rt.analysis import (
-    Loop,
-    continuous_damping,
-    continuous_step_response,
-    continuous_stick_mode,
-    design,
-    estimate,
-    is_stable,
-    paper,
-    sampled_stick_mode,
-    spectral_radius,
-    stable_min_damping,
-    step_response,
-)
+from loader_rt.analysis import Loop, continuous_damping, paper, report
 from loader_rt.analysis import compensated as _comp
 from loader_rt.analysis import model as _model
 from loader_rt.analysis.charts import (
@@ -161,74 +147,7 @@ def _si(args: argparse.Namespace, name: str, value: float | None) -> float | Non
     return value * _US[name][2]
 
 
-def _clean(value: Any) -> float | None:
-    v = float(value)
-    return v if math.isfinite(v) else None
-
-
-def _auto_samples(radius: float) -> int:
-    if not radius < 1.0:
-        return 400
-    n = math.log(1e-7) / math.log(max(radius, 1e-12))
-    return int(min(max(n + 60, 200), 200_000))
-
-
 # --------------------------------------------------------------------------- step
-
-
-def step_summary(loop: Loop, *, case: str = "sync", samples: int | None = None) -> dict[str, Any]:
-    """The ``analyze step`` result for one (scalar) loop as a JSON-ready dict."""
-    radius = float(spectral_radius(loop))
-    stable = bool(is_stable(loop))
-    n = samples if samples is not None else _auto_samples(radius)
-    est = estimate(step_response(loop, n, case=case))  # type: ignore[arg-type]
-    mode = sampled_stick_mode(loop)
-    cont_mode = continuous_stick_mode(loop)
-    settle_s = 12.0 / max(float(-cont_mode.pole_s.real), 1e-3) if math.isfinite(
-        float(cont_mode.pole_s.real)) else 10.0
-    h = float(loop.period) / 16.0
-    n_cont = int(min(max(settle_s / h, 400), 200_000))
-    cont = estimate(continuous_step_response(loop, n_cont, time_step_s=h))
-    result: dict[str, Any] = {
-        "stable": stable,
-        "overshoot": _clean(est.overshoot) if stable else None,
-        "omega_n": _clean(est.omega_n_rad_per_s) if stable else None,
-        "zeta": _clean(est.zeta) if stable else None,
-        "omega_d": _clean(est.omega_d_rad_per_s) if stable else None,
-        "omega_n_poles": _clean(mode.omega_n_rad_per_s),
-        "zeta_poles": _clean(mode.zeta),
-        "spectral_radius": radius,
-        "omega_c": float(loop.omega_c_rad_per_s),
-        "continuous_overshoot": _clean(cont.overshoot),
-        "continuous_omega_n_poles": _clean(cont_mode.omega_n_rad_per_s),
-        "continuous_zeta_poles": _clean(cont_mode.zeta),
-        "stable_min_damping": _clean(stable_min_damping(loop)),
-        "case": case,
-        "samples": n,
-        "units": "SI: rad/s, N s/m; overshoot = peak position / static position",
-    }
-    return result
-
-
-def compensated_step_summary(des: _comp.CompensatedDesign, *, case: str = "sync",
-                             samples: int | None = None) -> dict[str, Any]:
-    """``analyze step --mode compensated``: the design summary plus the step response."""
-    from loader_rt.analysis import async_initial_state
-
-    out = _comp.summary(des)
-    radius = float(out["spectral_radius"])
-    n = samples if samples is not None else _auto_samples(radius)
-    init = (0.0, 0.0)
-    if case == "async":
-        lp = Loop(des.mass_kg, des.hardware_damping_n_s_per_m, 1.0, des.period_s)
-        x0, v0 = async_initial_state(lp)
-        init = (float(x0), float(v0))
-    y = _comp.step_response(des, n, initial_state=init)
-    out["overshoot"] = _clean(np.max(y)) if radius < 1 else None
-    out["law_pole_radius"] = float(np.max(np.abs(_comp.law_poles(des))))
-    out["case"] = case
-    out["samples"] = n
-    return out
 
 
 def run_step(args: argparse.Namespace) -> int:
@@ -247,7 +166,7 @@ def run_step(args: argparse.Namespace) -> int:
     if args.mode == "compensated":
         des = _comp.design_compensated(loop, 0.7, allow_unstable_law=True,
                                        sample_delay_s=args.sample_delay)
-        result = compensated_step_summary(des, case=args.case, samples=args.samples)
+        result = report.compensated_step_report(des, case=args.case, samples=args.samples)
         if args.json:
             print(json.dumps(result, indent=2))
             return 0
@@ -255,7 +174,7 @@ def run_step(args: argparse.Namespace) -> int:
                      [(k, _fmt(v, 4) if isinstance(v, float) else str(v), "")
                       for k, v in result.items() if not isinstance(v, list | dict)]))
         return 0
-    result = step_summary(loop, case=args.case, samples=args.samples)
+    result = report.step_report(loop, case=args.case, samples=args.samples)
     if args.json:
         print(json.dumps(result, indent=2))
         return 0
@@ -286,39 +205,6 @@ def _profile_axis(name: str) -> tuple[AxisConfig, float, str]:
     profile = load_profile(name)
     axis = _model.pitch_or_first(profile)
     return axis, profile.period_s, f"{profile.name} ({axis.axis.label})"
-
-
-def design_summary(loop: Loop, zeta: float) -> dict[str, Any]:
-    """The ``analyze design`` result for one (scalar) loop as a JSON-ready dict."""
-    d = design(loop, zeta)
-    b_s = float(d.b_sampled_n_s_per_m)
-    omega_n_step = None
-    if math.isfinite(b_s):
-        at = loop.replace(damping_n_s_per_m=b_s)
-        n = _auto_samples(float(spectral_radius(at)))
-        omega_n_step = _clean(estimate(step_response(at, n)).omega_n_rad_per_s)
-    return {
-        "omega_c": float(d.omega_c_rad_per_s),
-        "b_continuous": float(d.b_continuous_n_s_per_m),
-        "b_sampled": _clean(b_s),
-        "damping_ratio": _clean(d.damping_ratio),
-        "omega_n": _clean(d.omega_n_rad_per_s),
-        "frequency_ratio": _clean(d.frequency_ratio),
-        "phase_lag_deg_1hz": _clean(d.phase_lag_deg),
-        "force_error_1hz": _clean(d.force_error),
-        "stiffness_error_1hz": _clean(d.stiffness_error),
-        "stable_min_damping": _clean(d.stable_min_damping_n_s_per_m),
-        "omega_n_step_estimate": omega_n_step,
-        "omega_c_t_over_2pi": float(d.omega_c_t_over_2pi),
-        "zeta": zeta,
-        "period_s": float(loop.period),
-        "mass_kg": float(loop.mass),
-        "gradient_n_per_m": float(loop.k),
-        "bob_weight_n_per_rad": float(loop.k1),
-        "gearing_rad_per_m": float(loop.k2),
-        "actuator_lag_s": float(loop.tau),
-        "software_damping_n_s_per_m": float(loop.b1),
-    }
 
 
 def run_design(args: argparse.Namespace) -> int:
@@ -354,15 +240,14 @@ def run_design(args: argparse.Namespace) -> int:
         des = _comp.design_compensated(loop.replace(damping_n_s_per_m=b_hw), values["zeta"],
                                        allow_unstable_law=True,
                                        sample_delay_s=args.sample_delay)
-        result = _comp.summary(des)
-        result["law_pole_radius"] = float(np.max(np.abs(_comp.law_poles(des))))
+        result = report.compensated_design_report(des)
         result["source"] = source
         if args.json:
             print(json.dumps(result, indent=2))
             return 0
         print(_compensated_text(result))
         return 0
-    result = design_summary(loop, values["zeta"])
+    result = report.design_report(loop, values["zeta"])
     result["source"] = source
     if args.json:
         print(json.dumps(result, indent=2))

@@ -53,14 +53,21 @@ physical quantities (positions, applied forces), so a new ``law`` continues from
 from __future__ import annotations
 
 import bisect
-import math
 from dataclasses import dataclass
 
 import numpy as np
 
-from loader_rt.analysis.compensated import DEFAULT_MIN_MARGIN, DEFAULT_ROBUST, design_compensated
+from loader_rt.analysis.compensated import (
+    DEFAULT_MIN_MARGIN,
+    DEFAULT_ROBUST,
+    AxisDesigns,
+    CompensatedDesign,
+    design_axis,
+    design_compensated,
+)
 from loader_rt.analysis.loop import Loop
 from loader_rt.analysis.model import table_gradient, table_gradients
+from loader_rt.config import AxisConfig
 from loader_rt.errors import ConfigError
 from loader_rt.feel.computer import FeelParams, spring_force
 
@@ -121,23 +128,21 @@ def design_law(
     same; only its gains change.
     """
     k = local_spring_gradient(params, position_m) if gradient_n_per_m is None else gradient_n_per_m
-    tau = _lag_s(params)
     loop = Loop(params.mass_kg, params.hardware_damping_n_s_per_m, k, params.period_s,
                 bob_weight_n_per_rad=params.bob_weight_n_per_rad,
-                gearing_rad_per_m=params.gearing_rad_per_m, actuator_lag_s=tau)
+                gearing_rad_per_m=params.gearing_rad_per_m, actuator_lag_s=params.actuator_lag_s)
     des = design_compensated(loop, params.zeta, robust=robust, min_margin=min_margin,
                              sample_delay_s=sample_delay_s)
-    dc, ramp = _ramp_constants(des.order, des.alpha, des.beta, des.e, params.period_s)
+    return law_of(des, k)
+
+
+def law_of(des: CompensatedDesign, spring_gradient_n_per_m: float) -> CompensatedLaw:
+    """The per-frame law of an analysis design made for the local spring gradient
+    ``spring_gradient_n_per_m`` (the gains and the ramp constants that seed it)."""
+    dc, ramp = _ramp_constants(des.order, des.alpha, des.beta, des.e, des.period_s)
     return CompensatedLaw(order=des.order, alpha=des.alpha, beta=des.beta, e=des.e,
-                          spring_gradient_n_per_m=k, fold_bob=tau <= 0, dc_n_per_m=dc,
-                          ramp_n_s_per_m=ramp)
-
-
-def _lag_s(params: FeelParams) -> float:
-    """The actuator lag ``tau`` back from ``a4 = exp(-T / tau)`` (0: no lag)."""
-    if params.lag_a4 <= 0.0:
-        return 0.0
-    return -params.period_s / math.log(params.lag_a4)
+                          spring_gradient_n_per_m=spring_gradient_n_per_m,
+                          fold_bob=des.actuator_lag_s <= 0, dc_n_per_m=dc, ramp_n_s_per_m=ramp)
 
 
 @dataclass(frozen=True, slots=True)
@@ -244,6 +249,22 @@ class LawTable:
         self.gradients_n_per_m = tuple(ks)
         self.laws = tuple(design_law(params, gradient_n_per_m=k, robust=robust,
                                      min_margin=min_margin) for k in ks)
+
+    @classmethod
+    def from_designs(cls, designs: AxisDesigns) -> LawTable:
+        """The table of an axis's analysis designs (:func:`~loader_rt.analysis.compensated.
+        design_axis`, made once at start-up and shared with the stability guard)."""
+        table = cls.__new__(cls)
+        table.gradients_n_per_m = designs.gradients_n_per_m
+        table.laws = tuple(law_of(des, k) for k, des in
+                           zip(designs.gradients_n_per_m, designs.designs, strict=True))
+        return table
+
+    @classmethod
+    def for_axis(cls, axis: AxisConfig, period_s: float) -> LawTable:
+        """:meth:`from_designs` of :func:`~loader_rt.analysis.compensated.design_axis`:
+        ``StabilityError`` (one line, naming the axis and the gradient) if any is refused."""
+        return cls.from_designs(design_axis(axis, period_s))
 
     @classmethod
     def for_spring(cls, params: FeelParams, *, robust: tuple[str, ...] = DEFAULT_ROBUST,

@@ -32,6 +32,7 @@ import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
+from loader_rt.analysis.loop import lag_coefficients
 from loader_rt.analysis.model import table_force
 from loader_rt.config import AxisConfig
 
@@ -57,15 +58,15 @@ class FeelParams:
     force_limit_n: float
     x_guard_m: float = 1e-3
     gradient_max_n_per_m: float = 1e6
+    actuator_lag_s: float = 0.0
+    """The lag ``tau`` that ``lag_a4``/``lag_a5`` were computed from (the compensated
+    design models it)."""
 
     @classmethod
     def from_axis(cls, axis: AxisConfig, period_s: float) -> FeelParams:
         """Parameters of ``axis`` at frame period ``period_s``."""
-        if axis.actuator_lag_s > 0:
-            a4 = math.exp(-period_s / axis.actuator_lag_s)
-        else:
-            a4 = 0.0
-        a5 = axis.gearing_rad_per_m * (1.0 - a4)
+        lag_a4, lag_a5 = lag_coefficients(period_s, axis.actuator_lag_s, axis.gearing_rad_per_m)
+        a4, a5 = float(lag_a4), float(lag_a5)
         xs = tuple(p[0] for p in axis.gradient_table)
         fs = tuple(p[1] for p in axis.gradient_table)
         return cls(
@@ -84,6 +85,7 @@ class FeelParams:
             lag_a5=a5,
             zeta=axis.zeta,
             force_limit_n=axis.force_limit_n,
+            actuator_lag_s=axis.actuator_lag_s,
         )
 
     @property

@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from loader_rt.analysis.identify import sampled_loop_order
 from loader_rt.bus import Bus, log_frame, open_bus, open_log_writer, shutdown_bus
 from loader_rt.config import BusConfig, Profile
 from loader_rt.errors import AnalysisError, BusClosedError, BusError, LogWriteError
@@ -126,13 +127,15 @@ class Daemon:
         self.say = say or (lambda text: print(f"loader-rt run: {text}", file=sys.stderr))
         self.warnings: list[str] = []
         self.designs: dict[Axis, Any] = {}
+        self.axis_designs: dict[Axis, Any] = {}
+        """Compensated mode: every design of every axis, made once (guard and law tables)."""
         # the bus budget, before anything is opened (one-line ConfigError above the limit)
         self.budget = check_budget(profile, switch_mode=options.switch_mode_at_s is not None
                                    and profile.mode is CommandMode.GRADIENT)
         if profile.compensated:
             # a refused design is a one-line StabilityError, before anything is opened
-            designs = guard.check_compensated(profile)
-            self.designs = {a.axis: d for a, d in zip(profile.axes, designs, strict=True)}
+            self.axis_designs = guard.compensated_designs(profile)
+            self.designs = {axis: d.centre for axis, d in self.axis_designs.items()}
         elif profile.mode is CommandMode.LEGACY:
             self.warnings = guard.check_legacy(profile, allow_unstable=options.allow_unstable)
             if options.flight is not None:  # every gradient the q-feel schedule can reach
@@ -373,6 +376,7 @@ class Daemon:
             trace_capacity=trace_frames,
             flight=self.flight,
             flight_config=options.flight,
+            compensated_designs=self.axis_designs,
         )
         self.loop = loop
         stop = asyncio.Event()
@@ -494,7 +498,7 @@ class Daemon:
         """The compensated loop's pair, identified from the frame-rate response with an
         ARX fit of the loop's characteristic order (the sampled loop's own order, as for
         legacy mode), taking the root nearest the designed pair, beside the design."""
-        from loader_rt.analysis.compensated import fit_pair  # only compensated runs need it
+        from loader_rt.analysis.identify import fit_pair  # only compensated runs need it
 
         assert self.step_time_s is not None and self.step_amplitude_n
         t = np.asarray(rt_.trace.time_s) - t_origin
@@ -581,7 +585,7 @@ class Daemon:
                         static_gradient_n_per_m=k_static,
                         mass_kg=axis_cfg.mass_kg,
                         legacy_order=(
-                            (5 if axis_cfg.actuator_lag_s > 0 else 4)
+                            sampled_loop_order(axis_cfg.actuator_lag_s)
                             if loop.mode is CommandMode.LEGACY else None
                         ),
                     )

@@ -10,7 +10,6 @@ damping and the damping that gives zeta = 0.7.
 from __future__ import annotations
 
 import dataclasses
-import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -19,9 +18,11 @@ import numpy as np
 from loader_rt.analysis import Loop, is_stable, sampled_damping, sampled_stick_mode
 from loader_rt.analysis import model as _model
 from loader_rt.analysis import stable_min_damping as _stable_min_damping
-from loader_rt.analysis.compensated import CompensatedDesign, design_compensated
+from loader_rt.analysis.compensated import AxisDesigns, CompensatedDesign, design_axis
+from loader_rt.analysis.numeric import finite_or_none
 from loader_rt.config import AxisConfig, Profile
 from loader_rt.errors import AnalysisError, StabilityError
+from loader_rt.messages import Axis
 
 LOW_ZETA = 0.3
 
@@ -45,29 +46,24 @@ def loop_of(axis: AxisConfig, period_s: float) -> Loop:
     return _model.loop_of(axis, period_s)
 
 
-def _num(x: object) -> float | None:
-    v = float(np.asarray(x))
-    return v if math.isfinite(v) else None
-
-
 def predict(axis: AxisConfig, period_s: float) -> Prediction:
     """Stability and damping of the sampled legacy loop of ``axis``."""
     loop = loop_of(axis, period_s)
     stable = bool(np.asarray(is_stable(loop)))
     mode = sampled_stick_mode(loop)
     try:
-        b_zeta = _num(sampled_damping(loop, axis.zeta))
+        b_zeta = finite_or_none(sampled_damping(loop, axis.zeta))
     except AnalysisError:
         b_zeta = None
     try:
-        b_min = _num(_stable_min_damping(loop))
+        b_min = finite_or_none(_stable_min_damping(loop))
     except AnalysisError:
         b_min = None
     return Prediction(
         axis=axis.axis.label,
         stable=stable,
-        zeta=_num(mode.zeta) if stable else None,
-        omega_n_rad_per_s=_num(mode.omega_n_rad_per_s) if stable else None,
+        zeta=finite_or_none(mode.zeta) if stable else None,
+        omega_n_rad_per_s=finite_or_none(mode.omega_n_rad_per_s) if stable else None,
         stable_min_damping_n_s_per_m=b_min,
         damping_for_zeta_n_s_per_m=b_zeta,
         target_zeta=axis.zeta,
@@ -100,22 +96,18 @@ def check_legacy(profile: Profile, *, allow_unstable: bool = False) -> list[str]
     return warnings
 
 
-def check_compensated(profile: Profile) -> list[CompensatedDesign]:
+def compensated_designs(profile: Profile) -> dict[Axis, AxisDesigns]:
     """Design the compensated law of every axis at the centre and at every other local
-    gradient its spring table presents; ``StabilityError`` (one line, naming the axis,
-    the gradient and the cause) when any design is refused. Returns the centre designs."""
-    designs: list[CompensatedDesign] = []
-    for axis in profile.axes:
-        centre = loop_of(axis, profile.period_s)
-        for k in (float(centre.k), *_model.axis_gradients(axis)):
-            try:
-                des = design_compensated(centre.replace(gradient_n_per_m=k), axis.zeta)
-            except (StabilityError, AnalysisError) as err:
-                raise StabilityError(f"axis {axis.axis.label} (gradient {k:g} N/m): {err}"
-                                     ) from None
-            if k == float(centre.k) and len(designs) < len(profile.axes):
-                designs.append(des)
-    return designs
+    gradient its spring presents (:func:`loader_rt.analysis.compensated.design_axis`);
+    ``StabilityError`` (one line, naming the axis, the gradient and the cause) when any
+    design is refused. Made once at start-up: the feel loop's law tables are built from
+    these designs (``FeelLoop(..., compensated_designs=...)``)."""
+    return {axis.axis: design_axis(axis, profile.period_s) for axis in profile.axes}
+
+
+def check_compensated(profile: Profile) -> list[CompensatedDesign]:
+    """:func:`compensated_designs`' centre designs, one per axis in profile order."""
+    return [d.centre for d in compensated_designs(profile).values()]
 
 
 def check_schedules(profile: Profile, flight: Any, *, allow_unstable: bool = False) -> list[str]:

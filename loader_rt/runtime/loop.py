@@ -40,13 +40,14 @@ import math
 import time
 from array import array
 from collections import Counter, deque
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
+from loader_rt.analysis.compensated import AxisDesigns
 from loader_rt.bus import Bus, make_frame, recv_frame, send_frame
 from loader_rt.codec import E2E_FAILURE_KINDS, Codec
-from loader_rt.config import Profile, frames_every, state_frames, state_period_s
+from loader_rt.config import AxisConfig, Profile, frames_every, state_frames, state_period_s
 from loader_rt.errors import BusReceiveError, BusSendError, ConfigError
 from loader_rt.feel import compensated as comp
 from loader_rt.feel.computer import FeelOutput, FeelParams, FeelState, FlightCondition, step
@@ -300,6 +301,10 @@ class FeelLoop:
         frame right after the read, with every axis's sampled ``x[n]``, ``x'[n]``; its
         state (q-feel gradient, bob weight from its ``n_z``) goes into the commands
         computed this frame, published at ``t_{n+1}`` (see ``loader_rt.flight.model``).
+    compensated_designs
+        The stability guard's compensated designs per axis
+        (``guard.compensated_designs``): the law tables are built from them, so the
+        designs are made once at start-up. None: the loop designs them itself.
     """
 
     def __init__(
@@ -320,8 +325,11 @@ class FeelLoop:
         event_capacity: int = 10_000,
         flight: FlightModel | None = None,
         flight_config: FlightConfig | None = None,
+        compensated_designs: Mapping[Axis, AxisDesigns] | None = None,
     ) -> None:
         self.profile = profile
+        self._designs = dict(compensated_designs or {})
+        """The guard's compensated designs per axis (made once at start-up), if given."""
         self.bus = bus
         self.clock = clock
         self.codec = codec or Codec()
@@ -346,8 +354,8 @@ class FeelLoop:
             for a in profile.axes
         }
         if self.compensated:
-            for rt in self.axes.values():
-                rt.laws = comp.LawTable.for_spring(rt.params)  # StabilityError if refused
+            for a in profile.axes:
+                self.axes[a.axis].laws = self._law_table(a)  # StabilityError if refused
         self.flight = flight
         self.flight_config = flight_config
         self.flight_state: FlightState | None = flight.state if flight is not None else None
@@ -433,11 +441,19 @@ class FeelLoop:
                 f"every {self.state_period_s * 1e3:g} ms (loader.state_period_s): stay in "
                 "gradient mode or configure loader.state_period_s = 0")
         if compensated and not self.compensated:
-            for rt in self.axes.values():
-                if rt.laws is None:
-                    rt.laws = comp.LawTable.for_spring(rt.params)
+            for a in self.profile.axes:
+                if self.axes[a.axis].laws is None:
+                    self.axes[a.axis].laws = self._law_table(a)
         self._mode_request = mode
         self._law_request = compensated
+
+    def _law_table(self, axis: AxisConfig) -> comp.LawTable:
+        """The compensated law table of ``axis``: the guard's designs when given, else
+        designed here (the same designs, :func:`loader_rt.analysis.compensated.design_axis`)."""
+        designs = self._designs.get(axis.axis)
+        if designs is not None:
+            return comp.LawTable.from_designs(designs)
+        return comp.LawTable.for_axis(axis, self.period_s)
 
     @property
     def feel_mode(self) -> str:
