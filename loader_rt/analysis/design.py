@@ -29,6 +29,19 @@ _BISECTION_STEPS = 60
 _BRACKET_DOUBLINGS = 60
 
 
+def hybrid_terms(mass_kg: Any, damping_n_s_per_m: Any, period_s: Any, frequency_hz: Any
+                 ) -> tuple[Any, Any, Any, Any]:
+    """``(s, z, G, H0 / T)`` at ``frequency_hz`` for a hybrid loop (derivation in
+    :func:`sampled_frequency_response`): ``s = j w``, ``z = e^{sT}``, the stick
+    ``G(s) = 1 / (m s^2 + b s)`` and the hold's fundamental ``H0(s) / T``."""
+    w = 2.0 * np.pi * np.asarray(frequency_hz, dtype=np.float64)
+    s = 1j * w
+    z = np.exp(s * period_s)
+    g = 1.0 / (mass_kg * s * s + damping_n_s_per_m * s)
+    h0_over_t = (1.0 - 1.0 / z) / (s * period_s)
+    return s, z, g, h0_over_t
+
+
 def sampled_frequency_response(loop: Loop, frequency_hz: Any) -> ComplexArray:
     """Fundamental-harmonic response ``X / F`` [m/N] of the sampled loop.
 
@@ -58,13 +71,8 @@ def sampled_frequency_response(loop: Loop, frequency_hz: Any) -> ComplexArray:
     Checked against an exact hybrid time simulation in the tests.
     """
     c = coefficients(loop)
-    w = 2.0 * np.pi * np.asarray(frequency_hz, dtype=np.float64)
-    s = 1j * w
-    t = loop.period
-    z = np.exp(s * t)
     m = loop.mass
-    g = 1.0 / (m * s * s + loop.b * s)
-    h0_over_t = (1.0 - 1.0 / z) / (s * t)
+    s, z, g, h0_over_t = hybrid_terms(m, loop.b, loop.period, frequency_hz)
     p_x = (c.a2 * (z - c.a3) + m * c.a1 * c.a1) / ((z - 1.0) * (z - c.a3))
     p_v = c.a1 / (z - c.a3)
     d_x = loop.k / z + loop.k1 * c.a5 / (z - c.a4)

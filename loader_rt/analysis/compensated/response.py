@@ -10,6 +10,7 @@ import numpy as np
 
 from loader_rt.analysis.compensated.law import CompensatedDesign, split_gains
 from loader_rt.analysis.compensated.plant import zoh
+from loader_rt.analysis.design import hybrid_terms
 from loader_rt.analysis.loop import ComplexArray, FloatArray, Loop, lag_coefficients
 from loader_rt.errors import ConfigError
 
@@ -29,12 +30,7 @@ def frequency_response(des: CompensatedDesign, frequency_hz: Any, *,
     b = des.hardware_damping_n_s_per_m if damping_n_s_per_m is None else damping_n_s_per_m
     plant = des.plant(m, b)
     den, nx, nv = split_gains(des.theta, des.order)
-    w = 2.0 * np.pi * np.asarray(frequency_hz, dtype=np.float64)
-    s = 1j * w
-    t = des.period_s
-    z = np.exp(s * t)
-    g = 1.0 / (m * s * s + b * s)
-    h0_over_t = (1.0 - 1.0 / z) / (s * t)
+    s, z, g, h0_over_t = hybrid_terms(m, b, des.period_s, frequency_hz)
     dz = _poly.polyval(z, plant.d)
     p_x = _poly.polyval(z, plant.nx) / dz
     p_v = _poly.polyval(z, plant.nv) / dz
