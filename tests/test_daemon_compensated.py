@@ -22,7 +22,7 @@ from loader_rt.config import Profile, load_profile
 from loader_rt.messages import Axis, CommandMode
 from loader_rt.runtime import guard
 from loader_rt.runtime.daemon import Daemon, RunOptions
-from loader_rt.runtime.faults import Fault, run_in_process
+from loader_rt.testing.faults import Fault, run_in_process
 
 QUANTUM_M = 1e-5
 

@@ -25,8 +25,8 @@ from loader_rt.config import load_profile
 from loader_rt.feel.supervision import EventKind
 from loader_rt.messages import Axis
 from loader_rt.runtime.daemon import Daemon, RunOptions
-from loader_rt.runtime.faults import Fault, run_in_process
 from loader_rt.runtime.loop import LoopEventKind
+from loader_rt.testing.faults import Fault, run_in_process
 
 DMS = load_profile("dms-pitch")
 

@@ -1,6 +1,6 @@
 """The safety fault campaign (issue 8), simulated clock, in-process bus, deterministic.
 
-Each fault of :data:`loader_rt.runtime.faults.FAULTS_CAMPAIGN` is injected into
+Each fault of :data:`loader_rt.testing.faults.FAULTS_CAMPAIGN` is injected into
 the closed loop (feel computer, virtual loader, a third node); its judge checks
 the outcome: the force step between consecutive rendered samples within the
 configured limit, the stick never driven by a command that was not the feel
@@ -16,7 +16,7 @@ import pytest
 from loader_rt.codec import Codec
 from loader_rt.feel.supervision import EventKind, Phase
 from loader_rt.messages import Axis, ForceCommand, GradientCommand
-from loader_rt.runtime.faults import _FIELD_BITS, FAULTS_CAMPAIGN, Fault, judge, run_in_process
+from loader_rt.testing.faults import FAULTS_CAMPAIGN, FIELD_BITS, Fault, judge, run_in_process
 
 
 @pytest.mark.parametrize("fault", FAULTS_CAMPAIGN, ids=lambda f: f.name.replace(" ", "-"))
@@ -35,19 +35,19 @@ def test_a_clean_run_passes_every_invariant() -> None:
     assert 0.0 < run.max_step_n() < 5.0
     assert run.first_fault_s(0.0) is None
     assert run.phases[-1][1] is Phase.RUNNING
-    from loader_rt.runtime.faults import _reacted
+    from loader_rt.testing.faults import reacted
 
-    assert _reacted(run, 10)[1] is False
+    assert reacted(run, 10)[1] is False
 
 
 def test_raw_field_bits_match_the_dbc() -> None:
     codec = Codec()
-    for (cls, name), (shift, length) in _FIELD_BITS.items():
+    for (cls, name), (shift, length) in FIELD_BITS.items():
         frame = codec._by_key[(cls, Axis.PITCH)]  # the compiled layout from the DBC
         fields = [e[0] for e in frame.encoder]
         dec = frame.decoder[fields.index(name)]
         assert (dec[0], dec[1].bit_length()) == (shift, length), (cls, name)
-    assert {cls for cls, _ in _FIELD_BITS} == {GradientCommand, ForceCommand}
+    assert {cls for cls, _ in FIELD_BITS} == {GradientCommand, ForceCommand}
 
 
 def test_restart_against_a_latched_loader_waits_for_the_operator() -> None:

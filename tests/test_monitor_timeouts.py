@@ -171,7 +171,7 @@ def test_without_a_counter_missed_is_an_estimate(tmp_path: Path) -> None:
 
 def _forged(codec: Codec, msg: FeelConfig, *, counter: int, crc_ok: bool = True) -> tuple[
         int, bytes]:
-    from loader_rt.runtime.faults import with_raw
+    from loader_rt.testing.faults import with_raw
     arb_id, data = codec.encode(msg)
     data = with_raw(codec, arb_id, data, {}, counter=counter)
     if not crc_ok:

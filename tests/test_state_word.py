@@ -11,9 +11,9 @@ from hypothesis import strategies as st
 from loader_rt.codec import Codec
 from loader_rt.feel.supervision import StateCheck
 from loader_rt.messages import Axis, CommandMode, FeelConfig, LoaderState
-from loader_rt.runtime.faults import Fault, run_in_process
 from loader_rt.runtime.loop import LoopEventKind
 from loader_rt.runtime.word import FORCE_RUN, FROZEN_RUN, WINDOW, StateWord
+from loader_rt.testing.faults import Fault, run_in_process
 
 T = 1 / 32
 P = Axis.PITCH

@@ -3,7 +3,7 @@
     .venv/bin/python tools/fault_campaign.py [--only NAME] [--json] [--seed N]
                                              [--random-rate FRAMES_PER_S] [--no-fallback]
 
-For every fault of :data:`loader_rt.runtime.faults.FAULTS_CAMPAIGN` that a third
+For every fault of :data:`loader_rt.testing.faults.FAULTS_CAMPAIGN` that a third
 node can inject (``cross_process``), on its own fresh bus:
 
 - a python-can-remote server on 127.0.0.1 (a free port, ``virtual`` channel);
@@ -12,7 +12,7 @@ node can inject (``cross_process``), on its own fresh bus:
 - the feel computer as its own process (``loader-rt run -i remote --json
   --duration D``, real clock);
 - in this process, two clients of the server: the third node
-  (:class:`loader_rt.runtime.faults.Injector`, its own codec and alive
+  (:class:`loader_rt.testing.faults.Injector`, its own codec and alive
   counters, sniffing and forging the next counter of a sender it overheard) and
   a recorder that keeps every frame of the bus with its arrival time.
 
@@ -95,7 +95,7 @@ from loader_rt.messages import (
     LoaderState,
 )
 from loader_rt.plant.dynamics import Law, PlantParams
-from loader_rt.runtime.faults import (
+from loader_rt.testing.faults import (
     DISENGAGE_PEAK_N,
     DISENGAGE_STEP_N,
     ENGAGE_PEAK_N,

@@ -38,7 +38,7 @@ def register(sub: Any) -> None:
 
 
 def _scheduler(args: argparse.Namespace) -> int:
-    from loader_rt.runtime.bench import check_scheduler_args, run_scheduler
+    from loader_rt.testing.bench import check_scheduler_args, run_scheduler
 
     check_scheduler_args(args.rate, args.seconds)
     r = run_scheduler(args.rate, args.seconds, args.spin_us)
@@ -57,7 +57,7 @@ def _scheduler(args: argparse.Namespace) -> int:
 
 
 def _frame(args: argparse.Namespace) -> int:
-    from loader_rt.runtime.bench import bench_frame
+    from loader_rt.testing.bench import bench_frame
 
     r = bench_frame(args.axes, args.frames)
     if args.json:
@@ -76,7 +76,7 @@ def _frame(args: argparse.Namespace) -> int:
 
 
 def _sim(args: argparse.Namespace) -> int:
-    from loader_rt.runtime.bench import SIM_PROFILES, bench_sim
+    from loader_rt.testing.bench import SIM_PROFILES, bench_sim
 
     r = bench_sim(tuple(args.profile or SIM_PROFILES), args.seconds, args.rounds)
     if args.json:

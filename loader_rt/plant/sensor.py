@@ -4,7 +4,7 @@ A :data:`ReportHook` maps ``(axis, now_s, (position, velocity, force))`` at a re
 sample to the values the loader's ``LoaderState`` carries. The plant itself is not
 touched: the stick keeps moving under the pilot and the loader's law; only its word is
 wrong, as with a failed encoder or a hung sensor task whose frames keep their counter.
-Used by the fault campaign (``loader_rt.runtime.faults``, ``tools/fault_campaign.py``)
+Used by the fault campaign (``loader_rt.testing.faults``, ``tools/fault_campaign.py``)
 and ``loader-rt plant --sensor-fault`` (test rigs). Pure: no I/O.
 """
 

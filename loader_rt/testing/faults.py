@@ -105,7 +105,7 @@ def with_raw(codec: Codec, arb_id: int, data: bytes, raw: dict[str, int], *,
     info = next(m for m in codec.messages() if m.frame_id == arb_id)
     v = int.from_bytes(data, "little")
     for name, value in raw.items():
-        shift, length = _FIELD_BITS[(info.message_type, name)]
+        shift, length = FIELD_BITS[(info.message_type, name)]
         mask = (1 << length) - 1
         v = (v & ~(mask << shift)) | ((value & mask) << shift)
     if counter is not None:
@@ -116,7 +116,7 @@ def with_raw(codec: Codec, arb_id: int, data: bytes, raw: dict[str, int], *,
     return bytes(buf)
 
 
-_FIELD_BITS: dict[tuple[type[Message], str], tuple[int, int]] = {
+FIELD_BITS: dict[tuple[type[Message], str], tuple[int, int]] = {
     (GradientCommand, "gradient_n_per_m"): (12, 20),
     (GradientCommand, "damping_n_s_per_m"): (32, 17),
     (ForceCommand, "force_n"): (12, 18),
@@ -230,7 +230,7 @@ def _frames(run: Run, n: float) -> float:
     return n * run.profile.period_s
 
 
-def _reacted(run: Run, within_frames: float, *, also: Sequence[EventKind] = ()) -> tuple[str, bool]:
+def reacted(run: Run, within_frames: float, *, also: Sequence[EventKind] = ()) -> tuple[str, bool]:
     """Judge: the axis left the feel law within ``within_frames`` of the fault."""
     at = run.fault.at_s
     t = run.first_fault_s(at)
@@ -393,10 +393,10 @@ def _judge_replay(run: Run) -> tuple[str, bool]:
     clean = run.max_step_n(0.5, run.fault.at_s)
     during = run.max_step_n(run.fault.at_s, run.fault.at_s + 0.6)
     ok = rejected > 0 and during <= max(3 * clean, 2.0)
-    verdict, reacted = _reacted(run, run.profile.loader.e2e_failure_limit + 1)
+    verdict, in_time = reacted(run, run.profile.loader.e2e_failure_limit + 1)
     return (f"{len(run.injector.sent)} frames replayed, {rejected} rejected by the feel "
             f"computer's E2E receiver and age check; {verdict}; max force step {during:.1f} N "
-            f"during the replay vs {clean:.1f} N before", ok and reacted)
+            f"during the replay vs {clean:.1f} N before", ok and in_time)
 
 
 def _delay_setup(run: Run) -> None:
@@ -434,9 +434,9 @@ def _judge_flood(run: Run) -> tuple[str, bool]:
     assert run.loop is not None
     deferred = run.loop.rx_errors["flood_deferred"]
     stale = run.loop.rx_errors["stale"]
-    verdict, reacted = _reacted(run, run.profile.state_timeout_s / run.profile.period_s + 2)
+    verdict, in_time = reacted(run, run.profile.state_timeout_s / run.profile.period_s + 2)
     return (f"receive bounded ({deferred} frames hit the budget), {stale} stale states dropped; "
-            f"{verdict}", deferred > 0 and reacted)
+            f"{verdict}", deferred > 0 and in_time)
 
 
 def _second_state_sender(run: Run, t: float) -> None:
@@ -605,7 +605,7 @@ def _judge_word(check: str, within_frames: float) -> Callable[[Run], tuple[str, 
              "force": EventKind.FORCE_MISMATCH}
 
     def judge(run: Run) -> tuple[str, bool]:
-        text, ok = _reacted(run, within_frames)
+        text, ok = reacted(run, within_frames)
         assert run.loop is not None
         named = [e for e in run.loop.events if e.kind in (kinds[check], *kinds.values())]
         reason = named[0].detail if named else "no reason named"
@@ -619,35 +619,35 @@ FAULTS_CAMPAIGN: tuple[Fault, ...] = (
           lambda run, t: None, _judge_lost_engage, setup=_lost_engage_setup, at_s=0.0,
           cross_process=False),
     Fault("loader disengages", "safe within 2 frames, never RUNNING against a passive loader",
-          _loader_disengages, _both(lambda r: _reacted(r, 2), _judge_never_commands_passive),
+          _loader_disengages, _both(lambda r: reacted(r, 2), _judge_never_commands_passive),
           cross_process=False),
     Fault("foreign DISENGAGE", "second sender seen on Control: safe within 1 frame",
-          _foreign_disengage, _both(lambda r: _reacted(r, 1), _no_foreign_and_bounded)),
+          _foreign_disengage, _both(lambda r: reacted(r, 1), _no_foreign_and_bounded)),
     Fault("stop while SAFE", "loader silent, then SIGTERM: safe law faded out, no force "
           "computed from the stale state, DISENGAGE", _silence, _judge_stop_while_safe),
     Fault("replayed LoaderState", "0.5 s of old state frames replayed to the feel computer: "
           "sequence breaks make E2E bad, safe, no force steps", _replay, _judge_replay,
           setup=_filter_loader),
     Fault("delayed LoaderState", "state frames 80 ms late: stale, safe within the state "
-          "timeout", lambda run, t: None, lambda r: _reacted(
+          "timeout", lambda run, t: None, lambda r: reacted(
               r, r.profile.state_timeout_s / r.profile.period_s + 2), setup=_delay_setup,
           cross_process=False),
     Fault("frame flood", "1000 frames per frame on another id: bounded receive, stale "
           "state dropped, safe", _flood, _judge_flood, cross_process=False),
     Fault("second LoaderState sender", "a valid foreign state stream: the loader latches at "
           "once, the feel computer goes safe, no force step", _second_state_sender,
-          _both(lambda r: _reacted(r, 2), _no_foreign_and_bounded)),
+          _both(lambda r: reacted(r, 2), _no_foreign_and_bounded)),
     Fault("foreign ForceCmd 400 N", "second sender on ForceCmd: safe within 1 frame; 400 N "
-          "never rendered", _foreign_force, _both(lambda r: _reacted(r, 1),
+          "never rendered", _foreign_force, _both(lambda r: reacted(r, 1),
                                                   _judge_not_rendered(400.0))),
     Fault("negative gradient", "forged GradientCmd K = -25000 N/m: out of range, never "
-          "rendered", _gradient(-25000 * 20), _both(lambda r: _reacted(r, 1),
+          "rendered", _gradient(-25000 * 20), _both(lambda r: reacted(r, 1),
                                                     _judge_gradients_bounded,
                                                     _no_foreign_and_bounded),
           profile="three-axis-1khz", duration_s=3.0, pilot="sine:10@1.0"),
     Fault("huge gradient", "forged GradientCmd K = 25000 N/m (above the loader's maximum): "
           "implausible, never rendered", _gradient(25000 * 20),
-          _both(lambda r: _reacted(r, 1), _judge_gradients_bounded, _no_foreign_and_bounded),
+          _both(lambda r: reacted(r, 1), _judge_gradients_bounded, _no_foreign_and_bounded),
           profile="three-axis-1khz", duration_s=3.0),
     Fault("random payloads", f"{RANDOM_FRAMES} random frames on every DBC id: rejected and "
           "counted, nothing destabilising rendered", _random_payloads, _judge_random,
@@ -783,5 +783,6 @@ def judge(run: Run) -> tuple[str, bool]:
     return run.fault.judge(run)
 
 
-__all__ = ["FAULTS_CAMPAIGN", "Fault", "Injector", "Run", "Sample", "judge", "run_in_process",
-           "with_raw"]
+__all__ = ["DISENGAGE_PEAK_N", "DISENGAGE_STEP_N", "ENGAGE_PEAK_N", "ENGAGE_SPEED_M_PER_S",
+           "ENGAGE_STEP_N", "FAULTS_CAMPAIGN", "FIELD_BITS", "RANDOM_FRAMES", "Fault",
+           "Injector", "Run", "Sample", "judge", "reacted", "run_in_process", "with_raw"]
