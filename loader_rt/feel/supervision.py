@@ -58,7 +58,7 @@ import math
 from dataclasses import dataclass, replace
 from typing import NamedTuple
 
-from loader_rt.config import Profile
+from loader_rt.config import Profile, SupervisionSettings
 from loader_rt.messages import CommandMode, ControlRequest, LoaderState
 
 
@@ -168,22 +168,26 @@ class Event:
         return f"{self.kind.value}: {self.detail}" if self.detail else self.kind.value
 
 
+_SETTINGS = SupervisionSettings()
+"""The settings' defaults: written once, in ``loader_rt.config``."""
+
+
 @dataclass(frozen=True, slots=True)
 class SupervisionConfig:
-    """Timing and policy of the supervision (validated by ``loader_rt.config``)."""
+    """Timing and policy of the supervision at a frame period: the profile's
+    :class:`~loader_rt.config.SupervisionSettings` (their meaning and defaults are
+    documented there) plus the period and the stop's fade."""
 
     period_s: float
     fade_out_s: float = 0.5
-    engage_timeout_s: float = 0.5
-    engage_retry_s: float = 0.1
-    mode_confirm_s: float = 0.2
-    """How long the loader may report the old mode after a mode switch."""
-    recover_hold_s: float = 1.0
-    """Healthy state needed before a recovery attempt (the first; then x backoff)."""
-    rearm_attempts: int = 3
-    rearm_backoff: float = 2.0
-    rearm_at_startup: bool = False
-    attempts_reset_s: float = 60.0
+    engage_timeout_s: float = _SETTINGS.engage_timeout_s
+    engage_retry_s: float = _SETTINGS.engage_retry_s
+    mode_confirm_s: float = _SETTINGS.mode_confirm_s
+    recover_hold_s: float = _SETTINGS.recover_hold_s
+    rearm_attempts: int = _SETTINGS.rearm_attempts
+    rearm_backoff: float = _SETTINGS.rearm_backoff
+    rearm_at_startup: bool = _SETTINGS.rearm_at_startup
+    attempts_reset_s: float = _SETTINGS.attempts_reset_s
 
     @classmethod
     def from_profile(cls, profile: Profile) -> SupervisionConfig:
