@@ -10,6 +10,9 @@ feel computer's frame traces, sample and frame counts, and the run summary.
 ``compare`` runs them again and lists every difference (an array: how many values
 differ and by how much); "IDENTICAL" when nothing moved. For a speed change that
 must not change any result. Wall-clock figures in the summary are ignored.
+``--rtol R`` accepts numbers within a relative R (``|a - b| <= R * max(|a|, |b|)``,
+for a change allowed to move results at rounding level) and always prints the
+largest relative deviation found.
 
 The order matters: the plant caches held-law maps per process, and a law's first
 use is integrated step by step, later ones in closed form (equal to rounding), so
@@ -42,6 +45,7 @@ CASES: tuple[tuple[str, dict[str, Any], float], ...] = (
     ("t38-pitch", {}, 3.0),
     ("three-axis-1khz", {"mode": "legacy"}, 1.5),
     ("dms-pitch", {"mode": "gradient"}, 3.0),
+    ("dms-pitch", {"mode": "compensated"}, 3.0),
 )
 _WALL = ("wall", "elapsed", "cpu")
 
@@ -51,7 +55,9 @@ def _one(name: str, extra: dict[str, Any], seconds: float) -> dict[str, Any]:
     options: dict[str, Any] = {"sim": True, "simulated_clock": True, "duration_s": seconds,
                                "pilot": "step:20", **extra}
     mode = options.pop("mode", None)
-    if mode is not None:
+    if mode == "compensated":
+        profile = profile.replace(mode=CommandMode.LEGACY, compensated=True)
+    elif mode is not None:
         profile = profile.replace(mode=CommandMode[mode.upper()])
     daemon = Daemon(profile, RunOptions(**options), say=lambda text: None)
     summary = asyncio.run(daemon.run())
@@ -74,29 +80,59 @@ def fingerprint() -> dict[str, Any]:
     return {f"{name}{sorted(extra.items())}": _one(name, extra, s) for name, extra, s in CASES}
 
 
-def differences(a: Any, b: Any, path: str = "") -> list[str]:
-    """What differs between two fingerprints (empty: bit for bit the same)."""
+WORST = [0.0, ""]
+"""The largest relative deviation a comparison met, and where."""
+
+
+def _relative(a: Any, b: Any) -> Any:
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    scale = np.maximum(np.abs(a), np.abs(b))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        rel = np.where(scale > 0, np.abs(a - b) / scale, 0.0)
+    return np.where(np.isnan(a) & np.isnan(b), 0.0, rel)
+
+
+def _note(rel: float, path: str) -> None:
+    if rel > WORST[0]:
+        WORST[0], WORST[1] = rel, path
+
+
+def differences(a: Any, b: Any, path: str = "", rtol: float = 0.0) -> list[str]:
+    """What differs between two fingerprints beyond ``rtol`` (empty: within it; with
+    ``rtol = 0``: bit for bit the same)."""
     if isinstance(a, dict) and isinstance(b, dict):
         out: list[str] = []
         for key in sorted(set(a) | set(b), key=str):
             if key not in a or key not in b:
                 out.append(f"{path}.{key}: only on one side")
             else:
-                out += differences(a[key], b[key], f"{path}.{key}")
+                out += differences(a[key], b[key], f"{path}.{key}", rtol)
         return out
     if isinstance(a, np.ndarray) and isinstance(b, np.ndarray):
         if a.shape != b.shape:
             return [f"{path}: shape {a.shape} vs {b.shape}"]
         if np.array_equal(a, b, equal_nan=True):
             return []
+        rel = _relative(a, b)
+        _note(float(np.nanmax(rel)), path)
+        bad = rel > rtol
+        if not bad.any():
+            return []
         worst = float(np.nanmax(np.abs(a - b)))
-        return [f"{path}: {int(np.sum(a != b))} of {a.size} differ, max |diff| {worst:g}"]
+        return [f"{path}: {int(np.sum(bad))} of {a.size} differ beyond {rtol:g}, max |diff| "
+                f"{worst:g}, max relative {float(np.nanmax(rel)):.3g}"]
     if isinstance(a, list) and isinstance(b, list):
         if len(a) != len(b):
             return [f"{path}: {len(a)} vs {len(b)} items"]
         return [d for i, (x, y) in enumerate(zip(a, b, strict=True))
-                for d in differences(x, y, f"{path}[{i}]")]
+                for d in differences(x, y, f"{path}[{i}]", rtol)]
     if a != b and not any(w in path for w in _WALL):
+        numbers = all(isinstance(v, int | float) and not isinstance(v, bool) for v in (a, b))
+        if numbers:
+            rel = float(_relative(a, b))
+            _note(rel, path)
+            if rel <= rtol:
+                return []
         return [f"{path}: {a!r} vs {b!r}"]
     return []
 
@@ -105,6 +141,8 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("action", choices=("dump", "compare"))
     parser.add_argument("file", type=Path)
+    parser.add_argument("--rtol", type=float, default=0.0,
+                        help="accept numbers within this relative deviation (default 0: bits)")
     args = parser.parse_args()
     now = fingerprint()
     if args.action == "dump":
@@ -114,8 +152,12 @@ def main() -> int:
         return 0
     with args.file.open("rb") as f:
         before = pickle.load(f)  # a file this script wrote: trusted
-    found = differences(before, now)
-    print("\n".join(found[:60]) if found else "IDENTICAL")
+    found = differences(before, now, rtol=args.rtol)
+    if found:
+        print("\n".join(found[:60]))
+    else:
+        print("IDENTICAL" if WORST[0] == 0.0 else f"WITHIN rtol {args.rtol:g}")
+    print(f"largest relative deviation: {WORST[0]:.3g}" + (f" at {WORST[1]}" if WORST[1] else ""))
     return 1 if found else 0
 
 
