@@ -8,13 +8,21 @@ Frozen and validated once, like ``loader_rt.config``; every bad value raises
     aircraft = "T38"                 # any JSBSim aircraft name
     altitude_ft = 10000.0            # initial condition, trimmed at start
     airspeed_kts = 300.0             # calibrated
-    link = "embedded"                # or "fg:127.0.0.1:5500:5501"
+    link = "embedded"                # or "fg:HOST:5500:5501", "xplane:HOST:49000"
+    owns_trim = false                # true: the loader writes the simulator's pitch trim
     bob_weight = "total"             # or "manoeuvre" (paper Fig. 7(a) / 7(b))
     trim_follow_s = inf              # manoeuvre mode: reference n_z follower (inf = held)
     substep_rate_hz = 120.0          # JSBSim integrates at least this fast
     stale_after_frames = 3           # link: hold the last state after this many empty frames
     fade_after_s = 0.25              # link: after this gap fade to the static feel ...
     fade_s = 0.5                     # ... over this time (and back when data returns)
+    rref_rate_hz = 60                # X-Plane: rate of every RREF subscription
+
+    [flight.plausibility]            # limits of a link's data (loader_rt.flight.plausibility)
+    n_z_min_g = -5.0
+    n_z_max_g = 10.0
+    airspeed_max_kts = 1000.0
+    n_z_rate_g_per_s = 20.0          # ... and the other keys of Plausibility
 
     [flight.axes.pitch]
     control = "elevator"             # elevator | aileron | rudder
@@ -36,12 +44,14 @@ from __future__ import annotations
 import enum
 import ipaddress
 import math
+import re
 from dataclasses import dataclass, field
 from typing import Any
 
 from loader_rt.config import axis_tables, check_keys, number
 from loader_rt.errors import ConfigError
 from loader_rt.feel.schedule import FeelSchedule, make_schedule
+from loader_rt.flight.plausibility import Plausibility, plausibility_from_dict
 from loader_rt.messages import Axis
 
 FT_M = 0.3048
@@ -104,48 +114,85 @@ class AxisMapping:
         return self.sign * command_norm * self.travel_m
 
 
+LINK_SCHEMES = ("fg", "xplane")
+LINK_USAGE = ("'embedded', 'fg:HOST:FDM_PORT:CTRLS_PORT' (FlightGear) or "
+              "'xplane:HOST:PORT' (X-Plane 11/12)")
+_HOST_LABEL = re.compile(r"^(?!-)[A-Za-z0-9-]{1,63}(?<!-)$")
+
+
 @dataclass(frozen=True, slots=True)
 class LinkSpec:
-    """An external simulator link, parsed from ``fg:HOST:FDM_PORT:CTRLS_PORT``.
+    """An external simulator link, parsed from its ``--flight`` text.
 
-    We listen for FGNetFDM packets on ``HOST:FDM_PORT`` and send FGNetCtrls
-    packets to ``HOST:CTRLS_PORT``.
+    - ``fg:HOST:FDM_PORT:CTRLS_PORT``: we listen for FGNetFDM packets on
+      ``FDM_PORT`` and send the generic-protocol controls to ``HOST:CTRLS_PORT``;
+    - ``xplane:HOST:PORT``: we send RREF subscriptions and DREF writes to X-Plane
+      at ``HOST:PORT`` (its UDP port, 49000 by default) from an ephemeral local
+      port, where X-Plane sends the subscribed values back.
+
+    ``HOST`` is an IPv4 address, an IPv6 address (bare or in brackets:
+    ``fg:[::1]:5500:5501``) or a host name, resolved when the link opens.
     """
 
     scheme: str
     host: str
-    fdm_port: int
-    ctrls_port: int
+    listen_port: int
+    """Local UDP port we receive on (0: an ephemeral one, X-Plane)."""
+    send_port: int
+    """The simulator's UDP port we send to."""
 
     def __str__(self) -> str:
-        return f"{self.scheme}:{self.host}:{self.fdm_port}:{self.ctrls_port}"
+        host = f"[{self.host}]" if ":" in self.host else self.host
+        if self.scheme == "xplane":
+            return f"xplane:{host}:{self.send_port}"
+        return f"{self.scheme}:{host}:{self.listen_port}:{self.send_port}"
+
+
+def _check_host(host: str, key: str) -> str:
+    """An IP literal or a syntactically valid host name (RFC 1123); resolved later."""
+    if host.startswith("[") and host.endswith("]"):
+        host = host[1:-1]
+    try:
+        return str(ipaddress.ip_address(host))
+    except ValueError:
+        pass
+    name = host[:-1] if host.endswith(".") else host
+    if 0 < len(name) <= 253 and all(_HOST_LABEL.match(p) for p in name.split(".")):
+        return host
+    raise ConfigError(f"{key}: HOST must be an IP address or a host name, got {host!r}")
+
+
+def _port(key: str, name: str, text: str) -> int:
+    try:
+        port = int(text)
+    except ValueError:
+        raise ConfigError(f"{key}: {name} must be an integer, got {text!r}") from None
+    if not 1 <= port <= 65535:
+        raise ConfigError(f"{key}: {name} must be in 1..65535, got {port}")
+    return port
 
 
 def parse_link_spec(text: str, *, key: str = "flight.link") -> LinkSpec | None:
-    """``None`` for ``embedded``, else the :class:`LinkSpec` of ``fg:HOST:PORT:PORT``."""
+    """``None`` for ``embedded``, else the :class:`LinkSpec` of an ``fg:`` or
+    ``xplane:`` link (see :class:`LinkSpec`); one-line ``ConfigError`` naming ``key``."""
     if not isinstance(text, str):
         raise ConfigError(f"{key} must be a string, got {text!r}")
-    if text.strip() == "embedded":
+    text = text.strip()
+    if text == "embedded":
         return None
-    parts = text.strip().split(":")
-    usage = f"{key} must be 'embedded' or 'fg:HOST:FDM_PORT:CTRLS_PORT', got {text!r}"
-    if len(parts) != 4 or parts[0] != "fg":
+    usage = f"{key} must be {LINK_USAGE}, got {text!r}"
+    scheme, sep, rest = text.partition(":")
+    if not sep or scheme not in LINK_SCHEMES:
         raise ConfigError(usage)
-    scheme, host, fdm_text, ctrls_text = parts
-    try:
-        ipaddress.IPv4Address(host)
-    except ValueError:
-        raise ConfigError(f"{key}: host must be an IPv4 address, got {host!r}") from None
-    ports = []
-    for name, p in (("FDM_PORT", fdm_text), ("CTRLS_PORT", ctrls_text)):
-        try:
-            port = int(p)
-        except ValueError:
-            raise ConfigError(f"{key}: {name} must be an integer, got {p!r}") from None
-        if not 1 <= port <= 65535:
-            raise ConfigError(f"{key}: {name} must be in 1..65535, got {port}")
-        ports.append(port)
-    return LinkSpec(scheme, host, ports[0], ports[1])
+    n_ports = 2 if scheme == "fg" else 1
+    parts = rest.rsplit(":", n_ports)  # the host may hold colons (IPv6)
+    if len(parts) != n_ports + 1 or not parts[0]:
+        raise ConfigError(usage)
+    host = _check_host(parts[0], key)
+    if scheme == "fg":
+        return LinkSpec(scheme, host, _port(key, "FDM_PORT", parts[1]),
+                        _port(key, "CTRLS_PORT", parts[2]))
+    return LinkSpec(scheme, host, 0, _port(key, "PORT", parts[1]))
 
 
 def _default_axes() -> tuple[AxisMapping, ...]:
@@ -168,6 +215,13 @@ class FlightConfig:
     stale_after_frames: int = 3
     fade_after_s: float = 0.25
     fade_s: float = 0.5
+    plausibility: Plausibility = field(default_factory=Plausibility)
+    """Range and rate limits of a link's flight data (``loader_rt.flight.plausibility``)."""
+    owns_trim: bool = False
+    """The loader owns pitch trim (a trim switch on its grip): the link writes the
+    simulator's elevator trim. False: the simulator's own trim is never written."""
+    rref_rate_hz: int = 60
+    """X-Plane: the rate asked of every RREF subscription."""
 
     def __post_init__(self) -> None:
         if not (isinstance(self.aircraft, str) and self.aircraft.strip()):
@@ -194,6 +248,16 @@ class FlightConfig:
             )
         _number_in("flight.fade_after_s", self.fade_after_s, 0.0, 60.0)
         _number_in("flight.fade_s", self.fade_s, 1e-3, 60.0)  # > 0: a fade, never a step
+        if not isinstance(self.plausibility, Plausibility):
+            raise ConfigError("flight.plausibility must be a table")
+        if not isinstance(self.owns_trim, bool):
+            raise ConfigError(f"flight.owns_trim must be true or false, got {self.owns_trim!r}")
+        if self.owns_trim and "elevator" not in self.controls:
+            raise ConfigError("flight.owns_trim needs an axis driving the elevator")
+        if (isinstance(self.rref_rate_hz, bool) or not isinstance(self.rref_rate_hz, int)
+                or not 1 <= self.rref_rate_hz <= 1000):
+            raise ConfigError(
+                f"flight.rref_rate_hz must be an integer in 1..1000, got {self.rref_rate_hz!r}")
 
     @property
     def altitude_m(self) -> float:
@@ -215,6 +279,13 @@ class FlightConfig:
                 return m
         return None
 
+    @property
+    def controls(self) -> tuple[str, ...]:
+        """The surfaces this profile owns, in the fixed order of the wire formats
+        (elevator, aileron, rudder)."""
+        owned = {m.control for m in self.axes}
+        return tuple(c for c in CONTROLS if c in owned)
+
     def substeps(self, period_s: float) -> int:
         """Whole number of model sub-steps per frame of ``period_s``: the
         smallest that integrates at least at ``substep_rate_hz``."""
@@ -230,7 +301,8 @@ def _number_in(key: str, value: Any, lo: float, hi: float) -> None:
 # --------------------------------------------------------------------------- parsing
 
 _TOP = {"aircraft", "altitude_ft", "airspeed_kts", "link", "axes", "bob_weight",
-        "trim_follow_s", "substep_rate_hz", "stale_after_frames", "fade_after_s", "fade_s"}
+        "trim_follow_s", "substep_rate_hz", "stale_after_frames", "fade_after_s", "fade_s",
+        "plausibility", "owns_trim", "rref_rate_hz"}
 _AXIS = {"control", "travel_m", "sign", "schedule"}
 _SCHEDULE = {"over", "at", "gradient_n_per_m", "breakout_n", "damping_n_s_per_m"}
 
@@ -274,11 +346,16 @@ def flight_config_from_dict(data: dict[str, Any]) -> FlightConfig:
             if not isinstance(data[key], str):
                 raise ConfigError(f"flight.{key} must be a string, got {data[key]!r}")
             kwargs[key] = data[key]
-    if "stale_after_frames" in data:
-        v = data["stale_after_frames"]
-        if isinstance(v, bool) or not isinstance(v, int):
-            raise ConfigError(f"flight.stale_after_frames must be an integer, got {v!r}")
-        kwargs["stale_after_frames"] = v
+    for key in ("stale_after_frames", "rref_rate_hz"):
+        if key in data:
+            v = data[key]
+            if isinstance(v, bool) or not isinstance(v, int):
+                raise ConfigError(f"flight.{key} must be an integer, got {v!r}")
+            kwargs[key] = v
+    if "owns_trim" in data:
+        kwargs["owns_trim"] = data["owns_trim"]
+    if "plausibility" in data:
+        kwargs["plausibility"] = plausibility_from_dict(data["plausibility"])
     if "bob_weight" in data:
         try:
             kwargs["bob_weight"] = BobWeightMode(str(data["bob_weight"]).lower())

@@ -7,20 +7,20 @@ from loader_rt.flight.model import FlightModel
 
 
 async def open_flight_model(config: FlightConfig, period_s: float, *,
-                            wait_s: float = 5.0, latch_after_packets: int = 8) -> FlightModel:
-    """The embedded JSBSim model (trimmed), or the UDP link once the simulator
-    has sent ``latch_after_packets`` packets (its trim latched) within ``wait_s``.
+                            wait_s: float = 5.0, wait_packets: int = 8) -> FlightModel:
+    """The embedded JSBSim model (trimmed), or the UDP link once the simulator has
+    sent ``wait_packets`` good packets within ``wait_s`` (before anything engages).
 
     One-line errors: ``ConfigError`` (unknown aircraft, untrimmable condition,
-    bad link), ``FlightLinkError`` (port in use, no data).
+    bad link), ``FlightLinkError`` (host unknown, port in use, no data).
     """
     if config.link_spec is None:
         from loader_rt.flight.jsbsim_model import JSBSimModel
         return JSBSimModel(config, period_s)
     from loader_rt.flight.udp import UdpFlightModel
-    model = await UdpFlightModel.open(config, period_s, latch_after_packets=latch_after_packets)
+    model = await UdpFlightModel.open(config, period_s)
     try:
-        await model.wait_for_packets(latch_after_packets, timeout_s=wait_s)
+        await model.wait_for_packets(wait_packets, timeout_s=wait_s)
     except BaseException:
         model.close()
         await model.wait_closed()

@@ -54,18 +54,29 @@ class LinkHealth:
         return r * r * (3.0 - 2.0 * r)
 
 
-def health_step(params: FadeParams, health: LinkHealth, fresh: bool) -> LinkHealth:
-    """Next frame's health given whether fresh data arrived during this frame."""
-    frames = 0 if fresh else health.frames_since_data + 1
+def health_step(params: FadeParams, health: LinkHealth, fresh: bool, *,
+                suspect: bool = False) -> LinkHealth:
+    """Next frame's health given whether fresh data arrived during this frame.
+
+    ``suspect`` (a run of implausible data, ``loader_rt.flight.plausibility``):
+    stale at once and fading, as after a gap, until good data arrives again.
+    """
+    frames = 0 if fresh and not suspect else health.frames_since_data + 1
+    if suspect:
+        frames = max(frames, params.stale_after_frames)
     stale = frames >= params.stale_after_frames
-    gap_s = frames * params.period_s
-    target = 0.0 if gap_s > params.fade_after_s else 1.0
+    target = 0.0 if suspect or fading(params, frames) else 1.0
     r = health.ramp
     if r < target:
         r = min(target, r + params.ramp_step)
     elif r > target:
         r = max(target, r - params.ramp_step)
     return LinkHealth(frames_since_data=frames, ramp=r, stale=stale)
+
+
+def fading(params: FadeParams, frames_since_data: int) -> bool:
+    """True once a gap of ``frames_since_data`` frames exceeds ``fade_after_s``."""
+    return frames_since_data * params.period_s > params.fade_after_s
 
 
 def blend(flight_value: float, static_value: float, factor: float) -> float:

@@ -1,22 +1,32 @@
-"""FlightGear's native network packets, written as data (FGNetFDM v24, FGNetCtrls v27).
+"""FlightGear's native FDM packet, written as data (FGNetFDM v24 and v25).
 
-The layouts are FlightGear's C structs, transcribed field by field from
+The layouts are FlightGear's C struct, transcribed field by field from
+``src/Network/net_fdm.hxx``:
 
-- ``src/Network/net_fdm.hxx`` (``FG_NET_FDM_VERSION = 24``; FlightGear commit
-  00efc0960f880b50ed25eba4bc15a0ff84abaf9f), 408 bytes;
-- ``src/Network/net_ctrls.hxx`` (``FG_NET_CTRLS_VERSION = 27``; FlightGear commit
-  619226e9d069d2a3e8ebf8658fb5441ca8a2c233), 744 bytes,
+- ``FG_NET_FDM_VERSION = 24`` (FlightGear commit
+  00efc0960f880b50ed25eba4bc15a0ff84abaf9f; the 2020.3 release line, and what
+  JSBSim's ``FLIGHTGEAR`` output writes), 408 bytes;
+- ``FG_NET_FDM_VERSION = 25`` (commit 4049acd84e6ce391184716d1020c456d389f919e,
+  FlightGear's development line since 2020-10): the tank block gains
+  ``tank_selected`` and four per-tank doubles (capacity, unusable, density,
+  level), 552 bytes; everything the feel reads keeps its meaning.
+
+The version is the packet's first word, so each datagram is decoded with the
+layout it names (:func:`decode_fdm`); any other version is rejected and the
+version counted, so a refusal can name it.
+
+The controls go the other way through FlightGear's *generic* protocol
+(``loader_rt.flight.generic``), not ``--native-ctrls``: FlightGear applies every
+field of a native controls packet (throttle, magnetos, fuel selectors,
+``/sim/speed-up`` ...), and a loader owns only a few flight controls.
 
 and built with the ``construct`` library (as ``flightgear-python`` does, without
 its ``multiprocess``/``requests`` dependencies). Both go on the wire in network
 byte order (big endian) with the C compiler's natural alignment: the padding
 a compiler inserts before an 8-byte double is written out as explicit
 ``_pad`` entries, so the table below *is* the wire layout (tests check each
-offset against ``ctypes``' own C layout of the header).
-
-The per-packet path is a lookup plus a precompiled pack: construct compiles
-each struct once; the controls packet is built once as a template and only
-its flight-control doubles are packed into a copy per frame.
+offset against ``ctypes``' own C layout of the header). construct compiles
+each layout once; the per-packet path is a lookup plus a precompiled parse.
 
 Pure: no sockets here (``loader_rt.flight.udp`` owns the endpoint).
 """
@@ -25,14 +35,13 @@ from __future__ import annotations
 
 import enum
 import math
-import struct
 from dataclasses import dataclass
 from typing import Any
 
 import construct as cs
 
+FDM_VERSIONS = (24, 25)
 FDM_VERSION = 24
-CTRLS_VERSION = 27
 G_FT_PER_S2 = 9.80665 / 0.3048
 KT_M_PER_S = 1852.0 / 3600.0
 
@@ -67,32 +76,21 @@ FDM_V24_LAYOUT: tuple[tuple[str, str, int], ...] = (
     ("speedbrake", "f32", 1), ("spoilers", "f32", 1),
 )
 
-CTRLS_V27_LAYOUT: tuple[tuple[str, str, int], ...] = (
-    ("version", "u32", 1), ("_pad0", "u32", 1),
-    ("aileron", "f64", 1), ("elevator", "f64", 1), ("rudder", "f64", 1),
-    ("aileron_trim", "f64", 1), ("elevator_trim", "f64", 1), ("rudder_trim", "f64", 1),
-    ("flaps", "f64", 1), ("spoilers", "f64", 1), ("speedbrake", "f64", 1),
-    ("flaps_power", "u32", 1), ("flap_motor_ok", "u32", 1),
-    ("num_engines", "u32", 1), ("master_bat", "u32", 4), ("master_alt", "u32", 4),
-    ("magnetos", "u32", 4), ("starter_power", "u32", 4), ("_pad1", "u32", 1),
-    ("throttle", "f64", 4), ("mixture", "f64", 4), ("condition", "f64", 4),
-    ("fuel_pump_power", "u32", 4), ("prop_advance", "f64", 4),
-    ("feed_tank_to", "u32", 4), ("reverse", "u32", 4),
-    ("engine_ok", "u32", 4), ("mag_left_ok", "u32", 4), ("mag_right_ok", "u32", 4),
-    ("spark_plugs_ok", "u32", 4), ("oil_press_status", "u32", 4), ("fuel_pump_ok", "u32", 4),
-    ("num_tanks", "u32", 1), ("fuel_selector", "u32", 8), ("xfer_pump", "u32", 5),
-    ("cross_feed", "u32", 1), ("_pad2", "u32", 1),
-    ("brake_left", "f64", 1), ("brake_right", "f64", 1),
-    ("copilot_brake_left", "f64", 1), ("copilot_brake_right", "f64", 1),
-    ("brake_parking", "f64", 1),
-    ("gear_handle", "u32", 1), ("master_avionics", "u32", 1),
-    ("comm_1", "f64", 1), ("comm_2", "f64", 1), ("nav_1", "f64", 1), ("nav_2", "f64", 1),
-    ("wind_speed_kt", "f64", 1), ("wind_dir_deg", "f64", 1), ("turbulence_norm", "f64", 1),
-    ("temp_c", "f64", 1), ("press_inhg", "f64", 1),
-    ("hground", "f64", 1), ("magvar", "f64", 1),
-    ("icing", "u32", 1), ("speedup", "u32", 1), ("freeze", "u32", 1),
-    ("reserved", "u32", 25),
+FDM_V25_TANKS: tuple[tuple[str, str, int], ...] = (
+    ("tank_selected", "u32", 4),
+    ("capacity_m3", "f64", 4), ("unusable_m3", "f64", 4),
+    ("density_kgpm3", "f64", 4), ("level_m3", "f64", 4),
 )
+"""What v25 inserts after ``fuel_quantity`` (its doubles fall on 8-byte boundaries: no pad)."""
+
+
+def _v25(layout: tuple[tuple[str, str, int], ...]) -> tuple[tuple[str, str, int], ...]:
+    at = [n for n, _, _ in layout].index("fuel_quantity") + 1
+    return layout[:at] + FDM_V25_TANKS + layout[at:]
+
+
+FDM_V25_LAYOUT = _v25(FDM_V24_LAYOUT)
+FDM_LAYOUTS = {24: FDM_V24_LAYOUT, 25: FDM_V25_LAYOUT}
 
 
 def make_struct(layout: tuple[tuple[str, str, int], ...]) -> cs.Struct:
@@ -114,13 +112,13 @@ def offsets(layout: tuple[tuple[str, str, int], ...]) -> dict[str, int]:
     return out
 
 
-FDM_STRUCT = make_struct(FDM_V24_LAYOUT)
-CTRLS_STRUCT = make_struct(CTRLS_V27_LAYOUT)
-FDM_SIZE = FDM_STRUCT.sizeof()
-CTRLS_SIZE = CTRLS_STRUCT.sizeof()
-_FDM_COMPILED = FDM_STRUCT.compile()
-_CTRLS_OFF = offsets(CTRLS_V27_LAYOUT)
-_FDM_FLOATS = tuple(n for n, t, _ in FDM_V24_LAYOUT if t in ("f32", "f64"))
+FDM_STRUCTS = {v: make_struct(layout) for v, layout in FDM_LAYOUTS.items()}
+FDM_SIZES = {v: st.sizeof() for v, st in FDM_STRUCTS.items()}
+FDM_STRUCT = FDM_STRUCTS[FDM_VERSION]
+FDM_SIZE = FDM_SIZES[FDM_VERSION]
+_COMPILED = {v: st.compile() for v, st in FDM_STRUCTS.items()}
+_FLOATS = {v: tuple(n for n, t, _ in layout if t in ("f32", "f64"))
+           for v, layout in FDM_LAYOUTS.items()}
 
 
 class Reject(enum.Enum):
@@ -143,22 +141,34 @@ class FdmSample:
     altitude_m: float
     elevator_norm: float
     pitch_trim_norm: float
-    """``elevator_trim_tab`` (JSBSim sends its pitch trim command here)."""
+    """``elevator_trim_tab``: JSBSim's ``FLIGHTGEAR`` output writes its pitch trim
+    command (``fcs/pitch-trim-cmd-norm``) here; FlightGear writes
+    ``/surface-positions/elevator-trim-tab-pos-norm``, which none of its FDMs sets
+    (so 0 from a real FlightGear)."""
     on_ground: bool
+    version: int = FDM_VERSION
+
+
+def packet_version(data: bytes) -> int | None:
+    """The version word of an FGNetFDM datagram (``None`` if shorter than it)."""
+    return int.from_bytes(data[:4], "big") if len(data) >= 4 else None
 
 
 def decode_fdm(data: bytes) -> FdmSample | Reject:
-    """Decode one FGNetFDM v24 datagram, or say why it is rejected."""
-    if len(data) < 4:
+    """Decode one FGNetFDM v24 or v25 datagram (by its version word), or say why
+    it is rejected."""
+    version = packet_version(data)
+    if version is None:
         return Reject.SHORT
-    if int.from_bytes(data[:4], "big") != FDM_VERSION:
+    size = FDM_SIZES.get(version)
+    if size is None:
         return Reject.VERSION
-    if len(data) < FDM_SIZE:
+    if len(data) < size:
         return Reject.SHORT
-    if len(data) > FDM_SIZE:
+    if len(data) > size:
         return Reject.OVERSIZE
-    p = _FDM_COMPILED.parse(data)
-    for name in _FDM_FLOATS:
+    p = _COMPILED[version].parse(data)
+    for name in _FLOATS[version]:
         v = p[name]
         if isinstance(v, float):
             if not math.isfinite(v):
@@ -173,54 +183,18 @@ def decode_fdm(data: bytes) -> FdmSample | Reject:
         elevator_norm=p["elevator"],
         pitch_trim_norm=p["elevator_trim_tab"],
         on_ground=any(p["wow"][:wheels]),
+        version=version,
     )
 
 
-def build_fdm(**fields: Any) -> bytes:
-    """An FGNetFDM v24 packet with ``fields`` set and every other field zero
-    (for tests and for feeding an FG-compatible display)."""
+def build_fdm(version: int = FDM_VERSION, **fields: Any) -> bytes:
+    """An FGNetFDM packet of ``version`` with ``fields`` set and every other field
+    zero (for tests and for feeding an FG-compatible display)."""
     values: dict[str, Any] = {}
-    for name, ctype, count in FDM_V24_LAYOUT:
+    for name, ctype, count in FDM_LAYOUTS[version]:
         zero: Any = 0.0 if ctype.startswith("f") else 0
         values[name] = fields.pop(name, zero if count == 1 else [zero] * count)
     if fields:
-        raise KeyError(f"no FGNetFDM field {sorted(fields)[0]!r}")
-    values.setdefault("version", FDM_VERSION)
-    if values["version"] == 0:
-        values["version"] = FDM_VERSION
-    return bytes(FDM_STRUCT.build(values))
-
-
-def _ctrls_template() -> bytes:
-    values: dict[str, Any] = {}
-    for name, ctype, count in CTRLS_V27_LAYOUT:
-        zero: Any = 0.0 if ctype.startswith("f") else 0
-        values[name] = zero if count == 1 else [zero] * count
-    values["version"] = CTRLS_VERSION
-    return bytes(CTRLS_STRUCT.build(values))
-
-
-_CTRLS_TEMPLATE = _ctrls_template()
-_CTRL_DOUBLES = struct.Struct(">6d")  # aileron .. rudder_trim, contiguous in the header
-assert _CTRLS_OFF["rudder_trim"] - _CTRLS_OFF["aileron"] == 5 * 8
-
-
-class CtrlsBuilder:
-    """Builds FGNetCtrls v27 packets: template once, six doubles per frame."""
-
-    def __init__(self) -> None:
-        self._buf = bytearray(_CTRLS_TEMPLATE)
-        self._at = _CTRLS_OFF["aileron"]
-
-    def build(self, *, aileron: float = 0.0, elevator: float = 0.0, rudder: float = 0.0,
-              aileron_trim: float = 0.0, elevator_trim: float = 0.0,
-              rudder_trim: float = 0.0) -> bytes:
-        """The packet with the flight controls (normalised, FlightGear signs) set."""
-        _CTRL_DOUBLES.pack_into(self._buf, self._at, aileron, elevator, rudder,
-                                aileron_trim, elevator_trim, rudder_trim)
-        return bytes(self._buf)
-
-
-def decode_ctrls(data: bytes) -> Any:
-    """Parse a whole FGNetCtrls v27 packet (construct ``Container``; for tests and tools)."""
-    return CTRLS_STRUCT.parse(data)
+        raise KeyError(f"no FGNetFDM v{version} field {sorted(fields)[0]!r}")
+    values["version"] = version
+    return bytes(FDM_STRUCTS[version].build(values))

@@ -26,6 +26,7 @@ No asyncio, no sockets: this module runs on the frame path synchronously.
 from __future__ import annotations
 
 import collections
+import dataclasses
 import difflib
 import math
 import os
@@ -175,12 +176,12 @@ class JSBSimModel:
         self._elev = self._pm.get_node("fcs/elevator-pos-norm")
         self._wow = self._pm.get_node("gear/wow")
         self._counts = collections.Counter({"steps": 0, "nonfinite": 0})
+        self._trim_n_z_g = math.nan
         state = self._read()
         if not state.is_finite():
             raise ConfigError(f"aircraft {name!r} gives a non-finite state in {condition}")
-        self._state = state
-        self.trim_state = state
-        """The trimmed initial state (its ``n_z`` is the bob-weight reference)."""
+        self._trim_n_z_g = state.n_z_g
+        self._state = self._trim_state = dataclasses.replace(state, trim_n_z_g=state.n_z_g)
 
     def _node(self, path: str) -> jsbsim.FGPropertyNode:
         node = self._pm.get_node(path)
@@ -191,6 +192,11 @@ class JSBSimModel:
     @property
     def period_s(self) -> float:
         return self._period_s
+
+    @property
+    def trim_state(self) -> FlightState:
+        """The trimmed initial state (its ``n_z`` is the bob-weight reference)."""
+        return self._trim_state
 
     @property
     def state(self) -> FlightState:
@@ -208,6 +214,7 @@ class JSBSimModel:
             on_ground=bool(self._wow.get_double_value()) if self._wow is not None else False,
             elevator_norm=self._elev.get_double_value() if self._elev is not None else 0.0,
             altitude_m=self._alt.get_double_value() * FT_M,
+            trim_n_z_g=self._trim_n_z_g,
         )
 
     def step(self, controls: Controls) -> FlightState:
@@ -229,6 +236,10 @@ class JSBSimModel:
 
     def counters(self) -> dict[str, int]:
         return dict(self._counts)
+
+    def take_events(self) -> list[Any]:
+        """None: an embedded model has no link."""
+        return []
 
     def close(self) -> None:
         """Nothing to release beyond the JSBSim instance (freed with the object)."""

@@ -41,7 +41,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Protocol, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 
 from loader_rt.errors import LoaderError
 from loader_rt.messages import Axis
@@ -104,6 +104,10 @@ class FlightState:
     feel_blend: float = 1.0
     """How much of the flight-driven feel to apply, 0..1 (0: the profile's static
     feel). Changes by at most one fade step per frame, never jumps."""
+    trim_n_z_g: float = math.nan
+    """The load factor of the trimmed condition as the model knows it (embedded:
+    the trimmed state's; a link: the first settled stretch of its data; NaN:
+    not known yet). The bob weight's 1-g reference follows it."""
 
     def is_finite(self) -> bool:
         """True when every number in the state is finite."""
@@ -133,8 +137,19 @@ class FlightModel(Protocol):
         """Advance one frame with ``controls`` held; never raises on the frame path."""
         ...
 
+    @property
+    def trim_state(self) -> FlightState | None:
+        """The trimmed condition (embedded: from JSBSim's trim; a link: measured from
+        the simulator's settled data, ``None`` until then)."""
+        ...
+
     def counters(self) -> dict[str, int]:
         """Fault and traffic counters for the run summary."""
+        ...
+
+    def take_events(self) -> list[Any]:
+        """Link events since the last call (``loader_rt.flight.link.LinkEvent``;
+        none from an embedded model)."""
         ...
 
     def close(self) -> None:
