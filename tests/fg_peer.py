@@ -1,19 +1,28 @@
-"""A JSBSim process speaking FlightGear's native protocols: the UDP test peer.
+"""A JSBSim process standing in for FlightGear on the network: the UDP test peer.
 
     python tests/fg_peer.py AIRCRAFT ALT_FT CAS_KTS FDM_PORT CTRLS_PORT DT_S DURATION_S
+                            PROTOCOL.xml [DUMP.json]
 
 JSBSim (pip ``jsbsim``) flies the aircraft in real time and streams its state
 with its own ``FLIGHTGEAR`` output directive (JSBSim's FGOutputFG writes the
-FGNetFDM v24 packet) to 127.0.0.1:FDM_PORT. It reads FGNetCtrls v27 packets
-on 127.0.0.1:CTRLS_PORT, decoded with the ctypes transcription of
-net_ctrls.hxx (tests/fg_reference.py, not loader-rt's construct table), and
-applies elevator, aileron, rudder and elevator trim as FlightGear would.
+FGNetFDM v24 packet) to 127.0.0.1:FDM_PORT. Controls arrive on
+127.0.0.1:CTRLS_PORT in FlightGear's generic protocol and are applied as
+FlightGear applies them (tests/fg_reference.GenericInput reads PROTOCOL.xml,
+the file loader-rt ships for $FG_ROOT/Protocol/) to a FlightGear-like property
+tree, from which the flight controls go into JSBSim the way FlightGear's JSBSim
+interface passes them (``/controls/flight/elevator`` -> ``fcs/elevator-cmd-norm``,
+``aileron``, ``rudder``, ``elevator-trim`` -> ``fcs/pitch-trim-cmd-norm``). As in
+FlightGear, the trim JSBSim finds at start is written back to
+``/controls/flight/elevator-trim``: the pilot's trim stays unless a packet
+writes it. On SIGTERM the property tree is written to DUMP.json (if given).
 Nothing here imports loader_rt. Loopback only.
 """
 
 from __future__ import annotations
 
+import json
 import os
+import signal
 import socket
 import sys
 import tempfile
@@ -22,7 +31,14 @@ import time
 import jsbsim
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from fg_reference import FGNetCtrls
+from fg_reference import GenericInput, flightgear_properties
+
+TO_JSBSIM = {
+    "/controls/flight/elevator": "fcs/elevator-cmd-norm",
+    "/controls/flight/aileron": "fcs/aileron-cmd-norm",
+    "/controls/flight/rudder": "fcs/rudder-cmd-norm",
+    "/controls/flight/elevator-trim": "fcs/pitch-trim-cmd-norm",
+}
 
 
 class Quiet(jsbsim.FGLogger):
@@ -43,8 +59,21 @@ class Quiet(jsbsim.FGLogger):
 
 
 def main() -> None:
-    aircraft, alt_ft, kts, fdm_port, ctrls_port, dt_s, duration_s = sys.argv[1:8]
+    aircraft, alt_ft, kts, fdm_port, ctrls_port, dt_s, duration_s, protocol = sys.argv[1:9]
+    dump = sys.argv[9] if len(sys.argv) > 9 else None
     dt = float(dt_s)
+    generic = GenericInput(protocol)
+    props = flightgear_properties()
+    applied = {"records": 0, "wrong_length": 0}
+
+    def stop(signum, frame):  # noqa: ARG001
+        if dump:
+            with open(dump + ".tmp", "w") as f:
+                json.dump({"props": props, **applied}, f)
+            os.replace(dump + ".tmp", dump)
+        os._exit(0)
+
+    signal.signal(signal.SIGTERM, stop)
     jsbsim.set_logger(Quiet())
     rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     rx.bind(("127.0.0.1", int(ctrls_port)))
@@ -65,30 +94,27 @@ def main() -> None:
         fdm["propulsion/set-running"] = -1
         fdm["gear/gear-cmd-norm"] = 0.0
         fdm.do_trim(1)
-        size = len(bytes(FGNetCtrls()))
+        props["/controls/flight/elevator-trim"] = fdm["fcs/pitch-trim-cmd-norm"]
         t0 = time.monotonic()
         k = 0
         while k * dt < float(duration_s):
-            latest = None
             while True:
                 try:
                     data = rx.recv(2048)
                 except BlockingIOError:
                     break
-                if len(data) == size:
-                    latest = data
-            if latest is not None:
-                c = FGNetCtrls.from_buffer_copy(latest)
-                if c.version == 27:
-                    fdm["fcs/elevator-cmd-norm"] = c.elevator
-                    fdm["fcs/aileron-cmd-norm"] = c.aileron
-                    fdm["fcs/rudder-cmd-norm"] = c.rudder
-                    fdm["fcs/pitch-trim-cmd-norm"] = c.elevator_trim
+                if generic.apply(data, props):
+                    applied["records"] += 1
+                else:
+                    applied["wrong_length"] += 1
+            for prop, node in TO_JSBSIM.items():
+                fdm[node] = props[prop]
             fdm.run()
             k += 1
             delay = t0 + k * dt - time.monotonic()
             if delay > 0:
                 time.sleep(delay)
+    stop(None, None)
 
 
 if __name__ == "__main__":

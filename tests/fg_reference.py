@@ -1,14 +1,16 @@
 """FlightGear's native packets as ctypes structures: an independent route to
 the wire layout, transcribed from the C headers (net_fdm.hxx v24,
-net_ctrls.hxx v27). ctypes lays the fields out with the platform C
-compiler's natural alignment, so a padding slip in loader_rt.flight.fgnet's
-hand-written table shows up as an offset mismatch. Used by the layout tests
-and by the JSBSim peer process (tests/fg_peer.py) to read our controls.
+v25). ctypes lays the fields out with the platform C compiler's natural
+alignment, so a padding slip in loader_rt.flight.fgnet's hand-written table
+shows up as an offset mismatch. And FlightGear's generic-protocol input
+(GenericInput), read from generic.cxx: how FlightGear applies the controls we
+send, used by the tests and by the JSBSim peer process (tests/fg_peer.py).
 """
 
 from __future__ import annotations
 
 import ctypes as C
+import struct
 
 u32, i32, f32, f64 = C.c_uint32, C.c_int32, C.c_float, C.c_double
 
@@ -36,28 +38,86 @@ class FGNetFDM(C.BigEndianStructure):
     ]
 
 
-class FGNetCtrls(C.BigEndianStructure):
+class FGNetFDM25(C.BigEndianStructure):
+    """net_fdm.hxx at FG_NET_FDM_VERSION 25 (FlightGear commit 4049acd84e6c)."""
+
     _fields_ = [
-        ("version", u32),
-        ("aileron", f64), ("elevator", f64), ("rudder", f64),
-        ("aileron_trim", f64), ("elevator_trim", f64), ("rudder_trim", f64),
-        ("flaps", f64), ("spoilers", f64), ("speedbrake", f64),
-        ("flaps_power", u32), ("flap_motor_ok", u32),
-        ("num_engines", u32), ("master_bat", u32 * 4), ("master_alt", u32 * 4),
-        ("magnetos", u32 * 4), ("starter_power", u32 * 4),
-        ("throttle", f64 * 4), ("mixture", f64 * 4), ("condition", f64 * 4),
-        ("fuel_pump_power", u32 * 4), ("prop_advance", f64 * 4),
-        ("feed_tank_to", u32 * 4), ("reverse", u32 * 4),
-        ("engine_ok", u32 * 4), ("mag_left_ok", u32 * 4), ("mag_right_ok", u32 * 4),
-        ("spark_plugs_ok", u32 * 4), ("oil_press_status", u32 * 4), ("fuel_pump_ok", u32 * 4),
-        ("num_tanks", u32), ("fuel_selector", u32 * 8), ("xfer_pump", u32 * 5),
-        ("cross_feed", u32),
-        ("brake_left", f64), ("brake_right", f64), ("copilot_brake_left", f64),
-        ("copilot_brake_right", f64), ("brake_parking", f64),
-        ("gear_handle", u32), ("master_avionics", u32),
-        ("comm_1", f64), ("comm_2", f64), ("nav_1", f64), ("nav_2", f64),
-        ("wind_speed_kt", f64), ("wind_dir_deg", f64), ("turbulence_norm", f64),
-        ("temp_c", f64), ("press_inhg", f64), ("hground", f64), ("magvar", f64),
-        ("icing", u32), ("speedup", u32), ("freeze", u32),
-        ("reserved", u32 * 25),
+        *FGNetFDM._fields_[:[n for n, _ in FGNetFDM._fields_].index("fuel_quantity") + 1],
+        ("tank_selected", u32 * 4), ("capacity_m3", f64 * 4), ("unusable_m3", f64 * 4),
+        ("density_kgpm3", f64 * 4), ("level_m3", f64 * 4),
+        *FGNetFDM._fields_[[n for n, _ in FGNetFDM._fields_].index("num_wheels"):],
     ]
+
+
+# ----------------------------------------------------------------- the generic protocol
+
+
+class GenericInput:
+    """A FlightGear generic-protocol ``<input>`` applied as FlightGear's
+    ``FGGeneric`` does (``src/Network/generic.cxx``, read from its source, not from
+    loader-rt): ``binary_mode``, ``byte_order`` (default network), one chunk per
+    ``<chunk>`` (``type`` int/bool/float/double/byte/word, default int), the record
+    length the sum of the chunk sizes; a datagram of another length is not applied;
+    each value becomes ``offset + factor * value``, clipped to ``[min, max]`` when
+    ``max > min``, written to ``node``. Only binary input is needed here."""
+
+    SIZES = {"bool": ("?", 1), "boolean": ("?", 1), "float": ("f", 4), "double": ("d", 8),
+             "byte": ("b", 1), "word": ("h", 2), "int": ("i", 4), "fixed": ("i", 4)}
+
+    def __init__(self, path: str) -> None:
+        import xml.etree.ElementTree as ET
+
+        root = ET.parse(path).getroot()
+        inp = root.find("generic/input")
+        assert inp is not None, f"{path}: no generic/input"
+        assert (inp.findtext("binary_mode") or "").strip() == "true", "binary protocol expected"
+        order = (inp.findtext("byte_order") or "network").strip()
+        self.endian = ">" if order == "network" else "="
+        self.chunks = []
+        for chunk in inp.findall("chunk"):
+            kind = (chunk.findtext("type") or "int").strip()
+            code, _ = self.SIZES.get(kind, ("i", 4))
+            self.chunks.append({
+                "node": (chunk.findtext("node") or "/null").strip(), "code": code,
+                "kind": kind, "offset": float(chunk.findtext("offset") or 0.0),
+                "factor": float(chunk.findtext("factor") or 1.0),
+                "min": float(chunk.findtext("min") or 0.0),
+                "max": float(chunk.findtext("max") or 0.0)})
+        self.record_length = sum(self.SIZES.get(c["kind"], ("i", 4))[1] for c in self.chunks)
+        self.struct = struct.Struct(self.endian + "".join(c["code"] for c in self.chunks))
+
+    def apply(self, data: bytes, props: dict[str, float]) -> bool:
+        """Write one record into ``props``; False (nothing written) for a wrong length."""
+        if len(data) != self.record_length:
+            return False
+        for c, raw in zip(self.chunks, self.struct.unpack(data), strict=True):
+            v = float(raw) / 65536.0 if c["kind"] == "fixed" else float(raw)
+            value = c["offset"] + c["factor"] * v
+            if c["max"] > c["min"]:
+                value = min(max(value, c["min"]), c["max"])
+            props[c["node"]] = value
+        return True
+
+
+def flightgear_properties() -> dict[str, float]:
+    """A cockpit as FlightGear's property tree holds it in flight: engines running,
+    fuel on, electrics on, gear up, sea-level pressure, real time (what a native
+    controls packet full of zeros would have destroyed)."""
+    props = {
+        "/controls/flight/elevator": 0.0, "/controls/flight/aileron": 0.0,
+        "/controls/flight/rudder": 0.0, "/controls/flight/elevator-trim": -0.12,
+        "/controls/flight/aileron-trim": 0.01, "/controls/flight/rudder-trim": -0.02,
+        "/controls/flight/flaps": 0.0, "/controls/flight/speedbrake": 0.0,
+        "/controls/gear/gear-down": 0.0, "/controls/gear/brake-parking": 0.0,
+        "/controls/electric/battery-switch": 1.0, "/controls/switches/master-avionics": 1.0,
+        "/environment/pressure-sea-level-inhg": 29.92, "/sim/speed-up": 1.0,
+        "/sim/freeze/master": 0.0,
+    }
+    for e in range(2):
+        props.update({f"/controls/engines/engine[{e}]/throttle": 0.85,
+                      f"/controls/engines/engine[{e}]/mixture": 1.0,
+                      f"/controls/engines/engine[{e}]/magnetos": 3.0,
+                      f"/controls/electric/engine[{e}]/generator": 1.0,
+                      f"/controls/fuel/tank[{e}]/fuel_selector": 1.0,
+                      f"/controls/engines/engine[{e}]/feed_tank": float(e)})
+    return props

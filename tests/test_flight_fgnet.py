@@ -1,7 +1,8 @@
-"""FlightGear native packets (loader_rt.flight.fgnet) against the ctypes
-transcription of the C headers (tests/fg_reference.py): every offset and size,
-values packed by ctypes and read by us and the other way round, and the
-rejection of short, oversize, wrong-version and non-finite datagrams."""
+"""FlightGear's FDM packet (loader_rt.flight.fgnet), v24 and v25, against the
+ctypes transcription of the C header (tests/fg_reference.py): every offset and
+size, values packed by ctypes and read by us and the other way round, each
+datagram decoded by the layout its version names, and the rejection of short,
+oversize, unknown-version and non-finite datagrams."""
 
 from __future__ import annotations
 
@@ -10,31 +11,31 @@ import math
 import struct
 
 import pytest
-from fg_reference import FGNetCtrls, FGNetFDM
+from fg_reference import FGNetFDM, FGNetFDM25
 from hypothesis import given
 from hypothesis import strategies as st
 
 from loader_rt.flight import fgnet
-from loader_rt.flight.fgnet import CtrlsBuilder, FdmSample, Reject, build_fdm, decode_fdm
+from loader_rt.flight.fgnet import FdmSample, Reject, build_fdm, decode_fdm, packet_version
 
 G_FT = 9.80665 / 0.3048
 
 
 @pytest.mark.parametrize(("layout", "ref", "size"), [
-    (fgnet.FDM_V24_LAYOUT, FGNetFDM, 408), (fgnet.CTRLS_V27_LAYOUT, FGNetCtrls, 744),
-], ids=["fdm-v24", "ctrls-v27"])
+    (fgnet.FDM_V24_LAYOUT, FGNetFDM, 408), (fgnet.FDM_V25_LAYOUT, FGNetFDM25, 552),
+], ids=["fdm-v24", "fdm-v25"])
 def test_layout_matches_the_c_header(layout, ref, size: int) -> None:
     assert ctypes.sizeof(ref) == size
     assert fgnet.make_struct(layout).sizeof() == size
     ours = fgnet.offsets(layout)
     for name, *_ in ref._fields_:
         assert ours[name] == getattr(ref, name).offset, name
-    assert set(ours) - {n for n, *_ in ref._fields_} <= {"_pad0", "_pad1", "_pad2"}
+    assert set(ours) == {n for n, *_ in ref._fields_}
 
 
-def _fdm(**values) -> bytes:
-    p = FGNetFDM()
-    p.version = 24
+def _fdm(version: int = 24, **values) -> bytes:
+    p = FGNetFDM() if version == 24 else FGNetFDM25()
+    p.version = version
     for k, v in values.items():
         if isinstance(v, list):
             getattr(p, k)[:] = v
@@ -68,23 +69,19 @@ def test_our_builder_is_read_back_by_ctypes() -> None:
         build_fdm(no_such_field=1.0)
 
 
-@given(st.floats(-1, 1), st.floats(-1, 1), st.floats(-1, 1), st.floats(-1, 1))
-def test_controls_packets_read_by_ctypes(ail: float, elev: float, rud: float, trim: float) -> None:
-    data = CtrlsBuilder().build(aileron=ail, elevator=elev, rudder=rud, elevator_trim=trim)
-    assert len(data) == ctypes.sizeof(FGNetCtrls)
-    c = FGNetCtrls.from_buffer_copy(data)
-    assert (c.version, c.aileron, c.elevator, c.rudder, c.elevator_trim) == (
-        27, ail, elev, rud, trim)
-    assert (c.flaps, c.throttle[0], c.freeze) == (0.0, 0.0, 0)
-    # and construct's own parse of the whole packet agrees
-    assert fgnet.decode_ctrls(data).elevator == elev
-
-
-def test_a_builder_reused_carries_no_stale_values() -> None:
-    b = CtrlsBuilder()
-    b.build(elevator=0.5, rudder=0.3)
-    c = FGNetCtrls.from_buffer_copy(b.build(elevator=-0.1))
-    assert (c.elevator, c.rudder) == (-0.1, 0.0)
+@pytest.mark.parametrize("version", [24, 25])
+def test_each_version_is_read_by_its_own_layout(version: int) -> None:
+    data = _fdm(version, A_Z_pilot=-1.5 * G_FT, vcas=350.0, altitude=1000.0,
+                elevator_trim_tab=0.0625, num_wheels=3, wow=[0, 0, 1])
+    assert len(data) == {24: 408, 25: 552}[version] and packet_version(data) == version
+    s = decode_fdm(data)
+    assert isinstance(s, FdmSample) and s.version == version
+    assert (s.n_z_g, s.altitude_m, s.pitch_trim_norm, s.on_ground) == (
+        pytest.approx(1.5, rel=1e-6), 1000.0, 0.0625, True)
+    assert s.calibrated_airspeed_m_per_s == pytest.approx(350 * 1852 / 3600, rel=1e-6)
+    ref = (FGNetFDM if version == 24 else FGNetFDM25).from_buffer_copy(
+        build_fdm(version, vcas=123.0, wow=[1, 0, 0]))
+    assert (ref.version, ref.vcas, list(ref.wow)) == (version, 123.0, [1, 0, 0])
 
 
 GOOD = _fdm(vcas=300.0, A_Z_pilot=-G_FT)
@@ -96,13 +93,17 @@ GOOD = _fdm(vcas=300.0, A_Z_pilot=-G_FT)
     (GOOD[:200], Reject.SHORT),
     (GOOD + b"\x00", Reject.OVERSIZE),
     (GOOD * 2, Reject.OVERSIZE),
-    (struct.pack(">I", 25) + GOOD[4:], Reject.VERSION),
-    (struct.pack(">I", 27) + bytes(740), Reject.VERSION),  # a controls packet on the FDM port
+    (struct.pack(">I", 25) + GOOD[4:], Reject.SHORT),  # v25 is longer than v24
+    (_fdm(25, vcas=1.0)[:408], Reject.SHORT),
+    (struct.pack(">I", 24) + _fdm(25)[4:], Reject.OVERSIZE),
+    (struct.pack(">I", 26) + GOOD[4:], Reject.VERSION),
+    (struct.pack(">I", 27) + bytes(740), Reject.VERSION),  # a native controls packet
     (_fdm(vcas=math.nan), Reject.NONFINITE),
     (_fdm(A_Z_pilot=math.inf), Reject.NONFINITE),
     (_fdm(altitude=-math.inf), Reject.NONFINITE),
     (_fdm(rpm=[0.0, 0.0, math.nan, 0.0]), Reject.NONFINITE),
-], ids=["empty", "2-bytes", "truncated", "one-extra", "double", "v25", "ctrls",
+], ids=["empty", "2-bytes", "truncated", "one-extra", "double", "v25-word-v24-body",
+          "v25-truncated", "v24-word-v25-body", "v26", "ctrls",
         "nan-vcas", "inf-az", "inf-alt", "nan-array"])
 def test_bad_datagrams_are_rejected_with_a_reason(data: bytes, reason: Reject) -> None:
     assert decode_fdm(data) is reason

@@ -8,6 +8,9 @@ Per frame and axis, from the model's :class:`~loader_rt.flight.model.FlightState
    values stand;
 2. the bob weight (``loader_rt.flight.bobweight``) gives its fast and trim
    parts from the state's ``n_z``;
+   Its 1-g/trim reference is the state's ``trim_n_z_g`` once the model knows
+   it (a link measures it from the simulator's settled data, again after a
+   restart);
 3. everything is blended toward the profile's static feel by the state's
    ``feel_blend`` (1 = flight-driven, 0 = static, no bob weight): the UDP
    link's fade when data is lost, so the force never steps.
@@ -24,7 +27,7 @@ import math
 from dataclasses import dataclass
 
 from loader_rt.feel.schedule import FeelSchedule, evaluate
-from loader_rt.flight.bobweight import BobState, bob_weight
+from loader_rt.flight.bobweight import BobState, bob_weight, initial_bob_state
 from loader_rt.flight.config import BobWeightMode
 from loader_rt.flight.fade import blend
 from loader_rt.flight.model import FlightState
@@ -79,6 +82,11 @@ def flight_feel(
             brk = blend(feel.breakout_n, static.breakout_n, b)
         if feel.damping_n_s_per_m is not None:
             damp = blend(feel.damping_n_s_per_m, static.damping_n_s_per_m, b)
+    trim = state.trim_n_z_g
+    if math.isfinite(trim) and trim != memory.n_trim_g:
+        # the simulator's trimmed condition is known (or changed: a restart): the
+        # bob weight's reference follows it (a link is faded while it measures)
+        memory = initial_bob_state(trim)
     memory, bob = bob_weight(mode, static.bob_weight_n_per_g, state.n_z_g, memory,
                              period_s=period_s, trim_follow_s=trim_follow_s)
     return memory, FlightFeel(

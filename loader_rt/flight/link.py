@@ -126,8 +126,6 @@ class TrimTracker:
             return
         s = self._samples
         s.append((t_s, n_z_g, pitch_trim_norm))
-        while s and s[0][0] < t_s - self.window_s:
-            s.popleft()
         if max(v[1] for v in s) - min(v[1] for v in s) > self.tolerance_g:
             s.clear()  # not settled: the window starts again from this sample
             s.append((t_s, n_z_g, pitch_trim_norm))

@@ -522,7 +522,7 @@ class Daemon:
 
         cfg, model = self.options.flight, self.flight
         assert cfg is not None and model is not None
-        trim = getattr(model, "trim_state", None) or model.state
+        trim = model.trim_state  # a link: measured from the simulator's settled data
         nz = loop.flight_trace.position_m  # (time, n_z, q) rows: n_z is the second
         pitch = loop.axes.get(Axis.PITCH)
         after = self.step_time_s if self.step_time_s is not None else 0.0
@@ -538,7 +538,8 @@ class Daemon:
             nz_after, force = nz_after[:n_keep], force[:n_keep]
         block = aircraft_block(
             aircraft=cfg.aircraft, altitude_ft=cfg.altitude_ft, airspeed_kts=cfg.airspeed_kts,
-            trim_n_z_g=trim.n_z_g, pitch_trim_norm=trim.pitch_trim_norm, n_z_g=nz_after,
+            trim_n_z_g=trim.n_z_g if trim is not None else None,
+            pitch_trim_norm=trim.pitch_trim_norm if trim is not None else None, n_z_g=nz_after,
             stick_force_n=force, frame_cost_us=loop.flight_cost.summary_us(), link=cfg.link)
         block["counters"] = model.counters()
         rate = getattr(model, "packet_rate_hz", None)

@@ -65,6 +65,7 @@ from loader_rt.feel.supervision import (
 from loader_rt.flight.bobweight import BobState, initial_bob_state
 from loader_rt.flight.config import BobWeightMode, FlightConfig
 from loader_rt.flight.feel_input import StaticFeel, flight_feel
+from loader_rt.flight.link import LinkEventKind
 from loader_rt.flight.model import ControlInput, Controls, FlightModel, FlightState
 from loader_rt.messages import (
     Axis,
@@ -112,7 +113,7 @@ class LoopEvent:
     """One event, stamped with the loop's clock (typed; text is for the view)."""
 
     t_s: float
-    kind: EventKind | LoopEventKind
+    kind: EventKind | LoopEventKind | LinkEventKind
     axis: Axis | None = None
     detail: str = ""
 
@@ -140,10 +141,10 @@ class EventLog:
     def __len__(self) -> int:
         return len(self._events)
 
-    def kinds(self) -> list[EventKind | LoopEventKind]:
+    def kinds(self) -> list[EventKind | LoopEventKind | LinkEventKind]:
         return [e.kind for e in self._events]
 
-    def first(self, kind: EventKind | LoopEventKind) -> LoopEvent | None:
+    def first(self, kind: EventKind | LoopEventKind | LinkEventKind) -> LoopEvent | None:
         return next((e for e in self._events if e.kind is kind), None)
 
 
@@ -653,6 +654,8 @@ class FeelLoop:
         self.flight_cost.record_s(time.perf_counter() - t0)
         self.flight_state = fs
         self.flight_trace.add(now, fs.n_z_g, fs.dynamic_pressure_pa)
+        for ev in self.flight.take_events():  # link lost/faded/back/implausible ...
+            self.events.add(LoopEvent(ev.t_s, ev.kind, None, ev.detail))
         cfg = self.flight_config
         for rt in self.axes.values():
             mapping = cfg.mapping(rt.axis) if cfg is not None else None
