@@ -23,11 +23,13 @@ from loader_rt.config import load_profile
 from loader_rt.feel.schedule import evaluate
 from loader_rt.feel.supervision import FAULTS
 from loader_rt.flight.config import flight_config_from_dict
+from loader_rt.flight.generic import shipped_file
 from loader_rt.messages import Axis, CommandMode
 from loader_rt.runtime.daemon import Daemon, RunOptions
 from loader_rt.runtime.loop import LoopEventKind
 
 PEER = Path(__file__).with_name("fg_peer.py")
+PROTOCOL = str(shipped_file(("elevator",), False))
 T38 = load_profile("t38-pitch")
 FLIGHT = flight_config_from_dict(dict(T38.flight))
 
@@ -149,7 +151,7 @@ def _free_udp_ports(n: int) -> list[int]:
 def test_udp_link_to_a_jsbsim_process_matches_embedded_then_fades_when_it_dies() -> None:
     fdm, ctrls = _free_udp_ports(2)
     peer = subprocess.Popen([sys.executable, str(PEER), "T38", "10000", "300", str(fdm),
-                             str(ctrls), str(1 / 128), "60"],
+                             str(ctrls), str(1 / 128), "60", PROTOCOL],
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     link = dataclasses.replace(FLIGHT, link=f"fg:127.0.0.1:{fdm}:{ctrls}")
     daemon = Daemon(T38, RunOptions(sim=True, simulated_clock=False, flight=link,
@@ -174,6 +176,8 @@ def test_udp_link_to_a_jsbsim_process_matches_embedded_then_fades_when_it_dies()
     ac = summary["aircraft"]
     assert ac["link"].startswith("fg:") and ac["packet_rate_hz"] > 50
     assert ac["counters"]["stale_frames"] > 0 and ac["counters"]["fades"] >= 1
+    kinds = [e["kind"] for e in summary["events"]]
+    assert "link_lost" in kinds and "link_faded" in kinds  # typed events, in the summary
     # no force step from the fade: the commanded force moves smoothly, frame to frame
     loop = daemon.loop
     assert loop is not None
@@ -189,3 +193,29 @@ def test_udp_link_to_a_jsbsim_process_matches_embedded_then_fades_when_it_dies()
     # the same scenario embedded: n_z peak within 5 % over the part before the kill
     _, embedded = _run(duration_s=2.0, pilot="step:20")
     assert ac["n_z_peak_g"] == pytest.approx(embedded["aircraft"]["n_z_peak_g"], rel=0.05)
+
+
+@pytest.mark.timeout(90)
+def test_external_aircraft_block_gives_the_embedded_stick_force_per_g() -> None:
+    """The aircraft block of a run over the FlightGear link measures the trim from
+    the simulator's settled data (not the last packet): stick force per g within
+    5 % of the embedded model's for the same aircraft, condition and pull."""
+    fdm, ctrls = _free_udp_ports(2)
+    peer = subprocess.Popen([sys.executable, str(PEER), "T38", "10000", "300", str(fdm),
+                             str(ctrls), str(1 / 128), "60", PROTOCOL],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    link = dataclasses.replace(FLIGHT, link=f"fg:127.0.0.1:{fdm}:{ctrls}")
+    daemon = Daemon(T38, RunOptions(sim=True, simulated_clock=False, flight=link,
+                                    duration_s=5.0, pilot="step:20"), say=lambda text: None)
+    try:
+        summary = asyncio.run(daemon.run())
+    finally:
+        peer.kill()
+        peer.wait()
+    _, embedded = _run(duration_s=5.0, pilot="step:20")
+    ac, emb = summary["aircraft"], embedded["aircraft"]
+    assert ac["trim"]["source"] == "measured" and emb["trim"]["source"] == "embedded"
+    assert ac["trim"]["n_z_g"] == pytest.approx(emb["trim"]["n_z_g"], abs=5e-3)
+    assert ac["trim"]["pitch_trim_norm"] == pytest.approx(emb["trim"]["pitch_trim_norm"], rel=1e-3)
+    assert 20.0 < emb["stick_force_per_g_n"] < 200.0
+    assert ac["stick_force_per_g_n"] == pytest.approx(emb["stick_force_per_g_n"], rel=0.05)
