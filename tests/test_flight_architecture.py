@@ -30,7 +30,12 @@ MODULES = sorted(FLIGHT.glob("*.py"))
 
 def test_the_package_exists_with_its_modules() -> None:
     names = {p.stem for p in MODULES}
-    assert {"model", "config", "jsbsim_model", "fgnet", "udp", "bobweight", "fade"} <= names
+    assert {"model", "config", "jsbsim_model", "fgnet", "generic", "flightgear", "xplane",
+            "link", "plausibility", "udp", "bobweight", "fade"} <= names
+
+
+def test_the_protocol_files_ship_with_the_package() -> None:
+    assert sorted(p.name for p in (FLIGHT / "protocol").glob("*.xml"))
 
 
 @pytest.mark.parametrize("path", [p for p in MODULES if p.stem != "udp"], ids=lambda p: p.name)

@@ -27,9 +27,14 @@ aircraft = "T38"
 altitude_ft = 15000.0
 airspeed_kts = 320
 link = "fg:127.0.0.1:5500:5501"
+owns_trim = true
 bob_weight = "manoeuvre"
 trim_follow_s = 20.0
 stale_after_frames = 4
+
+[flight.plausibility]
+n_z_max_g = 8.0
+n_z_rate_g_per_s = 12.0
 
 [flight.axes.pitch]
 control = "elevator"
@@ -53,6 +58,9 @@ def test_the_documented_example_parses() -> None:
     assert cfg.airspeed_m_per_s == pytest.approx(320 * 1852 / 3600)
     assert cfg.bob_weight is BobWeightMode.MANOEUVRE and cfg.trim_follow_s == 20.0
     assert cfg.link_spec == LinkSpec("fg", "127.0.0.1", 5500, 5501)
+    assert cfg.owns_trim and cfg.controls == ("elevator", "aileron")
+    assert (cfg.plausibility.n_z_max_g, cfg.plausibility.n_z_rate_g_per_s,
+            cfg.plausibility.n_z_min_g) == (8.0, 12.0, -5.0)
     pitch, roll = cfg.mapping(Axis.PITCH), cfg.mapping(Axis.ROLL)
     assert pitch is not None and roll is not None and cfg.mapping(Axis.YAW) is None
     assert (pitch.control, pitch.travel_m, pitch.sign) == ("elevator", 0.12, -1)
@@ -99,7 +107,16 @@ def test_non_finite_stick_commands_neutral() -> None:
     ("embedded", None),
     ("fg:127.0.0.1:5500:5501", LinkSpec("fg", "127.0.0.1", 5500, 5501)),
     (" fg:10.0.0.2:1:65535 ", LinkSpec("fg", "10.0.0.2", 1, 65535)),
-], ids=["embedded", "loopback", "bounds"])
+    ("fg:localhost:5500:5501", LinkSpec("fg", "localhost", 5500, 5501)),
+    ("fg:sim-1.example.org:5500:5501", LinkSpec("fg", "sim-1.example.org", 5500, 5501)),
+    ("fg:::1:5500:5501", LinkSpec("fg", "::1", 5500, 5501)),
+    ("fg:[::1]:5500:5501", LinkSpec("fg", "::1", 5500, 5501)),
+    ("fg:[fe80::1]:5500:5501", LinkSpec("fg", "fe80::1", 5500, 5501)),
+    ("xplane:127.0.0.1:49000", LinkSpec("xplane", "127.0.0.1", 0, 49000)),
+    ("xplane:[::1]:49000", LinkSpec("xplane", "::1", 0, 49000)),
+    ("xplane:cockpit:49000", LinkSpec("xplane", "cockpit", 0, 49000)),
+], ids=["embedded", "loopback", "bounds", "localhost", "fqdn", "ipv6-bare", "ipv6",
+        "ipv6-link-local", "xplane", "xplane-ipv6", "xplane-name"])
 def test_link_specs(text: str, expected: LinkSpec | None) -> None:
     assert parse_link_spec(text) == expected
     if expected is not None:
@@ -108,9 +125,13 @@ def test_link_specs(text: str, expected: LinkSpec | None) -> None:
 
 @pytest.mark.parametrize(("text", "needle"), [
     ("fg:127.0.0.1:5500", "fg:HOST"), ("udp:127.0.0.1:1:2", "fg:HOST"),
-    ("fg:localhost:1:2", "IPv4"), ("fg:127.0.0.1:x:2", "FDM_PORT"),
+    ("fg:bad_host:1:2", "host name"), ("fg:-x:1:2", "host name"),
+    ("fg:127.0.0.1:x:2", "FDM_PORT"),
     ("fg:127.0.0.1:1:0", "CTRLS_PORT"), ("fg:127.0.0.1:70000:2", "FDM_PORT"),
-], ids=["parts", "scheme", "hostname", "port-text", "port-zero", "port-big"])
+    ("xplane:127.0.0.1", "xplane:HOST:PORT"), ("xplane:127.0.0.1:0", "PORT"),
+    ("fg::1:2", "fg:HOST"),
+], ids=["parts", "scheme", "underscore", "leading-dash", "port-text", "port-zero",
+        "port-big", "xplane-parts", "xplane-port", "empty-host"])
 def test_bad_link_specs_are_one_line_errors(text: str, needle: str) -> None:
     with pytest.raises(ConfigError, match=needle) as info:
         parse_link_spec(text, key="--flight")
@@ -128,6 +149,15 @@ def test_bad_link_specs_are_one_line_errors(text: str, needle: str) -> None:
     ({"stale_after_frames": 2.5}, "flight.stale_after_frames"),
     ({"fade_s": 0}, "flight.fade_s"),
     ({"link": "fg:nowhere"}, "flight.link"),
+    ({"owns_trim": "yes"}, "flight.owns_trim"),
+    ({"owns_trim": True, "axes": {"roll": {}}}, "flight.owns_trim needs"),
+    ({"rref_rate_hz": 0}, "flight.rref_rate_hz"),
+    ({"plausibility": {"n_z_max_g": 0.5}}, "1 g must lie"),
+    ({"plausibility": {"n_z_rate_g_per_s": -1}}, "flight.plausibility.n_z_rate_g_per_s"),
+    ({"plausibility": {"reject_run": 0}}, "flight.plausibility.reject_run"),
+    ({"plausibility": {"altitude_min_m": 10.0, "altitude_max_m": 5.0}}, "altitude_min_m"),
+    ({"plausibility": {"max_g": 9}}, "flight.plausibility: unknown key 'max_g'"),
+    ({"plausibility": 3}, "flight.plausibility must be a table"),
     ({"wings": 2}, "unknown key 'wings'"),
     ({"axes": {"pitch": {"control": "flaps"}}}, "flight.axes.pitch.control"),
     ({"axes": {"pitch": {"travel_m": 0}}}, "flight.axes.pitch.travel_m"),
