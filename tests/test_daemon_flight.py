@@ -219,3 +219,30 @@ def test_external_aircraft_block_gives_the_embedded_stick_force_per_g() -> None:
     assert ac["trim"]["pitch_trim_norm"] == pytest.approx(emb["trim"]["pitch_trim_norm"], rel=1e-3)
     assert 20.0 < emb["stick_force_per_g_n"] < 200.0
     assert ac["stick_force_per_g_n"] == pytest.approx(emb["stick_force_per_g_n"], rel=0.05)
+
+
+@pytest.mark.timeout(60)
+def test_plot_on_a_real_clock_draws_the_run(tmp_path: Path,
+                                            capsys: pytest.CaptureFixture[str]) -> None:
+    png = tmp_path / "real.png"
+    assert main(["run", "--sim", "--clock", "real", "--aircraft", "T38", "--duration", "1.5",
+                 "--input", "step:20", "--json", "--plot", str(png)]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["clock"] == "real" and out["outcome"] == "completed"
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 10_000
+
+
+@pytest.mark.parametrize(("argv", "text"), [
+    (["--plot", "/nonexistent-dir/run.png"], "cannot write into '/nonexistent-dir'"),
+    (["--plot", "run.svg"], "FILE.png"),
+    (["--flight", "fg:127.0.0.1:5500:5501", "--clock", "simulated"], "use --clock real"),
+    (["--flight", "xplane:127.0.0.1:49000"], "use --clock real"),  # --sim: simulated default
+    (["--flight", "fg:bad_host:1:2"], "HOST must be an IP address or a host name"),
+], ids=["plot-dir", "plot-suffix", "link-simulated", "xplane-simulated", "bad-host"])
+def test_refused_before_anything_engages(argv: list[str], text: str,
+                                         capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["run", "--sim", "--duration", "1", *argv]) == 2
+    captured = capsys.readouterr()
+    err = captured.err.strip()
+    assert len(err.splitlines()) == 1 and text in err and "Traceback" not in err
+    assert captured.out == ""  # no summary: nothing ran

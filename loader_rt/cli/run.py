@@ -77,8 +77,11 @@ def register(sub: Any) -> None:
     fl.add_argument("--airspeed-kts", type=positive_float("--airspeed-kts"), default=None,
                     help="initial calibrated airspeed of the trimmed condition, kt")
     fl.add_argument("--flight", default=None, metavar="SPEC",
-                    help="embedded (JSBSim in-process) or fg:HOST:FDM_PORT:CTRLS_PORT "
-                         "(FlightGear native FDM in, controls out, over UDP)")
+                    help="embedded (JSBSim in-process); fg:HOST:FDM_PORT:CTRLS_PORT "
+                         "(FlightGear: native FDM v24/v25 in, generic-protocol controls out, "
+                         "only the owned flight controls; see the README); or "
+                         "xplane:HOST:PORT (X-Plane 11/12 UDP: RREF in, DREF out). HOST: "
+                         "IPv4, IPv6 ([::1]) or a host name")
     fl.add_argument("--bob-weight", choices=("total", "manoeuvre"), default=None,
                     help="bob weight from the model's total n_z (Fig. 7(a)) or its manoeuvre "
                          "part with the 1-g/trim part as a trim force (Fig. 7(b))")
@@ -191,10 +194,10 @@ def options_from(args: argparse.Namespace, profile: Profile | None = None) -> Ru
     if args.log is not None:
         check_log_path(args.log, force=getattr(args, "force", False))
     simulated = args.sim and (args.clock or "simulated") == "simulated"
-    if args.plot is not None and not args.sim:
-        raise ConfigError("--plot draws the simulated run: it needs --sim")
-    if args.plot is not None and args.plot.suffix.lower() != ".png":
-        raise ConfigError(f"--plot writes a PNG: give a FILE.png, got {str(args.plot)!r}")
+    if args.plot is not None:
+        from loader_rt.runtime.plot import check_plot
+
+        check_plot(args.plot, sim=args.sim, duration_given=args.duration is not None)
     duration = args.duration if args.duration is not None else (3.0 if args.sim else None)
     return RunOptions(
         sim=args.sim,
@@ -272,6 +275,9 @@ def main(args: argparse.Namespace) -> int:
 
     profile = build_profile(args)
     options = dataclasses.replace(options_from(args, profile), flight=flight_from(args, profile))
+    if options.simulated_clock and options.flight is not None and options.flight.link_spec:
+        raise ConfigError(f"--flight {options.flight.link}: an external simulator runs in "
+                          "real time: use --clock real")
     # a daemon on an in-process bus of its own would wait for a loader that cannot exist
     require_named_bus(args, "run", default_named=args.sim or (
         args.config is not None and profile.bus.interface != "virtual"))
