@@ -249,7 +249,7 @@ class Daemon:
             instance,
             loop=lambda: self.loop,
             stats=lambda: self.scheduler.stats if self.scheduler is not None else None,
-            log=lambda: self._writer, tally=self._tally,
+            log=lambda: self._writer, tally=self._tally, flight=lambda: self.flight,
             bitrate_bps=profile.bus.bitrate,
             info={"profile": profile.name,
                   "clock": "simulated" if self.options.simulated_clock else "real"})

@@ -60,6 +60,7 @@ from prometheus_client.utils import floatToGoString
 
 from loader_rt.codec import frame_bits
 from loader_rt.feel.supervision import Phase
+from loader_rt.flight.link_metrics import link_families
 from loader_rt.messages import LoaderState
 from loader_rt.runtime.metrics import BusTally
 from loader_rt.runtime.timing import FrameStats, LatencyHistogram
@@ -68,6 +69,7 @@ if TYPE_CHECKING:
     from prometheus_client.metrics_core import Metric
 
     from loader_rt.bus import LogWriter
+    from loader_rt.flight.model import FlightModel
     from loader_rt.plant.node import VirtualLoader
     from loader_rt.runtime.loop import FeelLoop
 
@@ -239,13 +241,18 @@ class DaemonCollector(Collector):
         The bus's nominal bit rate.
     info
         Constant labels of the ``loader_rt_build`` info metric (profile, clock ...).
+    flight
+        Returns the flight model (None: none, or not open yet): its link's families
+        (``loader_rt.flight.link_metrics``).
     """
 
     def __init__(self, instance: str, *, loop: Callable[[], FeelLoop | None],
                  stats: Callable[[], FrameStats | None], log: Callable[[], LogWriter | None],
-                 tally: BusTally, bitrate_bps: float, info: dict[str, str] | None = None) -> None:
+                 tally: BusTally, bitrate_bps: float, info: dict[str, str] | None = None,
+                 flight: Callable[[], FlightModel | None] | None = None) -> None:
         self.instance = instance
         self._loop, self._stats, self._log = loop, stats, log
+        self._flight = flight
         self.tally = tally
         self.bitrate_bps = float(bitrate_bps)
         self.info = dict(info or {})
@@ -267,6 +274,7 @@ class DaemonCollector(Collector):
             yield from self._loop_families(inst, loop)
         yield from bus_families("loader_rt", inst, self.tally, self.bitrate_bps)
         yield from self._log_families(inst, self._log())
+        yield from link_families(inst, self._flight() if self._flight is not None else None)
 
     def _loop_families(self, inst: str, loop: FeelLoop) -> Iterator[Metric]:
         lab = ["instance"]
