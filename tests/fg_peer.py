@@ -66,7 +66,7 @@ def main() -> None:
     props = flightgear_properties()
     applied = {"records": 0, "wrong_length": 0}
 
-    def stop(signum, frame):  # noqa: ARG001
+    def stop(signum, frame):
         if dump:
             with open(dump + ".tmp", "w") as f:
                 json.dump({"props": props, **applied}, f)

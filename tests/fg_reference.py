@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import ctypes as C
 import struct
+from typing import ClassVar
 
 u32, i32, f32, f64 = C.c_uint32, C.c_int32, C.c_float, C.c_double
 
@@ -61,7 +62,7 @@ class GenericInput:
     each value becomes ``offset + factor * value``, clipped to ``[min, max]`` when
     ``max > min``, written to ``node``. Only binary input is needed here."""
 
-    SIZES = {"bool": ("?", 1), "boolean": ("?", 1), "float": ("f", 4), "double": ("d", 8),
+    SIZES: ClassVar[dict[str, tuple[str, int]]] = {"bool": ("?", 1), "boolean": ("?", 1), "float": ("f", 4), "double": ("d", 8),
              "byte": ("b", 1), "word": ("h", 2), "int": ("i", 4), "fixed": ("i", 4)}
 
     def __init__(self, path: str) -> None:

@@ -82,3 +82,25 @@ async def test_a_live_link_scraped() -> None:
         assert m[("loader_rt_flight_link_fades_total", inst)] == 0.0
     finally:
         model.close()
+
+
+@pytest.mark.asyncio
+async def test_promtool_accepts_the_link_families() -> None:
+    import shutil
+    import subprocess
+
+    promtool = shutil.which("promtool")
+    if promtool is None:
+        pytest.skip("promtool (Debian package prometheus) not installed")
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    model = await UdpFlightModel.open(FlightConfig(link=f"fg:127.0.0.1:{port}:9"), 0.01)
+    try:
+        text = generate_latest(_One(model))  # type: ignore[arg-type]
+    finally:
+        model.close()
+    done = subprocess.run([promtool, "check", "metrics"], input=text, capture_output=True,
+                          timeout=30, check=False)
+    assert done.returncode == 0, done.stdout.decode() + done.stderr.decode()

@@ -362,7 +362,7 @@ async def test_port_in_use_and_unknown_host_are_one_line(ports: list[int]) -> No
     text = str(info.value)
     assert "\n" not in text and str(ports[0]) in text and "in use" in text
     cfg = FlightConfig(link="fg:no-such-host.invalid:5500:5501")
-    with pytest.raises(FlightLinkError, match="cannot resolve host 'no-such-host.invalid'"):
+    with pytest.raises(FlightLinkError, match=r"cannot resolve host 'no-such-host\.invalid'"):
         await UdpFlightModel.open(cfg, 0.01)
 
 

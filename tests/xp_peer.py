@@ -113,7 +113,7 @@ def main() -> None:
             except BlockingIOError:
                 return
 
-    def stop(signum, frame):  # noqa: ARG001
+    def stop(signum, frame):
         drain()  # what arrived before the signal is part of the record
         with open(log_path + ".tmp", "w") as f:
             json.dump({"received": received, "drefs": drefs, "overridden": sorted(overridden)},

@@ -28,6 +28,7 @@ from loader_rt.config import BusConfig, Profile
 from loader_rt.errors import AnalysisError, BusClosedError, BusError, LogWriteError
 from loader_rt.flight.config import FlightConfig
 from loader_rt.flight.factory import open_flight_model
+from loader_rt.flight.link import LinkEventKind
 from loader_rt.flight.model import FlightModel
 from loader_rt.messages import Axis, CommandMode
 from loader_rt.plant.dynamics import PilotForce
@@ -167,6 +168,7 @@ class Daemon:
         self._fade_budget_s = profile.fade_out_s + 1.0
         self.summary: dict[str, Any] | None = None
         self._ready_sent = False
+        self._events_said = 0
         self._stop_deadline: float | None = None
         self._tally: BusTally | None = BusTally() if options.metrics is not None else None
 
@@ -384,6 +386,7 @@ class Daemon:
         status_every = max(1, round(1.0 / profile.period_s))
         watchdog_every = max(1, round(0.25 / profile.period_s))
         switch_at = options.switch_mode_at_s
+        link = options.flight is not None and options.flight.link_spec is not None
 
         def frame(tick: FrameTick) -> None:
             loop.frame(tick)
@@ -412,6 +415,8 @@ class Daemon:
                 self.notifier.watchdog()
             if n % status_every == 0:
                 self.notifier.status(self._status(loop))
+                if link:
+                    self._say_link_events(loop)
 
         try:
             stats = await scheduler.run(frame, stop=stop)
@@ -427,6 +432,19 @@ class Daemon:
             self.notifier.stopping()
         self.summary = self._summary(loop, stats, t_origin)
         return self.summary
+
+    def _say_link_events(self, loop: FeelLoop) -> None:
+        """The simulator link's events since the last call, as warnings on stderr
+        (lost, faded, implausible, version) or notes (back, restarted); once a second."""
+        total = len(loop.events) + loop.events.dropped
+        new = min(total - self._events_said, len(loop.events))
+        self._events_said = total
+        if new <= 0:
+            return
+        for e in list(loop.events)[-new:]:
+            if isinstance(e.kind, LinkEventKind):
+                quiet = e.kind in (LinkEventKind.LINK_BACK, LinkEventKind.LINK_RESTARTED)
+                self.say(("" if quiet else "warning: ") + e.text)
 
     def _on_signal(self, sig: int) -> None:
         """SIGINT, SIGTERM, SIGHUP: a clean stop (fade out, DISENGAGE, summary, exit 0).
