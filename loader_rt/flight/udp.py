@@ -37,6 +37,7 @@ import asyncio
 import collections
 import errno
 import ipaddress
+import math
 import socket
 from collections.abc import Callable, Mapping
 from typing import Any, Protocol
@@ -203,7 +204,7 @@ class UdpFlightModel:
 
     @pitch_trim_norm.setter
     def pitch_trim_norm(self, value: float) -> None:
-        if self.config.owns_trim and value == value and abs(value) != float("inf"):
+        if self.config.owns_trim and math.isfinite(value):
             self._trim = max(-1.0, min(1.0, value))
 
     @property
