@@ -85,7 +85,9 @@ def flight_feel(
     trim = state.trim_n_z_g
     if math.isfinite(trim) and trim != memory.n_trim_g:
         # the simulator's trimmed condition is known (or changed: a restart): the
-        # bob weight's reference follows it (a link is faded while it measures)
+        # bob weight's reference follows it. In manoeuvre mode that moves the force
+        # by K_b times the change of the trimmed n_z (hundredths of a g between two
+        # trimmed conditions: a fraction of a newton), once, in settled flight
         memory = initial_bob_state(trim)
     memory, bob = bob_weight(mode, static.bob_weight_n_per_g, state.n_z_g, memory,
                              period_s=period_s, trim_follow_s=trim_follow_s)
