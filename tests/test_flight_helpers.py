@@ -110,3 +110,16 @@ def test_at_sea_level_cas_is_true_airspeed() -> None:
     # impact pressure exceeds q by the compressibility term ~ q M^2 / 4
     m = v / 340.294
     assert impact_pressure_pa(v) == pytest.approx(0.5 * rho0 * v * v * (1 + m * m / 4), rel=2e-3)
+
+
+def test_a_suspect_link_is_stale_at_once_and_fades_without_a_step() -> None:
+    params = FadeParams(0.01, stale_after_frames=3, fade_after_s=0.25, fade_s=0.1)
+    h = LinkHealth()
+    blends = [h.blend]
+    for k in range(30):  # fresh data every frame, but implausible for the first 15
+        h = health_step(params, h, True, suspect=k < 15)
+        assert h.stale is (k < 15)
+        blends.append(h.blend)
+    assert blends[15] == 0.0  # faded within fade_s, not after fade_after_s
+    assert blends[-1] == 1.0  # and back once the data passes
+    assert max(abs(b - a) for a, b in itertools.pairwise(blends)) <= 1.5 * 0.01 / 0.1 + 1e-12
