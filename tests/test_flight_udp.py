@@ -174,9 +174,11 @@ async def test_controls_applied_as_flightgear_applies_them_touch_only_owned(
     records: list[bytes] = []
     try:
         with udp_socket() as tx, udp_socket("127.0.0.1", ports[1]) as rx:
-            for k in range(150):  # 1.5 s of steady data (trim settles after 1 s)
+            for k in range(150):  # 1.5 s of steady data: hands off 1.2 s (the trim
+                # settles after 1 s), then the stick moves
+                x = 1.0 if k >= 120 else 0.0
                 await paced(model, tx, ports[0], fdm_packet(n_z=0.99, trim=-0.0825),
-                            controls(0.03, k * 0.01, roll=-0.02, yaw=0.01))
+                            controls(0.03 * x, k * 0.01, roll=-0.02 * x, yaw=0.01 * x))
                 records += drain(rx)
             await asyncio.sleep(0.05)
             records += drain(rx)
@@ -374,3 +376,23 @@ async def test_factory_opens_embedded_or_link_and_releases_the_port(ports: list[
         await open_flight_model(cfg, 0.01, wait_s=0.05)
     with udp_socket("127.0.0.1", ports[0]):  # the failed open closed its endpoint
         pass
+
+
+@pytest.mark.asyncio
+async def test_a_steady_pull_is_not_taken_for_the_trim(ports: list[int]) -> None:
+    """Steady data with the stick held back is a manoeuvre, not trim: the trim is the
+    first steady stretch hands off (else the bob weight's reference would jump to the
+    pull's n_z and its force vanish in one frame)."""
+    cfg = FlightConfig(link=f"fg:127.0.0.1:{ports[0]}:{ports[1]}")
+    model = await UdpFlightModel.open(cfg, 0.01)
+    try:
+        with udp_socket() as tx:
+            for _ in range(150):  # 1.5 s at a steady 1.3 g, the stick held at 3 cm
+                await paced(model, tx, ports[0], fdm_packet(n_z=1.3), controls(0.03))
+            assert model.trim_state is None and math.isnan(model.state.trim_n_z_g)
+            for _ in range(120):  # hands off
+                await paced(model, tx, ports[0], fdm_packet(n_z=0.99), controls(0.001))
+            trim = model.trim_state
+            assert trim is not None and trim.n_z_g == pytest.approx(0.99, abs=1e-6)
+    finally:
+        model.close()

@@ -9,7 +9,9 @@ from loader_rt.flight.model import FlightModel
 async def open_flight_model(config: FlightConfig, period_s: float, *,
                             wait_s: float = 5.0, wait_packets: int = 8) -> FlightModel:
     """The embedded JSBSim model (trimmed), or the UDP link once the simulator has
-    sent ``wait_packets`` good packets within ``wait_s`` (before anything engages).
+    sent ``wait_packets`` good packets within ``wait_s`` and, for up to ``wait_s``
+    more, its trimmed condition has been measured (steady hands-off data: the bob
+    weight's 1-g reference is then known before anything engages).
 
     One-line errors: ``ConfigError`` (unknown aircraft, untrimmable condition,
     bad link), ``FlightLinkError`` (host unknown, port in use, no data).
@@ -21,6 +23,7 @@ async def open_flight_model(config: FlightConfig, period_s: float, *,
     model = await UdpFlightModel.open(config, period_s)
     try:
         await model.wait_for_packets(wait_packets, timeout_s=wait_s)
+        await model.wait_for_trim(timeout_s=wait_s)
     except BaseException:
         model.close()
         await model.wait_closed()

@@ -14,8 +14,8 @@ the feel uses. In between, one place for:
 - **trim** (:class:`TrimTracker`): the simulator's trim is *read*, never
   imposed: ``pitch_trim_norm`` is the newest sample's (the peer's own field),
   and the trimmed load factor is measured as the first settled stretch of
-  data after the link (re)starts, the bob weight's 1-g reference and the
-  summary's stick-force-per-g baseline;
+  data, hands off, after the link (re)starts: the bob weight's 1-g reference
+  and the summary's stick-force-per-g baseline;
 - **events** (:class:`LinkEvent`, bounded) for lost, faded, back,
   implausible, restarted and unknown versions; **counters** for the summary
   and the metrics.
@@ -100,9 +100,15 @@ class LinkState(enum.Enum):
     """Fading (or faded) to the static feel."""
 
 
+HANDS_OFF_NORM = 0.02
+"""The pitch command (normalised) below which the stick counts as at rest: trimmed
+flight is steady flight *hands off* (a held pull is steady too, and not trim)."""
+
+
 class TrimTracker:
     """The trimmed load factor: the mean ``n_z`` of the first ``window_s`` of data
-    whose spread stays within ``tolerance_g`` (bounded memory; times given)."""
+    whose spread stays within ``tolerance_g`` with the stick at rest all along
+    (bounded memory; times given)."""
 
     def __init__(self, window_s: float = 1.0, tolerance_g: float = 0.02,
                  capacity: int = 4096) -> None:
@@ -121,10 +127,14 @@ class TrimTracker:
         self._samples.clear()
         self.n_z_g = self.pitch_trim_norm = self.settled_at_s = None
 
-    def add(self, t_s: float, n_z_g: float, pitch_trim_norm: float) -> None:
+    def add(self, t_s: float, n_z_g: float, pitch_trim_norm: float, *,
+            hands_off: bool = True) -> None:
         if self.n_z_g is not None:
             return
         s = self._samples
+        if not hands_off:  # a manoeuvre, however steady, is not the trimmed condition
+            s.clear()
+            return
         s.append((t_s, n_z_g, pitch_trim_norm))
         if max(v[1] for v in s) - min(v[1] for v in s) > self.tolerance_g:
             s.clear()  # not settled: the window starts again from this sample
@@ -159,6 +169,8 @@ class LinkCore:
         self.state = LinkState.WAITING
         self.neutral_due = False
         """The fade just began: send neutral controls once (the endpoint clears it)."""
+        self.hands_off = True
+        """The stick is at rest (the endpoint sets it from the controls it sends)."""
         self._fading = False
         self._events: collections.deque[LinkEvent] = collections.deque(maxlen=EVENT_CAPACITY)
         self._last_implausible_event_s = -math.inf
@@ -204,7 +216,7 @@ class LinkCore:
         if self.first_at_s is None:
             self.first_at_s = t_s
         self.latest, self.latest_at_s, self.fresh = result, t_s, True
-        self.trim.add(t_s, result.n_z_g, result.pitch_trim_norm)
+        self.trim.add(t_s, result.n_z_g, result.pitch_trim_norm, hands_off=self.hands_off)
 
     # ------------------------------------------------------------------ frame
 

@@ -46,7 +46,14 @@ from loader_rt.errors import ConfigError
 from loader_rt.flight.config import FlightConfig, LinkSpec
 from loader_rt.flight.fade import LinkHealth
 from loader_rt.flight.flightgear import FlightGearWire
-from loader_rt.flight.link import LinkCore, LinkEvent, LinkSample, LinkState, WireReject
+from loader_rt.flight.link import (
+    HANDS_OFF_NORM,
+    LinkCore,
+    LinkEvent,
+    LinkSample,
+    LinkState,
+    WireReject,
+)
 from loader_rt.flight.model import Controls, FlightLinkError, FlightState
 from loader_rt.flight.xplane import XPlaneWire
 
@@ -233,6 +240,19 @@ class UdpFlightModel:
                 f"flight link {self.spec}: no {self.wire.data_name} data on UDP port "
                 f"{self.local_port} within {timeout_s:g} s ({self._seen()})") from None
 
+    async def wait_for_trim(self, timeout_s: float = 3.0) -> bool:
+        """Wait until the trimmed condition is measured (the simulator steady, hands
+        off: ``LinkCore``'s trim tracker); False after ``timeout_s`` (a simulator
+        manoeuvring at start: measured later, when it is steady hands off)."""
+        try:
+            async with asyncio.timeout(timeout_s):
+                while self.core.trim.n_z_g is None:
+                    self._endpoint.arrived.clear()
+                    await self._endpoint.arrived.wait()
+        except TimeoutError:
+            return False
+        return True
+
     def _seen(self) -> str:
         ep, core = self._endpoint.counts, self.core
         parts = [f"{ep['datagrams']} datagrams seen"]
@@ -261,6 +281,7 @@ class UdpFlightModel:
             for m in self.config.axes:
                 ci = controls.axes.get(m.axis)
                 surfaces[m.control] = m.command_norm(ci.position_m) if ci is not None else 0.0
+            core.hands_off = abs(surfaces.get("elevator", 0.0)) <= HANDS_OFF_NORM
             if not self.config.owns_trim or self._trim is not None:
                 self._send(self.wire.controls(surfaces, self._trim))
         silent_s = now - (core.latest_at_s if core.latest is not None else self._started_at_s)
