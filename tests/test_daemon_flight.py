@@ -214,6 +214,9 @@ def test_external_aircraft_block_gives_the_embedded_stick_force_per_g() -> None:
         peer.wait()
     _, embedded = _run(duration_s=5.0, pilot="step:20")
     ac, emb = summary["aircraft"], embedded["aircraft"]
+    # a real-time run on a loaded machine misses frames, and then measures the load,
+    # not the link: say so rather than report a strange figure
+    assert summary["missed"] <= 5, f"{summary['missed']} frames missed: the machine is loaded"
     assert ac["trim"]["source"] == "measured" and emb["trim"]["source"] == "embedded"
     assert ac["trim"]["n_z_g"] == pytest.approx(emb["trim"]["n_z_g"], abs=5e-3)
     assert ac["trim"]["pitch_trim_norm"] == pytest.approx(emb["trim"]["pitch_trim_norm"], rel=1e-3)

@@ -240,6 +240,7 @@ def _released(log: dict) -> None:
 @pytest.mark.timeout(120)
 def test_hands_off_over_ipv6_stays_trimmed_for_10_s(tmp_path: Path) -> None:
     daemon, summary, log = _fly("::1", 11.0, "none", tmp_path / "xp.json")
+    assert summary["missed"] <= 5, f"{summary['missed']} frames missed: the machine is loaded"
     loop = daemon.loop
     assert loop is not None
     t = np.asarray(loop.flight_trace.time_s)
@@ -262,6 +263,7 @@ def test_pull_up_gives_the_embedded_stick_force_per_g(tmp_path: Path) -> None:
     _, summary, log = _fly("127.0.0.1", 5.0, "step:20", tmp_path / "xp.json")
     embedded = _embedded(5.0, "step:20")
     ac, emb = summary["aircraft"], embedded["aircraft"]
+    assert summary["missed"] <= 5, f"{summary['missed']} frames missed: the machine is loaded"
     assert ac["n_z_peak_g"] > 1.15 and ac["trim"]["source"] == "measured"
     assert ac["trim"]["n_z_g"] == pytest.approx(emb["trim"]["n_z_g"], abs=5e-3)
     assert ac["trim"]["pitch_trim_norm"] == pytest.approx(emb["trim"]["pitch_trim_norm"],
