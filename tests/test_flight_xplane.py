@@ -168,6 +168,8 @@ def test_only_owned_axes_are_written_and_overridden() -> None:
     values = [struct.unpack_from("<f", p, 5)[0] for p in first]
     assert values == [1.0, 1.0, -0.5, -0.25]  # elevator +1 nose down = yoke pushed
     assert len(wire.controls({"elevator": 0.5}, 0.3)) == 2  # overrides once; trim not owned
+    again = [cstring(p[9:]).decode() for p in wire.start() if p[:4] == b"DREF"]
+    assert again == [OVERRIDE["elevator"], OVERRIDE["rudder"]]  # a restarted X-Plane forgot
     stop = wire.stop(None)
     released = {cstring(p[9:]).decode(): struct.unpack_from("<f", p, 5)[0]
                 for p in stop if p[:4] == b"DREF"}

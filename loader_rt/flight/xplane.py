@@ -138,9 +138,12 @@ class XPlaneWire:
         )
 
     def start(self) -> list[bytes]:
-        """Every subscription (sent again while X-Plane is silent: it forgets them
-        when it restarts)."""
-        return [rref_request(name, i, self.rate_hz) for i, name in enumerate(SUBSCRIPTIONS)]
+        """Every subscription, and the overrides once set (sent again while X-Plane
+        is silent: a restarted X-Plane has forgotten both)."""
+        out = [rref_request(name, i, self.rate_hz) for i, name in enumerate(SUBSCRIPTIONS)]
+        if self._overridden:
+            out += [dref(OVERRIDE[c], 1.0) for c in self.controls_owned]
+        return out
 
     def controls(self, surfaces: Mapping[str, float], trim_norm: float | None) -> list[bytes]:
         """DREF writes of the owned yoke ratios (the overrides first, once), and the
