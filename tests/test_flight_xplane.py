@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import pyxpudpserver
 from hypothesis import given
 from hypothesis import strategies as st
 from pyxpudpserver.XPlaneUDPServer import XPlaneUDPServer
@@ -38,6 +39,10 @@ from loader_rt.flight.xplane import (
 )
 from loader_rt.runtime.daemon import Daemon, RunOptions
 from loader_rt.runtime.loop import LoopEventKind
+
+# the package builds one instance at import, with a socket it never closes: close it
+# (the instances used here are our own, closed after each use)
+pyxpudpserver.pyXPUDPServer.sendSock.close()
 
 PEER = Path(__file__).with_name("xp_peer.py")
 T38 = load_profile("t38-pitch")
