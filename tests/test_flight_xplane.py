@@ -278,3 +278,16 @@ def test_pull_up_gives_the_embedded_stick_force_per_g(tmp_path: Path) -> None:
     assert ac["stick_force_per_g_n"] == pytest.approx(emb["stick_force_per_g_n"], rel=0.05)
     _every_packet_decodes(log)
     _released(log)
+
+
+@pytest.mark.asyncio
+async def test_no_x_plane_is_one_line_naming_where_we_asked() -> None:
+    from loader_rt.flight.factory import open_flight_model
+    from loader_rt.flight.model import FlightLinkError
+
+    port = _free_port(socket.AF_INET, "127.0.0.1")
+    with pytest.raises(FlightLinkError) as info:
+        await open_flight_model(FlightConfig(link=f"xplane:127.0.0.1:{port}"), 0.01,
+                                wait_s=0.1)
+    text = str(info.value)
+    assert "\n" not in text and f"from 127.0.0.1 port {port}" in text and "X-Plane RREF" in text

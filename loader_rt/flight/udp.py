@@ -236,9 +236,12 @@ class UdpFlightModel:
                     self._endpoint.arrived.clear()
                     await self._endpoint.arrived.wait()
         except TimeoutError:
+            where = (f"answering our subscriptions from {self.spec.host} port "
+                     f"{self.spec.send_port}" if self.spec.scheme == "xplane" else
+                     f"on UDP port {self.local_port}")
             raise FlightLinkError(
-                f"flight link {self.spec}: no {self.wire.data_name} data on UDP port "
-                f"{self.local_port} within {timeout_s:g} s ({self._seen()})") from None
+                f"flight link {self.spec}: no {self.wire.data_name} data {where} within "
+                f"{timeout_s:g} s ({self._seen()})") from None
 
     async def wait_for_trim(self, timeout_s: float = 3.0) -> bool:
         """Wait until the trimmed condition is measured (the simulator steady, hands
