@@ -249,3 +249,66 @@ def test_refused_before_anything_engages(argv: list[str], text: str,
     err = captured.err.strip()
     assert len(err.splitlines()) == 1 and text in err and "Traceback" not in err
     assert captured.out == ""  # no summary: nothing ran
+
+
+def _flown(absurd: bool) -> tuple[Daemon, dict]:
+    """A 4 s pull over the FlightGear link to a JSBSim process; with ``absurd``, a
+    40 g / 2000 kt packet from the peer's address every 1/64 s amid its stream."""
+    from fg_reference import FGNetFDM
+
+    fdm, ctrls = _free_udp_ports(2)
+    peer = subprocess.Popen([sys.executable, str(PEER), "T38", "10000", "300", str(fdm),
+                             str(ctrls), str(1 / 128), "60", PROTOCOL],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    link = dataclasses.replace(FLIGHT, link=f"fg:127.0.0.1:{fdm}:{ctrls}")
+    daemon = Daemon(T38, RunOptions(sim=True, simulated_clock=False, flight=link,
+                                    duration_s=4.0, pilot="step:20"), say=lambda text: None)
+    bad = FGNetFDM()
+    bad.version, bad.A_Z_pilot, bad.vcas, bad.altitude = 24, -40 * 9.80665 / 0.3048, 2000.0, 3e3
+
+    async def go() -> dict:
+        task = asyncio.ensure_future(daemon.run())
+        tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        tx.bind(("127.0.0.1", 0))
+        try:
+            while not task.done():
+                if absurd and daemon.loop is not None:
+                    tx.sendto(bytes(bad), ("127.0.0.1", fdm))
+                await asyncio.sleep(1 / 64)
+        finally:
+            tx.close()
+        return await task
+
+    try:
+        summary = asyncio.run(go())
+    finally:
+        peer.kill()
+        peer.wait()
+    return daemon, summary
+
+
+def _largest_step_n(daemon: Daemon) -> float:
+    loop = daemon.loop
+    assert loop is not None
+    t = np.asarray(loop.axes[Axis.PITCH].trace.time_s)
+    f = np.asarray(loop.axes[Axis.PITCH].trace.command_n)
+    stop = loop.events.first(LoopEventKind.STOP_REQUESTED)
+    assert stop is not None
+    return float(np.max(np.abs(np.diff(f[t < stop.t_s]))))
+
+
+@pytest.mark.timeout(120)
+def test_absurd_packets_amid_the_stream_change_no_force_step() -> None:
+    """The daemon's own force commands, frame to frame, with and without a stream of
+    absurd packets: every one rejected, none reaching the feel, and the largest step
+    no larger than the clean run's (10 % for two real-time runs of the same pull)."""
+    clean_d, clean = _flown(absurd=False)
+    absurd_d, absurd = _flown(absurd=True)
+    for s in (clean, absurd):
+        assert s["missed"] <= 5, f"{s['missed']} frames missed: the machine is loaded"
+    c = absurd["aircraft"]["counters"]
+    assert c["n_z_range"] > 150 and c["fades"] == 0
+    assert clean["aircraft"]["counters"]["implausible"] == 0
+    assert absurd["aircraft"]["n_z_peak_g"] < 2.0
+    assert "link_implausible" in [e["kind"] for e in absurd["events"]]
+    assert _largest_step_n(absurd_d) <= 1.1 * _largest_step_n(clean_d) + 0.1
