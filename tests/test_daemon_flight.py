@@ -287,14 +287,20 @@ def _flown(absurd: bool) -> tuple[Daemon, dict]:
     return daemon, summary
 
 
-def _largest_step_n(daemon: Daemon) -> float:
+def _largest_step_n(daemon: Daemon, *, after_pull_s: float | None = None) -> float:
+    """The largest frame-to-frame step of the daemon's force command before the stop
+    (``after_pull_s``: only from that long after the pilot's step, past its own
+    transient, where the jitter of a real-time step's onset does not count)."""
     loop = daemon.loop
-    assert loop is not None
+    assert loop is not None and daemon.step_time_s is not None
     t = np.asarray(loop.axes[Axis.PITCH].trace.time_s)
     f = np.asarray(loop.axes[Axis.PITCH].trace.command_n)
     stop = loop.events.first(LoopEventKind.STOP_REQUESTED)
     assert stop is not None
-    return float(np.max(np.abs(np.diff(f[t < stop.t_s]))))
+    keep = t[1:] < stop.t_s
+    if after_pull_s is not None:
+        keep &= t[1:] - t[0] > daemon.step_time_s + after_pull_s
+    return float(np.max(np.abs(np.diff(f))[keep]))
 
 
 @pytest.mark.timeout(120)
@@ -311,4 +317,11 @@ def test_absurd_packets_amid_the_stream_change_no_force_step() -> None:
     assert clean["aircraft"]["counters"]["implausible"] == 0
     assert absurd["aircraft"]["n_z_peak_g"] < 2.0
     assert "link_implausible" in [e["kind"] for e in absurd["events"]]
-    assert _largest_step_n(absurd_d) <= 1.1 * _largest_step_n(clean_d) + 0.1
+    # the whole run: the pilot's own 20 N step dominates both (4.1 to 5.2 N measured
+    # over six real-time runs, with or without the absurd stream: its onset against the
+    # frames varies); after it, where only flight data moves the force, a step of
+    # 0.04 to 0.13 N either way. One accepted absurd packet would step the bob weight
+    # alone by 44.48 N/g * 39 g.
+    assert _largest_step_n(absurd_d) <= 1.3 * _largest_step_n(clean_d)
+    assert _largest_step_n(absurd_d, after_pull_s=0.5) <= (
+        _largest_step_n(clean_d, after_pull_s=0.5) + 0.25)
