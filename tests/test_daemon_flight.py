@@ -313,7 +313,7 @@ def test_absurd_packets_amid_the_stream_change_no_force_step() -> None:
     for s in (clean, absurd):
         assert s["missed"] <= 5, f"{s['missed']} frames missed: the machine is loaded"
     c = absurd["aircraft"]["counters"]
-    assert c["n_z_range"] > 150 and c["fades"] == 0
+    assert c["n_z_range"] > 150 and c["fades"] == 0, c
     assert clean["aircraft"]["counters"]["implausible"] == 0
     assert absurd["aircraft"]["n_z_peak_g"] < 2.0
     assert "link_implausible" in [e["kind"] for e in absurd["events"]]
@@ -322,6 +322,8 @@ def test_absurd_packets_amid_the_stream_change_no_force_step() -> None:
     # frames varies); after it, where only flight data moves the force, a step of
     # 0.04 to 0.13 N either way. One accepted absurd packet would step the bob weight
     # alone by 44.48 N/g * 39 g.
-    assert _largest_step_n(absurd_d) <= 1.3 * _largest_step_n(clean_d)
-    assert _largest_step_n(absurd_d, after_pull_s=0.5) <= (
-        _largest_step_n(clean_d, after_pull_s=0.5) + 0.25)
+    whole = (_largest_step_n(absurd_d), _largest_step_n(clean_d))
+    after = (_largest_step_n(absurd_d, after_pull_s=0.5),
+             _largest_step_n(clean_d, after_pull_s=0.5))
+    assert whole[0] <= 1.3 * whole[1], (whole, after)
+    assert after[0] <= after[1] + 0.25, (whole, after)

@@ -46,13 +46,22 @@ def _fdm(version: int = 24, **values) -> bytes:
 
 def test_decodes_a_packet_packed_by_ctypes() -> None:
     data = _fdm(A_Z_pilot=-2.5 * G_FT, vcas=300.0, altitude=3048.0, elevator=-0.25,
-                elevator_trim_tab=-0.125, num_wheels=3, wow=[0, 1, 0])
+                elevator_trim_tab=-0.125, num_wheels=3, wow=[0, 1, 0],
+                cur_time=fgnet.JSBSIM_CUR_TIME)
     s = decode_fdm(data)
     assert isinstance(s, FdmSample)
     assert s.n_z_g == pytest.approx(2.5, rel=1e-6)
     assert s.calibrated_airspeed_m_per_s == pytest.approx(300 * 1852 / 3600, rel=1e-6)
     assert (s.altitude_m, s.elevator_norm, s.pitch_trim_norm, s.on_ground) == (
         3048.0, -0.25, -0.125, True)
+
+
+def test_the_trim_tab_is_the_trim_only_in_jsbsims_packets() -> None:
+    """JSBSim's FLIGHTGEAR output writes its pitch trim command into elevator_trim_tab
+    and a fixed cur_time; FlightGear writes the time and a surface position no FDM
+    sets: its trim is unknown (NaN), not 0."""
+    fg = decode_fdm(_fdm(elevator_trim_tab=0.0, cur_time=1_766_000_000))
+    assert isinstance(fg, FdmSample) and math.isnan(fg.pitch_trim_norm)
 
 
 def test_wheels_beyond_num_wheels_are_ignored() -> None:
@@ -72,7 +81,8 @@ def test_our_builder_is_read_back_by_ctypes() -> None:
 @pytest.mark.parametrize("version", [24, 25])
 def test_each_version_is_read_by_its_own_layout(version: int) -> None:
     data = _fdm(version, A_Z_pilot=-1.5 * G_FT, vcas=350.0, altitude=1000.0,
-                elevator_trim_tab=0.0625, num_wheels=3, wow=[0, 0, 1])
+                elevator_trim_tab=0.0625, num_wheels=3, wow=[0, 0, 1],
+                cur_time=fgnet.JSBSIM_CUR_TIME)
     assert len(data) == {24: 408, 25: 552}[version] and packet_version(data) == version
     s = decode_fdm(data)
     assert isinstance(s, FdmSample) and s.version == version

@@ -42,11 +42,16 @@ def free_ports(n: int, family: int = socket.AF_INET) -> list[int]:
     return ports
 
 
+JSBSIM_CUR_TIME = 1234567890  # what JSBSim's FLIGHTGEAR output writes (FGOutputFG.cpp)
+
+
 def fdm_packet(n_z: float = 1.0, vcas_kt: float = 300.0, trim: float = -0.1,
-               altitude_m: float = 3048.0, version: int = 24) -> bytes:
+               altitude_m: float = 3048.0, version: int = 24,
+               cur_time: int = JSBSIM_CUR_TIME) -> bytes:
+    """A packet as JSBSim sends it (``cur_time``: a real FlightGear's is the time)."""
     p = FGNetFDM() if version == 24 else FGNetFDM25()
-    p.version, p.A_Z_pilot, p.vcas, p.altitude, p.elevator_trim_tab = (
-        version, -n_z * G_FT, vcas_kt, altitude_m, trim)
+    p.version, p.A_Z_pilot, p.vcas, p.altitude, p.elevator_trim_tab, p.cur_time = (
+        version, -n_z * G_FT, vcas_kt, altitude_m, trim, cur_time)
     return bytes(p)
 
 
@@ -396,3 +401,39 @@ async def test_a_steady_pull_is_not_taken_for_the_trim(ports: list[int]) -> None
             assert trim is not None and trim.n_z_g == pytest.approx(0.99, abs=1e-6)
     finally:
         model.close()
+
+
+@pytest.mark.asyncio
+async def test_flightgear_reports_no_trim_and_owning_it_is_refused(ports: list[int]) -> None:
+    """A real FlightGear's packet (its cur_time is the time) carries no pilot trim: the
+    trim reads as unknown, never as 0, and a profile that owns trim is refused before
+    anything engages (it would have nothing to start from)."""
+    from loader_rt.flight.factory import open_flight_model
+
+    cfg = FlightConfig(link=f"fg:127.0.0.1:{ports[0]}:{ports[1]}")
+    model = await UdpFlightModel.open(cfg, 0.01)
+    try:
+        with udp_socket() as tx:
+            for _ in range(120):
+                await paced(model, tx, ports[0], fdm_packet(n_z=0.99, cur_time=1_766_000_000),
+                            controls(0.0))
+        assert math.isnan(model.state.pitch_trim_norm)
+        trim = model.trim_state
+        assert trim is not None and trim.n_z_g == pytest.approx(0.99, abs=1e-6)
+        assert math.isnan(trim.pitch_trim_norm)
+    finally:
+        model.close()
+    cfg = flight_config_from_dict({"owns_trim": True,
+                                   "link": f"fg:127.0.0.1:{ports[0]}:{ports[1]}"})
+    with udp_socket() as tx:
+        async def sender() -> None:
+            for _ in range(200):
+                tx.sendto(fdm_packet(n_z=0.99, cur_time=1_766_000_000), ("127.0.0.1", ports[0]))
+                await asyncio.sleep(0.01)
+        task = asyncio.create_task(sender())
+        with pytest.raises(FlightLinkError, match="does not report its pitch trim") as info:
+            await open_flight_model(cfg, 0.01, wait_s=1.8)
+        task.cancel()
+        with contextlib.suppress(asyncio.CancelledError):
+            await task
+    assert "\n" not in str(info.value)

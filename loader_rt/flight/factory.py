@@ -24,6 +24,7 @@ async def open_flight_model(config: FlightConfig, period_s: float, *,
     try:
         await model.wait_for_packets(wait_packets, timeout_s=wait_s)
         await model.wait_for_trim(timeout_s=wait_s)
+        model.check_trim_ownership()
     except BaseException:
         model.close()
         await model.wait_closed()

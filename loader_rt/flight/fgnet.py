@@ -40,6 +40,11 @@ from typing import Any
 
 import construct as cs
 
+JSBSIM_CUR_TIME = 1234567890
+"""What JSBSim's ``FLIGHTGEAR`` output (``FGOutputFG::SocketDataFill``) writes in
+``cur_time``, always; FlightGear writes the current Unix time. The packets that
+carry it are JSBSim's, whose ``elevator_trim_tab`` is its pitch trim command."""
+
 FDM_VERSIONS = (24, 25)
 FDM_VERSION = 24
 G_FT_PER_S2 = 9.80665 / 0.3048
@@ -141,10 +146,11 @@ class FdmSample:
     altitude_m: float
     elevator_norm: float
     pitch_trim_norm: float
-    """``elevator_trim_tab``: JSBSim's ``FLIGHTGEAR`` output writes its pitch trim
-    command (``fcs/pitch-trim-cmd-norm``) here; FlightGear writes
-    ``/surface-positions/elevator-trim-tab-pos-norm``, which none of its FDMs sets
-    (so 0 from a real FlightGear)."""
+    """``elevator_trim_tab`` from JSBSim's ``FLIGHTGEAR`` output, which writes its pitch
+    trim command (``fcs/pitch-trim-cmd-norm``) there; NaN from FlightGear, which
+    writes ``/surface-positions/elevator-trim-tab-pos-norm`` there, a surface
+    position none of its FDMs sets: not the pilot's trim. Told apart by
+    :data:`JSBSIM_CUR_TIME`."""
     on_ground: bool
     version: int = FDM_VERSION
 
@@ -181,7 +187,8 @@ def decode_fdm(data: bytes) -> FdmSample | Reject:
         calibrated_airspeed_m_per_s=p["vcas"] * KT_M_PER_S,
         altitude_m=p["altitude"],
         elevator_norm=p["elevator"],
-        pitch_trim_norm=p["elevator_trim_tab"],
+        pitch_trim_norm=(p["elevator_trim_tab"] if p["cur_time"] == JSBSIM_CUR_TIME
+                         else math.nan),
         on_ground=any(p["wow"][:wheels]),
         version=version,
     )

@@ -52,7 +52,8 @@ class LinkSample:
     dynamic_pressure_pa: float
     altitude_m: float
     pitch_trim_norm: float
-    """The simulator's pitch trim, normalised, FlightGear/JSBSim sign (+ nose down)."""
+    """The simulator's pitch trim, normalised, FlightGear/JSBSim sign (+ nose down);
+    NaN when the wire does not carry it (a real FlightGear's FGNetFDM)."""
     on_ground: bool
     elevator_norm: float = 0.0
 
@@ -293,8 +294,9 @@ class LinkCore:
         return FlightState(time_s=t.settled_at_s or 0.0, n_z_g=t.n_z_g,
                            dynamic_pressure_pa=self.latest.dynamic_pressure_pa,
                            calibrated_airspeed_m_per_s=self.latest.calibrated_airspeed_m_per_s,
-                           pitch_trim_norm=t.pitch_trim_norm or 0.0, on_ground=False,
-                           trim_n_z_g=t.n_z_g)
+                           pitch_trim_norm=(t.pitch_trim_norm if t.pitch_trim_norm is not None
+                                            else math.nan),
+                           on_ground=False, trim_n_z_g=t.n_z_g)
 
     @property
     def packet_rate_hz(self) -> float:

@@ -92,7 +92,8 @@ class FlightState:
     """True dynamic pressure ``q = rho V^2 / 2``."""
     calibrated_airspeed_m_per_s: float
     pitch_trim_norm: float
-    """Pitch trim command, normalised (-1 .. 1, the simulator's sign)."""
+    """Pitch trim command, normalised (-1 .. 1, FlightGear/JSBSim sign: + nose down);
+    NaN when the simulator does not report it (FlightGear's FGNetFDM)."""
     on_ground: bool
     elevator_norm: float = 0.0
     """Elevator position as the model reports it (normalised)."""

@@ -243,6 +243,17 @@ class UdpFlightModel:
                 f"flight link {self.spec}: no {self.wire.data_name} data {where} within "
                 f"{timeout_s:g} s ({self._seen()})") from None
 
+    def check_trim_ownership(self) -> None:
+        """``flight.owns_trim`` needs the simulator's own trim to start from: a one-line
+        ``FlightLinkError`` (before anything engages) when it settled without one."""
+        trim = self.core.trim.pitch_trim_norm
+        if self.config.owns_trim and self.core.trim.n_z_g is not None and (
+                trim is None or not math.isfinite(trim)):
+            raise FlightLinkError(
+                f"flight link {self.spec}: flight.owns_trim, but the simulator does not report "
+                f"its pitch trim ({self.wire.data_name} from FlightGear carries none: only "
+                "JSBSim's FLIGHTGEAR output does); leave the trim to the simulator")
+
     async def wait_for_trim(self, timeout_s: float = 3.0) -> bool:
         """Wait until the trimmed condition is measured (the simulator steady, hands
         off: ``LinkCore``'s trim tracker); False after ``timeout_s`` (a simulator
@@ -302,8 +313,9 @@ class UdpFlightModel:
             if self._trim_from is not None:  # measuring again: hold nothing meanwhile
                 self._trim = self._trim_from = None
             return
-        if self._trim_from is None and tracker.pitch_trim_norm is not None:
-            self._trim = self._trim_from = tracker.pitch_trim_norm
+        trim = tracker.pitch_trim_norm
+        if self._trim_from is None and trim is not None and math.isfinite(trim):
+            self._trim = self._trim_from = trim
 
     def _send(self, packets: list[bytes]) -> None:
         for packet in packets:

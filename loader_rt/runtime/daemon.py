@@ -557,7 +557,9 @@ class Daemon:
         block = aircraft_block(
             aircraft=cfg.aircraft, altitude_ft=cfg.altitude_ft, airspeed_kts=cfg.airspeed_kts,
             trim_n_z_g=trim.n_z_g if trim is not None else None,
-            pitch_trim_norm=trim.pitch_trim_norm if trim is not None else None, n_z_g=nz_after,
+            pitch_trim_norm=(trim.pitch_trim_norm if trim is not None
+                             and math.isfinite(trim.pitch_trim_norm) else None),
+            n_z_g=nz_after,
             stick_force_n=force, frame_cost_us=loop.flight_cost.summary_us(), link=cfg.link)
         block["counters"] = model.counters()
         rate = getattr(model, "packet_rate_hz", None)
