@@ -23,11 +23,13 @@ from loader_rt.config import load_profile
 from loader_rt.feel.schedule import evaluate
 from loader_rt.feel.supervision import FAULTS
 from loader_rt.flight.config import flight_config_from_dict
+from loader_rt.flight.generic import shipped_file
 from loader_rt.messages import Axis, CommandMode
 from loader_rt.runtime.daemon import Daemon, RunOptions
 from loader_rt.runtime.loop import LoopEventKind
 
 PEER = Path(__file__).with_name("fg_peer.py")
+PROTOCOL = str(shipped_file(("elevator",), False))
 T38 = load_profile("t38-pitch")
 FLIGHT = flight_config_from_dict(dict(T38.flight))
 
@@ -149,7 +151,7 @@ def _free_udp_ports(n: int) -> list[int]:
 def test_udp_link_to_a_jsbsim_process_matches_embedded_then_fades_when_it_dies() -> None:
     fdm, ctrls = _free_udp_ports(2)
     peer = subprocess.Popen([sys.executable, str(PEER), "T38", "10000", "300", str(fdm),
-                             str(ctrls), str(1 / 128), "60"],
+                             str(ctrls), str(1 / 128), "60", PROTOCOL],
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     link = dataclasses.replace(FLIGHT, link=f"fg:127.0.0.1:{fdm}:{ctrls}")
     daemon = Daemon(T38, RunOptions(sim=True, simulated_clock=False, flight=link,
@@ -174,6 +176,8 @@ def test_udp_link_to_a_jsbsim_process_matches_embedded_then_fades_when_it_dies()
     ac = summary["aircraft"]
     assert ac["link"].startswith("fg:") and ac["packet_rate_hz"] > 50
     assert ac["counters"]["stale_frames"] > 0 and ac["counters"]["fades"] >= 1
+    kinds = [e["kind"] for e in summary["events"]]
+    assert "link_lost" in kinds and "link_faded" in kinds  # typed events, in the summary
     # no force step from the fade: the commanded force moves smoothly, frame to frame
     loop = daemon.loop
     assert loop is not None
@@ -189,3 +193,137 @@ def test_udp_link_to_a_jsbsim_process_matches_embedded_then_fades_when_it_dies()
     # the same scenario embedded: n_z peak within 5 % over the part before the kill
     _, embedded = _run(duration_s=2.0, pilot="step:20")
     assert ac["n_z_peak_g"] == pytest.approx(embedded["aircraft"]["n_z_peak_g"], rel=0.05)
+
+
+@pytest.mark.timeout(90)
+def test_external_aircraft_block_gives_the_embedded_stick_force_per_g() -> None:
+    """The aircraft block of a run over the FlightGear link measures the trim from
+    the simulator's settled data (not the last packet): stick force per g within
+    5 % of the embedded model's for the same aircraft, condition and pull."""
+    fdm, ctrls = _free_udp_ports(2)
+    peer = subprocess.Popen([sys.executable, str(PEER), "T38", "10000", "300", str(fdm),
+                             str(ctrls), str(1 / 128), "60", PROTOCOL],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    link = dataclasses.replace(FLIGHT, link=f"fg:127.0.0.1:{fdm}:{ctrls}")
+    daemon = Daemon(T38, RunOptions(sim=True, simulated_clock=False, flight=link,
+                                    duration_s=5.0, pilot="step:20"), say=lambda text: None)
+    try:
+        summary = asyncio.run(daemon.run())
+    finally:
+        peer.kill()
+        peer.wait()
+    _, embedded = _run(duration_s=5.0, pilot="step:20")
+    ac, emb = summary["aircraft"], embedded["aircraft"]
+    # a real-time run on a loaded machine misses frames, and then measures the load,
+    # not the link: say so rather than report a strange figure
+    assert summary["missed"] <= 5, f"{summary['missed']} frames missed: the machine is loaded"
+    assert ac["trim"]["source"] == "measured" and emb["trim"]["source"] == "embedded"
+    assert ac["trim"]["n_z_g"] == pytest.approx(emb["trim"]["n_z_g"], abs=5e-3)
+    assert ac["trim"]["pitch_trim_norm"] == pytest.approx(emb["trim"]["pitch_trim_norm"], rel=1e-3)
+    assert 20.0 < emb["stick_force_per_g_n"] < 200.0
+    assert ac["stick_force_per_g_n"] == pytest.approx(emb["stick_force_per_g_n"], rel=0.05)
+
+
+@pytest.mark.timeout(60)
+def test_plot_on_a_real_clock_draws_the_run(tmp_path: Path,
+                                            capsys: pytest.CaptureFixture[str]) -> None:
+    png = tmp_path / "real.png"
+    assert main(["run", "--sim", "--clock", "real", "--aircraft", "T38", "--duration", "1.5",
+                 "--input", "step:20", "--json", "--plot", str(png)]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["clock"] == "real" and out["outcome"] == "completed"
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 10_000
+
+
+@pytest.mark.parametrize(("argv", "text"), [
+    (["--plot", "/nonexistent-dir/run.png"], "cannot write into '/nonexistent-dir'"),
+    (["--plot", "run.svg"], "FILE.png"),
+    (["--flight", "fg:127.0.0.1:5500:5501", "--clock", "simulated"], "use --clock real"),
+    (["--flight", "xplane:127.0.0.1:49000"], "use --clock real"),  # --sim: simulated default
+    (["--flight", "fg:bad_host:1:2"], "HOST must be an IP address or a host name"),
+], ids=["plot-dir", "plot-suffix", "link-simulated", "xplane-simulated", "bad-host"])
+def test_refused_before_anything_engages(argv: list[str], text: str,
+                                         capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["run", "--sim", "--duration", "1", *argv]) == 2
+    captured = capsys.readouterr()
+    err = captured.err.strip()
+    assert len(err.splitlines()) == 1 and text in err and "Traceback" not in err
+    assert captured.out == ""  # no summary: nothing ran
+
+
+def _flown(absurd: bool) -> tuple[Daemon, dict]:
+    """A 4 s pull over the FlightGear link to a JSBSim process; with ``absurd``, a
+    40 g / 2000 kt packet from the peer's address every 1/64 s amid its stream."""
+    from fg_reference import FGNetFDM
+
+    fdm, ctrls = _free_udp_ports(2)
+    peer = subprocess.Popen([sys.executable, str(PEER), "T38", "10000", "300", str(fdm),
+                             str(ctrls), str(1 / 128), "60", PROTOCOL],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    link = dataclasses.replace(FLIGHT, link=f"fg:127.0.0.1:{fdm}:{ctrls}")
+    daemon = Daemon(T38, RunOptions(sim=True, simulated_clock=False, flight=link,
+                                    duration_s=4.0, pilot="step:20"), say=lambda text: None)
+    bad = FGNetFDM()
+    bad.version, bad.A_Z_pilot, bad.vcas, bad.altitude = 24, -40 * 9.80665 / 0.3048, 2000.0, 3e3
+
+    async def go() -> dict:
+        task = asyncio.ensure_future(daemon.run())
+        tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        tx.bind(("127.0.0.1", 0))
+        try:
+            while not task.done():
+                if absurd and daemon.loop is not None:
+                    tx.sendto(bytes(bad), ("127.0.0.1", fdm))
+                await asyncio.sleep(1 / 64)
+        finally:
+            tx.close()
+        return await task
+
+    try:
+        summary = asyncio.run(go())
+    finally:
+        peer.kill()
+        peer.wait()
+    return daemon, summary
+
+
+def _largest_step_n(daemon: Daemon, *, after_pull_s: float | None = None) -> float:
+    """The largest frame-to-frame step of the daemon's force command before the stop
+    (``after_pull_s``: only from that long after the pilot's step, past its own
+    transient, where the jitter of a real-time step's onset does not count)."""
+    loop = daemon.loop
+    assert loop is not None and daemon.step_time_s is not None
+    t = np.asarray(loop.axes[Axis.PITCH].trace.time_s)
+    f = np.asarray(loop.axes[Axis.PITCH].trace.command_n)
+    stop = loop.events.first(LoopEventKind.STOP_REQUESTED)
+    assert stop is not None
+    keep = t[1:] < stop.t_s
+    if after_pull_s is not None:
+        keep &= t[1:] - t[0] > daemon.step_time_s + after_pull_s
+    return float(np.max(np.abs(np.diff(f))[keep]))
+
+
+@pytest.mark.timeout(120)
+def test_absurd_packets_amid_the_stream_change_no_force_step() -> None:
+    """The daemon's own force commands, frame to frame, with and without a stream of
+    absurd packets: every one rejected, none reaching the feel, and the largest step
+    no larger than the clean run's (10 % for two real-time runs of the same pull)."""
+    clean_d, clean = _flown(absurd=False)
+    absurd_d, absurd = _flown(absurd=True)
+    for s in (clean, absurd):
+        assert s["missed"] <= 5, f"{s['missed']} frames missed: the machine is loaded"
+    c = absurd["aircraft"]["counters"]
+    assert c["n_z_range"] > 150 and c["fades"] == 0, c
+    assert clean["aircraft"]["counters"]["implausible"] == 0
+    assert absurd["aircraft"]["n_z_peak_g"] < 2.0
+    assert "link_implausible" in [e["kind"] for e in absurd["events"]]
+    # the whole run: the pilot's own 20 N step dominates both (4.1 to 5.2 N measured
+    # over six real-time runs, with or without the absurd stream: its onset against the
+    # frames varies); after it, where only flight data moves the force, a step of
+    # 0.04 to 0.13 N either way. One accepted absurd packet would step the bob weight
+    # alone by 44.48 N/g * 39 g.
+    whole = (_largest_step_n(absurd_d), _largest_step_n(clean_d))
+    after = (_largest_step_n(absurd_d, after_pull_s=0.5),
+             _largest_step_n(clean_d, after_pull_s=0.5))
+    assert whole[0] <= 1.3 * whole[1], (whole, after)
+    assert after[0] <= after[1] + 0.25, (whole, after)

@@ -29,6 +29,7 @@ from loader_rt.config import BusConfig, Profile
 from loader_rt.errors import AnalysisError, BusClosedError, BusError, LogWriteError
 from loader_rt.flight.config import FlightConfig
 from loader_rt.flight.factory import open_flight_model
+from loader_rt.flight.link import LinkEventKind
 from loader_rt.flight.model import FlightModel
 from loader_rt.messages import Axis, CommandMode
 from loader_rt.plant.dynamics import PilotForce
@@ -169,6 +170,7 @@ class Daemon:
         self._fade_budget_s = profile.fade_out_s + 1.0
         self.summary: dict[str, Any] | None = None
         self._ready_sent = False
+        self._events_said = 0
         self._stop_deadline: float | None = None
         self._tally: BusTally | None = BusTally() if options.metrics is not None else None
 
@@ -251,7 +253,7 @@ class Daemon:
             instance,
             loop=lambda: self.loop,
             stats=lambda: self.scheduler.stats if self.scheduler is not None else None,
-            log=lambda: self._writer, tally=self._tally,
+            log=lambda: self._writer, tally=self._tally, flight=lambda: self.flight,
             bitrate_bps=profile.bus.bitrate,
             info={"profile": profile.name,
                   "clock": "simulated" if self.options.simulated_clock else "real"})
@@ -387,6 +389,7 @@ class Daemon:
         status_every = max(1, round(1.0 / profile.period_s))
         watchdog_every = max(1, round(0.25 / profile.period_s))
         switch_at = options.switch_mode_at_s
+        link = options.flight is not None and options.flight.link_spec is not None
 
         def frame(tick: FrameTick) -> None:
             loop.frame(tick)
@@ -420,6 +423,8 @@ class Daemon:
                 self.notifier.watchdog()
             if n % status_every == 0:
                 self.notifier.status(self._status(loop))
+                if link:
+                    self._say_link_events(loop)
 
         try:
             stats = await scheduler.run(frame, stop=stop)
@@ -435,6 +440,19 @@ class Daemon:
             self.notifier.stopping()
         self.summary = self._summary(loop, stats, t_origin)
         return self.summary
+
+    def _say_link_events(self, loop: FeelLoop) -> None:
+        """The simulator link's events since the last call, as warnings on stderr
+        (lost, faded, implausible, version) or notes (back, restarted); once a second."""
+        total = len(loop.events) + loop.events.dropped
+        new = min(total - self._events_said, len(loop.events))
+        self._events_said = total
+        if new <= 0:
+            return
+        for e in list(loop.events)[-new:]:
+            if isinstance(e.kind, LinkEventKind):
+                quiet = e.kind in (LinkEventKind.LINK_BACK, LinkEventKind.LINK_RESTARTED)
+                self.say(("" if quiet else "warning: ") + e.text)
 
     def _on_signal(self, sig: int) -> None:
         """SIGINT, SIGTERM, SIGHUP: a clean stop (fade out, DISENGAGE, summary, exit 0).
@@ -530,7 +548,7 @@ class Daemon:
 
         cfg, model = self.options.flight, self.flight
         assert cfg is not None and model is not None
-        trim = getattr(model, "trim_state", None) or model.state
+        trim = model.trim_state  # a link: measured from the simulator's settled data
         nz = loop.flight_trace.position_m  # (time, n_z, q) rows: n_z is the second
         pitch = loop.axes.get(Axis.PITCH)
         after = self.step_time_s if self.step_time_s is not None else 0.0
@@ -546,7 +564,10 @@ class Daemon:
             nz_after, force = nz_after[:n_keep], force[:n_keep]
         block = aircraft_block(
             aircraft=cfg.aircraft, altitude_ft=cfg.altitude_ft, airspeed_kts=cfg.airspeed_kts,
-            trim_n_z_g=trim.n_z_g, pitch_trim_norm=trim.pitch_trim_norm, n_z_g=nz_after,
+            trim_n_z_g=trim.n_z_g if trim is not None else None,
+            pitch_trim_norm=(trim.pitch_trim_norm if trim is not None
+                             and math.isfinite(trim.pitch_trim_norm) else None),
+            n_z_g=nz_after,
             stick_force_n=force, frame_cost_us=loop.flight_cost.summary_us(), link=cfg.link)
         block["counters"] = model.counters()
         rate = getattr(model, "packet_rate_hz", None)
