@@ -74,7 +74,9 @@ axes.*.gradient_table                >= 2 finite points, increasing position
 ==================================  ==================  ===================================
 
 A config file is read only if it is a regular file of at most
-:data:`MAX_CONFIG_BYTES` (``--config /dev/zero`` is refused at once).
+:data:`MAX_CONFIG_BYTES` (``--config /dev/zero`` is refused at once), and
+tables and arrays nest at most :data:`MAX_TOML_DEPTH` deep (one line, no
+``RecursionError``).
 """
 
 from __future__ import annotations
@@ -568,6 +570,9 @@ _TOP_FIELDS = {f.name for f in dataclasses.fields(Profile)} - {"compensated"}
 
 #: Largest config file read (a profile is a few hundred bytes).
 MAX_CONFIG_BYTES = 1 << 20
+#: Deepest nesting of tables and arrays accepted in a config (a profile needs 4:
+#: ``[flight.axes.pitch.schedule]`` and its arrays of points).
+MAX_TOML_DEPTH = 16
 
 
 def check_keys(where: str, given: dict[str, Any], allowed: set[str]) -> None:
@@ -727,38 +732,62 @@ def load_config(path: str | Path) -> Profile:
     return _parse(_read_bounded(p), where=str(p), default_name=p.stem)
 
 
-def _read_bounded(p: Path) -> str:
-    """The text of ``p``: a regular file of at most :data:`MAX_CONFIG_BYTES`, UTF-8.
+def read_bounded_bytes(p: Path, *, what: str = "config",
+                       limit_bytes: int = MAX_CONFIG_BYTES) -> bytes:
+    """The bytes of ``p``: a regular file of at most ``limit_bytes``.
 
-    Opened non-blocking so that a FIFO cannot stall start-up; devices, FIFOs and
-    directories are refused before anything is read.
+    Opened non-blocking so that a FIFO cannot stall start-up; devices (``/dev/zero``),
+    FIFOs and directories are refused before anything is read, and never more than
+    ``limit_bytes + 1`` bytes are read (a file growing under us is refused too).
+    ``what`` names the input in the one-line ``ConfigError`` (``config``,
+    ``csv:FILE`` ...).
     """
     try:
         fd = os.open(p, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_CLOEXEC", 0))
     except OSError as err:
-        raise ConfigError(f"cannot read config {str(p)!r}: {err.strerror}") from err
+        raise ConfigError(f"cannot read {what} {str(p)!r}: {err.strerror}") from err
     try:
         info = os.fstat(fd)
         if not stat.S_ISREG(info.st_mode):
-            raise ConfigError(f"config {str(p)!r} is not a regular file")
-        if info.st_size > MAX_CONFIG_BYTES:
+            raise ConfigError(f"{what} {str(p)!r} is not a regular file")
+        if info.st_size > limit_bytes:
             raise ConfigError(
-                f"config {str(p)!r} is {info.st_size} bytes (at most {MAX_CONFIG_BYTES})"
+                f"{what} {str(p)!r} is {info.st_size} bytes (at most {limit_bytes})"
             )
         with os.fdopen(fd, "rb", closefd=True) as f:
             fd = -1
-            data = f.read(MAX_CONFIG_BYTES + 1)
+            data = f.read(limit_bytes + 1)
     except OSError as err:
-        raise ConfigError(f"cannot read config {str(p)!r}: {err.strerror}") from err
+        raise ConfigError(f"cannot read {what} {str(p)!r}: {err.strerror}") from err
     finally:
         if fd >= 0:
             os.close(fd)
-    if len(data) > MAX_CONFIG_BYTES:
-        raise ConfigError(f"config {str(p)!r} is larger than {MAX_CONFIG_BYTES} bytes")
+    if len(data) > limit_bytes:
+        raise ConfigError(f"{what} {str(p)!r} is larger than {limit_bytes} bytes")
+    return data
+
+
+def _read_bounded(p: Path) -> str:
+    """The text of ``p``: a regular file of at most :data:`MAX_CONFIG_BYTES`, UTF-8."""
+    data = read_bounded_bytes(p)
     try:
         return data.decode("utf-8")
     except UnicodeDecodeError as err:
         raise ConfigError(f"config {str(p)!r} is not UTF-8 text: {err.reason}") from None
+
+
+def _depth(data: Any) -> int:
+    """Nesting depth of a parsed TOML document (tables and arrays), without recursion."""
+    deepest = 0
+    stack: list[tuple[Any, int]] = [(data, 1)]
+    while stack:
+        value, depth = stack.pop()
+        deepest = max(deepest, depth)
+        if depth > MAX_TOML_DEPTH:
+            break
+        children = value.values() if isinstance(value, dict) else value
+        stack.extend((v, depth + 1) for v in children if isinstance(v, dict | list))
+    return deepest
 
 
 def _parse(text: str, *, where: str, default_name: str) -> Profile:
@@ -766,6 +795,12 @@ def _parse(text: str, *, where: str, default_name: str) -> Profile:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
         raise ConfigError(f"{where}: invalid TOML: {err}") from err
+    except RecursionError:  # tomllib recurses per nested array or inline table
+        raise ConfigError(f"{where}: nested deeper than {MAX_TOML_DEPTH} levels "
+                          "(arrays and tables)") from None
+    if _depth(data) > MAX_TOML_DEPTH:
+        raise ConfigError(f"{where}: nested deeper than {MAX_TOML_DEPTH} levels "
+                          "(arrays and tables)")
     try:
         return from_dict(data, default_name=default_name)
     except ConfigError as err:

@@ -16,7 +16,8 @@ Text syntax, shared with ``loader-rt run --input`` (:func:`parse_input`):
 - ``csv:FILE``                  recorded profile (columns ``time_s``, ``force_n``),
                                 linear interpolation, held after the end
 
-Pure apart from :func:`read_profile_csv`, which reads a file.
+Pure apart from :func:`read_profile_csv`, which reads a file (bounded: size, line
+length, rows).
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
+from loader_rt.config import read_bounded_bytes
 from loader_rt.errors import ConfigError
 from loader_rt.plant.dynamics import ZERO_PILOT, ConstantPilot, PilotForce
 
@@ -209,28 +211,51 @@ class RecordedProfile:
         return None
 
 
+#: Largest pilot profile read (``csv:FILE``): 16 MiB holds the most rows read
+#: (``MAX_PROFILE_ROWS``) written with 8-9 significant digits.
+MAX_PROFILE_BYTES = 16 << 20
+#: Most rows read (a 1 kHz recording of over 8 minutes).
+MAX_PROFILE_ROWS = 500_000
+#: Longest line (two numbers and a few more columns fit many times over).
+MAX_PROFILE_LINE_CHARS = 1024
+
+
 def read_profile_csv(path: str | Path) -> RecordedProfile:
     """Read a recorded force profile from CSV (``time_s``, ``force_n``; header optional).
 
     With a header the columns are found by name; without one the first two columns
     are time and force. ``ConfigError`` names the file and line of any problem.
+    Bounded where it is read: a regular file of at most :data:`MAX_PROFILE_BYTES`
+    (``csv:/dev/zero`` is refused before a byte is read), lines of at most
+    :data:`MAX_PROFILE_LINE_CHARS`, at most :data:`MAX_PROFILE_ROWS` rows.
     """
     p = Path(path)
+    what = f"--input csv:{p}"
+    data = read_bounded_bytes(p, what="--input csv file", limit_bytes=MAX_PROFILE_BYTES)
     try:
-        text = p.read_text("utf-8")
-    except OSError as err:
-        raise ConfigError(f"csv:{p}: cannot read: {err.strerror}") from err
-    rows = [r for r in csv.reader(text.splitlines()) if r and any(c.strip() for c in r)]
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as err:
+        raise ConfigError(f"{what}: not UTF-8 text: {err.reason}") from None
+    lines = text.splitlines()
+    for number, line in enumerate(lines, start=1):
+        if len(line) > MAX_PROFILE_LINE_CHARS:
+            raise ConfigError(f"{what}: line {number} is {len(line)} characters "
+                              f"(at most {MAX_PROFILE_LINE_CHARS})")
+    rows = [r for r in csv.reader(lines) if r and any(c.strip() for c in r)]
     if not rows:
-        raise ConfigError(f"csv:{p}: no rows (need time_s, force_n columns)")
+        raise ConfigError(f"{what}: no rows (need time_s, force_n columns)")
+    if len(rows) > MAX_PROFILE_ROWS + 1:  # + a header
+        raise ConfigError(f"{what}: {len(rows)} rows (at most {MAX_PROFILE_ROWS})")
     it, iff, start = 0, 1, 0
     head = [c.strip().lower() for c in rows[0]]
     try:
         float(head[0])
     except ValueError:
         if "time_s" not in head or "force_n" not in head:
-            raise ConfigError(f"csv:{p}: header must name time_s and force_n columns") from None
+            raise ConfigError(f"{what}: header must name time_s and force_n columns") from None
         it, iff, start = head.index("time_s"), head.index("force_n"), 1
+    if len(rows) - start > MAX_PROFILE_ROWS:
+        raise ConfigError(f"{what}: {len(rows) - start} rows (at most {MAX_PROFILE_ROWS})")
     times: list[float] = []
     forces: list[float] = []
     for line, row in enumerate(rows[start:], start=start + 1):
@@ -238,11 +263,11 @@ def read_profile_csv(path: str | Path) -> RecordedProfile:
             times.append(float(row[it]))
             forces.append(float(row[iff]))
         except (ValueError, IndexError):
-            raise ConfigError(f"csv:{p}: row {line}: need numeric time_s and force_n") from None
+            raise ConfigError(f"{what}: row {line}: need numeric time_s and force_n") from None
     try:
         return RecordedProfile(tuple(times), tuple(forces))
     except ConfigError as err:
-        raise ConfigError(f"csv:{p}: {err}") from None
+        raise ConfigError(f"{what}: {err}") from None
 
 
 def _num(text: str, what: str, spec: str) -> float:
