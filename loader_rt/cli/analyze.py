@@ -12,7 +12,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -44,8 +44,8 @@ from loader_rt.analysis.charts import (
     write_charts,
 )
 from loader_rt.cli import SUMMARIES
-from loader_rt.cli.common import non_negative_float, positive_float
-from loader_rt.config import AxisConfig, load_profile
+from loader_rt.cli.common import bounded_int, non_negative_float, positive_float
+from loader_rt.config import RANGES, AxisConfig, Range, load_profile
 from loader_rt.errors import ConfigError
 
 # Per quantity: SI unit, US unit, factor US -> SI.
@@ -59,19 +59,13 @@ _US = {
 }
 
 
-def positive_int(name: str) -> Callable[[str], int]:
-    """An argparse ``type=`` for a positive integer, naming ``name``."""
+MAX_STEP_SAMPLES = 200_000
+"""Most samples of a step response (``--samples`` and the automatic length): 6250 s
+at T = 1/32 s, ~10 MB of arrays; the automatic length stops where the response has
+decayed to 1e-7."""
 
-    def convert(text: str) -> int:
-        try:
-            value = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} must be an integer, got {text!r}") from None
-        if value < 1:
-            raise argparse.ArgumentTypeError(f"{name} must be at least 1, got {text!r}")
-        return value
-
-    return convert
+MAX_CHART_POINTS = 2000
+"""Most abscissa points per chart curve (``--points``; the paper's figures need ~100)."""
 
 
 def register(subparsers: Any) -> None:
@@ -94,7 +88,8 @@ def register(subparsers: Any) -> None:
                       default=0.0, help="digital damping b1 [N s/m]")
     step.add_argument("--case", choices=("sync", "async"), default="sync",
                       help="sync: case I, step at a sample; async: case II, mean delay 3T/2")
-    step.add_argument("--samples", type=positive_int("--samples"), default=None,
+    step.add_argument("--samples", type=bounded_int("--samples", max_value=MAX_STEP_SAMPLES,
+                                                     why="~10 MB of arrays"), default=None,
                       help="number of samples (default: until settled)")
     _mode_argument(step)
     _output_arguments(step)
@@ -119,7 +114,7 @@ def register(subparsers: Any) -> None:
                             description="Reproduce Table I and the Fig. 10-13 families.")
     charts.add_argument("--out", type=Path, default=None,
                         help="output directory (default: print the tables)")
-    charts.add_argument("--points", type=positive_int("--points"), default=100,
+    charts.add_argument("--points", type=bounded_int("--points", max_value=MAX_CHART_POINTS), default=100,
                         help="abscissa points per curve")
     charts.add_argument("--force", action="store_true",
                         help="overwrite chart files that already exist in --out")
@@ -155,10 +150,32 @@ def _output_arguments(p: argparse.ArgumentParser) -> None:
                         "lb/ft, lb/rad, rad/ft (output stays SI)")
 
 
+#: The config key whose range (``loader_rt.config.RANGES``) bounds each quantity: the
+#: analysis takes what a profile may hold, so a run of the same numbers is accepted too.
+_RANGE_KEYS = {
+    "mass": "axes.mass_kg", "damping": "axes.hardware_damping_n_s_per_m",
+    "software_damping": "axes.software_damping_n_s_per_m", "gradient": "axes.gradient_n_per_m",
+    "gearing": "axes.gearing_rad_per_m", "period": "period_s",
+    "actuator_lag": "axes.actuator_lag_s", "zeta": "axes.zeta",
+    "sample_delay": "loader.transport_delay_s",
+}
+#: K1 = K_b C2 [N/rad]: the product of the largest bob weight and n_z gain a profile holds.
+_BOB_WEIGHT_N_PER_RAD = Range(0.0, RANGES["axes.bob_weight_n_per_g"].hi
+                              * RANGES["axes.nz_c2_g_per_rad"].hi, "N/rad")
+
+
 def _si(args: argparse.Namespace, name: str, value: float | None) -> float | None:
-    if value is None or not args.us_units or name not in _US:
+    """``value`` in SI (``--us-units`` converted), checked against its range (one line
+    naming the flag: the analysis of a 1e300 kg stick is overflow, not physics)."""
+    if value is None:
         return value
-    return value * _US[name][2]
+    if args.us_units and name in _US:
+        value = value * _US[name][2]
+    bounds = _BOB_WEIGHT_N_PER_RAD if name == "bob_weight" else RANGES.get(
+        _RANGE_KEYS.get(name, ""))
+    if bounds is not None:
+        bounds.check(f"--{name.replace('_', '-')}", value)
+    return value
 
 
 def _clean(value: Any) -> float | None:
@@ -170,7 +187,7 @@ def _auto_samples(radius: float) -> int:
     if not radius < 1.0:
         return 400
     n = math.log(1e-7) / math.log(max(radius, 1e-12))
-    return int(min(max(n + 60, 200), 200_000))
+    return int(min(max(n + 60, 200), MAX_STEP_SAMPLES))
 
 
 # --------------------------------------------------------------------------- step
@@ -237,16 +254,16 @@ def run_step(args: argparse.Namespace) -> int:
         mass_kg=_si(args, "mass", args.mass),
         damping_n_s_per_m=_si(args, "damping", args.damping),
         gradient_n_per_m=_si(args, "gradient", args.gradient),
-        period_s=args.period,
+        period_s=_si(args, "period", args.period),
         software_damping_n_s_per_m=_si(args, "software_damping", args.software_damping),
         bob_weight_n_per_rad=_si(args, "bob_weight", args.bob_weight) or 0.0,
         gearing_rad_per_m=_si(args, "gearing", args.gearing) if args.gearing is not None
         else paper.GEARING_RAD_PER_M,
-        actuator_lag_s=args.actuator_lag or 0.0,
+        actuator_lag_s=_si(args, "actuator_lag", args.actuator_lag) or 0.0,
     )
     if args.mode == "compensated":
         des = _comp.design_compensated(loop, 0.7, allow_unstable_law=True,
-                                       sample_delay_s=args.sample_delay)
+                                       sample_delay_s=_si(args, "sample_delay", args.sample_delay))
         result = compensated_step_summary(des, case=args.case, samples=args.samples)
         if args.json:
             print(json.dumps(result, indent=2))
@@ -339,7 +356,7 @@ def run_design(args: argparse.Namespace) -> int:
             values[name] = given
     for name in ("period", "actuator_lag", "zeta"):
         if getattr(args, name) is not None:
-            values[name] = getattr(args, name)
+            values[name] = _si(args, name, getattr(args, name))
     for name in ("mass", "gradient", "period"):
         if name not in values:
             raise ConfigError(f"--{name} is required (or give --profile NAME)")
@@ -348,12 +365,13 @@ def run_design(args: argparse.Namespace) -> int:
                 bob_weight_n_per_rad=values["bob_weight"], gearing_rad_per_m=values["gearing"],
                 actuator_lag_s=values["actuator_lag"])
     if args.mode == "compensated":
-        b_hw = args.damping if args.damping is not None else values.get("hardware_damping")
+        b_hw = (_si(args, "damping", args.damping) if args.damping is not None
+                else values.get("hardware_damping"))
         if b_hw is None:
             b_hw = float(continuous_damping(loop, values["zeta"]))
         des = _comp.design_compensated(loop.replace(damping_n_s_per_m=b_hw), values["zeta"],
                                        allow_unstable_law=True,
-                                       sample_delay_s=args.sample_delay)
+                                       sample_delay_s=_si(args, "sample_delay", args.sample_delay))
         result = _comp.summary(des)
         result["law_pole_radius"] = float(np.max(np.abs(_comp.law_poles(des))))
         result["source"] = source
@@ -437,7 +455,12 @@ def _table(title: str, rows: Sequence[tuple[str, str, str]]) -> str:
 def run_charts(args: argparse.Namespace) -> int:
     """Run ``analyze charts``."""
     if args.out is not None:
-        for path in write_charts(args.out, args.points, force=args.force):
+        try:
+            written = write_charts(args.out, args.points, force=args.force)
+        except OSError as err:  # /proc/charts, a read-only or full disk ...
+            raise ConfigError(f"--out {args.out}: cannot write the charts: "
+                              f"{err.strerror or err}") from err
+        for path in written:
             print(path)
         return 0
     print("Table I (peak normalised position, case I, no bob weight, b1 = 0)")

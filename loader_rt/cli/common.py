@@ -4,38 +4,78 @@ from __future__ import annotations
 
 import argparse
 import math
+from collections.abc import Callable
 
 from loader_rt.errors import ConfigError
 
+MAX_DURATION_S = 1e9
+"""Longest ``--duration`` (about 32 years): time stays a float with sub-microsecond
+resolution (its spacing at 1e9 s is 0.12 us), and a longer run is a typo."""
 
-def positive_float(name: str):  # type: ignore[no-untyped-def]
-    """An argparse ``type=`` that accepts a finite positive float, naming ``name``."""
+
+def _number(name: str, text: str, *, low: float, low_open: bool,
+            max_value: float | None, why: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{name} must be a number, got {text!r}") from None
+    if not math.isfinite(value) or (value <= low if low_open else value < low):
+        wanted = "positive" if low == 0 and low_open else f">= {low:g}"
+        raise argparse.ArgumentTypeError(f"{name} must be {wanted}, got {text!r}")
+    if max_value is not None and value > max_value:
+        reason = f" ({why})" if why else ""
+        raise argparse.ArgumentTypeError(f"{name} must be at most {max_value:g}{reason}, "
+                                         f"got {text!r}")
+    return value
+
+
+def positive_float(name: str, *, max_value: float | None = None, why: str = "",
+                   min_value: float = 0.0):  # type: ignore[no-untyped-def]
+    """An argparse ``type=`` that accepts a finite float above ``min_value`` (default
+    positive) and at most ``max_value``, naming ``name`` (and ``why`` the limit)."""
 
     def convert(text: str) -> float:
+        return _number(name, text, low=min_value, low_open=min_value == 0.0,
+                       max_value=max_value, why=why)
+
+    return convert
+
+
+def non_negative_float(name: str, *, max_value: float | None = None,
+                       why: str = ""):  # type: ignore[no-untyped-def]
+    """An argparse ``type=`` that accepts a finite float in ``[0, max_value]``, naming ``name``."""
+
+    def convert(text: str) -> float:
+        return _number(name, text, low=0.0, low_open=False, max_value=max_value, why=why)
+
+    return convert
+
+
+def bounded_int(name: str, *, min_value: int = 1, max_value: int | None = None,
+                why: str = "") -> Callable[[str], int]:
+    """An argparse ``type=`` for an integer in ``[min_value, max_value]``, naming ``name``."""
+
+    def convert(text: str) -> int:
         try:
-            value = float(text)
+            value = int(text)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} must be a number, got {text!r}") from None
-        if not math.isfinite(value) or value <= 0:
-            raise argparse.ArgumentTypeError(f"{name} must be positive, got {text!r}")
+            raise argparse.ArgumentTypeError(f"{name} must be an integer, got {text!r}") from None
+        if value < min_value:
+            raise argparse.ArgumentTypeError(f"{name} must be at least {min_value}, "
+                                             f"got {text!r}")
+        if max_value is not None and value > max_value:
+            reason = f" ({why})" if why else ""
+            raise argparse.ArgumentTypeError(f"{name} must be at most {max_value}{reason}, "
+                                             f"got {text!r}")
         return value
 
     return convert
 
 
-def non_negative_float(name: str):  # type: ignore[no-untyped-def]
-    """An argparse ``type=`` that accepts a finite float >= 0, naming ``name``."""
-
-    def convert(text: str) -> float:
-        try:
-            value = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} must be a number, got {text!r}") from None
-        if not math.isfinite(value) or value < 0:
-            raise argparse.ArgumentTypeError(f"{name} must be >= 0, got {text!r}")
-        return value
-
-    return convert
+def duration_arg(name: str = "--duration"):  # type: ignore[no-untyped-def]
+    """``positive_float`` up to :data:`MAX_DURATION_S`."""
+    return positive_float(name, max_value=MAX_DURATION_S,
+                          why="about 32 years: a longer run is a typo")
 
 
 def require(condition: bool, message: str) -> None:

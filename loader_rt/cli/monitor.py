@@ -30,6 +30,8 @@ from typing import Any, TextIO
 from loader_rt.bus import add_bus_arguments, bus_config_from_args
 from loader_rt.cli import SUMMARIES
 from loader_rt.cli.common import (
+    MAX_DURATION_S,
+    duration_arg,
     non_negative_float,
     positive_float,
     require_named_bus,
@@ -46,6 +48,12 @@ _ANALYZER_LOCK = threading.Lock()
 """Held while the live loop feeds the analyzer and while a metrics scrape reads it."""
 
 EXIT_OK, EXIT_GATED, EXIT_ERROR, EXIT_BUS_LOST, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
+
+MIN_INTERVAL_S = 0.1
+"""Shortest ``--interval``: a report is ~1-10 kB and ~1 ms to build, so at most ten a
+second (of log time: a 1-hour log gives at most 36,000 lines)."""
+MAX_REFRESH_HZ = 30.0
+"""Fastest live-view redraw (``--refresh``)."""
 
 EPILOG = """\
 verdicts (README, "Gating a test rig on the monitor"):
@@ -83,11 +91,12 @@ def register(subparsers: Any) -> None:
                         help="log file to analyse (.blf .asc .log .csv .trc ..., also .gz; "
                              "- = standard input); without it, monitor the live bus -i/-c")
     parser.add_argument("--dbc", metavar="FILE", help="DBC file (default: the packaged DBC)")
-    parser.add_argument("--late-tolerance", type=non_negative_float("--late-tolerance"),
+    parser.add_argument("--late-tolerance", type=non_negative_float("--late-tolerance", max_value=10.0),
                         default=0.5, metavar="F",
                         help="a frame more than F cycles after its expected time is late "
                              "(default 0.5)")
-    parser.add_argument("--stop-cycles", type=positive_float("--stop-cycles"), default=3.0,
+    parser.add_argument("--stop-cycles", type=positive_float("--stop-cycles", min_value=1.0,
+                                                               max_value=1000.0), default=3.0,
                         metavar="K", help="a message silent for more than K cycles "
                                           "(+ tolerance) is stopped (default 3)")
     parser.add_argument("--cycle", action="append", default=[], metavar="NAME=MS",
@@ -103,14 +112,15 @@ def register(subparsers: Any) -> None:
                         help="python-can filters: <can_id>:<can_mask> keeps ids with "
                              "id & mask == can_id & mask, <can_id>~<can_mask> the others "
                              "(hex); a frame kept by any filter is analysed")
-    parser.add_argument("--duration", type=positive_float("--duration"), metavar="S",
+    parser.add_argument("--duration", type=duration_arg(), metavar="S",
                         help="live: stop after S seconds (default: until Ctrl-C/SIGTERM)")
-    parser.add_argument("--silence-warning", type=positive_float("--silence-warning"),
+    parser.add_argument("--silence-warning", type=positive_float("--silence-warning", max_value=86400.0),
                         default=3.0, metavar="S",
                         help="live: warn on stderr when no frame came for S s (default 3)")
     parser.add_argument("--once", action="store_true",
                         help="no live view: print only the final summary")
-    parser.add_argument("--interval", type=positive_float("--interval"), metavar="S",
+    parser.add_argument("--interval", type=positive_float("--interval", min_value=MIN_INTERVAL_S,
+                                                       max_value=MAX_DURATION_S), metavar="S",
                         help="print a (cumulative) status line / JSON line every S seconds "
                              "(log: of log time)")
     parser.add_argument("--json", action="store_true",
@@ -120,7 +130,8 @@ def register(subparsers: Any) -> None:
     parser.add_argument("--plot", metavar="FILE.png",
                         help="write period/latency time series and histograms "
                              "(needs pip install 'loader-rt[plots]')")
-    parser.add_argument("--refresh", type=positive_float("--refresh"), default=4.0,
+    parser.add_argument("--refresh", type=positive_float("--refresh", max_value=MAX_REFRESH_HZ,
+                                                      why="a terminal redraw costs ~ms"), default=4.0,
                         metavar="HZ", help="live view refresh rate (default 4 Hz)")
     add_bus_arguments(parser)
     add_metrics_arguments(parser)

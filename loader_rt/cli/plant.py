@@ -33,7 +33,12 @@ from loader_rt.bus import (
     shutdown_bus,
 )
 from loader_rt.cli import SUMMARIES
-from loader_rt.cli.common import positive_float, require_named_bus, tell_the_truth_about_bus_help
+from loader_rt.cli.common import (
+    duration_arg,
+    positive_float,
+    require_named_bus,
+    tell_the_truth_about_bus_help,
+)
 from loader_rt.config import Profile, load_config, load_profile
 from loader_rt.errors import BusClosedError, BusError, ConfigError
 from loader_rt.messages import Axis
@@ -72,7 +77,7 @@ def register(sub: Any) -> None:
                    help="pilot force: none, step:20, step:20@0.012, sine:10@1.0, "
                         "chirp:10@0.1-5:20, csv:FILE; AXIS=SPEC for one axis (repeatable; "
                         "default none)")
-    p.add_argument("--duration", type=positive_float("--duration"), default=None,
+    p.add_argument("--duration", type=duration_arg(), default=None,
                    help="run length in seconds (default: until SIGINT/SIGTERM)")
     p.add_argument("--ideal", action="store_true",
                    help="render gradient commands exactly (closed form) instead of at the "

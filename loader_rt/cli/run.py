@@ -11,12 +11,13 @@ from typing import TYPE_CHECKING, Any
 from loader_rt.bus import add_bus_arguments, bus_config_from_args, check_log_path
 from loader_rt.cli import SUMMARIES
 from loader_rt.cli.common import (
+    duration_arg,
     non_negative_float,
     positive_float,
     require_named_bus,
     tell_the_truth_about_bus_help,
 )
-from loader_rt.config import Profile, load_config, load_profile
+from loader_rt.config import RANGES, Profile, load_config, load_profile
 from loader_rt.errors import ConfigError
 from loader_rt.flight.config import FlightConfig, flight_config_from_dict
 from loader_rt.messages import CommandMode
@@ -43,7 +44,7 @@ def register(sub: Any) -> None:
     p.add_argument("--sim", action="store_true", help="run the virtual loader in-process")
     p.add_argument("--clock", choices=("real", "simulated"), default=None,
                    help="simulated: lockstep, as fast as the CPU allows (default with --sim)")
-    p.add_argument("--duration", type=positive_float("--duration"), default=None,
+    p.add_argument("--duration", type=duration_arg(), default=None,
                    help="run length in seconds (default: 3 s with --sim, until a signal otherwise)")
     p.add_argument("--input", default=None,
                    help="pilot force with --sim: step:20, step:20@async, step:20@0.012, "
@@ -67,7 +68,7 @@ def register(sub: Any) -> None:
                    help="when the log cannot be written (disk full): keep controlling without "
                         "it (default; a loud warning and an event) or fade out and exit 4")
     p.add_argument("--json", action="store_true", help="print one JSON summary at the end")
-    p.add_argument("--switch-mode-at", type=positive_float("--switch-mode-at"), default=None,
+    p.add_argument("--switch-mode-at", type=duration_arg("--switch-mode-at"), default=None,
                    help="switch legacy<->gradient at this time (s), bumplessly")
     fl = p.add_argument_group("flight model (the profile's [flight] table, or these)")
     fl.add_argument("--aircraft", default=None,
@@ -86,7 +87,8 @@ def register(sub: Any) -> None:
                     help="ignore the profile's [flight] table (the static feel)")
     p.add_argument("--plot", type=Path, default=None, metavar="FILE.png",
                    help="with --sim: time histories of stick position, loader force and n_z")
-    p.add_argument("--rearm-after", type=non_negative_float("--rearm-after"), default=None,
+    p.add_argument("--rearm-after", type=non_negative_float(
+                       "--rearm-after", max_value=RANGES["supervision.recover_hold_s"].hi), default=None,
                    help="automatic recovery (re-arm a latched loader, re-engage a passive one) "
                         "after its state is healthy this long, s (default: the profile's, 1 s); "
                         "SIGUSR1 is the operator re-arm")

@@ -47,6 +47,21 @@ from loader_rt.runtime.timerfd import available as timerfd_available
 
 _sim_ids = itertools.count()
 
+TRACE_WINDOW_S = 60.0
+"""Longest stretch of a simulated run traced for its summary and ``--plot``: the
+first 60 s (frame-rate and loader-rate traces, per axis). The step response the
+summary identifies settles within a few seconds on every built-in profile, so the
+figures of a longer run are those of its first window, exactly (a run of 1e9 s
+holds the same ~3 MB of traces on ``three-axis-1khz`` as a run of 60 s); the
+frame statistics (frames, overruns, wake and compute quantiles) are streaming
+counters and HDR histograms over the whole run."""
+
+
+def trace_samples(profile: Profile) -> int:
+    """Loader samples per axis in :data:`TRACE_WINDOW_S` plus the fade-out."""
+    return math.ceil((TRACE_WINDOW_S + profile.fade_out_s + 1.0)
+                     / profile.loader.sample_period_s) + 2
+
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 """Each one stops the daemon cleanly: fade out, DISENGAGE, summary, exit 0 (SIGHUP is
 not a reload: a feel computer does not change its configuration under a pilot's hand;
@@ -309,7 +324,8 @@ class Daemon:
         if options.simulated_clock:
             clock = SimulatedClock()
             tap = self._open(cfg)
-            self.world = SimWorld(loader, clock, tap=tap, sink=self._sink(channel))
+            self.world = SimWorld(loader, clock, tap=tap, sink=self._sink(channel),
+                                  trace_limit=trace_samples(profile))
             ticker = SimulatedTicker(clock, advance_before=self.world.advance_before)
             return await self._run_loop(  # the tap logs; the loop's own frames feed the metrics
                 fc_bus, ticker, after_publish=self.world.advance_to, sink=self._tally, wall=False
@@ -357,9 +373,10 @@ class Daemon:
         if options.sim and options.duration_s is not None and (
                 self.step_time_s is not None or options.flight is not None
                 or options.plot_path is not None):
-            # the run, then the fade-out (bounded by its budget): all of it in the ring
-            trace_frames = math.ceil((options.duration_s + profile.fade_out_s + 1.0)
-                                     / profile.period_s) + 2
+            # the run, then the fade-out (bounded by its budget), up to TRACE_WINDOW_S:
+            # a longer run keeps its first window (the step response), see TRACE_WINDOW_S
+            trace_frames = math.ceil((min(options.duration_s, TRACE_WINDOW_S)
+                                      + profile.fade_out_s + 1.0) / profile.period_s) + 2
         loop = FeelLoop(
             profile,
             bus,
