@@ -28,15 +28,22 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import datetime
 import errno
+import gzip
 import importlib.util
+import itertools
 import os
+import struct
+import zlib
 from collections.abc import Iterator
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO
 
 import can
 import can.cli
+import numpy as np
 
 from loader_rt.config import BusConfig
 from loader_rt.errors import (
@@ -56,6 +63,8 @@ __all__ = [
     "Bus",
     "ContainedBus",
     "Frame",
+    "LogCut",
+    "LogReading",
     "LogWriter",
     "add_bus_arguments",
     "bus_config_from_args",
@@ -374,9 +383,16 @@ class LogWriter:
                     from err
         # BLF: zlib level 1 compresses a 50 ms container 2.4x faster than python-can's
         # default level 6, to within 2 % of its size
-        options = {"compression_level": 1} if self.format == ".blf" else {}
+        options = {"compression_level": 1} if self.format in (".blf", ".mf4") else {}
+        # .mf4: asammdf keeps an MDF in memory until it is saved, so a killed run would
+        # leave nothing; the frames go to a BLF journal beside it (durable like .blf,
+        # memory flat) and close() converts it in bounded chunks (mf4_journal_path)
+        target = mf4_journal_path(self.path) if self.format == ".mf4" else self.path
+        if self.format == ".mf4" and not force and target.exists():
+            raise LogFormatError(f"log {str(self.path)!r}: its journal {str(target)!r} exists "
+                                 "(a run that did not close it? use --force to overwrite)")
         try:
-            self._writer: Any = can.Logger(str(self.path), **options)
+            self._writer: Any = can.Logger(str(target), **options)
         except OSError as err:
             raise LogFormatError(f"cannot write log {str(self.path)!r}: {err.strerror}") from err
         try:
@@ -471,6 +487,13 @@ class LogWriter:
             if file is not None:
                 with contextlib.suppress(OSError, ValueError):
                     file.close()
+        if self.format == ".mf4":
+            journal = mf4_journal_path(self.path)
+            try:
+                blf_to_mf4(journal, self.path)
+            except (OSError, ValueError, LogFormatError) as err:
+                raise self._fail(f"converting {str(journal)!r} (kept) to .mf4", err) from err
+            journal.unlink()
 
     stop = close
     """python-can's name for :meth:`close` (a ``Listener``)."""
@@ -480,6 +503,89 @@ class LogWriter:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def mf4_journal_path(path: Path) -> Path:
+    """The BLF journal an ``.mf4`` log is written to until it is closed (``run.mf4.blf``)."""
+    return path.with_name(path.name + ".blf")
+
+
+#: Frames per chunk appended to the MDF while converting (asammdf writes each chunk as
+#: one data block to its temporary file: memory bounded by the chunk, not the log).
+MF4_CHUNK_FRAMES = 65_536
+
+
+def blf_to_mf4(journal: Path, target: Path) -> int:
+    """Convert the BLF ``journal`` to the MF4 file ``target`` in bounded chunks; the
+    frames converted. The MDF layout is python-can's (``can.io.mf4.MF4Writer``: groups
+    ``CAN_DataFrame``, ``CAN_ErrorFrame``, ``CAN_RemoteFrame``), so python-can and
+    asammdf read it back; its start time is the first frame's. Written to
+    ``target.tmp`` and renamed: ``target`` is never a half-written file."""
+    reading = read_log(journal)
+    tmp = target.with_name(target.name + ".tmp")
+    frames = iter(reading)
+    first = next(frames, None)
+    writer = _ChunkedMF4Writer(tmp, start_s=first.timestamp if first is not None else 0.0)
+    n = 0
+    try:
+        for msg in itertools.chain(() if first is None else (first,), frames):
+            writer.on_message_received(msg)
+            n += 1
+        writer.stop()
+    except BaseException:
+        with contextlib.suppress(Exception):
+            writer.file.close()
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        raise
+    if reading.cut is not None:
+        raise LogFormatError(f"journal {str(journal)!r} is cut: {reading.cut.reason}")
+    os.replace(tmp, target)
+    return n
+
+
+class _ChunkedMF4Writer(can.io.MF4Writer):
+    """python-can's MF4 writer, data frames appended :data:`MF4_CHUNK_FRAMES` at a time
+    (its own writer extends the MDF by one frame at a time: a block record each)."""
+
+    def __init__(self, path: Path, *, start_s: float) -> None:
+        super().__init__(str(path), compression_level=1)
+        self._start_time = self.last_timestamp = start_s
+        self._mdf.header.start_time = datetime.datetime.fromtimestamp(start_s, datetime.UTC)
+        self._chunk = np.zeros(MF4_CHUNK_FRAMES, dtype=can.io.mf4.STD_DTYPE)
+        self._times = np.zeros(MF4_CHUNK_FRAMES, dtype="<f8")
+        self._n = 0
+
+    def on_message_received(self, msg: can.Message) -> None:
+        if msg.is_remote_frame or msg.is_error_frame or msg.is_fd:
+            super().on_message_received(msg)  # rare: python-can's own per-frame path
+            return
+        i = self._n
+        row = self._chunk[i]
+        channel = can.util.channel2int(msg.channel)
+        row["CAN_DataFrame.BusChannel"] = channel if channel is not None else 0
+        row["CAN_DataFrame.ID"] = msg.arbitration_id
+        row["CAN_DataFrame.IDE"] = int(msg.is_extended_id)
+        row["CAN_DataFrame.Dir"] = 0 if msg.is_rx else 1
+        row["CAN_DataFrame.DLC"] = msg.dlc
+        row["CAN_DataFrame.DataLength"] = len(msg.data)
+        row["CAN_DataFrame.DataBytes"][:] = 0
+        row["CAN_DataFrame.DataBytes"][:len(msg.data)] = list(msg.data)
+        self.last_timestamp = max(self.last_timestamp, msg.timestamp)
+        self._times[i] = self.last_timestamp - self._start_time
+        self._n = i + 1
+        if self._n == MF4_CHUNK_FRAMES:
+            self._append()
+
+    def _append(self) -> None:
+        n = self._n
+        if n:
+            self._mdf.extend(0, [(self._times[:n].copy(), None), (self._chunk[:n].copy(), None)])
+            self._n = 0
+
+    def stop(self) -> None:
+        self._append()
+        super().stop()
 
 
 def open_log_writer(path: str | Path, *, force: bool = False,
@@ -494,22 +600,235 @@ def open_log_writer(path: str | Path, *, force: bool = False,
                      auto_flush=auto_flush)
 
 
-def read_log(path: str | Path) -> Iterator[can.Message]:
-    """Frames of a log file in any format python-can reads, in file order."""
-    p = Path(path)
-    if not p.is_file():
-        raise LogFormatError(f"cannot read log {str(p)!r}: no such file")
-    fmt = _log_format(p, writing=False)
-    if fmt == ".blf" and p.stat().st_size < _BLF_HEADER_BYTES:
-        # python-can's reader would fail on the header and leave the file open
-        raise LogFormatError(f"cannot parse log {str(p)!r}: shorter than a BLF file header")
-    try:
-        with can.LogReader(str(p)) as reader:
-            yield from reader
-    except LogFormatError:
-        raise
-    except Exception as err:  # parsers raise ValueError, struct.error, KeyError ...
-        raise LogFormatError(f"cannot parse log {str(p)!r}: {err}") from err
+#: Longest line of a text log read (a CAN FD ASC line of 64 data bytes is ~300
+#: characters): a longer one is not a CAN log, and reading it would grow without bound.
+MAX_LOG_LINE_BYTES = 4096
+#: Largest BLF object read, and the most a BLF container may inflate to (python-can
+#: and Vector write containers of 128 KiB).
+MAX_BLF_OBJECT_BYTES = 16 << 20
+
+
+@dataclass(frozen=True, slots=True)
+class LogCut:
+    """Where a log ends before its writer finished it (a crash, a copy cut short)."""
+
+    reason: str
+    """What shows the cut, e.g. ``the last line is cut short (no newline)``."""
+    at_byte: int
+    """Bytes of the (decompressed) log read before the cut."""
+
+
+class _Lines:
+    """The complete lines of a binary text log, as python-can's text readers iterate them.
+
+    Reads at most :data:`MAX_LOG_LINE_BYTES` a line (a longer one is a one-line
+    ``LogFormatError``). A last line without its newline is a cut and is withheld
+    from the parser; so is the rest of a gzip stream that ends early or turns corrupt.
+    Tracks ASC trigger blocks (a ``Begin Triggerblock`` never ended is a cut).
+    """
+
+    def __init__(self, raw: BinaryIO, shown: str) -> None:
+        self.raw, self.shown = raw, shown
+        self.offset = 0
+        self.lines = 0
+        self.cut: LogCut | None = None
+        self.open_block = False
+
+    def __iter__(self) -> _Lines:
+        return self
+
+    def __next__(self) -> str:
+        line = self.readline()
+        if not line:
+            raise StopIteration
+        return line
+
+    def readline(self, size: int = -1) -> str:
+        if self.cut is not None:
+            return ""
+        try:
+            data = self.raw.readline(MAX_LOG_LINE_BYTES + 1)
+        except EOFError:  # gzip: the stream ends before its end-of-stream marker
+            self.cut = LogCut("the gzip stream ends early (no end-of-stream marker)", self.offset)
+            return ""
+        except (OSError, zlib.error) as err:  # gzip.BadGzipFile is an OSError
+            self.cut = LogCut(f"the compressed data turns corrupt ({err})", self.offset)
+            return ""
+        if not data:
+            return ""
+        if not data.endswith(b"\n"):
+            if len(data) > MAX_LOG_LINE_BYTES:
+                raise LogFormatError(f"cannot parse log {self.shown!r}: line {self.lines + 1} "
+                                     f"is longer than {MAX_LOG_LINE_BYTES} bytes (not a CAN log)")
+            self.cut = LogCut("the last line is cut short (no newline)", self.offset)
+            return ""
+        self.offset += len(data)
+        self.lines += 1
+        head = data[:18].lower()
+        if head.startswith(b"begin triggerblock"):
+            self.open_block = True
+        elif head.startswith(b"end triggerblock"):
+            self.open_block = False
+        return data.decode("utf-8", "replace")
+
+    def close(self) -> None:
+        self.raw.close()
+
+
+class _BoundedBLFReader(can.BLFReader):
+    """python-can's BLF reader with bounded objects and the cut found (:attr:`cut`).
+
+    The object loop of ``BLFReader.__iter__`` with its sizes checked: an object of
+    more than :data:`MAX_BLF_OBJECT_BYTES` or a container inflating beyond it is
+    refused, an object cut short yields the frames it holds and is the cut, and at
+    the end the header tells a file cut after it was closed (fewer bytes than its
+    header's size) from one never closed (a header without size: a crashed writer).
+    """
+
+    cut: LogCut | None = None
+
+    def __iter__(self) -> Iterator[can.Message]:
+        read = self.file.read
+        offset = _BLF_HEADER_BYTES
+        while True:
+            at = offset
+            head = read(_BLF_OBJ.size)
+            if not head:
+                break
+            offset += len(head)
+            if len(head) < _BLF_OBJ.size:
+                self.cut = LogCut(f"the object header at byte {at} is cut short", at)
+                return
+            signature, _, _, size, kind = _BLF_OBJ.unpack(head)
+            if signature != b"LOBJ" or not _BLF_OBJ.size <= size <= MAX_BLF_OBJECT_BYTES:
+                self.cut = LogCut(f"no valid BLF object at byte {at}", at)
+                return
+            body = read(size - _BLF_OBJ.size)
+            offset += len(body)
+            short = len(body) < size - _BLF_OBJ.size
+            if not short:
+                offset += len(read(size % 4))
+            if kind == _BLF_CONTAINER and len(body) >= _BLF_CONTAINER_HEAD.size:
+                method, _ = _BLF_CONTAINER_HEAD.unpack_from(body)
+                payload = body[_BLF_CONTAINER_HEAD.size:]
+                if method == _BLF_ZLIB:
+                    inflate = zlib.decompressobj()
+                    try:
+                        data = inflate.decompress(payload, MAX_BLF_OBJECT_BYTES)
+                    except zlib.error:
+                        self.cut = LogCut(f"the container at byte {at} is corrupt", at)
+                        return
+                    if inflate.unconsumed_tail:
+                        raise LogFormatError(f"BLF container at byte {at} inflates beyond "
+                                             f"{MAX_BLF_OBJECT_BYTES} bytes")
+                    yield from self._parse_container(data)
+                elif method == _BLF_STORED:
+                    yield from self._parse_container(payload)
+            if short:
+                self.cut = LogCut(f"the object at byte {at} is cut short ({len(body) + 16} of "
+                                  f"{size} bytes)", at)
+                return
+        if len(self._tail) >= _BLF_OBJ.size:
+            self.cut = LogCut("the last frame is cut short", offset)
+        elif self.file_size <= _BLF_HEADER_BYTES and self.object_count == 0:
+            self.cut = LogCut("the writer never closed the file (its header holds no size)",
+                              offset)
+        elif self.file_size > offset:
+            self.cut = LogCut(f"{offset} of the {self.file_size} bytes its header gives", offset)
+
+
+class LogReading:
+    """The frames of one log, in file order; after the last, :attr:`cut` says whether
+    (and where) the log ended before its writer finished it.
+
+    Read as a stream, bounded: text lines of at most :data:`MAX_LOG_LINE_BYTES`, BLF
+    objects of at most :data:`MAX_BLF_OBJECT_BYTES`, ``.gz`` decompressed on the fly
+    (never to a file). A cut is not an error: every frame before it is read.
+
+    Parameters
+    ----------
+    path
+        The log (its suffix names the format unless ``fmt`` does).
+    stream
+        Read this binary stream instead of opening ``path`` (standard input).
+    fmt
+        The format suffix (``.blf``, ``.asc.gz`` ...) if ``path`` does not say it.
+    """
+
+    def __init__(self, path: str | Path, *, stream: BinaryIO | None = None,
+                 fmt: str | None = None) -> None:
+        self.path = Path(path)
+        self.stream = stream
+        self.fmt = fmt
+        self.cut: LogCut | None = None
+
+    def __iter__(self) -> Iterator[can.Message]:
+        p, shown = self.path, str(self.path)
+        if self.stream is None and not p.is_file():
+            raise LogFormatError(f"cannot read log {shown!r}: no such file")
+        fmt = self.fmt or _log_format(p, writing=False)
+        if fmt in (".db", ".mf4"):  # whole-file formats: python-can reads them by name
+            yield from self._whole(p, fmt)
+            return
+        raw: Any = self.stream if self.stream is not None else p.open("rb")
+        try:
+            if fmt.endswith(".gz"):
+                raw = gzip.GzipFile(fileobj=raw, mode="rb")
+                fmt = fmt[:-3]
+            yield from self._stream(raw, fmt, shown)
+        except LogFormatError:
+            raise
+        except Exception as err:  # parsers raise ValueError, struct.error, KeyError ...
+            raise LogFormatError(f"cannot parse log {shown!r}: {err}") from err
+        finally:
+            if self.stream is None:
+                raw.close()
+
+    def _stream(self, raw: BinaryIO, fmt: str, shown: str) -> Iterator[can.Message]:
+        reader_type = _TEXT_READERS.get(fmt)
+        if reader_type is None:  # .blf
+            try:
+                blf = _BoundedBLFReader(raw)
+            except (struct.error, can.io.blf.BLFParseError, EOFError, OSError) as err:
+                raise LogFormatError(f"cannot parse log {shown!r}: not a BLF file "
+                                     f"({err or 'shorter than a BLF file header'})") from err
+            yield from blf
+            self.cut = blf.cut
+            return
+        lines = _Lines(raw, shown)
+        yield from reader_type(lines)
+        self.cut = lines.cut
+        if self.cut is None and lines.open_block:
+            self.cut = LogCut("no End TriggerBlock: the writer never closed the file",
+                              lines.offset)
+
+    def _whole(self, p: Path, fmt: str) -> Iterator[can.Message]:
+        if fmt == ".mf4" and p.stat().st_size == 0:
+            journal = mf4_journal_path(p)
+            where = (f"; its record is in {str(journal)!r}" if journal.exists() else "")
+            raise LogFormatError(f"cannot parse log {str(p)!r}: empty (the run that wrote it "
+                                 f"did not close it){where}")
+        try:
+            with can.LogReader(str(p)) as reader:
+                yield from reader
+        except Exception as err:  # parsers raise ValueError, struct.error, KeyError ...
+            raise LogFormatError(f"cannot parse log {str(p)!r}: {err}") from err
+
+
+_TEXT_READERS: dict[str, Any] = {".asc": can.ASCReader, ".csv": can.CSVReader,
+                                 ".log": can.CanutilsLogReader, ".trc": can.TRCReader}
+_BLF_OBJ = can.io.blf.OBJ_HEADER_BASE_STRUCT
+_BLF_CONTAINER_HEAD = can.io.blf.LOG_CONTAINER_STRUCT
+_BLF_CONTAINER = can.io.blf.LOG_CONTAINER
+_BLF_ZLIB = can.io.blf.ZLIB_DEFLATE
+_BLF_STORED = can.io.blf.NO_COMPRESSION
+
+
+def read_log(path: str | Path, *, stream: BinaryIO | None = None,
+             fmt: str | None = None) -> LogReading:
+    """Frames of a log file in any format python-can reads, in file order (a
+    :class:`LogReading`: iterate it, then read its ``cut``)."""
+    return LogReading(path, stream=stream, fmt=fmt)
 
 
 def log_frame(

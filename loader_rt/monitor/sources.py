@@ -9,20 +9,20 @@ from __future__ import annotations
 
 import contextlib
 import gzip
-import shutil
+import io
 import sys
-import tempfile
 import time
+import zlib
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import IO, Any
 
-from loader_rt.bus import open_bus, read_log
+from loader_rt.bus import LogCut, open_bus, read_log
 from loader_rt.config import BusConfig
 from loader_rt.errors import BusError, LogFormatError
 from loader_rt.monitor.analyzer import Frame
 
-__all__ = ["LiveSource", "as_frame", "log_frames"]
+__all__ = ["LiveSource", "LogSource", "as_frame", "log_frames"]
 
 
 def as_frame(message: Any) -> Frame:
@@ -41,50 +41,65 @@ def as_frame(message: Any) -> Frame:
     )
 
 
-def log_frames(path: str | Path, *, stdin: IO[bytes] | None = None) -> Iterator[Frame]:
-    """Every frame of a log file python-can reads (``.blf .asc .log .csv .trc`` ...).
+class LogSource:
+    """Every frame of a log file python-can reads (``.blf .asc .log .csv .trc`` ...),
+    streamed; after the last, :attr:`cut` says where the log ended early, if it did.
 
-    ``name.asc.gz`` (any readable suffix, gzip-compressed) is decompressed to a
-    temporary file first; ``"-"`` reads the log from standard input (or
-    ``stdin``), its format recognised from its first bytes (BLF, ASC, candump
-    ``.log``, TRC, python-can CSV; gzip allowed).
+    ``name.asc.gz`` (any text suffix, gzip-compressed) is decompressed on the fly;
+    ``"-"`` reads the log from standard input (or ``stdin``), its format recognised
+    from its first bytes (BLF, ASC, candump ``.log``, TRC, python-can CSV; gzip
+    allowed). Nothing is spooled to disk or held whole in memory.
 
-    Raises :class:`~loader_rt.errors.LogFormatError` (one line) if the file is
-    missing, of an unknown format or cannot be parsed.
+    Iterating raises :class:`~loader_rt.errors.LogFormatError` (one line) if the file
+    is missing, of an unknown format or cannot be parsed before its first frame.
     """
-    p = Path(path)
-    if str(path) == "-":
-        with tempfile.TemporaryDirectory(prefix="loader-rt-monitor-") as tmp:
-            raw = Path(tmp) / "stdin"
-            with raw.open("wb") as out:
-                shutil.copyfileobj(stdin or sys.stdin.buffer, out)
-            yield from _sniffed(raw, tmp, "standard input")
-        return
-    if p.suffix.lower() == ".gz":
-        if not p.is_file():
-            raise LogFormatError(f"cannot read log {str(p)!r}: no such file")
-        with tempfile.TemporaryDirectory(prefix="loader-rt-monitor-") as tmp:
-            inner = Path(tmp) / Path(p.stem).name
-            _gunzip(p, inner, str(p))
-            yield from _frames(inner, str(p))
-        return
-    yield from _frames(p, str(p))
+
+    def __init__(self, path: str | Path, *, stdin: IO[bytes] | None = None) -> None:
+        self.path = path
+        self.stdin = stdin
+        self.shown = "standard input" if str(path) == "-" else str(path)
+        self.cut: LogCut | None = None
+
+    def __iter__(self) -> Iterator[Frame]:
+        if str(self.path) == "-":
+            raw: IO[bytes] = self.stdin or sys.stdin.buffer
+            stream, fmt = _sniffed(raw, self.shown)
+            reading = read_log("-", stream=stream, fmt=fmt)
+        else:
+            reading = read_log(self.path)
+        try:
+            for message in reading:
+                yield as_frame(message)
+        except LogFormatError as err:
+            raise LogFormatError(str(err).replace("'-'", self.shown)) from err
+        self.cut = reading.cut
 
 
-def _frames(path: Path, shown: str) -> Iterator[Frame]:
-    try:
-        for message in read_log(path):
-            yield as_frame(message)
-    except LogFormatError as err:
-        raise LogFormatError(str(err).replace(repr(str(path)), repr(shown))) from err
+def log_frames(path: str | Path, *, stdin: IO[bytes] | None = None) -> Iterator[Frame]:
+    """The frames of :class:`LogSource` (without its cut)."""
+    yield from LogSource(path, stdin=stdin)
 
 
-def _gunzip(src: Path, dst: Path, shown: str) -> None:
-    try:
-        with gzip.open(src, "rb") as fin, dst.open("wb") as fout:
-            shutil.copyfileobj(fin, fout)
-    except (OSError, EOFError) as err:
-        raise LogFormatError(f"cannot decompress log {shown!r}: {err}") from err
+class _Replayed(io.RawIOBase):
+    """A stream that gives ``head`` back before the rest of ``rest`` (the bytes read to
+    tell the format, returned to the parser without spooling the stream)."""
+
+    def __init__(self, head: bytes, rest: IO[bytes]) -> None:
+        self._head, self._rest = head, rest
+
+    def readable(self) -> bool:
+        return True
+
+    def readinto(self, buffer: Any) -> int:
+        view = memoryview(buffer).cast("B")
+        if self._head:
+            n = min(len(view), len(self._head))
+            view[:n] = self._head[:n]
+            self._head = self._head[n:]
+            return n
+        data = self._rest.read(len(view))
+        view[:len(data)] = data
+        return len(data)
 
 
 _MAGIC = (
@@ -92,17 +107,37 @@ _MAGIC = (
     (b";$FILEVERSION", ".trc"),
     (b"timestamp,arbitration_id", ".csv"),
 )
+_SNIFF_BYTES = 4096
 
 
-def _sniffed(raw: Path, tmp: str, shown: str) -> Iterator[Frame]:
-    with raw.open("rb") as f:
-        head = f.read(4096)
-    if head[:2] == b"\x1f\x8b":
-        inner = Path(tmp) / "stdin-unzipped"
-        _gunzip(raw, inner, shown)
-        with inner.open("rb") as f:
-            head = f.read(4096)
-        raw = inner
+def _head(raw: IO[bytes]) -> bytes:
+    """Up to :data:`_SNIFF_BYTES` from ``raw`` (a pipe may give them in pieces)."""
+    parts, n = [], 0
+    while n < _SNIFF_BYTES:
+        data = raw.read(_SNIFF_BYTES - n)
+        if not data:
+            break
+        parts.append(data)
+        n += len(data)
+    return b"".join(parts)
+
+
+def _sniffed(raw: IO[bytes], shown: str) -> tuple[IO[bytes], str]:
+    """The stream (its first bytes given back) and its format suffix, from its first
+    bytes; ``LogFormatError`` if it is none the monitor reads."""
+    try:
+        head = _head(raw)
+    except OSError as err:
+        raise LogFormatError(f"cannot read {shown}: {err.strerror or err}") from err
+    stream: IO[bytes] = io.BufferedReader(_Replayed(head, raw))
+    gz = head[:2] == b"\x1f\x8b"
+    if gz:
+        inner = gzip.GzipFile(fileobj=stream, mode="rb")
+        try:
+            head = _head(inner)  # type: ignore[arg-type]
+        except (OSError, EOFError, zlib.error) as err:
+            raise LogFormatError(f"cannot decompress {shown}: {err}") from err
+        stream = io.BufferedReader(_Replayed(head, inner))  # type: ignore[arg-type]
     suffix = next((s for magic, s in _MAGIC if head.startswith(magic)), None)
     text = head.decode("latin-1")
     if suffix is None:
@@ -116,9 +151,7 @@ def _sniffed(raw: Path, tmp: str, shown: str) -> Iterator[Frame]:
     if suffix is None:
         raise LogFormatError(f"cannot tell the log format of {shown}: not BLF, ASC, TRC, "
                              "python-can CSV or a candump log")
-    named = raw.with_name(f"stdin{suffix}")
-    raw.rename(named)
-    yield from _frames(named, shown)
+    return stream, suffix
 
 
 class LiveSource:

@@ -47,6 +47,11 @@ from loader_rt.runtime.timerfd import available as timerfd_available
 
 _sim_ids = itertools.count()
 
+SIM_LOG_CHANNEL = "lrtsim0"
+"""The channel a simulated run's log names (the in-process bus's own name is unique per
+run): one name every run, a valid Linux interface name (<= 15 characters), so can-utils
+replays the log with ``canplayer vcan0=lrtsim0 -I run.log``."""
+
 TRACE_WINDOW_S = 60.0
 """Longest stretch of a simulated run traced for its summary and ``--plot``: the
 first 60 s (frame-rate and loader-rate traces, per axis). The step response the
@@ -192,7 +197,11 @@ class Daemon:
         self._buses.append(bus)
         return bus
 
-    def _sink(self, channel: str) -> Callable[[int, bytes, float, bool], None] | None:
+    def _sink(self, channel: str, *, epoch_s: float = 0.0
+              ) -> Callable[[int, bytes, float, bool], None] | None:
+        """Where every frame goes: the metrics' tally (at ``t``) and the log (at
+        ``epoch_s + t``: a simulated run's log starts at the wall-clock time it started,
+        not in 1970), labelled ``channel``."""
         tally = self._tally
         if self._writer is None:
             return tally
@@ -204,7 +213,7 @@ class Daemon:
             if writer is None or self.log_failure is not None:
                 return
             try:
-                log_frame(writer, arb_id, data, t, is_rx=is_rx, channel=channel)
+                log_frame(writer, arb_id, data, epoch_s + t, is_rx=is_rx, channel=channel)
                 self.log_frames += 1
             except LogWriteError as err:
                 self._log_failed(err)
@@ -324,7 +333,8 @@ class Daemon:
         if options.simulated_clock:
             clock = SimulatedClock()
             tap = self._open(cfg)
-            self.world = SimWorld(loader, clock, tap=tap, sink=self._sink(channel),
+            self.world = SimWorld(loader, clock, tap=tap,
+                                  sink=self._sink(SIM_LOG_CHANNEL, epoch_s=time.time()),
                                   trace_limit=trace_samples(profile))
             ticker = SimulatedTicker(clock, advance_before=self.world.advance_before)
             return await self._run_loop(  # the tap logs; the loop's own frames feed the metrics
@@ -342,7 +352,7 @@ class Daemon:
             tg.create_task(loader_sched.run(loader_frame, stop=stop_loader, start_delay_s=0.0))
             try:
                 summary = await self._run_loop(
-                    fc_bus, _ticker(options), sink=self._sink(channel), wall=True,
+                    fc_bus, _ticker(options), sink=self._sink(SIM_LOG_CHANNEL), wall=True,
                     time_origin_s=t_start,
                 )
             finally:
