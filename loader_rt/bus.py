@@ -30,8 +30,8 @@ import argparse
 import contextlib
 import datetime
 import errno
-import gzip
 import importlib.util
+import io
 import itertools
 import os
 import struct
@@ -63,6 +63,7 @@ __all__ = [
     "Bus",
     "ContainedBus",
     "Frame",
+    "GunzipStream",
     "LogCut",
     "LogReading",
     "LogWriter",
@@ -618,6 +619,58 @@ class LogCut:
     """Bytes of the (decompressed) log read before the cut."""
 
 
+class GunzipStream(io.RawIOBase):
+    """A gzip stream decompressed as it is read, losing nothing at a cut.
+
+    ``gzip.GzipFile`` raises ``EOFError`` on a stream cut short and drops what it
+    had decompressed of that read; this gives every byte the compressed bytes
+    present hold, then records :attr:`cut` (a reason) and reads as the end.
+    Concatenated members are read one after the other.
+    """
+
+    def __init__(self, raw: BinaryIO) -> None:
+        self._raw = raw
+        self._inflate = zlib.decompressobj(16 + zlib.MAX_WBITS)
+        self._out = b""
+        self.cut: str | None = None
+        self._done = False
+
+    def readable(self) -> bool:
+        return True
+
+    def readinto(self, buffer: Any) -> int:
+        view = memoryview(buffer).cast("B")
+        while not self._out and not self._done:
+            self._more(len(view))
+        n = min(len(view), len(self._out))
+        view[:n] = self._out[:n]
+        self._out = self._out[n:]
+        return n
+
+    def _more(self, size: int) -> None:
+        inflate = self._inflate
+        data = inflate.unconsumed_tail or self._raw.read(64 << 10)
+        if not data:
+            if not inflate.eof:
+                self.cut = "the gzip stream ends early (no end-of-stream marker)"
+            self._done = True
+            return
+        try:
+            self._out = inflate.decompress(data, max(size, 64 << 10))
+        except zlib.error as err:
+            self.cut = f"the compressed data turns corrupt ({err})"
+            self._done = True
+            return
+        if inflate.eof and inflate.unused_data:  # the next member
+            rest = inflate.unused_data
+            self._inflate = zlib.decompressobj(16 + zlib.MAX_WBITS)
+            self._out += self._inflate.decompress(rest, 64 << 10)
+
+    def close(self) -> None:
+        self._raw.close()
+        super().close()
+
+
 class _Lines:
     """The complete lines of a binary text log, as python-can's text readers iterate them.
 
@@ -627,8 +680,8 @@ class _Lines:
     Tracks ASC trigger blocks (a ``Begin Triggerblock`` never ended is a cut).
     """
 
-    def __init__(self, raw: BinaryIO, shown: str) -> None:
-        self.raw, self.shown = raw, shown
+    def __init__(self, raw: BinaryIO, shown: str, gunzip: GunzipStream | None = None) -> None:
+        self.raw, self.shown, self.gunzip = raw, shown, gunzip
         self.offset = 0
         self.lines = 0
         self.cut: LogCut | None = None
@@ -655,12 +708,17 @@ class _Lines:
             self.cut = LogCut(f"the compressed data turns corrupt ({err})", self.offset)
             return ""
         if not data:
+            if self.gunzip is not None and self.gunzip.cut is not None:
+                self.cut = LogCut(self.gunzip.cut, self.offset)
             return ""
         if not data.endswith(b"\n"):
             if len(data) > MAX_LOG_LINE_BYTES:
                 raise LogFormatError(f"cannot parse log {self.shown!r}: line {self.lines + 1} "
                                      f"is longer than {MAX_LOG_LINE_BYTES} bytes (not a CAN log)")
-            self.cut = LogCut("the last line is cut short (no newline)", self.offset)
+            reason = "the last line is cut short (no newline)"
+            if self.gunzip is not None and self.gunzip.cut is not None:
+                reason = f"{self.gunzip.cut}, within a line"
+            self.cut = LogCut(reason, self.offset)
             return ""
         self.offset += len(data)
         self.lines += 1
@@ -772,10 +830,12 @@ class LogReading:
             return
         raw: Any = self.stream if self.stream is not None else p.open("rb")
         try:
+            gunzip = None
             if fmt.endswith(".gz"):
-                raw = gzip.GzipFile(fileobj=raw, mode="rb")
+                gunzip = GunzipStream(raw)
+                raw = io.BufferedReader(gunzip)
                 fmt = fmt[:-3]
-            yield from self._stream(raw, fmt, shown)
+            yield from self._stream(raw, fmt, shown, gunzip)
         except LogFormatError:
             raise
         except Exception as err:  # parsers raise ValueError, struct.error, KeyError ...
@@ -784,7 +844,8 @@ class LogReading:
             if self.stream is None:
                 raw.close()
 
-    def _stream(self, raw: BinaryIO, fmt: str, shown: str) -> Iterator[can.Message]:
+    def _stream(self, raw: BinaryIO, fmt: str, shown: str,
+                gunzip: GunzipStream | None) -> Iterator[can.Message]:
         reader_type = _TEXT_READERS.get(fmt)
         if reader_type is None:  # .blf
             try:
@@ -795,7 +856,7 @@ class LogReading:
             yield from blf
             self.cut = blf.cut
             return
-        lines = _Lines(raw, shown)
+        lines = _Lines(raw, shown, gunzip)
         yield from reader_type(lines)
         self.cut = lines.cut
         if self.cut is None and lines.open_block:

@@ -40,7 +40,7 @@ from loader_rt.cli.common import (
 from loader_rt.config import BusConfig
 from loader_rt.errors import BusError, ConfigError, LogFormatError
 from loader_rt.monitor.analyzer import GATES, Analyzer, MonitorSettings
-from loader_rt.monitor.sources import LiveSource, log_frames
+from loader_rt.monitor.sources import LiveSource, LogSource
 from loader_rt.monitor.view import plain_line, render, render_text
 from loader_rt.runtime.metrics import add_metrics_arguments, metrics_options
 
@@ -299,13 +299,17 @@ def run(args: argparse.Namespace, *, stdout: TextIO | None = None) -> int:
     return EXIT_OK
 
 
-def _emit(args: argparse.Namespace, analyzer: Analyzer, out: TextIO, index: int) -> None:
+def _emit(args: argparse.Namespace, analyzer: Analyzer, out: TextIO, index: int, *,
+          final: bool = False) -> None:
+    """One ``--interval`` line (cumulative); the last one of a run is marked ``final``
+    (JSON ``"final": true``, plain lines start with ``final``) and printed once."""
     if args.json:
         report = analyzer.report()
         report["interval"] = index
+        report["final"] = final
         print(json.dumps(report), file=out, flush=True)
     else:
-        print(plain_line(analyzer), file=out, flush=True)
+        print(("final " if final else "") + plain_line(analyzer), file=out, flush=True)
 
 
 def _run_log(args: argparse.Namespace, analyzer: Analyzer, out: TextIO,
@@ -315,7 +319,8 @@ def _run_log(args: argparse.Namespace, analyzer: Analyzer, out: TextIO,
     index = 0
     n = 0
     channels: set[str] = set()
-    for frame in log_frames(args.log):
+    source = LogSource(args.log)
+    for frame in source:
         n += 1
         if channel is not None and frame.channel != channel:
             channels.add(frame.channel)
@@ -323,12 +328,14 @@ def _run_log(args: argparse.Namespace, analyzer: Analyzer, out: TextIO,
         if interval:
             if next_at is None:
                 next_at = frame.timestamp_s + interval
-            while frame.timestamp_s >= next_at:
-                _emit(args, analyzer, out, index)
+            while frame.timestamp_s > next_at:  # intervals (start, start + S]: a frame
+                _emit(args, analyzer, out, index)  # on the boundary closes its interval
                 index += 1
                 next_at += interval
         analyzer.feed_frame(frame)
-    if not n:
+    if source.cut is not None:
+        analyzer.mark_truncated(source.cut.reason, source.cut.at_byte)
+    if not n and source.cut is None:
         raise LogFormatError(f"log {args.log!r} holds no CAN frames")
     if channel is not None and not analyzer.frames:
         names = ", ".join(repr(c) for c in sorted(channels))
@@ -336,7 +343,7 @@ def _run_log(args: argparse.Namespace, analyzer: Analyzer, out: TextIO,
                           f"(its channels: {names})")
     analyzer.finish()
     if interval:
-        _emit(args, analyzer, out, index)
+        _emit(args, analyzer, out, index, final=True)
 
 
 @contextlib.contextmanager
@@ -368,6 +375,8 @@ def _run_live(args: argparse.Namespace, analyzer: Analyzer, bus: BusConfig, out:
     warned = False
     index = 0
     next_emit = time.monotonic() + interval if interval else None
+    # a boundary within half an interval of the end is left to the final line
+    end_at = None if args.duration is None else time.monotonic() + args.duration
 
     next_check = 0.0
 
@@ -424,22 +433,24 @@ def _run_live(args: argparse.Namespace, analyzer: Analyzer, bus: BusConfig, out:
                 else:
                     for frame in frames:
                         on_frame(frame)
-                        if next_emit is not None and time.monotonic() >= next_emit:
-                            _emit(args, analyzer, out, index)
-                            index += 1
+                        local = time.monotonic()
+                        if next_emit is not None and local >= next_emit:
+                            if end_at is None or local < end_at - interval / 2:
+                                _emit(args, analyzer, out, index)  # (else: the final one)
+                                index += 1
                             next_emit += interval
             except KeyboardInterrupt:
                 pass  # Ctrl-C outside the handler's reach: report what was seen
             except BusError as err:
                 _finish_live(analyzer, source)
                 if interval and not live_view:
-                    _emit(args, analyzer, out, index)
+                    _emit(args, analyzer, out, index, final=True)
                 return err
     finally:
         source.close()
     _finish_live(analyzer, source)
     if interval and not live_view:
-        _emit(args, analyzer, out, index)
+        _emit(args, analyzer, out, index, final=True)
     return None
 
 

@@ -51,7 +51,7 @@ __all__ = [
     "Verdict",
 ]
 
-GATES = ("late", "missed", "e2e", "stopped", "absent", "errors")
+GATES = ("late", "missed", "e2e", "stopped", "absent", "errors", "truncated")
 """Conditions ``--fail-on`` can gate on."""
 
 
@@ -100,8 +100,6 @@ class MonitorSettings:
     """Points kept per time series (for ``--plot``); 0 disables the series."""
     load_window_s: float = 1.0
     """Window of the peak bus-load figure."""
-    label_channels: bool = False
-    """Name events ``Message@channel`` (set once a second channel appears)."""
 
     def __post_init__(self) -> None:
         if self.bitrate <= 0:
@@ -150,18 +148,14 @@ class Analyzer:
         self.frames = 0
         self.first_s = math.nan
         self.last_s = math.nan
+        self.truncation: tuple[str, int, float] | None = None
+        """``(reason, at_byte, last frame time)`` of a log cut short (see :meth:`mark_truncated`)."""
 
     # ----------------------------------------------------------------- feeding
     def channel(self, name: str = "") -> ChannelAnalyzer:
         """The analyzer of channel ``name`` (created on its first frame)."""
         ch = self.channels.get(name)
         if ch is None:
-            if self.channels and not self.settings.label_channels:
-                import dataclasses
-
-                self.settings = dataclasses.replace(self.settings, label_channels=True)
-                for other in self.channels.values():
-                    other.settings = self.settings
             ch = self.channels[name] = ChannelAnalyzer(name, self.contract, self.settings,
                                                        self.events)
         return ch
@@ -271,6 +265,7 @@ class Analyzer:
                                   "stopped", "errors", "remote")}
             out["absent"] = len(self.absent())
         out["silent"] = int(self.frames == 0)
+        out["truncated"] = int(self.truncation is not None)
         return out
 
     def gated(self, conditions: Iterable[str]) -> list[str]:
@@ -286,27 +281,55 @@ class Analyzer:
     def report(self) -> dict[str, Any]:
         """The JSON-shaped summary (see ``loader-rt monitor --help`` and the README).
 
-        The top level carries the busiest channel's figures (the only channel's,
-        on a single bus) and the totals of all; ``channels`` has each channel's.
+        The top level holds the settings, ``channels`` (each channel's own figures,
+        by name), ``all_channels`` (every count summed over the channels: nothing
+        else is summed anywhere), the events (labelled ``Message@channel`` with more
+        than one channel ... always, in JSON: every event names its channel), the
+        log's ``truncated`` verdict and whether the run was ``silent``.
         """
         channels = {name: ch.report() for name, ch in sorted(self.channels.items())}
-        main = self.primary.report()
-        out: dict[str, Any] = dict(main)
-        out.update({
-            "duration_s": round(self.duration_s, 6),
-            "frames": self.frames,
+        return {
             "bitrate": self.settings.bitrate,
             "late_tolerance": self.settings.late_tolerance,
             "stop_cycles": self.settings.stop_cycles,
-            "channel": self.primary.name,
             "channels": channels,
-            "absent": self.absent(),
+            "all_channels": {
+                "channels": len(channels),
+                "duration_s": round(self.duration_s, 6),
+                "frames": self.frames,
+                "data_frames": sum(c["data_frames"] for c in channels.values()),
+                "error_frames": sum(c["error_frames"] for c in channels.values()),
+                "remote_frames": sum(sum(c["remote_frames"].values())
+                                     for c in channels.values()),
+                "filtered_out": sum(c["filtered_out"] for c in channels.values()),
+                "absent": self.absent(),
+                "totals": self.totals(),
+            },
             "silent": self.frames == 0,
-            "totals": self.totals(),
+            "truncated": self.truncated_report(),
             "events": [
                 {"t_s": round(e.timestamp_s, 6), "kind": e.kind, "message": e.message,
-                 "detail": e.detail, "count": e.count}
+                 "channel": e.channel, "detail": e.detail, "count": e.count}
                 for e in self.events
             ],
-        })
-        return out
+        }
+
+    # ---------------------------------------------------------------- truncation
+    def mark_truncated(self, reason: str, at_byte: int) -> None:
+        """The log ended before its writer finished it (``reason``, after ``at_byte``
+        bytes): every frame before the cut was fed; the verdict is ``truncated``."""
+        self.truncation = (reason, at_byte, self.last_s)
+
+    def truncated_report(self) -> dict[str, Any] | None:
+        """``{"at_s", "into_log_s", "at_byte", "reason", "verdict"}`` of a cut log (the
+        last frame's time, and from the first), else None."""
+        if self.truncation is None:
+            return None
+        reason, at_byte, at_s = self.truncation
+        into = at_s - self.first_s
+        when = ("before its first frame" if math.isnan(at_s)
+                else f"{into:.6f} s into the log")
+        return {"at_s": None if math.isnan(at_s) else round(at_s, 6),
+                "into_log_s": None if math.isnan(at_s) else round(into, 6),
+                "at_byte": at_byte, "reason": reason,
+                "verdict": f"truncated at {when} (byte {at_byte}): {reason}"}

@@ -21,6 +21,9 @@ tolerance (see :mod:`loader_rt.monitor.analyzer` for where ``c`` comes from):
   expected time being one cycle after the previous frame plus one cycle per
   frame the counter says was lost. So a lost frame is lost, not late, and a
   burst after a delay is one late frame, not loss.
+- *jitter*: ``|period - (1 + lost) p|``, ``p`` the period the feel computer declares
+  for its own messages, else the stream's mean period per frame so far (what the
+  loader sends at, which no one declares).
 - *stopped*: no frame for more than ``k + tau`` cycles (``stop_cycles`` k,
   default 3; so two frames lost in a row are loss, not a stop): an event
   with the time of the last frame, and a ``resumed`` event if it comes back.
@@ -108,6 +111,10 @@ class MessageStats:
     late_times_s: deque[float] = field(default_factory=lambda: deque(maxlen=20))
     pending: deque[tuple[float, float, int]] = field(default_factory=lambda: deque(maxlen=4096))
     series: DecimatedSeries | None = None
+    slot_sum_s: float = 0.0
+    slot_count: int = 0
+    """Sum and count of the periods per frame (period / (1 + lost)): the mean period
+    a stream's jitter is measured from when its sender declares none."""
 
     @property
     def name(self) -> str:
@@ -229,7 +236,7 @@ class ChannelAnalyzer:
         if error:
             # an error frame's length depends on when the error struck: not in the bus load
             self.error_frames += 1
-            self.events.add(Event(t, "error_frame", self._label("bus"), "CAN error frame"))
+            self._event(t, "error_frame", "bus", "CAN error frame")
             return Verdict("error_frame")
         self._account_bits(arbitration_id, data, t, extended, fd, brs, remote, dlc)
         if keep is not None and not keep(arbitration_id, extended):
@@ -255,8 +262,8 @@ class ChannelAnalyzer:
                 # new data for this id, as the daemon's frame loop counts it
                 self.codec.no_new_data(arbitration_id)
             stats.rejects[rec.kind] += 1
-            self.events.add(Event(t, rec.kind, self._label(stats.name),
-                                  _REJECT_TEXT.get(rec.kind, rec.kind)))
+            self._event(t, rec.kind, stats.name,
+                                  _REJECT_TEXT.get(rec.kind, rec.kind))
             return Verdict(rec.kind, rec.status)
         msg = rec.message
         self._content(stats, msg, t)
@@ -265,8 +272,9 @@ class ChannelAnalyzer:
             return Verdict("syncing", rec.status, msg)
         return Verdict("ok", rec.status, msg)
 
-    def _label(self, name: str) -> str:
-        return f"{name}@{self.name}" if self.settings.label_channels else name
+    def _event(self, t: float, kind: str, message: str, detail: str, count: int = 1) -> None:
+        """An event of this channel (every event names its channel, from the first)."""
+        self.events.add(Event(t, kind, message, detail, count, channel=self.name))
 
     def _account_bits(self, arbitration_id: int, data: bytes, t: float, extended: bool,
                       fd: bool, brs: bool, remote: bool, dlc: int | None) -> None:
@@ -311,9 +319,9 @@ class ChannelAnalyzer:
         if lost:
             stats.lost += lost
             stats.lost_events += 1
-            self.events.add(Event(t, "lost", self._label(stats.name),
+            self._event(t, "lost", stats.name,
                                   f"alive counter {last} -> {counter}: {lost} frame(s) lost",
-                                  lost))
+                                  lost)
         return lost
 
     def _timing(self, stats: MessageStats, t: float, lost: int) -> None:
@@ -344,7 +352,7 @@ class ChannelAnalyzer:
         # 1 ms), lateness at the expected one (LoaderState: its consumer's period)
         send = _send_period(stats) or cycle
         slots = lost + 1
-        stats.jitter.record(abs(period - slots * send))
+        stats.jitter.record(abs(period - slots * _jitter_reference(stats, period, slots, send)))
         tau = self.settings.late_tolerance
         if stats.stopped_since is not None:
             self._resume(stats, t)
@@ -354,24 +362,24 @@ class ChannelAnalyzer:
         if period - lost * send > (1.0 + tau) * cycle:
             stats.late += 1
             stats.late_times_s.append(t)
-            self.events.add(Event(t, "late", self._label(stats.name),
+            self._event(t, "late", stats.name,
                                   f"period {period * 1e3:.3f} ms (expected "
-                                  f"{(lost * send + cycle) * 1e3:g} ms, {stats.source})"))
+                                  f"{(lost * send + cycle) * 1e3:g} ms, {stats.source})")
             if not stats.has_counter:
                 slots_seen = round(period / cycle)
                 if slots_seen >= 2:
                     stats.missed_estimated += slots_seen - 1
-                    self.events.add(Event(t, "missed_estimated", self._label(stats.name),
+                    self._event(t, "missed_estimated", stats.name,
                                           f"~{slots_seen - 1} frame(s) missing (estimated "
-                                          "from the gap: no alive counter)", slots_seen - 1))
+                                          "from the gap: no alive counter)", slots_seen - 1)
 
     def _stop(self, stats: MessageStats, since: float) -> None:
         stats.stops += 1
         stats.stopped_since = since
         stats.stop_spans.append((since, None))
-        self.events.add(Event(since, "stopped", self._label(stats.name),
+        self._event(since, "stopped", stats.name,
                               f"no frame for {self.settings.stop_cycles:g} cycles of "
-                              f"{(stats.expected_s or 0) * 1e3:g} ms"))
+                              f"{(stats.expected_s or 0) * 1e3:g} ms")
 
     def _resume(self, stats: MessageStats, t: float) -> None:
         since = stats.stopped_since
@@ -383,7 +391,7 @@ class ChannelAnalyzer:
         send = _send_period(stats)
         if stats.has_counter and send and silent >= (P01_COUNTER_MODULUS - 0.5) * send:
             detail += " (longer than the counter's 15 frames: loss cannot be counted)"
-        self.events.add(Event(t, "resumed", self._label(stats.name), detail))
+        self._event(t, "resumed", stats.name, detail)
 
     def _suspended(self, stats: MessageStats) -> bool:
         """True if the sender ended this stream on purpose (disengaged, other mode)."""
@@ -638,6 +646,19 @@ _REJECT_TEXT = {
     "sequence": "alive counter outside the accepted window (P01 WRONGSEQUENCE)",
     "conflict": "alive counter repeated with other content (two senders?)",
 }
+
+
+def _jitter_reference(stats: MessageStats, period: float, slots: int, send: float) -> float:
+    """The period a frame's jitter is measured from: the declared one for the feel
+    computer's messages (it says when it sends), else the stream's own mean period per
+    frame so far (the loader sends ``LoaderState`` at a rate nobody declares: its DBC
+    cycle is the fastest allowed, not the one used, so a regular 256 Hz stream measured
+    against 1 ms showed 2.9 ms of "jitter")."""
+    if stats.info.sender == FEEL_SENDER and stats.source in ("declared", "override"):
+        return send
+    stats.slot_sum_s += period / slots
+    stats.slot_count += 1
+    return stats.slot_sum_s / stats.slot_count
 
 
 def _send_period(stats: MessageStats) -> float | None:

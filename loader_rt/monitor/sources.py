@@ -8,16 +8,14 @@ clock is used only to decide when to stop and when to redraw.
 from __future__ import annotations
 
 import contextlib
-import gzip
 import io
 import sys
 import time
-import zlib
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import IO, Any
 
-from loader_rt.bus import LogCut, open_bus, read_log
+from loader_rt.bus import GunzipStream, LogCut, open_bus, read_log
 from loader_rt.config import BusConfig
 from loader_rt.errors import BusError, LogFormatError
 from loader_rt.monitor.analyzer import Frame
@@ -131,13 +129,8 @@ def _sniffed(raw: IO[bytes], shown: str) -> tuple[IO[bytes], str]:
         raise LogFormatError(f"cannot read {shown}: {err.strerror or err}") from err
     stream: IO[bytes] = io.BufferedReader(_Replayed(head, raw))
     gz = head[:2] == b"\x1f\x8b"
-    if gz:
-        inner = gzip.GzipFile(fileobj=stream, mode="rb")
-        try:
-            head = _head(inner)  # type: ignore[arg-type]
-        except (OSError, EOFError, zlib.error) as err:
-            raise LogFormatError(f"cannot decompress {shown}: {err}") from err
-        stream = io.BufferedReader(_Replayed(head, inner))  # type: ignore[arg-type]
+    if gz:  # the format inside: read_log decompresses the stream itself
+        head = _head(GunzipStream(io.BytesIO(head)))  # type: ignore[arg-type]
     suffix = next((s for magic, s in _MAGIC if head.startswith(magic)), None)
     text = head.decode("latin-1")
     if suffix is None:
@@ -151,7 +144,7 @@ def _sniffed(raw: IO[bytes], shown: str) -> tuple[IO[bytes], str]:
     if suffix is None:
         raise LogFormatError(f"cannot tell the log format of {shown}: not BLF, ASC, TRC, "
                              "python-can CSV or a candump log")
-    return stream, suffix
+    return stream, suffix + (".gz" if gz else "")
 
 
 class LiveSource:

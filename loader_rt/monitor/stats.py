@@ -161,6 +161,8 @@ class Event:
     message: str
     detail: str
     count: int = 1
+    channel: str = ""
+    """The bus channel it happened on (``""`` if the frames name none)."""
 
 
 class EventLog:

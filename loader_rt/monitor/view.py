@@ -17,7 +17,7 @@ from rich.text import Text
 
 from loader_rt.monitor.analyzer import Analyzer
 
-__all__ = ["plain_line", "render", "render_text", "sparkline"]
+__all__ = ["event_subject", "plain_line", "render", "render_text", "sparkline"]
 
 _BLOCKS = " ▁▂▃▄▅▆▇█"
 
@@ -150,13 +150,21 @@ def render(analyzer: Analyzer, *, title: str = "loader-rt monitor") -> Renderabl
         lines.append(Text(f"{title}: no CAN frame seen", style="bold red"))
     for name, ch in channels.items():
         lines.extend(_channel_lines(ch, name if len(channels) > 1 else "", tolerance, title))
-    if report["absent"] and not channels:
-        lines.append(Text("expected, never seen: " + ", ".join(report["absent"]),
-                          style="yellow"))
+    absent = report["all_channels"]["absent"]
+    if absent and not channels:
+        lines.append(Text("expected, never seen: " + ", ".join(absent), style="yellow"))
+    if report["truncated"] is not None:
+        lines.append(Text(f"log {report['truncated']['verdict']}", style="bold red"))
     for e in report["events"][-5:]:
-        lines.append(Text(f"  {e['t_s']:.6f} {e['kind']:<16} {e['message']}: {e['detail']}",
+        lines.append(Text(f"  {e['t_s']:.6f} {e['kind']:<16} "
+                          f"{event_subject(e, several=len(channels) > 1)}: {e['detail']}",
                           style="red"))
     return Group(*lines)
+
+
+def event_subject(event: dict[str, Any], *, several: bool) -> str:
+    """``Message`` on one channel, ``Message@channel`` with several."""
+    return f"{event['message']}@{event['channel']}" if several else event["message"]
 
 
 def render_text(analyzer: Analyzer, *, width: int = 160, color: bool = False,
@@ -171,14 +179,20 @@ def render_text(analyzer: Analyzer, *, width: int = 160, color: bool = False,
 
 
 def plain_line(analyzer: Analyzer) -> str:
-    """One status line for a pipe or a log (no control codes)."""
+    """One status line for a pipe or a log (no control codes): the all-channel totals,
+    then each channel's bus load and worst loop latency."""
     report = analyzer.report()
-    totals = report["totals"]
-    p99 = report["loop_latency_ms"].get("p99")
+    every = report["all_channels"]
+    totals = every["totals"]
+    channels = report["channels"]
+    loads = ",".join(f"{name}:{ch['bus_load_percent']:.1f}%" if len(channels) > 1
+                     else f"{ch['bus_load_percent']:.1f}%" for name, ch in channels.items())
+    p99s = [ch["loop_latency_ms"].get("p99") for ch in channels.values()]
+    p99 = max((v for v in p99s if v is not None), default=None)
     parts = [
-        f"t={report['duration_s']:.2f}s",
-        f"frames={report['frames']}",
-        f"load={report['bus_load_percent']:.1f}%",
+        f"t={every['duration_s']:.2f}s",
+        f"frames={every['frames']}",
+        f"load={loads or '0.0%'}",
         f"late={totals['late']}",
         f"lost={totals['lost']}",
         f"missed_est={totals['missed_estimated']}",
@@ -188,6 +202,8 @@ def plain_line(analyzer: Analyzer) -> str:
         f"rtr={totals['remote']}",
         f"latency_p99={_fmt(p99)}ms",
     ]
-    if len(report["channels"]) > 1:
-        parts.insert(2, f"channels={len(report['channels'])}")
+    if len(channels) > 1:
+        parts.insert(2, f"channels={len(channels)}")
+    if report["truncated"] is not None:
+        parts.append("truncated=1")
     return " ".join(parts)
