@@ -686,6 +686,9 @@ class _Lines:
         self.lines = 0
         self.cut: LogCut | None = None
         self.open_block = False
+        self.last = b""
+        self.unterminated = False
+        """The last line lacked its newline (handed to the parser, judged by LogReading)."""
 
     def __iter__(self) -> _Lines:
         return self
@@ -715,13 +718,18 @@ class _Lines:
             if len(data) > MAX_LOG_LINE_BYTES:
                 raise LogFormatError(f"cannot parse log {self.shown!r}: line {self.lines + 1} "
                                      f"is longer than {MAX_LOG_LINE_BYTES} bytes (not a CAN log)")
-            reason = "the last line is cut short (no newline)"
             if self.gunzip is not None and self.gunzip.cut is not None:
-                reason = f"{self.gunzip.cut}, within a line"
-            self.cut = LogCut(reason, self.offset)
-            return ""
+                self.cut = LogCut(f"{self.gunzip.cut}, within a line", self.offset)
+                return ""
+            # a last line without its newline: a cut, unless it parses to a whole frame
+            # (some hand-made logs just lack the final newline; LogReading decides)
+            self.unterminated = True
+            self.offset += len(data)
+            self.last = data
+            return data.decode("utf-8", "replace")
         self.offset += len(data)
         self.lines += 1
+        self.last = data
         head = data[:18].lower()
         if head.startswith(b"begin triggerblock"):
             self.open_block = True
@@ -857,8 +865,27 @@ class LogReading:
             self.cut = blf.cut
             return
         lines = _Lines(raw, shown, gunzip)
-        yield from reader_type(lines)
+        frames = iter(reader_type(lines))
+        whole_last = False
+        while True:
+            try:
+                msg = next(frames)
+            except StopIteration:
+                break
+            except Exception:  # parsers raise ValueError, IndexError ...
+                if not lines.unterminated:
+                    raise
+                break  # the unterminated last line does not parse: the cut
+            if lines.unterminated:  # the frame of the last line: whole, or the cut
+                whole_last = (msg.is_remote_frame or msg.is_error_frame
+                              or len(msg.data) == msg.dlc)
+                if not whole_last:
+                    break
+            yield msg
         self.cut = lines.cut
+        if self.cut is None and lines.unterminated and not whole_last:
+            self.cut = LogCut("the last line is cut short (no newline)",
+                              lines.offset - len(lines.last))
         if self.cut is None and lines.open_block:
             self.cut = LogCut("no End TriggerBlock: the writer never closed the file",
                               lines.offset)

@@ -13,6 +13,7 @@ from pathlib import Path
 
 import can
 import pytest
+from monitor_report import one_channel
 
 from loader_rt.cli import main
 from loader_rt.codec import Codec, frames_per_send
@@ -80,10 +81,10 @@ def test_daemon_log_passes_the_strict_gates(capsys: pytest.CaptureFixture[str],
     assert code == 0, flags(report)
     assert flags(report) == {}
     profile = load_profile("dms-pitch" if name == "default" else name)
-    declared = report["declared"]
+    declared = one_channel(report)["declared"]
     assert declared["frame_period_ms"] == pytest.approx(profile.period_s * 1e3)
     codec = Codec()
-    for msg_name, msg in report["messages"].items():
+    for msg_name, msg in one_channel(report)["messages"].items():
         if msg_name.startswith(("ForceCmd", "GradientCmd")):
             # judged against the rate the feel computer declares, not the DBC's cycle
             # (ForceCmd every frame; GradientCmd on change, refreshed every 20 ms or
@@ -189,9 +190,9 @@ def test_cut_off_message_is_stopped_at_its_last_frame(capsys: pytest.CaptureFixt
     frames = cut_off(clean)
     last = max(f.timestamp_s for f in frames if f.arbitration_id == FORCE)
     _, report = monitor(capsys, write(frames, tmp_path / "cut.blf"), gates="")
-    stops = report["messages"]["ForceCmd_Pitch"]["stops"]
+    stops = one_channel(report)["messages"]["ForceCmd_Pitch"]["stops"]
     assert stops == [{"stopped_s": pytest.approx(last, abs=1e-6), "resumed_s": None}]
-    assert report["messages"]["ForceCmd_Pitch"]["stopped_now"] is True
+    assert one_channel(report)["messages"]["ForceCmd_Pitch"]["stopped_now"] is True
 
 
 def test_duplicated_channel_is_analysed_per_channel(capsys: pytest.CaptureFixture[str],
@@ -202,12 +203,14 @@ def test_duplicated_channel_is_analysed_per_channel(capsys: pytest.CaptureFixtur
     _, both = monitor(capsys, write(duplicate_channel(clean), tmp_path / "two.blf"), gates="")
     assert set(both["channels"]) == {clean[0].channel, other_channel(clean)}
     for ch in both["channels"].values():
-        assert ch["bus_load_percent"] == pytest.approx(single["bus_load_percent"], rel=1e-6)
+        assert ch["bus_load_percent"] == pytest.approx(
+            one_channel(single)["bus_load_percent"], rel=1e-6)
         assert ch["totals"]["e2e"] == 0
     code, one = monitor(capsys, write(duplicate_channel(clean), tmp_path / "two.blf"),
                         "-c", other_channel(clean))
     assert code == 0 and set(one["channels"]) == {other_channel(clean)}
-    assert one["bus_load_percent"] == pytest.approx(single["bus_load_percent"], rel=1e-6)
+    assert one_channel(one)["bus_load_percent"] == pytest.approx(
+        one_channel(single)["bus_load_percent"], rel=1e-6)
 
 
 def test_rtr_frames_cost_their_dlc_bits_but_no_e2e(capsys: pytest.CaptureFixture[str],
@@ -217,10 +220,10 @@ def test_rtr_frames_cost_their_dlc_bits_but_no_e2e(capsys: pytest.CaptureFixture
     _, base = monitor(capsys, daemon_logs[LOG], gates="")
     _, withrtr = monitor(capsys, write(add_rtr_and_errors(clean), tmp_path / "r.blf"),
                          gates="")
-    assert withrtr["messages"]["LoaderState_Pitch"]["count"] == \
-        base["messages"]["LoaderState_Pitch"]["count"]
-    assert withrtr["remote_frames"] == {"0x100": 3}
+    assert one_channel(withrtr)["messages"]["LoaderState_Pitch"]["count"] == \
+        one_channel(base)["messages"]["LoaderState_Pitch"]["count"]
+    assert one_channel(withrtr)["remote_frames"] == {"0x100": 3}
     # a remote frame: 47 bits unstuffed whatever its DLC (no data field)
-    extra_bits = (withrtr["bus_load_percent_unstuffed"] - base["bus_load_percent_unstuffed"]) \
-        / 100 * 1e6 * base["duration_s"]
+    extra_bits = (one_channel(withrtr)["bus_load_percent_unstuffed"] - one_channel(base)["bus_load_percent_unstuffed"]) \
+        / 100 * 1e6 * base["all_channels"]["duration_s"]
     assert extra_bits == pytest.approx(3 * 47, abs=1.0)

@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from monitor_report import one_channel
 from test_monitor_traffic import clean_traffic, write_log
 
 from loader_rt.cli import main
@@ -41,17 +42,20 @@ def test_json_shape(capsys: pytest.CaptureFixture[str], logs: dict[str, Path]) -
     code, out, _ = run(capsys, str(logs["clean"]), "--json")
     assert code == 0
     report = json.loads(out)
+    assert set(report) == {"bitrate", "late_tolerance", "stop_cycles", "channels",
+                           "all_channels", "silent", "truncated", "events"}
     for key in ("duration_s", "bus_load_percent", "messages", "loop_latency_ms", "feel_timing"):
-        assert key in report
-    msg = report["messages"]["LoaderState_Pitch"]
+        assert key in one_channel(report)
+    assert set(report["all_channels"]["totals"]) >= {"late", "missed", "truncated"}
+    msg = one_channel(report)["messages"]["LoaderState_Pitch"]
     for key in ("count", "rate_hz", "period_ms", "late", "missed", "e2e_errors"):
         assert key in msg
     assert set(msg["period_ms"]) >= {"p50", "p99", "max"}
     assert msg["count"] == 300 and msg["period_ms"]["p99"] == pytest.approx(1.0, abs=2e-3)
     # first frame LoaderState at 0, last LoaderState at 299 ms (GradientCmd, every
     # 20 ms, last at 280.3 ms)
-    assert report["duration_s"] == pytest.approx(0.299, abs=1e-5)
-    assert report["loop_latency_ms"]["p99"] == pytest.approx(0.3, abs=2e-3)
+    assert report["all_channels"]["duration_s"] == pytest.approx(0.299, abs=1e-5)
+    assert one_channel(report)["loop_latency_ms"]["p99"] == pytest.approx(0.3, abs=2e-3)
 
 
 @pytest.mark.parametrize(
@@ -67,7 +71,7 @@ def test_fail_on_exit_codes(capsys: pytest.CaptureFixture[str], logs: dict[str, 
     code, out, err = run(capsys, str(logs[log]), "--json", "--fail-on", gates)
     assert code == expected
     report = json.loads(out)
-    totals = {k: report["totals"][k] for k in ("late", "lost", "missed", "e2e", "stopped")}
+    totals = {k: report["all_channels"]["totals"][k] for k in ("late", "lost", "missed", "e2e", "stopped")}
     # one deleted state frame: the alive counter shows it lost; the next frame is on
     # time (not late) and usable (OKSOMELOST, not an E2E error)
     assert totals == ({"late": 0, "lost": 0, "missed": 0, "e2e": 0, "stopped": 0}
@@ -81,10 +85,13 @@ def test_interval_json_lines(capsys: pytest.CaptureFixture[str], logs: dict[str,
     code, out, _ = run(capsys, str(logs["clean"]), "--json", "--interval", "0.1")
     assert code == 0
     lines = [json.loads(line) for line in out.splitlines()]
-    # 0.3 s of log time in 0.1 s intervals: lines at 0.1, 0.2, end of file
+    # 0.3 s of log time in 0.1 s intervals (start, start + 0.1]: lines at 0.1, 0.2 and
+    # the end of the file (the last, once, marked final); a frame on a boundary closes
+    # its interval (states at 0, 1 ... 100 ms: 101 in the first)
     assert [r["interval"] for r in lines] == [0, 1, 2]
-    counts = [r["messages"]["LoaderState_Pitch"]["count"] for r in lines]
-    assert counts == [100, 200, 300]
+    assert [r["final"] for r in lines] == [False, False, True]
+    counts = [one_channel(r)["messages"]["LoaderState_Pitch"]["count"] for r in lines]
+    assert counts == [101, 201, 300]
 
 
 def test_plain_pipe_has_no_control_codes(capsys: pytest.CaptureFixture[str],

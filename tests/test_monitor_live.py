@@ -18,6 +18,7 @@ import uuid
 from collections.abc import Iterator
 
 import pytest
+from monitor_report import one_channel
 
 from loader_rt.bus import make_frame, open_bus
 from loader_rt.cli import main
@@ -87,15 +88,15 @@ def test_in_process_virtual_bus() -> None:
     assert sender.error is None
     assert not sender.is_alive()
     report = analyzer.report()
-    state = report["messages"]["LoaderState_Pitch"]
+    state = one_channel(report)["messages"]["LoaderState_Pitch"]
     # the virtual bus is lossless: every frame sent was seen, with python-can timestamps
     for arb_id, n in sender.sent.items():
-        assert report["messages"][codec.message_name(arb_id)]["count"] == n
+        assert one_channel(report)["messages"][codec.message_name(arb_id)]["count"] == n
     assert 0.8 * 800 <= state["count"] <= 1.2 * 800
     assert state["rate_hz"] == pytest.approx(RATE_HZ, rel=0.2)
-    assert report["feel_timing"]["frames"] == sender.sent[codec.frame_id(FeelTiming)]
-    assert report["loop_latency_ms"]["count"] > 0.8 * state["count"]
-    assert 0 < report["bus_load_percent"] < 100
+    assert one_channel(report)["feel_timing"]["frames"] == sender.sent[codec.frame_id(FeelTiming)]
+    assert one_channel(report)["loop_latency_ms"]["count"] > 0.8 * state["count"]
+    assert 0 < one_channel(report)["bus_load_percent"] < 100
     assert state["e2e_errors"] == 0
 
 
@@ -111,7 +112,7 @@ def test_cli_on_virtual_bus_json(capsys: pytest.CaptureFixture[str]) -> None:
     assert sender.error is None
     assert code == 0
     report = json.loads(capsys.readouterr().out)
-    state = report["messages"]["LoaderState_Pitch"]
+    state = one_channel(report)["messages"]["LoaderState_Pitch"]
     assert 0.5 * 600 <= state["count"] <= 1.2 * 600
     assert state["rate_hz"] == pytest.approx(RATE_HZ, rel=0.2)
 
@@ -166,8 +167,8 @@ def test_over_python_can_remote(remote_server: str) -> None:
         sender.join(timeout=5)
     assert sender.error is None
     report = analyzer.report()
-    state = report["messages"]["LoaderState_Pitch"]
+    state = one_channel(report)["messages"]["LoaderState_Pitch"]
     sent = sender.sent[codec.frame_id(LoaderState, Axis.PITCH)]
     assert 0.8 * sent <= state["count"] <= sent
     assert state["rate_hz"] == pytest.approx(RATE_HZ, rel=0.2)
-    assert report["messages"]["GradientCmd_Pitch"]["count"] > 0
+    assert one_channel(report)["messages"]["GradientCmd_Pitch"]["count"] > 0

@@ -17,6 +17,7 @@ from pathlib import Path
 import can
 import pytest
 from conftest import RemoteServer, stop_process
+from monitor_report import one_channel
 
 from loader_rt.cli import main
 from loader_rt.codec import Contract
@@ -72,7 +73,7 @@ def test_silent_bus_warns_and_fails_stopped() -> None:
     assert err[0].startswith("loader-rt monitor: warning: no CAN frame for ")
     assert err[-1] == "loader-rt monitor: gated condition occurred: stopped"
     report = json.loads(result.stdout)
-    assert report["silent"] is True and report["frames"] == 0
+    assert report["silent"] is True and report["all_channels"]["frames"] == 0
 
 
 @pytest.mark.timeout(60)
@@ -91,7 +92,7 @@ def test_signal_ends_the_live_run_with_its_report(sig: signal.Signals) -> None:
         stop_process(proc)
     assert proc.returncode == 0, err
     assert "Traceback" not in err
-    assert json.loads(out)["frames"] == 0
+    assert json.loads(out)["all_channels"]["frames"] == 0
 
 
 @pytest.mark.timeout(60)
@@ -113,7 +114,7 @@ def test_lost_transport_is_one_line_and_exit_3(
     assert len(lines) == 1, err
     assert lines[0].startswith(f"loader-rt monitor: error: lost CAN bus 'remote' channel "
                                f"'{url}'")
-    assert json.loads(out)["frames"] == 0  # the report of what was seen comes first
+    assert json.loads(out)["all_channels"]["frames"] == 0  # the report of what was seen comes first
 
 
 # --------------------------------------------------------------------------- replay, live run
@@ -145,12 +146,12 @@ def test_can_player_replay_through_remote_loses_nothing(
     report = json.loads(out)
     contract = Contract()
     for arb_id, n in sent.items():
-        msg = report["messages"][contract.message_name(arb_id)]
+        msg = one_channel(report)["messages"][contract.message_name(arb_id)]
         assert msg["count"] == n
         assert msg["lost"] == 0 and msg["e2e_errors"] == 0
         # the replay ended before the monitor did: stopped at its last frame, not resumed
         assert [s["resumed_s"] for s in msg["stops"]] in ([], [None])
-    assert report["totals"]["lost"] == 0 and report["totals"]["e2e"] == 0
+    assert report["all_channels"]["totals"]["lost"] == 0 and report["all_channels"]["totals"]["e2e"] == 0
 
 
 @pytest.mark.timeout(120)
@@ -174,15 +175,15 @@ def test_live_cross_process_run_at_32_hz(
         stop_process(plant)
     assert monitor.returncode == 0, monitor.stderr
     report = json.loads(monitor.stdout)
-    assert report["declared"]["frame_period_ms"] == 31.25
-    totals = report["totals"]
+    assert one_channel(report)["declared"]["frame_period_ms"] == 31.25
+    totals = report["all_channels"]["totals"]
     assert (totals["lost"], totals["stopped"], totals["e2e"]) == (0, 0, 0)
     # late: the monitor may only see the feel computer late when it was late (its own
     # wake-up and compute figures), plus a relay allowance of the loopback server
     summary = json.loads(out)
     own_delay_ms = (summary["wake_latency_us"]["max"] + summary["compute_us"]["max"]) / 1e3
     for name in ("ForceCmd_Pitch", "Control_Pitch", "FeelTiming"):
-        msg = report["messages"][name]
+        msg = one_channel(report)["messages"][name]
         excess_ms = msg["period_ms"]["max"] - 31.25
         if msg["late"]:
             assert excess_ms <= own_delay_ms + 10.0, (name, excess_ms, own_delay_ms)

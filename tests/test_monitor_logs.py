@@ -6,6 +6,7 @@ import dataclasses
 from pathlib import Path
 
 import pytest
+from monitor_report import one_channel
 from test_monitor_busload import frame_stream, stuff_by_insertion
 from test_monitor_traffic import clean_traffic, write_log
 
@@ -38,9 +39,9 @@ def check_clean(report: dict, frames: list[Frame], codec: Codec, *, exact_timest
     counts: dict[int, int] = {}
     for f in frames:
         counts[f.arbitration_id] = counts.get(f.arbitration_id, 0) + 1
-    assert set(report["messages"]) == {codec.message_name(i) for i in counts}
+    assert set(one_channel(report)["messages"]) == {codec.message_name(i) for i in counts}
     for arb_id, n in counts.items():
-        msg = report["messages"][codec.message_name(arb_id)]
+        msg = one_channel(report)["messages"][codec.message_name(arb_id)]
         cycle_ms = codec.cycle_time_s(arb_id) * 1e3
         assert msg["count"] == n
         assert msg["cycle_ms"] == pytest.approx(cycle_ms)
@@ -50,22 +51,22 @@ def check_clean(report: dict, frames: list[Frame], codec: Codec, *, exact_timest
             assert msg["period_ms"][key] == pytest.approx(cycle_ms, abs=tol), key
         assert (msg["late"], msg["missed"], msg["e2e_errors"], msg["stopped"]) == (0, 0, 0, 0)
         assert msg["lost"] == 0 and msg["missed_estimated"] is None  # the counter measures
-    assert report["totals"] == {"late": 0, "lost": 0, "missed_estimated": 0, "missed": 0,
+    assert report["all_channels"]["totals"] == {"late": 0, "lost": 0, "missed_estimated": 0, "missed": 0,
                                 "e2e": 0, "stopped": 0, "absent": 0, "errors": 0,
-                                "remote": 0, "silent": 0}
+                                "remote": 0, "silent": 0, "truncated": 0}
     assert report["events"] == []
     duration = frames[-1].timestamp_s - frames[0].timestamp_s
     unstuffed, actual, worst = independent_bits(frames)
     rel = 1e-6 if exact_timestamps else 1e-4  # the report rounds to 1e-4 %
-    assert report["duration_s"] == pytest.approx(duration, rel=1e-6)
-    assert report["bus_load_percent"] == pytest.approx(100 * actual / 1e6 / duration, rel=rel)
-    assert report["bus_load_percent_worst"] == pytest.approx(100 * worst / 1e6 / duration, rel=rel)
-    assert report["bus_load_percent_unstuffed"] == pytest.approx(
+    assert report["all_channels"]["duration_s"] == pytest.approx(duration, rel=1e-6)
+    assert one_channel(report)["bus_load_percent"] == pytest.approx(100 * actual / 1e6 / duration, rel=rel)
+    assert one_channel(report)["bus_load_percent_worst"] == pytest.approx(100 * worst / 1e6 / duration, rel=rel)
+    assert one_channel(report)["bus_load_percent_unstuffed"] == pytest.approx(
         100 * unstuffed / 1e6 / duration, rel=rel)
     # and the DBC's own budget (declared cycle times, gradient mode): within end effects
-    assert report["bus_load_percent_unstuffed"] == pytest.approx(
+    assert one_channel(report)["bus_load_percent_unstuffed"] == pytest.approx(
         100 * codec.bus_load(CommandMode.GRADIENT), rel=0.01)
-    latency = report["loop_latency_ms"]
+    latency = one_channel(report)["loop_latency_ms"]
     grad_s = codec.cycle_time_s(codec.frame_id(GradientCommand, Axis.PITCH))
     for axis in ("pitch", "roll", "yaw"):
         # one latency per GradientCmd (on change with a 20 ms refresh: the generator
@@ -73,7 +74,7 @@ def check_clean(report: dict, frames: list[Frame], codec: Codec, *, exact_timest
         assert latency[axis]["count"] == round(DURATION_S / grad_s)
         for key in ("p50", "p99", "max", "min"):
             assert latency[axis][key] == pytest.approx(0.3, abs=2e-3)
-    feel = report["feel_timing"]
+    feel = one_channel(report)["feel_timing"]
     assert feel["frames"] == DURATION_S * 100
     assert feel["overruns_during_monitor"] == feel["missed_during_monitor"] == 0
     # the generator's FeelTiming: wake 20..26 us, compute 120..130 us
@@ -186,7 +187,7 @@ def test_injected_defect_found_exactly(frames: list[Frame], defect, tolerance: f
     analyzer.feed_all(bad)
     analyzer.finish()
     report = analyzer.report()
-    for name, msg in report["messages"].items():
+    for name, msg in one_channel(report)["messages"].items():
         want = expected if name == target else {}
         for flag in FLAGS:
             assert msg[flag] == want.get(flag, 0), f"{name}.{flag}"
@@ -195,7 +196,7 @@ def test_injected_defect_found_exactly(frames: list[Frame], defect, tolerance: f
         base = clean.message(name).count
         change = len(bad) - len(frames) if name == target else 0
         assert msg["count"] == base + change, name
-    totals = report["totals"]
+    totals = report["all_channels"]["totals"]
     assert totals["late"] == expected.get("late", 0)
     assert totals["missed"] == totals["lost"] == expected.get("lost", 0)
     assert totals["stopped"] == expected.get("stopped", 0)
@@ -204,7 +205,7 @@ def test_injected_defect_found_exactly(frames: list[Frame], defect, tolerance: f
     assert ("late" in kinds) == bool(expected.get("late"))
     assert ("stopped" in kinds) == ("resumed" in kinds) == bool(expected.get("stopped"))
     if expected.get("late"):
-        t_late = report["messages"][target]["late_times_s"]
+        t_late = one_channel(report)["messages"][target]["late_times_s"]
         assert len(t_late) == 1 and frames[0].timestamp_s < t_late[0] < frames[-1].timestamp_s
 
 
@@ -241,7 +242,7 @@ def test_feel_timing_counters_are_unwrapped() -> None:
     for k, (o, m) in enumerate(zip(overruns, missed, strict=True)):
         arb_id, data = sender.encode(FeelTiming(10 * k, 30 + k, 200 + 100 * k, o, m))
         analyzer.feed(arb_id, data, 5.0 + 0.01 * k)
-    feel = analyzer.report()["feel_timing"]
+    feel = one_channel(analyzer.report())["feel_timing"]
     assert feel["frames"] == 6
     assert (feel["overruns_during_monitor"], feel["missed_during_monitor"]) == (4, 4)
     assert (feel["overruns"], feel["missed"], feel["frame_counter"]) == (1, 9, 50)

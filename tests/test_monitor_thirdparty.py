@@ -13,6 +13,7 @@ from pathlib import Path
 
 import can
 import pytest
+from monitor_report import one_channel
 
 from loader_rt.cli import main
 from loader_rt.codec import Codec
@@ -56,9 +57,9 @@ def test_third_party_log_reads_and_counts_match(capsys: pytest.CaptureFixture[st
     assert "Traceback" not in captured.err
     report = json.loads(captured.out)
     want = reference_counts(path)
-    assert report["frames"] == want["frames"]
-    assert report["totals"]["errors"] == want["error_frames"]
-    assert report["totals"]["remote"] == want["remote"]
+    assert report["all_channels"]["frames"] == want["frames"]
+    assert report["all_channels"]["totals"]["errors"] == want["error_frames"]
+    assert report["all_channels"]["totals"]["remote"] == want["remote"]
     assert len(report["channels"]) == want["channels"]
     for ch in report["channels"].values():
         # remote and error frames are never E2E errors (only data frames on a DBC id
@@ -88,7 +89,7 @@ def test_log_from_stdin(tmp_path: Path) -> None:
             input=path.read_bytes(), capture_output=True, timeout=60, check=False)
         assert result.returncode == 0, (path.name, result.stderr)
         report = json.loads(result.stdout)
-        assert report["frames"] == reference_counts(path)["frames"], path.name
+        assert report["all_channels"]["frames"] == reference_counts(path)["frames"], path.name
 
 
 def test_stdin_that_is_not_a_log_is_one_line() -> None:
@@ -131,18 +132,18 @@ def test_candump_log(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None
     assert len(list(log_frames(path))) == len(kinds) == reference_counts(path)["frames"]
     assert main(["monitor", str(path), "--json", "--fail-on", "late,missed,stopped"]) == 0
     report = json.loads(capsys.readouterr().out)
-    assert report["frames"] == len(kinds)
-    assert report["remote_frames"] == {"0x7DF": 3}
-    state = report["messages"]["LoaderState_Pitch"]
+    assert report["all_channels"]["frames"] == len(kinds)
+    assert one_channel(report)["remote_frames"] == {"0x7DF": 3}
+    state = one_channel(report)["messages"]["LoaderState_Pitch"]
     # 60 valid frames plus 3 two-byte frames on the same standard id: length errors
     assert state["count"] == 63 and state["rejected"] == {"length": 3}
     assert state["lost"] == 0
-    assert report["unknown_ids"] == {"0x18FF00FEx": 3}
+    assert one_channel(report)["unknown_ids"] == {"0x18FF00FEx": 3}
     # gzip it: the same result
     gz = tmp_path / "vehicle.log.gz"
     gz.write_bytes(gzip.compress(path.read_bytes()))
     assert main(["monitor", str(gz), "--json"]) == 0
-    assert json.loads(capsys.readouterr().out)["frames"] == len(kinds)
+    assert json.loads(capsys.readouterr().out)["all_channels"]["frames"] == len(kinds)
 
 
 def test_id_and_filter_restrict_the_analysis(tmp_path: Path,
@@ -151,17 +152,17 @@ def test_id_and_filter_restrict_the_analysis(tmp_path: Path,
     kinds = write_candump(path)
     assert main(["monitor", str(path), "--json", "--id", "18FF00FEx"]) == 0
     report = json.loads(capsys.readouterr().out)
-    assert report["messages"] == {} and report["unknown_ids"] == {"0x18FF00FEx": 3}
-    assert report["filtered_out"] == len(kinds) - 3
+    assert one_channel(report)["messages"] == {} and one_channel(report)["unknown_ids"] == {"0x18FF00FEx": 3}
+    assert one_channel(report)["filtered_out"] == len(kinds) - 3
     # python-can filter syntax: 100:7FF keeps id 0x100 (standard and extended alike)
     assert main(["monitor", str(path), "--json", "--filter", "100:7FF"]) == 0
     report = json.loads(capsys.readouterr().out)
-    assert set(report["messages"]) == {"LoaderState_Pitch"}
-    assert report["filtered_out"] == 3 + 3  # the extended and the remote frames
+    assert set(one_channel(report)["messages"]) == {"LoaderState_Pitch"}
+    assert one_channel(report)["filtered_out"] == 3 + 3  # the extended and the remote frames
     # ~ inverts: everything but 0x100
     assert main(["monitor", str(path), "--json", "--filter", "100~7FF"]) == 0
     report = json.loads(capsys.readouterr().out)
-    assert report["messages"] == {}
+    assert one_channel(report)["messages"] == {}
 
 
 @pytest.mark.parametrize(("argv", "message"), [

@@ -7,6 +7,7 @@ import re
 from pathlib import Path
 
 import pytest
+from monitor_report import one_channel
 
 from loader_rt.codec import Codec, Contract
 from loader_rt.messages import (
@@ -40,7 +41,7 @@ def test_declared_rate_judges_frames_seen_before_the_declaration() -> None:
         if k == 16:
             feed(analyzer, codec, _config(), k * T + 1e-4)
     analyzer.finish()
-    msg = analyzer.report()["messages"]["ForceCmd_Pitch"]
+    msg = one_channel(analyzer.report())["messages"]["ForceCmd_Pitch"]
     assert (msg["expected_ms"], msg["expected_from"]) == (31.25, "declared")
     assert (msg["late"], msg["lost"], msg["stopped"]) == (0, 0, 0)
 
@@ -50,7 +51,7 @@ def test_without_a_declaration_the_dbc_is_the_fallback() -> None:
     for k in range(60):
         feed(analyzer, codec, ForceCommand(Axis.PITCH, 1.0), k * T)
     analyzer.finish()
-    msg = analyzer.report()["messages"]["ForceCmd_Pitch"]
+    msg = one_channel(analyzer.report())["messages"]["ForceCmd_Pitch"]
     assert (msg["expected_ms"], msg["expected_from"]) == (1.0, "dbc")
     # every 31.25 ms gap is 30 cycles late and a stop; the counter says nothing lost
     assert msg["late"] == 59 and msg["lost"] == 0
@@ -62,7 +63,7 @@ def test_cycle_override_wins() -> None:
     feed(analyzer, codec, _config(), 0.0)
     for k in range(10):
         feed(analyzer, codec, ForceCommand(Axis.PITCH, 1.0), k * 0.02)
-    msg = analyzer.report()["messages"]["ForceCmd_Pitch"]
+    msg = one_channel(analyzer.report())["messages"]["ForceCmd_Pitch"]
     assert (msg["expected_ms"], msg["expected_from"], msg["late"]) == (20.0, "override", 0)
 
 
@@ -73,7 +74,7 @@ def test_burst_after_a_delay_is_late_not_lost() -> None:
     times[5:8] = [7 * T + 1e-3, 7 * T + 2e-3, 7 * T + 3e-3]  # 5 and 6 held back, then a burst
     for t in times:
         feed(analyzer, codec, ForceCommand(Axis.PITCH, 1.0), t)
-    msg = analyzer.report()["messages"]["ForceCmd_Pitch"]
+    msg = one_channel(analyzer.report())["messages"]["ForceCmd_Pitch"]
     assert (msg["late"], msg["lost"]) == (1, 0)
 
 
@@ -84,7 +85,7 @@ def test_loss_is_counted_from_the_counter_and_is_not_late() -> None:
         arb_id, data = codec.encode(ForceCommand(Axis.PITCH, 1.0))
         if k not in (5, 12, 13):
             analyzer.feed(arb_id, data, k * T)
-    msg = analyzer.report()["messages"]["ForceCmd_Pitch"]
+    msg = one_channel(analyzer.report())["messages"]["ForceCmd_Pitch"]
     assert (msg["lost"], msg["lost_events"], msg["late"], msg["stopped"]) == (3, 2, 0, 0)
     assert msg["missed"] == 3 and msg["missed_estimated"] is None
 
@@ -98,11 +99,11 @@ def test_stop_to_the_end_and_live_to_now_then_resume() -> None:
     analyzer.check_timeouts(last + 3.4 * T)  # within 3 + 0.5 cycles: not yet
     assert analyzer.totals()["stopped"] == 0
     analyzer.check_timeouts(last + 3.6 * T)
-    msg = analyzer.report()["messages"]["ForceCmd_Pitch"]
+    msg = one_channel(analyzer.report())["messages"]["ForceCmd_Pitch"]
     assert msg["stopped"] == 1 and msg["stopped_now"]
     assert msg["stops"] == [{"stopped_s": pytest.approx(last), "resumed_s": None}]
     feed(analyzer, codec, ForceCommand(Axis.PITCH, 1.0), 1.0)
-    msg = analyzer.report()["messages"]["ForceCmd_Pitch"]
+    msg = one_channel(analyzer.report())["messages"]["ForceCmd_Pitch"]
     assert msg["stops"] == [{"stopped_s": pytest.approx(last), "resumed_s": 1.0}]
     assert msg["stopped"] == 1 and not msg["stopped_now"]
     assert [e["kind"] for e in analyzer.report()["events"]][-3:-1] == ["stopped", "resumed"]
@@ -164,6 +165,6 @@ def test_without_a_counter_missed_is_an_estimate(tmp_path: Path) -> None:
     for k in [0, 1, 2, 5, 6]:  # cycle 20 ms; 3 and 4 missing
         feed(analyzer, codec, ControlCommand(Axis.PITCH, ControlRequest.NONE,
                                              CommandMode.LEGACY), k * 0.02)
-    msg = analyzer.report()["messages"]["Control_Pitch"]
+    msg = one_channel(analyzer.report())["messages"]["Control_Pitch"]
     assert (msg["lost"], msg["missed_estimated"], msg["missed"]) == (None, 2, 2)
     assert msg["loss_from"] == "estimated from gaps" and msg["late"] == 1

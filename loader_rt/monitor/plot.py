@@ -76,11 +76,15 @@ def write_plot(analyzer: Analyzer, path: str | Path, *, max_messages: int = 6) -
         if ax.get_legend_handles_labels()[0]:
             ax.legend(fontsize=7)
     report = analyzer.report()
-    totals = report["totals"]
+    every = report["all_channels"]
+    totals = every["totals"]
+    shown = analyzer.primary.name  # the series drawn are the busiest channel's
+    ch = report["channels"].get(shown, {"bus_load_percent": 0.0, "bus_load_percent_worst": 0.0})
+    where = f" on channel {shown}" if len(report["channels"]) > 1 else ""
     fig.suptitle(
-        f"loader-rt monitor: {report['duration_s']:.2f} s, {report['frames']} frames, "
-        f"bus load {report['bus_load_percent']:.1f} % (worst {report['bus_load_percent_worst']:.1f} %), "
-        f"late {totals['late']}, lost {totals['lost']}, missed (est.) "
+        f"loader-rt monitor: {every['duration_s']:.2f} s, {every['frames']} frames, "
+        f"bus load{where} {ch['bus_load_percent']:.1f} % "
+        f"(worst {ch['bus_load_percent_worst']:.1f} %), late {totals['late']}, lost {totals['lost']}, missed (est.) "
         f"{totals['missed_estimated']}, stopped {totals['stopped']}, e2e {totals['e2e']}"
     )
     try:
