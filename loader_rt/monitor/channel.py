@@ -133,8 +133,9 @@ class MessageStats:
 
     @property
     def e2e_errors(self) -> int:
-        """Frames rejected by the E2E/contract checks (:data:`E2E_FAILURE_KINDS`)."""
-        return sum(n for k, n in self.rejects.items() if k in E2E_FAILURE_KINDS)
+        """Frames rejected by the E2E/contract checks (:data:`E2E_FAILURE_KINDS`, and CAN
+        FD frames on the DBC's classic messages)."""
+        return sum(n for k, n in self.rejects.items() if k in _CONTRACT_FAILURES)
 
     @property
     def missed(self) -> int:
@@ -251,6 +252,12 @@ class ChannelAnalyzer:
             self.unknown_ids[(arbitration_id, extended)] += 1
             return Verdict("unknown_id")
         self._resolve_pending(t)
+        if fd and not getattr(stats.info, "is_fd", False):
+            # a classic controller (the DBC's messages are classic CAN) sees a form error:
+            # the frame never reaches the E2E receiver, and "wrong length" would mislead
+            stats.rejects[FD_ON_CLASSIC] += 1
+            self._event(t, FD_ON_CLASSIC, stats.name, _REJECT_TEXT[FD_ON_CLASSIC])
+            return Verdict(FD_ON_CLASSIC)
         rec = self.codec.receive(arbitration_id, data, is_extended_id=extended)
         if rec.status is not None:
             stats.statuses[rec.status.value] += 1
@@ -534,6 +541,12 @@ class ChannelAnalyzer:
         """Time from the first to the last frame of this channel."""
         return self.last_s - self.first_s if self.frames > 1 else 0.0
 
+    @property
+    def load_low_sample(self) -> bool:
+        """True if the bus load rests on too little traffic to mean much: fewer than
+        :data:`LOAD_MIN_FRAMES` frames or less than one load window (``load_window_s``)."""
+        return self.frames < LOAD_MIN_FRAMES or self.duration_s < self.settings.load_window_s
+
     def bus_load_percent(self, *, worst: bool = False, unstuffed: bool = False) -> float:
         """Mean bus load of this channel, percent of the nominal bit rate."""
         duration = self.duration_s
@@ -587,7 +600,7 @@ class ChannelAnalyzer:
                            "resumed_s": None if b is None else round(b, 6)}
                           for a, b in s.stop_spans],
                 "e2e_errors": s.e2e_errors,
-                "rejected": {k: s.rejects[k] for k in REJECT_KINDS if s.rejects[k]},
+                "rejected": {k: s.rejects[k] for k in _REPORTED_REJECTS if s.rejects[k]},
                 "e2e_status": dict(sorted(s.statuses.items())),
                 "syncing": s.syncing,
                 "out_of_order": s.out_of_order,
@@ -627,6 +640,7 @@ class ChannelAnalyzer:
             "bus_load_percent_unstuffed": round(self.bus_load_percent(unstuffed=True), 4),
             "bus_load_percent_peak": (None if math.isnan(self.peak_load_percent)
                                       else round(self.peak_load_percent, 4)),
+            "bus_load_low_sample": self.load_low_sample,
             "declared": declared,
             "messages": messages,
             "absent": self.absent(),
@@ -637,7 +651,16 @@ class ChannelAnalyzer:
         }
 
 
+LOAD_MIN_FRAMES = 100
+"""Fewer frames than this make a bus load figure a low-sample one (flagged)."""
+
+FD_ON_CLASSIC = "fd_on_classic"
+"""Verdict on a CAN FD frame carrying a DBC id whose message is classic CAN."""
+_CONTRACT_FAILURES = E2E_FAILURE_KINDS | {FD_ON_CLASSIC}
+_REPORTED_REJECTS = (*REJECT_KINDS, FD_ON_CLASSIC)
+
 _REJECT_TEXT = {
+    FD_ON_CLASSIC: "a CAN FD frame on a classic CAN message of the DBC",
     "length": "wrong data length for the DBC message",
     "crc": "E2E CRC does not match",
     "counter": "alive counter 15 is invalid",

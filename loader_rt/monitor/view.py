@@ -96,6 +96,8 @@ def _channel_lines(ch: dict[str, Any], name: str, tolerance: float,
         f" typical, {worst:.1f} % worst-case stuffing, "
         f"{ch['bus_load_percent_unstuffed']:.1f} % unstuffed over {ch['duration_s']:.2f} s, "
         f"{ch['frames']} frames",
+        (" (low sample: too few frames or under a second to mean much)", "yellow")
+        if ch["bus_load_low_sample"] else "",
     ))
     remote = sum(ch["remote_frames"].values())
     if ch["error_frames"] or remote:
