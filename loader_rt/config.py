@@ -21,8 +21,10 @@ period_s                             (0, 1] s            a feel computer, not a 
 fade_out_s                           [0, 10] s           a stop must end (SIGTERM, systemd)
 state_timeout_s                      (0, 1] s            longer is no supervision at all
 loader.sample_period_s               (0, 1] s, <= T      the loader reports at least per frame
-loader.inner_rate_hz                 (0, 1e6] Hz         and <= 1000 inner steps per sample:
-                                                         the plant keeps real time
+loader.inner_rate_hz                 (0, 2e5] Hz         and <= 1000 inner steps per sample,
+                                                         x axes <= 200,000 steps/s (measured,
+                                                         MAX_INNER_STEPS_PER_S): the plant
+                                                         keeps real time
 loader.transport_delay_s             [0, 1] s
 loader.watchdog_timeout_s            (0, 1] s            the loader's own safety net,
                                                          >= 2 x the gradient refresh period
@@ -317,7 +319,7 @@ RANGES: dict[str, Range] = {
     "fade_out_s": _r(0, 10, "s"),
     "state_timeout_s": _r(0, 1, "s", lo_open=True),
     "loader.sample_period_s": _r(0, 1, "s", lo_open=True),
-    "loader.inner_rate_hz": _r(0, 1e6, "Hz", lo_open=True),
+    "loader.inner_rate_hz": _r(0, 200_000, "Hz", lo_open=True),
     "loader.transport_delay_s": _r(0, 1, "s"),
     "loader.watchdog_timeout_s": _r(0, 1, "s", lo_open=True),
     "loader.e2e_failure_limit": _r(1, 1000, integer=True),
@@ -369,6 +371,12 @@ TEXTS = {"name": False, "description": False, "bus.interface": True, "bus.channe
 
 #: Inner servo steps per loader sample, at most: beyond, the plant cannot keep real time.
 MAX_INNER_STEPS_PER_SAMPLE = 1000
+#: Inner servo steps per second summed over the axes, at most: an inner step costs
+#: ~1 us of CPython on this class of machine (``tools/bench_inner_rate.py``: 0.9-1.1 us
+#: at 100 kHz-1 MHz on three axes, 2026-12-19), and ``loader-rt plant`` on one axis
+#: (2-core VM at load 3.3) overran 0.26 % of its samples at 100 kHz, 1.3 % at 200 kHz,
+#: 14 % at 300 kHz. One axis up to 200 kHz, three up to 66 kHz (the profiles: 10 kHz).
+MAX_INNER_STEPS_PER_S = 200_000
 
 
 def _check_table(obj: object, prefix: str, where: str) -> None:
@@ -533,6 +541,12 @@ def validate(profile: Profile) -> Profile:
     _check_table(lc, "loader.", "loader.")
     if lc.sample_period_s > profile.period_s:
         raise ConfigError("loader.sample_period_s must not exceed the frame period period_s")
+    per_s = lc.inner_rate_hz * len(profile.axes)
+    if per_s > MAX_INNER_STEPS_PER_S:
+        raise ConfigError(
+            f"loader.inner_rate_hz {lc.inner_rate_hz:g} Hz x {len(profile.axes)} axes is "
+            f"{per_s:.0f} inner steps per second (at most {MAX_INNER_STEPS_PER_S}: ~1 us "
+            "a step here, tools/bench_inner_rate.py; the plant could not keep real time)")
     steps = lc.sample_period_s * lc.inner_rate_hz
     if steps > MAX_INNER_STEPS_PER_SAMPLE:
         raise ConfigError(

@@ -15,6 +15,7 @@ from loader_rt.cli import main as cli_main
 from loader_rt.config import (
     FLAGS,
     MAX_CONFIG_BYTES,
+    MAX_INNER_STEPS_PER_S,
     RANGES,
     TEXTS,
     AxisConfig,
@@ -120,7 +121,10 @@ def _bounds_cases() -> list[tuple[str, float, bool]]:
 
 
 def _profile_with(key: str, value: float) -> Profile:
-    base = load_profile("three-axis-1khz")
+    # one axis for the inner rate (its steps per second are summed over the axes)
+    base = load_profile("dms-pitch" if key == "loader.inner_rate_hz" else "three-axis-1khz")
+    if key == "loader.inner_rate_hz":
+        return base.replace(loader=dataclasses.replace(base.loader, inner_rate_hz=value))
     # keep cross-field rules out of the way of the range under test
     base = base.replace(loader=dataclasses.replace(base.loader, inner_rate_hz=1000.0))
     if RANGES[key].integer:
@@ -181,12 +185,23 @@ def test_every_field_has_a_type_rule() -> None:
 
 def test_inner_steps_per_sample_are_bounded() -> None:
     p = load_profile("dms-pitch")
-    # 1e6 Hz is inside its range, but at a 1/32 s loader sample it is 31250 inner steps
-    slow = dataclasses.replace(p.loader, sample_period_s=1 / 32, inner_rate_hz=1e6)
-    with pytest.raises(ConfigError, match="inner steps per"):
+    # 2e5 Hz is inside its range, but at a 1/32 s loader sample it is 6250 inner steps
+    slow = dataclasses.replace(p.loader, sample_period_s=1 / 32, inner_rate_hz=2e5)
+    with pytest.raises(ConfigError, match="inner steps per loader sample"):
         p.replace(loader=slow)
-    ok = dataclasses.replace(p.loader, sample_period_s=1 / 1024, inner_rate_hz=1e6)
-    assert p.replace(loader=ok).loader.inner_rate_hz == 1e6  # 977 steps per sample
+    ok = dataclasses.replace(p.loader, sample_period_s=1 / 1024, inner_rate_hz=2e5)
+    assert p.replace(loader=ok).loader.inner_rate_hz == 2e5  # 196 steps per sample
+
+
+def test_inner_steps_per_second_are_bounded_over_the_axes() -> None:
+    """The plant integrates every axis: 3 x 100 kHz is more than this class of machine
+    runs in real time (MAX_INNER_STEPS_PER_S, measured), 1 x 200 kHz is not."""
+    p = load_profile("three-axis-1khz")
+    fast = dataclasses.replace(p.loader, inner_rate_hz=1e5)
+    with pytest.raises(ConfigError, match=r"inner_rate_hz 100000 Hz x 3 axes .* per second"):
+        p.replace(loader=fast)
+    ok = dataclasses.replace(p.loader, inner_rate_hz=MAX_INNER_STEPS_PER_S / 3)
+    assert p.replace(loader=ok).loader.inner_rate_hz == MAX_INNER_STEPS_PER_S / 3
 
 
 def test_python_overrides_take_the_same_path() -> None:
