@@ -71,7 +71,9 @@ __all__ = [
     "bus_config_from_args",
     "check_log_path",
     "log_frame",
+    "blf_to_mf4",
     "make_frame",
+    "mf4_journal_path",
     "open_bus",
     "open_log_writer",
     "read_log",
@@ -371,6 +373,7 @@ class LogWriter:
         self.failed: LogWriteError | None = None
         self._last_flush_s: float | None = None
         self._closed = False
+        self._blf_dated = False
         if not force:
             # claim the name atomically: a file created since the check is not overwritten
             try:
@@ -461,6 +464,15 @@ class LogWriter:
             if isinstance(w, can.BLFWriter):
                 # close the open container early (python-can only does so at 128 KiB)
                 w._flush()
+                if not self._blf_dated and w.start_timestamp is not None:
+                    # python-can writes the start time into the header only at close:
+                    # a killed run's frames would count from 1970. Write it now, with the
+                    # size left at the header's own (the mark of a file not yet closed)
+                    end = w.file.tell()
+                    w.file.seek(0)
+                    w._write_header(_BLF_HEADER_BYTES)
+                    w.file.seek(end)
+                    self._blf_dated = True
             file = getattr(w, "file", None)
             if file is not None and not file.closed:
                 file.flush()
@@ -796,7 +808,7 @@ class _BoundedBLFReader(can.BLFReader):
                 return
         if len(self._tail) >= _BLF_OBJ.size:
             self.cut = LogCut("the last frame is cut short", offset)
-        elif self.file_size <= _BLF_HEADER_BYTES and self.object_count == 0:
+        elif self.file_size <= _BLF_HEADER_BYTES:
             self.cut = LogCut("the writer never closed the file (its header holds no size)",
                               offset)
         elif self.file_size > offset:

@@ -18,13 +18,14 @@ from loader_rt.bus import (
     LogWriter,
     check_log_path,
     log_frame,
+    mf4_journal_path,
     open_log_writer,
     read_log,
 )
 from loader_rt.errors import LoaderError, LogFormatError, LogWriteError
 
 FORMATS = [".asc", ".blf", ".csv", ".log", ".trc", ".asc.gz", ".log.gz", ".csv.gz",
-           ".trc.gz"]
+           ".trc.gz", ".mf4"]
 FRAME_PERIOD_S = 0.001
 
 
@@ -270,6 +271,9 @@ def test_sigkill_loses_at_most_about_100_ms(tmp_path: Path, suffix: str) -> None
             proc.wait(10)
         proc.stdout.close()
     assert proc.returncode == -signal.SIGKILL
+    if suffix == ".mf4":  # killed before close: the record is its BLF journal
+        assert path.stat().st_size == 0
+        path = mf4_journal_path(path)
     frames = _frames_of(path)
     assert frames, "nothing survived the kill"
     indices = [int.from_bytes(d, "little") for _, d, _ in frames]

@@ -254,7 +254,9 @@ class ChannelAnalyzer:
         self._resolve_pending(t)
         if fd and not getattr(stats.info, "is_fd", False):
             # a classic controller (the DBC's messages are classic CAN) sees a form error:
-            # the frame never reaches the E2E receiver, and "wrong length" would mislead
+            # the frame never reaches the E2E receiver, and "wrong length" would mislead;
+            # it is timed like any frame on the id (as a rejected one is)
+            self._timing(stats, t, 0)
             stats.rejects[FD_ON_CLASSIC] += 1
             self._event(t, FD_ON_CLASSIC, stats.name, _REJECT_TEXT[FD_ON_CLASSIC])
             return Verdict(FD_ON_CLASSIC)

@@ -244,8 +244,6 @@ def read_profile_csv(path: str | Path) -> RecordedProfile:
     rows = [r for r in csv.reader(lines) if r and any(c.strip() for c in r)]
     if not rows:
         raise ConfigError(f"{what}: no rows (need time_s, force_n columns)")
-    if len(rows) > MAX_PROFILE_ROWS + 1:  # + a header
-        raise ConfigError(f"{what}: {len(rows)} rows (at most {MAX_PROFILE_ROWS})")
     it, iff, start = 0, 1, 0
     head = [c.strip().lower() for c in rows[0]]
     try:
