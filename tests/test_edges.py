@@ -152,14 +152,28 @@ def test_long_simulated_run_keeps_bounded_memory_and_stops_on_sigterm(tmp_path: 
             assert time.monotonic() < deadline, "the run never logged its frames"
             time.sleep(0.05)
         proc.send_signal(signal.SIGTERM)
-        _, status, usage = os.wait4(proc.pid, 0)
+        # the child's own high-water mark (VmHWM starts afresh at exec; ru_maxrss would
+        # count the forked test process), read until it exits
+        peak_kb = 0
+        while proc.poll() is None:
+            peak_kb = max(peak_kb, _vm_hwm_kb(proc.pid))
+            time.sleep(0.01)
         _, err = proc.communicate(timeout=30)
     finally:
         if proc.poll() is None:
             proc.kill()
-    assert os.waitstatus_to_exitcode(status) == 0, err
+    assert proc.returncode == 0, err
     assert "Traceback" not in err and "SIGTERM: fading out" in err
-    assert usage.ru_maxrss < 200 * 1024, usage.ru_maxrss  # kB
+    assert 0 < peak_kb < 200 * 1024, peak_kb
+
+
+def _vm_hwm_kb(pid: int) -> int:
+    try:
+        status = Path(f"/proc/{pid}/status").read_text()
+    except OSError:
+        return 0
+    found = re.search(r"^VmHWM:\s+(\d+) kB", status, re.MULTILINE)
+    return int(found.group(1)) if found else 0
 
 
 def test_a_run_longer_than_the_trace_window_gives_the_window_s_figures() -> None:

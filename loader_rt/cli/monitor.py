@@ -70,6 +70,9 @@ verdicts (README, "Gating a test rig on the monitor"):
   e2e       frames the E2E Profile 1 receiver rejects (CRC, length, counter, repeated,
             out of sequence, conflict, range): the daemon's own checker
   errors    CAN error frames (counted on their own, like remote frames)
+  truncated the log ends before its writer finished it (BLF cut or never closed, ASC
+            without End TriggerBlock, a last line cut short, a .gz without its end):
+            "truncated at ..."; every frame before the cut is analysed
 expected period: --cycle NAME=MS, else the feel computer's declared frame period
 (FeelConfig), else the DBC cycle time, else none (periods without a verdict).
 channels are analysed separately (bus load per channel); -c selects one of a log.
