@@ -16,6 +16,7 @@ container at most).
 from __future__ import annotations
 
 import argparse
+import gzip
 import os
 import signal
 import subprocess
@@ -23,6 +24,8 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+
+import can
 
 from loader_rt.bus import mf4_journal_path, read_log
 
@@ -61,12 +64,28 @@ def one(fmt: str, seconds: float, folder: Path) -> dict[str, float]:
     source = mf4_journal_path(path) if fmt == ".mf4" else path
     reading = read_log(source)
     last = max((m.timestamp for m in reading), default=float("nan"))
+    if fmt.startswith(".asc"):  # ASC times are relative: add its trigger block's date
+        last = _asc_last_absolute(source)
     warm = [(t, r) for t, r in samples if t >= 10.0] or samples
     (ta, ra), (tb, rb) = warm[0], warm[-1]
     return {"rss_warm_kb": ra, "rss_end_kb": rb,
             "growth_kb_per_s": (rb - ra) / (tb - ta) if tb > ta else 0.0,
             "lost_ms": (killed_at - last) * 1e3,
             "cut": reading.cut.reason if reading.cut else "none"}
+
+
+def _asc_last_absolute(path: Path) -> float:
+    """The newest frame of an ASC log in epoch seconds (python-can's reader with
+    absolute times: the trigger block's date plus the frame's offset)."""
+    opener = gzip.open if path.suffix == ".gz" else open
+    last = float("nan")
+    with opener(path, "rt") as text:  # type: ignore[operator]
+        try:
+            for msg in can.ASCReader(text, relative_timestamp=False):
+                last = msg.timestamp
+        except (EOFError, ValueError):  # the cut end of a killed run
+            pass
+    return last
 
 
 def main() -> int:

@@ -39,7 +39,7 @@ from loader_rt.cli.common import (
     require_named_bus,
     tell_the_truth_about_bus_help,
 )
-from loader_rt.config import Profile, load_config, load_profile
+from loader_rt.config import RANGES, Profile, load_config, load_profile
 from loader_rt.errors import BusClosedError, BusError, ConfigError
 from loader_rt.messages import Axis
 from loader_rt.plant.dynamics import PilotForce
@@ -100,8 +100,15 @@ def build_profile(args: argparse.Namespace) -> Profile:
     if args.ideal:
         loader = dataclasses.replace(loader, ideal_continuous=True)
     if args.inner_rate is not None:
+        RANGES["loader.inner_rate_hz"].check("--inner-rate (loader.inner_rate_hz)",
+                                             args.inner_rate)
         loader = dataclasses.replace(loader, inner_rate_hz=args.inner_rate)
-    return profile.replace(loader=loader, bus=bus_config_from_args(args, profile.bus))
+    try:
+        return profile.replace(loader=loader, bus=bus_config_from_args(args, profile.bus))
+    except ConfigError as err:
+        if args.inner_rate is None or "inner_rate_hz" not in str(err):
+            raise
+        raise ConfigError(f"--inner-rate: {err}") from None
 
 
 def parse_axes(text: str | None, profile: Profile) -> tuple[Axis, ...]:
