@@ -36,10 +36,10 @@ import itertools
 import os
 import struct
 import zlib
-from collections.abc import Iterator
+from collections.abc import Generator, Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, BinaryIO
+from typing import IO, Any, BinaryIO
 
 import can
 import can.cli
@@ -68,10 +68,10 @@ __all__ = [
     "LogReading",
     "LogWriter",
     "add_bus_arguments",
+    "blf_to_mf4",
     "bus_config_from_args",
     "check_log_path",
     "log_frame",
-    "blf_to_mf4",
     "make_frame",
     "mf4_journal_path",
     "open_bus",
@@ -765,7 +765,7 @@ class _BoundedBLFReader(can.BLFReader):
 
     cut: LogCut | None = None
 
-    def __iter__(self) -> Iterator[can.Message]:
+    def __iter__(self) -> Generator[can.Message, None, None]:
         read = self.file.read
         offset = _BLF_HEADER_BYTES
         while True:
@@ -833,7 +833,7 @@ class LogReading:
         The format suffix (``.blf``, ``.asc.gz`` ...) if ``path`` does not say it.
     """
 
-    def __init__(self, path: str | Path, *, stream: BinaryIO | None = None,
+    def __init__(self, path: str | Path, *, stream: IO[bytes] | None = None,
                  fmt: str | None = None) -> None:
         self.path = Path(path)
         self.stream = stream
@@ -924,7 +924,7 @@ _BLF_ZLIB = can.io.blf.ZLIB_DEFLATE
 _BLF_STORED = can.io.blf.NO_COMPRESSION
 
 
-def read_log(path: str | Path, *, stream: BinaryIO | None = None,
+def read_log(path: str | Path, *, stream: IO[bytes] | None = None,
              fmt: str | None = None) -> LogReading:
     """Frames of a log file in any format python-can reads, in file order (a
     :class:`LogReading`: iterate it, then read its ``cut``)."""

@@ -263,7 +263,7 @@ def run_step(args: argparse.Namespace) -> int:
     )
     if args.mode == "compensated":
         des = _comp.design_compensated(loop, 0.7, allow_unstable_law=True,
-                                       sample_delay_s=_si(args, "sample_delay", args.sample_delay))
+                                       sample_delay_s=_si(args, "sample_delay", args.sample_delay) or 0.0)
         result = compensated_step_summary(des, case=args.case, samples=args.samples)
         if args.json:
             print(json.dumps(result, indent=2))
@@ -356,7 +356,8 @@ def run_design(args: argparse.Namespace) -> int:
             values[name] = given
     for name in ("period", "actuator_lag", "zeta"):
         if getattr(args, name) is not None:
-            values[name] = _si(args, name, getattr(args, name))
+            values[name] = float(getattr(args, name))
+            _si(args, name, values[name])  # the range check
     for name in ("mass", "gradient", "period"):
         if name not in values:
             raise ConfigError(f"--{name} is required (or give --profile NAME)")
@@ -371,7 +372,7 @@ def run_design(args: argparse.Namespace) -> int:
             b_hw = float(continuous_damping(loop, values["zeta"]))
         des = _comp.design_compensated(loop.replace(damping_n_s_per_m=b_hw), values["zeta"],
                                        allow_unstable_law=True,
-                                       sample_delay_s=_si(args, "sample_delay", args.sample_delay))
+                                       sample_delay_s=_si(args, "sample_delay", args.sample_delay) or 0.0)
         result = _comp.summary(des)
         result["law_pole_radius"] = float(np.max(np.abs(_comp.law_poles(des))))
         result["source"] = source

@@ -30,7 +30,7 @@ def _number(name: str, text: str, *, low: float, low_open: bool,
 
 
 def positive_float(name: str, *, max_value: float | None = None, why: str = "",
-                   min_value: float = 0.0):  # type: ignore[no-untyped-def]
+                   min_value: float = 0.0) -> Callable[[str], float]:
     """An argparse ``type=`` that accepts a finite float above ``min_value`` (default
     positive) and at most ``max_value``, naming ``name`` (and ``why`` the limit)."""
 
@@ -42,7 +42,7 @@ def positive_float(name: str, *, max_value: float | None = None, why: str = "",
 
 
 def non_negative_float(name: str, *, max_value: float | None = None,
-                       why: str = ""):  # type: ignore[no-untyped-def]
+                       why: str = "") -> Callable[[str], float]:
     """An argparse ``type=`` that accepts a finite float in ``[0, max_value]``, naming ``name``."""
 
     def convert(text: str) -> float:
@@ -72,7 +72,7 @@ def bounded_int(name: str, *, min_value: int = 1, max_value: int | None = None,
     return convert
 
 
-def duration_arg(name: str = "--duration"):  # type: ignore[no-untyped-def]
+def duration_arg(name: str = "--duration") -> Callable[[str], float]:
     """``positive_float`` up to :data:`MAX_DURATION_S`."""
     return positive_float(name, max_value=MAX_DURATION_S,
                           why="about 32 years: a longer run is a typo")

@@ -237,9 +237,9 @@ def read_profile_csv(path: str | Path) -> RecordedProfile:
     except UnicodeDecodeError as err:
         raise ConfigError(f"{what}: not UTF-8 text: {err.reason}") from None
     lines = text.splitlines()
-    for number, line in enumerate(lines, start=1):
-        if len(line) > MAX_PROFILE_LINE_CHARS:
-            raise ConfigError(f"{what}: line {number} is {len(line)} characters "
+    for number, text_line in enumerate(lines, start=1):
+        if len(text_line) > MAX_PROFILE_LINE_CHARS:
+            raise ConfigError(f"{what}: line {number} is {len(text_line)} characters "
                               f"(at most {MAX_PROFILE_LINE_CHARS})")
     rows = [r for r in csv.reader(lines) if r and any(c.strip() for c in r)]
     if not rows:
