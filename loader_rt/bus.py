@@ -559,42 +559,44 @@ def blf_to_mf4(journal: Path, target: Path) -> int:
 
 class _ChunkedMF4Writer(can.io.MF4Writer):
     """python-can's MF4 writer, data frames appended :data:`MF4_CHUNK_FRAMES` at a time
-    (its own writer extends the MDF by one frame at a time: a block record each)."""
+    (its own writer extends the MDF by one frame at a time: a block record each), the
+    chunk's columns built at once with numpy."""
 
     def __init__(self, path: Path, *, start_s: float) -> None:
         super().__init__(str(path), compression_level=1)
         self._start_time = self.last_timestamp = start_s
         self._mdf.header.start_time = datetime.datetime.fromtimestamp(start_s, datetime.UTC)
-        self._chunk = np.zeros(MF4_CHUNK_FRAMES, dtype=can.io.mf4.STD_DTYPE)
-        self._times = np.zeros(MF4_CHUNK_FRAMES, dtype="<f8")
-        self._n = 0
+        self._rows: list[tuple[float, int, int, int, int, int, bytes]] = []
 
     def on_message_received(self, msg: can.Message) -> None:
         if msg.is_remote_frame or msg.is_error_frame or msg.is_fd:
             super().on_message_received(msg)  # rare: python-can's own per-frame path
             return
-        i = self._n
-        row = self._chunk[i]
         channel = can.util.channel2int(msg.channel)
-        row["CAN_DataFrame.BusChannel"] = channel if channel is not None else 0
-        row["CAN_DataFrame.ID"] = msg.arbitration_id
-        row["CAN_DataFrame.IDE"] = int(msg.is_extended_id)
-        row["CAN_DataFrame.Dir"] = 0 if msg.is_rx else 1
-        row["CAN_DataFrame.DLC"] = msg.dlc
-        row["CAN_DataFrame.DataLength"] = len(msg.data)
-        row["CAN_DataFrame.DataBytes"][:] = 0
-        row["CAN_DataFrame.DataBytes"][:len(msg.data)] = list(msg.data)
         self.last_timestamp = max(self.last_timestamp, msg.timestamp)
-        self._times[i] = self.last_timestamp - self._start_time
-        self._n = i + 1
-        if self._n == MF4_CHUNK_FRAMES:
+        data = bytes(msg.data)
+        self._rows.append((self.last_timestamp - self._start_time, channel or 0,
+                           msg.arbitration_id, int(msg.is_extended_id), 0 if msg.is_rx else 1,
+                           msg.dlc, data))
+        if len(self._rows) == MF4_CHUNK_FRAMES:
             self._append()
 
     def _append(self) -> None:
-        n = self._n
-        if n:
-            self._mdf.extend(0, [(self._times[:n].copy(), None), (self._chunk[:n].copy(), None)])
-            self._n = 0
+        rows, n = self._rows, len(self._rows)
+        if not n:
+            return
+        times, channel, ids, ide, direction, dlc, datas = zip(*rows, strict=True)
+        chunk = np.zeros(n, dtype=can.io.mf4.STD_DTYPE)
+        chunk["CAN_DataFrame.BusChannel"] = channel
+        chunk["CAN_DataFrame.ID"] = ids
+        chunk["CAN_DataFrame.IDE"] = ide
+        chunk["CAN_DataFrame.Dir"] = direction
+        chunk["CAN_DataFrame.DLC"] = dlc
+        chunk["CAN_DataFrame.DataLength"] = [len(d) for d in datas]
+        chunk["CAN_DataFrame.DataBytes"] = np.frombuffer(
+            b"".join(d.ljust(64, b"\0") for d in datas), dtype=np.uint8).reshape(n, 64)
+        self._mdf.extend(0, [(np.asarray(times, dtype="<f8"), None), (chunk, None)])
+        self._rows = []
 
     def stop(self) -> None:
         self._append()
