@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import logging
 import signal
 import sys
 import threading
@@ -317,6 +318,9 @@ def _emit(args: argparse.Namespace, analyzer: Analyzer, out: TextIO, index: int,
 
 def _run_log(args: argparse.Namespace, analyzer: Analyzer, out: TextIO,
              channel: str | None) -> None:
+    # python-can's readers warn on stderr about a line they cannot parse (a cut TRC
+    # line): the report says where the log is truncated, in one verdict
+    logging.getLogger("can.io").addHandler(logging.NullHandler())
     interval = args.interval
     next_at: float | None = None
     index = 0
