@@ -7,7 +7,7 @@ import json
 from typing import Any
 
 from loader_rt.cli import SUMMARIES
-from loader_rt.cli.common import bounded_int, non_negative_float, positive_float
+from loader_rt.cli.common import non_negative_float, positive_float
 
 
 def register(sub: Any) -> None:
@@ -15,25 +15,24 @@ def register(sub: Any) -> None:
                        help=SUMMARIES["bench"])
     bsub = p.add_subparsers(dest="bench", metavar="BENCH", required=True)
     s = bsub.add_parser("scheduler", help="timerfd scheduler vs a plain asyncio.sleep loop")
-    s.add_argument("--rate", type=positive_float("--rate", max_value=100_000.0,
-                                                    why="a 10 us frame"), default=1000.0, help="Hz")
-    s.add_argument("--seconds", type=positive_float("--seconds", max_value=3600.0), default=5.0)
-    s.add_argument("--spin-us", type=non_negative_float("--spin-us", max_value=1e6), default=0.0,
+    s.add_argument("--rate", type=positive_float("--rate"), default=1000.0, help="Hz")
+    s.add_argument("--seconds", type=positive_float("--seconds"), default=5.0)
+    s.add_argument("--spin-us", type=non_negative_float("--spin-us"), default=0.0,
                    help="busy-wait tail before each deadline")
     s.add_argument("--json", action="store_true")
     s.set_defaults(func=_scheduler)
     f = bsub.add_parser("frame", help="decode + feel computer + encode + send, per frame")
     f.add_argument("--axes", type=int, choices=(1, 2, 3), default=3)
-    f.add_argument("--frames", type=bounded_int("--frames", max_value=10_000_000), default=20_000)
+    f.add_argument("--frames", type=int, default=20_000)
     f.add_argument("--json", action="store_true")
     f.set_defaults(func=_frame)
     m = bsub.add_parser("sim", help="simulated-clock speed of run --sim: in-process vs virtual bus")
     m.add_argument("--profile", action="append", default=None,
                    help="built-in profile (repeatable; default dms-pitch, f5e-pitch, "
                         "three-axis-1khz)")
-    m.add_argument("--seconds", type=positive_float("--seconds", max_value=3600.0), default=5.0,
+    m.add_argument("--seconds", type=positive_float("--seconds"), default=5.0,
                    help="simulated run length (the fade-out adds 0.5 s)")
-    m.add_argument("--rounds", type=bounded_int("--rounds", max_value=100), default=3, help="runs per profile and bus")
+    m.add_argument("--rounds", type=int, default=3, help="runs per profile and bus")
     m.add_argument("--json", action="store_true")
     m.set_defaults(func=_sim)
 
