@@ -63,8 +63,10 @@ def test_third_party_log_reads_and_counts_match(capsys: pytest.CaptureFixture[st
     assert len(report["channels"]) == want["channels"]
     for ch in report["channels"].values():
         # remote and error frames are never E2E errors (only data frames on a DBC id
-        # are judged: logfile.asc has a 8-byte data frame on Control_Pitch's id)
+        # are judged: logfile.asc has a 8-byte data frame on Control_Pitch's id, and a
+        # CAN FD frame on a DBC id, named fd_on_classic rather than a wrong length)
         assert ch["totals"]["e2e"] == sum(m["rejected"].get("length", 0)
+                                          + m["rejected"].get("fd_on_classic", 0)
                                           for m in ch["messages"].values())
         assert ch["data_frames"] + sum(ch["remote_frames"].values()) + ch["error_frames"] \
             == ch["frames"]
