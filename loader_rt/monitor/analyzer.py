@@ -283,9 +283,9 @@ class Analyzer:
 
         The top level holds the settings, ``channels`` (each channel's own figures,
         by name), ``all_channels`` (every count summed over the channels: nothing
-        else is summed anywhere), the events (labelled ``Message@channel`` with more
-        than one channel ... always, in JSON: every event names its channel), the
-        log's ``truncated`` verdict and whether the run was ``silent``.
+        else is summed anywhere), the events (each naming its ``channel``; the view
+        writes ``Message@channel`` when there are several), the log's ``truncated``
+        verdict and whether the run was ``silent``.
         """
         channels = {name: ch.report() for name, ch in sorted(self.channels.items())}
         return {
