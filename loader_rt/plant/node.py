@@ -81,6 +81,7 @@ from loader_rt.plant.dynamics import (
     stop_force,
 )
 from loader_rt.plant.lean import sample_lean
+from loader_rt.plant.sensor import ReportHook
 from loader_rt.plant.supervisor import AxisSupervisor, Command
 
 __all__ = ["E2E_KINDS", "AxisReport", "SampleObserver", "VirtualLoader"]
@@ -155,6 +156,10 @@ class VirtualLoader:
         Take the lean paths (closed forms inline, :meth:`run_samples`'s tight loop)
         wherever they give the same floats as the general code (default). ``False``
         runs the general code only: the reference the lean paths are tested against.
+    report
+        A sensor fault: maps ``(axis, t_s, (x, v, F))`` to what a state reports, ``t_s``
+        the plant's time (seconds since the time origin, as the pilot inputs'); the
+        stick is untouched (``loader_rt.plant.sensor``). Default: the truth.
     """
 
     def __init__(
@@ -169,8 +174,11 @@ class VirtualLoader:
         state_every: int | None = None,
         observer: SampleObserver | None = None,
         lean: bool = True,
+        report: ReportHook | None = None,
     ) -> None:
         self.profile = profile
+        self.report = report
+        """A sensor fault (``loader_rt.plant.sensor``): what the states carry instead."""
         self.lean = lean
         self.state_every = state_every if state_every is not None else state_samples(profile)
         if self.state_every < 1:
@@ -524,7 +532,7 @@ class VirtualLoader:
             before_send(now_s)
         for a in axes.values():
             if a.sup.watchdog_expired(t_now):
-                a.sup.tick(t_now, a.law_now(t_now))
+                a.sup.tick(t_now, a.law_now(t_now), a.x, a.v)
             a.force_n = a.force_now(t_now)
             if observer is not None:
                 observer(a.axis, now_s, a.x, a.force_n)
@@ -540,12 +548,12 @@ class VirtualLoader:
         for ax, maybe in self._inbox:
             a = axes[ax]
             if maybe is None:
-                a.sup.frame_error(t_now, a.law_now(t_now))
+                a.sup.frame_error(t_now, a.law_now(t_now), a.x, a.v)
                 continue
             if isinstance(maybe, str):  # "foreign" (own state id) or "conflict" (command id)
                 where = self.codec.message_name(a.tx_id) if maybe == "foreign" else \
                     "a command id (same alive counter, other content)"
-                a.sup.foreign_sender(t_now, a.law_now(t_now), where)
+                a.sup.foreign_sender(t_now, a.law_now(t_now), where, a.x, a.v)
                 continue
             a.sup.frame_ok()
             pending.append((t_rel + self._delay_s, ax, maybe))
@@ -616,9 +624,12 @@ class VirtualLoader:
         sup = a.sup
         # LoaderState(axis, position, velocity, force, engaged, mode, fault, watchdog
         # latched), encoded without building the message (every reporting sample)
+        x, v, f = a.x, a.v, a.force_n
+        if self.report is not None:
+            x, v, f = self.report(a.axis, a.t, (x, v, f))  # plant time, as the pilot's
         arb_id, data = self.codec.encode_values(
-            LoaderState, a.axis,
-            (a.x, a.v, a.force_n, sup.engaged, sup.mode, sup.fault, sup.latched), clip=True)
+            LoaderState, a.axis, (x, v, f, sup.engaged, sup.mode, sup.fault, sup.latched),
+            clip=True)
         try:
             if self._send_data is not None:  # the in-process bus: no intermediate message
                 self._send_data(arb_id, data, now_s)

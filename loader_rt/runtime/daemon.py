@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from loader_rt.analysis.identify import sampled_loop_order
 from loader_rt.bus import Bus, log_frame, open_bus, open_log_writer, shutdown_bus
 from loader_rt.config import BusConfig, Profile
 from loader_rt.errors import AnalysisError, BusClosedError, BusError, LogWriteError
@@ -146,13 +147,15 @@ class Daemon:
         self.say = say or (lambda text: print(f"loader-rt run: {text}", file=sys.stderr))
         self.warnings: list[str] = []
         self.designs: dict[Axis, Any] = {}
+        self.axis_designs: dict[Axis, Any] = {}
+        """Compensated mode: every design of every axis, made once (guard and law tables)."""
         # the bus budget, before anything is opened (one-line ConfigError above the limit)
         self.budget = check_budget(profile, switch_mode=options.switch_mode_at_s is not None
                                    and profile.mode is CommandMode.GRADIENT)
         if profile.compensated:
             # a refused design is a one-line StabilityError, before anything is opened
-            designs = guard.check_compensated(profile)
-            self.designs = {a.axis: d for a, d in zip(profile.axes, designs, strict=True)}
+            self.axis_designs = guard.compensated_designs(profile)
+            self.designs = {axis: d.centre for axis, d in self.axis_designs.items()}
         elif profile.mode is CommandMode.LEGACY:
             self.warnings = guard.check_legacy(profile, allow_unstable=options.allow_unstable)
             if options.flight is not None:  # every gradient the q-feel schedule can reach
@@ -165,9 +168,8 @@ class Daemon:
         self.step_time_s: float | None = None
         self.step_amplitude_n: float | None = None
         if isinstance(base, Step):
-            is_async = options.pilot.strip().lower().endswith("@async")
-            when = self.async_time_s if is_async else self.pilot_start_s + base.t_step_s
-            self.pilot = Step(base.amplitude_n, when)
+            when = self.async_time_s if base.asynchronous else self.pilot_start_s + base.t_step_s
+            self.pilot = Step(base.amplitude_n, when, asynchronous=base.asynchronous)
             self.step_time_s, self.step_amplitude_n = when, base.amplitude_n
         elif isinstance(base, Sine) or options.pilot.strip().lower() != "none":
             self.pilot = Shifted(base, self.pilot_start_s)
@@ -400,6 +402,7 @@ class Daemon:
             trace_capacity=trace_frames,
             flight=self.flight,
             flight_config=options.flight,
+            compensated_designs=self.axis_designs,
         )
         self.loop = loop
         stop = asyncio.Event()
@@ -434,7 +437,12 @@ class Daemon:
                 self.notifier.ready(self._status(loop))
                 self._event(tick.deadline_s, LoopEventKind.READY)
             n = loop.frames
-            if (n % watchdog_every == 0 and confirmed
+            # WATCHDOG=1 says "the loop is alive and in control of its safety": frames on
+            # time and every axis in a phase the loop controls (RUNNING, a recovery, the
+            # safe law, a stop's fade), not "every axis is healthy" (a loader hang must not
+            # get the daemon killed in the middle of its recovery). Sent from the frame
+            # itself: a stuck loop sends none.
+            if (n % watchdog_every == 0 and loop.in_control
                     and scheduler.stats.last_wake_latency_s < profile.period_s):
                 self.notifier.watchdog()
             if n % status_every == 0:
@@ -516,7 +524,7 @@ class Daemon:
         """The compensated loop's pair, identified from the frame-rate response with an
         ARX fit of the loop's characteristic order (the sampled loop's own order, as for
         legacy mode), taking the root nearest the designed pair, beside the design."""
-        from loader_rt.analysis.compensated import fit_pair  # only compensated runs need it
+        from loader_rt.analysis.identify import fit_pair  # only compensated runs need it
 
         assert self.step_time_s is not None and self.step_amplitude_n
         t = np.asarray(rt_.trace.time_s) - t_origin
@@ -603,7 +611,7 @@ class Daemon:
                         static_gradient_n_per_m=k_static,
                         mass_kg=axis_cfg.mass_kg,
                         legacy_order=(
-                            (5 if axis_cfg.actuator_lag_s > 0 else 4)
+                            sampled_loop_order(axis_cfg.actuator_lag_s)
                             if loop.mode is CommandMode.LEGACY else None
                         ),
                     )
@@ -611,7 +619,9 @@ class Daemon:
                 design = self.designs.get(axis_cfg.axis) if loop.compensated else None
                 if design is not None:
                     entry.update(self._compensated_figures(rt_, design, t_origin, t_end))
-                entry["case"] = "async" if self.options.pilot.strip().endswith("@async") else "sync"
+                stepped = self.pilot
+                entry["case"] = ("async" if isinstance(stepped, Step) and stepped.asynchronous
+                                 else "sync")
             axes[axis_cfg.axis.label] = entry
         return {
             "outcome": self.outcome,

@@ -40,13 +40,14 @@ import math
 import time
 from array import array
 from collections import Counter, deque
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
+from loader_rt.analysis.compensated import AxisDesigns
 from loader_rt.bus import Bus, make_frame, recv_frame, send_frame
 from loader_rt.codec import E2E_FAILURE_KINDS, Codec
-from loader_rt.config import Profile, frames_every, state_frames, state_period_s
+from loader_rt.config import AxisConfig, Profile, frames_every, state_frames, state_period_s
 from loader_rt.errors import BusReceiveError, BusSendError, ConfigError
 from loader_rt.feel import compensated as comp
 from loader_rt.feel.computer import FeelOutput, FeelParams, FeelState, FlightCondition, step
@@ -79,9 +80,12 @@ from loader_rt.messages import (
     LoaderState,
     Message,
 )
+from loader_rt.plant.dynamics import PlantParams, stop_force
 from loader_rt.runtime.clock import Clock
 from loader_rt.runtime.scheduler import FrameTick
 from loader_rt.runtime.timing import FrameStats, LatencyHistogram
+from loader_rt.runtime.word import StateWord
+from loader_rt.transition import ramp_step_n, transition_rate_n_per_s
 
 _TX_KINDS = (ForceCommand, GradientCommand, CentreCommand, ControlCommand)
 _TOTAL = BobWeightMode.TOTAL
@@ -97,7 +101,7 @@ class LoopEventKind(enum.Enum):
     """Events of the loop and the daemon that are not one axis's supervision."""
 
     STOP_REQUESTED = "stop requested: fading out"
-    FOREIGN_TIMING = "second sender on FeelTiming"
+    FOREIGN_TIMING = "second sender on a feel-computer broadcast (FeelTiming, FeelConfig)"
     RX_FLOOD = "receive budget exhausted: frames left for the next frame"
     READY = "engaged: READY"
     SEND_FAILED = "CAN send failed"
@@ -200,6 +204,8 @@ class AxisRuntime:
     axis: Axis
     params: FeelParams
     sup: AxisSupervision
+    word: StateWord
+    """The checks of the loader's state stream (``loader_rt.runtime.word``)."""
     feel: FeelState = field(default_factory=FeelState)
     state: LoaderState | None = None
     """The newest usable loader state."""
@@ -211,6 +217,11 @@ class AxisRuntime:
     last_output: FeelOutput | None = None
     sent: tuple[float, float, float] | None = None
     """What the loader renders now: (K, b, F) of the last command; K = b = 0 for a force."""
+    sent_laws: deque[tuple[float, float, float]] = field(
+        default_factory=lambda: deque(maxlen=3))
+    """The last three laws sent (the force check allows for a state a frame or two old)."""
+    transition_s: float = -math.inf
+    """When the law last changed by a transition (blend, mode switch, engage)."""
     last_rendered_n: float = 0.0
     trace: Trace = field(default_factory=Trace)
     foreign: int = 0
@@ -250,6 +261,10 @@ class AxisRuntime:
         return self.sup.gain
 
 
+_CONTROLLED = frozenset({Phase.ENGAGING, Phase.RUNNING, Phase.SAFE, Phase.LATCHED,
+                         Phase.STOPPING})
+"""Phases in which the loop is in control of an axis's safety (the systemd watchdog)."""
+
 FrameSink = Callable[[int, bytes, float, bool], None]
 """``(arbitration_id, data, timestamp_s, is_rx)``: a log writer or monitor tap."""
 
@@ -288,6 +303,10 @@ class FeelLoop:
         frame right after the read, with every axis's sampled ``x[n]``, ``x'[n]``; its
         state (q-feel gradient, bob weight from its ``n_z``) goes into the commands
         computed this frame, published at ``t_{n+1}`` (see ``loader_rt.flight.model``).
+    compensated_designs
+        The stability guard's compensated designs per axis
+        (``guard.compensated_designs``): the law tables are built from them, so the
+        designs are made once at start-up. None: the loop designs them itself.
     """
 
     def __init__(
@@ -302,21 +321,25 @@ class FeelLoop:
         sink: FrameSink | None = None,
         rearm_after_s: float | None = None,
         rearm_attempts: int | None = None,
-        blend_s: float = 0.2,
+        blend_s: float | None = None,
         wall_clock: Callable[[], float] | None = None,
         trace_capacity: int = 0,
         event_capacity: int = 10_000,
         flight: FlightModel | None = None,
         flight_config: FlightConfig | None = None,
+        compensated_designs: Mapping[Axis, AxisDesigns] | None = None,
     ) -> None:
         self.profile = profile
+        self._designs = dict(compensated_designs or {})
+        """The guard's compensated designs per axis (made once at start-up), if given."""
         self.bus = bus
         self.clock = clock
         self.codec = codec or Codec()
         self.stats = stats or FrameStats()
         self.after_publish = after_publish
         self.sink = sink
-        self.blend_s = blend_s
+        self.blend_s = profile.loader.fade_in_s if blend_s is None else blend_s
+        """A take-over or blend lasts at least this (``loader.fade_in_s``)."""
         self.mode = profile.mode
         self.compensated = profile.compensated
         self.period_s = profile.period_s
@@ -328,12 +351,13 @@ class FeelLoop:
         self.supervision = cfg
         self.axes = {
             a.axis: AxisRuntime(a.axis, FeelParams.from_axis(a, profile.period_s),
-                                initial(profile.mode), trace=Trace(trace_capacity))
+                                initial(profile.mode), _word(a, profile),
+                                trace=Trace(trace_capacity))
             for a in profile.axes
         }
         if self.compensated:
-            for rt in self.axes.values():
-                rt.laws = comp.LawTable.for_spring(rt.params)  # StabilityError if refused
+            for a in profile.axes:
+                self.axes[a.axis].laws = self._law_table(a)  # StabilityError if refused
         self.flight = flight
         self.flight_config = flight_config
         self.flight_state: FlightState | None = flight.state if flight is not None else None
@@ -370,7 +394,8 @@ class FeelLoop:
         self._flooded = False
         self._state_ids = {self.codec.frame_id(LoaderState, ax): ax for ax in self.axes}
         # ids only this node transmits: a frame received on one is a second sender
-        self._own_ids: dict[int, Axis | None] = {self.codec.frame_id(FeelTiming): None}
+        self._own_ids: dict[int, Axis | None] = {self.codec.frame_id(FeelTiming): None,
+                                                 self.codec.frame_id(FeelConfig): None}
         for ax in Axis:
             for kind in _TX_KINDS:
                 self._own_ids[self.codec.frame_id(kind, ax)] = ax
@@ -418,11 +443,19 @@ class FeelLoop:
                 f"every {self.state_period_s * 1e3:g} ms (loader.state_period_s): stay in "
                 "gradient mode or configure loader.state_period_s = 0")
         if compensated and not self.compensated:
-            for rt in self.axes.values():
-                if rt.laws is None:
-                    rt.laws = comp.LawTable.for_spring(rt.params)
+            for a in self.profile.axes:
+                if self.axes[a.axis].laws is None:
+                    self.axes[a.axis].laws = self._law_table(a)
         self._mode_request = mode
         self._law_request = compensated
+
+    def _law_table(self, axis: AxisConfig) -> comp.LawTable:
+        """The compensated law table of ``axis``: the guard's designs when given, else
+        designed here (the same designs, :func:`loader_rt.analysis.compensated.design_axis`)."""
+        designs = self._designs.get(axis.axis)
+        if designs is not None:
+            return comp.LawTable.from_designs(designs)
+        return comp.LawTable.for_axis(axis, self.period_s)
 
     @property
     def feel_mode(self) -> str:
@@ -442,6 +475,16 @@ class FeelLoop:
     def confirmed(self) -> bool:
         """True while every axis runs with the loader confirming it (READY/WATCHDOG)."""
         return self._all_in(Phase.RUNNING)
+
+    @property
+    def in_control(self) -> bool:
+        """True while every axis is in a phase the loop controls (engaging, running, the
+        safe law, latched, stopping): the systemd watchdog's condition, with frames on
+        time. WAITING (nothing engaged yet) and STOPPED are not."""
+        for rt in self.axes.values():  # noqa: SIM110 (every frame: no generator)
+            if rt.sup.phase not in _CONTROLLED:
+                return False
+        return True
 
     def _all_in(self, phase: Phase) -> bool:
         for rt in self.axes.values():  # noqa: SIM110 (every frame: no generator)
@@ -485,11 +528,13 @@ class FeelLoop:
             # the sequence: e2e_failure_limit breaks within SEQUENCE_WINDOW_S are a fault
             br, errors = rt.breaks, rt.consecutive_errors
             breaks = len(br) >= limit and now - br[0] <= SEQUENCE_WINDOW_S
+            check, check_detail = rt.word.verdict
             inputs = Inputs(
                 now_s=now, evidence=evidence, loader=rt.state,
                 e2e_ok=errors < limit and not breaks, tx_ok=tx_ok, foreign=rt.axis in foreign,
                 stop=stopping, rearm=rearm, mode=mode, state_age_s=age,
-                e2e_failures=len(br) if breaks else errors,
+                e2e_failures=len(br) if breaks else errors, check=check,
+                check_detail=check_detail,
             )
             rt.sup, decision = supervise(cfg, rt.sup, inputs)
             if law_switch and decision.law is Law.FEEL:
@@ -524,7 +569,7 @@ class FeelLoop:
         the final disengage goes out before the bus closes).
 
         A frame that cannot be sent (``BusSendError``: a full transmit queue) is
-        dropped and counted; ``tx_failure_limit`` frames in a row with a failed send
+        dropped and counted; ``loader.e2e_failure_limit`` frames in a row with a failed send
         put every axis on the safe law. A transport that is gone
         (``BusClosedError``) ends the run: it propagates to the daemon.
         """
@@ -575,6 +620,10 @@ class FeelLoop:
                 self.rx_errors["remote_frame"] += 1
                 continue
             arb_id, data = frame.arbitration_id, bytes(frame.data)
+            state_axis = self._state_ids.get(arb_id) if not frame.is_extended_id else None
+            if state_axis is not None:  # every frame on a state id counts for its rate
+                stamped = wall is not None and frame.timestamp > 0.0
+                self.axes[state_axis].word.frame(frame.timestamp if stamped else now)
             if sink is not None:
                 # real buses stamp frames on arrival (python-can timestamps, wall clock)
                 sink(arb_id, data, frame.timestamp if wall is not None else now, True)
@@ -624,6 +673,7 @@ class FeelLoop:
                 self.rx_errors["stale"] += 1
                 continue
             rt.state, rt.state_time_s = msg, now - age
+            rt.word.state(msg, rt.state_time_s, rt.sent_laws, rendering=self._rendering(rt, msg))
         if n >= self._max_rx:
             self.rx_errors["flood_deferred"] += 1
             if not self._flooded:
@@ -643,6 +693,18 @@ class FeelLoop:
                     missing[arb_id] = 0
                     codec.no_new_data(arb_id)
         return foreign
+
+    def _rendering(self, rt: AxisRuntime, st: LoaderState) -> bool:
+        """The loader runs our law as sent (its reported force must be one of our last
+        laws): RUNNING, engaged in the commanded mode, no transition of its own under way
+        (its blends last at least ``loader.fade_in_s``, a smoothstep 1.5 x longer at its
+        steepest)."""
+        if rt.sup.phase is not Phase.RUNNING or not st.engaged or st.mode is not rt.sup.mode:
+            return False
+        if st.fault or st.watchdog_latched or self.tx_fail_frames:
+            return False  # (a command that could not be sent is not the loader's error)
+        grace = 1.5 * self.profile.loader.fade_in_s + 2 * self.state_period_s
+        return self.clock.now() - rt.transition_s > grace
 
     def _fly(self, now: float) -> None:
         """Step the flight model with this frame's sampled stick, then turn its state
@@ -673,21 +735,18 @@ class FeelLoop:
 
     def _command(self, rt: AxisRuntime, d: Decision, now: float) -> None:
         """Queue what ``d`` asks for (see :class:`~loader_rt.feel.supervision.Decision`)."""
-        if rt.blend_offset_n:
-            decay = rt.blend_rate_n_per_s * self.period_s
-            if abs(rt.blend_offset_n) <= decay:
-                rt.blend_offset_n = 0.0
-            else:
-                rt.blend_offset_n -= decay if rt.blend_offset_n > 0 else -decay
+        if rt.blend_offset_n and rt.sup.phase is not Phase.ENGAGING:
+            # a take-over holds its offset until the loader confirms the engage
+            rt.blend_offset_n = ramp_step_n(rt.blend_offset_n, rt.blend_rate_n_per_s,
+                                            self.period_s)
         control, law_kind, mode = d.control, d.law, d.mode
-        if control is not None and control is not ControlRequest.DISENGAGE:
-            self._queue(ControlCommand(rt.axis, control, mode))
         if law_kind is not Law.NONE:
             k, b, f = self._law(rt, d)
             state = rt.state
             x, v = (state.position_m, state.velocity_m_per_s) if state else (0.0, 0.0)
             if d.blend:
-                self._start_blend(rt, self._rendered_now(rt) - (k * x + b * v + f))
+                self._start_blend(rt, self._found_n(rt) - (k * x + b * v + f),
+                                  self._law_gradient(rt, d), now)
             f += rt.blend_offset_n
             if mode is CommandMode.LEGACY:
                 limit = rt.params.force_limit_n
@@ -703,12 +762,16 @@ class FeelLoop:
                 if d.blend or self.frames % self._centre_every[rt.axis] == 0:
                     self._queue(CentreCommand(rt.axis, centre))
             rt.sent = (k, b, f)
+            rt.sent_laws.append(rt.sent)
             rendered = rt.last_rendered_n = k * x + b * v + f
             rt.trace.add(now, x, rendered)
         if law_kind is Law.NONE or mode is CommandMode.LEGACY:
             rt.gradient_sent = rt.gradient_law = None  # the next GradientCmd goes out at once
-        if control is ControlRequest.DISENGAGE:
+        if control is not None:
+            # after the law: an ENGAGE or a mode switch finds this frame's command stored
+            # (the loader takes over towards it, not towards an older one or none)
             self._queue(ControlCommand(rt.axis, control, mode))
+        if control is ControlRequest.DISENGAGE:
             rt.sent = None
         elif control is None and law_kind is not Law.NONE \
                 and self.frames % self._control_every[rt.axis] == 0:
@@ -773,6 +836,26 @@ class FeelLoop:
         k = g * out.gradient_n_per_m
         return k, g * out.damping_n_s_per_m, g * out.offset_force_n - k * out.centre_m
 
+    def _law_gradient(self, rt: AxisRuntime, d: Decision) -> float:
+        """The local spring gradient of the law ``d`` streams (the transition rate's K)."""
+        if d.law is Law.SAFE:
+            return d.gain * self.profile.loader.safe_gradient_n_per_m
+        out = rt.last_output
+        return d.gain * out.gradient_n_per_m if out is not None else 0.0
+
+    def _found_n(self, rt: AxisRuntime) -> float:
+        """The law force the loader renders now, as a take-over finds it: its own word
+        (the reported force less the end stop's) while its state is fresh (about zero for
+        a passive loader, its safe spring's when latched, what is left of a ramp of its
+        own); else the law we sent, at the last state."""
+        st = rt.state
+        if st is not None and rt.state_time_s is not None and \
+                self.clock.now() - rt.state_time_s <= self.profile.state_timeout_s + 1e-12:
+            limit = rt.params.force_limit_n
+            found = st.force_n - rt.word.stop_force(st.position_m)
+            return max(-limit, min(limit, found))
+        return self._rendered_now(rt)
+
     def _rendered_now(self, rt: AxisRuntime) -> float:
         """The force the loader renders now under the last command sent."""
         if rt.sent is None:
@@ -782,11 +865,20 @@ class FeelLoop:
             return f
         return k * rt.state.position_m + b * rt.state.velocity_m_per_s + f
 
-    def _start_blend(self, rt: AxisRuntime, offset_n: float) -> None:
+    def _start_blend(self, rt: AxisRuntime, offset_n: float, gradient_n_per_m: float,
+                     now: float) -> None:
+        """Start the law ``offset_n`` away from it (the force found), removed at the
+        transition rate (``loader_rt.transition``), over ``blend_s`` at least."""
         if not math.isfinite(offset_n):
             offset_n = 0.0
+        lc = self.profile.loader
+        rate = transition_rate_n_per_s(gradient_n_per_m, lc.max_force_rate_n_per_s,
+                                       lc.centring_speed_m_per_s)
+        if self.blend_s > 0:
+            rate = min(rate, abs(offset_n) / self.blend_s)
         rt.blend_offset_n = offset_n
-        rt.blend_rate_n_per_s = abs(offset_n) / self.blend_s if self.blend_s > 0 else math.inf
+        rt.blend_rate_n_per_s = rate
+        rt.transition_s = now
 
     # ------------------------------------------------------------------ helpers
 
@@ -814,6 +906,16 @@ class FeelLoop:
             "rx_errors": dict(self.rx_errors),
             "mode": self.feel_mode,
         }
+
+
+def _word(axis: Any, profile: Profile) -> StateWord:
+    """The state checks of ``axis`` (the force check where the loader's law is plain)."""
+    params = PlantParams.from_config(axis, profile.loader)
+    plain = axis.dead_band_m == 0.0 and not math.isfinite(axis.slew_limit_n_per_s)
+    sent_every = state_period_s(profile)
+    return StateWord(max(profile.period_s, sent_every), sent_every,
+                     lambda x: stop_force(params, x), check_force=plain,
+                     frame_period_s=profile.period_s)
 
 
 __all__ = ["AxisRuntime", "EventLog", "FeelLoop", "LoopEvent", "LoopEventKind", "Phase", "Trace"]
