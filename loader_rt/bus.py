@@ -28,15 +28,22 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import datetime
 import errno
 import importlib.util
+import io
+import itertools
 import os
-from collections.abc import Iterator
+import struct
+import zlib
+from collections.abc import Generator, Iterator
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import IO, Any, BinaryIO
 
 import can
 import can.cli
+import numpy as np
 
 from loader_rt.config import BusConfig
 from loader_rt.errors import (
@@ -56,12 +63,17 @@ __all__ = [
     "Bus",
     "ContainedBus",
     "Frame",
+    "GunzipStream",
+    "LogCut",
+    "LogReading",
     "LogWriter",
     "add_bus_arguments",
+    "blf_to_mf4",
     "bus_config_from_args",
     "check_log_path",
     "log_frame",
     "make_frame",
+    "mf4_journal_path",
     "open_bus",
     "open_log_writer",
     "read_log",
@@ -361,6 +373,7 @@ class LogWriter:
         self.failed: LogWriteError | None = None
         self._last_flush_s: float | None = None
         self._closed = False
+        self._blf_dated = False
         if not force:
             # claim the name atomically: a file created since the check is not overwritten
             try:
@@ -374,9 +387,16 @@ class LogWriter:
                     from err
         # BLF: zlib level 1 compresses a 50 ms container 2.4x faster than python-can's
         # default level 6, to within 2 % of its size
-        options = {"compression_level": 1} if self.format == ".blf" else {}
+        options = {"compression_level": 1} if self.format in (".blf", ".mf4") else {}
+        # .mf4: asammdf keeps an MDF in memory until it is saved, so a killed run would
+        # leave nothing; the frames go to a BLF journal beside it (durable like .blf,
+        # memory flat) and close() converts it in bounded chunks (mf4_journal_path)
+        target = mf4_journal_path(self.path) if self.format == ".mf4" else self.path
+        if self.format == ".mf4" and not force and target.exists():
+            raise LogFormatError(f"log {str(self.path)!r}: its journal {str(target)!r} exists "
+                                 "(a run that did not close it? use --force to overwrite)")
         try:
-            self._writer: Any = can.Logger(str(self.path), **options)
+            self._writer: Any = can.Logger(str(target), **options)
         except OSError as err:
             raise LogFormatError(f"cannot write log {str(self.path)!r}: {err.strerror}") from err
         try:
@@ -444,6 +464,15 @@ class LogWriter:
             if isinstance(w, can.BLFWriter):
                 # close the open container early (python-can only does so at 128 KiB)
                 w._flush()
+                if not self._blf_dated and w.start_timestamp is not None:
+                    # python-can writes the start time into the header only at close:
+                    # a killed run's frames would count from 1970. Write it now, with the
+                    # size left at the header's own (the mark of a file not yet closed)
+                    end = w.file.tell()
+                    w.file.seek(0)
+                    w._write_header(_BLF_HEADER_BYTES)
+                    w.file.seek(end)
+                    self._blf_dated = True
             file = getattr(w, "file", None)
             if file is not None and not file.closed:
                 file.flush()
@@ -471,6 +500,13 @@ class LogWriter:
             if file is not None:
                 with contextlib.suppress(OSError, ValueError):
                     file.close()
+        if self.format == ".mf4":
+            journal = mf4_journal_path(self.path)
+            try:
+                blf_to_mf4(journal, self.path)
+            except (OSError, ValueError, LogFormatError) as err:
+                raise self._fail(f"converting {str(journal)!r} (kept) to .mf4", err) from err
+            journal.unlink()
 
     stop = close
     """python-can's name for :meth:`close` (a ``Listener``)."""
@@ -480,6 +516,91 @@ class LogWriter:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def mf4_journal_path(path: Path) -> Path:
+    """The BLF journal an ``.mf4`` log is written to until it is closed (``run.mf4.blf``)."""
+    return path.with_name(path.name + ".blf")
+
+
+#: Frames per chunk appended to the MDF while converting (asammdf writes each chunk as
+#: one data block to its temporary file: memory bounded by the chunk, not the log).
+MF4_CHUNK_FRAMES = 65_536
+
+
+def blf_to_mf4(journal: Path, target: Path) -> int:
+    """Convert the BLF ``journal`` to the MF4 file ``target`` in bounded chunks; the
+    frames converted. The MDF layout is python-can's (``can.io.mf4.MF4Writer``: groups
+    ``CAN_DataFrame``, ``CAN_ErrorFrame``, ``CAN_RemoteFrame``), so python-can and
+    asammdf read it back; its start time is the first frame's. Written to
+    ``target.tmp`` and renamed: ``target`` is never a half-written file."""
+    reading = read_log(journal)
+    tmp = target.with_name(target.name + ".tmp")
+    frames = iter(reading)
+    first = next(frames, None)
+    writer = _ChunkedMF4Writer(tmp, start_s=first.timestamp if first is not None else 0.0)
+    n = 0
+    try:
+        for msg in itertools.chain(() if first is None else (first,), frames):
+            writer.on_message_received(msg)
+            n += 1
+        writer.stop()
+    except BaseException:
+        with contextlib.suppress(Exception):
+            writer.file.close()
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        raise
+    if reading.cut is not None:
+        raise LogFormatError(f"journal {str(journal)!r} is cut: {reading.cut.reason}")
+    os.replace(tmp, target)
+    return n
+
+
+class _ChunkedMF4Writer(can.io.MF4Writer):
+    """python-can's MF4 writer, data frames appended :data:`MF4_CHUNK_FRAMES` at a time
+    (its own writer extends the MDF by one frame at a time: a block record each), the
+    chunk's columns built at once with numpy."""
+
+    def __init__(self, path: Path, *, start_s: float) -> None:
+        super().__init__(str(path), compression_level=1)
+        self._start_time = self.last_timestamp = start_s
+        self._mdf.header.start_time = datetime.datetime.fromtimestamp(start_s, datetime.UTC)
+        self._rows: list[tuple[float, int, int, int, int, int, bytes]] = []
+
+    def on_message_received(self, msg: can.Message) -> None:
+        if msg.is_remote_frame or msg.is_error_frame or msg.is_fd:
+            super().on_message_received(msg)  # rare: python-can's own per-frame path
+            return
+        channel = can.util.channel2int(msg.channel)
+        self.last_timestamp = max(self.last_timestamp, msg.timestamp)
+        data = bytes(msg.data)
+        self._rows.append((self.last_timestamp - self._start_time, channel or 0,
+                           msg.arbitration_id, int(msg.is_extended_id), 0 if msg.is_rx else 1,
+                           msg.dlc, data))
+        if len(self._rows) == MF4_CHUNK_FRAMES:
+            self._append()
+
+    def _append(self) -> None:
+        rows, n = self._rows, len(self._rows)
+        if not n:
+            return
+        times, channel, ids, ide, direction, dlc, datas = zip(*rows, strict=True)
+        chunk = np.zeros(n, dtype=can.io.mf4.STD_DTYPE)
+        chunk["CAN_DataFrame.BusChannel"] = channel
+        chunk["CAN_DataFrame.ID"] = ids
+        chunk["CAN_DataFrame.IDE"] = ide
+        chunk["CAN_DataFrame.Dir"] = direction
+        chunk["CAN_DataFrame.DLC"] = dlc
+        chunk["CAN_DataFrame.DataLength"] = [len(d) for d in datas]
+        chunk["CAN_DataFrame.DataBytes"] = np.frombuffer(
+            b"".join(d.ljust(64, b"\0") for d in datas), dtype=np.uint8).reshape(n, 64)
+        self._mdf.extend(0, [(np.asarray(times, dtype="<f8"), None), (chunk, None)])
+        self._rows = []
+
+    def stop(self) -> None:
+        self._append()
+        super().stop()
 
 
 def open_log_writer(path: str | Path, *, force: bool = False,
@@ -494,22 +615,322 @@ def open_log_writer(path: str | Path, *, force: bool = False,
                      auto_flush=auto_flush)
 
 
-def read_log(path: str | Path) -> Iterator[can.Message]:
-    """Frames of a log file in any format python-can reads, in file order."""
-    p = Path(path)
-    if not p.is_file():
-        raise LogFormatError(f"cannot read log {str(p)!r}: no such file")
-    fmt = _log_format(p, writing=False)
-    if fmt == ".blf" and p.stat().st_size < _BLF_HEADER_BYTES:
-        # python-can's reader would fail on the header and leave the file open
-        raise LogFormatError(f"cannot parse log {str(p)!r}: shorter than a BLF file header")
-    try:
-        with can.LogReader(str(p)) as reader:
-            yield from reader
-    except LogFormatError:
-        raise
-    except Exception as err:  # parsers raise ValueError, struct.error, KeyError ...
-        raise LogFormatError(f"cannot parse log {str(p)!r}: {err}") from err
+#: Longest line of a text log read (a CAN FD ASC line of 64 data bytes is ~300
+#: characters): a longer one is not a CAN log, and reading it would grow without bound.
+MAX_LOG_LINE_BYTES = 4096
+#: Largest BLF object read, and the most a BLF container may inflate to (python-can
+#: and Vector write containers of 128 KiB).
+MAX_BLF_OBJECT_BYTES = 16 << 20
+
+
+@dataclass(frozen=True, slots=True)
+class LogCut:
+    """Where a log ends before its writer finished it (a crash, a copy cut short)."""
+
+    reason: str
+    """What shows the cut, e.g. ``the last line is cut short (no newline)``."""
+    at_byte: int
+    """Bytes of the (decompressed) log read before the cut."""
+
+
+class GunzipStream(io.RawIOBase):
+    """A gzip stream decompressed as it is read, losing nothing at a cut.
+
+    ``gzip.GzipFile`` raises ``EOFError`` on a stream cut short and drops what it
+    had decompressed of that read; this gives every byte the compressed bytes
+    present hold, then records :attr:`cut` (a reason) and reads as the end.
+    Concatenated members are read one after the other.
+    """
+
+    def __init__(self, raw: BinaryIO) -> None:
+        self._raw = raw
+        self._inflate = zlib.decompressobj(16 + zlib.MAX_WBITS)
+        self._out = b""
+        self.cut: str | None = None
+        self._done = False
+
+    def readable(self) -> bool:
+        return True
+
+    def readinto(self, buffer: Any) -> int:
+        view = memoryview(buffer).cast("B")
+        while not self._out and not self._done:
+            self._more(len(view))
+        n = min(len(view), len(self._out))
+        view[:n] = self._out[:n]
+        self._out = self._out[n:]
+        return n
+
+    def _more(self, size: int) -> None:
+        inflate = self._inflate
+        data = inflate.unconsumed_tail or self._raw.read(64 << 10)
+        if not data:
+            if not inflate.eof:
+                self.cut = "the gzip stream ends early (no end-of-stream marker)"
+            self._done = True
+            return
+        try:
+            self._out = inflate.decompress(data, max(size, 64 << 10))
+        except zlib.error as err:
+            self.cut = f"the compressed data turns corrupt ({err})"
+            self._done = True
+            return
+        if inflate.eof and inflate.unused_data:  # the next member
+            rest = inflate.unused_data
+            self._inflate = zlib.decompressobj(16 + zlib.MAX_WBITS)
+            self._out += self._inflate.decompress(rest, 64 << 10)
+
+    def close(self) -> None:
+        self._raw.close()
+        super().close()
+
+
+class _Lines:
+    """The complete lines of a binary text log, as python-can's text readers iterate them.
+
+    Reads at most :data:`MAX_LOG_LINE_BYTES` a line (a longer one is a one-line
+    ``LogFormatError``). A last line without its newline is a cut and is withheld
+    from the parser; so is the rest of a gzip stream that ends early or turns corrupt.
+    Tracks ASC trigger blocks (a ``Begin Triggerblock`` never ended is a cut).
+    """
+
+    def __init__(self, raw: BinaryIO, shown: str, gunzip: GunzipStream | None = None) -> None:
+        self.raw, self.shown, self.gunzip = raw, shown, gunzip
+        self.offset = 0
+        self.lines = 0
+        self.cut: LogCut | None = None
+        self.open_block = False
+        self.last = b""
+        self.unterminated = False
+        """The last line lacked its newline (handed to the parser, judged by LogReading)."""
+
+    def __iter__(self) -> _Lines:
+        return self
+
+    def __next__(self) -> str:
+        line = self.readline()
+        if not line:
+            raise StopIteration
+        return line
+
+    def readline(self, size: int = -1) -> str:
+        if self.cut is not None:
+            return ""
+        try:
+            data = self.raw.readline(MAX_LOG_LINE_BYTES + 1)
+        except EOFError:  # gzip: the stream ends before its end-of-stream marker
+            self.cut = LogCut("the gzip stream ends early (no end-of-stream marker)", self.offset)
+            return ""
+        except (OSError, zlib.error) as err:  # gzip.BadGzipFile is an OSError
+            self.cut = LogCut(f"the compressed data turns corrupt ({err})", self.offset)
+            return ""
+        if not data:
+            if self.gunzip is not None and self.gunzip.cut is not None:
+                self.cut = LogCut(self.gunzip.cut, self.offset)
+            return ""
+        if not data.endswith(b"\n"):
+            if len(data) > MAX_LOG_LINE_BYTES:
+                raise LogFormatError(f"cannot parse log {self.shown!r}: line {self.lines + 1} "
+                                     f"is longer than {MAX_LOG_LINE_BYTES} bytes (not a CAN log)")
+            if self.gunzip is not None and self.gunzip.cut is not None:
+                self.cut = LogCut(f"{self.gunzip.cut}, within a line", self.offset)
+                return ""
+            # a last line without its newline: a cut, unless it parses to a whole frame
+            # (some hand-made logs just lack the final newline; LogReading decides)
+            self.unterminated = True
+            self.offset += len(data)
+            self.last = data
+            return data.decode("utf-8", "replace")
+        self.offset += len(data)
+        self.lines += 1
+        self.last = data
+        head = data[:18].lower()
+        if head.startswith(b"begin triggerblock"):
+            self.open_block = True
+        elif head.startswith(b"end triggerblock"):
+            self.open_block = False
+        return data.decode("utf-8", "replace")
+
+    def close(self) -> None:
+        self.raw.close()
+
+
+class _BoundedBLFReader(can.BLFReader):
+    """python-can's BLF reader with bounded objects and the cut found (:attr:`cut`).
+
+    The object loop of ``BLFReader.__iter__`` with its sizes checked: an object of
+    more than :data:`MAX_BLF_OBJECT_BYTES` or a container inflating beyond it is
+    refused, an object cut short yields the frames it holds and is the cut, and at
+    the end the header tells a file cut after it was closed (fewer bytes than its
+    header's size) from one never closed (a header without size: a crashed writer).
+    """
+
+    cut: LogCut | None = None
+
+    def __iter__(self) -> Generator[can.Message, None, None]:
+        read = self.file.read
+        offset = _BLF_HEADER_BYTES
+        while True:
+            at = offset
+            head = read(_BLF_OBJ.size)
+            if not head:
+                break
+            offset += len(head)
+            if len(head) < _BLF_OBJ.size:
+                self.cut = LogCut(f"the object header at byte {at} is cut short", at)
+                return
+            signature, _, _, size, kind = _BLF_OBJ.unpack(head)
+            if signature != b"LOBJ" or not _BLF_OBJ.size <= size <= MAX_BLF_OBJECT_BYTES:
+                self.cut = LogCut(f"no valid BLF object at byte {at}", at)
+                return
+            body = read(size - _BLF_OBJ.size)
+            offset += len(body)
+            short = len(body) < size - _BLF_OBJ.size
+            if not short:
+                offset += len(read(size % 4))
+            if kind == _BLF_CONTAINER and len(body) >= _BLF_CONTAINER_HEAD.size:
+                method, _ = _BLF_CONTAINER_HEAD.unpack_from(body)
+                payload = body[_BLF_CONTAINER_HEAD.size:]
+                if method == _BLF_ZLIB:
+                    inflate = zlib.decompressobj()
+                    try:
+                        data = inflate.decompress(payload, MAX_BLF_OBJECT_BYTES)
+                    except zlib.error:
+                        self.cut = LogCut(f"the container at byte {at} is corrupt", at)
+                        return
+                    if inflate.unconsumed_tail:
+                        raise LogFormatError(f"BLF container at byte {at} inflates beyond "
+                                             f"{MAX_BLF_OBJECT_BYTES} bytes")
+                    yield from self._parse_container(data)
+                elif method == _BLF_STORED:
+                    yield from self._parse_container(payload)
+            if short:
+                self.cut = LogCut(f"the object at byte {at} is cut short ({len(body) + 16} of "
+                                  f"{size} bytes)", at)
+                return
+        if len(self._tail) >= _BLF_OBJ.size:
+            self.cut = LogCut("the last frame is cut short", offset)
+        elif self.file_size <= _BLF_HEADER_BYTES:
+            self.cut = LogCut("the writer never closed the file (its header holds no size)",
+                              offset)
+        elif self.file_size > offset:
+            self.cut = LogCut(f"{offset} of the {self.file_size} bytes its header gives", offset)
+
+
+class LogReading:
+    """The frames of one log, in file order; after the last, :attr:`cut` says whether
+    (and where) the log ended before its writer finished it.
+
+    Read as a stream, bounded: text lines of at most :data:`MAX_LOG_LINE_BYTES`, BLF
+    objects of at most :data:`MAX_BLF_OBJECT_BYTES`, ``.gz`` decompressed on the fly
+    (never to a file). A cut is not an error: every frame before it is read.
+
+    Parameters
+    ----------
+    path
+        The log (its suffix names the format unless ``fmt`` does).
+    stream
+        Read this binary stream instead of opening ``path`` (standard input).
+    fmt
+        The format suffix (``.blf``, ``.asc.gz`` ...) if ``path`` does not say it.
+    """
+
+    def __init__(self, path: str | Path, *, stream: IO[bytes] | None = None,
+                 fmt: str | None = None) -> None:
+        self.path = Path(path)
+        self.stream = stream
+        self.fmt = fmt
+        self.cut: LogCut | None = None
+
+    def __iter__(self) -> Iterator[can.Message]:
+        p, shown = self.path, str(self.path)
+        if self.stream is None and not p.is_file():
+            raise LogFormatError(f"cannot read log {shown!r}: no such file")
+        fmt = self.fmt or _log_format(p, writing=False)
+        if fmt in (".db", ".mf4"):  # whole-file formats: python-can reads them by name
+            yield from self._whole(p, fmt)
+            return
+        raw: Any = self.stream if self.stream is not None else p.open("rb")
+        try:
+            gunzip = None
+            if fmt.endswith(".gz"):
+                gunzip = GunzipStream(raw)
+                raw = io.BufferedReader(gunzip)
+                fmt = fmt[:-3]
+            yield from self._stream(raw, fmt, shown, gunzip)
+        except LogFormatError:
+            raise
+        except Exception as err:  # parsers raise ValueError, struct.error, KeyError ...
+            raise LogFormatError(f"cannot parse log {shown!r}: {err}") from err
+        finally:
+            if self.stream is None:
+                raw.close()
+
+    def _stream(self, raw: BinaryIO, fmt: str, shown: str,
+                gunzip: GunzipStream | None) -> Iterator[can.Message]:
+        reader_type = _TEXT_READERS.get(fmt)
+        if reader_type is None:  # .blf
+            try:
+                blf = _BoundedBLFReader(raw)
+            except (struct.error, can.io.blf.BLFParseError, EOFError, OSError) as err:
+                raise LogFormatError(f"cannot parse log {shown!r}: not a BLF file "
+                                     f"({err or 'shorter than a BLF file header'})") from err
+            yield from blf
+            self.cut = blf.cut
+            return
+        lines = _Lines(raw, shown, gunzip)
+        frames = iter(reader_type(lines))
+        whole_last = False
+        while True:
+            try:
+                msg = next(frames)
+            except StopIteration:
+                break
+            except Exception:  # parsers raise ValueError, IndexError ...
+                if not lines.unterminated:
+                    raise
+                break  # the unterminated last line does not parse: the cut
+            if lines.unterminated:  # the frame of the last line: whole, or the cut
+                whole_last = (msg.is_remote_frame or msg.is_error_frame
+                              or len(msg.data) == msg.dlc)
+                if not whole_last:
+                    break
+            yield msg
+        self.cut = lines.cut
+        if self.cut is None and lines.unterminated and not whole_last:
+            self.cut = LogCut("the last line is cut short (no newline)",
+                              lines.offset - len(lines.last))
+        if self.cut is None and lines.open_block:
+            self.cut = LogCut("no End TriggerBlock: the writer never closed the file",
+                              lines.offset)
+
+    def _whole(self, p: Path, fmt: str) -> Iterator[can.Message]:
+        if fmt == ".mf4" and p.stat().st_size == 0:
+            journal = mf4_journal_path(p)
+            where = (f"; its record is in {str(journal)!r}" if journal.exists() else "")
+            raise LogFormatError(f"cannot parse log {str(p)!r}: empty (the run that wrote it "
+                                 f"did not close it){where}")
+        try:
+            with can.LogReader(str(p)) as reader:
+                yield from reader
+        except Exception as err:  # parsers raise ValueError, struct.error, KeyError ...
+            raise LogFormatError(f"cannot parse log {str(p)!r}: {err}") from err
+
+
+_TEXT_READERS: dict[str, Any] = {".asc": can.ASCReader, ".csv": can.CSVReader,
+                                 ".log": can.CanutilsLogReader, ".trc": can.TRCReader}
+_BLF_OBJ = can.io.blf.OBJ_HEADER_BASE_STRUCT
+_BLF_CONTAINER_HEAD = can.io.blf.LOG_CONTAINER_STRUCT
+_BLF_CONTAINER = can.io.blf.LOG_CONTAINER
+_BLF_ZLIB = can.io.blf.ZLIB_DEFLATE
+_BLF_STORED = can.io.blf.NO_COMPRESSION
+
+
+def read_log(path: str | Path, *, stream: IO[bytes] | None = None,
+             fmt: str | None = None) -> LogReading:
+    """Frames of a log file in any format python-can reads, in file order (a
+    :class:`LogReading`: iterate it, then read its ``cut``)."""
+    return LogReading(path, stream=stream, fmt=fmt)
 
 
 def log_frame(

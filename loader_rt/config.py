@@ -21,8 +21,10 @@ period_s                             (0, 1] s            a feel computer, not a 
 fade_out_s                           [0, 10] s           a stop must end (SIGTERM, systemd)
 state_timeout_s                      (0, 1] s            longer is no supervision at all
 loader.sample_period_s               (0, 1] s, <= T      the loader reports at least per frame
-loader.inner_rate_hz                 (0, 1e6] Hz         and <= 1000 inner steps per sample:
-                                                         the plant keeps real time
+loader.inner_rate_hz                 (0, 2e5] Hz         and <= 1000 inner steps per sample,
+                                                         x axes <= 200,000 steps/s (measured,
+                                                         MAX_INNER_STEPS_PER_S): the plant
+                                                         keeps real time
 loader.transport_delay_s             [0, 1] s
 loader.watchdog_timeout_s            (0, 1] s            the loader's own safety net,
                                                          >= 2 x the gradient refresh period
@@ -79,7 +81,9 @@ axes.*.gradient_table                >= 2 finite points, increasing position
 ==================================  ==================  ===================================
 
 A config file is read only if it is a regular file of at most
-:data:`MAX_CONFIG_BYTES` (``--config /dev/zero`` is refused at once).
+:data:`MAX_CONFIG_BYTES` (``--config /dev/zero`` is refused at once), and
+tables and arrays nest at most :data:`MAX_TOML_DEPTH` deep (one line, no
+``RecursionError``).
 """
 
 from __future__ import annotations
@@ -341,7 +345,7 @@ RANGES: dict[str, Range] = {
     "fade_out_s": _r(0, 10, "s"),
     "state_timeout_s": _r(0, 1, "s", lo_open=True),
     "loader.sample_period_s": _r(0, 1, "s", lo_open=True),
-    "loader.inner_rate_hz": _r(0, 1e6, "Hz", lo_open=True),
+    "loader.inner_rate_hz": _r(0, 200_000, "Hz", lo_open=True),
     "loader.transport_delay_s": _r(0, 1, "s"),
     "loader.watchdog_timeout_s": _r(0, 1, "s", lo_open=True),
     "loader.e2e_failure_limit": _r(1, 14, integer=True),
@@ -398,6 +402,12 @@ TEXTS = {"name": False, "description": False, "bus.interface": True, "bus.channe
 
 #: Inner servo steps per loader sample, at most: beyond, the plant cannot keep real time.
 MAX_INNER_STEPS_PER_SAMPLE = 1000
+#: Inner servo steps per second summed over the axes, at most: an inner step costs
+#: ~1 us of CPython on this class of machine (``tools/bench_inner_rate.py``: 0.9-1.1 us
+#: at 100 kHz-1 MHz on three axes, 2026-12-19), and ``loader-rt plant`` on one axis
+#: (2-core VM at load 3.3) overran 0.26 % of its samples at 100 kHz, 1.3 % at 200 kHz,
+#: 14 % at 300 kHz. One axis up to 200 kHz, three up to 66 kHz (the profiles: 10 kHz).
+MAX_INNER_STEPS_PER_S = 200_000
 
 
 def _check_table(obj: object, prefix: str, where: str) -> None:
@@ -562,6 +572,12 @@ def validate(profile: Profile) -> Profile:
     _check_table(lc, "loader.", "loader.")
     if lc.sample_period_s > profile.period_s:
         raise ConfigError("loader.sample_period_s must not exceed the frame period period_s")
+    per_s = lc.inner_rate_hz * len(profile.axes)
+    if per_s > MAX_INNER_STEPS_PER_S:
+        raise ConfigError(
+            f"loader.inner_rate_hz {lc.inner_rate_hz:g} Hz x {len(profile.axes)} axes is "
+            f"{per_s:.0f} inner steps per second (at most {MAX_INNER_STEPS_PER_S}: ~1 us "
+            "a step here, tools/bench_inner_rate.py; the plant could not keep real time)")
     steps = lc.sample_period_s * lc.inner_rate_hz
     if steps > MAX_INNER_STEPS_PER_SAMPLE:
         raise ConfigError(
@@ -599,6 +615,9 @@ _TOP_FIELDS = {f.name for f in dataclasses.fields(Profile)} - {"compensated"}
 
 #: Largest config file read (a profile is a few hundred bytes).
 MAX_CONFIG_BYTES = 1 << 20
+#: Deepest nesting of tables and arrays accepted in a config (a profile needs 4:
+#: ``[flight.axes.pitch.schedule]`` and its arrays of points).
+MAX_TOML_DEPTH = 16
 
 
 def check_keys(where: str, given: dict[str, Any], allowed: set[str]) -> None:
@@ -758,38 +777,62 @@ def load_config(path: str | Path) -> Profile:
     return _parse(_read_bounded(p), where=str(p), default_name=p.stem)
 
 
-def _read_bounded(p: Path) -> str:
-    """The text of ``p``: a regular file of at most :data:`MAX_CONFIG_BYTES`, UTF-8.
+def read_bounded_bytes(p: Path, *, what: str = "config",
+                       limit_bytes: int = MAX_CONFIG_BYTES) -> bytes:
+    """The bytes of ``p``: a regular file of at most ``limit_bytes``.
 
-    Opened non-blocking so that a FIFO cannot stall start-up; devices, FIFOs and
-    directories are refused before anything is read.
+    Opened non-blocking so that a FIFO cannot stall start-up; devices (``/dev/zero``),
+    FIFOs and directories are refused before anything is read, and never more than
+    ``limit_bytes + 1`` bytes are read (a file growing under us is refused too).
+    ``what`` names the input in the one-line ``ConfigError`` (``config``,
+    ``csv:FILE`` ...).
     """
     try:
         fd = os.open(p, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_CLOEXEC", 0))
     except OSError as err:
-        raise ConfigError(f"cannot read config {str(p)!r}: {err.strerror}") from err
+        raise ConfigError(f"cannot read {what} {str(p)!r}: {err.strerror}") from err
     try:
         info = os.fstat(fd)
         if not stat.S_ISREG(info.st_mode):
-            raise ConfigError(f"config {str(p)!r} is not a regular file")
-        if info.st_size > MAX_CONFIG_BYTES:
+            raise ConfigError(f"{what} {str(p)!r} is not a regular file")
+        if info.st_size > limit_bytes:
             raise ConfigError(
-                f"config {str(p)!r} is {info.st_size} bytes (at most {MAX_CONFIG_BYTES})"
+                f"{what} {str(p)!r} is {info.st_size} bytes (at most {limit_bytes})"
             )
         with os.fdopen(fd, "rb", closefd=True) as f:
             fd = -1
-            data = f.read(MAX_CONFIG_BYTES + 1)
+            data = f.read(limit_bytes + 1)
     except OSError as err:
-        raise ConfigError(f"cannot read config {str(p)!r}: {err.strerror}") from err
+        raise ConfigError(f"cannot read {what} {str(p)!r}: {err.strerror}") from err
     finally:
         if fd >= 0:
             os.close(fd)
-    if len(data) > MAX_CONFIG_BYTES:
-        raise ConfigError(f"config {str(p)!r} is larger than {MAX_CONFIG_BYTES} bytes")
+    if len(data) > limit_bytes:
+        raise ConfigError(f"{what} {str(p)!r} is larger than {limit_bytes} bytes")
+    return data
+
+
+def _read_bounded(p: Path) -> str:
+    """The text of ``p``: a regular file of at most :data:`MAX_CONFIG_BYTES`, UTF-8."""
+    data = read_bounded_bytes(p)
     try:
         return data.decode("utf-8")
     except UnicodeDecodeError as err:
         raise ConfigError(f"config {str(p)!r} is not UTF-8 text: {err.reason}") from None
+
+
+def _depth(data: Any) -> int:
+    """Nesting depth of a parsed TOML document (tables and arrays), without recursion."""
+    deepest = 0
+    stack: list[tuple[Any, int]] = [(data, 1)]
+    while stack:
+        value, depth = stack.pop()
+        deepest = max(deepest, depth)
+        if depth > MAX_TOML_DEPTH:
+            break
+        children = value.values() if isinstance(value, dict) else value
+        stack.extend((v, depth + 1) for v in children if isinstance(v, dict | list))
+    return deepest
 
 
 def _parse(text: str, *, where: str, default_name: str) -> Profile:
@@ -797,6 +840,12 @@ def _parse(text: str, *, where: str, default_name: str) -> Profile:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
         raise ConfigError(f"{where}: invalid TOML: {err}") from err
+    except RecursionError:  # tomllib recurses per nested array or inline table
+        raise ConfigError(f"{where}: nested deeper than {MAX_TOML_DEPTH} levels "
+                          "(arrays and tables)") from None
+    if _depth(data) > MAX_TOML_DEPTH:
+        raise ConfigError(f"{where}: nested deeper than {MAX_TOML_DEPTH} levels "
+                          "(arrays and tables)")
     try:
         return from_dict(data, default_name=default_name)
     except ConfigError as err:

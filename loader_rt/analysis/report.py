@@ -27,6 +27,10 @@ from loader_rt.analysis.step import (
     step_response,
 )
 
+MAX_STEP_SAMPLES = 200_000
+"""Most samples of a step response (the automatic length and ``analyze step --samples``):
+6250 s at T = 1/32 s, ~10 MB of arrays."""
+
 
 def auto_samples(radius: float) -> int:
     """Samples for a step response whose slowest pole has ``|z| = radius`` to decay to
@@ -34,7 +38,7 @@ def auto_samples(radius: float) -> int:
     if not radius < 1.0:
         return 400
     n = math.log(1e-7) / math.log(max(radius, 1e-12))
-    return int(min(max(n + 60, 200), 200_000))
+    return int(min(max(n + 60, 200), MAX_STEP_SAMPLES))
 
 
 def step_report(loop: Loop, *, case: str = "sync", samples: int | None = None) -> dict[str, Any]:

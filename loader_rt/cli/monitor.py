@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import logging
 import signal
 import sys
 import threading
@@ -30,6 +31,8 @@ from typing import Any, TextIO
 from loader_rt.bus import add_bus_arguments, bus_config_from_args
 from loader_rt.cli import SUMMARIES
 from loader_rt.cli.common import (
+    MAX_DURATION_S,
+    duration_arg,
     non_negative_float,
     positive_float,
     require_named_bus,
@@ -38,7 +41,7 @@ from loader_rt.cli.common import (
 from loader_rt.config import BusConfig
 from loader_rt.errors import BusError, ConfigError, LogFormatError
 from loader_rt.monitor.analyzer import GATES, Analyzer, MonitorSettings
-from loader_rt.monitor.sources import LiveSource, log_frames
+from loader_rt.monitor.sources import LiveSource, LogSource
 from loader_rt.monitor.view import plain_line, render, render_text
 from loader_rt.runtime.metrics import add_metrics_arguments, metrics_options
 
@@ -46,6 +49,12 @@ _ANALYZER_LOCK = threading.Lock()
 """Held while the live loop feeds the analyzer and while a metrics scrape reads it."""
 
 EXIT_OK, EXIT_GATED, EXIT_ERROR, EXIT_BUS_LOST, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
+
+MIN_INTERVAL_S = 0.1
+"""Shortest ``--interval``: a report is ~1-10 kB and ~1 ms to build, so at most ten a
+second (of log time: a 1-hour log gives at most 36,000 lines)."""
+MAX_REFRESH_HZ = 30.0
+"""Fastest live-view redraw (``--refresh``)."""
 
 EPILOG = """\
 verdicts (README, "Gating a test rig on the monitor"):
@@ -62,6 +71,9 @@ verdicts (README, "Gating a test rig on the monitor"):
   e2e       frames the E2E Profile 1 receiver rejects (CRC, length, counter, repeated,
             out of sequence, conflict, range): the daemon's own checker
   errors    CAN error frames (counted on their own, like remote frames)
+  truncated the log ends before its writer finished it (BLF cut or never closed, ASC
+            without End TriggerBlock, a last line cut short, a .gz without its end):
+            "truncated at ..."; every frame before the cut is analysed
 expected period: --cycle NAME=MS, else the feel computer's declared frame period
 (FeelConfig), else the DBC cycle time, else none (periods without a verdict).
 channels are analysed separately (bus load per channel); -c selects one of a log.
@@ -83,11 +95,12 @@ def register(subparsers: Any) -> None:
                         help="log file to analyse (.blf .asc .log .csv .trc ..., also .gz; "
                              "- = standard input); without it, monitor the live bus -i/-c")
     parser.add_argument("--dbc", metavar="FILE", help="DBC file (default: the packaged DBC)")
-    parser.add_argument("--late-tolerance", type=non_negative_float("--late-tolerance"),
+    parser.add_argument("--late-tolerance", type=non_negative_float("--late-tolerance", max_value=10.0),
                         default=0.5, metavar="F",
                         help="a frame more than F cycles after its expected time is late "
                              "(default 0.5)")
-    parser.add_argument("--stop-cycles", type=positive_float("--stop-cycles"), default=3.0,
+    parser.add_argument("--stop-cycles", type=positive_float("--stop-cycles", min_value=1.0,
+                                                               max_value=1000.0), default=3.0,
                         metavar="K", help="a message silent for more than K cycles "
                                           "(+ tolerance) is stopped (default 3)")
     parser.add_argument("--cycle", action="append", default=[], metavar="NAME=MS",
@@ -103,14 +116,15 @@ def register(subparsers: Any) -> None:
                         help="python-can filters: <can_id>:<can_mask> keeps ids with "
                              "id & mask == can_id & mask, <can_id>~<can_mask> the others "
                              "(hex); a frame kept by any filter is analysed")
-    parser.add_argument("--duration", type=positive_float("--duration"), metavar="S",
+    parser.add_argument("--duration", type=duration_arg(), metavar="S",
                         help="live: stop after S seconds (default: until Ctrl-C/SIGTERM)")
-    parser.add_argument("--silence-warning", type=positive_float("--silence-warning"),
+    parser.add_argument("--silence-warning", type=positive_float("--silence-warning", max_value=86400.0),
                         default=3.0, metavar="S",
                         help="live: warn on stderr when no frame came for S s (default 3)")
     parser.add_argument("--once", action="store_true",
                         help="no live view: print only the final summary")
-    parser.add_argument("--interval", type=positive_float("--interval"), metavar="S",
+    parser.add_argument("--interval", type=positive_float("--interval", min_value=MIN_INTERVAL_S,
+                                                       max_value=MAX_DURATION_S), metavar="S",
                         help="print a (cumulative) status line / JSON line every S seconds "
                              "(log: of log time)")
     parser.add_argument("--json", action="store_true",
@@ -120,7 +134,8 @@ def register(subparsers: Any) -> None:
     parser.add_argument("--plot", metavar="FILE.png",
                         help="write period/latency time series and histograms "
                              "(needs pip install 'loader-rt[plots]')")
-    parser.add_argument("--refresh", type=positive_float("--refresh"), default=4.0,
+    parser.add_argument("--refresh", type=positive_float("--refresh", max_value=MAX_REFRESH_HZ,
+                                                      why="a terminal redraw costs ~ms"), default=4.0,
                         metavar="HZ", help="live view refresh rate (default 4 Hz)")
     add_bus_arguments(parser)
     add_metrics_arguments(parser)
@@ -288,23 +303,31 @@ def run(args: argparse.Namespace, *, stdout: TextIO | None = None) -> int:
     return EXIT_OK
 
 
-def _emit(args: argparse.Namespace, analyzer: Analyzer, out: TextIO, index: int) -> None:
+def _emit(args: argparse.Namespace, analyzer: Analyzer, out: TextIO, index: int, *,
+          final: bool = False) -> None:
+    """One ``--interval`` line (cumulative); the last one of a run is marked ``final``
+    (JSON ``"final": true``, plain lines start with ``final``) and printed once."""
     if args.json:
         report = analyzer.report()
         report["interval"] = index
+        report["final"] = final
         print(json.dumps(report), file=out, flush=True)
     else:
-        print(plain_line(analyzer), file=out, flush=True)
+        print(("final " if final else "") + plain_line(analyzer), file=out, flush=True)
 
 
 def _run_log(args: argparse.Namespace, analyzer: Analyzer, out: TextIO,
              channel: str | None) -> None:
+    # python-can's readers warn on stderr about a line they cannot parse (a cut TRC
+    # line): the report says where the log is truncated, in one verdict
+    logging.getLogger("can.io").addHandler(logging.NullHandler())
     interval = args.interval
     next_at: float | None = None
     index = 0
     n = 0
     channels: set[str] = set()
-    for frame in log_frames(args.log):
+    source = LogSource(args.log)
+    for frame in source:
         n += 1
         if channel is not None and frame.channel != channel:
             channels.add(frame.channel)
@@ -312,12 +335,14 @@ def _run_log(args: argparse.Namespace, analyzer: Analyzer, out: TextIO,
         if interval:
             if next_at is None:
                 next_at = frame.timestamp_s + interval
-            while frame.timestamp_s >= next_at:
-                _emit(args, analyzer, out, index)
+            while frame.timestamp_s > next_at:  # intervals (start, start + S]: a frame
+                _emit(args, analyzer, out, index)  # on the boundary closes its interval
                 index += 1
                 next_at += interval
         analyzer.feed_frame(frame)
-    if not n:
+    if source.cut is not None:
+        analyzer.mark_truncated(source.cut.reason, source.cut.at_byte)
+    if not n and source.cut is None:
         raise LogFormatError(f"log {args.log!r} holds no CAN frames")
     if channel is not None and not analyzer.frames:
         names = ", ".join(repr(c) for c in sorted(channels))
@@ -325,7 +350,7 @@ def _run_log(args: argparse.Namespace, analyzer: Analyzer, out: TextIO,
                           f"(its channels: {names})")
     analyzer.finish()
     if interval:
-        _emit(args, analyzer, out, index)
+        _emit(args, analyzer, out, index, final=True)
 
 
 @contextlib.contextmanager
@@ -357,6 +382,8 @@ def _run_live(args: argparse.Namespace, analyzer: Analyzer, bus: BusConfig, out:
     warned = False
     index = 0
     next_emit = time.monotonic() + interval if interval else None
+    # a boundary within half an interval of the end is left to the final line
+    end_at = None if args.duration is None else time.monotonic() + args.duration
 
     next_check = 0.0
 
@@ -413,22 +440,24 @@ def _run_live(args: argparse.Namespace, analyzer: Analyzer, bus: BusConfig, out:
                 else:
                     for frame in frames:
                         on_frame(frame)
-                        if next_emit is not None and time.monotonic() >= next_emit:
-                            _emit(args, analyzer, out, index)
-                            index += 1
+                        local = time.monotonic()
+                        if next_emit is not None and local >= next_emit:
+                            if end_at is None or local < end_at - interval / 2:
+                                _emit(args, analyzer, out, index)  # (else: the final one)
+                                index += 1
                             next_emit += interval
             except KeyboardInterrupt:
                 pass  # Ctrl-C outside the handler's reach: report what was seen
             except BusError as err:
                 _finish_live(analyzer, source)
                 if interval and not live_view:
-                    _emit(args, analyzer, out, index)
+                    _emit(args, analyzer, out, index, final=True)
                 return err
     finally:
         source.close()
     _finish_live(analyzer, source)
     if interval and not live_view:
-        _emit(args, analyzer, out, index)
+        _emit(args, analyzer, out, index, final=True)
     return None
 
 

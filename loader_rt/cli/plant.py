@@ -33,8 +33,13 @@ from loader_rt.bus import (
     shutdown_bus,
 )
 from loader_rt.cli import SUMMARIES
-from loader_rt.cli.common import positive_float, require_named_bus, tell_the_truth_about_bus_help
-from loader_rt.config import Profile, load_config, load_profile
+from loader_rt.cli.common import (
+    duration_arg,
+    positive_float,
+    require_named_bus,
+    tell_the_truth_about_bus_help,
+)
+from loader_rt.config import RANGES, Profile, load_config, load_profile
 from loader_rt.errors import BusClosedError, BusError, ConfigError
 from loader_rt.messages import Axis
 from loader_rt.plant.dynamics import PilotForce
@@ -73,7 +78,7 @@ def register(sub: Any) -> None:
                    help="pilot force: none, step:20, step:20@0.012, sine:10@1.0, "
                         "chirp:10@0.1-5:20, csv:FILE; AXIS=SPEC for one axis (repeatable; "
                         "default none)")
-    p.add_argument("--duration", type=positive_float("--duration"), default=None,
+    p.add_argument("--duration", type=duration_arg(), default=None,
                    help="run length in seconds (default: until SIGINT/SIGTERM)")
     p.add_argument("--ideal", action="store_true",
                    help="render gradient commands exactly (closed form) instead of at the "
@@ -101,8 +106,15 @@ def build_profile(args: argparse.Namespace) -> Profile:
     if args.ideal:
         loader = dataclasses.replace(loader, ideal_continuous=True)
     if args.inner_rate is not None:
+        RANGES["loader.inner_rate_hz"].check("--inner-rate (loader.inner_rate_hz)",
+                                             args.inner_rate)
         loader = dataclasses.replace(loader, inner_rate_hz=args.inner_rate)
-    return profile.replace(loader=loader, bus=bus_config_from_args(args, profile.bus))
+    try:
+        return profile.replace(loader=loader, bus=bus_config_from_args(args, profile.bus))
+    except ConfigError as err:
+        if args.inner_rate is None or "inner_rate_hz" not in str(err):
+            raise
+        raise ConfigError(f"--inner-rate: {err}") from None
 
 
 def parse_axes(text: str | None, profile: Profile) -> tuple[Axis, ...]:

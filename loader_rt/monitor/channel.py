@@ -21,6 +21,9 @@ tolerance (see :mod:`loader_rt.monitor.analyzer` for where ``c`` comes from):
   expected time being one cycle after the previous frame plus one cycle per
   frame the counter says was lost. So a lost frame is lost, not late, and a
   burst after a delay is one late frame, not loss.
+- *jitter*: ``|period - (1 + lost) p|``, ``p`` the period the feel computer declares
+  for its own messages, else the stream's mean period per frame so far (what the
+  loader sends at, which no one declares).
 - *stopped*: no frame for more than ``k + tau`` cycles (``stop_cycles`` k,
   default 3; so two frames lost in a row are loss, not a stop): an event
   with the time of the last frame, and a ``resumed`` event if it comes back.
@@ -108,6 +111,10 @@ class MessageStats:
     late_times_s: deque[float] = field(default_factory=lambda: deque(maxlen=20))
     pending: deque[tuple[float, float, int]] = field(default_factory=lambda: deque(maxlen=4096))
     series: DecimatedSeries | None = None
+    slot_sum_s: float = 0.0
+    slot_count: int = 0
+    """Sum and count of the periods per frame (period / (1 + lost)): the mean period
+    a stream's jitter is measured from when its sender declares none."""
 
     @property
     def name(self) -> str:
@@ -126,8 +133,9 @@ class MessageStats:
 
     @property
     def e2e_errors(self) -> int:
-        """Frames rejected by the E2E/contract checks (:data:`E2E_FAILURE_KINDS`)."""
-        return sum(n for k, n in self.rejects.items() if k in E2E_FAILURE_KINDS)
+        """Frames rejected by the E2E/contract checks (:data:`E2E_FAILURE_KINDS`, and CAN
+        FD frames on the DBC's classic messages)."""
+        return sum(n for k, n in self.rejects.items() if k in _CONTRACT_FAILURES)
 
     @property
     def missed(self) -> int:
@@ -231,7 +239,7 @@ class ChannelAnalyzer:
         if error:
             # an error frame's length depends on when the error struck: not in the bus load
             self.error_frames += 1
-            self.events.add(Event(t, "error_frame", self._label("bus"), "CAN error frame"))
+            self._event(t, "error_frame", "bus", "CAN error frame")
             return Verdict("error_frame")
         self._account_bits(arbitration_id, data, t, extended, fd, brs, remote, dlc)
         if keep is not None and not keep(arbitration_id, extended):
@@ -246,6 +254,14 @@ class ChannelAnalyzer:
             self.unknown_ids[(arbitration_id, extended)] += 1
             return Verdict("unknown_id")
         self._resolve_pending(t)
+        if fd and not getattr(stats.info, "is_fd", False):
+            # a classic controller (the DBC's messages are classic CAN) sees a form error:
+            # the frame never reaches the E2E receiver, and "wrong length" would mislead;
+            # it is timed like any frame on the id (as a rejected one is)
+            self._timing(stats, t, 0)
+            stats.rejects[FD_ON_CLASSIC] += 1
+            self._event(t, FD_ON_CLASSIC, stats.name, _REJECT_TEXT[FD_ON_CLASSIC])
+            return Verdict(FD_ON_CLASSIC)
         rec = self.codec.receive(arbitration_id, data, is_extended_id=extended)
         if rec.status is not None:
             stats.statuses[rec.status.value] += 1
@@ -257,8 +273,8 @@ class ChannelAnalyzer:
                 # new data for this id, as the daemon's frame loop counts it
                 self.codec.no_new_data(arbitration_id)
             stats.rejects[rec.kind] += 1
-            self.events.add(Event(t, rec.kind, self._label(stats.name),
-                                  _REJECT_TEXT.get(rec.kind, rec.kind)))
+            self._event(t, rec.kind, stats.name,
+                                  _REJECT_TEXT.get(rec.kind, rec.kind))
             return Verdict(rec.kind, rec.status)
         msg = rec.message
         self._content(stats, msg, t)
@@ -267,8 +283,9 @@ class ChannelAnalyzer:
             return Verdict("syncing", rec.status, msg)
         return Verdict("ok", rec.status, msg)
 
-    def _label(self, name: str) -> str:
-        return f"{name}@{self.name}" if self.settings.label_channels else name
+    def _event(self, t: float, kind: str, message: str, detail: str, count: int = 1) -> None:
+        """An event of this channel (every event names its channel, from the first)."""
+        self.events.add(Event(t, kind, message, detail, count, channel=self.name))
 
     def _account_bits(self, arbitration_id: int, data: bytes, t: float, extended: bool,
                       fd: bool, brs: bool, remote: bool, dlc: int | None) -> None:
@@ -313,9 +330,9 @@ class ChannelAnalyzer:
         if lost:
             stats.lost += lost
             stats.lost_events += 1
-            self.events.add(Event(t, "lost", self._label(stats.name),
+            self._event(t, "lost", stats.name,
                                   f"alive counter {last} -> {counter}: {lost} frame(s) lost",
-                                  lost))
+                                  lost)
         return lost
 
     def _timing(self, stats: MessageStats, t: float, lost: int) -> None:
@@ -346,7 +363,7 @@ class ChannelAnalyzer:
         # 1 ms), lateness at the expected one (LoaderState: its consumer's period)
         send = _send_period(stats) or cycle
         slots = lost + 1
-        stats.jitter.record(abs(period - slots * send))
+        stats.jitter.record(abs(period - slots * _jitter_reference(stats, period, slots, send)))
         tau = self.settings.late_tolerance
         if stats.stopped_since is not None:
             self._resume(stats, t)
@@ -356,24 +373,24 @@ class ChannelAnalyzer:
         if period - lost * send > (1.0 + tau) * cycle:
             stats.late += 1
             stats.late_times_s.append(t)
-            self.events.add(Event(t, "late", self._label(stats.name),
+            self._event(t, "late", stats.name,
                                   f"period {period * 1e3:.3f} ms (expected "
-                                  f"{(lost * send + cycle) * 1e3:g} ms, {stats.source})"))
+                                  f"{(lost * send + cycle) * 1e3:g} ms, {stats.source})")
             if not stats.has_counter:
                 slots_seen = round(period / cycle)
                 if slots_seen >= 2:
                     stats.missed_estimated += slots_seen - 1
-                    self.events.add(Event(t, "missed_estimated", self._label(stats.name),
+                    self._event(t, "missed_estimated", stats.name,
                                           f"~{slots_seen - 1} frame(s) missing (estimated "
-                                          "from the gap: no alive counter)", slots_seen - 1))
+                                          "from the gap: no alive counter)", slots_seen - 1)
 
     def _stop(self, stats: MessageStats, since: float) -> None:
         stats.stops += 1
         stats.stopped_since = since
         stats.stop_spans.append((since, None))
-        self.events.add(Event(since, "stopped", self._label(stats.name),
+        self._event(since, "stopped", stats.name,
                               f"no frame for {self.settings.stop_cycles:g} cycles of "
-                              f"{(stats.expected_s or 0) * 1e3:g} ms"))
+                              f"{(stats.expected_s or 0) * 1e3:g} ms")
 
     def _resume(self, stats: MessageStats, t: float) -> None:
         since = stats.stopped_since
@@ -385,7 +402,7 @@ class ChannelAnalyzer:
         send = _send_period(stats)
         if stats.has_counter and send and silent >= (P01_COUNTER_MODULUS - 0.5) * send:
             detail += " (longer than the counter's 15 frames: loss cannot be counted)"
-        self.events.add(Event(t, "resumed", self._label(stats.name), detail))
+        self._event(t, "resumed", stats.name, detail)
 
     def _suspended(self, stats: MessageStats) -> bool:
         """True if the sender ended this stream on purpose (disengaged, other mode)."""
@@ -436,9 +453,9 @@ class ChannelAnalyzer:
             self._declare(cfg, t)
             return
         self._candidate = cfg
-        self.events.add(Event(t, "declaration", self._label("FeelConfig"),
-                              f"frame period {cfg.frame_period_s * 1e3:g} ms declared (was "
-                              f"{old.frame_period_s * 1e3:g} ms): taken once confirmed"))
+        self._event(t, "declaration", "FeelConfig",
+                    f"frame period {cfg.frame_period_s * 1e3:g} ms declared (was "
+                    f"{old.frame_period_s * 1e3:g} ms): taken once confirmed")
 
     def _declare(self, cfg: FeelConfig, t: float) -> None:
         old = self.declared
@@ -544,6 +561,12 @@ class ChannelAnalyzer:
         """Time from the first to the last frame of this channel."""
         return self.last_s - self.first_s if self.frames > 1 else 0.0
 
+    @property
+    def load_low_sample(self) -> bool:
+        """True if the bus load rests on too little traffic to mean much: fewer than
+        :data:`LOAD_MIN_FRAMES` frames or less than one load window (``load_window_s``)."""
+        return self.frames < LOAD_MIN_FRAMES or self.duration_s < self.settings.load_window_s
+
     def bus_load_percent(self, *, worst: bool = False, unstuffed: bool = False) -> float:
         """Mean bus load of this channel, percent of the nominal bit rate."""
         duration = self.duration_s
@@ -597,7 +620,7 @@ class ChannelAnalyzer:
                            "resumed_s": None if b is None else round(b, 6)}
                           for a, b in s.stop_spans],
                 "e2e_errors": s.e2e_errors,
-                "rejected": {k: s.rejects[k] for k in REJECT_KINDS if s.rejects[k]},
+                "rejected": {k: s.rejects[k] for k in _REPORTED_REJECTS if s.rejects[k]},
                 "e2e_status": dict(sorted(s.statuses.items())),
                 "syncing": s.syncing,
                 "out_of_order": s.out_of_order,
@@ -637,6 +660,7 @@ class ChannelAnalyzer:
             "bus_load_percent_unstuffed": round(self.bus_load_percent(unstuffed=True), 4),
             "bus_load_percent_peak": (None if math.isnan(self.peak_load_percent)
                                       else round(self.peak_load_percent, 4)),
+            "bus_load_low_sample": self.load_low_sample,
             "declared": declared,
             "messages": messages,
             "absent": self.absent(),
@@ -647,7 +671,16 @@ class ChannelAnalyzer:
         }
 
 
+LOAD_MIN_FRAMES = 100
+"""Fewer frames than this make a bus load figure a low-sample one (flagged)."""
+
+FD_ON_CLASSIC = "fd_on_classic"
+"""Verdict on a CAN FD frame carrying a DBC id whose message is classic CAN."""
+_CONTRACT_FAILURES = E2E_FAILURE_KINDS | {FD_ON_CLASSIC}
+_REPORTED_REJECTS = (*REJECT_KINDS, FD_ON_CLASSIC)
+
 _REJECT_TEXT = {
+    FD_ON_CLASSIC: "a CAN FD frame on a classic CAN message of the DBC",
     "length": "wrong data length for the DBC message",
     "crc": "E2E CRC does not match",
     "counter": "alive counter 15 is invalid",
@@ -656,6 +689,19 @@ _REJECT_TEXT = {
     "sequence": "alive counter outside the accepted window (P01 WRONGSEQUENCE)",
     "conflict": "alive counter repeated with other content (two senders?)",
 }
+
+
+def _jitter_reference(stats: MessageStats, period: float, slots: int, send: float) -> float:
+    """The period a frame's jitter is measured from: the declared one for the feel
+    computer's messages (it says when it sends), else the stream's own mean period per
+    frame so far (the loader sends ``LoaderState`` at a rate nobody declares: its DBC
+    cycle is the fastest allowed, not the one used, so a regular 256 Hz stream measured
+    against 1 ms showed 2.9 ms of "jitter")."""
+    if stats.info.sender == FEEL_SENDER and stats.source in ("declared", "override"):
+        return send
+    stats.slot_sum_s += period / slots
+    stats.slot_count += 1
+    return stats.slot_sum_s / stats.slot_count
 
 
 def _send_period(stats: MessageStats) -> float | None:

@@ -49,6 +49,26 @@ from loader_rt.runtime.timerfd import available as timerfd_available
 
 _sim_ids = itertools.count()
 
+SIM_LOG_CHANNEL = "lrtsim0"
+"""The channel a simulated run's log names (the in-process bus's own name is unique per
+run): one name every run, a valid Linux interface name (<= 15 characters), so can-utils
+replays the log with ``canplayer vcan0=lrtsim0 -I run.log``."""
+
+TRACE_WINDOW_S = 60.0
+"""Longest stretch of a simulated run traced for its summary and ``--plot``: the
+first 60 s (frame-rate and loader-rate traces, per axis). The step response the
+summary identifies settles within a few seconds on every built-in profile, so the
+figures of a longer run are those of its first window, exactly (a run of 1e9 s
+holds the same ~3 MB of traces on ``three-axis-1khz`` as a run of 60 s); the
+frame statistics (frames, overruns, wake and compute quantiles) are streaming
+counters and HDR histograms over the whole run."""
+
+
+def trace_samples(profile: Profile) -> int:
+    """Loader samples per axis in :data:`TRACE_WINDOW_S` plus the fade-out."""
+    return math.ceil((TRACE_WINDOW_S + profile.fade_out_s + 1.0)
+                     / profile.loader.sample_period_s) + 2
+
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 """Each one stops the daemon cleanly: fade out, DISENGAGE, summary, exit 0 (SIGHUP is
 not a reload: a feel computer does not change its configuration under a pilot's hand;
@@ -181,7 +201,11 @@ class Daemon:
         self._buses.append(bus)
         return bus
 
-    def _sink(self, channel: str) -> Callable[[int, bytes, float, bool], None] | None:
+    def _sink(self, channel: str, *, epoch_s: float = 0.0
+              ) -> Callable[[int, bytes, float, bool], None] | None:
+        """Where every frame goes: the metrics' tally (at ``t``) and the log (at
+        ``epoch_s + t``: a simulated run's log starts at the wall-clock time it started,
+        not in 1970), labelled ``channel``."""
         tally = self._tally
         if self._writer is None:
             return tally
@@ -193,7 +217,7 @@ class Daemon:
             if writer is None or self.log_failure is not None:
                 return
             try:
-                log_frame(writer, arb_id, data, t, is_rx=is_rx, channel=channel)
+                log_frame(writer, arb_id, data, epoch_s + t, is_rx=is_rx, channel=channel)
                 self.log_frames += 1
             except LogWriteError as err:
                 self._log_failed(err)
@@ -313,7 +337,9 @@ class Daemon:
         if options.simulated_clock:
             clock = SimulatedClock()
             tap = self._open(cfg)
-            self.world = SimWorld(loader, clock, tap=tap, sink=self._sink(channel))
+            self.world = SimWorld(loader, clock, tap=tap,
+                                  sink=self._sink(SIM_LOG_CHANNEL, epoch_s=time.time()),
+                                  trace_limit=trace_samples(profile))
             ticker = SimulatedTicker(clock, advance_before=self.world.advance_before)
             return await self._run_loop(  # the tap logs; the loop's own frames feed the metrics
                 fc_bus, ticker, after_publish=self.world.advance_to, sink=self._tally, wall=False
@@ -330,7 +356,7 @@ class Daemon:
             tg.create_task(loader_sched.run(loader_frame, stop=stop_loader, start_delay_s=0.0))
             try:
                 summary = await self._run_loop(
-                    fc_bus, _ticker(options), sink=self._sink(channel), wall=True,
+                    fc_bus, _ticker(options), sink=self._sink(SIM_LOG_CHANNEL), wall=True,
                     time_origin_s=t_start,
                 )
             finally:
@@ -361,9 +387,10 @@ class Daemon:
         if options.sim and options.duration_s is not None and (
                 self.step_time_s is not None or options.flight is not None
                 or options.plot_path is not None):
-            # the run, then the fade-out (bounded by its budget): all of it in the ring
-            trace_frames = math.ceil((options.duration_s + profile.fade_out_s + 1.0)
-                                     / profile.period_s) + 2
+            # the run, then the fade-out (bounded by its budget), up to TRACE_WINDOW_S:
+            # a longer run keeps its first window (the step response), see TRACE_WINDOW_S
+            trace_frames = math.ceil((min(options.duration_s, TRACE_WINDOW_S)
+                                      + profile.fade_out_s + 1.0) / profile.period_s) + 2
         loop = FeelLoop(
             profile,
             bus,
