@@ -1,5 +1,3 @@
-import sys
+from loader_rt.cli import entry
 
-from loader_rt.cli import main
-
-sys.exit(main())
+entry()

@@ -121,7 +121,7 @@ _BINDINGS: dict[str, tuple[type[Message], dict[str, str]]] = {
         "compute_us": "ComputeTime", "overruns": "Overruns", "missed": "Missed"}),
     "FeelConfig": (FeelConfig, {
         "frame_period_s": "FramePeriod", "mode": "Mode", "pitch": "Pitch", "roll": "Roll",
-        "yaw": "Yaw", "state_period_s": "StatePeriod"}),
+        "yaw": "Yaw", "state_period_s": "StatePeriod", "stopped": "Stopped"}),
 }
 
 _FLOAT, _BOOL, _ENUM, _INT, _WRAP = range(5)

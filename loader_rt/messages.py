@@ -138,6 +138,10 @@ class FeelConfig:
     state_period_s: float
     """Period at which it consumes ``LoaderState`` (the newest state once a frame):
     a monitor judges the states' timeliness against it."""
+    stopped: bool = False
+    """True in the announcement sent after the last frame of a clean shutdown (every
+    axis disengaged): the feel computer's frames end here on purpose, so a monitor
+    does not count their silence as a stop."""
 
     @property
     def axes(self) -> tuple[Axis, ...]:

@@ -1,5 +1,6 @@
-"""Signals to the daemon process at start-up, mid-run and in the shutdown window (issue 9):
-each ends with its stated outcome and no traceback.
+"""Signals to the daemon process at start-up, mid-run and in the shutdown window (issue 9),
+and storms of them after the summary (issue 22): each ends with its stated outcome and
+exit code, says what happened, and no traceback.
 
 Real processes (``python -m loader_rt run --sim --clock real``), real signals; waits
 are polls with deadlines on what the process prints.
@@ -13,6 +14,7 @@ import signal
 import subprocess
 import sys
 import time
+from typing import Any
 
 import pytest
 
@@ -108,8 +110,68 @@ def test_stop_signal_during_start_up_ends_before_anything_engages(sig: signal.Si
     proc.send_signal(sig)
     code, summary, err = _finish(proc)
     assert "Traceback" not in err
-    assert code in (0, 130), err
-    if summary is not None:  # the daemon was already up: it stopped before engaging
-        assert summary["outcome"] == "stopped"
+    assert f"{sig.name} during start-up" in err  # said, whoever caught it
+    if summary is None:  # before the daemon took its signals over: nothing was opened
+        assert code == 130, err
+        assert err.strip().splitlines() == [
+            f"loader-rt run: {sig.name} during start-up: stopped before the bus was opened, "
+            "nothing engaged"]
+    else:  # the daemon was already up: it stopped before engaging
+        assert code == 0, err
+        assert summary["outcome"] == "stopped" and summary["exit_code"] == 0
         kinds = [e["kind"] for e in summary["events"]]
-        assert "running" not in kinds
+        assert "running" not in kinds and "ready" not in kinds
+
+
+def _storm(proc: subprocess.Popen[str], sig: signal.Signals) -> int:
+    """Send ``sig`` as fast as possible until the process has exited; the count sent."""
+    sent = 0
+    while proc.poll() is None:
+        try:
+            os.kill(proc.pid, sig)
+        except ProcessLookupError:
+            break
+        sent += 1
+    return sent
+
+
+def _summary_then_storm(argv: list[str], sig: signal.Signals, done: str, *,
+                        on_stdout: bool) -> tuple[int, str, int]:
+    """Run ``argv``; once the line holding ``done`` is out (the summary), storm ``sig``."""
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env=env)
+    stream = proc.stdout if on_stdout else proc.stderr
+    assert stream is not None
+    seen = []
+    for line in stream:
+        seen.append(line)
+        if done in line:
+            break
+    sent = _storm(proc, sig)
+    out, err = proc.communicate(timeout=30)
+    return proc.returncode, "".join(seen) + out + err, sent
+
+
+@pytest.mark.timeout(120)
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT, signal.SIGHUP],
+                         ids=["SIGTERM", "SIGINT", "SIGHUP"])
+def test_a_signal_storm_after_the_summary_does_not_change_the_exit_code(
+        sig: signal.Signals) -> None:
+    argv = [*RUN, "--duration", "0.5"]
+    for _ in range(3):  # each storm lands in the teardown after the summary
+        code, text, sent = _summary_then_storm(argv, sig, '"exit_code"', on_stdout=True)
+        assert code == 0, text
+        assert "Traceback" not in text and sent >= 1
+
+
+@pytest.mark.timeout(120)
+def test_a_signal_storm_after_the_plant_summary_does_not_change_the_exit_code(
+        can_remote_server: Any) -> None:
+    argv = [sys.executable, "-m", "loader_rt", "plant", "-i", "remote", "-c",
+            can_remote_server.url, "--duration", "0.3"]
+    for _ in range(3):
+        code, text, sent = _summary_then_storm(argv, signal.SIGTERM, "stopped after",
+                                               on_stdout=False)
+        assert code == 0, text
+        assert "Traceback" not in text and sent >= 1

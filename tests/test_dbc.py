@@ -6,6 +6,7 @@ the codec's figures are compared with the ones computed here.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import re
 import subprocess
@@ -18,6 +19,7 @@ import pytest
 
 import loader_rt.codec as codec_module
 from loader_rt.codec import Codec, frame_bits
+from loader_rt.config import RANGES
 from loader_rt.errors import CodecError
 from loader_rt.messages import CommandMode, ControlRequest
 
@@ -321,11 +323,19 @@ def test_feel_config_declares_the_frame_period_at_1_us() -> None:
     for hz in (32, 64, 1000):
         assert round(1e6 / hz) * 1e-6 == pytest.approx(1 / hz, abs=1e-12)
     assert {s.name for s in msg.signals} == {"Crc", "AliveCounter", "FramePeriod", "Mode",
-                                             "Pitch", "Roll", "Yaw", "StatePeriod"}
-    encoded = msg.encode({"Crc": 0, "AliveCounter": 0, "FramePeriod": 0.03125, "Mode": 0,
-                          "Pitch": 1, "Roll": 0, "Yaw": 0, "StatePeriod": 0.015625})
+                                             "Pitch", "Roll", "Yaw", "StatePeriod", "Stopped"}
+    values = {"Crc": 0, "AliveCounter": 0, "FramePeriod": 0.03125, "Mode": 0,
+              "Pitch": 1, "Roll": 0, "Yaw": 0, "StatePeriod": 0.015625, "Stopped": 0}
+    encoded = msg.encode(values)
     assert int.from_bytes(encoded, "little") >> 12 & 0xFFFFFF == 31250
     assert int.from_bytes(encoded, "little") >> 40 == 15625
+    # the shutdown flag is the top bit, StatePeriod the 23 below it: 8.39 s at 1 us covers
+    # every period a profile may have (max(T, S) <= 1 s, config.RANGES)
+    stopped = int.from_bytes(msg.encode({**values, "Stopped": 1}), "little")
+    assert (stopped >> 63, stopped >> 40 & 0x7FFFFF) == (1, 15625)
+    state = msg.get_signal_by_name("StatePeriod")
+    assert (state.start, state.length, state.maximum) == (40, 23, pytest.approx(8.388607))
+    assert RANGES["period_s"].hi <= state.maximum and RANGES["loader.state_period_s"].hi <= 1
 
 
 def test_feel_config_round_trips_through_the_codec() -> None:
@@ -337,3 +347,5 @@ def test_feel_config_round_trips_through_the_codec() -> None:
     assert (arb_id, len(data)) == (0x381, 8)
     assert Codec().decode(arb_id, data) == sent
     assert [a.label for a in sent.axes] == ["pitch", "yaw"]
+    last = dataclasses.replace(sent, stopped=True)  # the shutdown announcement
+    assert Codec().decode(*codec.encode(last)) == last and not sent.stopped

@@ -85,27 +85,68 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
     return parser
 
 
+class StartUpStop(KeyboardInterrupt):
+    """SIGTERM or SIGHUP before the subcommand took its signals over (``args[0]``: the
+    signal's name): ends like SIGINT, exit code 130, no traceback."""
+
+
+_STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+
+
+def ignore_stop_signals() -> None:
+    """From here on SIGINT, SIGTERM and SIGHUP change nothing (a result is decided);
+    outside the main thread (no handlers there) nothing to do."""
+    if threading.current_thread() is not threading.main_thread():
+        return
+    for sig in _STOP_SIGNALS:
+        signal.signal(sig, signal.SIG_IGN)
+
+
 def _stop_at_start_up(signum: int, frame: object) -> None:
-    raise KeyboardInterrupt  # ends start-up cleanly: exit code 130, no traceback
+    ignore_stop_signals()  # one stop: the next signal of a storm cannot interrupt the exit
+    raise StartUpStop(signal.Signals(signum).name)
 
 
-_START_UP: dict[signal.Signals, Any] = {signal.SIGTERM: _stop_at_start_up, signal.SIGHUP: _stop_at_start_up,
-             signal.SIGUSR1: signal.SIG_IGN}
-"""Until a subcommand installs its own handlers: SIGTERM and SIGHUP end start-up like
-SIGINT (exit 130, nothing engaged), SIGUSR1 (the daemon's re-arm) is ignored."""
+_START_UP: dict[signal.Signals, Any] = {**dict.fromkeys(_STOP_SIGNALS, _stop_at_start_up),
+                                        signal.SIGUSR1: signal.SIG_IGN}
+"""Until a subcommand installs its own handlers: SIGINT, SIGTERM and SIGHUP end start-up
+(exit 130, nothing engaged; ``plant``: exit 0), SIGUSR1 (the daemon's re-arm) is ignored."""
+
+_INTERRUPTED = {"run": "during start-up: stopped before the bus was opened, nothing engaged"}
+"""What an interrupt (exit 130) means, per subcommand (default: ``interrupted``)."""
 
 
-def main(argv: Sequence[str] | None = None) -> int:
+def main(argv: Sequence[str] | None = None, *, restore_signals: bool = True) -> int:
+    """The ``loader-rt`` command; returns its exit code.
+
+    With ``restore_signals`` (a call from Python) the signal handlers found are put
+    back at the end; without (:func:`entry`, the process), SIGINT, SIGTERM and
+    SIGHUP are ignored from the end on: a signal after the result cannot change
+    the exit code or kill the process with its default action.
+    """
     previous: dict[signal.Signals, Any] = {}
-    if threading.current_thread() is threading.main_thread():
+    main_thread = threading.current_thread() is threading.main_thread()
+    if main_thread:
         previous = {sig: signal.signal(sig, handler) for sig, handler in _START_UP.items()}
     try:
         return _main(argv)
-    except KeyboardInterrupt:  # a stop signal before the subcommand took over
+    except KeyboardInterrupt as stop:  # a stop signal before the subcommand took over
+        name = stop.args[0] if isinstance(stop, StartUpStop) and stop.args else "SIGINT"
+        command = _command_of(list(sys.argv[1:] if argv is None else argv))
+        print(f"loader-rt{' ' + command if command else ''}: {name} "
+              f"{_INTERRUPTED.get(command or '', 'interrupted')}", file=sys.stderr)
         return 130
     finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
+        if main_thread and not restore_signals:
+            ignore_stop_signals()
+        else:
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
+
+
+def entry() -> None:
+    """The console script and ``python -m loader_rt``: :func:`main` as a process."""
+    sys.exit(main(restore_signals=False))
 
 
 def _main(argv: Sequence[str] | None = None) -> int:
@@ -125,12 +166,10 @@ def _main(argv: Sequence[str] | None = None) -> int:
             raise
         print(f"loader-rt {args.command}: error: {err}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        return 130
     except BrokenPipeError:  # output piped into head & co.
         sys.stderr.close()
         return 0
 
 
 if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())
+    entry()

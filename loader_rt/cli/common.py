@@ -58,7 +58,7 @@ def bus_named(args: argparse.Namespace) -> bool:
 
 def require_named_bus(args: argparse.Namespace, command: str, *,
                       default_named: bool = False) -> None:
-    """Refuse to guess a bus: ``ConfigError`` unless ``-i/-c`` name one (or the profile does).
+    """Refuse to guess a bus: ``ConfigError`` unless ``-i`` names one (or the profile does).
 
     python-can would fall back to ``~/.canrc``, ``can.ini`` or ``CAN_*`` variables,
     and loader-rt's own default is a private in-process bus: either way a
@@ -74,8 +74,18 @@ def require_named_bus(args: argparse.Namespace, command: str, *,
         Subcommand name, for the message.
     default_named
         True if the command's configuration already names a bus (e.g. a
-        profile's ``[bus]`` table given explicitly, or ``--sim``).
+        profile's ``[bus]`` table given explicitly, or ``--sim``): ``-c`` alone then
+        picks a channel of that bus's interface. Otherwise ``-c`` without ``-i`` is
+        refused too (python-can would pick the interface).
     """
+    values = vars(args)
+    if values.get("interface") is None and values.get("channel") is not None \
+            and not default_named:
+        # python-can would open its default interface (virtual: an in-process bus no
+        # loader can answer on) or one from ~/.canrc: the channel alone names nothing
+        raise ConfigError(f"-c {values['channel']} without -i: name the interface too "
+                          f"(e.g. -i socketcan -c {values['channel']}, -i virtual -c NAME "
+                          "for an in-process bus)")
     if bus_named(args) or default_named:
         return
     raise ConfigError(f"no CAN bus given ({command} opens only a bus it is told): "

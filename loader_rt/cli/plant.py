@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import contextlib
 import dataclasses
 import signal
 import sys
@@ -32,7 +31,7 @@ from loader_rt.bus import (
     open_bus,
     shutdown_bus,
 )
-from loader_rt.cli import SUMMARIES
+from loader_rt.cli import SUMMARIES, StartUpStop, ignore_stop_signals
 from loader_rt.cli.common import positive_float, require_named_bus, tell_the_truth_about_bus_help
 from loader_rt.config import Profile, load_config, load_profile
 from loader_rt.errors import BusClosedError, BusError, ConfigError
@@ -41,7 +40,7 @@ from loader_rt.plant.dynamics import PilotForce
 from loader_rt.plant.node import VirtualLoader
 from loader_rt.plant.pilot import parse_input
 from loader_rt.plant.sensor import ReportHook, parse_sensor_fault
-from loader_rt.runtime import timerfd
+from loader_rt.runtime import signals, timerfd
 from loader_rt.runtime.clock import SleepTicker, Ticker
 from loader_rt.runtime.metrics import (
     FramePace,
@@ -151,14 +150,6 @@ EXIT_BUS_LOST = 3
 _STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 
 
-class _Stopped(BaseException):
-    """A stop signal before the frame loop runs (start-up): exit cleanly."""
-
-
-def _stop_early(signum: int, _frame: object) -> None:
-    raise _Stopped(signum)
-
-
 async def _serve_metrics(metrics: dict[str, Any], profile: Profile,
                          live: dict[str, Any]) -> LoopMetricsServer | None:
     """The ``--metrics`` server over what ``live`` will hold (before the bus opens: a
@@ -191,21 +182,18 @@ async def _serve(profile: Profile, axes: tuple[Axis, ...], pilots: dict[Axis, Pi
                  metrics: dict[str, Any] | None = None,
                  report: ReportHook | None = None) -> None:
     stop = asyncio.Event()
-    aio = asyncio.get_running_loop()
-    installed: list[signal.Signals] = []
+    installed: signals.Handlers = {}
     lost = False
     raw: Bus | None = None
     live: dict[str, Any] = {}  # what the metrics read, once it exists
     server = await _serve_metrics(metrics or {}, profile, live)
     try:
         # Opening may block (a python-can-remote server that accepts but never
-        # answers): main()'s handlers stay until it returns, so a signal here ends
-        # start-up at once (_Stopped) instead of waiting for an event loop turn.
+        # answers): the CLI's start-up handlers stay until it returns, so a signal here
+        # ends start-up at once (StartUpStop) instead of waiting for an event loop turn.
         raw = open_bus(profile.bus)
-        for sig in _STOP_SIGNALS:  # from here on a signal is a clean stop of the loop
-            with contextlib.suppress(NotImplementedError, RuntimeError, ValueError):
-                aio.add_signal_handler(sig, stop.set)
-                installed.append(sig)
+        # from here on a signal is a clean stop of the loop
+        installed = signals.take_over(dict.fromkeys(_STOP_SIGNALS, stop.set))
         bus = ContainedBus(raw, tolerate=True)
         loader = VirtualLoader(profile, bus, pilot=pilots, axes=axes, report=report)
         live.update(bus=bus, loader=loader)
@@ -240,15 +228,14 @@ async def _serve(profile: Profile, axes: tuple[Axis, ...], pilots: dict[Axis, Pi
             except BusError as err:
                 if not lost:  # a lost transport fails here too: its error line says it all
                     print(f"loader-rt plant: warning: {err}", file=sys.stderr, flush=True)
-        for sig in installed:  # kept until the bus is closed and the summary printed
-            aio.remove_signal_handler(sig)
-            signal.signal(sig, _stop_early)  # main() restores the original handlers
+        # kept until the bus is closed and the summary printed; then a signal is ignored
+        # (the exit code is decided; the CLI's main() restores the original handlers)
+        signals.hand_over(installed, signal.SIG_IGN)
         if server is not None:
             await server.aclose()
 
 
 def main(args: argparse.Namespace) -> int:
-    previous = {sig: signal.signal(sig, _stop_early) for sig in _STOP_SIGNALS}
     try:
         profile = build_profile(args)
         require_named_bus(args, "plant", default_named=(
@@ -259,7 +246,9 @@ def main(args: argparse.Namespace) -> int:
         metrics = metrics_options(args, profile.name)
         report = parse_sensor_fault(args.sensor_fault) if args.sensor_fault else None
         asyncio.run(_serve(profile, axes, pilots, ticker, args.duration, metrics, report))
-    except _Stopped:
+    except StartUpStop as stopped:  # the CLI's start-up handlers: a clean stop, exit 0
+        print(f"loader-rt plant: {stopped.args[0]} during start-up: stopped before the "
+              "loader ran", file=sys.stderr, flush=True)
         return 0
     except BusClosedError as err:
         if args.debug:
@@ -267,6 +256,5 @@ def main(args: argparse.Namespace) -> int:
         print(f"loader-rt plant: error: {err}", file=sys.stderr, flush=True)
         return EXIT_BUS_LOST
     finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
+        ignore_stop_signals()  # the result is decided (the CLI restores the handlers)
     return 0

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import signal
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -265,6 +266,11 @@ def render(summary: dict[str, Any]) -> str:
             f"p50 {ac['frame_cost_us']['p50']:.0f} us per frame")
     for text in summary["warnings"]:
         lines.append(f"  warning: {text}")
+    outcome = str(summary.get("outcome", "completed"))
+    log = summary.get("log") or {}
+    lines.append(f"  outcome {outcome.replace('_', ' ')}"
+                 + (" (the log failed: the record is incomplete)" if log.get("failed") else "")
+                 + (f", exit {summary['exit_code']}" if "exit_code" in summary else ""))
     return "\n".join(lines)
 
 
@@ -284,23 +290,36 @@ def main(args: argparse.Namespace) -> int:
     daemon = Daemon(profile, options)
 
     def report(summary: dict[str, Any]) -> None:  # runs with the stop signals still handled
+        summary["exit_code"] = exit_code(summary)
         if options.plot_path is not None:
             from loader_rt.runtime.plot import plot_run
 
             plot_run(daemon, options.plot_path)
         print(json.dumps(summary, indent=2) if args.json else render(summary), flush=True)
 
-    summary = asyncio.run(daemon.run(report))
+    # after the summary a stop signal is ignored (the exit code is decided), never the
+    # default action: the daemon swaps its handlers for this in one call each
+    summary = asyncio.run(daemon.run(report, after_signals=signal.SIG_IGN))
     return exit_code(summary)
 
 
-EXIT_CODES = {"completed": 0, "stopped": 0, "bus_lost": 3, "log_failed": 4}
-"""``loader-rt run`` exit codes: 0 the run ended as asked (its duration, or a stop signal,
-after the fade-out); 2 a bad configuration or argument (nothing engaged); 3 the CAN bus
-was lost (summary printed, log closed, the loader left to its watchdog); 4 the log could
-not be written and ``--log-failure stop`` faded the run out; 130 interrupted before the
-run started."""
+EXIT_CODES = {"completed": 0, "stopped": 0, "bus_lost": 3, "log_failed": 4,
+              "never_engaged": 5}
+"""``loader-rt run`` exit codes by outcome: 0 the run ended as asked (its duration, or a
+stop signal, after the fade-out); 2 a bad configuration or argument (nothing engaged);
+3 the CAN bus was lost (summary printed, log closed, the loader left to its watchdog);
+4 the log could not be written and ``--log-failure stop`` faded the run out; 5 never
+engaged (frames ran, but the loader never confirmed every axis running: no loader on
+the bus, a latched loader waiting for the operator ...); 6 the run ended as asked but
+the log failed (``--log-failure continue``: the record is incomplete); 130 interrupted
+before the run started."""
+
+EXIT_LOG_INCOMPLETE = 6
 
 
 def exit_code(summary: dict[str, Any]) -> int:
-    return EXIT_CODES.get(str(summary.get("outcome", "completed")), 1)
+    code = EXIT_CODES.get(str(summary.get("outcome", "completed")), 1)
+    log = summary.get("log") or {}
+    if code == 0 and log.get("failed"):
+        return EXIT_LOG_INCOMPLETE
+    return code

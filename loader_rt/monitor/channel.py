@@ -203,6 +203,8 @@ class ChannelAnalyzer:
         self.declared_at_s: float | None = None
         self._axis_mode: dict[str, CommandMode] = {}
         self._disengaged: set[str] = set()
+        self._shutdown_s: float | None = None
+        """When the feel computer last announced a clean shutdown (FeelConfig Stopped)."""
         self._pending_state: dict[str, float] = {}
         self.loop_latency: dict[str, DurationStats] = {a: DurationStats(1.0) for a in
                                                         sorted(set(self._state_ids.values()))}
@@ -350,7 +352,8 @@ class ChannelAnalyzer:
         tau = self.settings.late_tolerance
         if stats.stopped_since is not None:
             self._resume(stats, t)
-        elif period > (self.settings.stop_cycles + tau) * cycle and not self._suspended(stats):
+        elif period > (self.settings.stop_cycles + tau) * cycle and \
+                not self._suspended(stats, previous):
             self._stop(stats, previous)
             self._resume(stats, t)
         if period - lost * send > (1.0 + tau) * cycle:
@@ -387,10 +390,16 @@ class ChannelAnalyzer:
             detail += " (longer than the counter's 15 frames: loss cannot be counted)"
         self.events.add(Event(t, "resumed", self._label(stats.name), detail))
 
-    def _suspended(self, stats: MessageStats) -> bool:
-        """True if the sender ended this stream on purpose (disengaged, other mode)."""
+    def _suspended(self, stats: MessageStats, since: float) -> bool:
+        """True if the sender ended this stream on purpose: the feel computer announced
+        its clean shutdown after the silence began at ``since`` (every one of its
+        messages), or disengaged the axis, or streams the other mode."""
         info = stats.info
-        if info.sender != FEEL_SENDER or info.axis is None:
+        if info.sender != FEEL_SENDER:
+            return False
+        if self._shutdown_s is not None and self._shutdown_s >= since:
+            return True
+        if info.axis is None:
             return False
         axis = info.axis.label
         if axis in self._disengaged:
@@ -406,6 +415,10 @@ class ChannelAnalyzer:
             # change of it only once two frames in a row say it (a forged frame with a
             # guessed counter cannot change the periods every verdict is judged by)
             self._consider(msg, t)
+            if msg.stopped:  # the shutdown announcement: the silence after it is meant
+                self._shutdown_s = t
+                self.events.add(Event(t, "shutdown", self._label(stats.name),
+                                      "the feel computer announced a clean shutdown"))
         elif isinstance(msg, ControlCommand):
             axis = msg.axis.label
             self._axis_mode[axis] = msg.mode
@@ -495,7 +508,7 @@ class ChannelAnalyzer:
             cycle = stats.expected_s
             if not stats.count or stats.stopped_since is not None or not cycle:
                 continue
-            if now - stats.last_s > (k + tau) * cycle and not self._suspended(stats):
+            if now - stats.last_s > (k + tau) * cycle and not self._suspended(stats, stats.last_s):
                 self._stop(stats, stats.last_s)
 
     # ------------------------------------------------------------------ results

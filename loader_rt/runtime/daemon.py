@@ -9,6 +9,7 @@ scheduler.
 from __future__ import annotations
 
 import asyncio
+import functools
 import inspect
 import itertools
 import math
@@ -35,7 +36,7 @@ from loader_rt.messages import Axis, CommandMode
 from loader_rt.plant.dynamics import PilotForce
 from loader_rt.plant.node import VirtualLoader
 from loader_rt.plant.pilot import Sine, Step, parse_input
-from loader_rt.runtime import guard, rt
+from loader_rt.runtime import guard, rt, signals
 from loader_rt.runtime.budget import check_budget
 from loader_rt.runtime.clock import SimulatedClock, SimulatedTicker, SleepTicker, Ticker
 from loader_rt.runtime.loop import FeelLoop, LoopEvent, LoopEventKind
@@ -162,11 +163,14 @@ class Daemon:
         self._buses: list[Bus] = []
         self.flight: FlightModel | None = None
         self._stop_signal: str | None = None
+        self._stopped_at_start_up = False
+        self._late_signal = False
         self.outcome = "completed"
+        """How the run ended: ``completed`` (its duration), ``stopped`` (a stop signal),
+        ``never_engaged`` (frames ran, but the loader never confirmed every axis
+        running), ``bus_lost``, ``log_failed`` (see ``loader_rt.cli.run.EXIT_CODES``)."""
         self.log_failure: str | None = None
         self.log_frames = 0
-        """How the run ended: ``completed`` (its duration), ``stopped`` (a stop signal),
-        ``bus_lost``, ``log_failed`` (see ``loader_rt.cli.run.EXIT_CODES``)."""
         self._fade_budget_s = profile.fade_out_s + 1.0
         self.summary: dict[str, Any] | None = None
         self._ready_sent = False
@@ -215,15 +219,18 @@ class Daemon:
                 self.outcome = "log_failed"
                 self.loop.request_stop()
 
-    async def run(self, report: Callable[[dict[str, Any]], Awaitable[None] | None] | None = None
-                  ) -> dict[str, Any]:
+    async def run(self, report: Callable[[dict[str, Any]], Awaitable[None] | None] | None = None,
+                  *, after_signals: Any = None) -> dict[str, Any]:
         """Run until the duration ends or a signal arrives; return the summary.
 
-        The signal handlers are installed before anything is opened and removed only
+        The signal handlers are installed before anything is opened and replaced only
         after the buses and the log are closed and ``report`` (the CLI's printing of
-        the summary) has run: a signal in that window changes nothing. The metrics
-        server (``options.metrics``) listens before anything is opened (a port in use
-        is a one-line ``ConfigError``) until after ``report``."""
+        the summary) has run: a signal in that window changes nothing. They are
+        replaced in one ``signal.signal`` call each by ``after_signals`` (the CLI's
+        ``SIG_IGN``: a signal after the summary cannot change the exit code) or, if
+        None, by the handlers that were there before; never by the default action
+        in between. The metrics server (``options.metrics``) listens before anything
+        is opened (a port in use is a one-line ``ConfigError``) until after ``report``."""
         metrics = await self._serve_metrics()
         installed = self._install_signals()
         try:
@@ -234,9 +241,7 @@ class Daemon:
                     await done
             return summary
         finally:
-            aio = asyncio.get_running_loop()
-            for sig in installed:
-                aio.remove_signal_handler(sig)
+            signals.hand_over(installed, after_signals)
             if metrics is not None:
                 await metrics.aclose()
 
@@ -429,6 +434,8 @@ class Daemon:
         try:
             stats = await scheduler.run(frame, stop=stop)
             loop.flush()  # the disengage queued by the last frame
+            if loop.stopped:  # every axis disengaged: say so, the bus goes quiet on purpose
+                loop.announce_stopped()
         except BusClosedError as err:
             # the transport is gone: nothing more can be sent; the loader's own watchdog
             # takes it to its safe state. End with the record and the summary intact.
@@ -438,6 +445,12 @@ class Daemon:
             stats = scheduler.stats
         finally:
             self.notifier.stopping()
+        if not self._ready_sent and self.outcome in ("completed", "stopped") \
+                and not self._stopped_at_start_up:
+            self.outcome = "never_engaged"
+            self.say("error: never engaged: the loader did not confirm every axis running "
+                     "(no loader answering on this bus, or one latched until an operator "
+                     "re-arm)")
         self.summary = self._summary(loop, stats, t_origin)
         return self.summary
 
@@ -459,6 +472,11 @@ class Daemon:
         Before the loop exists the run ends before anything engages; a second signal
         while fading changes nothing (the fade-out is what keeps the pilot safe)."""
         name = signal.Signals(sig).name
+        if self.summary is not None:  # said once: a storm of them must not flood stderr
+            if not self._late_signal:
+                self._late_signal = True
+                self.say(f"{name} after the run ended: ignored")
+            return
         if self._stop_signal is not None:
             self.say(f"{name}: already stopping")
             return
@@ -466,6 +484,7 @@ class Daemon:
         self.outcome = "stopped"
         loop, scheduler = self.loop, self.scheduler
         if loop is None or scheduler is None:
+            self._stopped_at_start_up = True
             self.say(f"{name} during start-up: stopping before anything engages")
             return
         self.say(f"{name}: fading out over {self.profile.fade_out_s:g} s")
@@ -479,19 +498,13 @@ class Daemon:
         else:
             self.say("SIGUSR1 during start-up: nothing to re-arm yet")
 
-    def _install_signals(self) -> list[signal.Signals]:
-        aio = asyncio.get_running_loop()
-        installed: list[signal.Signals] = []
-        handlers: list[tuple[signal.Signals, Callable[..., None], tuple[Any, ...]]] = [
-            (sig, self._on_signal, (sig,)) for sig in STOP_SIGNALS]
-        handlers.append((signal.SIGUSR1, self._on_rearm, ()))
-        for sig, handler, args in handlers:
-            try:
-                aio.add_signal_handler(sig, handler, *args)
-                installed.append(sig)
-            except (NotImplementedError, RuntimeError, ValueError):  # not the main thread
-                pass
-        return installed
+    def _install_signals(self) -> signals.Handlers:
+        """The stop and re-arm handlers (:mod:`loader_rt.runtime.signals`: never the
+        default action in between); returns the dispositions they replaced."""
+        callbacks: dict[signal.Signals, Callable[[], None]] = {
+            sig: functools.partial(self._on_signal, sig) for sig in STOP_SIGNALS}
+        callbacks[signal.SIGUSR1] = self._on_rearm
+        return signals.take_over(callbacks)
 
     def _event(self, t: float, kind: LoopEventKind, detail: str = "") -> None:
         assert self.loop is not None

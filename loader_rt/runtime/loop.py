@@ -544,12 +544,21 @@ class FeelLoop:
         self._rearm_requested = False
         self.frames += 1
 
+    def _feel_config(self, *, stopped: bool = False) -> FeelConfig:
+        on = {a: a in self.axes for a in Axis}
+        return FeelConfig(frame_period_s=self.period_s, mode=self.mode, pitch=on[Axis.PITCH],
+                          roll=on[Axis.ROLL], yaw=on[Axis.YAW],
+                          state_period_s=self.state_period_s, stopped=stopped)
+
+    def announce_stopped(self) -> None:
+        """Send the shutdown announcement (FeelConfig ``Stopped = 1``) now: after the
+        last frame of a clean stop, so a monitor knows the silence that follows is meant."""
+        self._queue(self._feel_config(stopped=True))
+        self.flush()
+
     def _publish(self, tick: FrameTick) -> None:
         if self.frames % self._config_every == 0:
-            on = {a: a in self.axes for a in Axis}
-            self._queue(FeelConfig(frame_period_s=self.period_s, mode=self.mode,
-                                   pitch=on[Axis.PITCH], roll=on[Axis.ROLL], yaw=on[Axis.YAW],
-                                   state_period_s=self.state_period_s))
+            self._queue(self._feel_config())
         if self.frames % self._timing_every == 0:
             st = self.stats
             self._queue(
