@@ -9,6 +9,7 @@ runs. The profile is ``$HYPOTHESIS_PROFILE`` if set, else ``ci`` when
 
 from __future__ import annotations
 
+import contextlib
 import gc
 import logging
 import os
@@ -70,9 +71,9 @@ class RemoteServer:
         stop_process(self.proc)
 
 
-@pytest.fixture
-def can_remote_server() -> Iterator[RemoteServer]:
-    """A fresh python-can-remote server; ``.url`` is the bus channel, ``.stop()`` kills it."""
+@contextlib.contextmanager
+def remote_server_process() -> Iterator[RemoteServer]:
+    """A fresh python-can-remote server for as long as the ``with`` lasts."""
     port = _free_port()
     proc = subprocess.Popen(
         [sys.executable, "-m", "can_remote", "--interface", "virtual", "--channel",
@@ -93,6 +94,13 @@ def can_remote_server() -> Iterator[RemoteServer]:
         yield RemoteServer(f"ws://127.0.0.1:{port}/", proc)
     finally:
         stop_process(proc)
+
+
+@pytest.fixture
+def can_remote_server() -> Iterator[RemoteServer]:
+    """A fresh python-can-remote server; ``.url`` is the bus channel, ``.stop()`` kills it."""
+    with remote_server_process() as server:
+        yield server
 
 
 @pytest.fixture

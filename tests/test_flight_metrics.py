@@ -19,6 +19,7 @@ from loader_rt.flight.link_metrics import link_families
 from loader_rt.flight.model import ControlInput, Controls
 from loader_rt.flight.udp import UdpFlightModel
 from loader_rt.messages import Axis
+from loader_rt.runtime.exporter import LABEL
 
 G_FT = 9.80665 / 0.3048
 
@@ -28,7 +29,7 @@ class _One(Collector):
         self.model = model
 
     def collect(self):  # type: ignore[no-untyped-def]
-        yield from link_families("sim", self.model)
+        yield from link_families("sim", self.model, label=LABEL)
 
 
 def scrape(model: Any) -> dict[tuple[str, tuple[tuple[str, str], ...]], float]:
@@ -58,7 +59,7 @@ async def test_a_live_link_scraped() -> None:
     s.close()
     model = await UdpFlightModel.open(FlightConfig(link=f"fg:127.0.0.1:{fdm_port}:9"), 0.01)
     try:
-        inst = (("instance", "sim"),)
+        inst = (("loader", "sim"),)
         m = scrape(model)
         assert m[("loader_rt_flight_link_state", (*inst, ("loader_rt_flight_link_state",
                                                           "waiting")))] == 1.0

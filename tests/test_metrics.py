@@ -31,9 +31,15 @@ from loader_rt.config import BusConfig, load_profile
 from loader_rt.errors import ConfigError
 from loader_rt.feel.supervision import Phase
 from loader_rt.messages import Axis, GradientCommand
+from loader_rt.monitor.metrics import COUNTED_VERDICTS
 from loader_rt.runtime.clock import SimulatedClock
 from loader_rt.runtime.daemon import Daemon, RunOptions
-from loader_rt.runtime.exporter import BUCKETS_S, DaemonCollector
+from loader_rt.runtime.exporter import (
+    BUCKETS_S,
+    PLANT_RX_ERROR_KINDS,
+    RUN_RX_ERROR_KINDS,
+    DaemonCollector,
+)
 from loader_rt.runtime.loop import FeelLoop
 from loader_rt.runtime.metrics import BusTally, MetricsAddress, parse_metrics_address
 from loader_rt.runtime.timing import LatencyHistogram
@@ -98,10 +104,17 @@ def test_bad_metrics_addresses_are_one_line_errors(text: str) -> None:
 @pytest.mark.parametrize("argv", [
     ["run", "--sim", "--metrics", "127.0.0.1:70000"],
     ["run", "--sim", "--metrics", "x:y"],
-    ["run", "--sim", "--metrics-instance", "a"],
-    ["run", "--sim", "--metrics", "9100", "--metrics-instance", " "],
+    ["run", "--sim", "--metrics-name", "a"],
+    ["run", "--sim", "--metrics", "9100", "--metrics-name", " "],
+    ["run", "--sim", "--metrics-cache-ms", "100"],
+    ["run", "--sim", "--metrics", "9100", "--metrics-cache-ms", "-1"],
+    ["run", "--sim", "--metrics", "9100", "--metrics-cache-ms", "1e9"],
+    ["run", "--sim", "--metrics", "9100", "--metrics-cache-ms", "nan"],
+    ["run", "--sim", "--metrics", "9100", "--metrics-cache-ms", "soon"],
     ["plant", "-i", "virtual", "-c", "m-bad", "--duration", "0.1", "--metrics", "nope"],
-], ids=["run-port", "run-word", "run-instance-alone", "run-blank-instance", "plant-word"])
+], ids=["run-port", "run-word", "run-name-alone", "run-blank-name", "run-cache-alone",
+        "run-cache-negative", "run-cache-huge", "run-cache-nan", "run-cache-word",
+        "plant-word"])
 def test_cli_refuses_bad_metrics_arguments_in_one_line(
         argv: list[str], capsys: pytest.CaptureFixture[str]) -> None:
     assert main(argv) == 2
@@ -160,7 +173,7 @@ def test_scraped_daemon_metrics_match_its_summary_log_and_histograms(tmp_path: P
     said: list[str] = []
     options = RunOptions(sim=True, simulated_clock=False, duration_s=2.0, pilot="step:20",
                          log_path=log, metrics=MetricsAddress("127.0.0.1", 0),
-                         metrics_instance="cockpit7-test")
+                         metrics_name="cockpit7-test", metrics_cache_s=0.0)
     daemon = Daemon(profile, options, say=said.append)
     got: dict[str, Any] = {}
 
@@ -193,8 +206,11 @@ def test_scraped_daemon_metrics_match_its_summary_log_and_histograms(tmp_path: P
         return run.result()
 
     summary = asyncio.run(scenario())
-    inst = {"instance": "cockpit7-test"}
+    inst = {"loader": "cockpit7-test"}
     mid, final = got["mid"], got["final"]
+    # the scraper's labels are the scraper's: none from the exporter
+    for _name, labels in final:
+        assert not {k for k, _ in labels} & {"instance", "job"}, (_name, labels)
 
     # mid-run: every axis running, one series per phase
     for ax in ("pitch", "roll", "yaw"):
@@ -209,9 +225,15 @@ def test_scraped_daemon_metrics_match_its_summary_log_and_histograms(tmp_path: P
     assert value(final, "loader_rt_frame_overruns_total", **inst) == summary["overruns"]
     assert value(final, "loader_rt_frames_missed_total", **inst) == summary["missed"]
     errors = {dict(lab)["kind"]: v for lab, v in series(final, "loader_rt_rx_errors_total").items()}
-    assert errors == summary["rx_errors"] and errors["foreign"] == 1
+    assert {k: v for k, v in errors.items() if v} == summary["rx_errors"]
+    assert errors["foreign"] == 1
+    # every known kind has its series from the first scrape on, at zero until it happens
+    assert set(RUN_RX_ERROR_KINDS) <= set(errors) and errors["crc"] == 0
+    assert set(RUN_RX_ERROR_KINDS) <= {dict(lab)["kind"] for lab in
+                                       series(mid, "loader_rt_rx_errors_total")}
     unused = {dict(lab)["kind"]: v for lab, v in series(final, "loader_rt_rx_unused_total").items()}
-    assert unused == summary["rx_info"]
+    assert {k: v for k, v in unused.items() if v} == summary["rx_info"]
+    assert set(unused) >= {"syncing", "superseded"}
     assert value(final, "loader_rt_events_dropped_total", **inst) == summary["events_dropped"]
     for ax, sup in summary["supervision"].items():
         lab = {**inst, "axis": ax}
@@ -249,11 +271,13 @@ def test_scraped_daemon_metrics_match_its_summary_log_and_histograms(tmp_path: P
         lab = {**inst, "direction": d}
         assert value(final, "loader_rt_bus_frames_total", **lab) == sum(
             n for (dd, _), n in by.items() if dd == d) > 0
-        assert value(final, "loader_rt_bus_bits_total", **lab) == sum(
-            n * _bits(dlc, worst=False) for (dd, dlc), n in by.items() if dd == d)
-        assert value(final, "loader_rt_bus_bits_worst_case_total", **lab) == sum(
-            n * _bits(dlc, worst=True) for (dd, dlc), n in by.items() if dd == d)
-    assert value(final, "loader_rt_bus_bitrate_bits_per_second", **inst) == profile.bus.bitrate
+        # bytes on the wire: the frames' bits / 8 (Prometheus' base unit)
+        assert value(final, "loader_rt_bus_wire_bytes_total", **lab) == sum(
+            n * _bits(dlc, worst=False) for (dd, dlc), n in by.items() if dd == d) / 8
+        assert value(final, "loader_rt_bus_wire_bytes_worst_case_total", **lab) == sum(
+            n * _bits(dlc, worst=True) for (dd, dlc), n in by.items() if dd == d) / 8
+    assert value(final, "loader_rt_bus_capacity_bytes_per_second", **inst) \
+        == profile.bus.bitrate / 8
     assert value(final, "loader_rt_log_enabled", **inst) == 1.0
     assert value(final, "loader_rt_log_failed", **inst) == 0.0
     assert value(final, "loader_rt_log_frames_written_total", **inst) == len(frames)
@@ -277,7 +301,10 @@ def test_position_is_nan_and_phase_waiting_before_the_first_state() -> None:
         phase = {s.labels["loader_rt_axis_phase"]: s.value
                  for s in fams["loader_rt_axis_phase"].samples}
         assert phase["waiting"] == 1.0 and sum(phase.values()) == 1.0
-        assert "loader_rt_frames" not in fams  # no scheduler yet
+        # no scheduler yet: the frame counters are there, at zero
+        assert [s.value for s in fams["loader_rt_frames"].samples] == [0.0]
+        assert {s.labels["kind"] for s in fams["loader_rt_rx_errors"].samples} \
+            >= set(RUN_RX_ERROR_KINDS)
         assert fams["loader_rt_log_enabled"].samples[0].value == 0.0
     finally:
         bus.shutdown()
@@ -312,7 +339,8 @@ def test_plant_metrics_smoke() -> None:
     proc = subprocess.Popen(
         [sys.executable, "-m", "loader_rt", "plant", "--profile", "three-axis-1khz",
          "-i", "virtual", "-c", f"metrics-plant-{os.getpid()}", "--duration", "30",
-         "--metrics", "127.0.0.1:0", "--metrics-instance", "cockpit2-plant"],
+         "--metrics", "127.0.0.1:0", "--metrics-name", "cockpit2-plant",
+         "--metrics-cache-ms", "0"],  # a fresh render per scrape: the first after 10 samples
         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     reader: threading.Thread | None = None
     try:
@@ -320,18 +348,23 @@ def test_plant_metrics_smoke() -> None:
         deadline = time.monotonic() + 20
         while True:  # bounded: until the loader has run some samples
             got = scrape(url)
-            samples = value(got, "loader_rt_plant_samples_total", instance="cockpit2-plant")
+            samples = value(got, "loader_rt_plant_samples_total", loader="cockpit2-plant")
             if samples > 10 or time.monotonic() > deadline:
                 break
             time.sleep(0.05)
         assert samples > 10
-        inst = {"instance": "cockpit2-plant"}
+        inst = {"loader": "cockpit2-plant"}
+        errors = {dict(lab)["kind"] for lab in series(got, "loader_rt_plant_rx_errors_total")}
+        assert errors >= set(PLANT_RX_ERROR_KINDS)  # each from zero
         tx = value(got, "loader_rt_plant_bus_frames_total", **inst, direction="tx")
         # one LoaderState per axis every state period (the bus budget: a state every k-th
         # sample; each counter read a moment apart, so within one slot)
         lc = load_profile("three-axis-1khz").loader
         every = round(lc.state_period_s / lc.sample_period_s)
-        assert 3 * (samples // every - 1) <= tx <= 3 * (samples // every + 2)
+        # states go out on the samples at whole multiples of the state period in time:
+        # frames the plant's scheduler missed (a loaded machine) still passed in time
+        missed = value(got, "loader_rt_plant_frames_missed_total", **inst)
+        assert 3 * (samples // every - 1) <= tx <= 3 * ((samples + missed) // every + 2)
         assert value(got, "loader_rt_plant_frame_wake_latency_seconds_count", **inst) > 0
         for ax in ("pitch", "roll", "yaw"):
             assert value(got, "loader_rt_plant_axis_engaged", **inst, axis=ax) == 0.0  # no FC
@@ -356,7 +389,7 @@ def test_monitor_metrics_serve_its_verdicts(can_remote_server: Any) -> None:
                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     mon = subprocess.Popen([sys.executable, "-m", "loader_rt", "monitor", "-i", "remote", "-c",
                             url_bus, "--duration", "30", "--json", "--metrics", "127.0.0.1:0",
-                            "--metrics-instance", "rig1"],
+                            "--metrics-name", "rig1"],
                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     reader: threading.Thread | None = None
     try:
@@ -367,13 +400,15 @@ def test_monitor_metrics_serve_its_verdicts(can_remote_server: Any) -> None:
             rows = series(got, "loader_rt_monitor_message_frames_total")
             seen = next((v for lab, v in rows.items()
                          if ("message", "LoaderState_Pitch") in lab
-                         and ("instance", "rig1") in lab), 0.0)
+                         and ("loader", "rig1") in lab), 0.0)
             if seen > 5 or time.monotonic() > deadline:
                 break
             time.sleep(0.05)
         assert seen > 5
-        assert value(got, "loader_rt_monitor_frames_total", instance="rig1") >= seen
-        assert value(got, "loader_rt_monitor_verdict", instance="rig1", verdict="e2e") == 0.0
+        assert value(got, "loader_rt_monitor_frames_total", loader="rig1") >= seen
+        verdicts = series(got, "loader_rt_monitor_verdicts_total")  # counters, each from 0
+        assert {dict(lab)["verdict"] for lab in verdicts} == set(COUNTED_VERDICTS)
+        assert value(got, "loader_rt_monitor_verdicts_total", loader="rig1", verdict="e2e") == 0.0
     finally:
         for p in (mon, plant):
             if p.poll() is None:

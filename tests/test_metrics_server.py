@@ -1,6 +1,8 @@
 """The metrics HTTP server on the asyncio loop: real sockets on 127.0.0.1, parsed with
 prometheus-client's parser; wrong paths and methods, a stalled client, a collector that
-raises, and closing with connections in flight (nothing logged, the port released)."""
+raises, and closing with connections in flight (nothing logged, the port released); the
+render cache (at most one render per ``cache_s``, shared by concurrent scrapes) on a
+hand-driven clock, for the loop server and the thread server."""
 
 from __future__ import annotations
 
@@ -15,7 +17,13 @@ from prometheus_client.parser import text_string_to_metric_families
 
 from loader_rt.errors import ConfigError
 from loader_rt.runtime.exporter import BUCKETS_S, histogram_buckets, latency_family
-from loader_rt.runtime.metrics import MetricsAddress, serve_metrics, serve_metrics_loop
+from loader_rt.runtime.metrics import (
+    CachedCollectors,
+    LoopMetricsServer,
+    MetricsAddress,
+    serve_metrics,
+    serve_metrics_loop,
+)
 from loader_rt.runtime.timing import LatencyHistogram
 
 
@@ -30,10 +38,10 @@ class Fixed:
         self.calls += 1
         if self.fail:
             raise RuntimeError("collector bug")
-        c = CounterMetricFamily("t_frames", "frames", labels=["instance"])
-        c.add_metric(["a"], 41.0)
+        c = CounterMetricFamily("t_frames", "frames", labels=["loader"])
+        c.add_metric(["a"], 41.0 + self.calls)
         yield c
-        g = GaugeMetricFamily("t_force_newtons", "force", labels=["instance", "axis"])
+        g = GaugeMetricFamily("t_force_newtons", "force", labels=["loader", "axis"])
         g.add_metric(["a", "pitch"], -2.5)
         yield g
 
@@ -65,14 +73,15 @@ def _errors(loop: asyncio.AbstractEventLoop) -> list[dict[str, Any]]:
 @pytest.mark.asyncio
 async def test_serves_families_and_refuses_other_paths_and_methods() -> None:
     col = Fixed()
-    server = await serve_metrics_loop(MetricsAddress("127.0.0.1", 0), [col], process=False)
+    server = await serve_metrics_loop(MetricsAddress("127.0.0.1", 0), [col], process=False,
+                                      cache_s=0.0)
     port = server.address.port
     try:
         assert port != 0 and server.url == f"http://127.0.0.1:{port}/metrics"
         status, body = await _get(port, b"GET /metrics HTTP/1.1\r\nHost: x\r\n\r\n")
         assert status == b"HTTP/1.1 200 OK"
-        assert _parse(body) == {"t_frames_total[('instance', 'a')]": 41.0,
-                                "t_force_newtons[('axis', 'pitch'), ('instance', 'a')]": -2.5}
+        assert _parse(body) == {"t_frames_total[('loader', 'a')]": 42.0,
+                                "t_force_newtons[('axis', 'pitch'), ('loader', 'a')]": -2.5}
         assert (await _get(port, b"GET /other HTTP/1.1\r\n\r\n"))[0].endswith(b"404 Not Found")
         assert (await _get(port, b"POST /metrics HTTP/1.1\r\n\r\n"))[0].endswith(b"405 Method Not Allowed")
         status, body = await _get(port, b"HEAD /metrics HTTP/1.1\r\n\r\n")
@@ -86,7 +95,7 @@ async def test_serves_families_and_refuses_other_paths_and_methods() -> None:
 async def test_a_collector_that_raises_costs_one_scrape_not_the_server() -> None:
     col = Fixed()
     server = await serve_metrics_loop(MetricsAddress("127.0.0.1", 0), [col], process=False)
-    try:
+    try:  # a failed render is not cached: the next scrape renders again
         col.fail = True
         status, body = await _get(server.address.port, b"GET /metrics HTTP/1.0\r\n\r\n")
         assert status.endswith(b"500 Internal Server Error") and b"collector bug" in body
@@ -139,7 +148,7 @@ def test_the_thread_server_serves_the_same_text() -> None:
     try:
         with urllib.request.urlopen(server.url, timeout=20) as resp:
             got = _parse(resp.read())
-        assert got["t_frames_total[('instance', 'a')]"] == 41.0
+        assert got["t_frames_total[('loader', 'a')]"] == 42.0
         assert any(k.startswith("process_cpu_seconds_total") for k in got)
     finally:
         server.close()
@@ -160,3 +169,47 @@ def test_histogram_buckets_against_hand_counted_values() -> None:
     assert total_s == pytest.approx(sum(values_s), rel=1e-3)
     fam = latency_family("x_latency", "doc", ["instance"], [(["a"], hist)])
     assert fam.name == "x_latency_seconds" and fam.type == "histogram"
+
+
+class Clock:
+    """A clock the test moves by hand (seconds)."""
+
+    def __init__(self) -> None:
+        self.t = 100.0
+
+    def __call__(self) -> float:
+        return self.t
+
+
+@pytest.mark.asyncio
+async def test_the_exposition_is_rendered_at_most_once_per_cache_period() -> None:
+    col, clock = Fixed(), Clock()
+    server = LoopMetricsServer([col], MetricsAddress("127.0.0.1", 0), cache_s=1.0, clock=clock)
+    await server._start(MetricsAddress("127.0.0.1", 0))
+    port = server.address.port
+    request = b"GET /metrics HTTP/1.1\r\n\r\n"
+    try:
+        first = (await _get(port, request))[1]
+        assert col.calls == 1 and _parse(first)["t_frames_total[('loader', 'a')]"] == 42.0
+        clock.t += 0.999  # within the period: the same bytes, no render, whatever the rate
+        many = await asyncio.gather(*(_get(port, request) for _ in range(6)))
+        assert col.calls == 1 and all(body == first for _, body in many)
+        clock.t += 0.001  # the period is over: the next scrape renders
+        assert _parse((await _get(port, request))[1])["t_frames_total[('loader', 'a')]"] == 43.0
+        clock.t += 5.0  # stale: concurrent scrapes share one render
+        bodies = {body for _, body in await asyncio.gather(*(_get(port, request)
+                                                             for _ in range(5)))}
+        assert col.calls == 3 and len(bodies) == 1
+        assert (server.renders, server.scrapes) == (3, 13)
+    finally:
+        await server.aclose()
+
+
+def test_the_thread_server_reads_its_collectors_at_most_once_per_cache_period() -> None:
+    col, clock = Fixed(), Clock()
+    cached = CachedCollectors([col], 1.0, clock=clock)
+    first = cached.collect()
+    clock.t += 0.5
+    assert cached.collect() is first and col.calls == 1
+    clock.t += 0.5
+    assert cached.collect() is not first and col.calls == 2 and cached.reads == 2

@@ -1,27 +1,34 @@
-"""Does serving Prometheus metrics move the frame timing? Scraped and idle seconds
-of the same run, compared.
+"""Does serving Prometheus metrics move the frame timing? Scraped and idle frames
+compared, side by side.
 
-    .venv/bin/python tools/bench_metrics.py [--seconds 40] [--scrape-hz 10] [--window 1]
+    .venv/bin/python tools/bench_metrics.py [--compare runs] [--rounds 3] [--seconds 20]
+        [--scrape-hz 100] [--kinds loop,loop-uncached,thread]
+    .venv/bin/python tools/bench_metrics.py --compare windows [--window 1] ...
 
 Runs the real-time daemon (``run --sim --clock real``: the feel computer of the
 three-axis 1 kHz profile on its timerfd scheduler, the virtual loader beside it in
-the same event loop) with its metrics server, once per server design:
+the same event loop) with its metrics server, per server design:
 
-- ``loop``: ``--metrics`` as the daemon serves it, rendered in its asyncio loop
-  right after frames (``loader_rt.runtime.metrics.FramePace``);
+- ``loop``: ``--metrics`` as the daemon serves it: rendered at most once a second
+  (``--metrics-cache-ms`` 1000) in its asyncio loop right after frames
+  (``loader_rt.runtime.metrics.FramePace``), every scrape answered from the cache;
+- ``loop-uncached``: the same with ``--metrics-cache-ms 0`` (a render per scrape: what
+  the daemon did before the cache);
 - ``thread``: the same collector behind prometheus-client's HTTP server thread
-  (``serve_metrics``), the design not taken.
+  (``serve_metrics``, with its 1 s cache of the families), the design not taken.
 
 A scraper in *another process* (as Prometheus is; a raw-socket GET, so its own CPU
-use is small) scrapes at ``--scrape-hz`` during every other ``--window`` of the
-run and stays silent in the windows between. Every window boundary, a task in the
-daemon's loop snapshots the scheduler's HDR counts and counters, so each window has
-its own wake-latency and compute-time histogram, missed frames and overruns. The
-table compares the scraped windows with the silent ones *of the same run* (the
-load of a shared machine changes from run to run far more than from one second to
-the next), and prints the scrape response time as the scraper saw it. The idle
-windows still have the server listening and the frame path's bus tally counting:
-its cost is printed separately, per frame, against the frame's compute time.
+use is small) scrapes at ``--scrape-hz``. ``--compare runs`` (the default): each
+round runs every design twice, alternately scraped for the whole run and not
+scraped at all (the server listening), and compares the two runs' frames after
+engagement (the issue's acceptance: the wake p99 of a run scraped at 100 Hz within
+1.10x of an unscraped run). ``--compare windows``: one run per design, scraped during
+every other ``--window`` and silent in between, the scraped windows against the
+silent ones *of the same run*. A task in the daemon's loop snapshots the scheduler's
+HDR counts and counters at every window boundary, so each window has its own
+wake-latency and compute-time histogram, missed frames and overruns. The idle frames
+still have the server listening and the frame path's bus tally counting: its cost
+is printed separately, per frame, against the frame's compute time.
 """
 
 from __future__ import annotations
@@ -41,7 +48,7 @@ import numpy as np
 from loader_rt.config import load_profile
 from loader_rt.runtime.daemon import Daemon, RunOptions
 from loader_rt.runtime.exporter import DaemonCollector, _layout
-from loader_rt.runtime.metrics import BusTally, MetricsAddress, serve_metrics
+from loader_rt.runtime.metrics import DEFAULT_CACHE_S, BusTally, MetricsAddress, serve_metrics
 from loader_rt.runtime.timing import LatencyHistogram
 
 SCRAPER = r"""
@@ -86,6 +93,12 @@ print(len(times), failed, size, ",".join(sorted(why)) or "-",
       " ".join(f"{x:.6f}" for x in times), flush=True)
 """
 
+SILENT = r"""
+import sys
+sys.stdin.readline()  # the same process beside the run, never a request
+print(0, 0, 0, "-", flush=True)
+"""
+
 SETTLE_S = 1.5
 """Windows start after engagement (fade-in) and end before the fade-out."""
 
@@ -109,12 +122,20 @@ def _pct(counts: np.ndarray, value_s: np.ndarray, q: float) -> float:
     return float(value_s[int(np.searchsorted(cum, q * cum[-1]))]) * 1e6
 
 
-def _run(kind: str, seconds: float, scrape_hz: float, window_s: float) -> dict[str, Any]:
+KINDS = ("loop", "loop-uncached", "thread")
+
+
+def _run(kind: str, seconds: float, scrape_hz: float, window_s: float, *,
+         scraped: bool = True) -> dict[str, Any]:
+    """One run; with ``window_s`` the whole span after settling is one window (scraped
+    or not, by ``scraped``), else windows alternate scraped / silent."""
     port = _free_port()
     profile = load_profile("three-axis-1khz")
+    in_loop = kind.startswith("loop")
     options = RunOptions(sim=True, simulated_clock=False, duration_s=seconds, pilot="step:20",
-                         metrics=MetricsAddress("127.0.0.1", port) if kind == "loop" else None,
-                         metrics_instance="bench")
+                         metrics=MetricsAddress("127.0.0.1", port) if in_loop else None,
+                         metrics_name="bench",
+                         metrics_cache_s=0.0 if kind == "loop-uncached" else DEFAULT_CACHE_S)
     daemon = Daemon(profile, options, say=lambda _text: None)
     server = None
     if kind == "thread":
@@ -125,10 +146,11 @@ def _run(kind: str, seconds: float, scrape_hz: float, window_s: float) -> dict[s
         server = serve_metrics(MetricsAddress("127.0.0.1", port), [collector])
     t_start = time.monotonic()
     t0 = t_start + SETTLE_S
-    n_windows = int((seconds - SETTLE_S) // window_s)
+    n_windows = max(1, int((seconds - SETTLE_S) // window_s))
     scraper = subprocess.Popen(
-        [sys.executable, "-c", SCRAPER, "127.0.0.1", str(port), str(scrape_hz), repr(t0),
-         repr(window_s)], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+        [sys.executable, "-c", SCRAPER if scraped else SILENT, "127.0.0.1", str(port),
+         str(scrape_hz), repr(t0), repr(window_s)], stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE, text=True)
     value_s = _layout(LatencyHistogram()._h).value_s
     acc = {w: {"wake": np.zeros(len(value_s), np.int64), "compute": np.zeros(len(value_s),
                                                                              np.int64),
@@ -186,43 +208,89 @@ def _tally_cost_us() -> float:
     return min(timeit.repeat(lambda: tally(0x100, data, 0.0, False), number=n, repeat=5)) / n * 1e6
 
 
-def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--seconds", type=float, default=40.0, help="length of each run")
-    ap.add_argument("--scrape-hz", type=float, default=10.0, help="scrapes per second")
-    ap.add_argument("--window", type=float, default=1.0, help="scraped/silent window, s")
-    ap.add_argument("--kinds", default="loop,thread", help="server designs to run")
-    args = ap.parse_args()
-    kinds = [k for k in args.kinds.split(",") if k]
-    if not (SETTLE_S + 2 * args.window <= args.seconds <= 3600 and 0 < args.scrape_hz <= 100
-            and 0.5 <= args.window <= 60 and set(kinds) <= {"loop", "thread"} and kinds):
-        ap.error("--seconds >= 1.5 + 2 windows (<= 3600), --scrape-hz 0..100, "
-                 "--window 0.5..60, --kinds loop,thread")
-    cols = ("wake_p50", "wake_p99", "wake_p999", "compute_p50", "compute_p99", "compute_p999")
+COLS = ("wake_p50", "wake_p99", "wake_p999", "compute_p50", "compute_p99", "compute_p999")
+
+
+def _row(label: str, row: dict[str, Any]) -> str:
+    return (f"  {label:<22}" + "".join(f"{row[c]:>13.1f}" for c in COLS)
+            + f"{row['missed']:>8}{row['overruns']:>9}")
+
+
+def _scrapes(r: dict[str, Any], seconds: float) -> str:
+    t = r["scrape_s"]
+    if not t:
+        return "no scrape answered"
+    return (f"{len(t)} scrapes ({len(t) / seconds:.0f}/s; {r['failed']} failed: {r['why']}), "
+            f"response median {statistics.median(t) * 1e3:.2f} ms, max {max(t) * 1e3:.2f} ms, "
+            f"{r['bytes']} bytes")
+
+
+def _compare_windows(kinds: list[str], args: argparse.Namespace) -> list[dict[str, Any]]:
     print(f"three-axis-1khz, run --sim --clock real, {args.seconds:g} s per design; scraped "
           f"at {args.scrape_hz:g} Hz from another process in every other {args.window:g} s "
           "window (us)")
-    print(f"  {'':<15}" + "".join(f"{c:>13}" for c in cols) + f"{'missed':>8}{'overruns':>9}")
+    print(f"  {'':<22}" + "".join(f"{c:>13}" for c in COLS) + f"{'missed':>8}{'overruns':>9}")
     results = []
     for kind in kinds:
         r = _run(kind, args.seconds, args.scrape_hz, args.window)
         results.append(r)
         for w, label in (("off", "silent"), ("on", "scraped")):
-            row = r[w]
-            print(f"  {kind + ' ' + label:<15}" + "".join(f"{row[c]:>13.1f}" for c in cols)
-                  + f"{row['missed']:>8}{row['overruns']:>9}")
-        print(f"  {kind + ' ratio':<15}" + "".join(
-            f"{r['on'][c] / r['off'][c]:>13.2f}" for c in cols))
-        t = r["scrape_s"]
-        if t:
-            print(f"  {'':<15}{r['on']['windows']} + {r['off']['windows']} windows, "
-                  f"{r['on']['frames']} + {r['off']['frames']} frames; {len(t)} scrapes "
-                  f"({r['failed']} failed: {r['why']}), response median "
-                  f"{statistics.median(t) * 1e3:.2f} ms, max {max(t) * 1e3:.2f} ms, "
-                  f"{r['bytes']} bytes", flush=True)
+            print(_row(f"{kind} {label}", r[w]))
+        print(f"  {kind + ' ratio':<22}" + "".join(
+            f"{r['on'][c] / r['off'][c]:>13.2f}" for c in COLS))
+        print(f"  {'':<22}{r['on']['windows']} + {r['off']['windows']} windows, "
+              f"{r['on']['frames']} + {r['off']['frames']} frames; "
+              f"{_scrapes(r, args.seconds / 2)}", flush=True)
+    return [r["off"] for r in results]
+
+
+def _compare_runs(kinds: list[str], args: argparse.Namespace) -> list[dict[str, Any]]:
+    span = args.seconds - SETTLE_S - 1.0  # engaged, before the fade-out
+    print(f"three-axis-1khz, run --sim --clock real, {args.seconds:g} s runs ({span:g} s "
+          f"compared after engagement); per design and round an unscraped run and a run "
+          f"scraped at {args.scrape_hz:g} Hz from another process, alternately (us)")
+    print(f"  {'':<22}" + "".join(f"{c:>13}" for c in COLS) + f"{'missed':>8}{'overruns':>9}")
+    ratios: dict[str, list[float]] = {k: [] for k in kinds}
+    idle = []
+    for rnd in range(args.rounds):
+        for kind in kinds:
+            order = (False, True) if rnd % 2 == 0 else (True, False)
+            runs = {scraped: _run(kind, args.seconds, args.scrape_hz, span, scraped=scraped)
+                    for scraped in order}
+            off, on = runs[False]["on"], runs[True]["on"]  # the single window of each run
+            idle.append(off)
+            print(_row(f"{kind} r{rnd + 1} unscraped", off))
+            print(_row(f"{kind} r{rnd + 1} scraped", on))
+            ratio = on["wake_p99"] / off["wake_p99"]
+            ratios[kind].append(ratio)
+            print(f"  {'':<22}wake p99 ratio {ratio:.2f}; {_scrapes(runs[True], span)}",
+                  flush=True)
+    for kind, rs in ratios.items():
+        print(f"  {kind}: wake p99 scraped / unscraped, median of {len(rs)} rounds "
+              f"{statistics.median(rs):.2f} (each: {', '.join(f'{r:.2f}' for r in rs)})")
+    return idle
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--compare", choices=("runs", "windows"), default="runs",
+                    help="scraped runs beside unscraped ones, or windows of one run")
+    ap.add_argument("--seconds", type=float, default=20.0, help="length of each run")
+    ap.add_argument("--rounds", type=int, default=3, help="--compare runs: rounds")
+    ap.add_argument("--scrape-hz", type=float, default=100.0, help="scrapes per second")
+    ap.add_argument("--window", type=float, default=1.0, help="scraped/silent window, s")
+    ap.add_argument("--kinds", default="loop,loop-uncached", help="server designs to run")
+    args = ap.parse_args()
+    kinds = [k for k in args.kinds.split(",") if k]
+    if not (SETTLE_S + 2 * args.window + 1 <= args.seconds <= 3600
+            and 0 < args.scrape_hz <= 200 and 0.5 <= args.window <= 60
+            and 1 <= args.rounds <= 20 and set(kinds) <= set(KINDS) and kinds):
+        ap.error("--seconds >= 2.5 + 2 windows (<= 3600), --scrape-hz 0..200, --window "
+                 f"0.5..60, --rounds 1..20, --kinds of {','.join(KINDS)}")
+    idle = (_compare_runs if args.compare == "runs" else _compare_windows)(kinds, args)
     cost = _tally_cost_us()
     per_frame = 11  # a three-axis gradient frame: ~8 frames sent, 3 received
-    compute = statistics.median(r["off"]["compute_p50"] for r in results)
+    compute = statistics.median(r["compute_p50"] for r in idle)
     print(f"  bus tally on the frame path: {cost:.3f} us per frame sent or received, "
           f"~{cost * per_frame:.1f} us per frame = {cost * per_frame / compute * 100:.2f} % of "
           f"the frame's p50 compute time ({compute:.0f} us)")

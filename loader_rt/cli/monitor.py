@@ -253,10 +253,10 @@ def run(args: argparse.Namespace, *, stdout: TextIO | None = None) -> int:
             from loader_rt.monitor.metrics import MonitorCollector
             from loader_rt.runtime.metrics import serve_metrics
 
-            inst = metrics["metrics_instance"]
+            name = metrics["metrics_name"]
             server = serve_metrics(metrics["metrics"],
-                                   [MonitorCollector(analyzer, inst, _ANALYZER_LOCK)],
-                                   instance=inst)
+                                   [MonitorCollector(analyzer, name, _ANALYZER_LOCK)],
+                                   name=name, cache_s=metrics["metrics_cache_s"])
             print(f"loader-rt monitor: metrics on {server.url}", file=sys.stderr, flush=True)
         try:
             lost = _run_live(args, analyzer, bus, out,

@@ -166,13 +166,14 @@ async def _serve_metrics(metrics: dict[str, Any], profile: Profile,
         bus = live.get("bus")
         return int(bus.send_failures) if bus is not None else 0
 
-    collector = PlantCollector(metrics["metrics_instance"], loader=lambda: live.get("loader"),
+    collector = PlantCollector(metrics["metrics_name"], loader=lambda: live.get("loader"),
                                stats=stats, send_failures=send_failures,
                                bitrate_bps=profile.bus.bitrate)
     period_s = profile.loader.sample_period_s  # scrapes render right after samples
     server = await serve_metrics_loop(metrics["metrics"], [collector],
                                       pace=FramePace(stats, period_s),
-                                      instance=metrics["metrics_instance"])
+                                      name=metrics["metrics_name"],
+                                      cache_s=metrics["metrics_cache_s"])
     print(f"loader-rt plant: metrics on {server.url}", file=sys.stderr, flush=True)
     return server
 

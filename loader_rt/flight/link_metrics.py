@@ -38,12 +38,13 @@ WIRE_REJECTS = ("short", "oversize", "version", "nonfinite", "malformed", "forei
 STATES = tuple(s.value for s in LinkState)
 
 
-def link_families(instance: str, model: FlightModel | None) -> Iterator[Metric]:
-    """The families of ``model`` (an embedded model: only the flight gauges)."""
+def link_families(name: str, model: FlightModel | None, *, label: str) -> Iterator[Metric]:
+    """The families of ``model`` (an embedded model: only the flight gauges), each series
+    labelled ``label=name`` (the exporter's ``loader`` label)."""
     from loader_rt.flight.udp import UdpFlightModel  # a link exists only when one is open
 
-    lab = ["instance"]
-    row = [instance]
+    lab = [label]
+    row = [name]
     state = StateSetMetricFamily("loader_rt_flight_link_state", "State of the simulator "
                                  "link (one series per state, 1 for the current one).",
                                  labels=lab)
@@ -51,7 +52,7 @@ def link_families(instance: str, model: FlightModel | None) -> Iterator[Metric]:
                                   "packets from the simulator.", labels=lab)
     rejects = CounterMetricFamily("loader_rt_flight_link_rejects", "Simulator datagrams not "
                                   "used, by kind (wire format or plausibility).",
-                                  labels=["instance", "kind"])
+                                  labels=[label, "kind"])
     age = GaugeMetricFamily("loader_rt_flight_link_age", "Age of the newest good packet.",
                             labels=lab, unit="seconds")
     fades = CounterMetricFamily("loader_rt_flight_link_fades", "Fades to the static feel "
@@ -60,7 +61,7 @@ def link_families(instance: str, model: FlightModel | None) -> Iterator[Metric]:
                                    "accepted (a new self-consistent stream).", labels=lab)
     controls = CounterMetricFamily("loader_rt_flight_link_controls", "Controls packets to "
                                    "the simulator by result (sent, dropped, failed).",
-                                   labels=["instance", "result"])
+                                   labels=[label, "result"])
     blend = GaugeMetricFamily("loader_rt_flight_feel_blend", "Share of the flight-driven feel "
                               "applied (1: flight, 0: the static feel).", labels=lab)
     n_z = GaugeMetricFamily("loader_rt_flight_n_z", "Normal load factor the feel uses [g].",
@@ -78,12 +79,12 @@ def link_families(instance: str, model: FlightModel | None) -> Iterator[Metric]:
         state.add_metric(row, {v: v == current for v in STATES})
         packets.add_metric(row, c["packets"])
         for kind in (*WIRE_REJECTS, *(v.value for v in REJECTS)):
-            rejects.add_metric([instance, kind], c.get(kind, 0))
+            rejects.add_metric([name, kind], c.get(kind, 0))
         a = model.age_s()
         age.add_metric(row, a if a is not None else math.nan)
         fades.add_metric(row, c["fades"])
         restarts.add_metric(row, c["restarts"])
         for result, key in (("sent", "sent"), ("dropped", "send_dropped"),
                             ("failed", "send_errors")):
-            controls.add_metric([instance, result], c[key])
+            controls.add_metric([name, result], c[key])
     yield from (state, packets, rejects, age, fades, restarts, controls, blend, n_z, q)

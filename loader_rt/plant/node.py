@@ -84,13 +84,17 @@ from loader_rt.plant.lean import sample_lean
 from loader_rt.plant.sensor import ReportHook
 from loader_rt.plant.supervisor import AxisSupervisor, Command
 
-__all__ = ["E2E_KINDS", "AxisReport", "SampleObserver", "VirtualLoader"]
+__all__ = ["E2E_KINDS", "RX_ERROR_KINDS", "AxisReport", "SampleObserver", "VirtualLoader"]
 
 SampleObserver = Callable[[Axis, float, float, float], None]
 """``(axis, now_s, position_m, force_n)`` of every sample (unquantised plant values)."""
 
 E2E_KINDS = E2E_FAILURE_KINDS
 """Frame-error kinds that count as E2E failures for the watchdog."""
+
+RX_ERROR_KINDS = ("foreign", "syncing", "error_frame", "remote_frame")
+"""Keys of :attr:`VirtualLoader.rx_errors` besides the codec's ``REJECT_KINDS`` (the
+metrics export each from zero)."""
 
 def loader_e2e(loader: LoaderConfig) -> P01Config:
     """The loader's E2E P01 receivers.

@@ -92,8 +92,10 @@ class RunOptions:
     """Simulation: python-can interface of the in-process bus (``virtual`` also works)."""
     metrics: MetricsAddress | None = None
     """Serve Prometheus metrics here for the whole run (``loader_rt.runtime.metrics``)."""
-    metrics_instance: str = ""
-    """The metrics' ``instance`` label (empty: the profile's name)."""
+    metrics_name: str = ""
+    """The metrics' ``loader`` label (empty: the profile's name)."""
+    metrics_cache_s: float = 1.0
+    """The exposition is rendered at most this often (``--metrics-cache-ms``)."""
 
 
 def _ticker(options: RunOptions) -> Ticker:
@@ -253,19 +255,20 @@ class Daemon:
         from loader_rt.runtime.metrics import FramePace, serve_metrics_loop
 
         profile = self.profile
-        instance = self.options.metrics_instance or profile.name
+        name = self.options.metrics_name or profile.name
         collector = DaemonCollector(
-            instance,
+            name,
             loop=lambda: self.loop,
             stats=lambda: self.scheduler.stats if self.scheduler is not None else None,
             log=lambda: self._writer, tally=self._tally, flight=lambda: self.flight,
-            bitrate_bps=profile.bus.bitrate,
+            bitrate_bps=profile.bus.bitrate, load_limit=profile.bus.load_limit,
             info={"profile": profile.name,
                   "clock": "simulated" if self.options.simulated_clock else "real"})
         pace = None if self.options.simulated_clock else FramePace(  # right after frames
             lambda: self.scheduler.stats if self.scheduler is not None else None,
             profile.period_s)
-        server = await serve_metrics_loop(address, [collector], pace=pace, instance=instance)
+        server = await serve_metrics_loop(address, [collector], pace=pace, name=name,
+                                          cache_s=self.options.metrics_cache_s)
         self.say(f"metrics on {server.url}")
         return server
 

@@ -29,6 +29,16 @@ see half-done there:
 Figures of different families may come from different frames (a scrape spans a
 few frames); each family is consistent in itself.
 
+Labels
+------
+Every series names its exporter with :data:`LABEL` (``loader``: the ``--config``
+file's name, i.e. the systemd instance, or ``--metrics-name``), never ``instance`` or
+``job``: those belong to the scraper, which sets them from the target, so ``up``
+joins every series and a daemon that is down shows as ``up == 0`` beside its own
+series. Every counter family has a series from the first scrape, at zero, for each
+of its known label values (rejected frames by kind ...), so a rate is never "No data".
+Bus time is counted in bytes on the wire (bits / 8: Prometheus' base unit).
+
 Histograms
 ----------
 The frame wake latency and compute time are Prometheus histograms (type
@@ -58,10 +68,13 @@ from prometheus_client.core import (
 from prometheus_client.registry import Collector
 from prometheus_client.utils import floatToGoString
 
-from loader_rt.codec import frame_bits
+from loader_rt.codec import REJECT_KINDS, frame_bits
 from loader_rt.feel.supervision import Phase
 from loader_rt.flight.link_metrics import link_families
 from loader_rt.messages import LoaderState
+from loader_rt.plant.node import RX_ERROR_KINDS as NODE_RX_ERROR_KINDS
+from loader_rt.runtime.loop import RX_ERROR_KINDS as LOOP_RX_ERROR_KINDS
+from loader_rt.runtime.loop import RX_UNUSED_KINDS
 from loader_rt.runtime.metrics import BusTally
 from loader_rt.runtime.timing import FrameStats, LatencyHistogram
 
@@ -81,6 +94,15 @@ BUCKETS_S: tuple[float, ...] = (
 
 _LE = tuple(floatToGoString(le) for le in BUCKETS_S)  # type: ignore[no-untyped-call]
 """The ``le`` label values, formatted as prometheus-client formats its own."""
+
+LABEL = "loader"
+"""The label naming the exporting process in every series (see the module docstring)."""
+
+RUN_RX_ERROR_KINDS = (*REJECT_KINDS, *LOOP_RX_ERROR_KINDS)
+"""Every kind of ``loader_rt_rx_errors_total``: the codec's and the frame loop's."""
+
+PLANT_RX_ERROR_KINDS = (*REJECT_KINDS, *NODE_RX_ERROR_KINDS)
+"""Every kind of ``loader_rt_plant_rx_errors_total``."""
 
 PHASES = tuple(p.value for p in Phase)
 """The phase state set: one series per value of :class:`~loader_rt.feel.supervision.Phase`."""
@@ -155,6 +177,14 @@ def latency_family(name: str, doc: str, labels: Sequence[str],
     return fam
 
 
+def by_kind(name: str, counts: dict[str, int], known: Sequence[str]
+            ) -> list[tuple[Sequence[str], float]]:
+    """Rows ``([name, kind], count)`` for every known kind (0 if not seen yet) and any
+    other kind seen, in a stable order."""
+    merged = {**dict.fromkeys(known, 0), **counts}
+    return [([name, k], float(v)) for k, v in sorted(merged.items())]
+
+
 def counter(name: str, doc: str, labels: Sequence[str],
             rows: Sequence[tuple[Sequence[str], float]]) -> CounterMetricFamily:
     fam = CounterMetricFamily(name, doc, labels=list(labels))
@@ -171,9 +201,9 @@ def gauge(name: str, doc: str, labels: Sequence[str],
     return fam
 
 
-def frame_families(prefix: str, instance: str, stats: FrameStats) -> Iterator[Metric]:
+def frame_families(prefix: str, name: str, stats: FrameStats) -> Iterator[Metric]:
     """The scheduler's counters and histograms (``run``, ``plant``, and the monitor's own)."""
-    lab, row = ["instance"], [instance]
+    lab, row = [LABEL], [name]
     yield counter(f"{prefix}_frames", "Frames run on the fixed-period grid.", lab,
                   [(row, stats.frames)])
     yield counter(f"{prefix}_frame_overruns", "Frames whose work ran past the next deadline.",
@@ -191,32 +221,46 @@ def frame_families(prefix: str, instance: str, stats: FrameStats) -> Iterator[Me
                 [(row, stats.last_compute_s)], unit="seconds")
 
 
-def bus_families(prefix: str, instance: str, tally: BusTally,
+def wire_bytes(counts: Sequence[int], *, worst_case: bool = False) -> float:
+    """Bus time of classic frames counted by DLC (``counts[dlc]``), in bytes on the wire
+    (:func:`loader_rt.codec.frame_bits` / 8: a fraction of a byte is kept)."""
+    return sum(n * frame_bits(dlc, worst_case=worst_case)
+               for dlc, n in enumerate(counts[:9])) / 8.0
+
+
+def bus_families(prefix: str, name: str, tally: BusTally,
                  bitrate_bps: float) -> Iterator[Metric]:
-    """Frames and bits sent and received (``rate()`` of these is the bus load)."""
-    lab = ["instance", "direction"]
+    """Frames and their bus time sent and received (``rate()`` of the bytes over the
+    capacity is the bus load)."""
+    lab = [LABEL, "direction"]
     frames: list[tuple[Sequence[str], float]] = []
-    bits: list[tuple[Sequence[str], float]] = []
+    wire: list[tuple[Sequence[str], float]] = []
     worst: list[tuple[Sequence[str], float]] = []
     for direction, counts in (("rx", list(tally.rx)), ("tx", list(tally.tx))):
-        row = [instance, direction]
+        row = [name, direction]
         frames.append((row, sum(counts)))
-        bits.append((row, sum(n * frame_bits(dlc) for dlc, n in enumerate(counts[:9]))))
-        worst.append((row, sum(n * frame_bits(dlc, worst_case=True)
-                               for dlc, n in enumerate(counts[:9]))))
+        wire.append((row, wire_bytes(counts)))
+        worst.append((row, wire_bytes(counts, worst_case=True)))
     yield counter(f"{prefix}_bus_frames", "CAN frames this process sent (tx) and received (rx).",
                   lab, frames)
-    yield counter(f"{prefix}_bus_bits", "Bus bits of those frames without stuff bits "
-                  "(loader_rt.codec.frame_bits: 47 + 8 DLC per classic frame).", lab, bits)
-    yield counter(f"{prefix}_bus_bits_worst_case", "Bus bits of those frames with the "
-                  "worst-case stuff bits.", lab, worst)
-    yield gauge(f"{prefix}_bus_bitrate", "Nominal bit rate of the bus (load = rate(bits) / this).",
-                ["instance"], [([instance], bitrate_bps)], unit="bits_per_second")
+    yield counter(f"{prefix}_bus_wire_bytes", "Bus time of those frames in bytes on the wire, "
+                  "without stuff bits (loader_rt.codec.frame_bits / 8: 47 + 8 DLC bits per "
+                  "classic frame).", lab, wire)
+    yield counter(f"{prefix}_bus_wire_bytes_worst_case", "Bus time of those frames in bytes "
+                  "with the worst-case stuff bits.", lab, worst)
+    yield capacity_family(prefix, name, bitrate_bps)
+
+
+def capacity_family(prefix: str, name: str, bitrate_bps: float) -> Metric:
+    """The bus's nominal bit rate in bytes per second (load = rate(wire bytes) / this)."""
+    return gauge(f"{prefix}_bus_capacity", "Nominal bit rate of the bus / 8 (bus load = "
+                 "rate(..._bus_wire_bytes_total) / this).", [LABEL],
+                 [([name], bitrate_bps / 8.0)], unit="bytes_per_second")
 
 
 def _phase_family(name: str, rows: Sequence[tuple[Sequence[str], str]]) -> StateSetMetricFamily:
     fam = StateSetMetricFamily(name, "Supervision phase of the axis (one series per phase, "
-                               "1 for the current one).", labels=["instance", "axis"])
+                               "1 for the current one).", labels=[LABEL, "axis"])
     for values, phase in rows:
         fam.add_metric(list(values), {p: p == phase for p in PHASES})
     return fam
@@ -230,8 +274,8 @@ class DaemonCollector(Collector):
 
     Parameters
     ----------
-    instance
-        The ``instance`` label (the configuration's name or ``--metrics-instance``).
+    name
+        The :data:`LABEL` value (the configuration's name or ``--metrics-name``).
     loop, stats, log
         Return the live :class:`~loader_rt.runtime.loop.FeelLoop`, the scheduler's
         :class:`FrameStats` and the log writer (each None until it exists).
@@ -239,62 +283,72 @@ class DaemonCollector(Collector):
         The frame-path :class:`BusTally` of the frames sent and received.
     bitrate_bps
         The bus's nominal bit rate.
+    load_limit
+        The configured bus budget (``bus.load_limit``, worst-case load, 0..1).
     info
-        Constant labels of the ``loader_rt_build`` info metric (profile, clock ...).
+        Constant labels of the ``loader_rt_run_info`` metric (profile, clock ...).
     flight
         Returns the flight model (None: none, or not open yet): its link's families
         (``loader_rt.flight.link_metrics``).
     """
 
-    def __init__(self, instance: str, *, loop: Callable[[], FeelLoop | None],
+    def __init__(self, name: str, *, loop: Callable[[], FeelLoop | None],
                  stats: Callable[[], FrameStats | None], log: Callable[[], LogWriter | None],
-                 tally: BusTally, bitrate_bps: float, info: dict[str, str] | None = None,
+                 tally: BusTally, bitrate_bps: float, load_limit: float = 0.8,
+                 info: dict[str, str] | None = None,
                  flight: Callable[[], FlightModel | None] | None = None) -> None:
-        self.instance = instance
+        self.name = name
         self._loop, self._stats, self._log = loop, stats, log
         self._flight = flight
         self.tally = tally
         self.bitrate_bps = float(bitrate_bps)
+        self.load_limit = float(load_limit)
         self.info = dict(info or {})
+        self._idle = FrameStats()  # the zeros served before the frames start
         prepare(LatencyHistogram())
 
     def collect(self) -> Iterator[Metric]:
-        inst = self.instance
+        name = self.name
         loop, stats = self._loop(), self._stats()
         info = dict(self.info)
         if loop is not None:
             info["mode"] = loop.feel_mode
-        fam = InfoMetricFamily("loader_rt_run", "The daemon's configuration.",
-                               labels=["instance"])
-        fam.add_metric([inst], info)
+        fam = InfoMetricFamily("loader_rt_run", "The daemon's configuration.", labels=[LABEL])
+        fam.add_metric([name], info)
         yield fam
-        if stats is not None:
-            yield from frame_families("loader_rt", inst, stats)
-        if loop is not None:
-            yield from self._loop_families(inst, loop)
-        yield from bus_families("loader_rt", inst, self.tally, self.bitrate_bps)
-        yield from self._log_families(inst, self._log())
-        yield from link_families(inst, self._flight() if self._flight is not None else None)
+        yield from frame_families("loader_rt", name, stats if stats is not None else self._idle)
+        yield from self._loop_families(name, loop)
+        yield from bus_families("loader_rt", name, self.tally, self.bitrate_bps)
+        yield gauge("loader_rt_bus_load_limit", "The bus budget: worst-case load refused above "
+                    "this at start-up (bus.load_limit; the bus-load alert's threshold).",
+                    [LABEL], [([name], self.load_limit)], unit="ratio")
+        yield from self._log_families(name, self._log())
+        yield from link_families(name, self._flight() if self._flight is not None else None,
+                                 label=LABEL)
 
-    def _loop_families(self, inst: str, loop: FeelLoop) -> Iterator[Metric]:
-        lab = ["instance"]
-        errors, unused = dict(loop.rx_errors), dict(loop.rx_info)  # one C call each
+    def _loop_families(self, name: str, loop: FeelLoop | None) -> Iterator[Metric]:
+        lab = [LABEL]
+        errors: dict[str, int] = {}
+        unused: dict[str, int] = {}
+        if loop is not None:
+            errors, unused = dict(loop.rx_errors), dict(loop.rx_info)  # one C call each
         yield counter("loader_rt_rx_errors", "Rejected received frames by kind (E2E crc/"
                       "sequence/..., foreign, stale, flood_deferred, error_frame ...).",
-                      ["instance", "kind"], [([inst, k], v) for k, v in sorted(errors.items())])
+                      [LABEL, "kind"], by_kind(name, errors, RUN_RX_ERROR_KINDS))
         yield counter("loader_rt_rx_unused", "Valid frames not used, by kind (syncing, "
-                      "superseded).", ["instance", "kind"],
-                      [([inst, k], v) for k, v in sorted(unused.items())])
+                      "superseded).", [LABEL, "kind"], by_kind(name, unused, RX_UNUSED_KINDS))
         yield counter("loader_rt_tx_failures", "Frames the bus refused to send.", lab,
-                      [([inst], getattr(loop, "tx_failures", 0))])
+                      [([name], getattr(loop, "tx_failures", 0))])
         yield counter("loader_rt_events_dropped", "Events dropped from the bounded event log.",
-                      lab, [([inst], loop.events.dropped)])
+                      lab, [([name], loop.events.dropped if loop is not None else 0)])
+        if loop is None:
+            return
         axes = list(loop.axes.values())  # built once, never resized
-        ax_lab = ["instance", "axis"]
+        ax_lab = [LABEL, "axis"]
         phases, attempts, gain, force, position = [], [], [], [], []
         foreign, stale, superseded = [], [], []
         for rt in axes:
-            row = [inst, rt.axis.label]
+            row = [name, rt.axis.label]
             sup, state = rt.sup, rt.state  # immutable, replaced whole by the frame path
             phases.append((row, sup.phase.value))
             attempts.append((row, float(sup.attempts)))
@@ -322,16 +376,15 @@ class DaemonCollector(Collector):
                       "newer one in the same frame.", ax_lab, superseded)
 
     @staticmethod
-    def _log_families(inst: str, writer: LogWriter | None) -> Iterator[Metric]:
-        lab = [([inst], 1.0 if writer is not None else 0.0)]
-        yield gauge("loader_rt_log_enabled", "1 when frames are logged (--log).", ["instance"],
-                    lab)
+    def _log_families(name: str, writer: LogWriter | None) -> Iterator[Metric]:
+        lab = [([name], 1.0 if writer is not None else 0.0)]
+        yield gauge("loader_rt_log_enabled", "1 when frames are logged (--log).", [LABEL], lab)
         failed = writer is not None and writer.failed is not None
         yield gauge("loader_rt_log_failed", "1 once the log could not be written (disk "
-                    "full, I/O error).", ["instance"], [([inst], 1.0 if failed else 0.0)])
+                    "full, I/O error).", [LABEL], [([name], 1.0 if failed else 0.0)])
         written = writer.frames_written if writer is not None else 0
         yield counter("loader_rt_log_frames_written", "Frames handed to the log writer.",
-                      ["instance"], [([inst], written)])
+                      [LABEL], [([name], written)])
 
 
 # ------------------------------------------------------------------ the plant
@@ -342,50 +395,60 @@ class PlantCollector(Collector):
 
     ``loader`` and ``stats`` return the live :class:`~loader_rt.plant.node.VirtualLoader`
     and its scheduler's :class:`FrameStats` (None until they exist: the server starts
-    before the bus is opened); ``send_failures`` the bus's dropped sends
-    (``ContainedBus.send_failures``).
+    before the bus is opened: the counters are then at zero); ``send_failures`` the
+    bus's dropped sends (``ContainedBus.send_failures``).
     """
 
-    def __init__(self, instance: str, *, loader: Callable[[], VirtualLoader | None],
+    def __init__(self, name: str, *, loader: Callable[[], VirtualLoader | None],
                  stats: Callable[[], FrameStats | None],
                  send_failures: Callable[[], int] = lambda: 0,
                  bitrate_bps: float = 0.0) -> None:
-        self.instance = instance
+        self.name = name
         self._loader, self._stats = loader, stats
         self._send_failures = send_failures
         self.bitrate_bps = float(bitrate_bps)
+        self._idle = FrameStats()  # the zeros served before the frames start
         prepare(LatencyHistogram())
 
     def collect(self) -> Iterator[Metric]:
-        inst, ld, stats = self.instance, self._loader(), self._stats()
-        lab, row = ["instance"], [inst]
-        yield gauge("loader_rt_plant_bus_bitrate", "Nominal bit rate of the bus.", lab,
-                    [(row, self.bitrate_bps)], unit="bits_per_second")
-        if stats is not None:
-            yield from frame_families("loader_rt_plant", inst, stats)
-        if ld is None:
-            return
-        dlc = next(m.length for m in ld.codec.messages() if m.message_type is LoaderState)
-        yield counter("loader_rt_plant_samples", "Loader samples run.", lab, [(row, ld.samples)])
+        name, ld, stats = self.name, self._loader(), self._stats()
+        lab, row = [LABEL], [name]
+        # the loader's counters read together, before the first family is handed out (a
+        # render spans frames): samples and frames sent agree with each other
+        samples = rx_commands = rx_frames = tx_frames = foreign = 0
+        errors: dict[str, int] = {}
+        tx_bytes = 0.0
+        if ld is not None:
+            dlc = next(m.length for m in ld.codec.messages() if m.message_type is LoaderState)
+            samples, rx_commands, foreign = ld.samples, ld.rx_commands, ld.foreign_frames
+            rx_frames, tx_frames = ld.rx_frames, ld.tx_frames
+            tx_bytes = tx_frames * frame_bits(dlc) / 8.0
+            errors = dict(ld.rx_errors)  # one C call (see the module docstring)
+        yield capacity_family("loader_rt_plant", name, self.bitrate_bps)
+        yield from frame_families("loader_rt_plant", name,
+                                  stats if stats is not None else self._idle)
+        yield counter("loader_rt_plant_samples", "Loader samples run.", lab, [(row, samples)])
         yield counter("loader_rt_plant_rx_commands", "Command frames accepted.", lab,
-                      [(row, ld.rx_commands)])
+                      [(row, rx_commands)])
         yield counter("loader_rt_plant_bus_frames", "CAN frames sent (tx: LoaderState) and "
-                      "received (rx: data frames).", ["instance", "direction"],
-                      [([inst, "rx"], ld.rx_frames), ([inst, "tx"], ld.tx_frames)])
-        yield counter("loader_rt_plant_bus_bits_tx", "Bus bits of the LoaderState frames sent "
-                      "(no stuff bits).", lab, [(row, ld.tx_frames * frame_bits(dlc))])
+                      "received (rx: data frames).", [LABEL, "direction"],
+                      [([name, "rx"], rx_frames), ([name, "tx"], tx_frames)])
+        yield counter("loader_rt_plant_bus_wire_bytes", "Bus time of the LoaderState frames "
+                      "sent, in bytes on the wire (no stuff bits; frame_bits / 8).",
+                      [LABEL, "direction"], [([name, "tx"], tx_bytes)])
         yield counter("loader_rt_plant_foreign_frames", "Frames from a second sender.", lab,
-                      [(row, ld.foreign_frames)])
+                      [(row, foreign)])
         yield counter("loader_rt_plant_tx_failures", "Frames the bus refused to send.", lab,
                       [(row, self._send_failures())])
-        errors = dict(ld.rx_errors)  # one C call (see the module docstring)
         yield counter("loader_rt_plant_rx_errors", "Rejected frames by kind.",
-                      ["instance", "kind"], [([inst, k], v) for k, v in sorted(errors.items())])
-        ax_lab = ["instance", "axis"]
+                      [LABEL, "kind"], by_kind(name, errors, PLANT_RX_ERROR_KINDS))
+        if ld is None:
+            return
+        ax_lab = [LABEL, "axis"]
         engaged, latched, fault, force, position = [], [], [], [], []
         for axis in ld.axes:
             r = ld.axis_state(axis)
-            arow = [inst, axis.label]
+            arow = [name, axis.label]
             engaged.append((arow, float(r.engaged)))
             latched.append((arow, float(r.watchdog_latched)))
             fault.append((arow, float(r.fault)))
@@ -403,6 +466,7 @@ class PlantCollector(Collector):
                     position, unit="meters")
 
 
-__all__ = ["BUCKETS_S", "PHASES", "DaemonCollector", "PlantCollector", "bus_families",
+__all__ = ["BUCKETS_S", "LABEL", "PHASES", "PLANT_RX_ERROR_KINDS", "RUN_RX_ERROR_KINDS",
+           "DaemonCollector", "PlantCollector", "bus_families", "by_kind", "capacity_family",
            "counter", "frame_families", "gauge", "histogram_buckets", "latency_family",
-           "prepare"]
+           "prepare", "wire_bytes"]

@@ -112,6 +112,15 @@ class LoopEventKind(enum.Enum):
     LAW_SWITCH = "force law switch"
 
 
+RX_ERROR_KINDS = ("foreign", "stale", "flood_deferred", "error_frame", "remote_frame",
+                  "recv_failed")
+"""Keys of :attr:`FeelLoop.rx_errors` besides the codec's ``REJECT_KINDS`` (the metrics
+export each from zero)."""
+
+RX_UNUSED_KINDS = ("syncing", "superseded")
+"""Keys of :attr:`FeelLoop.rx_info`: valid frames not used."""
+
+
 @dataclass(frozen=True, slots=True)
 class LoopEvent:
     """One event, stamped with the loop's clock (typed; text is for the view)."""
@@ -928,4 +937,5 @@ def _word(axis: Any, profile: Profile) -> StateWord:
                      frame_period_s=profile.period_s)
 
 
-__all__ = ["AxisRuntime", "EventLog", "FeelLoop", "LoopEvent", "LoopEventKind", "Phase", "Trace"]
+__all__ = ["RX_ERROR_KINDS", "RX_UNUSED_KINDS", "AxisRuntime", "EventLog", "FeelLoop", "LoopEvent",
+           "LoopEventKind", "Phase", "Trace"]

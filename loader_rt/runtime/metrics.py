@@ -20,13 +20,20 @@ client formats ~250 samples), and both places it could run delay a frame:
 - the frame loop's own *asyncio loop* (what ``run`` and ``plant`` use,
   :func:`serve_metrics_loop`) renders in bursts that start right after a frame
   ends (:class:`FramePace`) and take only the metric families whose measured cost
-  fits before the next deadline (at most 0.5 T), so a frame's wake does not wait for a scrape; the live objects
-  are read in the loop's own thread, so no read races the frame path.
+  fits before the next deadline (at most 0.5 T), so a frame's wake does not wait
+  for a scrape; the live objects are read in the loop's own thread, so no read
+  races the frame path.
 
-``tools/bench_metrics.py`` runs both against a run without metrics in the same
-process, scraped at 10 Hz from another process, and prints the ratios (README,
-measured figures). The thread server (:func:`serve_metrics`) remains for a
-process without a frame loop of its own (the monitor).
+Either way the exposition is *rendered at most once every* ``--metrics-cache-ms``
+(default 1 s) and every scrape in between is answered from the cached bytes: the
+scrape rate no longer sets the render rate. ``run`` and ``plant`` serve their sockets
+from a thread of their own that never renders (:mod:`loader_rt.runtime.metrics_http`:
+a 100 Hz scraper costs the frame loop one render a second and nothing per request).
+
+``tools/bench_metrics.py`` runs the daemon scraped at 100 Hz beside runs without a
+scraper and prints the ratios (README, measured figures). The thread server
+(:func:`serve_metrics`) remains for a process without a frame loop of its own (the
+monitor).
 
 prometheus-client is imported only when a server starts (it costs ~80 ms of
 start-up; ``run`` without ``--metrics`` does not pay it).
@@ -37,7 +44,9 @@ from __future__ import annotations
 import argparse
 import asyncio
 import errno
+import math
 import re
+import threading
 import time
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass
@@ -45,15 +54,20 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from loader_rt.errors import ConfigError
+from loader_rt.runtime.metrics_http import Answer, HttpThread, listen
 
 if TYPE_CHECKING:
-    import threading
-
     from loader_rt.runtime.timing import FrameStats
 
 DEFAULT_HOST = "127.0.0.1"
 """Bound to loopback unless an address is given: metrics name the loaders, their
 phases and the bus traffic of a facility; opening them is a deliberate choice."""
+
+DEFAULT_CACHE_S = 1.0
+"""An exposition is rendered at most this often (``--metrics-cache-ms``): a scraper at
+any rate then costs one render per second (Prometheus at the example's 5 s interval
+still gets a fresh one at every scrape)."""
+MAX_CACHE_S = 60.0
 
 _HOST_RE = re.compile(r"^[A-Za-z0-9.\-:]+$")
 
@@ -102,36 +116,47 @@ def parse_metrics_address(text: str, *, flag: str = "--metrics") -> MetricsAddre
 
 
 def add_metrics_arguments(parser: argparse.ArgumentParser) -> None:
-    """``--metrics`` and ``--metrics-instance`` (``run``, ``plant``; the monitor too), as
-    :func:`loader_rt.bus.add_bus_arguments` adds the bus arguments to every command."""
+    """``--metrics``, ``--metrics-name`` and ``--metrics-cache-ms`` (``run``, ``plant``, the
+    monitor), as :func:`loader_rt.bus.add_bus_arguments` adds the bus arguments."""
     m = parser.add_argument_group("Prometheus metrics")
     m.add_argument("--metrics", default=None, metavar="ADDR:PORT",
                    help="serve Prometheus metrics at http://ADDR:PORT/metrics (':PORT' or "
                         "'PORT': 127.0.0.1; port 0: a free one, announced on stderr)")
-    m.add_argument("--metrics-instance", default=None, metavar="NAME",
-                   help="the metrics' instance label (default: the --config file's name, "
-                        "else the profile's)")
+    m.add_argument("--metrics-name", "--metrics-instance", dest="metrics_name", default=None,
+                   metavar="NAME",
+                   help="the metrics' loader label (default: the --config file's name, "
+                        "else the profile's; instance and job are the scraper's)")
+    m.add_argument("--metrics-cache-ms", type=float, default=None, metavar="MS",
+                   help=f"render the exposition at most once per MS, scrapes in between get "
+                        f"the cached one (default {DEFAULT_CACHE_S * 1e3:g}; 0: every scrape)")
 
 
-def metrics_options(args: argparse.Namespace, default_instance: str) -> dict[str, Any]:
-    """``{"metrics": MetricsAddress, "metrics_instance": str}`` from the parsed arguments
-    (empty without ``--metrics``), every value checked (one-line ``ConfigError``).
+def metrics_options(args: argparse.Namespace, default_name: str) -> dict[str, Any]:
+    """``{"metrics": MetricsAddress, "metrics_name": str, "metrics_cache_s": float}`` from
+    the parsed arguments (empty without ``--metrics``), every value checked (one-line
+    ``ConfigError``).
 
-    The instance defaults to the ``--config`` file's stem (the systemd instance name
-    of ``loader-rt@NAME``, unique per unit), else ``default_instance``.
+    The name defaults to the ``--config`` file's stem (the systemd instance name
+    of ``loader-rt@NAME``, unique per unit), else ``default_name``.
     """
-    given = getattr(args, "metrics_instance", None)
+    given = getattr(args, "metrics_name", None)
+    cache_ms = getattr(args, "metrics_cache_ms", None)
     if getattr(args, "metrics", None) is None:
-        if given is not None:
-            raise ConfigError("--metrics-instance names the metrics: it needs --metrics")
+        if given is not None or cache_ms is not None:
+            raise ConfigError("--metrics-name and --metrics-cache-ms shape the metrics: "
+                              "they need --metrics")
         return {}
     config = getattr(args, "config", None)
-    instance = given if given is not None else (
-        Path(config).stem if config else default_instance)
-    if not instance.strip() or len(instance) > 200 or not instance.isprintable():
-        raise ConfigError("--metrics-instance must be a printable name of 1..200 characters, "
-                          f"got {instance!r}")
-    return {"metrics": parse_metrics_address(args.metrics), "metrics_instance": instance}
+    name = given if given is not None else (Path(config).stem if config else default_name)
+    if not name.strip() or len(name) > 200 or not name.isprintable():
+        raise ConfigError("--metrics-name must be a printable name of 1..200 characters, "
+                          f"got {name!r}")
+    cache_s = DEFAULT_CACHE_S if cache_ms is None else cache_ms / 1e3
+    if not (math.isfinite(cache_s) and 0 <= cache_s <= MAX_CACHE_S):
+        raise ConfigError(f"--metrics-cache-ms must be 0..{MAX_CACHE_S * 1e3:g}, got "
+                          f"{cache_ms!r}")
+    return {"metrics": parse_metrics_address(args.metrics), "metrics_name": name,
+            "metrics_cache_s": cache_s}
 
 
 class BusTally:
@@ -179,14 +204,39 @@ class MetricsServer:
         self._thread.join(timeout=5.0)
 
 
+class CachedCollectors:
+    """``collectors`` read at most once every ``cache_s`` (thread-safe): what a scrape of
+    the thread server gets in between is the families of the last read."""
+
+    def __init__(self, collectors: Sequence[Any], cache_s: float = DEFAULT_CACHE_S, *,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        self._collectors = list(collectors)
+        self.cache_s = cache_s
+        self._clock = clock
+        self._lock = threading.Lock()
+        self._families: list[Any] = []
+        self._read_at = -math.inf
+        self.reads = 0
+
+    def collect(self) -> list[Any]:
+        with self._lock:  # concurrent scrapes share one read
+            now = self._clock()
+            if self.reads == 0 or now - self._read_at >= self.cache_s:
+                self._families = [f for c in self._collectors for f in c.collect()]
+                self._read_at = now
+                self.reads += 1
+            return self._families
+
+
 def serve_metrics(address: MetricsAddress, collectors: Iterable[Any], *,
-                  process: bool = True, instance: str | None = None) -> MetricsServer:
+                  process: bool = True, name: str | None = None,
+                  cache_s: float = DEFAULT_CACHE_S) -> MetricsServer:
     """Serve ``collectors`` (prometheus-client ``Collector`` objects) at ``address``.
 
-    Each scrape calls every collector's ``collect()`` in the server's thread. With
-    ``process`` the registry also has prometheus-client's process (CPU, memory,
-    file descriptors) and garbage-collector collectors, labelled ``instance`` when
-    one is given.
+    A scrape reads the collectors in the server's thread, at most once every
+    ``cache_s`` (:class:`CachedCollectors`). With ``process`` the registry also has
+    prometheus-client's process (CPU, memory, file descriptors) and
+    garbage-collector collectors, labelled ``loader`` when a ``name`` is given.
 
     This is what the monitor calls for ``monitor --metrics``: build a collector
     over its live objects (see :mod:`loader_rt.runtime.exporter` for the family
@@ -203,8 +253,8 @@ def serve_metrics(address: MetricsAddress, collectors: Iterable[Any], *,
     from prometheus_client.exposition import start_http_server
 
     registry = CollectorRegistry(auto_describe=False)
-    for collector in [*collectors, *_extra_collectors(process, instance)]:
-        registry.register(collector)
+    registry.register(CachedCollectors([*collectors, *_extra_collectors(process, name)],
+                                       cache_s))
     try:
         httpd, thread = start_http_server(address.port, address.host, registry=registry)
     except OSError as err:
@@ -223,7 +273,7 @@ def _bind_error(address: MetricsAddress, err: OSError) -> ConfigError:
 
 class _Labelled:
     """A collector whose samples all get ``labels`` too (the process metrics, so that
-    they carry the daemon's ``instance`` like everything else it exports)."""
+    they carry the daemon's ``loader`` label like everything else it exports)."""
 
     def __init__(self, collector: Any, labels: dict[str, str]) -> None:
         self._collector = collector
@@ -240,16 +290,18 @@ class _Labelled:
             yield out
 
 
-def _extra_collectors(process: bool, instance: str | None) -> list[Any]:
+def _extra_collectors(process: bool, name: str | None) -> list[Any]:
     if not process:
         return []
     from prometheus_client import CollectorRegistry, GCCollector, ProcessCollector
 
+    from loader_rt.runtime.exporter import LABEL
+
     scratch = CollectorRegistry(auto_describe=False)  # the collectors register themselves
     extra = [ProcessCollector(registry=scratch), GCCollector(registry=scratch)]
-    if instance is None:
+    if name is None:
         return extra
-    return [_Labelled(c, {"instance": instance}) for c in extra]
+    return [_Labelled(c, {LABEL: name}) for c in extra]
 
 
 class _One:
@@ -265,6 +317,7 @@ class _One:
 
 
 _REQUEST_TIMEOUT_S = 5.0
+_MAX_REQUEST_BYTES = 16384
 _MAX_WAITS = 4
 """Frames a metric family waits for one with room for it, then it goes after the next."""
 _MAX_CONNECTIONS = 8
@@ -335,31 +388,45 @@ class FramePace:
 
 
 class LoopMetricsServer:
-    """The metrics HTTP server on the frame loop's own asyncio event loop.
+    """The metrics HTTP server of a frame loop: rendered on the loop, served beside it.
 
-    A scrape is rendered in the loop *between frames*: with a :class:`FramePace`, in
-    bursts that start right after a frame ends and hold only the metric families
-    whose cost (measured at the previous scrapes) fits in ``budget * T``, so a
-    frame's wake does not wait for a scrape; without one, one metric family per
-    loop turn (``await asyncio.sleep(0)`` between families). Either way no frame
-    ever waits for another thread's hold on the GIL (see the module docstring), and
-    the live objects are read in the loop's own thread: no reads race the frame
-    path. Use :func:`serve_metrics_loop` to start it.
+    A scrape is answered from a cache: the exposition is rendered at most once every
+    ``cache_s`` (a scrape that finds it older asks for one render, which every scrape
+    arriving meanwhile shares), so a scraper at any rate costs the frame loop one
+    render per ``cache_s``. The sockets are served by a thread of their own
+    (:mod:`loader_rt.runtime.metrics_http`: the system calls of a request run there,
+    with the GIL released, not in the frame loop's thread). The render runs in the
+    loop *between frames*: with a :class:`FramePace`, in bursts that start right after
+    a frame ends and hold only the metric families whose cost (measured at the
+    previous renders) fits in ``budget * T``, so a frame's wake does not wait for a
+    render; without one, one metric family per loop turn (``await asyncio.sleep(0)``
+    between families). The live objects are read in the loop's own thread: no reads
+    race the frame path. Use :func:`serve_metrics_loop` to start it.
     """
 
     def __init__(self, collectors: Sequence[Any], address: MetricsAddress,
-                 pace: FramePace | None = None) -> None:
+                 pace: FramePace | None = None, *, cache_s: float = DEFAULT_CACHE_S,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        if not 0 <= cache_s <= MAX_CACHE_S:
+            raise ValueError(f"cache_s must be 0..{MAX_CACHE_S:g} s, got {cache_s!r}")
         self._collectors = list(collectors)
         self._pace = pace
         self._costs: list[float] = []
-        """Render time of each family at the last scrapes (seconds, by position)."""
+        """Render time of each family at the last renders (seconds, by position)."""
         self.address = address
         """The bound address (the actual port when 0 was asked for)."""
-        self._server: asyncio.Server | None = None
-        self._handlers: dict[asyncio.Task[None], asyncio.StreamWriter] = {}
+        self.cache_s = cache_s
+        self._clock = clock
+        self._http: HttpThread | None = None
+        self._loop: asyncio.AbstractEventLoop | None = None
         self._closing = False
         self._render_lock = asyncio.Lock()
+        self._cache: tuple[bytes, float] | None = None
+        """The last exposition and when its render started (one object: read whole by
+        the server thread)."""
+        self._rendering: asyncio.Task[bytes] | None = None
         self.scrapes = 0
+        self.renders = 0
         self.render_errors = 0
 
     @property
@@ -368,12 +435,46 @@ class LoopMetricsServer:
 
     async def _start(self, requested: MetricsAddress) -> None:
         try:
-            self._server = await asyncio.start_server(
-                self._handle, requested.host, requested.port, limit=16384)
+            listener = listen(requested.host, requested.port)
         except OSError as err:
             raise _bind_error(requested, err) from err
-        port = int(self._server.sockets[0].getsockname()[1])
+        port = int(listener.getsockname()[1])
         self.address = MetricsAddress(requested.host, port)
+        self._loop = asyncio.get_running_loop()
+        self._http = HttpThread(listener, self._answer, max_connections=_MAX_CONNECTIONS,
+                                timeout_s=_REQUEST_TIMEOUT_S,
+                                max_request_bytes=_MAX_REQUEST_BYTES)
+        self._http.start()
+
+    def cached(self) -> bytes | None:
+        """The exposition if rendered less than ``cache_s`` ago, else None (any thread)."""
+        cache = self._cache
+        if cache is not None and self._clock() - cache[1] < self.cache_s:
+            return cache[0]
+        return None
+
+    async def exposition(self) -> bytes:
+        """The cached exposition, or a new render shared by every scrape waiting for it."""
+        body = self.cached()
+        if body is not None:
+            return body
+        if self._rendering is None:
+            self._rendering = asyncio.get_running_loop().create_task(self._refresh())
+        # shielded: a scrape whose client went away does not cancel the shared render
+        return await asyncio.shield(self._rendering)
+
+    async def _refresh(self) -> bytes:
+        started = self._clock()  # "at most every cache_s" counts from a render's start
+        try:
+            body = await self.render()
+        except BaseException:
+            self.render_errors += 1
+            raise
+        finally:
+            self._rendering = None
+        self.renders += 1
+        self._cache = (body, started)
+        return body
 
     async def render(self) -> bytes:
         """The exposition text, rendered between frames (see the class docstring)."""
@@ -381,7 +482,7 @@ class LoopMetricsServer:
 
         parts: list[bytes] = []
         pace, costs = self._pace, self._costs
-        async with self._render_lock:  # one scrape at a time (an HA pair of scrapers)
+        async with self._render_lock:  # one render at a time
             burst_end = 0.0
             if pace is not None:
                 pace.reset()
@@ -406,7 +507,7 @@ class LoopMetricsServer:
                         break
                     parts.append(generate_latest(_One(family)))
                     cost = time.monotonic() - t0
-                    # the next scrape's estimate of this family: its cost, forgotten slowly
+                    # the next render's estimate of this family: its cost, forgotten slowly
                     if i < len(costs):
                         costs[i] = max(cost, 0.8 * costs[i])
                     else:
@@ -414,57 +515,46 @@ class LoopMetricsServer:
                     i += 1
         return b"".join(parts)
 
-    async def _handle(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
-        task = asyncio.current_task()
-        if task is not None:
-            self._handlers[task] = writer
-        try:
-            if len(self._handlers) > _MAX_CONNECTIONS or self._closing:
-                return  # closed at once: a scraper retries, a flood costs nothing
-            async with asyncio.timeout(_REQUEST_TIMEOUT_S):
-                request = await reader.readline()
-                while await reader.readline() not in (b"\r\n", b"\n", b""):
-                    pass  # the headers: nothing in them changes the answer
-                writer.write(await self._respond(request))
-                await writer.drain()
-        except (OSError, TimeoutError, ValueError, asyncio.IncompleteReadError):
-            pass  # a client that went away, stalled, or sent an overlong line
-        finally:
-            writer.close()
-            if task is not None:
-                self._handlers.pop(task, None)
-
-    async def _respond(self, request: bytes) -> bytes:
-        parts = request.split()
+    def _answer(self, line: bytes) -> Answer:
+        """One request line (in the server thread): the reply, from the cache at once,
+        or a future of it (the render, on the frame loop)."""
+        parts = line.split()
         if len(parts) < 2 or parts[0] not in (b"GET", b"HEAD"):
             return _reply(b"405 Method Not Allowed", b"GET /metrics\n")
         if parts[1].split(b"?", 1)[0] not in (b"/metrics", b"/"):
             return _reply(b"404 Not Found", b"metrics are at /metrics\n")
+        head = parts[0] == b"HEAD"
+        body = self.cached()
+        if body is not None:
+            return self._ok(body, head)
+        assert self._loop is not None
+        return asyncio.run_coroutine_threadsafe(self._reply_rendered(head), self._loop)
+
+    async def _reply_rendered(self, head: bool) -> bytes:
         try:
-            body = await self.render()
+            body = await self.exposition()
+        except asyncio.CancelledError:
+            raise
         except Exception as err:  # a collector's bug must cost a scrape, never the daemon
-            self.render_errors += 1
             return _reply(b"500 Internal Server Error", f"{type(err).__name__}: {err}\n".encode())
+        return self._ok(body, head)
+
+    def _ok(self, body: bytes, head: bool) -> bytes:
         self.scrapes += 1
-        return _reply(b"200 OK", body if parts[0] == b"GET" else b"", _CONTENT_TYPE,
-                      length=len(body))
+        return _reply(b"200 OK", b"" if head else body, _CONTENT_TYPE, length=len(body))
 
     async def aclose(self) -> None:
         """Stop listening, end the requests in flight, release the port (idempotent)."""
-        server, self._server = self._server, None
-        if server is None:
+        http, self._http = self._http, None
+        if http is None:
             return
         self._closing = True
-        server.close()
-        # no task.cancel(): Python 3.11's streams log a cancelled connection task as an
-        # error. Aborting the transport ends a read or write in flight (an OSError the
-        # handler expects), the closing flag a render at its next family.
-        handlers = dict(self._handlers)
-        for writer in handlers.values():
-            writer.transport.abort()
-        if handlers:
-            await asyncio.wait(handlers, timeout=_REQUEST_TIMEOUT_S)
-        await server.wait_closed()
+        await asyncio.to_thread(http.close, _REQUEST_TIMEOUT_S)
+        rendering = self._rendering
+        if rendering is not None:  # ends at its next family (the closing flag)
+            await asyncio.wait([rendering], timeout=_REQUEST_TIMEOUT_S)
+            if rendering.done() and not rendering.cancelled():
+                rendering.exception()  # retrieved: nobody else will
 
 
 def _reply(status: bytes, body: bytes, content_type: bytes = b"text/plain; charset=utf-8",
@@ -477,11 +567,12 @@ def _reply(status: bytes, body: bytes, content_type: bytes = b"text/plain; chars
 
 async def serve_metrics_loop(address: MetricsAddress, collectors: Iterable[Any], *,
                              pace: FramePace | None = None, process: bool = True,
-                             instance: str | None = None) -> LoopMetricsServer:
+                             name: str | None = None,
+                             cache_s: float = DEFAULT_CACHE_S) -> LoopMetricsServer:
     """Serve ``collectors`` at ``address`` from the running asyncio loop (the daemon's and
-    the plant's choice: see :class:`LoopMetricsServer`). With ``process``, also
-    prometheus-client's process and garbage-collector collectors (labelled
-    ``instance`` when one is given).
+    the plant's choice: see :class:`LoopMetricsServer`), rendered at most once every
+    ``cache_s``. With ``process``, also prometheus-client's process and
+    garbage-collector collectors (labelled ``loader`` when a ``name`` is given).
 
     Raises
     ------
@@ -489,12 +580,13 @@ async def serve_metrics_loop(address: MetricsAddress, collectors: Iterable[Any],
         The address cannot be bound (in use, not local, permission): one line,
         raised before anything is opened by the caller.
     """
-    server = LoopMetricsServer([*collectors, *_extra_collectors(process, instance)], address,
-                               pace)
+    server = LoopMetricsServer([*collectors, *_extra_collectors(process, name)], address,
+                               pace, cache_s=cache_s)
     await server._start(address)
     return server
 
 
-__all__ = ["DEFAULT_HOST", "BusTally", "FramePace", "LoopMetricsServer", "MetricsAddress", "MetricsServer",
+__all__ = ["DEFAULT_CACHE_S", "DEFAULT_HOST", "MAX_CACHE_S", "BusTally", "CachedCollectors", "FramePace",
+           "LoopMetricsServer", "MetricsAddress", "MetricsServer",
            "add_metrics_arguments", "metrics_options", "parse_metrics_address", "serve_metrics",
            "serve_metrics_loop"]
