@@ -38,7 +38,8 @@ def test_a_run_that_never_engaged_is_not_a_success() -> None:
     assert "Traceback" not in done.stderr
     assert [line for line in done.stderr.splitlines() if "error" in line] == [
         "loader-rt run: error: never engaged: the loader did not confirm every axis running "
-        "(no loader answering on this bus, or one latched until an operator re-arm)"]
+        "before the run ended (no loader answering on this bus, one latched until an "
+        "operator re-arm, or a run shorter than the engagement)"]
     # the readable summary says it too
     text = _run("run", "-i", "virtual", "-c", lonely, "--duration", "0.5")
     assert text.returncode == 5 and "outcome never engaged, exit 5" in text.stdout

@@ -213,3 +213,43 @@ def test_the_thread_server_reads_its_collectors_at_most_once_per_cache_period() 
     assert cached.collect() is first and col.calls == 1
     clock.t += 0.5
     assert cached.collect() is not first and col.calls == 2 and cached.reads == 2
+
+
+@pytest.mark.asyncio
+async def test_a_flood_of_connections_is_closed_and_the_server_keeps_serving() -> None:
+    """More than 8 open connections: the extra ones are closed at once; an overlong
+    request and a client gone mid-request are dropped; then a scrape is served."""
+    server = await serve_metrics_loop(MetricsAddress("127.0.0.1", 0), [Fixed()], process=False)
+    port = server.address.port
+    try:
+        held = [await asyncio.open_connection("127.0.0.1", port) for _ in range(8)]
+        for _, w in held:
+            w.write(b"GET /metrics HTTP/1.1\r\n")  # headers never finished: held open
+            await w.drain()
+        extra_r, extra_w = await asyncio.open_connection("127.0.0.1", port)
+        async with asyncio.timeout(20):
+            assert await extra_r.read() == b""  # closed at once, no reply
+        extra_w.close()
+        for _, w in held:
+            w.close()
+        long_r, long_w = await asyncio.open_connection("127.0.0.1", port)
+        try:  # dropped unanswered (with unread data: the close may be a reset)
+            long_w.write(b"GET /" + b"x" * 70_000)  # no end of headers in 16 kB
+            await long_w.drain()
+            async with asyncio.timeout(20):
+                assert b"200 OK" not in await long_r.read()
+        except ConnectionResetError:
+            pass
+        long_w.close()
+        gone_r, gone_w = await asyncio.open_connection("127.0.0.1", port)
+        gone_w.write(b"GET /metr")
+        gone_w.close()  # gone before its request was complete
+        async with asyncio.timeout(20):
+            while True:  # the held connections are released as their clients close
+                status, _ = await _get(port, b"GET /metrics HTTP/1.1\r\n\r\n")
+                if status:
+                    break
+                await asyncio.sleep(0.01)  # retry interval, not a wait for a result
+        assert status.endswith(b"200 OK")
+    finally:
+        await server.aclose()

@@ -40,7 +40,7 @@ from loader_rt.runtime import guard, rt, signals
 from loader_rt.runtime.budget import check_budget
 from loader_rt.runtime.clock import SimulatedClock, SimulatedTicker, SleepTicker, Ticker
 from loader_rt.runtime.loop import FeelLoop, LoopEvent, LoopEventKind
-from loader_rt.runtime.metrics import BusTally, LoopMetricsServer, MetricsAddress
+from loader_rt.runtime.metrics import DEFAULT_CACHE_S, BusTally, LoopMetricsServer, MetricsAddress
 from loader_rt.runtime.notify import Notifier
 from loader_rt.runtime.scheduler import FrameScheduler, FrameTick
 from loader_rt.runtime.sim import Shifted, SimWorld
@@ -94,7 +94,7 @@ class RunOptions:
     """Serve Prometheus metrics here for the whole run (``loader_rt.runtime.metrics``)."""
     metrics_name: str = ""
     """The metrics' ``loader`` label (empty: the profile's name)."""
-    metrics_cache_s: float = 1.0
+    metrics_cache_s: float = DEFAULT_CACHE_S
     """The exposition is rendered at most this often (``--metrics-cache-ms``)."""
 
 
@@ -452,8 +452,8 @@ class Daemon:
                 and not self._stopped_at_start_up:
             self.outcome = "never_engaged"
             self.say("error: never engaged: the loader did not confirm every axis running "
-                     "(no loader answering on this bus, or one latched until an operator "
-                     "re-arm)")
+                     "before the run ended (no loader answering on this bus, one latched "
+                     "until an operator re-arm, or a run shorter than the engagement)")
         self.summary = self._summary(loop, stats, t_origin)
         return self.summary
 
