@@ -50,7 +50,7 @@ def test_bench_frame_reports_both_buses(capsys: pytest.CaptureFixture[str]) -> N
 def test_run_sim_imports_neither_the_monitor_view_nor_plotting() -> None:
     code = ("import sys\n"
             "from loader_rt.cli import main\n"
-            "assert main(['run', '--sim', '--duration', '0.2']) == 0\n"
+            "assert main(['run', '--sim', '--duration', '0.5']) == 0\n"
             "heavy = {'rich', 'matplotlib', 'scipy', 'control'}\n"
             "print(sorted(m for m in sys.modules if m.split('.')[0] in heavy"
             " or m.startswith(('loader_rt.monitor', 'loader_rt.cli.analyze'))))\n")

@@ -241,7 +241,7 @@ async def test_a_flood_of_connections_is_closed_and_the_server_keeps_serving() -
         except ConnectionResetError:
             pass
         long_w.close()
-        gone_r, gone_w = await asyncio.open_connection("127.0.0.1", port)
+        _gone_r, gone_w = await asyncio.open_connection("127.0.0.1", port)
         gone_w.write(b"GET /metr")
         gone_w.close()  # gone before its request was complete
         async with asyncio.timeout(20):
