@@ -66,7 +66,8 @@ def register(sub: Any) -> None:
     p.add_argument("--force", action="store_true", help="overwrite an existing --log file")
     p.add_argument("--log-failure", choices=("continue", "stop"), default="continue",
                    help="when the log cannot be written (disk full): keep controlling without "
-                        "it (default; a loud warning and an event) or fade out and exit 4")
+                        "it (default; a loud warning, an event, exit 6 at the end) or fade out "
+                        "and exit 4")
     p.add_argument("--json", action="store_true", help="print one JSON summary at the end")
     p.add_argument("--switch-mode-at", type=positive_float("--switch-mode-at"), default=None,
                    help="switch legacy<->gradient at this time (s), bumplessly")

@@ -10,6 +10,10 @@ Python between them is a few statements per request. It never renders: a request
 the cache cannot answer is handed to the frame loop (``ask``), which renders between
 frames and wakes this thread with the result.
 
+The thread starts before the daemon applies its real-time options (``rt.apply``
+sets the scheduling class and CPU affinity of the calling thread only): it keeps the
+default class, so under ``--fifo`` it never preempts the frame thread.
+
 One ``selectors`` loop multiplexes the listening socket, the connections (each: a
 request of at most 16 kB within 5 s, one reply, close) and a wake-up pair; at most
 ``max_connections`` are open, more are closed at once (a scraper retries, a flood
