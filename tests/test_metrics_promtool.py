@@ -156,3 +156,26 @@ def test_every_metric_the_rules_query_is_exported(expositions: dict[str, str]) -
     assert used, "the rules query nothing"
     assert used <= served, f"not exported: {sorted(used - served)}"
     assert "loader_rt_axis_phase" in served
+
+
+def test_every_dashboard_query_is_valid_promql(tmp_path: Path) -> None:
+    """promtool parses each Grafana query (its variables given concrete values) as the
+    expression of a recording rule: a syntax error in a panel fails here, not on a wall."""
+    import json
+
+    dash = json.loads((DEPLOY / "grafana" / "loader-rt.json").read_text())
+    exprs = [t["expr"] for p in dash["panels"] for t in p.get("targets", [])]
+    assert len(exprs) > 30
+    concrete = {"$loader": "cockpit1-pitchrollyaw", "$axis": "pitch",
+                "$__rate_interval": "1m"}
+    lines = ["groups:", "  - name: dashboard", "    rules:"]
+    for i, expr in enumerate(exprs):
+        for var, value in concrete.items():
+            expr = expr.replace(var, value)
+        assert "$" not in expr, expr
+        lines += [f"      - record: dashboard:query{i}", f"        expr: {json.dumps(expr)}"]
+    rules = tmp_path / "dashboard-rules.yml"
+    rules.write_text("\n".join(lines) + "\n")
+    done = promtool("check", "rules", str(rules))
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert f"SUCCESS: {len(exprs)} rules found" in done.stdout
