@@ -51,9 +51,10 @@ from loader_rt.runtime.timerfd import available as timerfd_available
 _sim_ids = itertools.count()
 
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
-"""Each one stops the daemon cleanly: fade out, DISENGAGE, summary, exit 0 (SIGHUP is
-not a reload: a feel computer does not change its configuration under a pilot's hand;
-systemd's ``reload`` is a restart)."""
+"""Each one stops the daemon cleanly: fade out, DISENGAGE, the shutdown announcement,
+summary, exit 0 (5 if it never engaged; SIGHUP is not a reload: a feel computer does not
+change its configuration under a pilot's hand; systemd's ``reload`` is a restart). From
+the summary on they are ignored."""
 
 
 @dataclass(frozen=True)
@@ -472,8 +473,9 @@ class Daemon:
 
     def _on_signal(self, sig: int) -> None:
         """SIGINT, SIGTERM, SIGHUP: a clean stop (fade out, DISENGAGE, summary, exit 0).
-        Before the loop exists the run ends before anything engages; a second signal
-        while fading changes nothing (the fade-out is what keeps the pilot safe)."""
+        Before the loop exists the run ends before anything engages (outcome
+        ``stopped``, said on stderr); a second signal while fading changes nothing (the
+        fade-out is what keeps the pilot safe); one after the summary is ignored."""
         name = signal.Signals(sig).name
         if self.summary is not None:  # said once: a storm of them must not flood stderr
             if not self._late_signal:
