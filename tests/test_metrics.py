@@ -40,7 +40,7 @@ from loader_rt.runtime.exporter import (
     RUN_RX_ERROR_KINDS,
     DaemonCollector,
 )
-from loader_rt.runtime.loop import FeelLoop
+from loader_rt.runtime.loop import RX_UNUSED_KINDS, FeelLoop
 from loader_rt.runtime.metrics import BusTally, MetricsAddress, parse_metrics_address
 from loader_rt.runtime.timing import LatencyHistogram
 
@@ -418,3 +418,25 @@ def test_monitor_metrics_serve_its_verdicts(can_remote_server: Any) -> None:
             reader.join(10)
         assert mon.stderr is not None
         mon.stderr.close()
+
+
+def test_every_rx_kind_the_code_counts_is_exported_from_zero() -> None:
+    """The kinds written as literals where the frame loop and the plant count rejected or
+    unused frames are all in the lists the exporters initialise at zero (else a kind
+    would have no series until it first happens, the "No data" of issue 22)."""
+    root = Path(__file__).resolve().parents[1] / "loader_rt"
+    sources = {"run": [root / "runtime" / "loop.py"],
+               "plant": [root / "plant" / "node.py", root / "plant" / "lean.py"]}
+    known = {("run", "rx_errors"): set(RUN_RX_ERROR_KINDS),
+             ("run", "rx_info"): set(RX_UNUSED_KINDS),
+             ("plant", "rx_errors"): set(PLANT_RX_ERROR_KINDS)}
+    for who, files in sources.items():
+        for counter_name in ("rx_errors", "rx_info"):
+            used = {kind for f in files
+                    for key in re.findall(rf"\b{counter_name}\[([^\]]+)\]", f.read_text())
+                    for kind in re.findall(r'"(\w+)"', key)}
+            if (who, counter_name) in known:
+                assert used, (who, counter_name)
+                assert used <= known[(who, counter_name)], (who, counter_name, used)
+            else:
+                assert not used, (who, counter_name, used)
