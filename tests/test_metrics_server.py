@@ -47,6 +47,11 @@ class Fixed:
 
 
 async def _get(port: int, request: bytes) -> tuple[bytes, bytes]:
+    """One request on a connection of its own, read to the server's close (a request
+    that names no ``Connection`` gets ``Connection: close``: HTTP/1.1 keeps it open)."""
+    if b"\r\n" in request and b"onnection:" not in request:
+        line, _, rest = request.partition(b"\r\n")
+        request = line + b"\r\nConnection: close\r\n" + rest
     reader, writer = await asyncio.open_connection("127.0.0.1", port)
     try:
         writer.write(request)
@@ -252,4 +257,36 @@ async def test_a_flood_of_connections_is_closed_and_the_server_keeps_serving() -
                 await asyncio.sleep(0.01)  # retry interval, not a wait for a result
         assert status.endswith(b"200 OK")
     finally:
+        await server.aclose()
+
+
+async def _read_reply(reader: asyncio.StreamReader) -> tuple[bytes, bytes]:
+    head = await reader.readuntil(b"\r\n\r\n")
+    length = int(next(line.split(b":")[1] for line in head.split(b"\r\n")
+                      if line.lower().startswith(b"content-length:")))
+    return head, await reader.readexactly(length)
+
+
+@pytest.mark.asyncio
+async def test_a_kept_alive_connection_serves_one_scrape_after_another() -> None:
+    """HTTP/1.1 keep-alive (what Prometheus' scraper does): the replies say so, the
+    connection stays open for the next request; ``Connection: close`` still closes."""
+    col = Fixed()
+    server = await serve_metrics_loop(MetricsAddress("127.0.0.1", 0), [col], process=False,
+                                      cache_s=0.0)
+    reader, writer = await asyncio.open_connection("127.0.0.1", server.address.port)
+    try:
+        async with asyncio.timeout(20):
+            for n in range(3):
+                writer.write(b"GET /metrics HTTP/1.1\r\nHost: x\r\n\r\n")
+                head, body = await _read_reply(reader)
+                assert b"200 OK" in head and b"Connection: keep-alive" in head
+                assert _parse(body)["t_frames_total[('loader', 'a')]"] == 42.0 + n
+            writer.write(b"GET /metrics HTTP/1.1\r\nConnection: close\r\n\r\n")
+            head, _ = await _read_reply(reader)
+            assert b"Connection: close" in head
+            assert await reader.read() == b""  # and closed
+        assert col.calls == 4 and server.scrapes == 4
+    finally:
+        writer.close()
         await server.aclose()

@@ -17,8 +17,9 @@ the same event loop) with its metrics server, per server design:
 - ``thread``: the same collector behind prometheus-client's HTTP server thread
   (``serve_metrics``, with its 1 s cache of the families), the design not taken.
 
-A scraper in *another process* (as Prometheus is; a raw-socket GET, so its own CPU
-use is small) scrapes at ``--scrape-hz``. ``--compare runs`` (the default): each
+A scraper in *another process* (as Prometheus is; raw-socket GETs on one kept-alive
+connection, as Prometheus scrapes, so its own CPU use is small) scrapes at
+``--scrape-hz``. ``--compare runs`` (the default): each
 round runs every design twice, alternately scraped for the whole run and not
 scraped at all (the server listening), and compares the two runs' frames after
 engagement (the issue's acceptance: the wake p99 of a run scraped at 100 Hz within
@@ -55,8 +56,9 @@ SCRAPER = r"""
 import select, socket, sys, time
 host, port, hz, t0, window = sys.argv[1], int(sys.argv[2]), float(sys.argv[3]), \
     float(sys.argv[4]), float(sys.argv[5])
-request = f"GET /metrics HTTP/1.1\r\nHost: {host}\r\nConnection: close\r\n\r\n".encode()
+request = f"GET /metrics HTTP/1.1\r\nHost: {host}\r\n\r\n".encode()
 times, failed, size, why = [], 0, 0, set()
+conn = None  # kept alive between scrapes, as Prometheus' scraper does
 
 def due():  # the next scrape instant: inside a scraped window, clear of its edges
     now = time.monotonic()
@@ -70,25 +72,42 @@ def due():  # the next scrape instant: inside a scraped window, clear of its edg
                 return t
         k += 1
 
+def scrape(c):
+    c.sendall(request)
+    data = b""
+    while b"\r\n\r\n" not in data:
+        chunk = c.recv(65536)
+        if not chunk:
+            raise ConnectionError("closed")
+        data += chunk
+    head, _, body = data.partition(b"\r\n\r\n")
+    if b" 200 " not in head[:16]:
+        raise OSError(head[:40])
+    length = int(next(h.split(b":")[1] for h in head.split(b"\r\n")
+                      if h.lower().startswith(b"content-length:")))
+    while len(body) < length:
+        chunk = c.recv(65536)
+        if not chunk:
+            raise ConnectionError("closed")
+        body += chunk
+    return len(head) + 4 + len(body)
+
 while True:
     wait = due() - time.monotonic()
     if wait > 0 and select.select([sys.stdin], [], [], wait)[0]:
         break  # the parent says stop
     t = time.perf_counter()
     try:
-        with socket.create_connection((host, port), timeout=2.0) as c:
-            c.sendall(request)
-            chunks = []
-            while data := c.recv(65536):
-                chunks.append(data)
-        reply = b"".join(chunks)
-        if b" 200 " not in reply[:16]:
-            raise OSError(reply[:40])
-        size = len(reply)
+        if conn is None:
+            conn = socket.create_connection((host, port), timeout=2.0)
+        size = scrape(conn)
         times.append(time.perf_counter() - t)
     except OSError as err:
         failed += 1
         why.add(type(err).__name__)
+        if conn is not None:
+            conn.close()
+        conn = None
 print(len(times), failed, size, ",".join(sorted(why)) or "-",
       " ".join(f"{x:.6f}" for x in times), flush=True)
 """

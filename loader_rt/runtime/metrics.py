@@ -54,7 +54,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from loader_rt.errors import ConfigError
-from loader_rt.runtime.metrics_http import Answer, HttpThread, listen
+from loader_rt.runtime.metrics_http import Answer, HttpThread, Reply, listen
 
 if TYPE_CHECKING:
     from loader_rt.runtime.timing import FrameStats
@@ -530,7 +530,7 @@ class LoopMetricsServer:
         assert self._loop is not None
         return asyncio.run_coroutine_threadsafe(self._reply_rendered(head), self._loop)
 
-    async def _reply_rendered(self, head: bool) -> bytes:
+    async def _reply_rendered(self, head: bool) -> Reply:
         try:
             body = await self.exposition()
         except asyncio.CancelledError:
@@ -539,7 +539,7 @@ class LoopMetricsServer:
             return _reply(b"500 Internal Server Error", f"{type(err).__name__}: {err}\n".encode())
         return self._ok(body, head)
 
-    def _ok(self, body: bytes, head: bool) -> bytes:
+    def _ok(self, body: bytes, head: bool) -> Reply:
         self.scrapes += 1
         return _reply(b"200 OK", b"" if head else body, _CONTENT_TYPE, length=len(body))
 
@@ -558,11 +558,12 @@ class LoopMetricsServer:
 
 
 def _reply(status: bytes, body: bytes, content_type: bytes = b"text/plain; charset=utf-8",
-           *, length: int | None = None) -> bytes:
+           *, length: int | None = None) -> Reply:
+    """The status line and headers (the server thread adds ``Connection``) and the body."""
     head = (b"HTTP/1.1 " + status + b"\r\nContent-Type: " + content_type
             + b"\r\nContent-Length: " + str(len(body) if length is None else length).encode()
-            + b"\r\nConnection: close\r\n\r\n")
-    return head + body
+            + b"\r\n")
+    return head, body
 
 
 async def serve_metrics_loop(address: MetricsAddress, collectors: Iterable[Any], *,

@@ -15,7 +15,8 @@ sets the scheduling class and CPU affinity of the calling thread only): it keeps
 default class, so under ``--fifo`` it never preempts the frame thread.
 
 One ``selectors`` loop multiplexes the listening socket, the connections (each: a
-request of at most 16 kB within 5 s, one reply, close) and a wake-up pair; at most
+request of at most 16 kB within 5 s, its reply, then the next request if the client
+keeps the connection alive, as Prometheus does, else close) and a wake-up pair; at most
 ``max_connections`` are open, more are closed at once (a scraper retries, a flood
 costs nothing).
 """
@@ -31,7 +32,11 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
-Answer = bytes | concurrent.futures.Future[bytes]
+Reply = tuple[bytes, bytes]
+"""The status line and headers, each ending in CRLF (this thread adds ``Connection``
+and the blank line), and the body."""
+
+Answer = Reply | concurrent.futures.Future[Reply]
 """A reply now, or one to come (the frame loop's render)."""
 
 
@@ -40,24 +45,42 @@ class _Connection:
     sock: socket.socket
     deadline_s: float
     request: bytearray = field(default_factory=bytearray)
-    pending: concurrent.futures.Future[bytes] | None = None
+    pending: concurrent.futures.Future[Reply] | None = None
     out: memoryview | None = None
+    keep_alive: bool = False
+
+
+def _keeps_alive(request: bytes) -> bool:
+    """HTTP/1.1 keeps the connection unless the client says ``close``; HTTP/1.0 closes it
+    unless the client says ``keep-alive`` (Prometheus' scraper keeps it)."""
+    line, _, headers = request.partition(b"\n")
+    connection = b""
+    for header in headers.lower().split(b"\n"):
+        name, _, value = header.partition(b":")
+        if name.strip() == b"connection":
+            connection = value.strip()
+    if line.rstrip().endswith(b"HTTP/1.1"):
+        return connection != b"close"
+    return connection == b"keep-alive"
 
 
 class HttpThread:
     """Serve ``answer(request_line)`` on ``listener`` until :meth:`close`.
 
-    ``answer`` runs in this thread and must be quick: a reply (bytes), or a future
-    completed by another thread (the frame loop), whose result is the reply.
+    ``answer`` runs in this thread and must be quick: a :data:`Reply`, or a future
+    completed by another thread (the frame loop), whose result is the reply. A request
+    must be complete ``timeout_s`` after its first byte; a kept-alive connection (HTTP
+    keep-alive, as Prometheus scrapes) may wait ``idle_s`` for its next request.
     """
 
     def __init__(self, listener: socket.socket, answer: Callable[[bytes], Answer], *,
-                 max_connections: int = 8, timeout_s: float = 5.0,
+                 max_connections: int = 8, timeout_s: float = 5.0, idle_s: float = 60.0,
                  max_request_bytes: int = 16384) -> None:
         self._listener = listener
         self._answer = answer
         self._max_connections = max_connections
         self._timeout_s = timeout_s
+        self._idle_s = idle_s
         self._max_request = max_request_bytes
         self._wake_r, self._wake_w = socket.socketpair()
         self._wake_r.setblocking(False)
@@ -135,8 +158,10 @@ class HttpThread:
             if mask & selectors.EVENT_READ and conn.pending is None and conn.out is None:
                 data = conn.sock.recv(65536)
                 if not data:
-                    self._drop(sel, conn)  # gone before its request was complete
+                    self._drop(sel, conn)  # gone (before a request was complete, or idle)
                     return
+                if not conn.request:  # a request starts: it has timeout_s to arrive whole
+                    conn.deadline_s = time.monotonic() + self._timeout_s
                 conn.request += data
                 end = conn.request.find(b"\r\n\r\n")
                 if end < 0:
@@ -145,9 +170,10 @@ class HttpThread:
                     if len(conn.request) > self._max_request:
                         self._drop(sel, conn)  # an overlong request
                     return
-                line = bytes(conn.request.split(b"\n", 1)[0])
-                answer = self._answer(line)
-                if isinstance(answer, bytes):
+                request = bytes(conn.request[:end])
+                conn.keep_alive = _keeps_alive(request) and not self._closing
+                answer = self._answer(request.split(b"\n", 1)[0])
+                if isinstance(answer, tuple):
                     self._reply(sel, conn, answer)
                 else:
                     conn.pending = answer
@@ -170,8 +196,11 @@ class HttpThread:
                 continue
             self._reply(sel, conn, reply)
 
-    def _reply(self, sel: selectors.BaseSelector, conn: _Connection, reply: bytes) -> None:
-        conn.out = memoryview(reply)
+    def _reply(self, sel: selectors.BaseSelector, conn: _Connection, reply: Reply) -> None:
+        head, body = reply
+        connection = b"Connection: keep-alive\r\n\r\n" if conn.keep_alive else \
+            b"Connection: close\r\n\r\n"
+        conn.out = memoryview(b"".join((head, connection, body)))
         sel.modify(conn.sock, selectors.EVENT_WRITE, conn)
         try:
             self._send(sel, conn)
@@ -185,8 +214,14 @@ class HttpThread:
         except (BlockingIOError, InterruptedError):
             return
         conn.out = conn.out[n:]
-        if not conn.out:
+        if conn.out:
+            return
+        if not conn.keep_alive:
             self._drop(sel, conn)  # all written: close (Connection: close)
+            return
+        conn.out, conn.request = None, bytearray()  # the next request, on this connection
+        conn.deadline_s = time.monotonic() + self._idle_s
+        sel.modify(conn.sock, selectors.EVENT_READ, conn)
 
     def _drop(self, sel: selectors.BaseSelector, conn: _Connection) -> None:
         if self._connections.pop(conn.sock, None) is None:
@@ -213,4 +248,4 @@ def listen(host: str, port: int, *, backlog: int = 64) -> socket.socket:
     return sock
 
 
-__all__ = ["Answer", "HttpThread", "listen"]
+__all__ = ["Answer", "HttpThread", "Reply", "listen"]
