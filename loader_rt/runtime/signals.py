@@ -32,7 +32,8 @@ def take_over(callbacks: Mapping[signal.Signals, Callable[[], None]]) -> Handler
     for sig, callback in callbacks.items():
         def on_signal(_signum: int, _frame: object,
                       callback: Callable[[], None] = callback) -> None:
-            aio.call_soon_threadsafe(callback)
+            if not aio.is_closed():  # a signal the closed loop cannot take changes nothing
+                aio.call_soon_threadsafe(callback)
 
         try:
             replaced[sig] = signal.signal(sig, on_signal)
