@@ -38,6 +38,11 @@ def scrape(model: Any) -> dict[tuple[str, tuple[tuple[str, str], ...]], float]:
             for fam in text_string_to_metric_families(text) for s in fam.samples}
 
 
+def lab(**extra: str) -> tuple[tuple[str, str], ...]:
+    """The sorted label pairs of a series of the ``sim`` exporter."""
+    return tuple(sorted({LABEL: "sim", **extra}.items()))
+
+
 def packet(n_z: float) -> bytes:
     p = FGNetFDM()
     p.version, p.A_Z_pilot, p.vcas, p.altitude = 24, -n_z * G_FT, 300.0, 3048.0
@@ -59,10 +64,9 @@ async def test_a_live_link_scraped() -> None:
     s.close()
     model = await UdpFlightModel.open(FlightConfig(link=f"fg:127.0.0.1:{fdm_port}:9"), 0.01)
     try:
-        inst = (("loader", "sim"),)
+        inst = lab()
         m = scrape(model)
-        assert m[("loader_rt_flight_link_state", (*inst, ("loader_rt_flight_link_state",
-                                                          "waiting")))] == 1.0
+        assert m[("loader_rt_flight_link_state", lab(loader_rt_flight_link_state="waiting"))] == 1.0
         assert math.isnan(m[("loader_rt_flight_link_age_seconds", inst)])
         tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         for data in (packet(1.0), packet(40.0), b"\x00\x00\x00\x1a" + bytes(404), packet(1.0)):
@@ -71,15 +75,14 @@ async def test_a_live_link_scraped() -> None:
         await model.wait_for_packets(2, timeout_s=5)
         model.step(Controls(0.0, {Axis.PITCH: ControlInput(0.0)}))
         m = scrape(model)
-        assert m[("loader_rt_flight_link_state", (*inst, ("loader_rt_flight_link_state",
-                                                          "live")))] == 1.0
+        assert m[("loader_rt_flight_link_state", lab(loader_rt_flight_link_state="live"))] == 1.0
         assert m[("loader_rt_flight_link_packets_total", inst)] == 2.0
-        assert m[("loader_rt_flight_link_rejects_total", (*inst, ("kind", "n_z_range")))] == 1.0
-        assert m[("loader_rt_flight_link_rejects_total", (*inst, ("kind", "version")))] == 1.0
-        assert m[("loader_rt_flight_link_rejects_total", (*inst, ("kind", "q_rate")))] == 0.0
+        assert m[("loader_rt_flight_link_rejects_total", lab(kind="n_z_range"))] == 1.0
+        assert m[("loader_rt_flight_link_rejects_total", lab(kind="version"))] == 1.0
+        assert m[("loader_rt_flight_link_rejects_total", lab(kind="q_rate"))] == 0.0
         assert 0.0 <= m[("loader_rt_flight_link_age_seconds", inst)] < 60.0
         assert m[("loader_rt_flight_n_z", inst)] == pytest.approx(1.0, rel=1e-6)
-        assert m[("loader_rt_flight_link_controls_total", (*inst, ("result", "sent")))] == 1.0
+        assert m[("loader_rt_flight_link_controls_total", lab(result="sent"))] == 1.0
         assert m[("loader_rt_flight_link_fades_total", inst)] == 0.0
     finally:
         model.close()
