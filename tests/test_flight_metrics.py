@@ -19,6 +19,7 @@ from loader_rt.flight.link_metrics import link_families
 from loader_rt.flight.model import ControlInput, Controls
 from loader_rt.flight.udp import UdpFlightModel
 from loader_rt.messages import Axis
+from loader_rt.runtime.exporter import LABEL
 
 G_FT = 9.80665 / 0.3048
 
@@ -28,13 +29,18 @@ class _One(Collector):
         self.model = model
 
     def collect(self):  # type: ignore[no-untyped-def]
-        yield from link_families("sim", self.model)
+        yield from link_families("sim", self.model, label=LABEL)
 
 
 def scrape(model: Any) -> dict[tuple[str, tuple[tuple[str, str], ...]], float]:
     text = generate_latest(_One(model)).decode()  # type: ignore[arg-type]
     return {(s.name, tuple(sorted(s.labels.items()))): s.value
             for fam in text_string_to_metric_families(text) for s in fam.samples}
+
+
+def lab(**extra: str) -> tuple[tuple[str, str], ...]:
+    """The sorted label pairs of a series of the ``sim`` exporter."""
+    return tuple(sorted({LABEL: "sim", **extra}.items()))
 
 
 def packet(n_z: float) -> bytes:
@@ -58,10 +64,9 @@ async def test_a_live_link_scraped() -> None:
     s.close()
     model = await UdpFlightModel.open(FlightConfig(link=f"fg:127.0.0.1:{fdm_port}:9"), 0.01)
     try:
-        inst = (("instance", "sim"),)
+        inst = lab()
         m = scrape(model)
-        assert m[("loader_rt_flight_link_state", (*inst, ("loader_rt_flight_link_state",
-                                                          "waiting")))] == 1.0
+        assert m[("loader_rt_flight_link_state", lab(loader_rt_flight_link_state="waiting"))] == 1.0
         assert math.isnan(m[("loader_rt_flight_link_age_seconds", inst)])
         tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         for data in (packet(1.0), packet(40.0), b"\x00\x00\x00\x1a" + bytes(404), packet(1.0)):
@@ -70,15 +75,14 @@ async def test_a_live_link_scraped() -> None:
         await model.wait_for_packets(2, timeout_s=5)
         model.step(Controls(0.0, {Axis.PITCH: ControlInput(0.0)}))
         m = scrape(model)
-        assert m[("loader_rt_flight_link_state", (*inst, ("loader_rt_flight_link_state",
-                                                          "live")))] == 1.0
+        assert m[("loader_rt_flight_link_state", lab(loader_rt_flight_link_state="live"))] == 1.0
         assert m[("loader_rt_flight_link_packets_total", inst)] == 2.0
-        assert m[("loader_rt_flight_link_rejects_total", (*inst, ("kind", "n_z_range")))] == 1.0
-        assert m[("loader_rt_flight_link_rejects_total", (*inst, ("kind", "version")))] == 1.0
-        assert m[("loader_rt_flight_link_rejects_total", (*inst, ("kind", "q_rate")))] == 0.0
+        assert m[("loader_rt_flight_link_rejects_total", lab(kind="n_z_range"))] == 1.0
+        assert m[("loader_rt_flight_link_rejects_total", lab(kind="version"))] == 1.0
+        assert m[("loader_rt_flight_link_rejects_total", lab(kind="q_rate"))] == 0.0
         assert 0.0 <= m[("loader_rt_flight_link_age_seconds", inst)] < 60.0
         assert m[("loader_rt_flight_n_z", inst)] == pytest.approx(1.0, rel=1e-6)
-        assert m[("loader_rt_flight_link_controls_total", (*inst, ("result", "sent")))] == 1.0
+        assert m[("loader_rt_flight_link_controls_total", lab(result="sent"))] == 1.0
         assert m[("loader_rt_flight_link_fades_total", inst)] == 0.0
     finally:
         model.close()
