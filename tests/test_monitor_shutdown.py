@@ -20,6 +20,7 @@ from typing import Any
 
 import pytest
 from conftest import RemoteServer, stop_process
+from monitor_report import one_channel
 
 from loader_rt.cli import main
 from loader_rt.codec import Codec
@@ -79,25 +80,25 @@ def _stream(*, announced: bool, restart_at_s: float | None = None,
 
 def test_an_announced_shutdown_is_not_a_stop() -> None:
     report = _stream(announced=True)
-    assert report["totals"]["stopped"] == 0, report["events"]
+    assert report["all_channels"]["totals"]["stopped"] == 0, report["events"]
     assert any(e["kind"] == "shutdown" for e in report["events"])
     # the loader's states go on and are still judged
-    assert report["messages"]["LoaderState_Pitch"]["count"] == 256
+    assert one_channel(report)["messages"]["LoaderState_Pitch"]["count"] == 256
 
 
 def test_a_silent_feel_computer_is_a_stop() -> None:
     report = _stream(announced=False)
-    stopped = {n for n, m in report["messages"].items() if m["stopped"]}
+    stopped = {n for n, m in one_channel(report)["messages"].items() if m["stopped"]}
     assert {"FeelTiming", "FeelConfig"} <= stopped  # the axis-less streams: nobody ended them
     assert "ForceCmd_Pitch" not in stopped  # the disengaged axis's commands ended on purpose
 
 
 def test_a_restart_after_the_announcement_is_not_a_stop_and_is_judged_again() -> None:
     report = _stream(announced=True, restart_at_s=5.0, end_s=7.0)
-    assert report["totals"]["stopped"] == 0, report["events"]
-    assert report["messages"]["FeelTiming"]["count"] == 64 + 64  # judged on both sides
+    assert report["all_channels"]["totals"]["stopped"] == 0, report["events"]
+    assert one_channel(report)["messages"]["FeelTiming"]["count"] == 64 + 64  # judged on both sides
     # the same gap without the announcement is a stop of every axis-less stream
-    assert _stream(announced=False, restart_at_s=5.0, end_s=7.0)["totals"]["stopped"] >= 2
+    assert _stream(announced=False, restart_at_s=5.0, end_s=7.0)["all_channels"]["totals"]["stopped"] >= 2
 
 
 def test_a_silent_bus_still_fails_stopped(capsys: pytest.CaptureFixture[str]) -> None:
@@ -186,8 +187,8 @@ def test_a_clean_daemon_shutdown_in_a_live_window_passes_the_stopped_gate(
     assert daemon_code == 0
     assert monitor.returncode == 0, monitor.stderr
     report = json.loads(monitor.stdout)
-    assert report["totals"]["stopped"] == 0
-    assert report["messages"]["FeelTiming"]["count"] >= 64  # 2 s at 32 Hz in the window
+    assert report["all_channels"]["totals"]["stopped"] == 0
+    assert one_channel(report)["messages"]["FeelTiming"]["count"] >= 64  # 2 s at 32 Hz in the window
     assert any(e["kind"] == "shutdown" for e in report["events"])
 
 
@@ -198,5 +199,5 @@ def test_a_killed_daemon_in_a_live_window_fails_the_stopped_gate(
     assert daemon_code == -signal.SIGKILL
     assert monitor.returncode == 1, monitor.stderr
     report = json.loads(monitor.stdout)
-    stopped = {n for n, m in report["messages"].items() if m["stopped"]}
+    stopped = {n for n, m in one_channel(report)["messages"].items() if m["stopped"]}
     assert "FeelTiming" in stopped and not any(e["kind"] == "shutdown" for e in report["events"])
