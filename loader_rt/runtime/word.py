@@ -38,6 +38,7 @@ there).
 
 from __future__ import annotations
 
+import math
 from collections import deque
 from collections.abc import Callable, Sequence
 
@@ -82,7 +83,7 @@ class StateWord:
         slew limit).
     """
 
-    __slots__ = ("_arrivals", "_force_run", "_frozen_laws", "_history", "_last",
+    __slots__ = ("_arrivals", "_force_run", "_history", "_last", "_law_hi", "_law_lo",
                  "_same", "check", "check_force", "detail", "id_period_s", "period_s",
                  "rate_check", "rate_detail", "rate_limit", "rate_window_s", "stop_force")
 
@@ -100,7 +101,8 @@ class StateWord:
         self._history: deque[tuple[float, float, float]] = deque(maxlen=WINDOW + 1)
         self._last: LoaderState | None = None
         self._same = 0
-        self._frozen_laws: list[float] = []
+        self._law_lo = self._law_hi = 0.0
+        """The range of the law sent, at the state, over the run of identical states."""
         self._force_run = 0
         self.check: StateCheck | None = None
         """The content verdict of the newest state (None: it passed)."""
@@ -122,7 +124,6 @@ class StateWord:
         self._history.clear()
         self._last = None
         self._same = 0
-        self._frozen_laws.clear()
         self._force_run = 0
         self.check, self.detail = None, ""
 
@@ -168,6 +169,23 @@ class StateWord:
         h.append((t_s, x, v))
         if len(h) <= WINDOW:
             return
+        xs = [p[1] for p in h]
+        spread = max(xs) - min(xs)
+        still = spread <= STILL_LSB * POSITION_LSB_M + 1e-12
+        if not still and spread <= MOVED_M:
+            return  # it moved, a little: neither signature (the common case at rest too)
+        vs = [p[2] for p in h]
+        if still:
+            # a steady motion (every sample one sign, none below half the fastest): what
+            # a stuck encoder under a moving stick shows; an oscillation the states
+            # undersample can alias to a still position, but not with a steady velocity
+            if not (all(v > 0.0 for v in vs) or all(v < 0.0 for v in vs)):
+                return
+            speeds = [abs(v) for v in vs]
+            if min(speeds) < 0.5 * max(speeds):
+                return
+        elif not all(abs(v) <= VELOCITY_LSB_M_PER_S + 1e-12 for v in vs):
+            return  # it moved and says so
         integral = 0.0
         period = self.period_s
         prev = h[0]
@@ -175,20 +193,7 @@ class StateWord:
             dt = period * max(1, round((cur[0] - prev[0]) / period))
             integral += 0.5 * (prev[2] + cur[2]) * dt
             prev = cur
-        xs = [p[1] for p in h]
-        vs = [p[2] for p in h]
-        spread = max(xs) - min(xs)
-        speeds = [abs(v) for v in vs]
-        # a steady motion (every sample one sign, none below half the fastest): what a
-        # stuck encoder under a moving stick shows; an oscillation the states undersample
-        # can alias to a still position, but not with a steady velocity as well
-        steady = (all(v > 0.0 for v in vs) or all(v < 0.0 for v in vs)) and \
-            min(speeds) >= 0.5 * max(speeds)
-        stuck_x = (spread <= STILL_LSB * POSITION_LSB_M + 1e-12 and steady
-                   and abs(integral) > MOVED_M)
-        stuck_v = (spread > MOVED_M and all(abs(v) <= VELOCITY_LSB_M_PER_S + 1e-12
-                                            for v in vs))
-        if stuck_x or stuck_v:
+        if not still or abs(integral) > MOVED_M:
             dx = h[-1][1] - h[0][1]
             span = h[-1][0] - h[0][0]
             self.check = StateCheck.INCONSISTENT
@@ -200,15 +205,16 @@ class StateWord:
         law_now = _law_at(laws[-1], x, v) if laws else 0.0
         if st != self._last:
             self._same = 0
-            self._frozen_laws = [law_now]
+            self._law_lo = self._law_hi = law_now
             return
         self._same += 1
-        self._frozen_laws.append(law_now)
+        self._law_lo = min(self._law_lo, law_now)
+        self._law_hi = max(self._law_hi, law_now)
         if self._same + 1 < FROZEN_RUN:
             return
         moving = abs(v) * self.period_s > 3 * POSITION_LSB_M
-        swing = max(self._frozen_laws) - min(self._frozen_laws)
-        commanded = swing > 1.0 + 0.02 * max(abs(f) for f in self._frozen_laws)
+        swing = self._law_hi - self._law_lo
+        commanded = swing > 1.0 + 0.02 * max(abs(self._law_lo), abs(self._law_hi))
         if moving or commanded:
             self.check = StateCheck.FROZEN
             why = (f"velocity {v:+.3f} m/s" if moving
@@ -221,7 +227,11 @@ class StateWord:
             return
         x, v = st.position_m, st.velocity_m_per_s
         law_force = st.force_n - self.stop_force(x)
-        best = min((law_force - _law_at(law, x, v) for law in laws), key=abs)
+        best = math.inf
+        for k, b, f in laws:  # the residual against the nearest of the last laws sent
+            r = law_force - (k * x + b * v + f)
+            if abs(r) < abs(best):
+                best = r
         tolerance = 1.0 + 0.02 * abs(law_force)
         if abs(best) <= tolerance:
             self._force_run = 0
