@@ -16,6 +16,7 @@ import socket
 import struct
 import subprocess
 import sys
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -196,23 +197,39 @@ def _free_port(family: int, host: str) -> int:
     return int(port)
 
 
+def _ready(peer: subprocess.Popen[str]) -> None:
+    """Wait (bounded) until the emulated X-Plane has trimmed its model and listens: the
+    daemon's 5-s start-up wait is for a simulator already flying, not for JSBSim's
+    start on a loaded machine."""
+    assert peer.stdout is not None
+    got: list[str] = []
+    reader = threading.Thread(target=lambda: got.append(peer.stdout.readline()), daemon=True)
+    reader.start()
+    reader.join(60.0)
+    assert got and got[0].strip() == "ready", "the emulated X-Plane did not start"
+
+
 def _fly(host: str, seconds: float, pilot: str, log: Path) -> tuple[Daemon, dict, dict]:
     family = socket.AF_INET6 if ":" in host else socket.AF_INET
     port = _free_port(family, host)
     peer = subprocess.Popen([sys.executable, str(PEER), host, str(port), "10000", "300",
                              str(1 / 120), "60", str(log)],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
     spec = f"xplane:[{host}]:{port}" if ":" in host else f"xplane:{host}:{port}"
-    daemon = Daemon(T38, RunOptions(sim=True, simulated_clock=False,
-                                    flight=dataclasses.replace(FLIGHT, link=spec),
-                                    duration_s=seconds, pilot=pilot), say=lambda text: None)
     try:
+        _ready(peer)
+        daemon = Daemon(T38, RunOptions(sim=True, simulated_clock=False,
+                                        flight=dataclasses.replace(FLIGHT, link=spec),
+                                        duration_s=seconds, pilot=pilot),
+                        say=lambda text: None)
         summary = asyncio.run(daemon.run())
         peer.send_signal(signal.SIGTERM)
         peer.wait(timeout=20)
     finally:
         peer.kill()
         peer.wait()
+        if peer.stdout is not None:
+            peer.stdout.close()
     return daemon, summary, json.loads(log.read_text())
 
 

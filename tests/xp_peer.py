@@ -133,6 +133,7 @@ def main() -> None:
     fdm["propulsion/set-running"] = -1
     fdm["gear/gear-cmd-norm"] = 0.0
     fdm.do_trim(1)
+    print("ready", flush=True)  # trimmed and listening: the test starts its daemon now
     t0 = time.monotonic()
     k = 0
     while k * dt < float(duration_s):
