@@ -42,6 +42,21 @@ settings.load_profile(_profile())
 # --------------------------------------------------------------- python-can-remote
 
 
+def free_udp_ports(n: int, family: int = socket.AF_INET) -> list[int]:
+    """``n`` distinct free UDP ports on the loopback of ``family`` (all bound at once, so
+    none repeats, then released for the test's peers)."""
+    host = "::1" if family == socket.AF_INET6 else "127.0.0.1"
+    socks = []
+    for _ in range(n):
+        s = socket.socket(family, socket.SOCK_DGRAM)
+        s.bind((host, 0))
+        socks.append(s)
+    ports = [int(s.getsockname()[1]) for s in socks]
+    for s in socks:
+        s.close()
+    return ports
+
+
 def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))

@@ -32,6 +32,7 @@ import jsbsim
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from fg_reference import GenericInput, flightgear_properties
+from jsbsim_quiet import Quiet
 
 TO_JSBSIM = {
     "/controls/flight/elevator": "fcs/elevator-cmd-norm",
@@ -39,23 +40,6 @@ TO_JSBSIM = {
     "/controls/flight/rudder": "fcs/rudder-cmd-norm",
     "/controls/flight/elevator-trim": "fcs/pitch-trim-cmd-norm",
 }
-
-
-class Quiet(jsbsim.FGLogger):
-    def set_level(self, level):
-        pass
-
-    def file_location(self, filename, line):
-        pass
-
-    def message(self, message):
-        pass
-
-    def format(self, fmt):
-        pass
-
-    def flush(self):
-        pass
 
 
 def main() -> None:

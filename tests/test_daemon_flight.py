@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import free_udp_ports
 
 from loader_rt.cli import main
 from loader_rt.config import load_profile
@@ -137,19 +138,9 @@ def test_bad_flight_input_is_one_line(argv: list[str], text: str,
     assert len(err.splitlines()) == 1 and text in err and "Traceback" not in err
 
 
-def _free_udp_ports(n: int) -> list[int]:
-    socks = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(n)]
-    for s in socks:
-        s.bind(("127.0.0.1", 0))
-    ports = [s.getsockname()[1] for s in socks]
-    for s in socks:
-        s.close()
-    return ports
-
-
 @pytest.mark.timeout(90)
 def test_udp_link_to_a_jsbsim_process_matches_embedded_then_fades_when_it_dies() -> None:
-    fdm, ctrls = _free_udp_ports(2)
+    fdm, ctrls = free_udp_ports(2)
     peer = subprocess.Popen([sys.executable, str(PEER), "T38", "10000", "300", str(fdm),
                              str(ctrls), str(1 / 128), "60", PROTOCOL],
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
@@ -200,7 +191,7 @@ def test_external_aircraft_block_gives_the_embedded_stick_force_per_g() -> None:
     """The aircraft block of a run over the FlightGear link measures the trim from
     the simulator's settled data (not the last packet): stick force per g within
     5 % of the embedded model's for the same aircraft, condition and pull."""
-    fdm, ctrls = _free_udp_ports(2)
+    fdm, ctrls = free_udp_ports(2)
     peer = subprocess.Popen([sys.executable, str(PEER), "T38", "10000", "300", str(fdm),
                              str(ctrls), str(1 / 128), "60", PROTOCOL],
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
@@ -256,7 +247,7 @@ def _flown(absurd: bool) -> tuple[Daemon, dict]:
     40 g / 2000 kt packet from the peer's address every 1/64 s amid its stream."""
     from fg_reference import FGNetFDM
 
-    fdm, ctrls = _free_udp_ports(2)
+    fdm, ctrls = free_udp_ports(2)
     peer = subprocess.Popen([sys.executable, str(PEER), "T38", "10000", "300", str(fdm),
                              str(ctrls), str(1 / 128), "60", PROTOCOL],
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)

@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import free_udp_ports
 from fg_reference import FGNetFDM, flightgear_properties
 
 from loader_rt.feel.schedule import make_schedule
@@ -37,16 +38,6 @@ T_FRAME = 1 / 64
 STEP_X_M = 0.01
 SCHEDULE = make_schedule("dynamic_pressure_pa", (10_000.0, 15_000.0), (1_400.0, 2_000.0))
 STATIC = StaticFeel(gradient_n_per_m=1751.26, bob_weight_n_per_g=44.48)
-
-
-def free_ports(n: int) -> list[int]:
-    socks = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(n)]
-    for s in socks:
-        s.bind(("127.0.0.1", 0))
-    ports = [s.getsockname()[1] for s in socks]
-    for s in socks:
-        s.close()
-    return ports
 
 
 def start_peer(ports: list[int], kts: float, dump: Path | None = None) -> subprocess.Popen[bytes]:
@@ -108,7 +99,7 @@ def embedded_nz(seconds: float, stick) -> tuple[float, np.ndarray]:  # type: ign
 @pytest.mark.asyncio
 @pytest.mark.timeout(90)
 async def test_pull_up_matches_embedded_then_fades_when_the_peer_dies(tmp_path: Path) -> None:
-    ports = free_ports(2)
+    ports = free_udp_ports(2)
     cfg = FlightConfig(link=f"fg:127.0.0.1:{ports[0]}:{ports[1]}")
     model = await UdpFlightModel.open(cfg, T_FRAME)
     dump = tmp_path / "props.json"
@@ -160,7 +151,7 @@ async def test_trim_followed_across_a_peer_restart_at_another_speed() -> None:
     """The peer flies at 300 kt, dies, and comes back trimmed at 400 kt on the same
     ports: we never wrote its trim, so hands-off it flies trimmed at once; the
     link measures the new trim and the bob weight's reference follows it."""
-    ports = free_ports(2)
+    ports = free_udp_ports(2)
     cfg = FlightConfig(link=f"fg:127.0.0.1:{ports[0]}:{ports[1]}")
     model = await UdpFlightModel.open(cfg, T_FRAME)
     peer = start_peer(ports, 300)
@@ -200,7 +191,7 @@ async def test_absurd_packets_interleaved_are_rejected_without_a_force_step() ->
     runs: dict[str, Rendered] = {}
     counts: dict[str, dict[str, int]] = {}
     for name in ("clean", "absurd"):
-        ports = free_ports(2)
+        ports = free_udp_ports(2)
         model = await UdpFlightModel.open(
             FlightConfig(link=f"fg:127.0.0.1:{ports[0]}:{ports[1]}"), T_FRAME)
         peer = start_peer(ports, 300)

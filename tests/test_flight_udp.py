@@ -15,6 +15,7 @@ import math
 import socket
 
 import pytest
+from conftest import free_udp_ports
 from fg_reference import FGNetFDM, FGNetFDM25, GenericInput, flightgear_properties
 
 from loader_rt.flight.config import FlightConfig, flight_config_from_dict
@@ -27,19 +28,6 @@ from loader_rt.flight.udp import UdpFlightModel
 from loader_rt.messages import Axis
 
 G_FT = 9.80665 / 0.3048
-
-
-def free_ports(n: int, family: int = socket.AF_INET) -> list[int]:
-    host = "::1" if family == socket.AF_INET6 else "127.0.0.1"
-    socks = []
-    for _ in range(n):
-        s = socket.socket(family, socket.SOCK_DGRAM)
-        s.bind((host, 0))
-        socks.append(s)
-    ports = [s.getsockname()[1] for s in socks]
-    for s in socks:
-        s.close()
-    return ports
 
 
 JSBSIM_CUR_TIME = 1234567890  # what JSBSim's FLIGHTGEAR output writes (FGOutputFG.cpp)
@@ -63,7 +51,7 @@ def controls(x_m: float, t: float = 0.0, **axes: float) -> Controls:
 
 @pytest.fixture
 def ports() -> list[int]:
-    return free_ports(2)
+    return free_udp_ports(2)
 
 
 @contextlib.contextmanager
@@ -345,7 +333,7 @@ async def test_a_restarted_stream_is_accepted_and_its_trim_measured_again(
     ids=["hostname", "ipv6", "ipv6-brackets"])
 @pytest.mark.asyncio
 async def test_host_names_and_ipv6(host: str, family: int) -> None:
-    ports = free_ports(2, family)
+    ports = free_udp_ports(2, family)
     cfg = FlightConfig(link=f"fg:{host}:{ports[0]}:{ports[1]}")
     model = await UdpFlightModel.open(cfg, 0.01)
     me = "::1" if family == socket.AF_INET6 else "127.0.0.1"

@@ -37,6 +37,9 @@ import time
 
 import jsbsim
 
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from jsbsim_quiet import Quiet  # the tests' folder, not loader_rt
+
 READ = {
     "sim/flightmodel/forces/g_nrml": lambda f: -f["accelerations/n-pilot-z-norm"],
     "sim/flightmodel/position/indicated_airspeed": lambda f: f["velocities/vc-kts"],
@@ -54,23 +57,6 @@ AXES = {  # override, yoke ratio, JSBSim command, sign (X-Plane ratio -> JSBSim 
     "heading": ("sim/operation/override/override_joystick_heading",
                 "sim/joystick/yoke_heading_ratio", "fcs/rudder-cmd-norm", 1.0),
 }
-
-
-class Quiet(jsbsim.FGLogger):
-    def set_level(self, level):
-        pass
-
-    def file_location(self, filename, line):
-        pass
-
-    def message(self, message):
-        pass
-
-    def format(self, fmt):
-        pass
-
-    def flush(self):
-        pass
 
 
 def cstring(raw: bytes) -> str:
