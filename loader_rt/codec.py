@@ -34,7 +34,7 @@ and x0 travels in GradientCentre at the trim rate.
 The cycle times are the contract's fastest rates (GradientCmd: its refresh). A
 feel computer at frame period T sends its per-frame messages every T and a
 message of cycle time c every ``max(1, round(c / T))`` frames
-(:func:`frames_per_send`); it declares T in ``FeelConfig``, so a monitor judges
+(:func:`loader_rt.config.frames_every`); it declares T in ``FeelConfig``, so a monitor judges
 periods against the declared rate. GradientCmd goes out on change (at most every
 ``gradient_min_period_s``) and at least every 20 ms; LoaderState at
 ``loader.state_period_s`` (default one per frame).
@@ -45,10 +45,10 @@ DLC 4: 79/95, DLC 2: 63/75). At the DBC's cycle times (GradientCmd at its
 refresh), gradient mode, FeelConfig at 1 Hz
 included, 39.4 % unstuffed, 47.9 % worst-case stuffing (52.1 % headroom); legacy
 mode 59.1 % / 71.5 %. Streaming both command
-kinds at once would need 63.1 % / 76.4 % (:meth:`Codec.bus_load` recomputes
+kinds at once would need 63.1 % / 76.4 % (:meth:`Contract.bus_load` recomputes
 these from the DBC). What a configuration puts on the bus, with its own rates
 (LoaderState period, GradientCmd's worst on-change rate), is
-:meth:`Contract.configured_budget`, checked at start-up against
+:class:`loader_rt.rates.RatePlan` (its ``budget``), checked at start-up against
 ``bus.load_limit``.
 """
 
@@ -67,7 +67,7 @@ from pathlib import Path
 import cantools
 from e2e.p01 import e2e_p01_check, e2e_p01_protect
 
-from loader_rt.config import Profile, frames_every, state_period_s
+from loader_rt.config import frames_every
 from loader_rt.e2e import P01Config, P01Receiver, P01Status
 from loader_rt.errors import CodecError
 from loader_rt.messages import (
@@ -248,75 +248,6 @@ FEEL_SENDER = "FeelComputer"
 """The DBC node that declares its frame period (FeelConfig)."""
 
 
-def frames_per_send(cycle_s: float, frame_period_s: float) -> int:
-    """Every how many frames a sender at ``frame_period_s`` sends a message of cycle ``cycle_s``.
-
-    ``max(1, round(cycle_s / frame_period_s))``: the DBC cycle time is the
-    contract's fastest rate, so a message is never sent more often than once a
-    frame, and a slower one (GradientCentre 10 ms, Control 20 ms) every so many
-    frames. One rule for the sender (the frame loop's decimation) and the monitor.
-    """
-    if not (frame_period_s > 0 and math.isfinite(frame_period_s)):
-        raise ValueError(f"frame period must be positive, got {frame_period_s!r}")
-    return max(1, round(cycle_s / frame_period_s))
-
-
-@dataclass(frozen=True, slots=True)
-class LoadShare:
-    """One message's part of a bus budget."""
-
-    name: str
-    period_s: float
-    """Shortest period at which the configuration sends it (its worst-case rate)."""
-    bits: int
-    """Bits a frame occupies unstuffed (:func:`frame_bits`)."""
-    worst_bits: int
-    """... with worst-case stuffing."""
-
-    def load(self, bitrate_bit_per_s: float, *, worst_case: bool = False) -> float:
-        """Fraction of the bus this message takes."""
-        return (self.worst_bits if worst_case else self.bits) / self.period_s / bitrate_bit_per_s
-
-
-@dataclass(frozen=True, slots=True)
-class BusBudget:
-    """The bus load a configuration puts on its bus (see :meth:`Contract.budget`)."""
-
-    bitrate_bit_per_s: float
-    shares: tuple[LoadShare, ...]
-
-    @property
-    def typical(self) -> float:
-        """Load without stuff bits (fraction of the bit rate)."""
-        return sum(m.load(self.bitrate_bit_per_s) for m in self.shares)
-
-    @property
-    def worst(self) -> float:
-        """Load with worst-case stuffing (fraction of the bit rate)."""
-        return sum(m.load(self.bitrate_bit_per_s, worst_case=True) for m in self.shares)
-
-    def largest(self, n: int = 3) -> list[LoadShare]:
-        """The ``n`` messages that take the most of the bus (worst case)."""
-        return sorted(self.shares, key=lambda m: (-m.worst_bits / m.period_s, m.name))[:n]
-
-    def describe(self, n: int = 3) -> str:
-        """``LoaderState_Pitch 3.4 %, ...``: the largest contributors, worst case."""
-        return ", ".join(f"{m.name} {100 * m.load(self.bitrate_bit_per_s, worst_case=True):.1f} %"
-                         for m in self.largest(n))
-
-    def as_dict(self) -> dict[str, object]:
-        """The run summary's ``bus_load`` block (percent, per message at worst case)."""
-        rate = self.bitrate_bit_per_s
-        return {
-            "bitrate": rate,
-            "typical_percent": round(100 * self.typical, 2),
-            "worst_percent": round(100 * self.worst, 2),
-            "messages": {m.name: {"period_ms": round(m.period_s * 1e3, 6),
-                                  "worst_percent": round(100 * m.load(rate, worst_case=True), 3)}
-                         for m in self.shares},
-        }
-
-
 def unwrap_counter(total: int, raw: int, modulus: int) -> int:
     """Cumulative count from a counter sent modulo ``modulus`` (FeelTiming's counters).
 
@@ -458,12 +389,9 @@ def _compile_signal(msg: typing.Any, sig: typing.Any, field: str,
     return decode, encode, limits
 
 
-def _compile_message(db: typing.Any, msg: typing.Any) -> _Frame:
-    kind_name, _, axis_name = msg.name.partition("_")
-    if kind_name not in _BINDINGS:
-        raise CodecError(f"DBC message {msg.name} has no binding to a loader_rt.messages type")
-    cls, binding = _BINDINGS[kind_name]
-    hints = typing.get_type_hints(cls)
+def _message_axis(msg: typing.Any, cls: type, axis_name: str,
+                  hints: dict[str, typing.Any]) -> Axis | None:
+    """The axis a DBC message's name suffix gives (``_Pitch``), checked against its type."""
     axis: Axis | None = None
     if axis_name:
         try:
@@ -472,21 +400,47 @@ def _compile_message(db: typing.Any, msg: typing.Any) -> _Frame:
             raise CodecError(f"DBC message {msg.name}: unknown axis suffix {axis_name!r}") from None
     if (axis is None) == ("axis" in hints):
         raise CodecError(f"DBC message {msg.name}: {cls.__name__} and the name disagree on the axis")
-    signals = {s.name: s for s in msg.signals}
+    return axis
+
+
+def _e2e_data_id(db: typing.Any, msg: typing.Any, signals: dict[str, typing.Any]) -> int:
+    """The message's E2E Profile 1 data id, -1 without E2E (its layout checked)."""
     profile = _enum_attr(db, msg, "E2EProfile")
-    has_e2e = profile == "P01"
     if profile not in (None, "None", "P01"):
         raise CodecError(f"DBC message {msg.name}: unsupported E2E profile {profile!r}")
-    data_id = -1
-    if has_e2e:
-        crc, counter = signals.get(CRC_SIGNAL), signals.get(COUNTER_SIGNAL)
-        if (crc is None or counter is None or (crc.start, crc.length) != (0, 8)
-                or (counter.start, counter.length) != (8, 4)):
-            raise CodecError(f"DBC message {msg.name}: E2E P01 needs {CRC_SIGNAL} at bits 0..7 "
-                             f"and {COUNTER_SIGNAL} at bits 8..11")
-        data_id = _attr(msg, "E2EDataId")
-        if not isinstance(data_id, int) or not 0 <= data_id <= 0xFFFF:
-            raise CodecError(f"DBC message {msg.name}: E2EDataId must be set to 0..65535")
+    if profile != "P01":
+        return -1
+    crc, counter = signals.get(CRC_SIGNAL), signals.get(COUNTER_SIGNAL)
+    if (crc is None or counter is None or (crc.start, crc.length) != (0, 8)
+            or (counter.start, counter.length) != (8, 4)):
+        raise CodecError(f"DBC message {msg.name}: E2E P01 needs {CRC_SIGNAL} at bits 0..7 "
+                         f"and {COUNTER_SIGNAL} at bits 8..11")
+    data_id = _attr(msg, "E2EDataId")
+    if not isinstance(data_id, int) or not 0 <= data_id <= 0xFFFF:
+        raise CodecError(f"DBC message {msg.name}: E2EDataId must be set to 0..65535")
+    return data_id
+
+
+def _values_getter(fields: list[str]) -> Callable[[Message], tuple[object, ...]]:
+    """A message's field values in encoder order, as one tuple."""
+    if len(fields) > 1:
+        return operator.attrgetter(*fields)
+    if fields:  # attrgetter of one name returns the value itself
+        one = operator.attrgetter(fields[0])
+        return lambda m: (one(m),)
+    return lambda m: ()
+
+
+def _compile_message(db: typing.Any, msg: typing.Any) -> _Frame:
+    kind_name, _, axis_name = msg.name.partition("_")
+    if kind_name not in _BINDINGS:
+        raise CodecError(f"DBC message {msg.name} has no binding to a loader_rt.messages type")
+    cls, binding = _BINDINGS[kind_name]
+    hints = typing.get_type_hints(cls)
+    axis = _message_axis(msg, cls, axis_name, hints)
+    signals = {s.name: s for s in msg.signals}
+    data_id = _e2e_data_id(db, msg, signals)
+    has_e2e = data_id >= 0
     payload = set(signals) - (E2E_SIGNALS if has_e2e else set())
     if payload != set(binding.values()):
         raise CodecError(f"DBC message {msg.name}: signals {sorted(payload)} do not match the "
@@ -510,15 +464,7 @@ def _compile_message(db: typing.Any, msg: typing.Any) -> _Frame:
         data_id=data_id if has_e2e else None,
         streamed_in=None if streamed in (None, "Any") else CommandMode[streamed.upper()],
         receivers=tuple(sorted({r for s in msg.signals for r in s.receivers})))
-    fields = [e.field for e in encoder]
-    values_of: Callable[[Message], tuple[object, ...]]
-    if len(fields) > 1:
-        values_of = operator.attrgetter(*fields)
-    elif fields:  # attrgetter of one name returns the value itself
-        one = operator.attrgetter(fields[0])
-        values_of = lambda m: (one(m),)  # noqa: E731
-    else:
-        values_of = lambda m: ()  # noqa: E731
+    values_of = _values_getter([e.field for e in encoder])
     return _Frame(info=info, cls=cls, make=cls, prefix=() if axis is None else (axis,), data_id=data_id,
                   decoder=tuple(decoder), encoder=tuple(encoder), limits=limits,
                   values_of=values_of)
@@ -616,61 +562,6 @@ class Contract:
         """Every DBC message, in frame-id order."""
         return [self._by_id[i].info for i in sorted(self._by_id)]
 
-    def budget(self, periods: dict[int, float], *,
-               bitrate_bit_per_s: float | None = None) -> BusBudget:
-        """The bus load of frames sent at the given periods (frame id -> seconds).
-
-        Parameters
-        ----------
-        periods
-            Shortest send period of every frame on the bus (a message absent from it
-            is not sent).
-        bitrate_bit_per_s
-            Bus bit rate; default the DBC's ``Baudrate`` (1 Mbit/s).
-        """
-        rate = float(self._compiled.bitrate if bitrate_bit_per_s is None else bitrate_bit_per_s)
-        shares = []
-        for arb_id in sorted(periods):
-            info = self._frame(arb_id).info
-            period = periods[arb_id]
-            if not period > 0:
-                raise ValueError(f"{info.name}: period must be positive, got {period!r}")
-            shares.append(LoadShare(info.name, period, frame_bits(info.length),
-                                    frame_bits(info.length, worst_case=True)))
-        return BusBudget(rate, tuple(shares))
-
-    def configured_periods(self, profile: Profile) -> dict[int, float]:
-        """The shortest period at which each frame is sent under ``profile``.
-
-        ``LoaderState`` at the loader's state period (:func:`loader_rt.config.state_period_s`);
-        the feel computer's messages of the configured mode at their decimated DBC
-        cycle (``frames_per_send(c, T) T``), except ``GradientCmd``, which is sent on
-        change: its worst case is every ``gradient_min_period_s`` (whole frames, at
-        least one frame), its refresh period is the DBC cycle time. Only the loaded
-        axes. One daemon's traffic: sum the periods of several for a shared bus.
-        """
-        t = profile.period_s
-        mode = profile.mode
-        axes = {a.axis for a in profile.axes}
-        out: dict[int, float] = {}
-        for info in self.messages():
-            if info.axis is not None and info.axis not in axes:
-                continue
-            if info.streamed_in is not None and info.streamed_in is not mode:
-                continue
-            if info.message_type is LoaderState:
-                out[info.frame_id] = state_period_s(profile)
-            elif info.message_type is GradientCommand:
-                out[info.frame_id] = frames_every(profile.gradient_min_period_s or t, t) * t
-            elif info.cycle_time_s:
-                out[info.frame_id] = frames_per_send(info.cycle_time_s, t) * t
-        return out
-
-    def configured_budget(self, profile: Profile) -> BusBudget:
-        """:meth:`budget` of :meth:`configured_periods` at the profile's ``bus.bitrate``."""
-        return self.budget(self.configured_periods(profile),
-                           bitrate_bit_per_s=profile.bus.bitrate)
-
     def bus_load(self, mode: CommandMode | None = None, *, worst_case: bool = False,
                  bitrate_bit_per_s: float | None = None) -> float:
         """Fraction of the bus the declared cycle times occupy.
@@ -739,7 +630,7 @@ class Contract:
     def expected_period_s(self, arb_id: int, declared: FeelConfig | None) -> float | None:
         """Period at which ``arb_id`` is due, given the feel computer's announcement.
 
-        The feel computer's messages: every ``frames_per_send(cycle, T)`` frames of
+        The feel computer's messages: every ``frames_every(cycle, T)`` frames of
         its declared frame period T. ``LoaderState``: the period at which the feel
         computer consumes it (``state_period_s``), never faster than the DBC cycle.
         Without an announcement (or for any other message): the DBC cycle time;
@@ -750,10 +641,27 @@ class Contract:
         if not cycle or declared is None:
             return cycle
         if info.sender == FEEL_SENDER:
-            return frames_per_send(cycle, declared.frame_period_s) * declared.frame_period_s
+            return frames_every(cycle, declared.frame_period_s) * declared.frame_period_s
         if info.message_type is LoaderState:
             return max(cycle, declared.state_period_s)
         return cycle
+
+    def inspect(self, arb_id: int, data: bytes | bytearray | memoryview) -> FrameCheck:
+        """Stateless check of a frame for the monitor; never raises on a known id.
+
+        Raises
+        ------
+        UnknownIdError
+            The id is not in the DBC (not counted in :attr:`rejected`).
+        """
+        frame = self._frame(arb_id)
+        counter: int | None = None
+        crc_ok: bool | None = None
+        if frame.data_id >= 0 and len(data) >= 2:
+            counter = data[1] & 0x0F
+            crc_ok = bool(e2e_p01_check(bytearray(data), frame.data_id))
+        return FrameCheck(name=frame.info.name, frame_id=arb_id, counter=counter,
+                          crc_ok=crc_ok, length_ok=len(data) == frame.info.length)
 
     def follows_declaration(self, arb_id: int) -> bool:
         """True if :meth:`expected_period_s` depends on the FeelConfig announcement."""
@@ -767,9 +675,10 @@ class Codec:
     """Encode and decode the typed messages as DBC frames, with E2E protection.
 
     One instance per node (and, in the monitor, per bus channel): the E2E channel
-    state, i.e. the transmit alive counters (per frame id), the receive-side P01
-    receivers and counter history, and the accept/reject tallies, over a shared
-    immutable :class:`Contract`. Not thread-safe; use it from one task.
+    state (transmit alive counters, P01 receivers, counter history, accept/reject
+    tallies) over a shared immutable :class:`Contract` (its lookups are repeated here
+    for the common ones; the rest, e.g. ``bus_load``, via :attr:`contract`). Not
+    thread-safe; use it from one task.
 
     Parameters
     ----------
@@ -830,20 +739,10 @@ class Codec:
         """See :meth:`Contract.messages`."""
         return self.contract.messages()
 
-    def configured_budget(self, profile: Profile) -> BusBudget:
-        """See :meth:`Contract.configured_budget`."""
-        return self.contract.configured_budget(profile)
-
     def quantiser(self, message_type: type[Message], field: str,
                   axis: Axis | None = None) -> Callable[[float], float]:
         """See :meth:`Contract.quantiser`."""
         return self.contract.quantiser(message_type, field, axis)
-
-    def bus_load(self, mode: CommandMode | None = None, *, worst_case: bool = False,
-                 bitrate_bit_per_s: float | None = None) -> float:
-        """See :meth:`Contract.bus_load`."""
-        return self.contract.bus_load(mode, worst_case=worst_case,
-                                      bitrate_bit_per_s=bitrate_bit_per_s)
 
     # ---------------------------------------------------------------- encode
     def encode(self, msg: Message, *, clip: bool = False) -> tuple[int, bytes]:
@@ -1057,21 +956,8 @@ class Codec:
                           frame_id=frame.info.frame_id)
 
     def inspect(self, arb_id: int, data: bytes | bytearray | memoryview) -> FrameCheck:
-        """Stateless check of a frame for the monitor; never raises on a known id.
-
-        Raises
-        ------
-        UnknownIdError
-            The id is not in the DBC (not counted in :attr:`rejected`).
-        """
-        frame = self._frame(arb_id)
-        counter: int | None = None
-        crc_ok: bool | None = None
-        if frame.data_id >= 0 and len(data) >= 2:
-            counter = data[1] & 0x0F
-            crc_ok = bool(e2e_p01_check(bytearray(data), frame.data_id))
-        return FrameCheck(name=frame.info.name, frame_id=arb_id, counter=counter,
-                          crc_ok=crc_ok, length_ok=len(data) == frame.info.length)
+        """See :meth:`Contract.inspect` (stateless)."""
+        return self.contract.inspect(arb_id, data)
 
     def reset_counters(self) -> None:
         """Forget the receive-side alive-counter history (e.g. after a sender restart)."""

@@ -507,7 +507,16 @@ def state_frames(profile: Profile) -> int:
 
 
 def frames_every(period_s: float, frame_period_s: float) -> int:
-    """Frames between two sends of a message due every ``period_s`` (at least 1)."""
+    """Frames between two sends of a message due every ``period_s`` (at least 1).
+
+    ``max(1, round(period_s / frame_period_s))``, the one decimation rule: a DBC cycle
+    time is the contract's fastest rate, so a message is never sent more often than
+    once a frame, and a slower one (GradientCentre 10 ms, Control 20 ms) every so many
+    frames. The sender (:class:`loader_rt.rates.RatePlan`), the budget and the monitor
+    use it. ``ValueError`` for a frame period that is not positive and finite.
+    """
+    if not (frame_period_s > 0 and math.isfinite(frame_period_s)):
+        raise ValueError(f"frame period must be positive, got {frame_period_s!r}")
     return max(1, round(period_s / frame_period_s))
 
 

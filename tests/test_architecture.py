@@ -67,7 +67,7 @@ def test_cantools_only_in_codec_and_can_only_in_bus(path: Path) -> None:
 
 
 LAYERS = ["errors", "messages", "e2e", "transition", "config", "analysis", "feel", "plant.dynamics",
-          "codec", "bus", "inproc_bus", "plant", "flight", "runtime", "monitor", "testing", "cli"]
+          "codec", "rates", "bus", "inproc_bus", "plant", "flight", "runtime", "monitor", "testing", "cli"]
 
 
 def _layer(module: str) -> int | None:

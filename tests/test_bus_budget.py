@@ -12,7 +12,7 @@ import pytest
 
 from loader_rt.bus import read_log
 from loader_rt.cli import main
-from loader_rt.codec import Codec, frame_bits
+from loader_rt.codec import Codec, Contract, frame_bits
 from loader_rt.config import (
     MAX_DEFAULT_STATE_PERIOD_S,
     Profile,
@@ -23,6 +23,7 @@ from loader_rt.config import (
 )
 from loader_rt.errors import CodecError, ConfigError
 from loader_rt.messages import Axis, CommandMode, FeelConfig, GradientCommand, LoaderState
+from loader_rt.rates import configured_budget
 from loader_rt.runtime.budget import check_budget
 from loader_rt.runtime.daemon import Daemon, RunOptions
 
@@ -56,7 +57,7 @@ def _by_hand(profile: Profile, *, worst: bool) -> float:
 
 def test_three_axes_at_1khz_gradient_fit_in_30_percent_worst_case() -> None:
     profile = load_profile("three-axis-1khz")
-    budget = Codec().configured_budget(profile)
+    budget = configured_budget(profile, Contract())
     assert budget.worst == pytest.approx(_by_hand(profile, worst=True), rel=1e-12)
     assert budget.typical == pytest.approx(_by_hand(profile, worst=False), rel=1e-12)
     assert budget.worst <= 0.30
@@ -68,7 +69,7 @@ def test_three_axes_at_1khz_gradient_fit_in_30_percent_worst_case() -> None:
 def test_old_contract_rates_reproduce_the_issue_figures() -> None:
     # every message at 1 kHz as before the budget: 71.0 % typical, 86.3 % worst case
     old = _three(loader_state_period_s=0.001, gradient_min_period_s=0.0)
-    budget = Codec().configured_budget(old)
+    budget = configured_budget(old, Contract())
     assert (round(100 * budget.typical, 1), round(100 * budget.worst, 1)) == (71.0, 86.3)
 
 

@@ -11,8 +11,8 @@ from loader_rt.codec import (
     FieldDecoder,
     FieldEncoder,
     frame_bits,
-    frames_per_send,
 )
+from loader_rt.config import frames_every
 from loader_rt.errors import CodecError
 from loader_rt.messages import Axis, CommandMode, FeelConfig, ForceCommand, LoaderState
 from loader_rt.monitor.busload import classic_frame_bits, wire_bits
@@ -49,14 +49,14 @@ def test_compiled_fields_are_named() -> None:
 @pytest.mark.parametrize(("cycle_s", "period_s", "expected"), [
     (0.001, 0.001, 1), (0.001, 1 / 32, 1), (0.010, 0.001, 10), (0.020, 1 / 32, 1),
     (0.010, 1 / 64, 1), (0.020, 0.0065, 3), (1.0, 1 / 32, 32), (1.0, 0.001, 1000)])
-def test_frames_per_send(cycle_s: float, period_s: float, expected: int) -> None:
-    assert frames_per_send(cycle_s, period_s) == expected
+def test_frames_every(cycle_s: float, period_s: float, expected: int) -> None:
+    assert frames_every(cycle_s, period_s) == expected
 
 
-def test_frames_per_send_refuses_a_bad_period() -> None:
+def test_frames_every_refuses_a_bad_period() -> None:
     for bad in (0.0, -1.0, float("nan"), float("inf")):
         with pytest.raises(ValueError, match="frame period"):
-            frames_per_send(0.01, bad)
+            frames_every(0.01, bad)
 
 
 def test_expected_period_follows_the_announcement() -> None:

@@ -25,7 +25,7 @@ from loader_rt.config import load_profile
 from loader_rt.feel.supervision import EventKind
 from loader_rt.messages import Axis
 from loader_rt.runtime.daemon import Daemon, RunOptions
-from loader_rt.runtime.loop import LoopEventKind
+from loader_rt.runtime.events import LoopEventKind
 from loader_rt.testing.faults import Fault, run_in_process
 
 DMS = load_profile("dms-pitch")
@@ -50,7 +50,8 @@ class FullQueueBus:
 
 def test_persistent_send_failures_go_safe_and_are_counted() -> None:
     def setup(run):  # type: ignore[no-untyped-def]
-        run.loop.bus = FullQueueBus(run.loop.bus, run.loop.clock, 2.0)
+        link = run.loop.link  # the project's DBC link: a transmit queue that fills up
+        link.bus = FullQueueBus(link.bus, run.loop.clock, 2.0)
 
     fault = Fault("full queue", "", lambda run, t: None, lambda run: ("", True), setup=setup,
                   duration_s=3.0, cross_process=False)
@@ -97,7 +98,7 @@ def test_a_log_that_cannot_be_written_is_an_event_not_a_crash(policy: str) -> No
     daemon = Daemon(DMS, options, say=said.append)
     writer = BrokenWriter(after=200)
 
-    import loader_rt.runtime.daemon as daemon_mod
+    import loader_rt.runtime.runlog as daemon_mod  # the run log opens its writer here
 
     real = daemon_mod.open_log_writer
     daemon_mod.open_log_writer = lambda path, force=False: writer  # type: ignore[assignment]

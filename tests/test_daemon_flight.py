@@ -27,7 +27,7 @@ from loader_rt.flight.config import flight_config_from_dict
 from loader_rt.flight.generic import shipped_file
 from loader_rt.messages import Axis, CommandMode
 from loader_rt.runtime.daemon import Daemon, RunOptions
-from loader_rt.runtime.loop import LoopEventKind
+from loader_rt.runtime.events import LoopEventKind
 
 PEER = Path(__file__).with_name("fg_peer.py")
 PROTOCOL = str(shipped_file(("elevator",), False))
@@ -86,22 +86,31 @@ def test_q_feel_gradient_the_loader_receives_follows_dynamic_pressure() -> None:
     daemon = Daemon(profile, RunOptions(sim=True, simulated_clock=True, flight=FLIGHT,
                                         duration_s=6.0, pilot="step:-30"), say=lambda t: None)
     sent: list[tuple[float, float]] = []
-    # record (q of this frame's flight state, K queued this frame) as the loop runs
-    from loader_rt.runtime import loop as loop_mod
+    # record (q of this frame's flight state, K computed this frame) as the loop runs: the
+    # flight stage's step gives the frame's q, the command stage the K it streams
+    from loader_rt.runtime.commands import CommandStage
+    from loader_rt.runtime.flying import FlightStage
 
-    orig_command = loop_mod.FeelLoop._command
+    orig_step, orig_command = FlightStage.step, CommandStage.command
+    q_now: list[float] = []
 
-    def command(self, rt, d, now):  # type: ignore[no-untyped-def]
-        orig_command(self, rt, d, now)
-        if self.flight_state is not None and rt.last_output is not None and d.gain >= 1.0 \
-                and abs(rt.state.position_m) > rt.params.x_guard_m:
-            sent.append((self.flight_state.dynamic_pressure_pa, rt.last_output.gradient_n_per_m))
+    def step(self, now, states):  # type: ignore[no-untyped-def]
+        out = orig_step(self, now, states)
+        q_now[:] = [self.state.dynamic_pressure_pa]
+        return out
 
-    loop_mod.FeelLoop._command = command  # type: ignore[method-assign]
+    def command(self, r, a, d, phase, now, *, compensated):  # type: ignore[no-untyped-def]
+        cmd = orig_command(self, r, a, d, phase, now, compensated=compensated)
+        if q_now and r.last_output is not None and d.gain >= 1.0 \
+                and abs(a.state.position_m) > a.params.x_guard_m:
+            sent.append((q_now[0], r.last_output.gradient_n_per_m))
+        return cmd
+
+    FlightStage.step, CommandStage.command = step, command  # type: ignore[method-assign]
     try:
         asyncio.run(daemon.run())
     finally:
-        loop_mod.FeelLoop._command = orig_command  # type: ignore[method-assign]
+        FlightStage.step, CommandStage.command = orig_step, orig_command  # type: ignore[method-assign]
     mapping = FLIGHT.mapping(Axis.PITCH)
     assert mapping is not None and mapping.schedule is not None
     q = np.array([s[0] for s in sent])

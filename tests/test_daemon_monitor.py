@@ -9,8 +9,9 @@ import pytest
 from monitor_report import one_channel
 
 from loader_rt.cli import main
-from loader_rt.codec import Codec
+from loader_rt.codec import Contract
 from loader_rt.config import load_profile
+from loader_rt.rates import configured_budget
 
 
 @pytest.mark.parametrize("suffix", [".blf", ".asc"])
@@ -40,6 +41,6 @@ def test_monitor_on_a_simulated_daemon_log(tmp_path: Path, suffix: str,
     # and (states every 4 ms, commands on change) at most one state period later
     assert 1.0 - 2e-3 <= one_channel(report)["loop_latency_ms"]["p50"] <= 4.0 + 2e-3
     # the measured load stays inside the configured budget (86 % before the budget)
-    budget = Codec().configured_budget(load_profile("three-axis-1khz"))
+    budget = configured_budget(load_profile("three-axis-1khz"), Contract())
     assert 10 < one_channel(report)["bus_load_percent_worst"] <= 100 * budget.worst
     assert one_channel(report)["bus_load_percent_unstuffed"] <= 100 * budget.typical

@@ -247,7 +247,7 @@ def test_bus_load(mode: str | None, worst: bool, expected: float) -> None:
     load = _load(mode, worst)
     assert load == pytest.approx(expected, abs=1e-9)
     codec_mode = None if mode is None else CommandMode[mode.upper()]
-    assert Codec().bus_load(codec_mode, worst_case=worst) == pytest.approx(load, rel=1e-12)
+    assert Codec().contract.bus_load(codec_mode, worst_case=worst) == pytest.approx(load, rel=1e-12)
 
 
 def test_bus_load_below_100_percent_with_headroom_in_every_mode() -> None:

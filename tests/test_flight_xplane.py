@@ -39,7 +39,7 @@ from loader_rt.flight.xplane import (
     rref_values,
 )
 from loader_rt.runtime.daemon import Daemon, RunOptions
-from loader_rt.runtime.loop import LoopEventKind
+from loader_rt.runtime.events import LoopEventKind
 
 # the package builds one instance at import, with a socket it never closes: close it
 # (the instances used here are our own, closed after each use)

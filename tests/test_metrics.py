@@ -34,13 +34,14 @@ from loader_rt.messages import Axis, GradientCommand
 from loader_rt.monitor.metrics import COUNTED_VERDICTS
 from loader_rt.runtime.clock import SimulatedClock
 from loader_rt.runtime.daemon import Daemon, RunOptions
+from loader_rt.runtime.dbc_link import RX_UNUSED_KINDS
 from loader_rt.runtime.exporter import (
     BUCKETS_S,
     PLANT_RX_ERROR_KINDS,
     RUN_RX_ERROR_KINDS,
     DaemonCollector,
 )
-from loader_rt.runtime.loop import RX_UNUSED_KINDS, FeelLoop
+from loader_rt.runtime.loop import FeelLoop
 from loader_rt.runtime.metrics import BusTally, MetricsAddress, parse_metrics_address
 from loader_rt.runtime.timing import LatencyHistogram
 
@@ -193,7 +194,7 @@ def test_scraped_daemon_metrics_match_its_summary_log_and_histograms(tmp_path: P
         got["mid"] = await asyncio.to_thread(scrape, url())
         loop = daemon.loop
         bus = open_bus(BusConfig(interface="loader-rt-inproc",
-                                 channel=loop.bus.channel_id))  # type: ignore[attr-defined]
+                                 channel=loop.bus.channel_id))  # type: ignore[union-attr]
         try:
             bus.send(make_frame(Codec().frame_id(GradientCommand, Axis.PITCH), bytes(8)))
         finally:
@@ -425,7 +426,7 @@ def test_every_rx_kind_the_code_counts_is_exported_from_zero() -> None:
     unused frames are all in the lists the exporters initialise at zero (else a kind
     would have no series until it first happens, the "No data" of issue 22)."""
     root = Path(__file__).resolve().parents[1] / "loader_rt"
-    sources = {"run": [root / "runtime" / "loop.py"],
+    sources = {"run": [root / "runtime" / "dbc_link.py"],
                "plant": [root / "plant" / "node.py", root / "plant" / "lean.py"]}
     known = {("run", "rx_errors"): set(RUN_RX_ERROR_KINDS),
              ("run", "rx_info"): set(RX_UNUSED_KINDS),

@@ -16,8 +16,8 @@ import pytest
 from monitor_report import one_channel
 
 from loader_rt.cli import main
-from loader_rt.codec import Codec, frames_per_send
-from loader_rt.config import load_profile, profile_names
+from loader_rt.codec import Codec
+from loader_rt.config import frames_every, load_profile, profile_names
 from loader_rt.monitor.analyzer import Frame
 from loader_rt.monitor.sources import log_frames
 
@@ -90,7 +90,7 @@ def test_daemon_log_passes_the_strict_gates(capsys: pytest.CaptureFixture[str],
             # (ForceCmd every frame; GradientCmd on change, refreshed every 20 ms or
             # every frame if T is longer)
             arb_id = next(m.frame_id for m in codec.messages() if m.name == msg_name)
-            every = frames_per_send(codec.cycle_time_s(arb_id), profile.period_s)
+            every = frames_every(codec.cycle_time_s(arb_id), profile.period_s)
             assert msg["expected_from"] == "declared"
             assert msg["expected_ms"] == pytest.approx(every * profile.period_s * 1e3)
             assert msg["period_ms"]["max"] == pytest.approx(every * profile.period_s * 1e3,

@@ -1,5 +1,5 @@
 """One E2E truth: a corrupt-frame corpus through the daemon's receive path
-(``FeelLoop._read`` on a real virtual bus) and through the monitor, frame by frame.
+(the loop's link, ``DbcLink.receive``, on a real virtual bus) and through the monitor, frame by frame.
 
 Both must classify every frame the same way (accepted, syncing, or the reject
 kind), because both run the codec's one checker (``Codec.receive``: stateless
@@ -153,7 +153,7 @@ def random_corpus(seed: int, n: int = 400) -> Corpus:
 
 
 def daemon_verdicts(corpus: Corpus) -> list[str]:
-    """Each frame alone in one loop frame, through ``FeelLoop._read`` on a virtual bus."""
+    """Each frame alone in one loop frame, through the loop's link (``DbcLink.receive``) on a virtual bus."""
     channel = f"e2e-truth-{uuid.uuid4().hex}"
     config = BusConfig(interface="virtual", channel=channel)
     sender, node = open_bus(config), open_bus(config)
@@ -165,7 +165,7 @@ def daemon_verdicts(corpus: Corpus) -> list[str]:
             clock.set(i * PROFILE.period_s)
             errors, info = Counter(loop.rx_errors), Counter(loop.rx_info)
             sender.send(make_frame(STATE_ID, data))
-            loop._read(clock.now())
+            loop.link.receive(clock.now())
             new_errors = loop.rx_errors - errors
             new_info = loop.rx_info - info
             if new_errors:

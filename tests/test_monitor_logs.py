@@ -65,7 +65,7 @@ def check_clean(report: dict, frames: list[Frame], codec: Codec, *, exact_timest
         100 * unstuffed / 1e6 / duration, rel=rel)
     # and the DBC's own budget (declared cycle times, gradient mode): within end effects
     assert one_channel(report)["bus_load_percent_unstuffed"] == pytest.approx(
-        100 * codec.bus_load(CommandMode.GRADIENT), rel=0.01)
+        100 * codec.contract.bus_load(CommandMode.GRADIENT), rel=0.01)
     latency = one_channel(report)["loop_latency_ms"]
     grad_s = codec.cycle_time_s(codec.frame_id(GradientCommand, Axis.PITCH))
     for axis in ("pitch", "roll", "yaw"):

@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 from loader_rt.codec import Codec
 from loader_rt.feel.supervision import StateCheck
 from loader_rt.messages import Axis, CommandMode, FeelConfig, LoaderState
-from loader_rt.runtime.loop import LoopEventKind
+from loader_rt.runtime.events import LoopEventKind
 from loader_rt.runtime.word import FORCE_RUN, FROZEN_RUN, WINDOW, StateWord
 from loader_rt.testing.faults import Fault, run_in_process
 

@@ -1,7 +1,7 @@
 """The start-up bus-budget check: what the configuration puts on its bus.
 
 Computed from the DBC's frame lengths and the configured rates
-(:meth:`loader_rt.codec.Contract.configured_budget`): ``LoaderState`` at
+(:meth:`loader_rt.rates.RatePlan.budget`): ``LoaderState`` at
 ``loader.state_period_s``, ``GradientCmd`` at its worst on-change rate
 (``gradient_min_period_s``), every other message at its decimated DBC cycle time.
 A configuration whose worst-case (fully stuffed) load exceeds ``bus.load_limit``
@@ -11,13 +11,14 @@ largest contributors.
 
 from __future__ import annotations
 
-from loader_rt.codec import BusBudget, Contract
-from loader_rt.config import Profile, state_frames
+from loader_rt.codec import Contract
+from loader_rt.config import Profile
 from loader_rt.errors import ConfigError
+from loader_rt.rates import BusBudget, RatePlan
 
 
 def check_budget(profile: Profile, *, contract: Contract | None = None,
-                 switch_mode: bool = False) -> BusBudget:
+                 switch_mode: bool = False, plan: RatePlan | None = None) -> BusBudget:
     """The configured bus budget of ``profile``; ``ConfigError`` above ``bus.load_limit``.
 
     Parameters
@@ -29,9 +30,12 @@ def check_budget(profile: Profile, *, contract: Contract | None = None,
     switch_mode
         The run will switch to legacy force commands (``--switch-mode-at``): refused
         when the loader reports less often than once a frame.
+    plan
+        The profile's rate plan on ``contract``, if made already.
     """
     contract = contract or Contract()
-    budget = contract.configured_budget(profile)
+    plan = plan or RatePlan.from_profile(profile, contract)
+    budget = plan.budget(contract)
     limit = profile.bus.load_limit
     rate = budget.bitrate_bit_per_s
     if budget.worst > limit + 1e-12:
@@ -39,7 +43,7 @@ def check_budget(profile: Profile, *, contract: Contract | None = None,
             f"configured bus load {100 * budget.worst:.1f} % worst case "
             f"({100 * budget.typical:.1f} % typical) on {rate / 1e6:g} Mbit/s exceeds "
             f"bus.load_limit {100 * limit:g} %; largest: {budget.describe()}")
-    if switch_mode and state_frames(profile) > 1:
+    if switch_mode and plan.state_frames > 1:
         raise ConfigError("--switch-mode-at to legacy force commands needs a loader state every "
                           "frame: configure loader.state_period_s = 0 (one per frame)")
     return budget

@@ -22,31 +22,31 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
-from loader_rt.analysis.identify import sampled_loop_order
-from loader_rt.bus import Bus, log_frame, open_bus, open_log_writer, shutdown_bus
+from loader_rt.bus import Bus, open_bus, shutdown_bus
 from loader_rt.config import BusConfig, Profile
-from loader_rt.errors import AnalysisError, BusClosedError, BusError, LogWriteError
+from loader_rt.errors import BusClosedError, BusError, LogWriteError
 from loader_rt.flight.config import FlightConfig
 from loader_rt.flight.factory import open_flight_model
-from loader_rt.flight.link import LinkEventKind
 from loader_rt.flight.model import FlightModel
-from loader_rt.messages import Axis, CommandMode
+from loader_rt.messages import Axis
 from loader_rt.plant.dynamics import PilotForce
 from loader_rt.plant.node import VirtualLoader
-from loader_rt.plant.pilot import Sine, Step, parse_input
-from loader_rt.runtime import guard, rt, signals
-from loader_rt.runtime.budget import check_budget
+from loader_rt.runtime import rt, signals
 from loader_rt.runtime.clock import SimulatedClock, SimulatedTicker, SleepTicker, Ticker
-from loader_rt.runtime.loop import FeelLoop, LoopEvent, LoopEventKind
+from loader_rt.runtime.controller import RunController
+from loader_rt.runtime.events import EventLog, LoopEvent, LoopEventKind
+from loader_rt.runtime.host import HostDuties
+from loader_rt.runtime.loop import FeelLoop
 from loader_rt.runtime.metrics import DEFAULT_CACHE_S, BusTally, LoopMetricsServer, MetricsAddress
 from loader_rt.runtime.notify import Notifier
+from loader_rt.runtime.report import LogRecord, RunRecord, run_report
+from loader_rt.runtime.runlog import RunLog
 from loader_rt.runtime.scheduler import FrameScheduler, FrameTick
-from loader_rt.runtime.sim import Shifted, SimWorld
-from loader_rt.runtime.summary import step_summary
+from loader_rt.runtime.sim import SimWorld
+from loader_rt.runtime.startup import start_up
 from loader_rt.runtime.timerfd import TimerfdTicker
 from loader_rt.runtime.timerfd import available as timerfd_available
+from loader_rt.runtime.timing import FrameStats
 
 _sim_ids = itertools.count()
 
@@ -128,78 +128,46 @@ def _ticker(options: RunOptions) -> Ticker:
     return SleepTicker(spin_s=options.spin_s)
 
 
-def _pilot_timing(profile: Profile, options: RunOptions) -> tuple[float, float]:
-    """Nominal pilot start (a frame instant after engagement) and the ``@async`` instant."""
-    t = profile.period_s
-    engaged = profile.loader.fade_in_s * 2 + 2 * t + options.settle_s
-    n = math.ceil(engaged / t) + 1
-    start = n * t
-    return start, start - t / 2
-
-
 class Daemon:
     """One run of the feel computer (see :func:`run`)."""
 
-    def __init__(
-        self,
-        profile: Profile,
-        options: RunOptions,
-        *,
-        say: Callable[[str], None] | None = None,
-    ) -> None:
+    def __init__(self, profile: Profile, options: RunOptions, *,
+                 say: Callable[[str], None] | None = None) -> None:
         self.profile = profile
         self.options = options
         self.say = say or (lambda text: print(f"loader-rt run: {text}", file=sys.stderr))
-        self.warnings: list[str] = []
-        self.designs: dict[Axis, Any] = {}
-        self.axis_designs: dict[Axis, Any] = {}
-        """Compensated mode: every design of every axis, made once (guard and law tables)."""
-        # the bus budget, before anything is opened (one-line ConfigError above the limit)
-        self.budget = check_budget(profile, switch_mode=options.switch_mode_at_s is not None
-                                   and profile.mode is CommandMode.GRADIENT)
-        if profile.compensated:
-            # a refused design is a one-line StabilityError, before anything is opened
-            self.axis_designs = guard.compensated_designs(profile)
-            self.designs = {axis: d.centre for axis, d in self.axis_designs.items()}
-        elif profile.mode is CommandMode.LEGACY:
-            self.warnings = guard.check_legacy(profile, allow_unstable=options.allow_unstable)
-            if options.flight is not None:  # every gradient the q-feel schedule can reach
-                self.warnings += guard.check_schedules(profile, options.flight,
-                                                       allow_unstable=options.allow_unstable)
-        self.pilot_start_s, self.async_time_s = _pilot_timing(profile, options)
-        base = parse_input(options.pilot, async_time_s=0.0)
-        self.pilot_kind = options.pilot.split(":", 1)[0].lower()
-        self.pilot: PilotForce = base
-        self.step_time_s: float | None = None
-        self.step_amplitude_n: float | None = None
-        if isinstance(base, Step):
-            when = self.async_time_s if base.asynchronous else self.pilot_start_s + base.t_step_s
-            self.pilot = Step(base.amplitude_n, when, asynchronous=base.asynchronous)
-            self.step_time_s, self.step_amplitude_n = when, base.amplitude_n
-        elif isinstance(base, Sine) or options.pilot.strip().lower() != "none":
-            self.pilot = Shifted(base, self.pilot_start_s)
+        self.start = start_up(profile, pilot=options.pilot, settle_s=options.settle_s,
+                              switch_mode=options.switch_mode_at_s is not None,
+                              allow_unstable=options.allow_unstable, flight=options.flight)
+        """The budget, the guard's verdicts and designs, the pilot: before anything opens."""
+        self.budget, self.warnings = self.start.budget, self.start.warnings
+        self.axis_designs, self.designs = self.start.axis_designs, self.start.designs
+        self.pilot: PilotForce = self.start.pilot
+        self.step_time_s = self.start.step.time_s if self.start.step is not None else None
         self.notifier = Notifier()
-        self._writer: Any = None
         self.world: SimWorld | None = None
         self.loop: FeelLoop | None = None
         self.scheduler: FrameScheduler | None = None
         self._buses: list[Bus] = []
         self.flight: FlightModel | None = None
-        self._stop_signal: str | None = None
-        self._stopped_at_start_up = False
-        self._late_signal = False
+        self.stop_signals = signals.StopSignals(self.say)
         self.outcome = "completed"
         """How the run ended: ``completed`` (its duration), ``stopped`` (a stop signal),
         ``never_engaged`` (frames ran, but the loader never confirmed every axis
         running), ``bus_lost``, ``log_failed`` (see ``loader_rt.cli.run.EXIT_CODES``)."""
-        self.log_failure: str | None = None
-        self.log_frames = 0
-        self._fade_budget_s = profile.fade_out_s + 1.0
+        self.controller = RunController(
+            switch_at_s=options.switch_mode_at_s, duration_s=options.duration_s,
+            fade_budget_s=profile.fade_out_s + 1.0)
+        """The mode switch, the duration and the stop deadline."""
+        self.events = EventLog()
+        """The run's events: the loop's and the daemon's own (READY, log failure, bus lost)."""
         self.summary: dict[str, Any] | None = None
-        self._ready_sent = False
-        self._events_said = 0
-        self._stop_deadline: float | None = None
+        self.record: RunRecord | None = None
+        """What the run left behind (the summary is ``run_report(record)``)."""
+        self.host: HostDuties | None = None
         self._tally: BusTally | None = BusTally() if options.metrics is not None else None
+        self.log = RunLog(options.log_path, force=options.force_log, tally=self._tally,
+                          on_failure=self._log_failed)
 
     # -------------------------------------------------------------- set-up
 
@@ -208,40 +176,15 @@ class Daemon:
         self._buses.append(bus)
         return bus
 
-    def _sink(self, channel: str, *, epoch_s: float = 0.0
-              ) -> Callable[[int, bytes, float, bool], None] | None:
-        """Where every frame goes: the metrics' tally (at ``t``) and the log (at
-        ``epoch_s + t``: a simulated run's log starts at the wall-clock time it started,
-        not in 1970), labelled ``channel``."""
-        tally = self._tally
-        if self._writer is None:
-            return tally
-
-        def sink(arb_id: int, data: bytes, t: float, is_rx: bool) -> None:
-            if tally is not None:  # the metrics' bus load
-                tally(arb_id, data, t, is_rx)
-            writer = self._writer
-            if writer is None or self.log_failure is not None:
-                return
-            try:
-                log_frame(writer, arb_id, data, epoch_s + t, is_rx=is_rx, channel=channel)
-                self.log_frames += 1
-            except LogWriteError as err:
-                self._log_failed(err)
-
-        return sink
-
     def _log_failed(self, err: LogWriteError) -> None:
         """The log cannot be written (full disk, I/O error): an event, a loud warning,
         and the loop keeps controlling; with ``log_failure = "stop"`` it fades out."""
-        self.log_failure = str(err)
         policy = self.options.log_failure
         self.say(f"warning: {err}: logging disabled"
                  + ("; fading out (--log-failure stop)" if policy == "stop" else
                     "; the run goes on (--log-failure stop to fade out instead)"))
         if self.loop is not None:
-            self.loop.events.add(LoopEvent(self.loop.clock.now(), LoopEventKind.LOG_FAILED,
-                                           None, str(err)))
+            self.events.add(LoopEvent(self.loop.clock.now(), LoopEventKind.LOG_FAILED, None, str(err)))
             if policy == "stop":
                 self.outcome = "log_failed"
                 self.loop.request_stop()
@@ -276,24 +219,14 @@ class Daemon:
         address = self.options.metrics
         if address is None or self._tally is None:
             return None
-        from loader_rt.runtime.exporter import DaemonCollector  # prometheus-client: only here
-        from loader_rt.runtime.metrics import FramePace, serve_metrics_loop
+        from loader_rt.runtime.exporter import serve_daemon_metrics  # prometheus-client
 
-        profile = self.profile
-        name = self.options.metrics_name or profile.name
-        collector = DaemonCollector(
-            name,
-            loop=lambda: self.loop,
+        server = await serve_daemon_metrics(
+            address, name=self.options.metrics_name or self.profile.name, profile=self.profile,
+            simulated=self.options.simulated_clock, loop=lambda: self.loop,
             stats=lambda: self.scheduler.stats if self.scheduler is not None else None,
-            log=lambda: self._writer, tally=self._tally, flight=lambda: self.flight,
-            bitrate_bps=profile.bus.bitrate, load_limit=profile.bus.load_limit,
-            info={"profile": profile.name,
-                  "clock": "simulated" if self.options.simulated_clock else "real"})
-        pace = None if self.options.simulated_clock else FramePace(  # right after frames
-            lambda: self.scheduler.stats if self.scheduler is not None else None,
-            profile.period_s)
-        server = await serve_metrics_loop(address, [collector], pace=pace, name=name,
-                                          cache_s=self.options.metrics_cache_s)
+            log=lambda: self.log.writer, tally=self._tally, flight=lambda: self.flight,
+            cache_s=self.options.metrics_cache_s)
         self.say(f"metrics on {server.url}")
         return server
 
@@ -301,8 +234,7 @@ class Daemon:
         profile, options = self.profile, self.options
         for text in self.warnings:
             self.say(f"warning: {text}")
-        if options.log_path is not None:
-            self._writer = open_log_writer(options.log_path, force=options.force_log)
+        self.log.open()
         try:
             if options.flight is not None:
                 # trimmed (or the simulator's first packets received) before anything engages
@@ -312,16 +244,13 @@ class Daemon:
             bus_cfg = profile.bus
             bus = self._open(bus_cfg)
             ticker = _ticker(options)
-            return await self._run_loop(bus, ticker, sink=self._sink(bus_cfg.channel), wall=True,
+            return await self._run_loop(bus, ticker, sink=self.log.sink(bus_cfg.channel), wall=True,
                                         time_origin_s=time.monotonic())
         finally:
             # the record first: a dead transport often fails its shutdown too
-            if self._writer is not None:
-                try:
-                    self._writer.stop()
-                except LogWriteError as err:
-                    if self.log_failure is None:
-                        self.say(f"warning: {err}")
+            warning = self.log.close()
+            if warning is not None:
+                self.say(f"warning: {warning}")
             for bus in self._buses:
                 try:
                     shutdown_bus(bus)
@@ -347,7 +276,7 @@ class Daemon:
             clock = SimulatedClock()
             tap = self._open(cfg)
             self.world = SimWorld(loader, clock, tap=tap,
-                                  sink=self._sink(SIM_LOG_CHANNEL, epoch_s=time.time()),
+                                  sink=self.log.sink(SIM_LOG_CHANNEL, epoch_s=time.time()),
                                   trace_limit=trace_samples(profile))
             ticker = SimulatedTicker(clock, advance_before=self.world.advance_before)
             return await self._run_loop(  # the tap logs; the loop's own frames feed the metrics
@@ -365,7 +294,7 @@ class Daemon:
             tg.create_task(loader_sched.run(loader_frame, stop=stop_loader, start_delay_s=0.0))
             try:
                 summary = await self._run_loop(
-                    fc_bus, _ticker(options), sink=self._sink(SIM_LOG_CHANNEL), wall=True,
+                    fc_bus, _ticker(options), sink=self.log.sink(SIM_LOG_CHANNEL), wall=True,
                     time_origin_s=t_start,
                 )
             finally:
@@ -414,53 +343,24 @@ class Daemon:
             flight=self.flight,
             flight_config=options.flight,
             compensated_designs=self.axis_designs,
+            events=self.events,
         )
         self.loop = loop
         stop = asyncio.Event()
-        if self._stop_signal is not None:  # a signal arrived during start-up: never engage
-            loop.request_stop()
-            self._stop_deadline = ticker.clock.now() + profile.fade_out_s + 1.0
+        control = self.controller
+        if self.stop_signals.name is not None:  # a signal arrived during start-up: never engage
+            control.stop(loop, ticker.clock.now())
         t_origin = time_origin_s if wall else 0.0
-        duration = options.duration_s
-        status_every = max(1, round(1.0 / profile.period_s))
-        watchdog_every = max(1, round(0.25 / profile.period_s))
-        switch_at = options.switch_mode_at_s
-        link = options.flight is not None and options.flight.link_spec is not None
+        self.host = host = HostDuties(
+            loop, scheduler.stats, self.notifier, self.events, say=self.say,
+            say_link=options.flight is not None and options.flight.link_spec is not None)
 
         def frame(tick: FrameTick) -> None:
             loop.frame(tick)
-            t_rel = tick.deadline_s - t_origin
-            if switch_at is not None and t_rel >= switch_at and loop.frames_since_switch is None:
-                other = (
-                    CommandMode.GRADIENT if loop.mode is CommandMode.LEGACY else CommandMode.LEGACY
-                )
-                loop.request_mode(other)
-                loop.frames_since_switch = 0
-            if duration is not None and t_rel >= duration and self._stop_deadline is None:
-                loop.request_stop()
-                self._stop_deadline = tick.deadline_s + self._fade_budget_s
-            if loop.stopped:
-                stop.set()
-            if self._stop_deadline is not None and tick.deadline_s > self._stop_deadline:
-                stop.set()  # fade-out did not finish in time: stop anyway
-            confirmed = loop.confirmed  # every axis RUNNING, the loader confirming it
-            if not self._ready_sent and confirmed:
-                self._ready_sent = True
-                self.notifier.ready(self._status(loop))
-                self._event(tick.deadline_s, LoopEventKind.READY)
-            n = loop.frames
-            # WATCHDOG=1 says "the loop is alive and in control of its safety": frames on
-            # time and every axis in a phase the loop controls (RUNNING, a recovery, the
-            # safe law, a stop's fade), not "every axis is healthy" (a loader hang must not
-            # get the daemon killed in the middle of its recovery). Sent from the frame
-            # itself: a stuck loop sends none.
-            if (n % watchdog_every == 0 and loop.in_control
-                    and scheduler.stats.last_wake_latency_s < profile.period_s):
-                self.notifier.watchdog()
-            if n % status_every == 0:
-                self.notifier.status(self._status(loop))
-                if link:
-                    self._say_link_events(loop)
+            if control.after_frame(loop, loop.frames, tick.deadline_s,
+                                   tick.deadline_s - t_origin):
+                stop.set()  # every axis stopped, or the fade-out did not finish in time
+            host.after_frame(tick.deadline_s)
 
         try:
             stats = await scheduler.run(frame, stop=stop)
@@ -472,56 +372,31 @@ class Daemon:
             # takes it to its safe state. End with the record and the summary intact.
             self.outcome = "bus_lost"
             self.say(f"error: {err}")
-            loop.events.add(LoopEvent(ticker.clock.now(), LoopEventKind.BUS_LOST, None, str(err)))
+            self.events.add(LoopEvent(ticker.clock.now(), LoopEventKind.BUS_LOST, None, str(err)))
             stats = scheduler.stats
         finally:
             self.notifier.stopping()
-        if not self._ready_sent and self.outcome in ("completed", "stopped") \
-                and not self._stopped_at_start_up:
+        if not host.ready_sent and self.outcome in ("completed", "stopped") \
+                and not self.stop_signals.at_start_up:
             self.outcome = "never_engaged"
             self.say("error: never engaged: the loader did not confirm every axis running "
                      "before the run ended (no loader answering on this bus, one latched "
                      "until an operator re-arm, or a run shorter than the engagement)")
-        self.summary = self._summary(loop, stats, t_origin)
+        self.record = self._record(loop, stats, t_origin)
+        self.summary = run_report(self.record)
         return self.summary
 
-    def _say_link_events(self, loop: FeelLoop) -> None:
-        """The simulator link's events since the last call, as warnings on stderr
-        (lost, faded, implausible, version) or notes (back, restarted); once a second."""
-        total = len(loop.events) + loop.events.dropped
-        new = min(total - self._events_said, len(loop.events))
-        self._events_said = total
-        if new <= 0:
-            return
-        for e in list(loop.events)[-new:]:
-            if isinstance(e.kind, LinkEventKind):
-                quiet = e.kind in (LinkEventKind.LINK_BACK, LinkEventKind.LINK_RESTARTED)
-                self.say(("" if quiet else "warning: ") + e.text)
-
     def _on_signal(self, sig: int) -> None:
-        """SIGINT, SIGTERM, SIGHUP: a clean stop (fade out, DISENGAGE, summary, exit 0).
-        Before the loop exists the run ends before anything engages (outcome
-        ``stopped``, said on stderr); a second signal while fading changes nothing (the
-        fade-out is what keeps the pilot safe); one after the summary is ignored."""
-        name = signal.Signals(sig).name
-        if self.summary is not None:  # said once: a storm of them must not flood stderr
-            if not self._late_signal:
-                self._late_signal = True
-                self.say(f"{name} after the run ended: ignored")
-            return
-        if self._stop_signal is not None:
-            self.say(f"{name}: already stopping")
-            return
-        self._stop_signal = name
-        self.outcome = "stopped"
+        """SIGINT, SIGTERM, SIGHUP: a clean stop (fade out, DISENGAGE, summary, exit 0);
+        before the loop exists the run ends before anything engages (outcome ``stopped``);
+        see :class:`~loader_rt.runtime.signals.StopSignals` for the rest."""
         loop, scheduler = self.loop, self.scheduler
-        if loop is None or scheduler is None:
-            self._stopped_at_start_up = True
-            self.say(f"{name} during start-up: stopping before anything engages")
-            return
-        self.say(f"{name}: fading out over {self.profile.fade_out_s:g} s")
-        loop.request_stop()
-        self._stop_deadline = scheduler.ticker.clock.now() + self._fade_budget_s
+        running = loop is not None and scheduler is not None
+        if self.stop_signals.stop(sig, ended=self.summary is not None, running=running,
+                                  fade_out_s=self.profile.fade_out_s):
+            self.outcome = "stopped"
+            if loop is not None and scheduler is not None:
+                self.controller.stop(loop, scheduler.ticker.clock.now())
 
     def _on_rearm(self) -> None:
         """SIGUSR1: the operator re-arm (harmless before anything is engaged)."""
@@ -531,171 +406,24 @@ class Daemon:
             self.say("SIGUSR1 during start-up: nothing to re-arm yet")
 
     def _install_signals(self) -> signals.Handlers:
-        """The stop and re-arm handlers (:mod:`loader_rt.runtime.signals`: never the
-        default action in between); returns the dispositions they replaced."""
-        callbacks: dict[signal.Signals, Callable[[], None]] = {
-            sig: functools.partial(self._on_signal, sig) for sig in STOP_SIGNALS}
-        callbacks[signal.SIGUSR1] = self._on_rearm
-        return signals.take_over(callbacks)
+        """The stop and re-arm handlers (never the default action in between)."""
+        return signals.take_over({**{sig: functools.partial(self._on_signal, sig)
+                                     for sig in STOP_SIGNALS}, signal.SIGUSR1: self._on_rearm})
 
-    def _event(self, t: float, kind: LoopEventKind, detail: str = "") -> None:
-        assert self.loop is not None
-        self.loop.events.add(LoopEvent(t, kind, None, detail))
+    # -------------------------------------------------------------- report
 
-    def _status(self, loop: FeelLoop) -> str:
-        st = self.scheduler.stats if self.scheduler else None
-        if st is None:
-            return ""
-        return (
-            f"{loop.mode.name.lower()} T={self.profile.period_s * 1e3:g}ms frames={st.frames} "
-            f"overruns={st.overruns} missed={st.missed} "
-            f"wake p99={st.wake_latency.percentile_us(99):.0f}us "
-            f"axes={','.join(f'{k}:{v}' for k, v in loop.phases().items())}"
-        )
-
-    # -------------------------------------------------------------- summary
-
-    def _compensated_figures(self, rt_: Any, design: Any, t_origin: float,
-                             t_end: float) -> dict[str, Any]:
-        """The compensated loop's pair, identified from the frame-rate response with an
-        ARX fit of the loop's characteristic order (the sampled loop's own order, as for
-        legacy mode), taking the root nearest the designed pair, beside the design."""
-        from loader_rt.analysis.identify import fit_pair  # only compensated runs need it
-
-        assert self.step_time_s is not None and self.step_amplitude_n
-        t = np.asarray(rt_.trace.time_s) - t_origin
-        x = np.asarray(rt_.trace.position_m)
-        sel = (t >= self.step_time_s - 1e-9) & (t <= t_end)
-        from loader_rt.analysis.compensated import closed_loop_poles, target_s
-
-        s_target = target_s(design)
-        out: dict[str, Any] = {
-            "design_omega_n": round(abs(s_target), 4),
-            "design_zeta": round(-s_target.real / abs(s_target), 4),
-            "design_poles_abs_z": sorted((round(float(abs(z)), 4)
-                                          for z in closed_loop_poles(design)), reverse=True),
-        }
-        try:
-            mode = fit_pair(x[sel], design)
-        except AnalysisError:
-            return out
-        if math.isfinite(mode.omega_n_rad_per_s):
-            omega_c = design.omega_c_rad_per_s
-            out.update(omega_n=round(mode.omega_n_rad_per_s, 4), zeta=round(mode.zeta, 4),
-                       frequency_ratio=round(mode.omega_n_rad_per_s / omega_c, 4),
-                       response="oscillatory")
-        return out
-
-    def _aircraft(self, loop: FeelLoop, t_origin: float) -> dict[str, Any]:
-        """The ``aircraft`` block: model, condition, trim, n_z peak/steady, stick force
-        per g (``loader_rt.flight.summary``), the flight model's frame cost and counters."""
-        from loader_rt.flight.summary import aircraft_block
-
-        cfg, model = self.options.flight, self.flight
-        assert cfg is not None and model is not None
-        trim = model.trim_state  # a link: measured from the simulator's settled data
-        nz = loop.flight_trace.position_m  # (time, n_z, q) rows: n_z is the second
-        pitch = loop.axes.get(Axis.PITCH)
-        after = self.step_time_s if self.step_time_s is not None else 0.0
-        t = loop.flight_trace.time_s
-        nz_after = [n for tt, n in zip(t, nz, strict=True) if tt - t_origin >= after]
-        force: list[float] = []
-        if pitch is not None:
-            force = [f for tt, f in zip(pitch.trace.time_s, pitch.trace.command_n, strict=True)
-                     if tt - t_origin >= after]
-        stop = loop.events.first(LoopEventKind.STOP_REQUESTED)
-        if stop is not None:  # the steady part ends where the fade-out starts
-            n_keep = sum(1 for tt in t if after <= tt - t_origin < stop.t_s - t_origin)
-            nz_after, force = nz_after[:n_keep], force[:n_keep]
-        block = aircraft_block(
-            aircraft=cfg.aircraft, altitude_ft=cfg.altitude_ft, airspeed_kts=cfg.airspeed_kts,
-            trim_n_z_g=trim.n_z_g if trim is not None else None,
-            pitch_trim_norm=(trim.pitch_trim_norm if trim is not None
-                             and math.isfinite(trim.pitch_trim_norm) else None),
-            n_z_g=nz_after,
-            stick_force_n=force, frame_cost_us=loop.flight_cost.summary_us(), link=cfg.link)
-        block["counters"] = model.counters()
-        rate = getattr(model, "packet_rate_hz", None)
-        if rate is not None:
-            block["packet_rate_hz"] = round(float(rate), 2)
-        q = loop.flight_trace.command_n
-        if q:
-            block["dynamic_pressure_pa"] = {"min": round(min(q), 1), "max": round(max(q), 1)}
-        return block
-
-    def _summary(self, loop: FeelLoop, stats: Any, t_origin: float) -> dict[str, Any]:
-        profile = self.profile
-        axes: dict[str, Any] = {}
-        stop = loop.events.first(LoopEventKind.STOP_REQUESTED)
-        t_end = (stop.t_s if stop is not None else math.inf) - t_origin
-        for axis_cfg in profile.axes:
-            rt_ = loop.axes[axis_cfg.axis]
-            k_static = axis_cfg.gradient_n_per_m + axis_cfg.bob_weight_n_per_rad * axis_cfg.gearing_rad_per_m
-            entry: dict[str, Any] = {
-                "phase": rt_.phase.value,
-                "omega_c": round(math.sqrt(k_static / axis_cfg.mass_kg), 4),
-            }
-            if self.step_time_s is not None and self.step_amplitude_n:
-                trace = self.world.traces.get(axis_cfg.axis) if self.world else None
-                ft = [t - t_origin for t in rt_.trace.time_s]
-                entry.update(
-                    step_summary(
-                        frame_time_s=ft,
-                        frame_position_m=rt_.trace.position_m,
-                        loader_time_s=trace.time_s if trace else None,
-                        loader_position_m=trace.position_m if trace else None,
-                        t_step_s=self.step_time_s,
-                        t_end_s=t_end,
-                        amplitude_n=self.step_amplitude_n,
-                        static_gradient_n_per_m=k_static,
-                        mass_kg=axis_cfg.mass_kg,
-                        legacy_order=(
-                            sampled_loop_order(axis_cfg.actuator_lag_s)
-                            if loop.mode is CommandMode.LEGACY else None
-                        ),
-                    )
-                )
-                design = self.designs.get(axis_cfg.axis) if loop.compensated else None
-                if design is not None:
-                    entry.update(self._compensated_figures(rt_, design, t_origin, t_end))
-                stepped = self.pilot
-                entry["case"] = ("async" if isinstance(stepped, Step) and stepped.asynchronous
-                                 else "sync")
-            axes[axis_cfg.axis.label] = entry
-        return {
-            "outcome": self.outcome,
-            "log": None if self.options.log_path is None else {
-                "path": str(self.options.log_path), "frames": self.log_frames,
-                "failed": self.log_failure},
-            "stop_signal": self._stop_signal,
-            "mode": loop.feel_mode,
-            "profile": profile.name,
-            "period": profile.period_s,
-            "clock": "simulated" if self.options.simulated_clock else "real",
-            "frames": stats.frames,
-            "overruns": stats.overruns,
-            "missed": stats.missed,
-            "wake_latency_us": {k: v for k, v in stats.wake_latency.summary_us().items()},
-            "compute_us": stats.compute.summary_us(),
-            "rx_errors": dict(loop.rx_errors),
-            "rx_info": dict(loop.rx_info),
-            "input": self.options.pilot,
-            "warnings": self.warnings,
-            "events": [
-                {"t_s": round(e.t_s - t_origin, 6), "event": e.text, "kind": e.kind.name.lower(),
-                 "axis": e.axis.label if e.axis is not None else None}
-                for e in loop.events
-            ],
-            "events_dropped": loop.events.dropped,
-            "supervision": {
-                a.axis.label: {"foreign": a.foreign, "stale": a.stale, "superseded": a.superseded,
-                               "recovery_attempts": a.sup.attempts}
-                for a in loop.axes.values()
-            },
-            "axes": axes,
-            "bus_load": self.budget.as_dict(),
-            **({"aircraft": self._aircraft(loop, t_origin)} if self.flight is not None else {}),
-        }
+    def _record(self, loop: FeelLoop, stats: FrameStats, t_origin: float) -> RunRecord:
+        """What this run leaves behind, for :func:`loader_rt.runtime.report.run_report`."""
+        options = self.options
+        return RunRecord(
+            profile=self.profile, outcome=self.outcome, stop_signal=self.stop_signals.name,
+            simulated_clock=options.simulated_clock, pilot_input=options.pilot,
+            warnings=self.warnings, stats=stats, loop=loop, budget=self.budget,
+            t_origin_s=t_origin, step=self.start.step,
+            log=None if options.log_path is None else LogRecord(
+                str(options.log_path), self.log.frames, self.log.failure),
+            loader_traces=self.world.traces if self.world is not None else {},
+            designs=self.designs, flight_config=options.flight, flight=self.flight)
 
 
 async def run(profile: Profile, options: RunOptions, **kwargs: Any) -> dict[str, Any]:

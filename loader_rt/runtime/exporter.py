@@ -69,13 +69,20 @@ from prometheus_client.registry import Collector
 from prometheus_client.utils import floatToGoString
 
 from loader_rt.codec import REJECT_KINDS, frame_bits
+from loader_rt.config import Profile
 from loader_rt.feel.supervision import Phase
 from loader_rt.flight.link_metrics import link_families
 from loader_rt.messages import LoaderState
 from loader_rt.plant.node import RX_ERROR_KINDS as NODE_RX_ERROR_KINDS
-from loader_rt.runtime.loop import RX_ERROR_KINDS as LOOP_RX_ERROR_KINDS
-from loader_rt.runtime.loop import RX_UNUSED_KINDS
-from loader_rt.runtime.metrics import BusTally
+from loader_rt.runtime.dbc_link import RX_ERROR_KINDS as LOOP_RX_ERROR_KINDS
+from loader_rt.runtime.dbc_link import RX_UNUSED_KINDS
+from loader_rt.runtime.metrics import (
+    BusTally,
+    FramePace,
+    LoopMetricsServer,
+    MetricsAddress,
+    serve_metrics_loop,
+)
 from loader_rt.runtime.timing import FrameStats, LatencyHistogram
 
 if TYPE_CHECKING:
@@ -466,7 +473,40 @@ class PlantCollector(Collector):
                     position, unit="meters")
 
 
-__all__ = ["BUCKETS_S", "LABEL", "PHASES", "PLANT_RX_ERROR_KINDS", "RUN_RX_ERROR_KINDS",
-           "DaemonCollector", "PlantCollector", "bus_families", "by_kind", "capacity_family",
-           "counter", "frame_families", "gauge", "histogram_buckets", "latency_family",
-           "prepare", "wire_bytes"]
+async def serve_daemon_metrics(address: MetricsAddress, *, name: str, profile: Profile,
+                               simulated: bool, loop: Callable[[], FeelLoop | None],
+                               stats: Callable[[], FrameStats | None],
+                               log: Callable[[], LogWriter | None], tally: BusTally,
+                               flight: Callable[[], FlightModel | None],
+                               cache_s: float) -> LoopMetricsServer:
+    """Serve a run's metrics at ``address`` for the whole run (the daemon's families,
+    rendered right after frames on a real clock: :class:`FramePace`)."""
+    collector = DaemonCollector(
+        name, loop=loop, stats=stats, log=log, tally=tally, flight=flight,
+        bitrate_bps=profile.bus.bitrate, load_limit=profile.bus.load_limit,
+        info={"profile": profile.name, "clock": "simulated" if simulated else "real"})
+    pace = None if simulated else FramePace(stats, profile.period_s)
+    return await serve_metrics_loop(address, [collector], pace=pace, name=name,
+                                    cache_s=cache_s)
+
+
+__all__ = [
+    "BUCKETS_S",
+    "LABEL",
+    "PHASES",
+    "PLANT_RX_ERROR_KINDS",
+    "RUN_RX_ERROR_KINDS",
+    "DaemonCollector",
+    "PlantCollector",
+    "bus_families",
+    "by_kind",
+    "capacity_family",
+    "counter",
+    "frame_families",
+    "gauge",
+    "histogram_buckets",
+    "latency_family",
+    "prepare",
+    "serve_daemon_metrics",
+    "wire_bytes",
+]

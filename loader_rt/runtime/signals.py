@@ -50,3 +50,36 @@ def hand_over(replaced: Handlers, after: Any = None) -> None:
 
 
 __all__ = ["Handlers", "hand_over", "take_over"]
+
+
+class StopSignals:
+    """What the run's stop signals said: the first one stops, a second while fading
+    changes nothing (the fade-out is what keeps the pilot safe), one after the run
+    ended is ignored, each said once on stderr."""
+
+    def __init__(self, say: Callable[[str], None]) -> None:
+        self.say = say
+        self.name: str | None = None
+        """The signal that stopped the run (None: none did)."""
+        self.at_start_up = False
+        """It arrived before the loop existed: the run ends before anything engages."""
+        self._late = False
+
+    def stop(self, sig: int, *, ended: bool, running: bool, fade_out_s: float) -> bool:
+        """Record ``sig``; True if it starts the stop (``running``: the loop fades out)."""
+        name = signal.Signals(sig).name
+        if ended:  # said once: a storm of them must not flood stderr
+            if not self._late:
+                self._late = True
+                self.say(f"{name} after the run ended: ignored")
+            return False
+        if self.name is not None:
+            self.say(f"{name}: already stopping")
+            return False
+        self.name = name
+        if not running:
+            self.at_start_up = True
+            self.say(f"{name} during start-up: stopping before anything engages")
+        else:
+            self.say(f"{name}: fading out over {fade_out_s:g} s")
+        return True

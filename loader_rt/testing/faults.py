@@ -45,6 +45,7 @@ from loader_rt.plant.node import VirtualLoader
 from loader_rt.plant.pilot import parse_input
 from loader_rt.plant.sensor import parse_sensor_fault
 from loader_rt.runtime.clock import SimulatedClock
+from loader_rt.runtime.dbc_link import DbcLink
 from loader_rt.runtime.loop import FeelLoop
 from loader_rt.runtime.scheduler import FrameTick
 from loader_rt.runtime.sim import SimWorld
@@ -402,8 +403,9 @@ def _judge_replay(run: Run) -> tuple[str, bool]:
 def _delay_setup(run: Run) -> None:
     """A delay line in front of the feel computer: from ``at_s`` state frames arrive 80 ms late."""
     assert run.loop is not None
-    bus = run.loop.bus
-    clock = run.loop.clock
+    link = run.loop.link
+    assert isinstance(link, DbcLink)
+    bus, clock = link.bus, run.loop.clock
     held: list[Any] = []
     at, delay = run.fault.at_s, 0.08
 
@@ -419,7 +421,7 @@ def _delay_setup(run: Run) -> None:
         def send(self, msg: Any, timeout: float | None = None) -> None:
             bus.send(msg, timeout=timeout)
 
-    run.loop.bus = Delayed()  # type: ignore[assignment]
+    link.bus = Delayed()  # type: ignore[assignment]
 
 
 def _flood(run: Run, t: float) -> None:
