@@ -18,8 +18,8 @@ from loader_rt.monitor.analyzer import (
     Analyzer,
     Frame,
     MessageStats,
-    MonitorSettings,
     Verdict,
 )
+from loader_rt.monitor.settings import MonitorSettings
 
 __all__ = ["GATES", "Analyzer", "Frame", "MessageStats", "MonitorSettings", "Verdict"]

@@ -37,7 +37,7 @@ import math
 from collections import Counter, deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from loader_rt.codec import (
     E2E_FAILURE_KINDS,
@@ -58,10 +58,8 @@ from loader_rt.messages import (
     Message,
 )
 from loader_rt.monitor.busload import wire_bits
+from loader_rt.monitor.settings import MonitorSettings
 from loader_rt.monitor.stats import DecimatedSeries, DurationStats, Event, EventLog
-
-if TYPE_CHECKING:
-    from loader_rt.monitor.analyzer import MonitorSettings
 
 __all__ = ["ChannelAnalyzer", "MessageStats", "Verdict"]
 
@@ -159,7 +157,7 @@ class ChannelAnalyzer:
     contract
         The DBC contract (shared by all channels).
     settings
-        A :class:`loader_rt.monitor.analyzer.MonitorSettings`.
+        A :class:`loader_rt.monitor.settings.MonitorSettings`.
     events
         Where events go (shared by all channels).
     """
