@@ -25,8 +25,8 @@ Expected period of a message (what late, missed and stopped are judged against):
 3. the DBC's GenMsgCycleTime (the contract's fastest rate);
 4. none: periods are reported without a late/missed/stopped verdict.
 
-See :mod:`loader_rt.monitor.channel` for the definitions of lost, missed
-(estimated), late and stopped.
+:mod:`loader_rt.monitor.declarations` sets it; :mod:`loader_rt.monitor.periods`
+defines lost, missed (estimated), late and stopped.
 """
 
 from __future__ import annotations
@@ -37,9 +37,11 @@ from typing import Any, NamedTuple
 
 from loader_rt.codec import Codec, Contract
 from loader_rt.errors import ConfigError
-from loader_rt.monitor.channel import ChannelAnalyzer, MessageStats, Verdict
+from loader_rt.monitor.channel import ChannelAnalyzer
+from loader_rt.monitor.message_stats import MessageStats
 from loader_rt.monitor.settings import MonitorSettings
 from loader_rt.monitor.stats import DurationStats, EventLog
+from loader_rt.monitor.verdicts import Verdict
 
 __all__ = [
     "GATES",
@@ -183,7 +185,7 @@ class Analyzer:
     @property
     def loop_latency(self) -> dict[str, DurationStats]:
         """Loop latency per axis of the busiest channel."""
-        return self.primary.loop_latency
+        return self.primary.latency.per_axis
 
     @property
     def duration_s(self) -> float:

@@ -58,7 +58,7 @@ def write_plot(analyzer: Analyzer, path: str | Path, *, max_messages: int = 6) -
     ax_period.set(title="period per message (max of each decimated group)",
                   xlabel="time since first frame (s)", ylabel="period (ms)")
     ax_phist.set(title="period histogram", xlabel="period (ms)", ylabel="frames", yscale="log")
-    for axis, series in analyzer.primary.latency_series.items():
+    for axis, series in analyzer.primary.latency.series.items():
         if not len(series):
             continue
         t, v = series.points()

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 from hdrh.histogram import HdrHistogram
 
-__all__ = ["DecimatedSeries", "DurationStats", "Event", "EventLog"]
+__all__ = ["ChannelEvents", "DecimatedSeries", "DurationStats", "Event", "EventLog"]
 
 _US = 1e6
 
@@ -180,6 +180,19 @@ class EventLog:
 
     def __len__(self) -> int:
         return len(self._events)
+
+
+@dataclass(frozen=True, slots=True)
+class ChannelEvents:
+    """The events of one bus channel, into the log all channels share: every event
+    names its channel, from the first."""
+
+    log: EventLog
+    channel: str
+
+    def add(self, t: float, kind: str, message: str, detail: str, count: int = 1) -> None:
+        """Keep the event ``kind`` of ``message`` at bus time ``t``."""
+        self.log.add(Event(t, kind, message, detail, count, channel=self.channel))
 
 
 class DecimatedSeries:
