@@ -245,40 +245,59 @@ def run(args: argparse.Namespace, *, stdout: TextIO | None = None) -> int:
         _pyplot()  # fail before monitoring for an hour, not after
     if not args.log:
         require_named_bus(args, "monitor")
-    log_channel = getattr(args, "channel", None) if args.log else None
     bus = bus_config_from_args(args, BusConfig())
-    data_bitrate = getattr(args, "data_bitrate", None)
-    settings = MonitorSettings(bitrate=bus.bitrate, late_tolerance=args.late_tolerance,
-                               stop_cycles=args.stop_cycles,
-                               cycle_overrides=parse_cycles(args.cycle),
-                               use_declared=not args.ignore_declared,
-                               data_bitrate=int(data_bitrate) if data_bitrate else None)
+    settings = _settings(args, bus)
     keep = parse_id_filter(args.id, args.filter)
     analyzer = Analyzer(_contract(args.dbc), settings, keep=keep)
     tty = bool(getattr(out, "isatty", lambda: False)())
-    lost: BusError | None = None
+    lost = _observe(args, analyzer, bus, out, tty=tty)
+    _print_result(args, analyzer, out, tty=tty)
+    return _exit_code(analyzer, gates, lost)
+
+
+def _settings(args: argparse.Namespace, bus: BusConfig) -> MonitorSettings:
+    """The analyzer's settings from the command line (and the bus's bit rate)."""
+    data_bitrate = getattr(args, "data_bitrate", None)
+    return MonitorSettings(bitrate=bus.bitrate, late_tolerance=args.late_tolerance,
+                           stop_cycles=args.stop_cycles,
+                           cycle_overrides=parse_cycles(args.cycle),
+                           use_declared=not args.ignore_declared,
+                           data_bitrate=int(data_bitrate) if data_bitrate else None)
+
+
+def _observe(args: argparse.Namespace, analyzer: Analyzer, bus: BusConfig, out: TextIO, *,
+             tty: bool) -> BusError | None:
+    """Analyse the log, or the live bus (serving ``--metrics`` while it runs); returns
+    the error if the live bus failed during the run."""
     metrics = metrics_options(args, "monitor")
     if args.log:
         if metrics:
             raise ConfigError("--metrics serves a live monitor: give -i/-c, not a log")
-        _run_log(args, analyzer, out, None if log_channel is None else str(log_channel))
-    else:
-        server = None
-        if metrics:  # verdicts on /metrics, read under the lock the live loop feeds under
-            from loader_rt.monitor.metrics import MonitorCollector
-            from loader_rt.runtime.metrics import serve_metrics
+        channel = getattr(args, "channel", None)
+        _run_log(args, analyzer, out, None if channel is None else str(channel))
+        return None
+    server = None
+    if metrics:  # verdicts on /metrics, read under the lock the live loop feeds under
+        from loader_rt.monitor.metrics import MonitorCollector
+        from loader_rt.runtime.metrics import serve_metrics
 
-            name = metrics["metrics_name"]
-            server = serve_metrics(metrics["metrics"],
-                                   [MonitorCollector(analyzer, name, _ANALYZER_LOCK)],
-                                   name=name, cache_s=metrics["metrics_cache_s"])
-            print(f"loader-rt monitor: metrics on {server.url}", file=sys.stderr, flush=True)
-        try:
-            lost = _run_live(args, analyzer, bus, out,
-                             live_view=tty and not args.json and not args.once)
-        finally:
-            if server is not None:
-                server.close()
+        name = metrics["metrics_name"]
+        server = serve_metrics(metrics["metrics"],
+                               [MonitorCollector(analyzer, name, _ANALYZER_LOCK)],
+                               name=name, cache_s=metrics["metrics_cache_s"])
+        print(f"loader-rt monitor: metrics on {server.url}", file=sys.stderr, flush=True)
+    try:
+        return _LiveRun(args, analyzer, bus, out,
+                        live_view=tty and not args.json and not args.once).run()
+    finally:
+        if server is not None:
+            server.close()
+
+
+def _print_result(args: argparse.Namespace, analyzer: Analyzer, out: TextIO, *,
+                  tty: bool) -> None:
+    """The final report (JSON, a rich table on a terminal, plain text in a pipe), and
+    the ``--plot`` file."""
     if args.json:
         if not args.interval:
             print(json.dumps(analyzer.report()), file=out)
@@ -292,6 +311,10 @@ def run(args: argparse.Namespace, *, stdout: TextIO | None = None) -> int:
         from loader_rt.monitor.plot import write_plot
 
         write_plot(analyzer, args.plot)
+
+
+def _exit_code(analyzer: Analyzer, gates: list[str], lost: BusError | None) -> int:
+    """3 if the bus failed during the run, 1 if a gated condition occurred, else 0."""
     if lost is not None:
         print(f"loader-rt monitor: error: {lost}", file=sys.stderr)
         return EXIT_BUS_LOST
@@ -374,91 +397,112 @@ def _stop_on_signals(source: LiveSource) -> Iterator[None]:
             signal.signal(sig, handler)
 
 
-def _run_live(args: argparse.Namespace, analyzer: Analyzer, bus: BusConfig, out: TextIO,
-              *, live_view: bool) -> BusError | None:
-    """Monitor the live bus; returns the error if the bus failed during the run."""
-    interval = args.interval
-    source = LiveSource(bus)
-    warned = False
-    index = 0
-    next_emit = time.monotonic() + interval if interval else None
-    # a boundary within half an interval of the end is left to the final line
-    end_at = None if args.duration is None else time.monotonic() + args.duration
+class _LiveRun:
+    """One live run: feeds the analyzer under :data:`_ANALYZER_LOCK` (a metrics scrape
+    reads under it), judges the timeouts every 0.1 s and when idle, warns once per
+    silence on stderr, and redraws the live view or prints the ``--interval`` lines."""
 
-    next_check = 0.0
+    def __init__(self, args: argparse.Namespace, analyzer: Analyzer, bus: BusConfig,
+                 out: TextIO, *, live_view: bool) -> None:
+        self.args, self.analyzer, self.bus, self.out = args, analyzer, bus, out
+        self.live_view = live_view
+        self.interval = args.interval
+        self.source = LiveSource(bus)
+        self.warned = False
+        self.index = 0
+        self.next_emit = time.monotonic() + self.interval if self.interval else None
+        # a boundary within half an interval of the end is left to the final line
+        self.end_at = None if args.duration is None else time.monotonic() + args.duration
+        self.next_check = 0.0
 
-    def on_frame(frame: Any) -> None:
-        """Feed a frame; every 0.1 s also judge the timeouts (a message can stop while
-        others keep the bus busy)."""
-        nonlocal next_check
+    def run(self) -> BusError | None:
+        """Monitor the live bus; returns the error if the bus failed during the run."""
+        try:
+            with _stop_on_signals(self.source):
+                lost = self._loop()
+                if lost is not None:
+                    self._finish()
+                    return lost
+        finally:
+            self.source.close()
+        self._finish()
+        return None
+
+    def _loop(self) -> BusError | None:
+        frames = self.source.frames(duration_s=self.args.duration)
+        try:
+            if self.live_view:
+                self._view(frames)
+            else:
+                self._lines(frames)
+        except KeyboardInterrupt:
+            pass  # Ctrl-C outside the handler's reach: report what was seen
+        except BusError as err:
+            return err
+        return None
+
+    def _view(self, frames: Iterator[Any]) -> None:
+        """The live table, redrawn at most ``--refresh`` times a second."""
+        from rich.console import Console
+        from rich.live import Live
+
+        period = 1.0 / self.args.refresh
+        next_draw = time.monotonic() + period
+        with Live(render(self.analyzer), console=Console(file=self.out),
+                  auto_refresh=False, transient=True) as live:
+            for frame in frames:
+                self._on_frame(frame)
+                now = time.monotonic()
+                if now >= next_draw:
+                    live.update(render(self.analyzer), refresh=True)
+                    next_draw = now + period
+
+    def _lines(self, frames: Iterator[Any]) -> None:
+        """No live view: an ``--interval`` line each interval (if asked)."""
+        interval = self.interval
+        for frame in frames:
+            self._on_frame(frame)
+            local = time.monotonic()
+            if self.next_emit is not None and local >= self.next_emit:
+                if self.end_at is None or local < self.end_at - interval / 2:
+                    _emit(self.args, self.analyzer, self.out, self.index)  # (else: the final)
+                    self.index += 1
+                self.next_emit += interval
+
+    def _on_frame(self, frame: Any) -> None:
+        """Feed a frame (None: the source is idle); every 0.1 s also judge the timeouts
+        (a message can stop while others keep the bus busy)."""
         if frame is None:
-            on_idle()
+            self._on_idle()
             return
         with _ANALYZER_LOCK:
-            analyzer.feed_frame(frame)
+            self.analyzer.feed_frame(frame)
         local = time.monotonic()
-        if local >= next_check:
-            next_check = local + 0.1
-            now = source.now_bus_s()
-            if now is not None:
-                with _ANALYZER_LOCK:
-                    analyzer.check_timeouts(now)
+        if local >= self.next_check:
+            self.next_check = local + 0.1
+            self._check_timeouts()
 
-    def on_idle() -> None:
-        nonlocal warned
-        now = source.now_bus_s()
+    def _on_idle(self) -> None:
+        self._check_timeouts()
+        silent = self.source.silent_for_s()
+        if silent >= self.args.silence_warning and not self.warned:
+            self.warned = True
+            print(f"loader-rt monitor: warning: no CAN frame for {silent:.1f} s on "
+                  f"interface {self.bus.interface!r} channel {self.bus.channel!r}",
+                  file=sys.stderr, flush=True)
+        elif silent < self.args.silence_warning:
+            self.warned = False
+
+    def _check_timeouts(self) -> None:
+        now = self.source.now_bus_s()
         if now is not None:
             with _ANALYZER_LOCK:
-                analyzer.check_timeouts(now)
-        silent = source.silent_for_s()
-        if silent >= args.silence_warning and not warned:
-            warned = True
-            print(f"loader-rt monitor: warning: no CAN frame for {silent:.1f} s on "
-                  f"interface {bus.interface!r} channel {bus.channel!r}",
-                  file=sys.stderr, flush=True)
-        elif silent < args.silence_warning:
-            warned = False
+                self.analyzer.check_timeouts(now)
 
-    try:
-        with _stop_on_signals(source):
-            frames = source.frames(duration_s=args.duration)
-            try:
-                if live_view:
-                    from rich.console import Console
-                    from rich.live import Live
-
-                    period = 1.0 / args.refresh
-                    next_draw = time.monotonic() + period
-                    with Live(render(analyzer), console=Console(file=out),
-                              auto_refresh=False, transient=True) as live:
-                        for frame in frames:
-                            on_frame(frame)
-                            now = time.monotonic()
-                            if now >= next_draw:
-                                live.update(render(analyzer), refresh=True)
-                                next_draw = now + period
-                else:
-                    for frame in frames:
-                        on_frame(frame)
-                        local = time.monotonic()
-                        if next_emit is not None and local >= next_emit:
-                            if end_at is None or local < end_at - interval / 2:
-                                _emit(args, analyzer, out, index)  # (else: the final one)
-                                index += 1
-                            next_emit += interval
-            except KeyboardInterrupt:
-                pass  # Ctrl-C outside the handler's reach: report what was seen
-            except BusError as err:
-                _finish_live(analyzer, source)
-                if interval and not live_view:
-                    _emit(args, analyzer, out, index, final=True)
-                return err
-    finally:
-        source.close()
-    _finish_live(analyzer, source)
-    if interval and not live_view:
-        _emit(args, analyzer, out, index, final=True)
-    return None
+    def _finish(self) -> None:
+        _finish_live(self.analyzer, self.source)
+        if self.interval and not self.live_view:
+            _emit(self.args, self.analyzer, self.out, self.index, final=True)
 
 
 def _finish_live(analyzer: Analyzer, source: LiveSource) -> None:
