@@ -776,45 +776,69 @@ class _BoundedBLFReader(can.BLFReader):
             if not head:
                 break
             offset += len(head)
-            if len(head) < _BLF_OBJ.size:
-                self.cut = LogCut(f"the object header at byte {at} is cut short", at)
+            header = self._object_header(head, at)
+            if header is None:
                 return
-            signature, _, _, size, kind = _BLF_OBJ.unpack(head)
-            if signature != b"LOBJ" or not _BLF_OBJ.size <= size <= MAX_BLF_OBJECT_BYTES:
-                self.cut = LogCut(f"no valid BLF object at byte {at}", at)
-                return
+            size, kind = header
             body = read(size - _BLF_OBJ.size)
             offset += len(body)
             short = len(body) < size - _BLF_OBJ.size
             if not short:
                 offset += len(read(size % 4))
-            if kind == _BLF_CONTAINER and len(body) >= _BLF_CONTAINER_HEAD.size:
-                method, _ = _BLF_CONTAINER_HEAD.unpack_from(body)
-                payload = body[_BLF_CONTAINER_HEAD.size:]
-                if method == _BLF_ZLIB:
-                    inflate = zlib.decompressobj()
-                    try:
-                        data = inflate.decompress(payload, MAX_BLF_OBJECT_BYTES)
-                    except zlib.error:
-                        self.cut = LogCut(f"the container at byte {at} is corrupt", at)
-                        return
-                    if inflate.unconsumed_tail:
-                        raise LogFormatError(f"BLF container at byte {at} inflates beyond "
-                                             f"{MAX_BLF_OBJECT_BYTES} bytes")
-                    yield from self._parse_container(data)
-                elif method == _BLF_STORED:
-                    yield from self._parse_container(payload)
+            if kind == _BLF_CONTAINER:
+                yield from self._container(body, at)
+                if self.cut is not None:
+                    return
             if short:
                 self.cut = LogCut(f"the object at byte {at} is cut short ({len(body) + 16} of "
                                   f"{size} bytes)", at)
                 return
+        self.cut = self._end_cut(offset)
+
+    def _object_header(self, head: bytes, at: int) -> tuple[int, int] | None:
+        """``(size, kind)`` of the object whose header ``head`` starts at byte ``at``;
+        None (and :attr:`cut` set) if the header is cut short or not a BLF object's."""
+        if len(head) < _BLF_OBJ.size:
+            self.cut = LogCut(f"the object header at byte {at} is cut short", at)
+            return None
+        signature, _, _, size, kind = _BLF_OBJ.unpack(head)
+        if signature != b"LOBJ" or not _BLF_OBJ.size <= size <= MAX_BLF_OBJECT_BYTES:
+            self.cut = LogCut(f"no valid BLF object at byte {at}", at)
+            return None
+        return size, kind
+
+    def _container(self, body: bytes, at: int) -> Generator[can.Message, None, None]:
+        """The frames of the container object at byte ``at`` (stored or zlib, inflated to
+        at most :data:`MAX_BLF_OBJECT_BYTES`); a corrupt one sets :attr:`cut`."""
+        if len(body) < _BLF_CONTAINER_HEAD.size:
+            return
+        method, _ = _BLF_CONTAINER_HEAD.unpack_from(body)
+        payload = body[_BLF_CONTAINER_HEAD.size:]
+        if method == _BLF_ZLIB:
+            inflate = zlib.decompressobj()
+            try:
+                data = inflate.decompress(payload, MAX_BLF_OBJECT_BYTES)
+            except zlib.error:
+                self.cut = LogCut(f"the container at byte {at} is corrupt", at)
+                return
+            if inflate.unconsumed_tail:
+                raise LogFormatError(f"BLF container at byte {at} inflates beyond "
+                                     f"{MAX_BLF_OBJECT_BYTES} bytes")
+            yield from self._parse_container(data)
+        elif method == _BLF_STORED:
+            yield from self._parse_container(payload)
+
+    def _end_cut(self, offset: int) -> LogCut | None:
+        """At the end of the objects (``offset`` bytes read): a last frame cut short, a
+        file never closed (no size in its header) or cut after it was closed."""
         if len(self._tail) >= _BLF_OBJ.size:
-            self.cut = LogCut("the last frame is cut short", offset)
-        elif self.file_size <= _BLF_HEADER_BYTES:
-            self.cut = LogCut("the writer never closed the file (its header holds no size)",
-                              offset)
-        elif self.file_size > offset:
-            self.cut = LogCut(f"{offset} of the {self.file_size} bytes its header gives", offset)
+            return LogCut("the last frame is cut short", offset)
+        if self.file_size <= _BLF_HEADER_BYTES:
+            return LogCut("the writer never closed the file (its header holds no size)",
+                          offset)
+        if self.file_size > offset:
+            return LogCut(f"{offset} of the {self.file_size} bytes its header gives", offset)
+        return None
 
 
 class LogReading:
