@@ -69,6 +69,7 @@ class ChannelAnalyzer:
         self.check = ContractCheck(contract, settings.e2e, self.events)
         self.declarations = FeelDeclarations(contract, settings, self.messages, self.events)
         self.periods = PeriodTracker(settings, self.events, self.declarations.suspended)
+        self._replay = self.periods.replay  # bound once: handed over on every frame
         self.load = BusLoadMeter(settings)
         self.latency = LoopLatency(contract, settings.series_points)
         self.feel_timing = FeelTimingStats(contract)
@@ -118,7 +119,7 @@ class ChannelAnalyzer:
     def _judge(self, stats: MessageStats, arbitration_id: int, data: bytes, t: float,
                fd: bool) -> Verdict:
         """A data frame of a DBC message: contract verdict, timing, then its content."""
-        self.declarations.resolve_pending(t, self.first_s, self.periods.replay)
+        self.declarations.resolve_pending(t, self.first_s, self._replay)
         if self.check.fd_on_classic(stats, fd):
             # it never reaches the E2E receiver, but it is timed like any frame on the id
             # (as a rejected one is)
@@ -140,19 +141,19 @@ class ChannelAnalyzer:
         if isinstance(msg, FeelTiming):
             self.feel_timing.add(msg)
         else:
-            self.declarations.observe(stats, msg, t, self.periods.replay)
+            self.declarations.observe(stats, msg, t, self._replay)
         axis = self.latency.observe(stats.frame_id, t)
         if axis is not None:
             self.declarations.commanded(axis)
 
     def fall_back(self) -> None:
         """Judge every message still waiting for a declaration against its DBC cycle."""
-        self.declarations.fall_back(self.periods.replay)
+        self.declarations.fall_back(self._replay)
 
     def check_timeouts(self, now: float) -> None:
         """Raise ``stopped`` for every message silent for ``stop_cycles`` cycles at ``now``
         (the end of a log, or the present on a live bus)."""
-        self.declarations.resolve_pending(now, self.first_s, self.periods.replay)
+        self.declarations.resolve_pending(now, self.first_s, self._replay)
         self.periods.check_timeouts(self.messages.values(), now)
 
     # ------------------------------------------------------------------ results
