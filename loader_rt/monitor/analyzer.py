@@ -19,7 +19,7 @@ Expected period of a message (what late, missed and stopped are judged against):
 2. for the feel computer's messages, the frame period it declares in
    ``FeelConfig`` (on start, then every second): a message of DBC cycle ``c``
    is sent every ``max(1, round(c / T))`` frames
-   (:func:`loader_rt.codec.frames_per_send`). Until the first FeelConfig (at
+   (:func:`loader_rt.config.frames_every`). Until the first FeelConfig (at
    most :attr:`MonitorSettings.declaration_grace_s`) its periods are kept and
    judged when the rate is known;
 3. the DBC's GenMsgCycleTime (the contract's fastest rate);

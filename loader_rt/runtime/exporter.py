@@ -77,6 +77,7 @@ from loader_rt.plant.node import RX_ERROR_KINDS as NODE_RX_ERROR_KINDS
 from loader_rt.runtime.dbc_link import RX_ERROR_KINDS as LOOP_RX_ERROR_KINDS
 from loader_rt.runtime.dbc_link import RX_UNUSED_KINDS
 from loader_rt.runtime.metrics import (
+    LABEL,
     BusTally,
     FramePace,
     LoopMetricsServer,
@@ -101,9 +102,6 @@ BUCKETS_S: tuple[float, ...] = (
 
 _LE = tuple(floatToGoString(le) for le in BUCKETS_S)  # type: ignore[no-untyped-call]
 """The ``le`` label values, formatted as prometheus-client formats its own."""
-
-LABEL = "loader"
-"""The label naming the exporting process in every series (see the module docstring)."""
 
 RUN_RX_ERROR_KINDS = (*REJECT_KINDS, *LOOP_RX_ERROR_KINDS)
 """Every kind of ``loader_rt_rx_errors_total``: the codec's and the frame loop's."""

@@ -63,6 +63,9 @@ DEFAULT_HOST = "127.0.0.1"
 """Bound to loopback unless an address is given: metrics name the loaders, their
 phases and the bus traffic of a facility; opening them is a deliberate choice."""
 
+LABEL = "loader"
+"""The label naming the exporting process in every series (``loader_rt.runtime.exporter``)."""
+
 DEFAULT_CACHE_S = 1.0
 """An exposition is rendered at most this often (``--metrics-cache-ms``): a scraper at
 any rate then costs one render per second (Prometheus at the example's 5 s interval
@@ -294,8 +297,6 @@ def _extra_collectors(process: bool, name: str | None) -> list[Any]:
     if not process:
         return []
     from prometheus_client import CollectorRegistry, GCCollector, ProcessCollector
-
-    from loader_rt.runtime.exporter import LABEL
 
     scratch = CollectorRegistry(auto_describe=False)  # the collectors register themselves
     extra = [ProcessCollector(registry=scratch), GCCollector(registry=scratch)]
@@ -587,7 +588,7 @@ async def serve_metrics_loop(address: MetricsAddress, collectors: Iterable[Any],
     return server
 
 
-__all__ = ["DEFAULT_CACHE_S", "DEFAULT_HOST", "MAX_CACHE_S", "BusTally", "CachedCollectors", "FramePace",
+__all__ = ["DEFAULT_CACHE_S", "DEFAULT_HOST", "LABEL", "MAX_CACHE_S", "BusTally", "CachedCollectors", "FramePace",
            "LoopMetricsServer", "MetricsAddress", "MetricsServer",
            "add_metrics_arguments", "metrics_options", "parse_metrics_address", "serve_metrics",
            "serve_metrics_loop"]
