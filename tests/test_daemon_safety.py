@@ -27,6 +27,7 @@ from loader_rt.messages import (
 )
 from loader_rt.plant.node import VirtualLoader
 from loader_rt.plant.pilot import Step
+from loader_rt.plant.process import Halt
 from loader_rt.runtime.clock import SimulatedClock, SimulatedTicker
 from loader_rt.runtime.daemon import RunOptions
 from loader_rt.runtime.loop import FeelLoop
@@ -85,13 +86,7 @@ def dms() -> Profile:
 
 def test_lost_loader_state_gives_safe_command_then_recovers(dms: Profile) -> None:
     rig = make_rig(dms, Step(20.0, 0.5))
-    real_sample = rig.loader.sample
-
-    def sample(t: float) -> None:
-        if not 1.0 <= t < 1.4:  # the loader goes silent for 0.4 s
-            real_sample(t)
-
-    rig.loader.sample = sample  # type: ignore[method-assign]
+    rig.loader.halt = Halt(1.0, 1.4)  # the loader goes silent for 0.4 s
     seen: dict[float, str] = {}
     rig.run(3.0, hook=lambda tick: seen.__setitem__(tick.deadline_s, rig.loop.phases()["pitch"]))
     try:
@@ -112,9 +107,9 @@ def test_safe_command_is_the_soft_centring_gradient(dms: Profile) -> None:
     rig = make_rig(dms, Step(20.0, 0.5))
     codec = Codec()
     sent: list[GradientCommand] = []
-    real_sample = rig.loader.sample
+    rig.loader.halt = Halt(1.0, 1.5)
 
-    def sample(t: float) -> None:
+    def heard(tick: FrameTick) -> None:
         while (f := rig.inject.recv(timeout=0.0)) is not None:
             try:
                 msg = codec.decode(f.arbitration_id, bytes(f.data))
@@ -122,11 +117,8 @@ def test_safe_command_is_the_soft_centring_gradient(dms: Profile) -> None:
                 continue
             if isinstance(msg, GradientCommand):
                 sent.append(msg)
-        if not 1.0 <= t < 1.5:
-            real_sample(t)
 
-    rig.loader.sample = sample  # type: ignore[method-assign]
-    rig.run(1.4)
+    rig.run(1.4, hook=heard)
     try:
         assert sent, "no gradient command while the loader state was lost"
         lc = dms.loader

@@ -43,7 +43,7 @@ from loader_rt.messages import (
     GradientCommand,
     LoaderState,
 )
-from loader_rt.plant.dynamics import PilotForce, reset_map_cache
+from loader_rt.plant.dynamics import PilotForce
 from loader_rt.plant.node import VirtualLoader
 from loader_rt.plant.pilot import Chirp, RecordedProfile, Sine, Step
 from loader_rt.runtime.clock import SimulatedClock, SimulatedTicker
@@ -58,9 +58,10 @@ Hook = Callable[[FrameTick, FeelLoop, Any], None]
 
 
 def _closed_loop(profile: Profile, pilot: PilotForce, seconds: float, *, lean: bool,
-                 hook: Hook | None = None, silent_after_s: float | None = None) -> dict[str, Any]:
-    """Run the lockstep (feel loop + virtual loader + tap) and fingerprint everything."""
-    reset_map_cache()  # the first sample of a law depends on the laws seen before
+                 hook: Hook | None = None, silent_after_s: float | None = None,
+                 maps_limit: int | None = None) -> dict[str, Any]:
+    """Run the lockstep (feel loop + virtual loader + tap) and fingerprint everything
+    (``maps_limit``: the loader's held-law cache that small)."""
     cfg = BusConfig(interface="loader-rt-inproc", channel=f"plant-batch-{next(_ids)}",
                     kwargs=(("preserve_timestamps", True),))
     buses = [open_bus(cfg) for _ in range(4)]
@@ -69,6 +70,8 @@ def _closed_loop(profile: Profile, pilot: PilotForce, seconds: float, *, lean: b
     frames: list[tuple[int, bytes, float, bool]] = []
     loader = VirtualLoader(profile, loader_bus, pilot={a.axis: pilot for a in profile.axes},
                            lean=lean)
+    if maps_limit is not None:
+        loader.maps.limit = maps_limit
     world = SimWorld(loader, clock, tap=tap, batch=lean,
                      sink=lambda i, d, t, rx: frames.append((i, d, t, rx)))
     ticker = SimulatedTicker(clock, advance_before=world.advance_before)
@@ -283,7 +286,6 @@ def _loader_alone(script: list[tuple[int, Any]], pilot: PilotForce, n: int, stat
     """A feel computer that sends ``script`` (sample index, command) on a real bus; the
     lean loader runs the samples between two sends with run_samples, the reference
     one sample() each."""
-    reset_map_cache()  # (see _closed_loop)
     cfg = BusConfig(interface="loader-rt-inproc", channel=f"plant-batch-{next(_ids)}",
                     kwargs=(("preserve_timestamps", True),))
     fc, lb = open_bus(cfg), open_bus(cfg)
@@ -373,16 +375,14 @@ def _bounds_reference(a00: float, a01: float, a10: float, a11: float, g0: float,
 @settings(max_examples=60, deadline=None)
 @given(m=st.floats(0.2, 5.0), b=st.floats(0.0, 400.0), k=st.floats(0.0, 20000.0),
        c=st.floats(0.0, 2000.0), n=st.integers(1, 24))
-def test_sample_map_bounds_are_the_max_abs_ones(m: float, b: float, k: float, c: float,
-                                                n: int) -> None:
+def test_held_map_bounds_are_the_max_abs_ones(m: float, b: float, k: float, c: float,
+                                              n: int) -> None:
     """The map's loop writes max(b, |q|) out as comparisons: the same floats."""
-    from loader_rt.plant.dynamics import _sample_map, discretise
+    from loader_rt.plant.discrete import discretise
+    from loader_rt.plant.held import held_map
 
-    reset_map_cache()
     step = 1e-4
-    assert _sample_map(m, b, k, c, step, n) is None  # first sight: not built
-    got = _sample_map(m, b, k, c, step, n)
-    assert got is not None
+    got = held_map(m, b, k, c, step, n)
     co = discretise(m, b, 0.0, step)
     g0, g1 = co[4], co[5]
     want = _bounds_reference(co[0] - g0 * k, co[1] - g0 * c, co[2] - g1 * k, co[3] - g1 * c,
@@ -391,15 +391,11 @@ def test_sample_map_bounds_are_the_max_abs_ones(m: float, b: float, k: float, c:
 
 
 @pytest.mark.parametrize(("profile", "limit"), [(THREE, 3), (THREE, 1)], ids=["3", "1"])
-def test_a_full_map_cache_mid_run_changes_nothing(profile: Profile, limit: int,
-                                                  monkeypatch: pytest.MonkeyPatch) -> None:
-    """The map cache cleared whenever it is full (every few laws, between two axes
-    of one sample): the lean paths notice (MAPS_GENERATION) and give the general
-    numbers -- which do change, as the closed form and the step loop differ in the
-    last bits."""
-    from loader_rt.plant import dynamics
-
-    full = _same(profile, Step(20.0, 0.3), 0.6)
-    monkeypatch.setattr(dynamics, "_MAPS_LIMIT", limit)
-    small = _same(profile, Step(20.0, 0.3), 0.6)
-    assert repr(small["state.pitch"]) != repr(full["state.pitch"])
+def test_a_full_map_cache_mid_run_changes_nothing(profile: Profile, limit: int) -> None:
+    """The loader's map cache cleared whenever it is full (every few laws, between two
+    axes of one sample): the same numbers as with room for every map, lean and general
+    (a map is a function of its key; the cache only saves building it again)."""
+    full = _closed_loop(profile, Step(20.0, 0.3), 0.6, lean=True)
+    small = _same(profile, Step(20.0, 0.3), 0.6, maps_limit=limit)
+    for key in full:
+        assert repr(small[key]) == repr(full[key]), key

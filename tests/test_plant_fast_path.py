@@ -88,7 +88,6 @@ def test_closed_form_sample_equals_the_inner_loop(params: PlantParams, law: Law,
     state = PlantState(x, v, 0.0, False, t0)
     drive = Drive(law)
     t1 = t0 + PERIOD_S
-    advance(state, params, drive, Constant(fp), t0, t1)  # a law is mapped on its second use
     fast = advance(state, params, drive, Constant(fp), t0, t1)
     loop = advance(state, params, drive, OpaqueConstant(fp), t0, t1)
     scale_x = max(abs(loop.position_m), 1e-6)
@@ -114,7 +113,6 @@ def test_near_a_stop_or_the_force_limit_the_loop_decides(x: float, v: float, f: 
                          stop_gradient_n_per_m=1e5, force_limit_n=500.0)
     state = PlantState(x, v, 0.0, False, 0.0)
     drive = Drive(Law.force(f))
-    advance(state, params, drive, Constant(5.0), 0.0, PERIOD_S)
     fast = advance(state, params, drive, Constant(5.0), 0.0, PERIOD_S)
     loop = advance(state, params, drive, OpaqueConstant(5.0), 0.0, PERIOD_S)
     assert abs(fast.position_m - loop.position_m) <= 1e-12 * abs(loop.position_m)

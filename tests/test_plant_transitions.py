@@ -38,7 +38,7 @@ from loader_rt.messages import (
     LoaderState,
     Message,
 )
-from loader_rt.plant.dynamics import PASSIVE, Law, PilotForce, reset_map_cache
+from loader_rt.plant.dynamics import PASSIVE, Law, PilotForce
 from loader_rt.plant.node import VirtualLoader
 from loader_rt.plant.pilot import Step
 from loader_rt.plant.supervisor import QUANTISATION_ALLOWANCE_N, AxisSupervisor, take_over
@@ -239,7 +239,6 @@ def test_the_whole_lead_in_is_bounded_too(benches: list[Bench]) -> None:
 def test_the_lean_paths_render_a_transition_bit_for_bit(benches: list[Bench]) -> None:
     traces = []
     for lean in (True, False):
-        reset_map_cache()  # (the closed form's cache: see dynamics.reset_map_cache)
         bench = Bench(DMS, Step(20.0, 0.0), lean=lean)
         benches.append(bench)
         _engage_first(bench)

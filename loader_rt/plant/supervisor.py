@@ -231,39 +231,56 @@ class AxisSupervisor:
                   now_s: float = math.inf) -> str:
         """Why ``msg`` is implausible at ``now_s`` (empty if it is not): the contract's
         rules (``force_now_n``: law force rendered now; ``x_m``, ``v_m_per_s``: the stick)."""
-        limit = self.force_limit_n
-        lc = self.loader
-        gradient_engaged = self.engaged and self.mode is CommandMode.GRADIENT
         if isinstance(msg, ForceCommand):
-            if not abs(msg.force_n) <= limit:
-                return f"force {msg.force_n:g} N beyond {limit:g} N"
-            if self.engaged and self.mode is CommandMode.LEGACY:
-                step = msg.force_n - force_now_n
-                if not abs(step) <= lc.command_step_limit_n:
-                    return f"force step {step:+.1f} N"
-        elif isinstance(msg, GradientCommand):
-            k, b, ff = msg.gradient_n_per_m, msg.damping_n_s_per_m, msg.offset_force_n
-            if not 0.0 <= k <= lc.max_gradient_n_per_m:
-                return f"gradient {k:g} N/m outside 0..{lc.max_gradient_n_per_m:g}"
-            if not 0.0 <= b <= lc.max_damping_n_s_per_m:
-                return f"damping {b:g} N s/m outside 0..{lc.max_damping_n_s_per_m:g}"
-            if not abs(ff) <= limit:
-                return f"offset force {ff:g} N beyond {limit:g} N"
-            if gradient_engaged and (k, b, ff) != self.gradient_cmd:  # (a refresh: no step)
-                return self._rate_step(Law.gradient(k, b, self.centre_m, ff),
-                                       now_s - self.gradient_cmd_s, x_m, v_m_per_s)
-        elif isinstance(msg, CentreCommand):
-            if not abs(msg.centre_m) <= self.travel_m:
-                return f"centre {msg.centre_m:g} m beyond the travel"
-            g = self.gradient_cmd
-            if gradient_engaged and g is not None and msg.centre_m != self.centre_m:
-                return self._rate_step(Law.gradient(g[0], g[1], msg.centre_m, g[2]),
-                                       now_s - self.centre_cmd_s, x_m, v_m_per_s)
-        elif (isinstance(msg, ControlCommand) and msg.request is ControlRequest.DISENGAGE
-              and not abs(force_now_n) <= lc.disengage_force_limit_n):
+            return self._force_plausible(msg, force_now_n)
+        if isinstance(msg, GradientCommand):
+            return self._gradient_plausible(msg, x_m, v_m_per_s, now_s)
+        if isinstance(msg, CentreCommand):
+            return self._centre_plausible(msg, x_m, v_m_per_s, now_s)
+        lc = self.loader
+        if (msg.request is ControlRequest.DISENGAGE
+                and not abs(force_now_n) <= lc.disengage_force_limit_n):
             return (f"DISENGAGE under {force_now_n:+.1f} N of law force "
                     f"(at most {lc.disengage_force_limit_n:g} N)")
         return ""
+
+    def _force_plausible(self, msg: ForceCommand, force_now_n: float) -> str:
+        limit = self.force_limit_n
+        if not abs(msg.force_n) <= limit:
+            return f"force {msg.force_n:g} N beyond {limit:g} N"
+        if self.engaged and self.mode is CommandMode.LEGACY:
+            step = msg.force_n - force_now_n
+            if not abs(step) <= self.loader.command_step_limit_n:
+                return f"force step {step:+.1f} N"
+        return ""
+
+    def _gradient_plausible(self, msg: GradientCommand, x_m: float, v_m_per_s: float,
+                            now_s: float) -> str:
+        lc, limit = self.loader, self.force_limit_n
+        k, b, ff = msg.gradient_n_per_m, msg.damping_n_s_per_m, msg.offset_force_n
+        if not 0.0 <= k <= lc.max_gradient_n_per_m:
+            return f"gradient {k:g} N/m outside 0..{lc.max_gradient_n_per_m:g}"
+        if not 0.0 <= b <= lc.max_damping_n_s_per_m:
+            return f"damping {b:g} N s/m outside 0..{lc.max_damping_n_s_per_m:g}"
+        if not abs(ff) <= limit:
+            return f"offset force {ff:g} N beyond {limit:g} N"
+        if self._gradient_engaged() and (k, b, ff) != self.gradient_cmd:  # (a refresh: no step)
+            return self._rate_step(Law.gradient(k, b, self.centre_m, ff),
+                                   now_s - self.gradient_cmd_s, x_m, v_m_per_s)
+        return ""
+
+    def _centre_plausible(self, msg: CentreCommand, x_m: float, v_m_per_s: float,
+                          now_s: float) -> str:
+        if not abs(msg.centre_m) <= self.travel_m:
+            return f"centre {msg.centre_m:g} m beyond the travel"
+        g = self.gradient_cmd
+        if self._gradient_engaged() and g is not None and msg.centre_m != self.centre_m:
+            return self._rate_step(Law.gradient(g[0], g[1], msg.centre_m, g[2]),
+                                   now_s - self.centre_cmd_s, x_m, v_m_per_s)
+        return ""
+
+    def _gradient_engaged(self) -> bool:
+        return self.engaged and self.mode is CommandMode.GRADIENT
 
     def _rate_step(self, new: Law, dt_s: float, x_m: float, v_m_per_s: float) -> str:
         """The gradient-mode force-rate rule: why ``new`` steps the force of the law
@@ -284,18 +301,8 @@ class AxisSupervisor:
                 x_m: float = 0.0, v_m_per_s: float = 0.0) -> None:
         """Apply a decoded command at ``now_s`` (``force_now_n``: law force rendered now,
         ``x_m``, ``v_m_per_s``: the stick state, for the plausibility rules)."""
-        if not self.latched:
-            why = self.plausible(msg, force_now_n, x_m, v_m_per_s, now_s)
-            if why:
-                self.implausible += 1
-                self.implausible_run += 1
-                self.last_implausible = why
-                if self.implausible_run >= self.loader.implausible_limit:
-                    self._latch(now_s, force_now_n,
-                                f"{self.implausible_run} implausible commands ({why})",
-                                fault=True, x_m=x_m, v_m_per_s=v_m_per_s)
-                return
-            self.implausible_run = 0
+        if not self.latched and not self._accept(msg, now_s, force_now_n, x_m, v_m_per_s):
+            return
         if self.latched:
             if isinstance(msg, ControlCommand) and msg.request is ControlRequest.REARM:
                 self.latched = False
@@ -308,24 +315,42 @@ class AxisSupervisor:
         if isinstance(msg, ForceCommand):
             self.force_cmd_n = msg.force_n
             self.force_cmd_s = now_s
-            if self.mode is CommandMode.LEGACY:
-                self.last_command_s = now_s
-                if self.engaged:
-                    self._retarget()
+            self._stored(CommandMode.LEGACY, now_s)
         elif isinstance(msg, GradientCommand):
             self.gradient_cmd = (msg.gradient_n_per_m, msg.damping_n_s_per_m, msg.offset_force_n)
             self.gradient_cmd_s = now_s
-            if self.mode is CommandMode.GRADIENT:
-                self.last_command_s = now_s
-                if self.engaged:
-                    self._retarget()
+            self._stored(CommandMode.GRADIENT, now_s)
         elif isinstance(msg, CentreCommand):
             self.centre_m = msg.centre_m
             self.centre_cmd_s = now_s
-            if self.engaged and self.mode is CommandMode.GRADIENT:
+            if self._gradient_engaged():
                 self._retarget()
         else:
             self._control(msg, now_s, force_now_n, x_m, v_m_per_s)
+
+    def _accept(self, msg: Command, now_s: float, force_now_n: float, x_m: float,
+                v_m_per_s: float) -> bool:
+        """The plausibility rules on ``msg``: count a rejected one (and latch the fault
+        after ``implausible_limit`` in a row); True if it passes."""
+        why = self.plausible(msg, force_now_n, x_m, v_m_per_s, now_s)
+        if not why:
+            self.implausible_run = 0
+            return True
+        self.implausible += 1
+        self.implausible_run += 1
+        self.last_implausible = why
+        if self.implausible_run >= self.loader.implausible_limit:
+            self._latch(now_s, force_now_n, f"{self.implausible_run} implausible commands ({why})",
+                        fault=True, x_m=x_m, v_m_per_s=v_m_per_s)
+        return False
+
+    def _stored(self, mode: CommandMode, now_s: float) -> None:
+        """A command of ``mode`` was stored: it feeds the watchdog and is rendered if
+        ``mode`` is the present one."""
+        if self.mode is mode:
+            self.last_command_s = now_s
+            if self.engaged:
+                self._retarget()
 
     def _control(self, msg: ControlCommand, now_s: float, force_now_n: float, x_m: float,
                  v_m_per_s: float) -> None:
@@ -382,10 +407,17 @@ class AxisSupervisor:
         """A frame addressed to this axis passed its E2E checks."""
         self.e2e_failures = 0
 
+    def watchdog_due_s(self) -> float:
+        """When the command watchdog runs out (engaged, no fresh command since the last
+        one of the engaged mode); ``inf`` while it is not armed."""
+        last = self.last_command_s
+        if not self.engaged or self.latched or last is None:
+            return math.inf
+        return last + (self.loader.watchdog_timeout_s - 1e-12)
+
     def watchdog_expired(self, now_s: float) -> bool:
-        """True if the command watchdog runs out at ``now_s`` (engaged, no fresh command)."""
-        return (self.engaged and not self.latched and self.last_command_s is not None
-                and now_s - self.last_command_s >= self.loader.watchdog_timeout_s - 1e-12)
+        """True if the command watchdog has run out at ``now_s``."""
+        return now_s >= self.watchdog_due_s()
 
     def tick(self, now_s: float, force_now_n: float, x_m: float, v_m_per_s: float) -> None:
         """Watchdog check at a loader sample: latch the safe state if it ran out."""

@@ -198,12 +198,12 @@ class SimWorld:
         In the lockstep nothing but the loader sends while it samples, so the tap holds
         frames only after a sample that sent some (or at the start, checked); the clock
         is read only by a bus that stamps from it (set before the loader's sends) and by
-        the sink (set before each drain). Not batched: a loader whose ``sample`` was
-        replaced (a test's or the fault campaign's wrapper), an observer other than the
+        the sink (set before each drain); the loader's own hooks (``halt``,
+        ``after_sample``) are given ``now_s``. Not batched: an observer other than the
         world's own, or a tap that cannot say whether it holds frames.
         """
         loader = self.loader
-        return (self.batch and getattr(loader.sample, "__func__", None) is VirtualLoader.sample
+        return (self.batch
                 and (loader.observer is None or loader.observer is self._observe)
                 and (self.tap is None or self._tap_ready is not None))
 

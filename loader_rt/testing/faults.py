@@ -43,6 +43,7 @@ from loader_rt.messages import (
 )
 from loader_rt.plant.node import VirtualLoader
 from loader_rt.plant.pilot import parse_input
+from loader_rt.plant.process import Halt
 from loader_rt.plant.sensor import parse_sensor_fault
 from loader_rt.runtime.clock import SimulatedClock
 from loader_rt.runtime.loop import FeelLoop
@@ -328,14 +329,7 @@ def _foreign_disengage(run: Run, t: float) -> None:
 def _silence(run: Run, t: float) -> None:
     if _at(run, t):
         assert run.loader is not None
-        loader = run.loader
-        real = loader.sample
-
-        def silent(now_s: float) -> None:
-            loader.last_sample_s = now_s  # the plant process is stopped: nothing is sent
-
-        loader.sample = silent  # type: ignore[method-assign]
-        loader._real_sample = real  # type: ignore[attr-defined]
+        run.loader.halt = Halt(t)  # the plant process is stopped: nothing is sent
     if t >= run.fault.at_s + 0.3:
         assert run.loop is not None
         run.loop.request_stop()  # SIGTERM 0.3 s after the loader fell silent
@@ -564,18 +558,8 @@ def _first_event(kind: EventKind, after: Callable[[Run], float] = lambda r: 0.0
 def _hang(run: Run, t: float) -> None:
     """The loader process hangs for 0.4 s at ``at_s`` (no sample, no state), then resumes."""
     assert run.loader is not None
-    loader = run.loader
-    at = run.fault.at_s
     if _at(run, t):
-        real = loader.sample
-
-        def hung(now_s: float) -> None:
-            if now_s < at + 0.4:
-                loader.last_sample_s = now_s  # stopped: nothing integrated, nothing sent
-            else:
-                real(now_s)
-
-        loader.sample = hung  # type: ignore[method-assign]
+        run.loader.halt = Halt(t, run.fault.at_s + 0.4)  # nothing integrated, nothing sent
 
 
 def _switch_mode(run: Run, t: float) -> None:
@@ -710,72 +694,85 @@ def run_in_process(fault: Fault, profile: Profile | None = None, *,
     buses = [open_bus(cfg) for _ in range(3)]
     clock = SimulatedClock()
     pilot = parse_input(fault.pilot, async_time_s=0.0)
+    run = Run(fault, profile)
     loader = VirtualLoader(plant_profile or profile, buses[1],
                            pilot={a.axis: pilot for a in profile.axes},
-                           report=parse_sensor_fault(fault.sensor) if fault.sensor else None)
+                           report=parse_sensor_fault(fault.sensor) if fault.sensor else None,
+                           after_sample=lambda now_s: _record(run, now_s))
     world = SimWorld(loader, clock)
-    run = Run(fault, profile)
-    decoder = Codec()
-
-    def sent(arb_id: int, data: bytes, t: float, is_rx: bool) -> None:
-        if is_rx:
-            return
-        try:
-            msg = decoder.decode(arb_id, data)
-        except Exception:  # the campaign's own decoder; the loop's codec encoded it
-            return
-        if isinstance(msg, ForceCommand) and msg.axis is P:
-            run.daemon_forces.add(msg.force_n)
-            run.force_cmds_after.append((t, msg.force_n))
-        elif isinstance(msg, GradientCommand) and msg.axis is P:
-            run.daemon_gradients.add((msg.gradient_n_per_m, msg.damping_n_s_per_m,
-                                      msg.offset_force_n))
-
-    loop = FeelLoop(profile, buses[0], clock=clock, after_publish=world.advance_to, sink=sent,
+    loop = FeelLoop(profile, buses[0], clock=clock, after_publish=world.advance_to,
+                    sink=lambda arb_id, data, t, is_rx: _heard(run, arb_id, data, t, is_rx),
                     wall_clock=clock.now,
                     trace_capacity=math.ceil(fault.duration_s / profile.period_s) + 2)
     run.loop, run.loader = loop, loader
     run.injector = Injector(buses[2], clock.now)
     if fault.setup is not None:
         fault.setup(run)
-    real_sample = loader.sample
-
-    def observed_sample(now_s: float) -> None:
-        real_sample(now_s)
-        sup = loader.supervisor(P)
-        report = loader.axis_state(P)
-        target = sup.drive.target
-        ours = True
-        if sup.engaged and not sup.latched:
-            if sup.mode is CommandMode.LEGACY and sup.force_cmd_n is not None:
-                ours = sup.force_cmd_n in run.daemon_forces
-            elif sup.mode is CommandMode.GRADIENT and sup.gradient_cmd is not None:
-                ours = sup.gradient_cmd in run.daemon_gradients
-        run.samples.append(Sample(now_s, report.law_force_n, sup.engaged, sup.latched, ours,
-                                  target.gradient_n_per_m, target.damping_n_s_per_m,
-                                  report.force_n, report.position_m,
-                                  report.velocity_m_per_s))
-
-    loader.sample = observed_sample  # type: ignore[method-assign]
-    period = profile.period_s
     try:
-        for k in range(round(fault.duration_s / period)):
-            deadline = k * period
-            if deadline < fault.loop_start_s - 1e-9:  # the loader alone, no feel computer
-                world.advance_to(deadline)
-                continue
-            world.advance_before(deadline)
-            clock.set(max(deadline, clock.now()))
-            loop.frame(FrameTick(k, deadline, deadline, 0))
-            run.phases.append((deadline, loop.axes[P].phase))
-            fault.inject(run, deadline)
-            if loop.stopped:
-                break
-        loop.flush()
+        _frames_of(run, world, clock)
     finally:
         for bus in buses:
             bus.shutdown()
     return run
+
+
+_DECODER = Codec()
+"""The campaign's own decoder of what the feel computer sent (stateless decode)."""
+
+
+def _heard(run: Run, arb_id: int, data: bytes, t: float, is_rx: bool) -> None:
+    """A frame the feel computer sent: keep its force and gradient commands on pitch."""
+    if is_rx:
+        return
+    try:
+        msg = _DECODER.decode(arb_id, data)
+    except Exception:  # the campaign's own decoder; the loop's codec encoded it
+        return
+    if isinstance(msg, ForceCommand) and msg.axis is P:
+        run.daemon_forces.add(msg.force_n)
+        run.force_cmds_after.append((t, msg.force_n))
+    elif isinstance(msg, GradientCommand) and msg.axis is P:
+        run.daemon_gradients.add((msg.gradient_n_per_m, msg.damping_n_s_per_m,
+                                  msg.offset_force_n))
+
+
+def _record(run: Run, now_s: float) -> None:
+    """The loader's ``after_sample`` hook: one :class:`Sample` of pitch."""
+    loader = run.loader
+    assert loader is not None
+    sup = loader.supervisor(P)
+    report = loader.axis_state(P)
+    target = sup.drive.target
+    ours = True
+    if sup.engaged and not sup.latched:
+        if sup.mode is CommandMode.LEGACY and sup.force_cmd_n is not None:
+            ours = sup.force_cmd_n in run.daemon_forces
+        elif sup.mode is CommandMode.GRADIENT and sup.gradient_cmd is not None:
+            ours = sup.gradient_cmd in run.daemon_gradients
+    run.samples.append(Sample(now_s, report.law_force_n, sup.engaged, sup.latched, ours,
+                              target.gradient_n_per_m, target.damping_n_s_per_m,
+                              report.force_n, report.position_m, report.velocity_m_per_s))
+
+
+def _frames_of(run: Run, world: SimWorld, clock: SimulatedClock) -> None:
+    """The run's frames: the loader alone before ``loop_start_s``, then the feel
+    computer's frames with the fault injected after each."""
+    fault, loop = run.fault, run.loop
+    assert loop is not None
+    period = run.profile.period_s
+    for k in range(round(fault.duration_s / period)):
+        deadline = k * period
+        if deadline < fault.loop_start_s - 1e-9:  # the loader alone, no feel computer
+            world.advance_to(deadline)
+            continue
+        world.advance_before(deadline)
+        clock.set(max(deadline, clock.now()))
+        loop.frame(FrameTick(k, deadline, deadline, 0))
+        run.phases.append((deadline, loop.axes[P].phase))
+        fault.inject(run, deadline)
+        if loop.stopped:
+            break
+    loop.flush()
 
 
 def judge(run: Run) -> tuple[str, bool]:

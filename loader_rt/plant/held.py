@@ -1,0 +1,199 @@
+"""A held law between two events, in closed form (brief section 7's inner servo loop).
+
+Away from the stops, with the law force below its limit, no friction, fade, slew
+limit or dead band, and a constant pilot force, one inner step of the loader is
+``z' = Phi z + G0 (F_p - k x - c x' - f)`` (the law ``k x + c x' + f`` sampled at
+the start of the step and held): ``z' = A z + g u`` with ``A = Phi - G0 [k c]``,
+``g = G0`` and ``u = F_p - f``. Over ``i`` steps ``z_i = A^i z_0 + S_i g u`` with
+``S_i = I + A + ... + A^(i-1)``. A :class:`HeldMap` is that map for ``n`` steps,
+with bounds that say when it applies; a :class:`HeldSegment` is one settled law
+with a flat pilot force, which :meth:`~HeldSegment.fits` a state and
+:meth:`~HeldSegment.step` s it by one loader sample.
+
+Pure: the maps are a function of their key only, so :class:`HeldMaps` (the cache a
+loader owns) changes no result, only how often a map is built.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+from loader_rt.plant.discrete import discretise, inner_steps, step_key
+from loader_rt.plant.hardware import PlantParams, clamp, stop_force
+
+__all__ = ["HeldMap", "HeldMaps", "HeldSegment", "bounds_inside", "held_law_n", "held_map"]
+
+_INSIDE = 1.0 - 1e-9
+"""The bounds must hold with this margin (conservative; closer cases take the loop)."""
+
+
+class HeldMap(NamedTuple):
+    """``n`` held-law inner steps as one affine map of ``(x, x', u)``, and its bounds."""
+
+    xx: float
+    """``A^n``: new position from the position..."""
+    xv: float
+    vx: float
+    vv: float
+    xu: float
+    """``S_n g``: ... and from ``u = F_p - f``."""
+    vu: float
+    last_xx: float
+    """``A^(n-1)`` and ``S_(n-1) g``: the state at the start of the last inner step."""
+    last_xv: float
+    last_vx: float
+    last_vv: float
+    last_xu: float
+    last_vu: float
+    bound_xx: float
+    """Over the step starts ``i = 0 .. n-1``: ``|x_i| <= bound_xx |x| + bound_xv |x'| +
+    bound_xu |u|``, and the same for the law's variable part ``k x_i + c x'_i``."""
+    bound_xv: float
+    bound_xu: float
+    bound_fx: float
+    bound_fv: float
+    bound_fu: float
+
+
+def held_map(mass_kg: float, damping_n_s_per_m: float, k: float, c: float, step_s: float,
+             n: int) -> HeldMap:
+    """The :class:`HeldMap` of ``n`` inner steps of ``step_s`` of the law ``k x + c x' + f``
+    on a stick of ``mass_kg`` and hardware damping ``damping_n_s_per_m``."""
+    co = discretise(mass_kg, damping_n_s_per_m, 0.0, step_s)
+    g0, g1 = co[4], co[5]
+    a00, a01 = co[0] - g0 * k, co[1] - g0 * c
+    a10, a11 = co[2] - g1 * k, co[3] - g1 * c
+    p00, p01, p10, p11 = 1.0, 0.0, 0.0, 1.0
+    s0 = s1 = 0.0
+    bx0 = bx1 = bxs = bf0 = bf1 = bfs = 0.0
+    prev = (p00, p01, p10, p11, s0, s1)
+    for _ in range(n):
+        # running maxima of the magnitudes (max(b, abs(q)) written out: no calls)
+        q = p00 if p00 >= 0.0 else -p00
+        if q > bx0:
+            bx0 = q
+        q = p01 if p01 >= 0.0 else -p01
+        if q > bx1:
+            bx1 = q
+        q = s0 if s0 >= 0.0 else -s0
+        if q > bxs:
+            bxs = q
+        q = k * p00 + c * p10
+        q = q if q >= 0.0 else -q
+        if q > bf0:
+            bf0 = q
+        q = k * p01 + c * p11
+        q = q if q >= 0.0 else -q
+        if q > bf1:
+            bf1 = q
+        q = k * s0 + c * s1
+        q = q if q >= 0.0 else -q
+        if q > bfs:
+            bfs = q
+        prev = (p00, p01, p10, p11, s0, s1)
+        p00, p01, p10, p11 = (a00 * p00 + a01 * p10, a00 * p01 + a01 * p11,
+                              a10 * p00 + a11 * p10, a10 * p01 + a11 * p11)
+        s0, s1 = a00 * s0 + a01 * s1 + g0, a10 * s0 + a11 * s1 + g1
+    return HeldMap(p00, p01, p10, p11, s0, s1, *prev, bx0, bx1, bxs, bf0, bf1, bfs)
+
+
+class HeldMaps:
+    """The held-law maps a loader has built, by key (at most ``limit``; cleared when
+    full). Built on first use: a map is a function of its key, so the cache moves no
+    result, whatever ran before in the process."""
+
+    __slots__ = ("_maps", "limit")
+
+    def __init__(self, limit: int = 4096) -> None:
+        self.limit = limit
+        self._maps: dict[tuple[float, float, float, float, float, int], HeldMap] = {}
+
+    def __len__(self) -> int:
+        return len(self._maps)
+
+    def get(self, params: PlantParams, k: float, c: float, span_s: float) -> HeldMap:
+        """The map of the law ``(k, c)`` over a loader sample of ``span_s`` (its inner
+        steps as :func:`~loader_rt.plant.dynamics.advance` cuts them)."""
+        n = inner_steps(span_s, params.inner_step_s)
+        key = (params.mass_kg, params.hardware_damping_n_s_per_m, k, c, step_key(span_s / n), n)
+        mp = self._maps.get(key)
+        if mp is None:
+            if len(self._maps) >= self.limit:
+                self._maps.clear()
+            mp = self._maps[key] = held_map(*key)
+        return mp
+
+
+def bounds_inside(params: PlantParams) -> tuple[float, float]:
+    """``(travel, force limit)`` less the margin the map bounds are checked with."""
+    return params.travel_m * _INSIDE, params.force_limit_n * _INSIDE
+
+
+def held_law_n(k: float, c: float, f: float, x: float, v: float, limit_n: float) -> float:
+    """The held law's force at ``(x, v)``: what the servo outputs with no slew limit."""
+    return clamp(k * x + c * v + f, limit_n)
+
+
+class HeldSegment:
+    """One settled law ``k x + c x' + f`` with the pilot force flat at ``pilot_n`` on
+    ``[from_s, to_s)``: the loader samples in it step by :class:`HeldMap` s.
+
+    :meth:`map` is the map of one sample span (kept per span: sample spans differ in
+    their last bits); :meth:`fits` and :meth:`step` are the closed form;
+    :meth:`force_n` is the loader's force at a sample (the clamped law plus the end
+    stop).
+    """
+
+    __slots__ = ("_maps", "_spans", "c", "f", "from_s", "k", "limit_in", "params", "pilot_n",
+                 "to_s", "travel_in", "u")
+
+    def __init__(self, params: PlantParams, maps: HeldMaps, k: float, c: float, f: float,
+                 pilot_n: float, from_s: float = -math.inf, to_s: float = math.inf) -> None:
+        self.params, self._maps = params, maps
+        self.k, self.c, self.f = k, c, f
+        self.pilot_n, self.u = pilot_n, pilot_n - f
+        self.from_s, self.to_s = from_s, to_s
+        self.travel_in, self.limit_in = bounds_inside(params)
+        self._spans: dict[float, HeldMap] = {}
+
+    def covers(self, t0: float, t1: float) -> bool:
+        """The segment holds on ``[t0, t1]`` (law settled, pilot flat)."""
+        return self.from_s <= t0 and t1 < self.to_s
+
+    def map(self, span_s: float) -> HeldMap:
+        """The map of a sample of ``span_s``."""
+        mp = self._spans.get(span_s)
+        if mp is None:
+            if len(self._spans) >= 64:
+                self._spans.clear()
+            mp = self._spans[span_s] = self._maps.get(self.params, self.k, self.c, span_s)
+        return mp
+
+    def fits(self, mp: HeldMap, x: float, v: float) -> bool:
+        """The bounds of ``mp`` hold from ``(x, v)``: the stick inside the travel and the
+        law force inside its limit at every inner step start (with a margin)."""
+        ax, av, au = abs(x), abs(v), abs(self.u)
+        return (mp.bound_xx * ax + mp.bound_xv * av + mp.bound_xu * au <= self.travel_in
+                and abs(self.f) + mp.bound_fx * ax + mp.bound_fv * av + mp.bound_fu * au
+                <= self.limit_in)
+
+    def step(self, mp: HeldMap, x: float, v: float) -> tuple[float, float, float]:
+        """``(x, x', law force over the last inner step)`` one sample on, by ``mp`` (only
+        where :meth:`fits`)."""
+        u, k, c, f = self.u, self.k, self.c, self.f
+        x1 = mp.xx * x + mp.xv * v + mp.xu * u
+        v1 = mp.vx * x + mp.vv * v + mp.vu * u
+        if k == 0.0 and c == 0.0:
+            return x1, v1, f
+        xl = mp.last_xx * x + mp.last_xv * v + mp.last_xu * u
+        vl = mp.last_vx * x + mp.last_vv * v + mp.last_vu * u
+        return x1, v1, k * xl + c * vl + f
+
+    def law_n(self, x: float, v: float) -> float:
+        """The law force the servo outputs at ``(x, v)`` (:func:`held_law_n`)."""
+        return held_law_n(self.k, self.c, self.f, x, v, self.params.force_limit_n)
+
+    def force_n(self, x: float, v: float) -> float:
+        """The loader's force at ``(x, v)``: :meth:`law_n` plus the end stop's."""
+        return self.law_n(x, v) + stop_force(self.params, x)
