@@ -361,11 +361,13 @@ def _bounds_reference(a00: float, a01: float, a10: float, a11: float, g0: float,
     p00, p01, p10, p11 = 1.0, 0.0, 0.0, 1.0
     s0 = s1 = 0.0
     bx0 = bx1 = bxs = bf0 = bf1 = bfs = 0.0
-    for _ in range(n):
+    for i in range(n + 1):  # the step starts and the end state
         bx0, bx1, bxs = max(bx0, abs(p00)), max(bx1, abs(p01)), max(bxs, abs(s0))
         bf0 = max(bf0, abs(k * p00 + c * p10))
         bf1 = max(bf1, abs(k * p01 + c * p11))
         bfs = max(bfs, abs(k * s0 + c * s1))
+        if i == n:
+            break
         p00, p01, p10, p11 = (a00 * p00 + a01 * p10, a00 * p01 + a01 * p11,
                               a10 * p00 + a11 * p10, a10 * p01 + a11 * p11)
         s0, s1 = a00 * s0 + a01 * s1 + g0, a10 * s0 + a11 * s1 + g1

@@ -25,7 +25,7 @@ from loader_rt.plant.dynamics import (
     law_force,
     stop_force,
 )
-from loader_rt.plant.held import HeldMaps, HeldSegment, held_law_n
+from loader_rt.plant.held import HeldMaps, HeldSegment
 from loader_rt.plant.law import Coefficients
 from loader_rt.plant.supervisor import AxisSupervisor, Command
 
@@ -47,8 +47,8 @@ class AxisPlant:
     """
 
     __slots__ = ("_coeffs", "_drive", "_seg", "_seg_pilot", "_settled_s", "_state", "axis",
-                 "force_n", "law", "lean_advance", "lean_law", "maps", "params", "pilot",
-                 "stuck", "sup", "t", "v", "x")
+                 "force_n", "law", "lean", "maps", "params", "pilot", "stuck", "sup", "t", "v",
+                 "x")
 
     _state: PlantState | None
     x: float
@@ -62,10 +62,9 @@ class AxisPlant:
         self.axis, self.params, self.sup, self.pilot, self.maps = axis, params, sup, pilot, maps
         self.state = PlantState()
         self.force_n = 0.0
-        # what law_force and the held segment do in closed form needs these
-        self.lean_law = lean and params.slew_limit_n_per_s == math.inf
-        self.lean_advance = (self.lean_law and not params.ideal_continuous
-                             and not params.friction_on)
+        # the held segment's closed form needs these (what advance() checks)
+        self.lean = (lean and params.slew_limit_n_per_s == math.inf
+                     and not params.ideal_continuous and not params.friction_on)
         self._drive: Drive | None = None
         self._coeffs: Coefficients | None = None
         self._settled_s = math.inf
@@ -112,7 +111,7 @@ class AxisPlant:
     def segment(self, t0: float, t1: float) -> HeldSegment | None:
         """The held segment that covers ``[t0, t1]`` (settled law, flat pilot force), or
         ``None`` where the closed form cannot apply (the general integrator decides)."""
-        if not self.lean_advance or self.stuck:
+        if not self.lean or self.stuck:
             return None
         drive = self._sync()
         seg = self._seg
@@ -128,10 +127,9 @@ class AxisPlant:
         seg = self._seg = HeldSegment(self.params, self.maps, *co, span[0], t0, span[1])
         return seg
 
-    def held_step(self, seg: HeldSegment, x1: float, v1: float, law_n: float,
-                  t1: float) -> None:
+    def held_step(self, x1: float, v1: float, law_n: float, force_n: float, t1: float) -> None:
         """Take the state :meth:`HeldSegment.step` gave, at ``t1``."""
-        self.x, self.v, self.law, self.t = x1, v1, law_n, t1
+        self.x, self.v, self.law, self.force_n, self.t = x1, v1, law_n, force_n, t1
         self._state = None
 
     # ------------------------------------------------------------------ the sample path
@@ -141,20 +139,16 @@ class AxisPlant:
         :func:`~loader_rt.plant.dynamics.advance`, bit for bit)."""
         seg = self.segment(t0, t1)
         if seg is not None:
-            mp = seg.map(t1 - t0)
-            if seg.fits(mp, self.x, self.v):
-                self.held_step(seg, *seg.step(mp, self.x, self.v), t1)
+            got = seg.step(t1 - t0, self.x, self.v)
+            if got is not None:
+                self.held_step(*got, t1)
                 return
         self.state = advance(self.state, self.params, self.sup.drive, self.pilot, t0, t1,
                              self.maps)
 
     def law_now(self, t: float) -> float:
-        """:func:`law_force` at ``t`` (the state's own), bit for bit."""
-        drive = self._sync()
-        co = self._coeffs
-        if self.lean_law and co is not None and not self.stuck and self._settled(drive, t):
-            return held_law_n(*co, self.x, self.v, self.params.force_limit_n)
-        return law_force(self.state, self.params, drive, t)
+        """:func:`law_force` at ``t`` (the state's own)."""
+        return law_force(self.state, self.params, self.sup.drive, t)
 
     def force_now(self, t: float) -> float:
         """The loader's force from ``t`` on: :meth:`law_now` plus the end stop's."""

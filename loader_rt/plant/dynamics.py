@@ -298,10 +298,11 @@ def _held_law_interval(
         return None  # the loop ramps into a step at t1 over its last inner step
     k, c, f = drive.coefficients(0.0, t1, dbm)
     seg = HeldSegment(params, maps if maps is not None else HeldMaps(), k, c, f, fp)
-    mp = seg.map(t1 - t0)
-    if not seg.fits(mp, state.position_m, state.velocity_m_per_s):
+    got = seg.step(t1 - t0, state.position_m, state.velocity_m_per_s)
+    if got is None:
         return None
-    return PlantState(*seg.step(mp, state.position_m, state.velocity_m_per_s), False, t1)
+    x1, v1, law, _ = got
+    return PlantState(x1, v1, law, False, t1)
 
 
 def _law_source(params: PlantParams, drive: Drive, fading: bool,

@@ -3,9 +3,9 @@
 Pure (no I/O): :class:`PlantParams` (brief section 7) and the rules every
 integration path, closed form and fast path of the plant calls:
 
-- :func:`stop_side` / :func:`stop_force` / :func:`stop_regime`: the electrical end
-  stops, a stiff spring beyond ``+/- travel_m`` (the force, and its linear form
-  ``k_stop x + f_stop`` for the exact discretisation);
+- :func:`stop_force` / :func:`stop_regime`: the electrical end stops, a stiff spring
+  beyond ``+/- travel_m`` (the force, and its linear form ``k_stop x + f_stop`` for the
+  exact discretisation);
 - :func:`clamp`: the law force limited to ``force_limit_n``;
 - :func:`limit_law`: the slew limit, then the clamp.
 """
@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 from loader_rt.config import AxisConfig, LoaderConfig
 
-__all__ = ["PlantParams", "clamp", "limit_law", "stop_force", "stop_regime", "stop_side"]
+__all__ = ["PlantParams", "clamp", "limit_law", "stop_force", "stop_regime"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -65,31 +65,25 @@ class PlantParams:
         return self.friction_n > 0.0 or self.breakout_n > 0.0
 
 
-def stop_side(params: PlantParams, x_m: float) -> int:
-    """The end stop the stick at ``x_m`` presses: ``+1`` beyond ``+travel_m``, ``-1``
-    beyond ``-travel_m``, ``0`` inside the travel (the one definition of contact)."""
+def stop_force(params: PlantParams, x_m: float) -> float:
+    """Electrical end-stop force at ``x_m``: a stiff spring beyond ``+/- travel_m``, zero
+    inside (the one definition of the end stops)."""
     travel = params.travel_m
     if x_m > travel:
-        return 1
+        return params.stop_gradient_n_per_m * (x_m - travel)
     if x_m < -travel:
-        return -1
-    return 0
-
-
-def stop_force(params: PlantParams, x_m: float) -> float:
-    """Electrical end-stop force at ``x_m`` (stiff spring beyond ``+/- travel_m``)."""
-    side = stop_side(params, x_m)
-    return params.stop_gradient_n_per_m * (x_m - side * params.travel_m) if side else 0.0
+        return params.stop_gradient_n_per_m * (x_m + travel)
+    return 0.0
 
 
 def stop_regime(params: PlantParams, x_m: float) -> tuple[float, float]:
     """``(k_stop, f_stop)`` with :func:`stop_force` ``= k_stop x + f_stop`` in the regime
     of ``x_m`` (the linear form the exact discretisation takes)."""
-    side = stop_side(params, x_m)
-    if not side:
+    force = stop_force(params, x_m)
+    if force == 0.0:
         return 0.0, 0.0
     ks = params.stop_gradient_n_per_m
-    return ks, -side * ks * params.travel_m
+    return ks, -ks * params.travel_m if force > 0.0 else ks * params.travel_m
 
 
 def clamp(force_n: float, limit_n: float) -> float:

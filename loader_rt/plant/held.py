@@ -7,8 +7,8 @@ the start of the step and held): ``z' = A z + g u`` with ``A = Phi - G0 [k c]``,
 ``g = G0`` and ``u = F_p - f``. Over ``i`` steps ``z_i = A^i z_0 + S_i g u`` with
 ``S_i = I + A + ... + A^(i-1)``. A :class:`HeldMap` is that map for ``n`` steps,
 with bounds that say when it applies; a :class:`HeldSegment` is one settled law
-with a flat pilot force, which :meth:`~HeldSegment.fits` a state and
-:meth:`~HeldSegment.step` s it by one loader sample.
+with a flat pilot force, which :meth:`~HeldSegment.step` s a state by one loader
+sample where the map's bounds hold.
 
 Pure: the maps are a function of their key only, so :class:`HeldMaps` (the cache a
 loader owns) changes no result, only how often a map is built.
@@ -20,9 +20,9 @@ import math
 from typing import NamedTuple
 
 from loader_rt.plant.discrete import discretise, inner_steps, step_key
-from loader_rt.plant.hardware import PlantParams, clamp, stop_force
+from loader_rt.plant.hardware import PlantParams
 
-__all__ = ["HeldMap", "HeldMaps", "HeldSegment", "bounds_inside", "held_law_n", "held_map"]
+__all__ = ["HeldMap", "HeldMaps", "HeldSegment", "bounds_inside", "held_map"]
 
 _INSIDE = 1.0 - 1e-9
 """The bounds must hold with this margin (conservative; closer cases take the loop)."""
@@ -47,8 +47,8 @@ class HeldMap(NamedTuple):
     last_xu: float
     last_vu: float
     bound_xx: float
-    """Over the step starts ``i = 0 .. n-1``: ``|x_i| <= bound_xx |x| + bound_xv |x'| +
-    bound_xu |u|``, and the same for the law's variable part ``k x_i + c x'_i``."""
+    """Over the step starts and the end, ``i = 0 .. n``: ``|x_i| <= bound_xx |x| + bound_xv
+    |x'| + bound_xu |u|``, and the same for the law's variable part ``k x_i + c x'_i``."""
     bound_xv: float
     bound_xu: float
     bound_fx: float
@@ -68,7 +68,7 @@ def held_map(mass_kg: float, damping_n_s_per_m: float, k: float, c: float, step_
     s0 = s1 = 0.0
     bx0 = bx1 = bxs = bf0 = bf1 = bfs = 0.0
     prev = (p00, p01, p10, p11, s0, s1)
-    for _ in range(n):
+    for i in range(n + 1):
         # running maxima of the magnitudes (max(b, abs(q)) written out: no calls)
         q = p00 if p00 >= 0.0 else -p00
         if q > bx0:
@@ -91,6 +91,8 @@ def held_map(mass_kg: float, damping_n_s_per_m: float, k: float, c: float, step_
         q = q if q >= 0.0 else -q
         if q > bfs:
             bfs = q
+        if i == n:
+            break  # (the bounds cover the end state too)
         prev = (p00, p01, p10, p11, s0, s1)
         p00, p01, p10, p11 = (a00 * p00 + a01 * p10, a00 * p01 + a01 * p11,
                               a10 * p00 + a11 * p10, a10 * p01 + a11 * p11)
@@ -130,19 +132,12 @@ def bounds_inside(params: PlantParams) -> tuple[float, float]:
     return params.travel_m * _INSIDE, params.force_limit_n * _INSIDE
 
 
-def held_law_n(k: float, c: float, f: float, x: float, v: float, limit_n: float) -> float:
-    """The held law's force at ``(x, v)``: what the servo outputs with no slew limit."""
-    return clamp(k * x + c * v + f, limit_n)
-
-
 class HeldSegment:
     """One settled law ``k x + c x' + f`` with the pilot force flat at ``pilot_n`` on
     ``[from_s, to_s)``: the loader samples in it step by :class:`HeldMap` s.
 
-    :meth:`map` is the map of one sample span (kept per span: sample spans differ in
-    their last bits); :meth:`fits` and :meth:`step` are the closed form;
-    :meth:`force_n` is the loader's force at a sample (the clamped law plus the end
-    stop).
+    :meth:`step` is the closed form of one sample, with the test of the map's bounds
+    (maps kept per sample span: spans differ in their last bits).
     """
 
     __slots__ = ("_maps", "_spans", "c", "f", "from_s", "k", "limit_in", "params", "pilot_n",
@@ -155,7 +150,7 @@ class HeldSegment:
         self.pilot_n, self.u = pilot_n, pilot_n - f
         self.from_s, self.to_s = from_s, to_s
         self.travel_in, self.limit_in = bounds_inside(params)
-        self._spans: dict[float, HeldMap] = {}
+        self._spans: dict[float, tuple[float, ...]] = {}
 
     def covers(self, t0: float, t1: float) -> bool:
         """The segment holds on ``[t0, t1]`` (law settled, pilot flat)."""
@@ -163,37 +158,47 @@ class HeldSegment:
 
     def map(self, span_s: float) -> HeldMap:
         """The map of a sample of ``span_s``."""
-        mp = self._spans.get(span_s)
-        if mp is None:
-            if len(self._spans) >= 64:
-                self._spans.clear()
-            mp = self._spans[span_s] = self._maps.get(self.params, self.k, self.c, span_s)
-        return mp
+        return self._maps.get(self.params, self.k, self.c, span_s)
 
-    def fits(self, mp: HeldMap, x: float, v: float) -> bool:
-        """The bounds of ``mp`` hold from ``(x, v)``: the stick inside the travel and the
-        law force inside its limit at every inner step start (with a margin)."""
-        ax, av, au = abs(x), abs(v), abs(self.u)
-        return (mp.bound_xx * ax + mp.bound_xv * av + mp.bound_xu * au <= self.travel_in
-                and abs(self.f) + mp.bound_fx * ax + mp.bound_fv * av + mp.bound_fu * au
-                <= self.limit_in)
+    def _prepared(self, span_s: float) -> tuple[float, ...]:
+        """The map of ``span_s`` with this segment's constants folded in (``u`` times its
+        input column, the bounds' constant terms): the floats :meth:`step` needs, each
+        computed as the plain formula would."""
+        mp = self.map(span_s)
+        u, au = self.u, abs(self.u)
+        got = (mp.xx, mp.xv, mp.xu * u, mp.vx, mp.vv, mp.vu * u,
+               mp.last_xx, mp.last_xv, mp.last_xu * u, mp.last_vx, mp.last_vv, mp.last_vu * u,
+               mp.bound_xx, mp.bound_xv, mp.bound_xu * au, self.travel_in,
+               abs(self.f), mp.bound_fx, mp.bound_fv, mp.bound_fu * au, self.limit_in,
+               self.k, self.c, self.f)
+        if len(self._spans) >= 64:
+            self._spans.clear()
+        self._spans[span_s] = got
+        return got
 
-    def step(self, mp: HeldMap, x: float, v: float) -> tuple[float, float, float]:
-        """``(x, x', law force over the last inner step)`` one sample on, by ``mp`` (only
-        where :meth:`fits`)."""
-        u, k, c, f = self.u, self.k, self.c, self.f
-        x1 = mp.xx * x + mp.xv * v + mp.xu * u
-        v1 = mp.vx * x + mp.vv * v + mp.vu * u
+    def step(self, span_s: float, x: float, v: float) -> tuple[float, float, float, float] | None:
+        """One sample of ``span_s`` from ``(x, v)`` by the map: ``(x, x', the law force over
+        the last inner step, the loader's force at the new state)``, or ``None`` where the
+        map's bounds do not hold (the stick inside the travel and the law force inside
+        its limit at every inner step start and at the end, with a margin): the loop
+        decides there. Where they hold, the force limit (:func:`clamp`) and the end stops
+        (:func:`stop_force`) do not act: the force is the law's."""
+        got = self._spans.get(span_s)
+        if got is None:
+            got = self._prepared(span_s)
+        (xx, xv, xu_u, vx, vv, vu_u, lxx, lxv, lxu_u, lvx, lvv, lvu_u,
+         bxx, bxv, bxu_au, travel_in, af, bfx, bfv, bfu_au, limit_in, k, c, f) = got
+        ax = x if x >= 0.0 else -x
+        av = v if v >= 0.0 else -v
+        if bxx * ax + bxv * av + bxu_au > travel_in or af + bfx * ax + bfv * av + bfu_au > limit_in:
+            return None
+        x1 = xx * x + xv * v + xu_u
+        v1 = vx * x + vv * v + vu_u
         if k == 0.0 and c == 0.0:
-            return x1, v1, f
-        xl = mp.last_xx * x + mp.last_xv * v + mp.last_xu * u
-        vl = mp.last_vx * x + mp.last_vv * v + mp.last_vu * u
-        return x1, v1, k * xl + c * vl + f
-
-    def law_n(self, x: float, v: float) -> float:
-        """The law force the servo outputs at ``(x, v)`` (:func:`held_law_n`)."""
-        return held_law_n(self.k, self.c, self.f, x, v, self.params.force_limit_n)
-
-    def force_n(self, x: float, v: float) -> float:
-        """The loader's force at ``(x, v)``: :meth:`law_n` plus the end stop's."""
-        return self.law_n(x, v) + stop_force(self.params, x)
+            law = f
+        else:
+            law = k * (lxx * x + lxv * v + lxu_u) + c * (lvx * x + lvv * v + lvu_u) + f
+        # the servo's output from the new state on (law_force with no slew limit; the
+        # bounds keep it inside the limit and the stick inside the travel: + 0.0 is the
+        # stop force there, and makes -0.0 the 0.0 the other paths give)
+        return x1, v1, law, k * x1 + c * v1 + f + 0.0

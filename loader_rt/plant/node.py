@@ -66,7 +66,7 @@ from loader_rt.errors import ConfigError
 from loader_rt.messages import Axis, CommandMode
 from loader_rt.plant.axis import AxisPlant
 from loader_rt.plant.dynamics import ZERO_PILOT, PilotForce, PlantParams, stop_force
-from loader_rt.plant.held import HeldMaps
+from loader_rt.plant.held import HeldMaps, HeldSegment
 from loader_rt.plant.port import E2E_KINDS, RX_ERROR_KINDS, DbcPort, Verdict, loader_e2e
 from loader_rt.plant.process import HaltHook, SampleHook
 from loader_rt.plant.sensor import ReportHook
@@ -278,16 +278,19 @@ class VirtualLoader:
         after_send
             Called with the sample instant after a sample that sent frames.
         """
-        fast = self._fast_path_open()
-        for t in times_s:
-            sent = self.port.tx_frames
-            if fast and self._held_sample(t, before_send):
-                self.tight_samples += 1
-            else:
+        i, n = 0, len(times_s)
+        while i < n:
+            if self._fast_path_open():
+                j = self._held_run(times_s, i, before_send, after_send)
+                self.tight_samples += j - i
+                i = j
+            if i < n:
+                t = times_s[i]
+                sent = self.port.tx_frames
                 self._sample(t, before_send)
-                fast = self._fast_path_open()
-            if after_send is not None and self.port.tx_frames != sent:
-                after_send(t)
+                if after_send is not None and self.port.tx_frames != sent:
+                    after_send(t)
+                i += 1
 
     # ------------------------------------------------------------------ the sample path
 
@@ -380,40 +383,65 @@ class VirtualLoader:
                 and self.port.rx_ready is not None and self.halt is None
                 and self.after_sample is None)
 
-    def _held_sample(self, now_s: float, before_send: Callable[[float], None] | None) -> bool:
-        """:meth:`_sample` at ``now_s`` where it is the held segments' closed form for every
-        axis, nothing to receive and nothing due (every test is one the sample path would
-        make, before anything changes); False, with nothing changed, where it is not."""
-        ready = self.port.rx_ready
-        assert ready is not None and self._origin_s is not None
-        if ready():
-            return False
-        t_rel = now_s - self._origin_s
+    def _held_run(self, times_s: Sequence[float], i: int,
+                  before_send: Callable[[float], None] | None,
+                  after_send: Callable[[float], None] | None) -> int:
+        """:meth:`_sample` at ``times_s[i:]`` while it is the held segments' closed form for
+        every axis, with nothing to receive and nothing due; the index of the first sample
+        it did not take (every test is one the sample path would make, before anything
+        changes for that sample)."""
+        ready, origin = self.port.rx_ready, self._origin_s
+        assert ready is not None and origin is not None
         h = self.inner_step_s
-        t_prev = self._inner_index * h
-        steps = round((t_rel - t_prev) / h)
-        pending = self._pending
-        if steps <= 0 or (pending and pending[0][0] <= t_rel + 1e-9):
-            return False
-        t_now = (self._inner_index + steps) * h
-        span = t_now - t_prev
-        moves = []
+        held = self._held_axes(self._inner_index * h)
+        if held is None:
+            return i
+        pending, observer = self._pending, self.observer
+        due = pending[0][0] if pending else math.inf
+        j, n = i, len(times_s)
+        while j < n:
+            now_s = times_s[j]
+            if ready():
+                break
+            t_rel = now_s - origin
+            idx = self._inner_index
+            t_prev = idx * h
+            steps = round((t_rel - t_prev) / h)
+            if steps <= 0 or due <= t_rel + 1e-9:
+                break
+            t_now = (idx + steps) * h
+            span = t_now - t_prev
+            moved = [seg.step(span, a.x, a.v) if t_now < until else None
+                     for a, seg, until in held]
+            if None in moved:
+                break
+            self._inner_index = idx + steps
+            report = self._reporting(now_s, t_rel, before_send)
+            for (a, _, _), got in zip(held, moved, strict=True):
+                assert got is not None
+                x, v, law, force = got
+                a.held_step(x, v, law, force, t_now)  # AxisPlant.finish: no watchdog (tested)
+                if observer is not None:
+                    observer(a.axis, now_s, x, force)
+                if report:
+                    self._send(a, now_s)
+            self.samples += 1  # (_done: no after_sample hook on the fast path)
+            self.last_sample_s = now_s
+            if report and after_send is not None:
+                after_send(now_s)
+            j += 1
+        return j
+
+    def _held_axes(self, t_s: float) -> list[tuple[AxisPlant, HeldSegment, float]] | None:
+        """Every axis's held segment from ``t_s`` and the instant its fast path ends (the
+        segment's end or the watchdog's, whichever comes first); None if an axis has none."""
+        held = []
         for a in self._axis_list:
-            seg = a.segment(t_prev, t_now)
-            if seg is None or a.sup.watchdog_expired(t_now):
-                return False
-            mp = seg.map(span)
-            if not seg.fits(mp, a.x, a.v):
-                return False
-            moves.append((a, seg, seg.step(mp, a.x, a.v)))
-        self._inner_index += steps
-        report = self._reporting(now_s, t_rel, before_send)
-        for a, seg, (x, v, law) in moves:
-            a.held_step(seg, x, v, law, t_now)
-            a.force_n = seg.force_n(x, v)  # AxisPlant.finish: no watchdog (tested above)
-            self._emit(a, now_s, report)
-        self._done(now_s)
-        return True
+            seg = a.segment(t_s, t_s)
+            if seg is None:
+                return None
+            held.append((a, seg, min(seg.to_s, a.sup.watchdog_due_s())))
+        return held
 
     # ------------------------------------------------------------------ state
 
