@@ -11,8 +11,9 @@ import pytest
 
 PKG = Path(__file__).resolve().parents[1] / "loader_rt"
 
-PURE = ("analysis", "feel", "plant/dynamics.py", "errors.py", "config.py", "messages.py",
-        "e2e.py", "transition.py")
+PURE = ("analysis", "feel", "plant/dynamics.py", "plant/discrete.py", "plant/hardware.py",
+        "plant/law.py", "plant/held.py", "errors.py", "config.py", "messages.py", "e2e.py",
+        "transition.py")
 IO_LIBS = {"asyncio", "can", "cantools", "socket", "threading", "selectors"}
 
 
@@ -66,7 +67,8 @@ def test_cantools_only_in_codec_and_can_only_in_bus(path: Path) -> None:
             "backend loader_rt/inproc_bus.py) may")
 
 
-LAYERS = ["errors", "messages", "e2e", "transition", "config", "analysis", "feel", "plant.dynamics",
+LAYERS = ["errors", "messages", "e2e", "transition", "config", "analysis", "feel",
+          "plant.discrete", "plant.hardware", "plant.law", "plant.held", "plant.dynamics",
           "codec", "bus", "inproc_bus", "plant", "flight", "runtime", "monitor", "testing", "cli"]
 
 

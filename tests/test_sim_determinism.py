@@ -37,10 +37,10 @@ def run_bits(profile_name: str, pilot: str, seconds: float, mode: str = "") -> s
     digest = hashlib.sha256()
     loader = daemon.world.loader
     digest.update(f"{loader.samples} {loader.tx_frames} {loader.rx_frames}".encode())
-    for axis, tr in sorted(daemon.world.traces.items(), key=lambda item: item[0].label):
+    for _axis, tr in sorted(daemon.world.traces.items(), key=lambda item: item[0].label):
         for arr in (tr.time_s, tr.position_m, tr.force_n):
             digest.update(np.asarray(arr).tobytes())
-    for axis, rt in sorted(daemon.loop.axes.items(), key=lambda item: item[0].label):
+    for _axis, rt in sorted(daemon.loop.axes.items(), key=lambda item: item[0].label):
         for seq in (rt.trace.time_s, rt.trace.position_m, rt.trace.command_n):
             digest.update(np.asarray(seq, dtype=float).tobytes())
     return digest.hexdigest()

@@ -14,9 +14,11 @@ must not change any result. Wall-clock figures in the summary are ignored.
 for a change allowed to move results at rounding level) and always prints the
 largest relative deviation found.
 
-The order matters: the plant caches held-law maps per process, and a law's first
-use is integrated step by step, later ones in closed form (equal to rounding), so
-compare runs of the same script only.
+The order does not matter: the plant keeps no module state (each loader owns its
+held-law maps, and a map is a function of its key, used from a law's first sample
+on), so a case gives the same bits in a fresh process and after any other case
+(``tests/test_sim_determinism.py``). A dump made before that change integrated a
+law's first sample step by step: compare with it at ``--rtol 1e-9``.
 """
 
 from __future__ import annotations

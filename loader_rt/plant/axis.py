@@ -13,8 +13,9 @@ run the same functions). Pure: no bus, no codec, no clock.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
-from loader_rt.messages import Axis
+from loader_rt.messages import Axis, CommandMode
 from loader_rt.plant.dynamics import (
     Drive,
     PilotForce,
@@ -29,7 +30,27 @@ from loader_rt.plant.held import HeldMaps, HeldSegment
 from loader_rt.plant.law import Coefficients
 from loader_rt.plant.supervisor import AxisSupervisor, Command
 
-__all__ = ["AxisPlant"]
+__all__ = ["AxisPlant", "AxisReport"]
+
+
+@dataclass(frozen=True, slots=True)
+class AxisReport:
+    """Plant state of one axis at the last sample (unquantised), for tests and logs."""
+
+    axis: Axis
+    time_s: float
+    """Plant time (seconds since the time origin)."""
+    position_m: float
+    velocity_m_per_s: float
+    force_n: float
+    """Loader force applied from this sample on: law force (limited) plus end-stop force."""
+    law_force_n: float
+    stop_force_n: float
+    stuck: bool
+    engaged: bool
+    mode: CommandMode
+    fault: bool
+    watchdog_latched: bool
 
 
 class AxisPlant:
@@ -173,3 +194,14 @@ class AxisPlant:
             sup.tick(t, self.law_now(t), self.x, self.v)
         self.force_n = force = self.force_now(t)
         return force
+
+    def report(self, t: float) -> AxisReport:
+        """The axis at ``t`` (its last sample), unquantised."""
+        s, sup = self.state, self.sup
+        f_law = self.law_now(t)
+        f_stop = stop_force(self.params, s.position_m)
+        return AxisReport(axis=self.axis, time_s=t, position_m=s.position_m,
+                          velocity_m_per_s=s.velocity_m_per_s, force_n=f_law + f_stop,
+                          law_force_n=f_law, stop_force_n=f_stop, stuck=s.stuck,
+                          engaged=sup.engaged, mode=sup.mode, fault=sup.fault,
+                          watchdog_latched=sup.latched)

@@ -57,16 +57,15 @@ import dataclasses
 import math
 from collections import deque
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass
 from typing import Any
 
 from loader_rt.codec import Codec
 from loader_rt.config import Profile, state_samples
 from loader_rt.errors import ConfigError
-from loader_rt.messages import Axis, CommandMode
-from loader_rt.plant.axis import AxisPlant
-from loader_rt.plant.dynamics import ZERO_PILOT, PilotForce, PlantParams, stop_force
-from loader_rt.plant.held import HeldMaps, HeldSegment
+from loader_rt.messages import Axis
+from loader_rt.plant.axis import AxisPlant, AxisReport
+from loader_rt.plant.dynamics import ZERO_PILOT, PilotForce, PlantParams
+from loader_rt.plant.held import HeldMaps
 from loader_rt.plant.port import E2E_KINDS, RX_ERROR_KINDS, DbcPort, Verdict, loader_e2e
 from loader_rt.plant.process import HaltHook, SampleHook
 from loader_rt.plant.sensor import ReportHook
@@ -79,24 +78,9 @@ SampleObserver = Callable[[Axis, float, float, float], None]
 """``(axis, now_s, position_m, force_n)`` of every sample (unquantised plant values)."""
 
 
-@dataclass(frozen=True, slots=True)
-class AxisReport:
-    """Plant state of one axis at the last sample (unquantised), for tests and logs."""
-
-    axis: Axis
-    time_s: float
-    """Plant time (seconds since the time origin)."""
-    position_m: float
-    velocity_m_per_s: float
-    force_n: float
-    """Loader force applied from this sample on: law force (limited) plus end-stop force."""
-    law_force_n: float
-    stop_force_n: float
-    stuck: bool
-    engaged: bool
-    mode: CommandMode
-    fault: bool
-    watchdog_latched: bool
+def _port_counter(name: str) -> Any:
+    """A read-only view of the port's counter ``name`` (:class:`DbcPort`)."""
+    return property(lambda self: getattr(self.port, name), doc=f":attr:`DbcPort.{name}`")
 
 
 class VirtualLoader:
@@ -210,26 +194,11 @@ class VirtualLoader:
     def codec(self) -> Codec:
         return self.port.codec
 
-    @property
-    def rx_errors(self) -> Any:
-        """Rejected frames by kind (:attr:`DbcPort.rx_errors`)."""
-        return self.port.rx_errors
-
-    @property
-    def rx_frames(self) -> int:
-        return self.port.rx_frames
-
-    @property
-    def rx_commands(self) -> int:
-        return self.port.rx_commands
-
-    @property
-    def tx_frames(self) -> int:
-        return self.port.tx_frames
-
-    @property
-    def foreign_frames(self) -> int:
-        return self.port.foreign_frames
+    rx_errors = _port_counter("rx_errors")
+    rx_frames = _port_counter("rx_frames")
+    rx_commands = _port_counter("rx_commands")
+    tx_frames = _port_counter("tx_frames")
+    foreign_frames = _port_counter("foreign_frames")
 
     @property
     def axes(self) -> tuple[Axis, ...]:
@@ -281,7 +250,7 @@ class VirtualLoader:
         i, n = 0, len(times_s)
         while i < n:
             if self._fast_path_open():
-                j = self._held_run(times_s, i, before_send, after_send)
+                j = _held_run(self, times_s, i, before_send, after_send)
                 self.tight_samples += j - i
                 i = j
             if i < n:
@@ -383,80 +352,11 @@ class VirtualLoader:
                 and self.port.rx_ready is not None and self.halt is None
                 and self.after_sample is None)
 
-    def _held_run(self, times_s: Sequence[float], i: int,
-                  before_send: Callable[[float], None] | None,
-                  after_send: Callable[[float], None] | None) -> int:
-        """:meth:`_sample` at ``times_s[i:]`` while it is the held segments' closed form for
-        every axis, with nothing to receive and nothing due; the index of the first sample
-        it did not take (every test is one the sample path would make, before anything
-        changes for that sample)."""
-        ready, origin = self.port.rx_ready, self._origin_s
-        assert ready is not None and origin is not None
-        h = self.inner_step_s
-        held = self._held_axes(self._inner_index * h)
-        if held is None:
-            return i
-        pending, observer = self._pending, self.observer
-        due = pending[0][0] if pending else math.inf
-        j, n = i, len(times_s)
-        while j < n:
-            now_s = times_s[j]
-            if ready():
-                break
-            t_rel = now_s - origin
-            idx = self._inner_index
-            t_prev = idx * h
-            steps = round((t_rel - t_prev) / h)
-            if steps <= 0 or due <= t_rel + 1e-9:
-                break
-            t_now = (idx + steps) * h
-            span = t_now - t_prev
-            moved = [seg.step(span, a.x, a.v) if t_now < until else None
-                     for a, seg, until in held]
-            if None in moved:
-                break
-            self._inner_index = idx + steps
-            report = self._reporting(now_s, t_rel, before_send)
-            for (a, _, _), got in zip(held, moved, strict=True):
-                assert got is not None
-                x, v, law, force = got
-                a.held_step(x, v, law, force, t_now)  # AxisPlant.finish: no watchdog (tested)
-                if observer is not None:
-                    observer(a.axis, now_s, x, force)
-                if report:
-                    self._send(a, now_s)
-            self.samples += 1  # (_done: no after_sample hook on the fast path)
-            self.last_sample_s = now_s
-            if report and after_send is not None:
-                after_send(now_s)
-            j += 1
-        return j
-
-    def _held_axes(self, t_s: float) -> list[tuple[AxisPlant, HeldSegment, float]] | None:
-        """Every axis's held segment from ``t_s`` and the instant its fast path ends (the
-        segment's end or the watchdog's, whichever comes first); None if an axis has none."""
-        held = []
-        for a in self._axis_list:
-            seg = a.segment(t_s, t_s)
-            if seg is None:
-                return None
-            held.append((a, seg, min(seg.to_s, a.sup.watchdog_due_s())))
-        return held
-
     # ------------------------------------------------------------------ state
 
     def axis_state(self, axis: Axis) -> AxisReport:
         """Unquantised plant state of ``axis`` at the last sample."""
-        a = self._ax(axis)
-        s, sup = a.state, a.sup
-        t = self._inner_index * self.inner_step_s
-        f_law = a.law_now(t)
-        f_stop = stop_force(a.params, s.position_m)
-        return AxisReport(axis=axis, time_s=t, position_m=s.position_m,
-                          velocity_m_per_s=s.velocity_m_per_s, force_n=f_law + f_stop,
-                          law_force_n=f_law, stop_force_n=f_stop, stuck=s.stuck,
-                          engaged=sup.engaged, mode=sup.mode, fault=sup.fault,
-                          watchdog_latched=sup.latched)
+        return self._ax(axis).report(self._inner_index * self.inner_step_s)
 
     def supervisor(self, axis: Axis) -> AxisSupervisor:
         """The engage/watchdog state machine of ``axis`` (read-only use)."""
@@ -475,3 +375,68 @@ class VirtualLoader:
             x, v, f = self.report(a.axis, a.t, (x, v, f))  # plant time, as the pilot's
         self.port.send_state(a.axis, (x, v, f, sup.engaged, sup.mode, sup.fault, sup.latched),
                              now_s)
+
+
+# --------------------------------------------------------------------------- the fast path
+
+
+def _held_run(ld: VirtualLoader, times_s: Sequence[float], i: int,
+              before_send: Callable[[float], None] | None,
+              after_send: Callable[[float], None] | None) -> int:
+    """:meth:`VirtualLoader._sample` at ``times_s[i:]`` while it is the held segments'
+    closed form for every axis, with nothing to receive, nothing due and no watchdog
+    running out; the index of the first sample it did not take (every test is one the
+    sample path would make, before anything changes for that sample)."""
+    ready, origin = ld.port.rx_ready, ld._origin_s
+    assert ready is not None and origin is not None
+    h = ld.inner_step_s
+    held = _held_axes(ld, ld._inner_index * h)
+    if not held:
+        return i
+    until = min(end for _, _, _, end in held)
+    pending, observer = ld._pending, ld.observer
+    due = pending[0][0] if pending else math.inf
+    j, n = i, len(times_s)
+    while j < n:
+        now_s = times_s[j]
+        if ready():
+            break
+        t_rel = now_s - origin
+        idx = ld._inner_index
+        t_prev = idx * h
+        steps = round((t_rel - t_prev) / h)
+        t_now = (idx + steps) * h
+        if steps <= 0 or due <= t_rel + 1e-9 or t_now >= until:
+            break
+        span = t_now - t_prev
+        moved = [step(span, a.x, a.v) for a, step, _, _ in held]
+        if None in moved:
+            break
+        ld._inner_index = idx + steps
+        report = ld._reporting(now_s, t_rel, before_send)
+        for (a, _, take, _), got in zip(held, moved, strict=True):
+            assert got is not None
+            take(*got, t_now)  # AxisPlant.finish: no watchdog (tested above)
+            if observer is not None:
+                observer(a.axis, now_s, got[0], got[3])
+            if report:
+                ld._send(a, now_s)
+        ld.samples += 1  # (_done: no after_sample hook on the fast path)
+        ld.last_sample_s = now_s
+        if report and after_send is not None:
+            after_send(now_s)
+        j += 1
+    return j
+
+
+def _held_axes(ld: VirtualLoader, t_s: float) -> list[tuple[AxisPlant, Any, Any, float]] | None:
+    """Every axis with its held segment's ``step`` from ``t_s``, its ``held_step`` and the
+    instant its fast path ends (the segment's end or the watchdog's, whichever comes
+    first); None if an axis has no held segment."""
+    held = []
+    for a in ld._axis_list:
+        seg = a.segment(t_s, t_s)
+        if seg is None:
+            return None
+        held.append((a, seg.step, a.held_step, min(seg.to_s, a.sup.watchdog_due_s())))
+    return held
