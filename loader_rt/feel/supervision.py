@@ -55,6 +55,7 @@ from __future__ import annotations
 import enum
 import functools
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 from typing import NamedTuple
 
@@ -356,165 +357,236 @@ _STEADY: dict[tuple[float, CommandMode], Decision] = {}
 entries; ``_quiet``'s cache would hash the :class:`Law` member, a Python-level hash)."""
 
 
+class _Step(NamedTuple):
+    """A phase step's result: the next state, the request to send (None: only the
+    keep-alive) and whether the rendered law changes here."""
+
+    s: AxisSupervision
+    control: ControlRequest | None = None
+    blend: bool = False
+
+
+_Rule = Callable[[SupervisionConfig, _Step, Inputs, Event | None, list[Event]], _Step]
+"""One phase's step: ``(config, step so far, inputs, data fault, events) -> step``."""
+
+
 def _supervise(
     cfg: SupervisionConfig, s: AxisSupervision, inp: Inputs
 ) -> tuple[AxisSupervision, Decision]:
-    """:func:`supervise`, every rule."""
-    now = inp.now_s
+    """:func:`supervise`, every rule: a stop request, a mode request, the step of the
+    phase the axis is then in (:data:`_STEPS`), then the fade of a stop or the law."""
     events: list[Event] = []
-    control: ControlRequest | None = None
-    blend = False
     fault = _fault(inp)
-    before = s
-
-    if inp.stop and s.phase not in (Phase.STOPPING, Phase.STOPPED):
-        events.append(Event(EventKind.STOP_REQUESTED))
-        if s.phase is Phase.WAITING or (s.phase is Phase.ENGAGING and not s.rendering):
-            # nothing is rendered yet: disengage at once (in case the loader engaged unseen)
-            events.append(Event(EventKind.DISENGAGED))
-            s = replace(s, phase=Phase.STOPPED, gain=0.0, stop_law=Law.NONE)
-            return s, Decision(Law.NONE, 0.0, s.mode, ControlRequest.DISENGAGE, False,
-                               tuple(events))
-        if s.phase in (Phase.ENGAGING, Phase.RUNNING) and fault is None:
-            s = replace(s, phase=Phase.STOPPING, stop_law=Law.FEEL)
-        else:
-            if s.phase in (Phase.ENGAGING, Phase.RUNNING):
-                events.append(fault)  # type: ignore[arg-type]
-                blend = True
-            s = replace(s, phase=Phase.STOPPING, stop_law=Law.SAFE,
-                        gain=1.0 if s.phase in (Phase.SAFE, Phase.LATCHED) or blend else s.gain)
-
-    if inp.mode is not None and inp.mode is not s.mode and s.phase not in (
-            Phase.STOPPING, Phase.STOPPED):
-        events.append(Event(EventKind.MODE_SWITCH,
-                            f"{s.mode.name.lower()} -> {inp.mode.name.lower()} (bumpless)"))
-        s = replace(s, mode=inp.mode, mode_since_s=now)
-        if s.phase in (Phase.ENGAGING, Phase.RUNNING):
-            control = ControlRequest.NONE
-            blend = True
-
-    phase = s.phase
-    if phase is Phase.WAITING:
-        if _data_ok(inp):
-            if not _latched(inp):
-                s = _engage(s, now, events)
-                control = ControlRequest.ENGAGE
-            elif inp.rearm:
-                events.append(Event(EventKind.OPERATOR_REARM))
-                control = ControlRequest.REARM
-                s = replace(s, phase=Phase.SAFE, gain=1.0, engage_when_clear=True,
-                            rearm_sent_s=now)
-            elif cfg.rearm_at_startup and cfg.rearm_attempts > 0:
-                s = _to_safe(s, Event(EventKind.LOADER_LATCHED, "at start-up"), events)
-            else:
-                events.append(Event(EventKind.REARM_NEEDED, "SIGUSR1 re-arms"))
-                s = replace(s, phase=Phase.LATCHED, gain=1.0)
-            blend = s.phase is not Phase.WAITING  # a take-over from the force found
-
-    elif phase is Phase.ENGAGING:
-        lv = inp.loader
-        if fault is not None:
-            s = _to_safe(s, fault, events)
-            blend = True
-        elif lv is not None and lv.engaged and lv.mode is s.mode:
-            # the take-over runs from here (the loop removes its offset at the transition
-            # rate once the loader confirms): the axis runs the feel law at full gain
-            events.append(Event(EventKind.ENGAGE_CONFIRMED))
-            events.append(Event(EventKind.RUNNING))
-            s = replace(s, confirmed=True, gain=1.0, phase=Phase.RUNNING, running_since_s=now,
-                        rendering=True)
-        elif now - s.engage_start_s >= cfg.engage_timeout_s - 1e-12:
-            s = _to_safe(s, Event(EventKind.ENGAGE_TIMEOUT,
-                                  f"{cfg.engage_timeout_s:g} s"), events)
-            blend = True
-        elif now - s.engage_sent_s >= cfg.engage_retry_s - 1e-12:
-            control = ControlRequest.ENGAGE
-            s = replace(s, engage_sent_s=now)
-
-    elif phase is Phase.RUNNING:
-        lv = inp.loader
-        if fault is not None:
-            s = _to_safe(s, fault, events)
-            blend = True
-        elif lv is not None and not lv.engaged:
-            s = _to_safe(s, Event(EventKind.LOADER_DISENGAGED), events)
-            blend = True
-        elif lv is not None and lv.mode is not s.mode and now - s.mode_since_s > cfg.mode_confirm_s:
-            s = _to_safe(s, Event(EventKind.MODE_MISMATCH, lv.mode.name.lower()), events)
-            blend = True
-        elif (s.attempts and s.running_since_s is not None
-              and now - s.running_since_s >= cfg.attempts_reset_s):
-            s = replace(s, attempts=0)
-
-    elif phase in (Phase.SAFE, Phase.LATCHED):
-        if not _data_ok(inp):
-            s = replace(s, healthy_since_s=None)
-        else:
-            latched = _latched(inp)
-            healthy_since = s.healthy_since_s if s.healthy_since_s is not None else now
-            s = replace(s, healthy_since_s=healthy_since)
-            if inp.rearm:
-                events.append(Event(EventKind.OPERATOR_REARM))
-                s = replace(s, attempts=0, next_attempt_s=-math.inf)
-                if latched:
-                    control = ControlRequest.REARM
-                    s = replace(s, phase=Phase.SAFE, engage_when_clear=True, rearm_sent_s=now)
-                else:
-                    s = _engage(s, now, events)
-                    control = ControlRequest.ENGAGE
-            elif s.engage_when_clear and not latched:
-                s = _engage(s, now, events)
-                control = ControlRequest.ENGAGE
-            elif s.engage_when_clear and now - s.rearm_sent_s >= cfg.engage_timeout_s:
-                s = replace(s, engage_when_clear=False)  # the re-arm did not take
-            elif (phase is Phase.SAFE and not s.engage_when_clear
-                  and now - healthy_since >= cfg.recover_hold_s - 1e-12
-                  and now >= s.next_attempt_s):
-                if s.attempts >= cfg.rearm_attempts:
-                    events.append(Event(EventKind.REARM_EXHAUSTED,
-                                        f"{s.attempts} attempts; SIGUSR1 re-arms"))
-                    s = replace(s, phase=Phase.LATCHED)
-                else:
-                    n = s.attempts + 1
-                    wait = cfg.recover_hold_s * cfg.rearm_backoff ** n
-                    s = replace(s, attempts=n, next_attempt_s=now + wait)
-                    if latched:
-                        events.append(Event(EventKind.REARM_SENT,
-                                            f"attempt {n} of {cfg.rearm_attempts}"))
-                        control = ControlRequest.REARM
-                        s = replace(s, engage_when_clear=True, rearm_sent_s=now)
-                    else:
-                        s = _engage(s, now, events)
-                        control = ControlRequest.ENGAGE
-        if s.phase is Phase.ENGAGING:
-            blend = True
-
-    if s.phase in (Phase.SAFE, Phase.LATCHED) and not s.rendering:
-        s = replace(s, rendering=True)
+    before = s.phase
+    if inp.stop and s.phase not in _STOPPED_OR_STOPPING:
+        step = _stop_request(s, fault, events)
+        if step.s.phase is Phase.STOPPED:
+            return step.s, Decision(Law.NONE, 0.0, step.s.mode, step.control, False,
+                                    tuple(events))
+    else:
+        step = _Step(s)
+    if inp.mode is not None and inp.mode is not step.s.mode and (
+            step.s.phase not in _STOPPED_OR_STOPPING):
+        step = _mode_request(step, inp, events)
+    step = _STEPS[step.s.phase](cfg, step, inp, fault, events)
+    s = step.s
     if s.phase is Phase.STOPPING:
-        if s.stop_law is Law.FEEL and fault is not None:
-            events.append(Event(EventKind.STOP_ON_SAFE_LAW, fault.text))
-            s = replace(s, stop_law=Law.SAFE)
-            blend = True
-        step = cfg.period_s / cfg.fade_out_s if cfg.fade_out_s > 0 else 1.0
-        gain = max(0.0, s.gain - step)
-        s = replace(s, gain=gain)
-        if gain <= 0.0:
-            events.append(Event(EventKind.DISENGAGED))
-            s = replace(s, phase=Phase.STOPPED)
-            return s, Decision(s.stop_law, 0.0, _wire(s.stop_law, s.mode),
-                               ControlRequest.DISENGAGE, blend, tuple(events))
-        return s, Decision(s.stop_law, gain, _wire(s.stop_law, s.mode), control, blend,
-                           tuple(events))
+        return _fade_out(cfg, step, fault, events)
+    if s.phase in _SAFE_LAW and not s.rendering:
+        s = replace(s, rendering=True)
+    return s, _decide(s, step.control, step.blend, before, events)
 
+
+_STOPPED_OR_STOPPING = (Phase.STOPPING, Phase.STOPPED)
+_ENGAGED = (Phase.ENGAGING, Phase.RUNNING)
+_SAFE_LAW = (Phase.SAFE, Phase.LATCHED)
+
+
+def _stop_request(s: AxisSupervision, fault: Event | None, events: list[Event]) -> _Step:
+    """A stop from any phase but STOPPING/STOPPED: fade out the force actually rendered
+    (the feel law, or the safe law if SAFE/LATCHED or the data is bad now); STOPPED at
+    once (DISENGAGE) if nothing is rendered yet."""
+    events.append(Event(EventKind.STOP_REQUESTED))
+    if s.phase is Phase.WAITING or (s.phase is Phase.ENGAGING and not s.rendering):
+        # nothing is rendered yet: disengage at once (in case the loader engaged unseen)
+        events.append(Event(EventKind.DISENGAGED))
+        return _Step(replace(s, phase=Phase.STOPPED, gain=0.0, stop_law=Law.NONE),
+                     ControlRequest.DISENGAGE)
+    if s.phase in _ENGAGED and fault is None:
+        return _Step(replace(s, phase=Phase.STOPPING, stop_law=Law.FEEL))
+    engaged = s.phase in _ENGAGED
+    if engaged:
+        events.append(fault)  # type: ignore[arg-type]  # (fault is set: see above)
+    # from the safe law, or a fault switching to it: the safe law at full gain
+    return _Step(replace(s, phase=Phase.STOPPING, stop_law=Law.SAFE, gain=1.0),
+                 blend=engaged)
+
+
+def _mode_request(step: _Step, inp: Inputs, events: list[Event]) -> _Step:
+    """A bumpless mode switch (an engaged axis sends the new law at once, blended)."""
+    s = step.s
+    assert inp.mode is not None
+    events.append(Event(EventKind.MODE_SWITCH,
+                        f"{s.mode.name.lower()} -> {inp.mode.name.lower()} (bumpless)"))
+    s = replace(s, mode=inp.mode, mode_since_s=inp.now_s)
+    if s.phase in _ENGAGED:
+        return _Step(s, ControlRequest.NONE, True)
+    return step._replace(s=s)
+
+
+def _waiting(cfg: SupervisionConfig, step: _Step, inp: Inputs, fault: Event | None,
+             events: list[Event]) -> _Step:
+    """WAITING: engage on the first fresh, healthy state; a latched loader waits for the
+    operator (or is re-armed at once with ``rearm_at_startup``)."""
+    if not _data_ok(inp):
+        return step
+    s, now = step.s, inp.now_s
+    if not _latched(inp):
+        return _Step(_engage(s, now, events), ControlRequest.ENGAGE, True)
+    if inp.rearm:
+        events.append(Event(EventKind.OPERATOR_REARM))
+        return _Step(replace(s, phase=Phase.SAFE, gain=1.0, engage_when_clear=True,
+                             rearm_sent_s=now), ControlRequest.REARM, True)
+    if cfg.rearm_at_startup and cfg.rearm_attempts > 0:
+        return _Step(_to_safe(s, Event(EventKind.LOADER_LATCHED, "at start-up"), events),
+                     step.control, True)
+    events.append(Event(EventKind.REARM_NEEDED, "SIGUSR1 re-arms"))
+    return _Step(replace(s, phase=Phase.LATCHED, gain=1.0), step.control, True)
+
+
+def _engaging(cfg: SupervisionConfig, step: _Step, inp: Inputs, fault: Event | None,
+              events: list[Event]) -> _Step:
+    """ENGAGING: RUNNING once the loader confirms; ENGAGE re-sent every
+    ``engage_retry_s``; a fault or no confirmation within ``engage_timeout_s``: SAFE."""
+    s, now, lv = step.s, inp.now_s, inp.loader
+    if fault is not None:
+        return _Step(_to_safe(s, fault, events), step.control, True)
+    if lv is not None and lv.engaged and lv.mode is s.mode:
+        # the take-over runs from here (the loop removes its offset at the transition
+        # rate once the loader confirms): the axis runs the feel law at full gain
+        events.append(Event(EventKind.ENGAGE_CONFIRMED))
+        events.append(Event(EventKind.RUNNING))
+        return step._replace(s=replace(s, confirmed=True, gain=1.0, phase=Phase.RUNNING,
+                                       running_since_s=now, rendering=True))
+    if now - s.engage_start_s >= cfg.engage_timeout_s - 1e-12:
+        timeout = Event(EventKind.ENGAGE_TIMEOUT, f"{cfg.engage_timeout_s:g} s")
+        return _Step(_to_safe(s, timeout, events), step.control, True)
+    if now - s.engage_sent_s >= cfg.engage_retry_s - 1e-12:
+        return step._replace(s=replace(s, engage_sent_s=now), control=ControlRequest.ENGAGE)
+    return step
+
+
+def _running(cfg: SupervisionConfig, step: _Step, inp: Inputs, fault: Event | None,
+             events: list[Event]) -> _Step:
+    """RUNNING: SAFE on a fault, a loader out of engaged or in another mode (beyond
+    ``mode_confirm_s`` of a switch); the attempts forgiven after ``attempts_reset_s``."""
+    s, now, lv = step.s, inp.now_s, inp.loader
+    if fault is None and lv is not None and not lv.engaged:
+        fault = Event(EventKind.LOADER_DISENGAGED)
+    elif (fault is None and lv is not None and lv.mode is not s.mode
+          and now - s.mode_since_s > cfg.mode_confirm_s):
+        fault = Event(EventKind.MODE_MISMATCH, lv.mode.name.lower())
+    if fault is not None:
+        return _Step(_to_safe(s, fault, events), step.control, True)
+    if (s.attempts and s.running_since_s is not None
+            and now - s.running_since_s >= cfg.attempts_reset_s):
+        return step._replace(s=replace(s, attempts=0))
+    return step
+
+
+def _recovering(cfg: SupervisionConfig, step: _Step, inp: Inputs, fault: Event | None,
+                events: list[Event]) -> _Step:
+    """SAFE and LATCHED: the hold of healthy state, an operator re-arm, the engage after
+    a re-arm took, then (SAFE only) the automatic attempts of :func:`_attempt`."""
+    s, now = step.s, inp.now_s
+    if not _data_ok(inp):
+        return step._replace(s=replace(s, healthy_since_s=None))
+    latched = _latched(inp)
+    healthy_since = s.healthy_since_s if s.healthy_since_s is not None else now
+    s = replace(s, healthy_since_s=healthy_since)
+    if inp.rearm:
+        events.append(Event(EventKind.OPERATOR_REARM))
+        s = replace(s, attempts=0, next_attempt_s=-math.inf)
+        if latched:
+            return step._replace(s=replace(s, phase=Phase.SAFE, engage_when_clear=True,
+                                           rearm_sent_s=now), control=ControlRequest.REARM)
+        return _Step(_engage(s, now, events), ControlRequest.ENGAGE, True)
+    if s.engage_when_clear and not latched:
+        return _Step(_engage(s, now, events), ControlRequest.ENGAGE, True)
+    if s.engage_when_clear and now - s.rearm_sent_s >= cfg.engage_timeout_s:
+        return step._replace(s=replace(s, engage_when_clear=False))  # the re-arm did not take
+    if (s.phase is Phase.SAFE and not s.engage_when_clear
+            and now - healthy_since >= cfg.recover_hold_s - 1e-12
+            and now >= s.next_attempt_s):
+        return _attempt(cfg, step._replace(s=s), now, latched, events)
+    return step._replace(s=s)
+
+
+def _attempt(cfg: SupervisionConfig, step: _Step, now: float, latched: bool,
+             events: list[Event]) -> _Step:
+    """An automatic recovery attempt (REARM of a latched loader, ENGAGE of a passive
+    one), the next one ``rearm_backoff`` times later; LATCHED once they are used up."""
+    s = step.s
+    if s.attempts >= cfg.rearm_attempts:
+        events.append(Event(EventKind.REARM_EXHAUSTED,
+                            f"{s.attempts} attempts; SIGUSR1 re-arms"))
+        return step._replace(s=replace(s, phase=Phase.LATCHED))
+    n = s.attempts + 1
+    wait = cfg.recover_hold_s * cfg.rearm_backoff ** n
+    s = replace(s, attempts=n, next_attempt_s=now + wait)
+    if latched:
+        events.append(Event(EventKind.REARM_SENT, f"attempt {n} of {cfg.rearm_attempts}"))
+        return step._replace(s=replace(s, engage_when_clear=True, rearm_sent_s=now),
+                             control=ControlRequest.REARM)
+    return _Step(_engage(s, now, events), ControlRequest.ENGAGE, True)
+
+
+def _idle(cfg: SupervisionConfig, step: _Step, inp: Inputs, fault: Event | None,
+          events: list[Event]) -> _Step:
+    """STOPPING and STOPPED: no phase step (a stop's fade is :func:`_fade_out`)."""
+    return step
+
+
+_STEPS: dict[Phase, _Rule] = {
+    Phase.WAITING: _waiting, Phase.ENGAGING: _engaging, Phase.RUNNING: _running,
+    Phase.SAFE: _recovering, Phase.LATCHED: _recovering,
+    Phase.STOPPING: _idle, Phase.STOPPED: _idle,
+}
+"""The step of each phase (after a stop or mode request has been applied)."""
+
+
+def _fade_out(cfg: SupervisionConfig, step: _Step, fault: Event | None,
+              events: list[Event]) -> tuple[AxisSupervision, Decision]:
+    """STOPPING: the rendered law faded out over ``fade_out_s`` (switched to the safe
+    law if the data goes bad), then DISENGAGE."""
+    s, blend = step.s, step.blend
+    if s.stop_law is Law.FEEL and fault is not None:
+        events.append(Event(EventKind.STOP_ON_SAFE_LAW, fault.text))
+        s = replace(s, stop_law=Law.SAFE)
+        blend = True
+    fade = cfg.period_s / cfg.fade_out_s if cfg.fade_out_s > 0 else 1.0
+    gain = max(0.0, s.gain - fade)
+    s = replace(s, gain=gain)
+    wire = _wire(s.stop_law, s.mode)
+    if gain <= 0.0:
+        events.append(Event(EventKind.DISENGAGED))
+        s = replace(s, phase=Phase.STOPPED)
+        return s, Decision(s.stop_law, 0.0, wire, ControlRequest.DISENGAGE, blend,
+                           tuple(events))
+    return s, Decision(s.stop_law, gain, wire, step.control, blend, tuple(events))
+
+
+def _decide(s: AxisSupervision, control: ControlRequest | None, blend: bool, before: Phase,
+            events: list[Event]) -> Decision:
+    """The decision outside STOPPING: the phase's law, the request, the events."""
     phase = s.phase
     law = Law.FEEL if phase is Phase.RUNNING or phase is Phase.ENGAGING else _PHASE_LAW[phase]
-    if law is Law.SAFE and before.phase not in (Phase.SAFE, Phase.LATCHED):
+    if law is Law.SAFE and before not in _SAFE_LAW:
         control = ControlRequest.NONE if control is None else control  # loader to gradient mode
     gain = s.gain if law is Law.FEEL else (1.0 if law is Law.SAFE else 0.0)
     if not events and control is None and not blend:
-        return s, _quiet(law, gain, _wire(law, s.mode))
-    return s, Decision(law, gain, _wire(law, s.mode), control, blend, tuple(events))
+        return _quiet(law, gain, _wire(law, s.mode))
+    return Decision(law, gain, _wire(law, s.mode), control, blend, tuple(events))
 
 
 _PHASE_LAW = {Phase.WAITING: Law.NONE, Phase.STOPPED: Law.NONE, Phase.ENGAGING: Law.FEEL,
