@@ -39,7 +39,9 @@ gradient_refresh_s                   (0, 0.5] s           GradientCmd sent on ch
 gradient_min_period_s                [0, 0.5] s           on-change GradientCmd at most this
                                                          often (0 = every frame), <= refresh
 bus.load_limit                       (0, 1]              worst-case bus load refused above
-loader.e2e_failure_limit             1 .. 14 (int)      within the 4-bit alive counter's window
+loader.e2e_failure_limit             1 .. 14 (int)       bad commands in a row latch the loader
+                                                         (within the 4-bit alive counter's
+                                                         window)
 loader.fade_in_s                     [0, 10] s
 loader.safe_gradient_n_per_m         (0, 25000] N/m      a real spring (the DBC's ceiling)
 loader.safe_damping_n_s_per_m        (0, 2500] N s/m     ... and real damping
@@ -60,6 +62,12 @@ supervision.rearm_attempts           0 .. 100 (int)      automatic attempts, the
 supervision.rearm_backoff            [1, 10]
 supervision.attempts_reset_s         (0, 86400] s
 supervision.max_rx_frames_per_frame  8 .. 4096 (int)     flood control
+supervision.state_e2e_failure_limit  1 .. 14 (int)       bad LoaderState frames in a row
+                                                         (default: loader.e2e_failure_limit)
+supervision.sequence_break_limit     1 .. 14 (int)       state sequence breaks within 1 s
+                                                         (default: loader.e2e_failure_limit)
+supervision.send_failure_limit       1 .. 14 (int)       frames in a row with a failed send
+                                                         (default: loader.e2e_failure_limit)
 bus.bitrate                          1 .. 1e7 bit/s (int)
 axes.*.mass_kg                       (0, 1000] kg
 axes.*.hardware_damping_n_s_per_m    [0, 1e5] N s/m
@@ -168,6 +176,9 @@ class LoaderConfig:
     transport_delay_s: float = 0.0
     watchdog_timeout_s: float = 0.1
     e2e_failure_limit: int = 5
+    """Consecutive commands of an axis failing E2E that latch the loader's fault (its
+    P01 receivers tolerate a counter jump of this many frames). In TOML, also the
+    default of the feel computer's limits (:data:`FEEL_LIMITS`)."""
     fade_in_s: float = 0.2
     safe_gradient_n_per_m: float = 300.0
     safe_damping_n_s_per_m: float = 150.0
@@ -201,9 +212,23 @@ class LoaderConfig:
     implausible: the feel computer always fades its force out before it disengages."""
 
 
-@dataclass(frozen=True)
+_LOADER_DEFAULTS = LoaderConfig()
+
+FEEL_LIMITS = ("state_e2e_failure_limit", "sequence_break_limit", "send_failure_limit")
+"""The feel computer's own limits (``[supervision]``): each defaults to the file's
+``loader.e2e_failure_limit``, the one key that set them all before (and still sets the
+loader's E2E limit), so older profiles load unchanged."""
+
+
+@dataclass(frozen=True, slots=True)
 class SupervisionSettings:
-    """How the feel computer supervises each axis (``loader_rt.feel.supervision``)."""
+    """How the feel computer supervises each axis (``loader_rt.feel.supervision``): its
+    timing and recovery policy, and its limits on what it receives and sends (the
+    loader's own limits are in :class:`LoaderConfig`).
+
+    The one declaration of these settings and their defaults: the feel computer's
+    ``SupervisionConfig`` derives from it (adding the frame period and the stop's fade).
+    """
 
     engage_timeout_s: float = 0.5
     """The loader must report engaged in the commanded mode within this of ENGAGE."""
@@ -223,6 +248,16 @@ class SupervisionSettings:
     """Recovery attempts are forgiven after this long RUNNING."""
     max_rx_frames_per_frame: int = 512
     """Frames read from the bus in one frame at most (flood control)."""
+    state_e2e_failure_limit: int = _LOADER_DEFAULTS.e2e_failure_limit
+    """Consecutive LoaderState frames of an axis that fail E2E (CRC, counter, length ...)
+    before its data is bad (SAFE). TOML default: ``loader.e2e_failure_limit``."""
+    sequence_break_limit: int = _LOADER_DEFAULTS.e2e_failure_limit
+    """Breaks of a LoaderState id's alive-counter sequence within 1 s
+    (``SEQUENCE_WINDOW_S`` of the loop) that make its data bad even with good frames
+    between them (a replay or a second sender). TOML default: ``loader.e2e_failure_limit``."""
+    send_failure_limit: int = _LOADER_DEFAULTS.e2e_failure_limit
+    """Consecutive frames with a failed send (a full transmit queue) before every axis
+    goes SAFE. TOML default: ``loader.e2e_failure_limit``."""
 
 
 @dataclass(frozen=True)
@@ -373,6 +408,9 @@ RANGES: dict[str, Range] = {
     "supervision.rearm_backoff": _r(1, 10),
     "supervision.attempts_reset_s": _r(0, 86400, "s", lo_open=True),
     "supervision.max_rx_frames_per_frame": _r(8, 4096, integer=True),
+    "supervision.state_e2e_failure_limit": _r(1, 14, integer=True),
+    "supervision.sequence_break_limit": _r(1, 14, integer=True),
+    "supervision.send_failure_limit": _r(1, 14, integer=True),
     "bus.bitrate": _r(1, 10_000_000, "bit/s", integer=True),
     "axes.mass_kg": _r(0, 1000, "kg", lo_open=True),
     "axes.hardware_damping_n_s_per_m": _r(0, 1e5, "N s/m"),
@@ -560,14 +598,30 @@ def validate(profile: Profile) -> Profile:
     _check_table(profile, "", "")
     if not isinstance(profile.mode, CommandMode):
         raise ConfigError(f"mode must be a CommandMode, got {profile.mode!r}")
-    if not profile.axes:
+    _validate_axes(profile.axes)
+    _validate_loader(profile)
+    _check_table(profile.supervision, "supervision.", "supervision.")
+    if profile.compensated and profile.mode is not CommandMode.LEGACY:
+        raise ConfigError("the compensated law streams legacy force commands (mode legacy)")
+    _validate_bus(profile.bus)
+    return profile
+
+
+def _validate_axes(axes: tuple[AxisConfig, ...]) -> None:
+    if not axes:
         raise ConfigError("a profile needs at least one axis")
     seen: set[Axis] = set()
-    for a in profile.axes:
+    for a in axes:
         if a.axis in seen:
             raise ConfigError(f"axis {a.axis.label!r} is configured twice")
         seen.add(a.axis)
         _validate_axis(a, f"axes.{a.axis.label}")
+
+
+def _validate_loader(profile: Profile) -> None:
+    """The loader's table, its sample period and inner rate, the rates (the bus-budget
+    rules), its safe law's limits (in this order: the first error found is the one
+    reported)."""
     lc = profile.loader
     _check_table(lc, "loader.", "loader.")
     if lc.sample_period_s > profile.period_s:
@@ -590,10 +644,9 @@ def validate(profile: Profile) -> Profile:
         raise ConfigError("loader.safe_gradient_n_per_m must not exceed max_gradient_n_per_m")
     if lc.safe_damping_n_s_per_m > lc.max_damping_n_s_per_m:
         raise ConfigError("loader.safe_damping_n_s_per_m must not exceed max_damping_n_s_per_m")
-    _check_table(profile.supervision, "supervision.", "supervision.")
-    if profile.compensated and profile.mode is not CommandMode.LEGACY:
-        raise ConfigError("the compensated law streams legacy force commands (mode legacy)")
-    bus = profile.bus
+
+
+def _validate_bus(bus: BusConfig) -> None:
     if not isinstance(bus.interface, str) or not bus.interface:
         raise ConfigError("bus.interface must be set (e.g. 'socketcan', 'virtual', 'remote')")
     _check_table(bus, "bus.", "bus.")
@@ -601,7 +654,6 @@ def validate(profile: Profile) -> Profile:
         isinstance(kv, tuple) and len(kv) == 2 and isinstance(kv[0], str) for kv in bus.kwargs
     ):
         raise ConfigError(f"bus.kwargs must be a table of name = value, got {bus.kwargs!r}")
-    return profile
 
 
 # --------------------------------------------------------------------------- loading
@@ -695,56 +747,67 @@ def from_dict(data: dict[str, Any], *, default_name: str = "config") -> Profile:
     check_keys("top level", data, _TOP_FIELDS)
     if "period_s" not in data:
         raise ConfigError("period_s is required (the feel-computer frame period)")
-    mode_text = data.get("mode", "legacy")
-    compensated = isinstance(mode_text, str) and mode_text.lower() == "compensated"
-    if not compensated and (not isinstance(mode_text, str)
-                            or mode_text.upper() not in CommandMode.__members__):
-        raise ConfigError(f"mode must be 'legacy', 'gradient' or 'compensated', "
-                          f"got {mode_text!r}")
-    mode = CommandMode.LEGACY if compensated else CommandMode[mode_text.upper()]
-    axes_data = data.get("axes")
-    if not isinstance(axes_data, dict) or not axes_data:
+    mode, compensated = _mode(data.get("mode", "legacy"))
+    axes = _axes(data.get("axes"))
+    top = {key: _convert(key, key, value) for key, value in data.items()
+           if key not in _SECTIONS}
+    top.setdefault("name", default_name)
+    top.setdefault("description", "")
+    loader = LoaderConfig(**_section(data, "loader", _LOADER_FIELDS))
+    bus = BusConfig(**_section(data, "bus", _BUS_FIELDS))
+    supervision = _section(data, "supervision", _SUPERVISION_FIELDS)
+    for key in FEEL_LIMITS:  # the one key that set them all before
+        supervision.setdefault(key, loader.e2e_failure_limit)
+    profile = Profile(
+        mode=mode, axes=axes, loader=loader, bus=bus,
+        supervision=SupervisionSettings(**supervision),
+        compensated=compensated, flight=_flight_table(data.get("flight")), **top,
+    )
+    return validate(profile)
+
+
+_SECTIONS = ("mode", "axes", "loader", "bus", "supervision", "flight")
+"""Top-level keys that are not plain values."""
+
+
+def _mode(text: Any) -> tuple[CommandMode, bool]:
+    """The wire mode and whether the law is the compensated one, from ``mode``."""
+    if isinstance(text, str) and text.lower() == "compensated":
+        return CommandMode.LEGACY, True
+    if not isinstance(text, str) or text.upper() not in CommandMode.__members__:
+        raise ConfigError(f"mode must be 'legacy', 'gradient' or 'compensated', got {text!r}")
+    return CommandMode[text.upper()], False
+
+
+def _axes(tables: Any) -> tuple[AxisConfig, ...]:
+    """The ``[axes.<pitch|roll|yaw>]`` tables, sorted by axis."""
+    if not isinstance(tables, dict) or not tables:
         raise ConfigError("[axes.<pitch|roll|yaw>] tables are required")
     axes = []
-    for axis, where, values in axis_tables("axes", axes_data, _AXIS_FIELDS):
+    for axis, where, values in axis_tables("axes", tables, _AXIS_FIELDS):
         for required in ("mass_kg", "hardware_damping_n_s_per_m", "gradient_n_per_m"):
             if required not in values:
                 raise ConfigError(f"{where}.{required} is required")
-        kwargs: dict[str, Any] = {}
-        for key, value in values.items():
-            if key == "gradient_table":
-                try:
-                    kwargs[key] = tuple(
-                        (number(where, p[0]), number(where, p[1])) for p in value
-                        if len(p) == 2
-                    )
-                    if len(kwargs[key]) != len(value):
-                        raise IndexError
-                except (TypeError, ValueError, IndexError, KeyError):
-                    raise ConfigError(
-                        f"{where}.gradient_table must be a list of [position_m, force_n] pairs"
-                    ) from None
-            else:
-                kwargs[key] = _convert(f"axes.{key}", f"{where}.{key}", value)
+        kwargs: dict[str, Any] = {
+            key: _gradient_table(where, value) if key == "gradient_table"
+            else _convert(f"axes.{key}", f"{where}.{key}", value)
+            for key, value in values.items()}
         axes.append(AxisConfig(axis=axis, **kwargs))
-    top: dict[str, Any] = {}
-    for key, value in data.items():
-        if key in ("mode", "axes", "loader", "bus", "supervision", "flight"):
-            continue
-        top[key] = _convert(key, key, value)
-    top.setdefault("name", default_name)
-    top.setdefault("description", "")
-    profile = Profile(
-        mode=mode,
-        axes=tuple(sorted(axes, key=lambda a: a.axis)),
-        loader=LoaderConfig(**_section(data, "loader", _LOADER_FIELDS)),
-        bus=BusConfig(**_section(data, "bus", _BUS_FIELDS)),
-        supervision=SupervisionSettings(**_section(data, "supervision", _SUPERVISION_FIELDS)),
-        compensated=compensated,
-        flight=_flight_table(data.get("flight")),
-        **top,
-    )
-    return validate(profile)
+    return tuple(sorted(axes, key=lambda a: a.axis))
+
+
+def _gradient_table(where: str, value: Any) -> tuple[tuple[float, float], ...]:
+    """``[[position_m, force_n], ...]`` as pairs of floats (their order is validated)."""
+    try:
+        points = tuple((number(where, p[0]), number(where, p[1])) for p in value
+                       if len(p) == 2)
+        if len(points) != len(value):
+            raise IndexError
+    except (TypeError, ValueError, IndexError, KeyError):
+        raise ConfigError(
+            f"{where}.gradient_table must be a list of [position_m, force_n] pairs"
+        ) from None
+    return points
 
 
 def _flight_table(value: Any) -> tuple[tuple[str, Any], ...]:

@@ -56,7 +56,7 @@ import enum
 import functools
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, fields, replace
 from typing import NamedTuple
 
 from loader_rt.config import Profile, SupervisionSettings
@@ -169,43 +169,21 @@ class Event:
         return f"{self.kind.value}: {self.detail}" if self.detail else self.kind.value
 
 
-_SETTINGS = SupervisionSettings()
-"""The settings' defaults: written once, in ``loader_rt.config``."""
-
-
-@dataclass(frozen=True, slots=True)
-class SupervisionConfig:
-    """Timing and policy of the supervision at a frame period: the profile's
-    :class:`~loader_rt.config.SupervisionSettings` (their meaning and defaults are
-    documented there) plus the period and the stop's fade."""
+@dataclass(frozen=True, slots=True, kw_only=True)
+class SupervisionConfig(SupervisionSettings):
+    """The profile's :class:`~loader_rt.config.SupervisionSettings` (their meaning and
+    defaults are declared there, once) at a frame period, with the stop's fade (the
+    profile's ``fade_out_s``)."""
 
     period_s: float
-    fade_out_s: float = 0.5
-    engage_timeout_s: float = _SETTINGS.engage_timeout_s
-    engage_retry_s: float = _SETTINGS.engage_retry_s
-    mode_confirm_s: float = _SETTINGS.mode_confirm_s
-    recover_hold_s: float = _SETTINGS.recover_hold_s
-    rearm_attempts: int = _SETTINGS.rearm_attempts
-    rearm_backoff: float = _SETTINGS.rearm_backoff
-    rearm_at_startup: bool = _SETTINGS.rearm_at_startup
-    attempts_reset_s: float = _SETTINGS.attempts_reset_s
+    fade_out_s: float
 
     @classmethod
     def from_profile(cls, profile: Profile) -> SupervisionConfig:
         """The supervision of ``profile`` at its frame period."""
         sv = profile.supervision
-        return cls(
-            period_s=profile.period_s,
-            fade_out_s=profile.fade_out_s,
-            engage_timeout_s=sv.engage_timeout_s,
-            engage_retry_s=sv.engage_retry_s,
-            mode_confirm_s=sv.mode_confirm_s,
-            recover_hold_s=sv.recover_hold_s,
-            rearm_attempts=sv.rearm_attempts,
-            rearm_backoff=sv.rearm_backoff,
-            rearm_at_startup=sv.rearm_at_startup,
-            attempts_reset_s=sv.attempts_reset_s,
-        )
+        return cls(period_s=profile.period_s, fade_out_s=profile.fade_out_s,
+                   **{f.name: getattr(sv, f.name) for f in fields(SupervisionSettings)})
 
 
 class Inputs(NamedTuple):
@@ -331,32 +309,6 @@ def _to_safe(s: AxisSupervision, fault: Event, events: list[Event]) -> AxisSuper
                    running_since_s=None, engage_when_clear=False, rendering=True)
 
 
-def supervise(
-    cfg: SupervisionConfig, s: AxisSupervision, inp: Inputs
-) -> tuple[AxisSupervision, Decision]:
-    """One frame of supervision for one axis (see the module docstring)."""
-    if (s.phase is Phase.RUNNING and not inp.stop and not s.attempts
-            and (inp.mode is None or inp.mode is s.mode) and inp.evidence is Evidence.FRESH
-            and inp.e2e_ok and inp.tx_ok and not inp.foreign and inp.check is None):
-        lv = inp.loader
-        if (lv is not None and lv.engaged and lv.mode is s.mode and not lv.watchdog_latched
-                and not lv.fault):
-            # the steady frame, most of a run: exactly what the rules below decide for
-            # it (no fault, nothing to send or say), without walking them
-            quiet = _STEADY.get((s.gain, s.mode))
-            if quiet is None:
-                if len(_STEADY) >= 64:
-                    _STEADY.clear()
-                quiet = _STEADY[s.gain, s.mode] = _quiet(Law.FEEL, s.gain, s.mode)
-            return s, quiet
-    return _supervise(cfg, s, inp)
-
-
-_STEADY: dict[tuple[float, CommandMode], Decision] = {}
-"""The steady frame's decision by gain and mode (a RUNNING axis is at gain 1: a few
-entries; ``_quiet``'s cache would hash the :class:`Law` member, a Python-level hash)."""
-
-
 class _Step(NamedTuple):
     """A phase step's result: the next state, the request to send (None: only the
     keep-alive) and whether the rendered law changes here."""
@@ -370,11 +322,12 @@ _Rule = Callable[[SupervisionConfig, _Step, Inputs, Event | None, list[Event]], 
 """One phase's step: ``(config, step so far, inputs, data fault, events) -> step``."""
 
 
-def _supervise(
+def supervise(
     cfg: SupervisionConfig, s: AxisSupervision, inp: Inputs
 ) -> tuple[AxisSupervision, Decision]:
-    """:func:`supervise`, every rule: a stop request, a mode request, the step of the
-    phase the axis is then in (:data:`_STEPS`), then the fade of a stop or the law."""
+    """One frame of supervision for one axis (see the module docstring): a stop
+    request, a mode request, the step of the phase the axis is then in
+    (:data:`_STEPS`), then the fade of a stop or the phase's law."""
     events: list[Event] = []
     fault = _fault(inp)
     before = s.phase
@@ -587,6 +540,11 @@ def _decide(s: AxisSupervision, control: ControlRequest | None, blend: bool, bef
     if not events and control is None and not blend:
         return _quiet(law, gain, _wire(law, s.mode))
     return Decision(law, gain, _wire(law, s.mode), control, blend, tuple(events))
+
+
+_supervise = supervise
+"""(The name the table test compares :func:`supervise` with: a steady-frame shortcut in
+front of the rules bought nothing measurable in whole runs and is gone.)"""
 
 
 _PHASE_LAW = {Phase.WAITING: Law.NONE, Phase.STOPPED: Law.NONE, Phase.ENGAGING: Law.FEEL,

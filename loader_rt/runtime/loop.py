@@ -92,7 +92,7 @@ _TX_KINDS = (ForceCommand, GradientCommand, CentreCommand, ControlCommand)
 _TOTAL = BobWeightMode.TOTAL
 
 SEQUENCE_WINDOW_S = 1.0
-"""``e2e_failure_limit`` breaks of a state id's alive-counter sequence within this
+"""``sequence_break_limit`` breaks of a state id's alive-counter sequence within this
 window make its E2E verdict bad, even with good frames in between (a genuine loader
 loses a frame now and then; a replay or a second sender breaks the sequence every
 frame)."""
@@ -524,9 +524,9 @@ class FeelLoop:
                 self.compensated = self._law_request
             self.mode = mode
         fresh_s = self.profile.state_timeout_s + 1e-12  # the oldest state still fresh
-        limit = self.profile.loader.e2e_failure_limit
+        state_limit = self.supervision.state_e2e_failure_limit
         cfg, stopping, rearm = self.supervision, self._stopping, self._rearm_requested
-        tx_ok = self.tx_fail_frames < limit
+        tx_ok = self.tx_fail_frames < cfg.send_failure_limit
         for rt in self.axes.values():
             state_time = rt.state_time_s
             if state_time is None:
@@ -535,13 +535,13 @@ class FeelLoop:
                 age = now - state_time
                 evidence = Evidence.FRESH if age <= fresh_s else Evidence.STALE
             # a replayed block or a second sender passes P01 in runs between breaks of
-            # the sequence: e2e_failure_limit breaks within SEQUENCE_WINDOW_S are a fault
+            # the sequence: sequence_break_limit breaks within SEQUENCE_WINDOW_S are a fault
             br, errors = rt.breaks, rt.consecutive_errors
-            breaks = len(br) >= limit and now - br[0] <= SEQUENCE_WINDOW_S
+            breaks = len(br) >= cfg.sequence_break_limit and now - br[0] <= SEQUENCE_WINDOW_S
             check, check_detail = rt.word.verdict
             inputs = Inputs(
                 now_s=now, evidence=evidence, loader=rt.state,
-                e2e_ok=errors < limit and not breaks, tx_ok=tx_ok, foreign=rt.axis in foreign,
+                e2e_ok=errors < state_limit and not breaks, tx_ok=tx_ok, foreign=rt.axis in foreign,
                 stop=stopping, rearm=rearm, mode=mode, state_age_s=age,
                 e2e_failures=len(br) if breaks else errors, check=check,
                 check_detail=check_detail,
@@ -588,7 +588,7 @@ class FeelLoop:
         the final disengage goes out before the bus closes).
 
         A frame that cannot be sent (``BusSendError``: a full transmit queue) is
-        dropped and counted; ``loader.e2e_failure_limit`` frames in a row with a failed send
+        dropped and counted; ``send_failure_limit`` frames in a row with a failed send
         put every axis on the safe law. A transport that is gone
         (``BusClosedError``) ends the run: it propagates to the daemon.
         """
@@ -669,7 +669,7 @@ class FeelLoop:
                     rt.consecutive_errors += 1
                     if rec.kind == "sequence":
                         rt.breaks.append(now)
-                        if len(rt.breaks) > self.profile.loader.e2e_failure_limit:
+                        if len(rt.breaks) > self.supervision.sequence_break_limit:
                             rt.breaks.popleft()
                 continue
             if axis is None:
