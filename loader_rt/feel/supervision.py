@@ -53,10 +53,10 @@ Rules (each one a row of the table test):
 from __future__ import annotations
 
 import enum
-import functools
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, fields, replace
+from types import MappingProxyType
 from typing import NamedTuple
 
 from loader_rt.config import Profile, SupervisionSettings
@@ -309,48 +309,74 @@ def _to_safe(s: AxisSupervision, fault: Event, events: list[Event]) -> AxisSuper
                    running_since_s=None, engage_when_clear=False, rendering=True)
 
 
-class _Step(NamedTuple):
-    """A phase step's result: the next state, the request to send (None: only the
-    keep-alive) and whether the rendered law changes here."""
+_Step = tuple[AxisSupervision, ControlRequest | None, bool]
+"""A step's result: ``(next state, request to send or None, the rendered law changes
+here)`` (a plain tuple: a step runs for every axis every frame)."""
 
-    s: AxisSupervision
-    control: ControlRequest | None = None
-    blend: bool = False
-
-
-_Rule = Callable[[SupervisionConfig, _Step, Inputs, Event | None, list[Event]], _Step]
-"""One phase's step: ``(config, step so far, inputs, data fault, events) -> step``."""
+_Rule = Callable[[SupervisionConfig, AxisSupervision, Inputs, Event | None, list[Event]],
+                 _Step]
+"""One phase's step: ``(config, state, inputs, data fault, events) -> step``."""
 
 
 def supervise(
     cfg: SupervisionConfig, s: AxisSupervision, inp: Inputs
 ) -> tuple[AxisSupervision, Decision]:
-    """One frame of supervision for one axis (see the module docstring): a stop
-    request, a mode request, the step of the phase the axis is then in
-    (:data:`_STEPS`), then the fade of a stop or the phase's law."""
+    """One frame of supervision for one axis (see the module docstring).
+
+    A steady RUNNING frame (:func:`_steady`: no request, no fault, nothing due) is
+    decided without walking the rules of :func:`_supervise`, which decide it the same
+    way (the table test checks every combination): it is most frames of a run, and
+    the walk cost three-axis-1khz ~9 % of its whole-run speed (CPU time, 9 rounds).
+    """
+    if s.phase is Phase.RUNNING and _steady(s, inp):
+        quiet = _QUIET_FEEL.get((s.gain, s.mode))
+        if quiet is not None:
+            return s, quiet
+    return _supervise(cfg, s, inp)
+
+
+def _steady(s: AxisSupervision, inp: Inputs) -> bool:
+    """A RUNNING frame on which no rule fires: no stop or mode request, the data good
+    (:func:`_data_ok`), the loader engaged in the commanded mode and not latched, no
+    recovery attempts left to forgive."""
+    if inp.stop or s.attempts or (inp.mode is not None and inp.mode is not s.mode):
+        return False
+    lv = inp.loader
+    return (_data_ok(inp) and lv is not None and lv.engaged and lv.mode is s.mode
+            and not _latched(inp))
+
+
+def _supervise(
+    cfg: SupervisionConfig, s: AxisSupervision, inp: Inputs
+) -> tuple[AxisSupervision, Decision]:
+    """:func:`supervise`, every rule: a stop request, a mode request, the step of the
+    phase the axis is then in (:data:`_STEPS`), then the fade of a stop or the phase's
+    law. A request's control is sent unless the phase's step asks for another one; the
+    law is blended if the request or the step changes it."""
     events: list[Event] = []
     fault = _fault(inp)
     before = s.phase
-    if inp.stop and s.phase not in _STOPPED_OR_STOPPING:
-        step = _stop_request(s, fault, events)
-        if step.s.phase is Phase.STOPPED:
-            return step.s, Decision(Law.NONE, 0.0, step.s.mode, step.control, False,
-                                    tuple(events))
-    else:
-        step = _Step(s)
-    if inp.mode is not None and inp.mode is not step.s.mode and (
-            step.s.phase not in _STOPPED_OR_STOPPING):
-        step = _mode_request(step, inp, events)
-    step = _STEPS[step.s.phase](cfg, step, inp, fault, events)
-    s = step.s
-    if s.phase is Phase.STOPPING:
-        return _fade_out(cfg, step, fault, events)
-    if s.phase in _SAFE_LAW and not s.rendering:
+    control: ControlRequest | None = None
+    blend = False
+    if inp.stop and before is not Phase.STOPPING and before is not Phase.STOPPED:
+        s, control, blend = _stop_request(s, fault, events)
+        if s.phase is Phase.STOPPED:
+            return s, Decision(Law.NONE, 0.0, s.mode, control, False, tuple(events))
+    elif (inp.mode is not None and inp.mode is not s.mode and before is not Phase.STOPPING
+          and before is not Phase.STOPPED):
+        s, control, blend = _mode_request(s, inp, events)
+    s, step_control, step_blend = _STEPS[s.phase](cfg, s, inp, fault, events)
+    if step_control is not None:
+        control = step_control
+    blend = blend or step_blend
+    phase = s.phase
+    if phase is Phase.STOPPING:
+        return _fade_out(cfg, s, control, blend, fault, events)
+    if (phase is Phase.SAFE or phase is Phase.LATCHED) and not s.rendering:
         s = replace(s, rendering=True)
-    return s, _decide(s, step.control, step.blend, before, events)
+    return s, _decide(s, control, blend, before, events)
 
 
-_STOPPED_OR_STOPPING = (Phase.STOPPING, Phase.STOPPED)
 _ENGAGED = (Phase.ENGAGING, Phase.RUNNING)
 _SAFE_LAW = (Phase.SAFE, Phase.LATCHED)
 
@@ -363,141 +389,136 @@ def _stop_request(s: AxisSupervision, fault: Event | None, events: list[Event]) 
     if s.phase is Phase.WAITING or (s.phase is Phase.ENGAGING and not s.rendering):
         # nothing is rendered yet: disengage at once (in case the loader engaged unseen)
         events.append(Event(EventKind.DISENGAGED))
-        return _Step(replace(s, phase=Phase.STOPPED, gain=0.0, stop_law=Law.NONE),
-                     ControlRequest.DISENGAGE)
+        return (replace(s, phase=Phase.STOPPED, gain=0.0, stop_law=Law.NONE),
+                ControlRequest.DISENGAGE, False)
     if s.phase in _ENGAGED and fault is None:
-        return _Step(replace(s, phase=Phase.STOPPING, stop_law=Law.FEEL))
+        return replace(s, phase=Phase.STOPPING, stop_law=Law.FEEL), None, False
     engaged = s.phase in _ENGAGED
     if engaged:
         events.append(fault)  # type: ignore[arg-type]  # (fault is set: see above)
     # from the safe law, or a fault switching to it: the safe law at full gain
-    return _Step(replace(s, phase=Phase.STOPPING, stop_law=Law.SAFE, gain=1.0),
-                 blend=engaged)
+    return replace(s, phase=Phase.STOPPING, stop_law=Law.SAFE, gain=1.0), None, engaged
 
 
-def _mode_request(step: _Step, inp: Inputs, events: list[Event]) -> _Step:
+def _mode_request(s: AxisSupervision, inp: Inputs, events: list[Event]) -> _Step:
     """A bumpless mode switch (an engaged axis sends the new law at once, blended)."""
-    s = step.s
     assert inp.mode is not None
     events.append(Event(EventKind.MODE_SWITCH,
                         f"{s.mode.name.lower()} -> {inp.mode.name.lower()} (bumpless)"))
     s = replace(s, mode=inp.mode, mode_since_s=inp.now_s)
     if s.phase in _ENGAGED:
-        return _Step(s, ControlRequest.NONE, True)
-    return step._replace(s=s)
+        return s, ControlRequest.NONE, True
+    return s, None, False
 
 
-def _waiting(cfg: SupervisionConfig, step: _Step, inp: Inputs, fault: Event | None,
+def _waiting(cfg: SupervisionConfig, s: AxisSupervision, inp: Inputs, fault: Event | None,
              events: list[Event]) -> _Step:
     """WAITING: engage on the first fresh, healthy state; a latched loader waits for the
     operator (or is re-armed at once with ``rearm_at_startup``)."""
     if not _data_ok(inp):
-        return step
-    s, now = step.s, inp.now_s
+        return s, None, False
+    now = inp.now_s
     if not _latched(inp):
-        return _Step(_engage(s, now, events), ControlRequest.ENGAGE, True)
+        return _engage(s, now, events), ControlRequest.ENGAGE, True
     if inp.rearm:
         events.append(Event(EventKind.OPERATOR_REARM))
-        return _Step(replace(s, phase=Phase.SAFE, gain=1.0, engage_when_clear=True,
-                             rearm_sent_s=now), ControlRequest.REARM, True)
+        return (replace(s, phase=Phase.SAFE, gain=1.0, engage_when_clear=True,
+                        rearm_sent_s=now), ControlRequest.REARM, True)
     if cfg.rearm_at_startup and cfg.rearm_attempts > 0:
-        return _Step(_to_safe(s, Event(EventKind.LOADER_LATCHED, "at start-up"), events),
-                     step.control, True)
+        return _to_safe(s, Event(EventKind.LOADER_LATCHED, "at start-up"), events), None, True
     events.append(Event(EventKind.REARM_NEEDED, "SIGUSR1 re-arms"))
-    return _Step(replace(s, phase=Phase.LATCHED, gain=1.0), step.control, True)
+    return replace(s, phase=Phase.LATCHED, gain=1.0), None, True
 
 
-def _engaging(cfg: SupervisionConfig, step: _Step, inp: Inputs, fault: Event | None,
+def _engaging(cfg: SupervisionConfig, s: AxisSupervision, inp: Inputs, fault: Event | None,
               events: list[Event]) -> _Step:
     """ENGAGING: RUNNING once the loader confirms; ENGAGE re-sent every
     ``engage_retry_s``; a fault or no confirmation within ``engage_timeout_s``: SAFE."""
-    s, now, lv = step.s, inp.now_s, inp.loader
+    now, lv = inp.now_s, inp.loader
     if fault is not None:
-        return _Step(_to_safe(s, fault, events), step.control, True)
+        return _to_safe(s, fault, events), None, True
     if lv is not None and lv.engaged and lv.mode is s.mode:
         # the take-over runs from here (the loop removes its offset at the transition
         # rate once the loader confirms): the axis runs the feel law at full gain
         events.append(Event(EventKind.ENGAGE_CONFIRMED))
         events.append(Event(EventKind.RUNNING))
-        return step._replace(s=replace(s, confirmed=True, gain=1.0, phase=Phase.RUNNING,
-                                       running_since_s=now, rendering=True))
+        return (replace(s, confirmed=True, gain=1.0, phase=Phase.RUNNING, running_since_s=now,
+                        rendering=True), None, False)
     if now - s.engage_start_s >= cfg.engage_timeout_s - 1e-12:
         timeout = Event(EventKind.ENGAGE_TIMEOUT, f"{cfg.engage_timeout_s:g} s")
-        return _Step(_to_safe(s, timeout, events), step.control, True)
+        return _to_safe(s, timeout, events), None, True
     if now - s.engage_sent_s >= cfg.engage_retry_s - 1e-12:
-        return step._replace(s=replace(s, engage_sent_s=now), control=ControlRequest.ENGAGE)
-    return step
+        return replace(s, engage_sent_s=now), ControlRequest.ENGAGE, False
+    return s, None, False
 
 
-def _running(cfg: SupervisionConfig, step: _Step, inp: Inputs, fault: Event | None,
+def _running(cfg: SupervisionConfig, s: AxisSupervision, inp: Inputs, fault: Event | None,
              events: list[Event]) -> _Step:
     """RUNNING: SAFE on a fault, a loader out of engaged or in another mode (beyond
     ``mode_confirm_s`` of a switch); the attempts forgiven after ``attempts_reset_s``."""
-    s, now, lv = step.s, inp.now_s, inp.loader
-    if fault is None and lv is not None and not lv.engaged:
-        fault = Event(EventKind.LOADER_DISENGAGED)
-    elif (fault is None and lv is not None and lv.mode is not s.mode
-          and now - s.mode_since_s > cfg.mode_confirm_s):
-        fault = Event(EventKind.MODE_MISMATCH, lv.mode.name.lower())
+    lv = inp.loader
+    if fault is None and lv is not None:
+        if not lv.engaged:
+            fault = Event(EventKind.LOADER_DISENGAGED)
+        elif lv.mode is not s.mode and inp.now_s - s.mode_since_s > cfg.mode_confirm_s:
+            fault = Event(EventKind.MODE_MISMATCH, lv.mode.name.lower())
     if fault is not None:
-        return _Step(_to_safe(s, fault, events), step.control, True)
+        return _to_safe(s, fault, events), None, True
     if (s.attempts and s.running_since_s is not None
-            and now - s.running_since_s >= cfg.attempts_reset_s):
-        return step._replace(s=replace(s, attempts=0))
-    return step
+            and inp.now_s - s.running_since_s >= cfg.attempts_reset_s):
+        return replace(s, attempts=0), None, False
+    return s, None, False
 
 
-def _recovering(cfg: SupervisionConfig, step: _Step, inp: Inputs, fault: Event | None,
+def _recovering(cfg: SupervisionConfig, s: AxisSupervision, inp: Inputs, fault: Event | None,
                 events: list[Event]) -> _Step:
     """SAFE and LATCHED: the hold of healthy state, an operator re-arm, the engage after
     a re-arm took, then (SAFE only) the automatic attempts of :func:`_attempt`."""
-    s, now = step.s, inp.now_s
     if not _data_ok(inp):
-        return step._replace(s=replace(s, healthy_since_s=None))
-    latched = _latched(inp)
+        return replace(s, healthy_since_s=None), None, False
+    now, latched = inp.now_s, _latched(inp)
     healthy_since = s.healthy_since_s if s.healthy_since_s is not None else now
     s = replace(s, healthy_since_s=healthy_since)
     if inp.rearm:
         events.append(Event(EventKind.OPERATOR_REARM))
         s = replace(s, attempts=0, next_attempt_s=-math.inf)
         if latched:
-            return step._replace(s=replace(s, phase=Phase.SAFE, engage_when_clear=True,
-                                           rearm_sent_s=now), control=ControlRequest.REARM)
-        return _Step(_engage(s, now, events), ControlRequest.ENGAGE, True)
+            return (replace(s, phase=Phase.SAFE, engage_when_clear=True, rearm_sent_s=now),
+                    ControlRequest.REARM, False)
+        return _engage(s, now, events), ControlRequest.ENGAGE, True
     if s.engage_when_clear and not latched:
-        return _Step(_engage(s, now, events), ControlRequest.ENGAGE, True)
+        return _engage(s, now, events), ControlRequest.ENGAGE, True
     if s.engage_when_clear and now - s.rearm_sent_s >= cfg.engage_timeout_s:
-        return step._replace(s=replace(s, engage_when_clear=False))  # the re-arm did not take
+        return replace(s, engage_when_clear=False), None, False  # the re-arm did not take
     if (s.phase is Phase.SAFE and not s.engage_when_clear
             and now - healthy_since >= cfg.recover_hold_s - 1e-12
             and now >= s.next_attempt_s):
-        return _attempt(cfg, step._replace(s=s), now, latched, events)
-    return step._replace(s=s)
+        return _attempt(cfg, s, now, latched, events)
+    return s, None, False
 
 
-def _attempt(cfg: SupervisionConfig, step: _Step, now: float, latched: bool,
+def _attempt(cfg: SupervisionConfig, s: AxisSupervision, now: float, latched: bool,
              events: list[Event]) -> _Step:
     """An automatic recovery attempt (REARM of a latched loader, ENGAGE of a passive
     one), the next one ``rearm_backoff`` times later; LATCHED once they are used up."""
-    s = step.s
     if s.attempts >= cfg.rearm_attempts:
         events.append(Event(EventKind.REARM_EXHAUSTED,
                             f"{s.attempts} attempts; SIGUSR1 re-arms"))
-        return step._replace(s=replace(s, phase=Phase.LATCHED))
+        return replace(s, phase=Phase.LATCHED), None, False
     n = s.attempts + 1
     wait = cfg.recover_hold_s * cfg.rearm_backoff ** n
     s = replace(s, attempts=n, next_attempt_s=now + wait)
     if latched:
         events.append(Event(EventKind.REARM_SENT, f"attempt {n} of {cfg.rearm_attempts}"))
-        return step._replace(s=replace(s, engage_when_clear=True, rearm_sent_s=now),
-                             control=ControlRequest.REARM)
-    return _Step(_engage(s, now, events), ControlRequest.ENGAGE, True)
+        return (replace(s, engage_when_clear=True, rearm_sent_s=now), ControlRequest.REARM,
+                False)
+    return _engage(s, now, events), ControlRequest.ENGAGE, True
 
 
-def _idle(cfg: SupervisionConfig, step: _Step, inp: Inputs, fault: Event | None,
+def _idle(cfg: SupervisionConfig, s: AxisSupervision, inp: Inputs, fault: Event | None,
           events: list[Event]) -> _Step:
     """STOPPING and STOPPED: no phase step (a stop's fade is :func:`_fade_out`)."""
-    return step
+    return s, None, False
 
 
 _STEPS: dict[Phase, _Rule] = {
@@ -508,11 +529,11 @@ _STEPS: dict[Phase, _Rule] = {
 """The step of each phase (after a stop or mode request has been applied)."""
 
 
-def _fade_out(cfg: SupervisionConfig, step: _Step, fault: Event | None,
+def _fade_out(cfg: SupervisionConfig, s: AxisSupervision, control: ControlRequest | None,
+              blend: bool, fault: Event | None,
               events: list[Event]) -> tuple[AxisSupervision, Decision]:
     """STOPPING: the rendered law faded out over ``fade_out_s`` (switched to the safe
     law if the data goes bad), then DISENGAGE."""
-    s, blend = step.s, step.blend
     if s.stop_law is Law.FEEL and fault is not None:
         events.append(Event(EventKind.STOP_ON_SAFE_LAW, fault.text))
         s = replace(s, stop_law=Law.SAFE)
@@ -526,38 +547,37 @@ def _fade_out(cfg: SupervisionConfig, step: _Step, fault: Event | None,
         s = replace(s, phase=Phase.STOPPED)
         return s, Decision(s.stop_law, 0.0, wire, ControlRequest.DISENGAGE, blend,
                            tuple(events))
-    return s, Decision(s.stop_law, gain, wire, step.control, blend, tuple(events))
+    return s, Decision(s.stop_law, gain, wire, control, blend, tuple(events))
 
 
 def _decide(s: AxisSupervision, control: ControlRequest | None, blend: bool, before: Phase,
             events: list[Event]) -> Decision:
     """The decision outside STOPPING: the phase's law, the request, the events."""
     phase = s.phase
-    law = Law.FEEL if phase is Phase.RUNNING or phase is Phase.ENGAGING else _PHASE_LAW[phase]
-    if law is Law.SAFE and before not in _SAFE_LAW:
-        control = ControlRequest.NONE if control is None else control  # loader to gradient mode
-    gain = s.gain if law is Law.FEEL else (1.0 if law is Law.SAFE else 0.0)
-    if not events and control is None and not blend:
-        return _quiet(law, gain, _wire(law, s.mode))
-    return Decision(law, gain, _wire(law, s.mode), control, blend, tuple(events))
+    if phase is Phase.RUNNING or phase is Phase.ENGAGING:
+        law, gain, mode = Law.FEEL, s.gain, s.mode
+    elif phase is Phase.SAFE or phase is Phase.LATCHED:
+        law, gain, mode = Law.SAFE, 1.0, CommandMode.GRADIENT
+        if before is not Phase.SAFE and before is not Phase.LATCHED and control is None:
+            control = ControlRequest.NONE  # the loader to gradient mode
+    else:
+        law, gain, mode = Law.NONE, 0.0, s.mode
+    if events or control is not None or blend:
+        return Decision(law, gain, mode, control, blend, tuple(events))
+    quiet = _QUIET[law].get((gain, mode))
+    return quiet if quiet is not None else Decision(law, gain, mode)
 
 
-_supervise = supervise
-"""(The name the table test compares :func:`supervise` with: a steady-frame shortcut in
-front of the rules bought nothing measurable in whole runs and is gone.)"""
+_QUIET: Mapping[Law, Mapping[tuple[float, CommandMode], Decision]] = MappingProxyType({
+    law: MappingProxyType({(gain, mode): Decision(law, gain, mode)
+                           for gain in (0.0, 1.0) for mode in CommandMode})
+    for law in Law})
+"""The decisions of a frame with nothing to send or say, made once (read-only): one
+shared, frozen object per law, gain (0 or 1: outside a stop's fade the gain is one of
+them) and wire mode, so a steady frame allocates none."""
 
-
-_PHASE_LAW = {Phase.WAITING: Law.NONE, Phase.STOPPED: Law.NONE, Phase.ENGAGING: Law.FEEL,
-              Phase.RUNNING: Law.FEEL, Phase.SAFE: Law.SAFE, Phase.LATCHED: Law.SAFE,
-              Phase.STOPPING: Law.NONE}
-"""The law of a phase outside STOPPING (which renders its ``stop_law``)."""
-
-
-@functools.lru_cache(maxsize=256)
-def _quiet(law: Law, gain: float, mode: CommandMode) -> Decision:
-    """The decision of a frame with nothing to send or say (one shared, frozen object
-    per law, gain and mode: a steady frame allocates none)."""
-    return Decision(law, gain, mode)
+_QUIET_FEEL = _QUIET[Law.FEEL]
+"""(The steady frame's: looked up by gain and mode only.)"""
 
 
 __all__ = [
