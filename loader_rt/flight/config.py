@@ -331,54 +331,73 @@ def schedule_from_dict(data: Any, *, where: str) -> FeelSchedule:
     )
 
 
+_NUMBERS = ("altitude_ft", "airspeed_kts", "trim_follow_s", "substep_rate_hz",
+            "fade_after_s", "fade_s")
+_TEXTS = ("aircraft", "link")
+_INTEGERS = ("stale_after_frames", "rref_rate_hz")
+
+
 def flight_config_from_dict(data: dict[str, Any]) -> FlightConfig:
     """Build and validate a :class:`FlightConfig` from the ``[flight]`` TOML table."""
     if not isinstance(data, dict):
         raise ConfigError("flight must be a table")
     check_keys("flight", data, _TOP)
-    kwargs: dict[str, Any] = {}
-    for key in ("altitude_ft", "airspeed_kts", "trim_follow_s", "substep_rate_hz",
-                "fade_after_s", "fade_s"):
-        if key in data:
-            kwargs[key] = number(f"flight.{key}", data[key])
-    for key in ("aircraft", "link"):
-        if key in data:
-            if not isinstance(data[key], str):
-                raise ConfigError(f"flight.{key} must be a string, got {data[key]!r}")
-            kwargs[key] = data[key]
-    for key in ("stale_after_frames", "rref_rate_hz"):
-        if key in data:
-            v = data[key]
-            if isinstance(v, bool) or not isinstance(v, int):
-                raise ConfigError(f"flight.{key} must be an integer, got {v!r}")
-            kwargs[key] = v
+    kwargs = _scalars(data)
     if "owns_trim" in data:
         kwargs["owns_trim"] = data["owns_trim"]
     if "plausibility" in data:
         kwargs["plausibility"] = plausibility_from_dict(data["plausibility"])
     if "bob_weight" in data:
-        try:
-            kwargs["bob_weight"] = BobWeightMode(str(data["bob_weight"]).lower())
-        except ValueError:
-            raise ConfigError(
-                f"flight.bob_weight must be 'total' or 'manoeuvre', got {data['bob_weight']!r}"
-            ) from None
+        kwargs["bob_weight"] = _bob_weight(data["bob_weight"])
     if "axes" in data:
-        axes_data = data["axes"]
-        if not isinstance(axes_data, dict):
-            raise ConfigError("flight.axes must be a table of [flight.axes.<pitch|roll|yaw>]")
-        axes = []
-        for axis, where, values in axis_tables("flight.axes", axes_data, _AXIS):
-            sign = values.get("sign", DEFAULT_SIGN[axis])
-            if isinstance(sign, bool) or not isinstance(sign, int | float) or sign not in (1, -1):
-                raise ConfigError(f"{where}.sign must be 1 or -1, got {sign!r}")
-            axes.append(AxisMapping(
-                axis=axis,
-                control=str(values.get("control", DEFAULT_CONTROL[axis])),
-                travel_m=number(f"{where}.travel_m", values.get("travel_m", 0.15)),
-                sign=int(sign),
-                schedule=(schedule_from_dict(values["schedule"], where=f"{where}.schedule")
-                          if "schedule" in values else None),
-            ))
-        kwargs["axes"] = tuple(sorted(axes, key=lambda m: m.axis))
+        kwargs["axes"] = _axis_mappings(data["axes"])
     return FlightConfig(**kwargs)
+
+
+def _scalars(data: dict[str, Any]) -> dict[str, Any]:
+    """The numbers, texts and integers of ``[flight]`` that are given, type-checked."""
+    kwargs: dict[str, Any] = {key: number(f"flight.{key}", data[key])
+                              for key in _NUMBERS if key in data}
+    for key in _TEXTS:
+        if key in data:
+            if not isinstance(data[key], str):
+                raise ConfigError(f"flight.{key} must be a string, got {data[key]!r}")
+            kwargs[key] = data[key]
+    for key in _INTEGERS:
+        if key in data:
+            v = data[key]
+            if isinstance(v, bool) or not isinstance(v, int):
+                raise ConfigError(f"flight.{key} must be an integer, got {v!r}")
+            kwargs[key] = v
+    return kwargs
+
+
+def _bob_weight(value: Any) -> BobWeightMode:
+    try:
+        return BobWeightMode(str(value).lower())
+    except ValueError:
+        raise ConfigError(
+            f"flight.bob_weight must be 'total' or 'manoeuvre', got {value!r}"
+        ) from None
+
+
+def _axis_mappings(tables: Any) -> tuple[AxisMapping, ...]:
+    """The ``[flight.axes.<pitch|roll|yaw>]`` tables, sorted by axis."""
+    if not isinstance(tables, dict):
+        raise ConfigError("flight.axes must be a table of [flight.axes.<pitch|roll|yaw>]")
+    axes = [_axis_mapping(axis, where, values)
+            for axis, where, values in axis_tables("flight.axes", tables, _AXIS)]
+    return tuple(sorted(axes, key=lambda m: m.axis))
+
+
+def _axis_mapping(axis: Axis, where: str, values: dict[str, Any]) -> AxisMapping:
+    sign = values.get("sign", DEFAULT_SIGN[axis])
+    if isinstance(sign, bool) or not isinstance(sign, int | float) or sign not in (1, -1):
+        raise ConfigError(f"{where}.sign must be 1 or -1, got {sign!r}")
+    extra: dict[str, Any] = {}
+    if "travel_m" in values:  # else AxisMapping's default
+        extra["travel_m"] = number(f"{where}.travel_m", values["travel_m"])
+    if "schedule" in values:
+        extra["schedule"] = schedule_from_dict(values["schedule"], where=f"{where}.schedule")
+    return AxisMapping(axis=axis, control=str(values.get("control", DEFAULT_CONTROL[axis])),
+                       sign=int(sign), **extra)
