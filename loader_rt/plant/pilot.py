@@ -313,42 +313,11 @@ def parse_input(
             "or csv:FILE"
         )
     if kind == "step":
-        amp_text, at, when = rest.partition("@")
-        amp = _num(amp_text, "step amplitude (N)", spec)
-        if not at:
-            return Step(amp, 0.0)
-        if when.strip().lower() == "async":
-            if async_time_s is None:
-                raise ConfigError(f"pilot input {spec!r}: @async needs the frame timing "
-                                  "(only the feel-computer daemon accepts it)")
-            return Step(amp, async_time_s, asynchronous=True)
-        t = _num(when, "step time (s)", spec)
-        if t < 0:
-            raise ConfigError(f"pilot input {spec!r}: step time must be >= 0 s")
-        return Step(amp, t)
+        return _step(rest, spec, async_time_s)
     if kind == "sine":
-        amp_text, at, freq_text = rest.partition("@")
-        if not at:
-            raise ConfigError(f"pilot input {spec!r}: expected sine:AMPLITUDE_N@FREQUENCY_HZ")
-        freq = _num(freq_text, "sine frequency (Hz)", spec)
-        if freq <= 0:
-            raise ConfigError(f"pilot input {spec!r}: sine frequency must be positive")
-        return Sine(_num(amp_text, "sine amplitude (N)", spec), freq)
+        return _sine(rest, spec)
     if kind == "chirp":
-        amp_text, at, sweep = rest.partition("@")
-        freqs, colon, dur_text = sweep.partition(":")
-        f0_text, dash, f1_text = freqs.partition("-")
-        if not (at and colon and dash):
-            raise ConfigError(f"pilot input {spec!r}: expected chirp:AMPLITUDE_N@F0_HZ-F1_HZ:"
-                              "DURATION_S")
-        f0 = _num(f0_text, "chirp start frequency (Hz)", spec)
-        f1 = _num(f1_text, "chirp end frequency (Hz)", spec)
-        dur = _num(dur_text, "chirp duration (s)", spec)
-        if f0 < 0 or f1 < 0:
-            raise ConfigError(f"pilot input {spec!r}: chirp frequencies must be >= 0 Hz")
-        if dur <= 0:
-            raise ConfigError(f"pilot input {spec!r}: chirp duration must be positive")
-        return Chirp(_num(amp_text, "chirp amplitude (N)", spec), f0, f1, dur)
+        return _chirp(rest, spec)
     if kind == "csv":
         path = Path(rest)
         if base_dir is not None and not path.is_absolute():
@@ -357,3 +326,49 @@ def parse_input(
     raise ConfigError(
         f"pilot input {spec!r}: unknown kind {kind!r} (use none, step, sine, chirp or csv)"
     )
+
+
+def _step(rest: str, spec: str, async_time_s: float | None) -> Step:
+    """``step:A``, ``step:A@T`` or ``step:A@async`` (any case and spacing)."""
+    amp_text, at, when = rest.partition("@")
+    amp = _num(amp_text, "step amplitude (N)", spec)
+    if not at:
+        return Step(amp, 0.0)
+    if when.strip().lower() == "async":
+        if async_time_s is None:
+            raise ConfigError(f"pilot input {spec!r}: @async needs the frame timing "
+                              "(only the feel-computer daemon accepts it)")
+        return Step(amp, async_time_s, asynchronous=True)
+    t = _num(when, "step time (s)", spec)
+    if t < 0:
+        raise ConfigError(f"pilot input {spec!r}: step time must be >= 0 s")
+    return Step(amp, t)
+
+
+def _sine(rest: str, spec: str) -> Sine:
+    """``sine:A@F``."""
+    amp_text, at, freq_text = rest.partition("@")
+    if not at:
+        raise ConfigError(f"pilot input {spec!r}: expected sine:AMPLITUDE_N@FREQUENCY_HZ")
+    freq = _num(freq_text, "sine frequency (Hz)", spec)
+    if freq <= 0:
+        raise ConfigError(f"pilot input {spec!r}: sine frequency must be positive")
+    return Sine(_num(amp_text, "sine amplitude (N)", spec), freq)
+
+
+def _chirp(rest: str, spec: str) -> Chirp:
+    """``chirp:A@F0-F1:D``."""
+    amp_text, at, sweep = rest.partition("@")
+    freqs, colon, dur_text = sweep.partition(":")
+    f0_text, dash, f1_text = freqs.partition("-")
+    if not (at and colon and dash):
+        raise ConfigError(f"pilot input {spec!r}: expected chirp:AMPLITUDE_N@F0_HZ-F1_HZ:"
+                          "DURATION_S")
+    f0 = _num(f0_text, "chirp start frequency (Hz)", spec)
+    f1 = _num(f1_text, "chirp end frequency (Hz)", spec)
+    dur = _num(dur_text, "chirp duration (s)", spec)
+    if f0 < 0 or f1 < 0:
+        raise ConfigError(f"pilot input {spec!r}: chirp frequencies must be >= 0 Hz")
+    if dur <= 0:
+        raise ConfigError(f"pilot input {spec!r}: chirp duration must be positive")
+    return Chirp(_num(amp_text, "chirp amplitude (N)", spec), f0, f1, dur)
