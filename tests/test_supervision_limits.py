@@ -136,7 +136,7 @@ def _run(profile: Profile, wrap: Callable[[Run], Any]) -> Run:
     return run_in_process(fault, profile)
 
 
-def _with(**limits: int) -> Profile:
+def _with(**limits: Any) -> Profile:
     # a loader watchdog slower than any of the counts, so the count under test acts first
     loader = dataclasses.replace(DMS.loader, watchdog_timeout_s=0.5, e2e_failure_limit=5)
     return DMS.replace(loader=loader,
