@@ -729,7 +729,7 @@ def _j_replay(v: Verdict) -> tuple[str, bool]:
     at = v.t_inject
     clean = s.max_step_n(at - 1.5, at)
     during = s.max_step_n(at, at + 0.6)
-    verdict, reacted = v.reacted(c.profile.loader.e2e_failure_limit + 1)
+    verdict, reacted = v.reacted(c.profile.supervision.sequence_break_limit + 1)
     ok = rejected > 0 and during <= max(3 * clean, 2.0) and reacted
     return (f"{len(c.inj.sent)} frames replayed, {rejected} rejected by the feel computer's E2E "
             f"receiver and age check; {verdict}; max force step {during:.1f} N during the replay "

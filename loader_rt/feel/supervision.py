@@ -53,9 +53,10 @@ Rules (each one a row of the table test):
 from __future__ import annotations
 
 import enum
-import functools
 import math
-from dataclasses import dataclass, replace
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, fields, replace
+from types import MappingProxyType
 from typing import NamedTuple
 
 from loader_rt.config import Profile, SupervisionSettings
@@ -168,43 +169,21 @@ class Event:
         return f"{self.kind.value}: {self.detail}" if self.detail else self.kind.value
 
 
-_SETTINGS = SupervisionSettings()
-"""The settings' defaults: written once, in ``loader_rt.config``."""
-
-
-@dataclass(frozen=True, slots=True)
-class SupervisionConfig:
-    """Timing and policy of the supervision at a frame period: the profile's
-    :class:`~loader_rt.config.SupervisionSettings` (their meaning and defaults are
-    documented there) plus the period and the stop's fade."""
+@dataclass(frozen=True, slots=True, kw_only=True)
+class SupervisionConfig(SupervisionSettings):
+    """The profile's :class:`~loader_rt.config.SupervisionSettings` (their meaning and
+    defaults are declared there, once) at a frame period, with the stop's fade (the
+    profile's ``fade_out_s``)."""
 
     period_s: float
-    fade_out_s: float = 0.5
-    engage_timeout_s: float = _SETTINGS.engage_timeout_s
-    engage_retry_s: float = _SETTINGS.engage_retry_s
-    mode_confirm_s: float = _SETTINGS.mode_confirm_s
-    recover_hold_s: float = _SETTINGS.recover_hold_s
-    rearm_attempts: int = _SETTINGS.rearm_attempts
-    rearm_backoff: float = _SETTINGS.rearm_backoff
-    rearm_at_startup: bool = _SETTINGS.rearm_at_startup
-    attempts_reset_s: float = _SETTINGS.attempts_reset_s
+    fade_out_s: float
 
     @classmethod
     def from_profile(cls, profile: Profile) -> SupervisionConfig:
         """The supervision of ``profile`` at its frame period."""
         sv = profile.supervision
-        return cls(
-            period_s=profile.period_s,
-            fade_out_s=profile.fade_out_s,
-            engage_timeout_s=sv.engage_timeout_s,
-            engage_retry_s=sv.engage_retry_s,
-            mode_confirm_s=sv.mode_confirm_s,
-            recover_hold_s=sv.recover_hold_s,
-            rearm_attempts=sv.rearm_attempts,
-            rearm_backoff=sv.rearm_backoff,
-            rearm_at_startup=sv.rearm_at_startup,
-            attempts_reset_s=sv.attempts_reset_s,
-        )
+        return cls(period_s=profile.period_s, fade_out_s=profile.fade_out_s,
+                   **{f.name: getattr(sv, f.name) for f in fields(SupervisionSettings)})
 
 
 class Inputs(NamedTuple):
@@ -330,204 +309,275 @@ def _to_safe(s: AxisSupervision, fault: Event, events: list[Event]) -> AxisSuper
                    running_since_s=None, engage_when_clear=False, rendering=True)
 
 
+_Step = tuple[AxisSupervision, ControlRequest | None, bool]
+"""A step's result: ``(next state, request to send or None, the rendered law changes
+here)`` (a plain tuple: a step runs for every axis every frame)."""
+
+_Rule = Callable[[SupervisionConfig, AxisSupervision, Inputs, Event | None, list[Event]],
+                 _Step]
+"""One phase's step: ``(config, state, inputs, data fault, events) -> step``."""
+
+
 def supervise(
     cfg: SupervisionConfig, s: AxisSupervision, inp: Inputs
 ) -> tuple[AxisSupervision, Decision]:
-    """One frame of supervision for one axis (see the module docstring)."""
-    if (s.phase is Phase.RUNNING and not inp.stop and not s.attempts
-            and (inp.mode is None or inp.mode is s.mode) and inp.evidence is Evidence.FRESH
-            and inp.e2e_ok and inp.tx_ok and not inp.foreign and inp.check is None):
-        lv = inp.loader
-        if (lv is not None and lv.engaged and lv.mode is s.mode and not lv.watchdog_latched
-                and not lv.fault):
-            # the steady frame, most of a run: exactly what the rules below decide for
-            # it (no fault, nothing to send or say), without walking them
-            quiet = _STEADY.get((s.gain, s.mode))
-            if quiet is None:
-                if len(_STEADY) >= 64:
-                    _STEADY.clear()
-                quiet = _STEADY[s.gain, s.mode] = _quiet(Law.FEEL, s.gain, s.mode)
+    """One frame of supervision for one axis (see the module docstring).
+
+    A steady RUNNING frame (:func:`_steady`: no request, no fault, nothing due) is
+    decided without walking the rules of :func:`_supervise`, which decide it the same
+    way (the table test checks every combination): it is most frames of a run, and
+    the walk cost three-axis-1khz ~9 % of its whole-run speed (CPU time, 9 rounds).
+    """
+    if s.phase is Phase.RUNNING and _steady(s, inp):
+        quiet = _QUIET_FEEL.get((s.gain, s.mode))
+        if quiet is not None:
             return s, quiet
     return _supervise(cfg, s, inp)
 
 
-_STEADY: dict[tuple[float, CommandMode], Decision] = {}
-"""The steady frame's decision by gain and mode (a RUNNING axis is at gain 1: a few
-entries; ``_quiet``'s cache would hash the :class:`Law` member, a Python-level hash)."""
+def _steady(s: AxisSupervision, inp: Inputs) -> bool:
+    """A RUNNING frame on which no rule fires: no stop or mode request, the data good
+    (:func:`_data_ok`), the loader engaged in the commanded mode and not latched, no
+    recovery attempts left to forgive."""
+    if inp.stop or s.attempts or (inp.mode is not None and inp.mode is not s.mode):
+        return False
+    lv = inp.loader
+    return (_data_ok(inp) and lv is not None and lv.engaged and lv.mode is s.mode
+            and not _latched(inp))
 
 
 def _supervise(
     cfg: SupervisionConfig, s: AxisSupervision, inp: Inputs
 ) -> tuple[AxisSupervision, Decision]:
-    """:func:`supervise`, every rule."""
-    now = inp.now_s
+    """:func:`supervise`, every rule: a stop request, a mode request, the step of the
+    phase the axis is then in (:data:`_STEPS`), then the fade of a stop or the phase's
+    law. A request's control is sent unless the phase's step asks for another one; the
+    law is blended if the request or the step changes it."""
     events: list[Event] = []
+    fault = _fault(inp)
+    before = s.phase
     control: ControlRequest | None = None
     blend = False
-    fault = _fault(inp)
-    before = s
-
-    if inp.stop and s.phase not in (Phase.STOPPING, Phase.STOPPED):
-        events.append(Event(EventKind.STOP_REQUESTED))
-        if s.phase is Phase.WAITING or (s.phase is Phase.ENGAGING and not s.rendering):
-            # nothing is rendered yet: disengage at once (in case the loader engaged unseen)
-            events.append(Event(EventKind.DISENGAGED))
-            s = replace(s, phase=Phase.STOPPED, gain=0.0, stop_law=Law.NONE)
-            return s, Decision(Law.NONE, 0.0, s.mode, ControlRequest.DISENGAGE, False,
-                               tuple(events))
-        if s.phase in (Phase.ENGAGING, Phase.RUNNING) and fault is None:
-            s = replace(s, phase=Phase.STOPPING, stop_law=Law.FEEL)
-        else:
-            if s.phase in (Phase.ENGAGING, Phase.RUNNING):
-                events.append(fault)  # type: ignore[arg-type]
-                blend = True
-            s = replace(s, phase=Phase.STOPPING, stop_law=Law.SAFE,
-                        gain=1.0 if s.phase in (Phase.SAFE, Phase.LATCHED) or blend else s.gain)
-
-    if inp.mode is not None and inp.mode is not s.mode and s.phase not in (
-            Phase.STOPPING, Phase.STOPPED):
-        events.append(Event(EventKind.MODE_SWITCH,
-                            f"{s.mode.name.lower()} -> {inp.mode.name.lower()} (bumpless)"))
-        s = replace(s, mode=inp.mode, mode_since_s=now)
-        if s.phase in (Phase.ENGAGING, Phase.RUNNING):
-            control = ControlRequest.NONE
-            blend = True
-
+    if inp.stop and before is not Phase.STOPPING and before is not Phase.STOPPED:
+        s, control, blend = _stop_request(s, fault, events)
+        if s.phase is Phase.STOPPED:
+            return s, Decision(Law.NONE, 0.0, s.mode, control, False, tuple(events))
+    elif (inp.mode is not None and inp.mode is not s.mode and before is not Phase.STOPPING
+          and before is not Phase.STOPPED):
+        s, control, blend = _mode_request(s, inp, events)
+    s, step_control, step_blend = _STEPS[s.phase](cfg, s, inp, fault, events)
+    if step_control is not None:
+        control = step_control
+    blend = blend or step_blend
     phase = s.phase
-    if phase is Phase.WAITING:
-        if _data_ok(inp):
-            if not _latched(inp):
-                s = _engage(s, now, events)
-                control = ControlRequest.ENGAGE
-            elif inp.rearm:
-                events.append(Event(EventKind.OPERATOR_REARM))
-                control = ControlRequest.REARM
-                s = replace(s, phase=Phase.SAFE, gain=1.0, engage_when_clear=True,
-                            rearm_sent_s=now)
-            elif cfg.rearm_at_startup and cfg.rearm_attempts > 0:
-                s = _to_safe(s, Event(EventKind.LOADER_LATCHED, "at start-up"), events)
-            else:
-                events.append(Event(EventKind.REARM_NEEDED, "SIGUSR1 re-arms"))
-                s = replace(s, phase=Phase.LATCHED, gain=1.0)
-            blend = s.phase is not Phase.WAITING  # a take-over from the force found
-
-    elif phase is Phase.ENGAGING:
-        lv = inp.loader
-        if fault is not None:
-            s = _to_safe(s, fault, events)
-            blend = True
-        elif lv is not None and lv.engaged and lv.mode is s.mode:
-            # the take-over runs from here (the loop removes its offset at the transition
-            # rate once the loader confirms): the axis runs the feel law at full gain
-            events.append(Event(EventKind.ENGAGE_CONFIRMED))
-            events.append(Event(EventKind.RUNNING))
-            s = replace(s, confirmed=True, gain=1.0, phase=Phase.RUNNING, running_since_s=now,
-                        rendering=True)
-        elif now - s.engage_start_s >= cfg.engage_timeout_s - 1e-12:
-            s = _to_safe(s, Event(EventKind.ENGAGE_TIMEOUT,
-                                  f"{cfg.engage_timeout_s:g} s"), events)
-            blend = True
-        elif now - s.engage_sent_s >= cfg.engage_retry_s - 1e-12:
-            control = ControlRequest.ENGAGE
-            s = replace(s, engage_sent_s=now)
-
-    elif phase is Phase.RUNNING:
-        lv = inp.loader
-        if fault is not None:
-            s = _to_safe(s, fault, events)
-            blend = True
-        elif lv is not None and not lv.engaged:
-            s = _to_safe(s, Event(EventKind.LOADER_DISENGAGED), events)
-            blend = True
-        elif lv is not None and lv.mode is not s.mode and now - s.mode_since_s > cfg.mode_confirm_s:
-            s = _to_safe(s, Event(EventKind.MODE_MISMATCH, lv.mode.name.lower()), events)
-            blend = True
-        elif (s.attempts and s.running_since_s is not None
-              and now - s.running_since_s >= cfg.attempts_reset_s):
-            s = replace(s, attempts=0)
-
-    elif phase in (Phase.SAFE, Phase.LATCHED):
-        if not _data_ok(inp):
-            s = replace(s, healthy_since_s=None)
-        else:
-            latched = _latched(inp)
-            healthy_since = s.healthy_since_s if s.healthy_since_s is not None else now
-            s = replace(s, healthy_since_s=healthy_since)
-            if inp.rearm:
-                events.append(Event(EventKind.OPERATOR_REARM))
-                s = replace(s, attempts=0, next_attempt_s=-math.inf)
-                if latched:
-                    control = ControlRequest.REARM
-                    s = replace(s, phase=Phase.SAFE, engage_when_clear=True, rearm_sent_s=now)
-                else:
-                    s = _engage(s, now, events)
-                    control = ControlRequest.ENGAGE
-            elif s.engage_when_clear and not latched:
-                s = _engage(s, now, events)
-                control = ControlRequest.ENGAGE
-            elif s.engage_when_clear and now - s.rearm_sent_s >= cfg.engage_timeout_s:
-                s = replace(s, engage_when_clear=False)  # the re-arm did not take
-            elif (phase is Phase.SAFE and not s.engage_when_clear
-                  and now - healthy_since >= cfg.recover_hold_s - 1e-12
-                  and now >= s.next_attempt_s):
-                if s.attempts >= cfg.rearm_attempts:
-                    events.append(Event(EventKind.REARM_EXHAUSTED,
-                                        f"{s.attempts} attempts; SIGUSR1 re-arms"))
-                    s = replace(s, phase=Phase.LATCHED)
-                else:
-                    n = s.attempts + 1
-                    wait = cfg.recover_hold_s * cfg.rearm_backoff ** n
-                    s = replace(s, attempts=n, next_attempt_s=now + wait)
-                    if latched:
-                        events.append(Event(EventKind.REARM_SENT,
-                                            f"attempt {n} of {cfg.rearm_attempts}"))
-                        control = ControlRequest.REARM
-                        s = replace(s, engage_when_clear=True, rearm_sent_s=now)
-                    else:
-                        s = _engage(s, now, events)
-                        control = ControlRequest.ENGAGE
-        if s.phase is Phase.ENGAGING:
-            blend = True
-
-    if s.phase in (Phase.SAFE, Phase.LATCHED) and not s.rendering:
+    if phase is Phase.STOPPING:
+        return _fade_out(cfg, s, control, blend, fault, events)
+    if (phase is Phase.SAFE or phase is Phase.LATCHED) and not s.rendering:
         s = replace(s, rendering=True)
-    if s.phase is Phase.STOPPING:
-        if s.stop_law is Law.FEEL and fault is not None:
-            events.append(Event(EventKind.STOP_ON_SAFE_LAW, fault.text))
-            s = replace(s, stop_law=Law.SAFE)
-            blend = True
-        step = cfg.period_s / cfg.fade_out_s if cfg.fade_out_s > 0 else 1.0
-        gain = max(0.0, s.gain - step)
-        s = replace(s, gain=gain)
-        if gain <= 0.0:
-            events.append(Event(EventKind.DISENGAGED))
-            s = replace(s, phase=Phase.STOPPED)
-            return s, Decision(s.stop_law, 0.0, _wire(s.stop_law, s.mode),
-                               ControlRequest.DISENGAGE, blend, tuple(events))
-        return s, Decision(s.stop_law, gain, _wire(s.stop_law, s.mode), control, blend,
+    return s, _decide(s, control, blend, before, events)
+
+
+_ENGAGED = (Phase.ENGAGING, Phase.RUNNING)
+_SAFE_LAW = (Phase.SAFE, Phase.LATCHED)
+
+
+def _stop_request(s: AxisSupervision, fault: Event | None, events: list[Event]) -> _Step:
+    """A stop from any phase but STOPPING/STOPPED: fade out the force actually rendered
+    (the feel law, or the safe law if SAFE/LATCHED or the data is bad now); STOPPED at
+    once (DISENGAGE) if nothing is rendered yet."""
+    events.append(Event(EventKind.STOP_REQUESTED))
+    if s.phase is Phase.WAITING or (s.phase is Phase.ENGAGING and not s.rendering):
+        # nothing is rendered yet: disengage at once (in case the loader engaged unseen)
+        events.append(Event(EventKind.DISENGAGED))
+        return (replace(s, phase=Phase.STOPPED, gain=0.0, stop_law=Law.NONE),
+                ControlRequest.DISENGAGE, False)
+    if s.phase in _ENGAGED and fault is None:
+        return replace(s, phase=Phase.STOPPING, stop_law=Law.FEEL), None, False
+    engaged = s.phase in _ENGAGED
+    if engaged:
+        events.append(fault)  # type: ignore[arg-type]  # (fault is set: see above)
+    # from the safe law, or a fault switching to it: the safe law at full gain
+    return replace(s, phase=Phase.STOPPING, stop_law=Law.SAFE, gain=1.0), None, engaged
+
+
+def _mode_request(s: AxisSupervision, inp: Inputs, events: list[Event]) -> _Step:
+    """A bumpless mode switch (an engaged axis sends the new law at once, blended)."""
+    assert inp.mode is not None
+    events.append(Event(EventKind.MODE_SWITCH,
+                        f"{s.mode.name.lower()} -> {inp.mode.name.lower()} (bumpless)"))
+    s = replace(s, mode=inp.mode, mode_since_s=inp.now_s)
+    if s.phase in _ENGAGED:
+        return s, ControlRequest.NONE, True
+    return s, None, False
+
+
+def _waiting(cfg: SupervisionConfig, s: AxisSupervision, inp: Inputs, fault: Event | None,
+             events: list[Event]) -> _Step:
+    """WAITING: engage on the first fresh, healthy state; a latched loader waits for the
+    operator (or is re-armed at once with ``rearm_at_startup``)."""
+    if not _data_ok(inp):
+        return s, None, False
+    now = inp.now_s
+    if not _latched(inp):
+        return _engage(s, now, events), ControlRequest.ENGAGE, True
+    if inp.rearm:
+        events.append(Event(EventKind.OPERATOR_REARM))
+        return (replace(s, phase=Phase.SAFE, gain=1.0, engage_when_clear=True,
+                        rearm_sent_s=now), ControlRequest.REARM, True)
+    if cfg.rearm_at_startup and cfg.rearm_attempts > 0:
+        return _to_safe(s, Event(EventKind.LOADER_LATCHED, "at start-up"), events), None, True
+    events.append(Event(EventKind.REARM_NEEDED, "SIGUSR1 re-arms"))
+    return replace(s, phase=Phase.LATCHED, gain=1.0), None, True
+
+
+def _engaging(cfg: SupervisionConfig, s: AxisSupervision, inp: Inputs, fault: Event | None,
+              events: list[Event]) -> _Step:
+    """ENGAGING: RUNNING once the loader confirms; ENGAGE re-sent every
+    ``engage_retry_s``; a fault or no confirmation within ``engage_timeout_s``: SAFE."""
+    now, lv = inp.now_s, inp.loader
+    if fault is not None:
+        return _to_safe(s, fault, events), None, True
+    if lv is not None and lv.engaged and lv.mode is s.mode:
+        # the take-over runs from here (the loop removes its offset at the transition
+        # rate once the loader confirms): the axis runs the feel law at full gain
+        events.append(Event(EventKind.ENGAGE_CONFIRMED))
+        events.append(Event(EventKind.RUNNING))
+        return (replace(s, confirmed=True, gain=1.0, phase=Phase.RUNNING, running_since_s=now,
+                        rendering=True), None, False)
+    if now - s.engage_start_s >= cfg.engage_timeout_s - 1e-12:
+        timeout = Event(EventKind.ENGAGE_TIMEOUT, f"{cfg.engage_timeout_s:g} s")
+        return _to_safe(s, timeout, events), None, True
+    if now - s.engage_sent_s >= cfg.engage_retry_s - 1e-12:
+        return replace(s, engage_sent_s=now), ControlRequest.ENGAGE, False
+    return s, None, False
+
+
+def _running(cfg: SupervisionConfig, s: AxisSupervision, inp: Inputs, fault: Event | None,
+             events: list[Event]) -> _Step:
+    """RUNNING: SAFE on a fault, a loader out of engaged or in another mode (beyond
+    ``mode_confirm_s`` of a switch); the attempts forgiven after ``attempts_reset_s``."""
+    lv = inp.loader
+    if fault is None and lv is not None:
+        if not lv.engaged:
+            fault = Event(EventKind.LOADER_DISENGAGED)
+        elif lv.mode is not s.mode and inp.now_s - s.mode_since_s > cfg.mode_confirm_s:
+            fault = Event(EventKind.MODE_MISMATCH, lv.mode.name.lower())
+    if fault is not None:
+        return _to_safe(s, fault, events), None, True
+    if (s.attempts and s.running_since_s is not None
+            and inp.now_s - s.running_since_s >= cfg.attempts_reset_s):
+        return replace(s, attempts=0), None, False
+    return s, None, False
+
+
+def _recovering(cfg: SupervisionConfig, s: AxisSupervision, inp: Inputs, fault: Event | None,
+                events: list[Event]) -> _Step:
+    """SAFE and LATCHED: the hold of healthy state, an operator re-arm, the engage after
+    a re-arm took, then (SAFE only) the automatic attempts of :func:`_attempt`."""
+    if not _data_ok(inp):
+        return replace(s, healthy_since_s=None), None, False
+    now, latched = inp.now_s, _latched(inp)
+    healthy_since = s.healthy_since_s if s.healthy_since_s is not None else now
+    s = replace(s, healthy_since_s=healthy_since)
+    if inp.rearm:
+        events.append(Event(EventKind.OPERATOR_REARM))
+        s = replace(s, attempts=0, next_attempt_s=-math.inf)
+        if latched:
+            return (replace(s, phase=Phase.SAFE, engage_when_clear=True, rearm_sent_s=now),
+                    ControlRequest.REARM, False)
+        return _engage(s, now, events), ControlRequest.ENGAGE, True
+    if s.engage_when_clear and not latched:
+        return _engage(s, now, events), ControlRequest.ENGAGE, True
+    if s.engage_when_clear and now - s.rearm_sent_s >= cfg.engage_timeout_s:
+        return replace(s, engage_when_clear=False), None, False  # the re-arm did not take
+    if (s.phase is Phase.SAFE and not s.engage_when_clear
+            and now - healthy_since >= cfg.recover_hold_s - 1e-12
+            and now >= s.next_attempt_s):
+        return _attempt(cfg, s, now, latched, events)
+    return s, None, False
+
+
+def _attempt(cfg: SupervisionConfig, s: AxisSupervision, now: float, latched: bool,
+             events: list[Event]) -> _Step:
+    """An automatic recovery attempt (REARM of a latched loader, ENGAGE of a passive
+    one), the next one ``rearm_backoff`` times later; LATCHED once they are used up."""
+    if s.attempts >= cfg.rearm_attempts:
+        events.append(Event(EventKind.REARM_EXHAUSTED,
+                            f"{s.attempts} attempts; SIGUSR1 re-arms"))
+        return replace(s, phase=Phase.LATCHED), None, False
+    n = s.attempts + 1
+    wait = cfg.recover_hold_s * cfg.rearm_backoff ** n
+    s = replace(s, attempts=n, next_attempt_s=now + wait)
+    if latched:
+        events.append(Event(EventKind.REARM_SENT, f"attempt {n} of {cfg.rearm_attempts}"))
+        return (replace(s, engage_when_clear=True, rearm_sent_s=now), ControlRequest.REARM,
+                False)
+    return _engage(s, now, events), ControlRequest.ENGAGE, True
+
+
+def _idle(cfg: SupervisionConfig, s: AxisSupervision, inp: Inputs, fault: Event | None,
+          events: list[Event]) -> _Step:
+    """STOPPING and STOPPED: no phase step (a stop's fade is :func:`_fade_out`)."""
+    return s, None, False
+
+
+_STEPS: dict[Phase, _Rule] = {
+    Phase.WAITING: _waiting, Phase.ENGAGING: _engaging, Phase.RUNNING: _running,
+    Phase.SAFE: _recovering, Phase.LATCHED: _recovering,
+    Phase.STOPPING: _idle, Phase.STOPPED: _idle,
+}
+"""The step of each phase (after a stop or mode request has been applied)."""
+
+
+def _fade_out(cfg: SupervisionConfig, s: AxisSupervision, control: ControlRequest | None,
+              blend: bool, fault: Event | None,
+              events: list[Event]) -> tuple[AxisSupervision, Decision]:
+    """STOPPING: the rendered law faded out over ``fade_out_s`` (switched to the safe
+    law if the data goes bad), then DISENGAGE."""
+    if s.stop_law is Law.FEEL and fault is not None:
+        events.append(Event(EventKind.STOP_ON_SAFE_LAW, fault.text))
+        s = replace(s, stop_law=Law.SAFE)
+        blend = True
+    fade = cfg.period_s / cfg.fade_out_s if cfg.fade_out_s > 0 else 1.0
+    gain = max(0.0, s.gain - fade)
+    s = replace(s, gain=gain)
+    wire = _wire(s.stop_law, s.mode)
+    if gain <= 0.0:
+        events.append(Event(EventKind.DISENGAGED))
+        s = replace(s, phase=Phase.STOPPED)
+        return s, Decision(s.stop_law, 0.0, wire, ControlRequest.DISENGAGE, blend,
                            tuple(events))
+    return s, Decision(s.stop_law, gain, wire, control, blend, tuple(events))
 
+
+def _decide(s: AxisSupervision, control: ControlRequest | None, blend: bool, before: Phase,
+            events: list[Event]) -> Decision:
+    """The decision outside STOPPING: the phase's law, the request, the events."""
     phase = s.phase
-    law = Law.FEEL if phase is Phase.RUNNING or phase is Phase.ENGAGING else _PHASE_LAW[phase]
-    if law is Law.SAFE and before.phase not in (Phase.SAFE, Phase.LATCHED):
-        control = ControlRequest.NONE if control is None else control  # loader to gradient mode
-    gain = s.gain if law is Law.FEEL else (1.0 if law is Law.SAFE else 0.0)
-    if not events and control is None and not blend:
-        return s, _quiet(law, gain, _wire(law, s.mode))
-    return s, Decision(law, gain, _wire(law, s.mode), control, blend, tuple(events))
+    if phase is Phase.RUNNING or phase is Phase.ENGAGING:
+        law, gain, mode = Law.FEEL, s.gain, s.mode
+    elif phase is Phase.SAFE or phase is Phase.LATCHED:
+        law, gain, mode = Law.SAFE, 1.0, CommandMode.GRADIENT
+        if before is not Phase.SAFE and before is not Phase.LATCHED and control is None:
+            control = ControlRequest.NONE  # the loader to gradient mode
+    else:
+        law, gain, mode = Law.NONE, 0.0, s.mode
+    if events or control is not None or blend:
+        return Decision(law, gain, mode, control, blend, tuple(events))
+    quiet = _QUIET[law].get((gain, mode))
+    return quiet if quiet is not None else Decision(law, gain, mode)
 
 
-_PHASE_LAW = {Phase.WAITING: Law.NONE, Phase.STOPPED: Law.NONE, Phase.ENGAGING: Law.FEEL,
-              Phase.RUNNING: Law.FEEL, Phase.SAFE: Law.SAFE, Phase.LATCHED: Law.SAFE,
-              Phase.STOPPING: Law.NONE}
-"""The law of a phase outside STOPPING (which renders its ``stop_law``)."""
+_QUIET: Mapping[Law, Mapping[tuple[float, CommandMode], Decision]] = MappingProxyType({
+    law: MappingProxyType({(gain, mode): Decision(law, gain, mode)
+                           for gain in (0.0, 1.0) for mode in CommandMode})
+    for law in Law})
+"""The decisions of a frame with nothing to send or say, made once (read-only): one
+shared, frozen object per law, gain (0 or 1: outside a stop's fade the gain is one of
+them) and wire mode, so a steady frame allocates none."""
 
-
-@functools.lru_cache(maxsize=256)
-def _quiet(law: Law, gain: float, mode: CommandMode) -> Decision:
-    """The decision of a frame with nothing to send or say (one shared, frozen object
-    per law, gain and mode: a steady frame allocates none)."""
-    return Decision(law, gain, mode)
+_QUIET_FEEL = _QUIET[Law.FEEL]
+"""(The steady frame's: looked up by gain and mode only.)"""
 
 
 __all__ = [

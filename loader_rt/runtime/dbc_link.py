@@ -7,8 +7,9 @@ stamp, where it has one) are dropped as stale, and only the newest usable state 
 each axis is kept (the rest of a backlog is counted as superseded). A frame on an
 id only this node transmits is a second sender. A state id's P01 receive cycle is
 its state period: ``no_new_data`` only after a whole state period without a frame.
-``e2e_failure_limit`` consecutive failures, or as many breaks of the alive-counter
-sequence within :data:`SEQUENCE_WINDOW_S`, make the integrity verdict bad.
+``state_e2e_failure_limit`` consecutive failures, or ``sequence_break_limit`` breaks of
+the alive-counter sequence within :data:`SEQUENCE_WINDOW_S`, make the integrity verdict
+bad (both in ``[supervision]``).
 
 **Send** (the rate plan, :class:`loader_rt.rates.RatePlan`): ``FeelConfig`` and
 ``FeelTiming`` at their decimated cycle; ``GradientCmd`` when its encoding changes,
@@ -46,7 +47,7 @@ from loader_rt.runtime.events import LoopEventKind
 from loader_rt.runtime.link import AxisCommand, AxisReception, HostStatus, LinkNote
 
 SEQUENCE_WINDOW_S = 1.0
-"""``e2e_failure_limit`` breaks of a state id's alive-counter sequence within this
+"""``sequence_break_limit`` breaks of a state id's alive-counter sequence within this
 window make its E2E verdict bad, even with good frames in between (a genuine loader
 loses a frame now and then; a replay or a second sender breaks the sequence every
 frame)."""
@@ -116,8 +117,9 @@ class DbcLink:
         The configuration's rate plan on this codec's contract.
     axes
         The loaded axes.
-    max_rx, e2e_failure_limit, state_timeout_s
-        The receive budget per frame, the integrity limit, the freshness bound.
+    max_rx, failure_limit, break_limit, state_timeout_s
+        The receive budget per frame, the integrity limits (consecutive E2E failures,
+        sequence breaks within :data:`SEQUENCE_WINDOW_S`), the freshness bound.
     now, wall_clock
         The loop's clock, and the clock the bus stamps frames with (None: no stamps;
         age from arrival, sent frames stamped with ``now``).
@@ -126,12 +128,13 @@ class DbcLink:
     """
 
     def __init__(self, bus: Bus, codec: Codec, plan: RatePlan, axes: Sequence[Axis], *,
-                 max_rx: int, e2e_failure_limit: int, state_timeout_s: float,
+                 max_rx: int, failure_limit: int, break_limit: int, state_timeout_s: float,
                  now: Callable[[], float], wall_clock: Callable[[], float] | None = None,
                  sink: FrameSink | None = None) -> None:
         self.bus, self.codec, self.plan, self.sink = bus, codec, plan, sink
         self._now, self._wall_clock = now, wall_clock
-        self._max_rx, self._limit, self._timeout = max_rx, e2e_failure_limit, state_timeout_s
+        self._max_rx, self._timeout = max_rx, state_timeout_s
+        self._limit, self._break_limit = failure_limit, break_limit
         self.rx_errors: Counter[str] = Counter()
         self.rx_info: Counter[str] = Counter()
         self.tx_failures = 0
@@ -349,12 +352,12 @@ class DbcLink:
             rec.consecutive_errors += 1
             if kind == "sequence":
                 rec.breaks.append(now)
-                if len(rec.breaks) > self._limit:
+                if len(rec.breaks) > self._break_limit:
                     rec.breaks.popleft()
 
     def _settle(self, now: float, wall: float | None) -> None:
         """The newest state of each axis, unless too old to use; the integrity verdict."""
-        limit = self._limit
+        limit, break_limit = self._limit, self._break_limit
         for stream in self._streams.values():
             rec = stream.rec
             if stream.newest is not None:
@@ -366,9 +369,9 @@ class DbcLink:
                 else:
                     rec.state, rec.state_time_s = msg, now - age
             # a replayed block or a second sender passes P01 in runs between breaks of
-            # the sequence: e2e_failure_limit breaks within SEQUENCE_WINDOW_S are a fault
+            # the sequence: sequence_break_limit breaks within SEQUENCE_WINDOW_S are a fault
             br, errors = rec.breaks, rec.consecutive_errors
-            breaks = len(br) >= limit and now - br[0] <= SEQUENCE_WINDOW_S
+            breaks = len(br) >= break_limit and now - br[0] <= SEQUENCE_WINDOW_S
             rec.integrity_ok = errors < limit and not breaks
             rec.integrity_failures = len(br) if breaks else errors
 

@@ -150,7 +150,8 @@ class FeelLoop:
                 raise ValueError("FeelLoop needs a bus or a link")
             link = DbcLink(bus, self.codec, self.plan, [a.axis for a in profile.axes],
                            max_rx=profile.supervision.max_rx_frames_per_frame,
-                           e2e_failure_limit=profile.loader.e2e_failure_limit,
+                           failure_limit=cfg.state_e2e_failure_limit,
+                           break_limit=cfg.sequence_break_limit,
                            state_timeout_s=profile.state_timeout_s, now=clock.now,
                            wall_clock=wall_clock, sink=sink)
         self.link = link
@@ -284,7 +285,7 @@ class FeelLoop:
         if self.flight is not None:
             self._fly(now)
         mode, law_switch = self._take_mode_request()
-        tx_ok = link.tx_fail_frames < self.profile.loader.e2e_failure_limit
+        tx_ok = link.tx_fail_frames < self.supervision.send_failure_limit
         cfg, stopping, rearm = self.supervision, self._stopping, self._rearm_requested
         evidence, commands, compensated = self.evidence, self.commands, self.compensated
         for rt in self.axes.values():

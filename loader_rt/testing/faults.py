@@ -388,7 +388,7 @@ def _judge_replay(run: Run) -> tuple[str, bool]:
     clean = run.max_step_n(0.5, run.fault.at_s)
     during = run.max_step_n(run.fault.at_s, run.fault.at_s + 0.6)
     ok = rejected > 0 and during <= max(3 * clean, 2.0)
-    verdict, in_time = reacted(run, run.profile.loader.e2e_failure_limit + 1)
+    verdict, in_time = reacted(run, run.profile.supervision.sequence_break_limit + 1)
     return (f"{len(run.injector.sent)} frames replayed, {rejected} rejected by the feel "
             f"computer's E2E receiver and age check; {verdict}; max force step {during:.1f} N "
             f"during the replay vs {clean:.1f} N before", ok and in_time)
