@@ -89,7 +89,7 @@ class _StateFilter:
 
     def __init__(self, run: Run, pattern: Callable[[int, bytes], bytes | None]) -> None:
         assert run.loop is not None
-        self.bus, self.clock, self.pattern = run.loop.bus, run.loop.clock, pattern
+        self.bus, self.clock, self.pattern = run.loop.link.bus, run.loop.clock, pattern
         self.state_id = run.loop.codec.frame_id(LoaderState, Axis.PITCH)
         self.channel_info = "state-filter test bus"
         self.n = 0
@@ -114,7 +114,7 @@ class _FullQueue:
 
     def __init__(self, run: Run) -> None:
         assert run.loop is not None
-        self.bus, self.clock = run.loop.bus, run.loop.clock
+        self.bus, self.clock = run.loop.link.bus, run.loop.clock
         self.channel_info = "full-queue test bus"
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
@@ -129,7 +129,7 @@ class _FullQueue:
 def _run(profile: Profile, wrap: Callable[[Run], Any]) -> Run:
     def setup(run: Run) -> None:
         assert run.loop is not None
-        run.loop.bus = wrap(run)
+        run.loop.link.bus = wrap(run)  # the DBC link's bus, wrapped
 
     fault = Fault("limits", "", lambda run, t: None, lambda run: ("", True), setup=setup,
                   duration_s=AT_S + 1.0, cross_process=False)
