@@ -236,6 +236,20 @@ def test_scraped_daemon_metrics_match_its_summary_log_and_histograms(tmp_path: P
     assert {k: v for k, v in unused.items() if v} == summary["rx_info"]
     assert set(unused) >= {"syncing", "superseded"}
     assert value(final, "loader_rt_events_dropped_total", **inst) == summary["events_dropped"]
+    _check_axes(final, summary, inst)
+    assert summary["supervision"]["pitch"]["foreign"] == 1  # the injection was seen
+    assert value(final, "loader_rt_run_info", **inst, profile=profile.name, clock="real",
+                 mode=summary["mode"]) == 1.0
+
+    _check_histograms(final, summary, daemon.scheduler.stats, inst)  # type: ignore[union-attr]
+    _check_bus_and_log(final, log, profile, inst)
+    # the port is released when the run ends
+    with pytest.raises(urllib.error.URLError):
+        urllib.request.urlopen(url(), timeout=2.0)
+
+
+def _check_axes(final: Any, summary: dict[str, Any], inst: dict[str, str]) -> None:
+    """Per axis: the supervision counters and the phase state set match the summary."""
     for ax, sup in summary["supervision"].items():
         lab = {**inst, "axis": ax}
         assert value(final, "loader_rt_axis_foreign_frames_total", **lab) == sup["foreign"]
@@ -245,12 +259,11 @@ def test_scraped_daemon_metrics_match_its_summary_log_and_histograms(tmp_path: P
         for p in Phase:
             assert value(final, "loader_rt_axis_phase", **lab, loader_rt_axis_phase=p.value) \
                 == float(p.value == summary["axes"][ax]["phase"])
-    assert summary["supervision"]["pitch"]["foreign"] == 1  # the injection was seen
-    assert value(final, "loader_rt_run_info", **inst, profile=profile.name, clock="real",
-                 mode=summary["mode"]) == 1.0
 
+
+def _check_histograms(final: Any, summary: dict[str, Any], stats: Any,
+                      inst: dict[str, str]) -> None:
     # the histograms: the HDR histograms of the run, bucket by bucket through hdrh
-    stats = daemon.scheduler.stats  # type: ignore[union-attr]
     for name, hist in (("loader_rt_frame_wake_latency_seconds", stats.wake_latency),
                        ("loader_rt_frame_compute_seconds", stats.compute)):
         assert value(final, f"{name}_count", **inst) == summary["frames"] == hist.count
@@ -265,6 +278,9 @@ def test_scraped_daemon_metrics_match_its_summary_log_and_histograms(tmp_path: P
     w = summary["wake_latency_us"]["p50"] * 1e-6  # the median is inside the bucket range
     assert any(le >= w for le in BUCKETS_S)
 
+
+
+def _check_bus_and_log(final: Any, log: Path, profile: Any, inst: dict[str, str]) -> None:
     # bus load and log health: the log holds the same frames the tally counted
     frames = list(read_log(log))
     by = Counter(("rx" if m.is_rx else "tx", m.dlc) for m in frames)
@@ -283,9 +299,6 @@ def test_scraped_daemon_metrics_match_its_summary_log_and_histograms(tmp_path: P
     assert value(final, "loader_rt_log_failed", **inst) == 0.0
     assert value(final, "loader_rt_log_frames_written_total", **inst) == len(frames)
     assert value(final, "process_cpu_seconds_total", **inst) > 0  # labelled like the rest
-    # the port is released when the run ends
-    with pytest.raises(urllib.error.URLError):
-        urllib.request.urlopen(url(), timeout=2.0)
 
 
 def test_position_is_nan_and_phase_waiting_before_the_first_state() -> None:

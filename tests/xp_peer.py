@@ -63,24 +63,22 @@ def cstring(raw: bytes) -> str:
     return raw.split(b"\0", 1)[0].decode("ascii", "replace")
 
 
-def main() -> None:
-    host, port, alt_ft, kts, dt_s, duration_s, log_path = sys.argv[1:8]
-    dt = float(dt_s)
-    family = socket.AF_INET6 if ":" in host else socket.AF_INET
-    sock = socket.socket(family, socket.SOCK_DGRAM)
-    sock.bind((host, int(port)))
-    sock.setblocking(False)
-    received: list[str] = []
-    drefs: dict[str, float] = {}
-    overridden: set[str] = set()
-    subs: dict[tuple, dict[int, tuple[str, int]]] = {}  # sender -> index -> (name, freq)
-    last_sent: dict[tuple, float] = {}
+class Peer:
+    """What the emulated X-Plane received, its datarefs and subscriptions, on one socket."""
 
-    def handle(data: bytes, addr: tuple) -> None:
-        received.append(data.hex())
+    def __init__(self, sock: socket.socket, log_path: str) -> None:
+        self.sock, self.log_path = sock, log_path
+        self.received: list[str] = []
+        self.drefs: dict[str, float] = {}
+        self.overridden: set[str] = set()
+        self.subs: dict[tuple, dict[int, tuple[str, int]]] = {}  # sender -> index -> (name, freq)
+        self.last_sent: dict[tuple, float] = {}
+
+    def handle(self, data: bytes, addr: tuple) -> None:
+        self.received.append(data.hex())
         if data[:5] == b"RREF\0" and len(data) == 413:
             freq, index = struct.unpack_from("<ii", data, 5)
-            table = subs.setdefault(addr, {})
+            table = self.subs.setdefault(addr, {})
             if freq > 0:
                 table[index] = (cstring(data[13:]), freq)
             else:
@@ -88,63 +86,85 @@ def main() -> None:
         elif data[:5] == b"DREF\0" and len(data) == 509:
             (value,) = struct.unpack_from("<f", data, 5)
             name = cstring(data[9:])
-            drefs[name] = value
+            self.drefs[name] = value
             if name.startswith("sim/operation/override/") and value:
-                overridden.add(name)
+                self.overridden.add(name)
 
-    def drain() -> None:
+    def drain(self) -> None:
         while True:
             try:
-                handle(*sock.recvfrom(2048))
+                self.handle(*self.sock.recvfrom(2048))
             except BlockingIOError:
                 return
 
-    def stop(signum, frame):
-        drain()  # what arrived before the signal is part of the record
-        with open(log_path + ".tmp", "w") as f:
-            json.dump({"received": received, "drefs": drefs, "overridden": sorted(overridden)},
-                      f)
-        os.replace(log_path + ".tmp", log_path)
+    def stop(self, signum: object = None, frame: object = None) -> None:
+        self.drain()  # what arrived before the signal is part of the record
+        with open(self.log_path + ".tmp", "w") as f:
+            json.dump({"received": self.received, "drefs": self.drefs,
+                       "overridden": sorted(self.overridden)}, f)
+        os.replace(self.log_path + ".tmp", self.log_path)
         os._exit(0)
 
-    signal.signal(signal.SIGTERM, stop)
+    def apply(self, fdm: jsbsim.FGFDMExec) -> None:
+        """The controls the client overrides, into the flight model."""
+        drefs = self.drefs
+        for override, ratio, node, sign in AXES.values():
+            fdm[node] = sign * drefs.get(ratio, 0.0) if drefs.get(override) else 0.0
+        if "sim/cockpit2/controls/elevator_trim" in drefs:
+            fdm["fcs/pitch-trim-cmd-norm"] = -drefs["sim/cockpit2/controls/elevator_trim"]
+
+    def publish(self, fdm: jsbsim.FGFDMExec, now: float) -> None:
+        """An RREF answer to every subscriber that is due."""
+        for addr, table in self.subs.items():
+            if not table:
+                continue
+            freq = max(f for _, f in table.values())
+            if now - self.last_sent.get(addr, 0.0) < 1.0 / freq:
+                continue
+            self.last_sent[addr] = now
+            pairs = b"".join(struct.pack("<if", i, READ[name](fdm) if name in READ else 0.0)
+                             for i, (name, _) in sorted(table.items()))
+            self.sock.sendto(b"RREF," + pairs, addr)
+
+
+def trimmed_t38(alt_ft: float, kts: float, dt: float) -> jsbsim.FGFDMExec:
     jsbsim.set_logger(Quiet())
     fdm = jsbsim.FGFDMExec(None)
     fdm.load_model("T38")
-    fdm["ic/h-sl-ft"] = float(alt_ft)
-    fdm["ic/vc-kts"] = float(kts)
+    fdm["ic/h-sl-ft"] = alt_ft
+    fdm["ic/vc-kts"] = kts
     fdm["ic/gamma-deg"] = 0.0
     fdm.set_dt(dt)
     fdm.run_ic()
     fdm["propulsion/set-running"] = -1
     fdm["gear/gear-cmd-norm"] = 0.0
     fdm.do_trim(1)
+    return fdm
+
+
+def main() -> None:
+    host, port, alt_ft, kts, dt_s, duration_s, log_path = sys.argv[1:8]
+    dt = float(dt_s)
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    sock = socket.socket(family, socket.SOCK_DGRAM)
+    sock.bind((host, int(port)))
+    sock.setblocking(False)
+    peer = Peer(sock, log_path)
+    signal.signal(signal.SIGTERM, peer.stop)
+    fdm = trimmed_t38(float(alt_ft), float(kts), dt)
     print("ready", flush=True)  # trimmed and listening: the test starts its daemon now
     t0 = time.monotonic()
     k = 0
     while k * dt < float(duration_s):
-        drain()
-        for override, ratio, node, sign in AXES.values():
-            fdm[node] = sign * drefs.get(ratio, 0.0) if drefs.get(override) else 0.0
-        if "sim/cockpit2/controls/elevator_trim" in drefs:
-            fdm["fcs/pitch-trim-cmd-norm"] = -drefs["sim/cockpit2/controls/elevator_trim"]
+        peer.drain()
+        peer.apply(fdm)
         fdm.run()
         k += 1
-        now = time.monotonic()
-        for addr, table in subs.items():
-            if not table:
-                continue
-            freq = max(f for _, f in table.values())
-            if now - last_sent.get(addr, 0.0) < 1.0 / freq:
-                continue
-            last_sent[addr] = now
-            pairs = b"".join(struct.pack("<if", i, READ[name](fdm) if name in READ else 0.0)
-                             for i, (name, _) in sorted(table.items()))
-            sock.sendto(b"RREF," + pairs, addr)
+        peer.publish(fdm, time.monotonic())
         delay = t0 + k * dt - time.monotonic()
         if delay > 0:
             time.sleep(delay)
-    stop(None, None)
+    peer.stop()
 
 
 if __name__ == "__main__":

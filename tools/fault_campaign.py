@@ -462,6 +462,74 @@ class Seen:
                      and (s.msg.watchdog_latched or s.msg.fault)), None)
 
 
+class _Judge:
+    """The daemon's latest commands of axis P, and each loader state judged against them."""
+
+    def __init__(self, ctx: Ctx, seen: Seen) -> None:
+        self.ctx, self.seen = ctx, seen
+        self.params = PlantParams.from_config(ctx.profile.axis(P), ctx.profile.loader)
+        self.guard_s = ctx.profile.loader.fade_in_s + 2 * ctx.period_s
+        self.last_f: deque[float] = deque(maxlen=3)
+        self.last_g: deque[tuple[float, float, float]] = deque(maxlen=3)
+        self.centre = 0.0
+        self.guard_until = -math.inf
+        self.prev: LoaderState | None = None
+
+    def message(self, msg: Any, t: float) -> None:
+        seen = self.seen
+        if isinstance(msg, ForceCommand):
+            seen.forces.append((t, msg.force_n))
+            self.last_f.append(msg.force_n)
+        elif isinstance(msg, GradientCommand):
+            g = (msg.gradient_n_per_m, msg.damping_n_s_per_m, msg.offset_force_n)
+            seen.gradients.append((t, g))
+            self.last_g.append(g)
+        elif isinstance(msg, CentreCommand):
+            self.centre = msg.centre_m
+        elif isinstance(msg, ControlCommand):
+            seen.controls.append((t, msg))
+        elif isinstance(msg, LoaderState):
+            self.state(msg, t)
+
+    @staticmethod
+    def _active(msg: LoaderState | None) -> bool:
+        return msg is not None and msg.engaged and not msg.watchdog_latched and not msg.fault
+
+    def state(self, msg: LoaderState, t: float) -> None:
+        active, prev = self._active(msg), self.prev
+        if active and (not self._active(prev) or (prev is not None and prev.mode is not msg.mode)):
+            self.guard_until = t + self.guard_s  # the loader fades to the new law
+        self.prev = msg
+        explained: bool | None = None
+        residual = 0.0
+        if active and t >= self.guard_until:
+            preds = self._predictions(msg)
+            if preds:
+                residual = min(abs(msg.force_n - p) for p in preds)
+                explained = residual <= EXPLAIN_TOLERANCE_N
+        if self.ctx.t_engaged <= t <= self.ctx.t_exit:
+            self.seen.states.append(State(t, msg, explained, residual))
+
+    def _predictions(self, msg: LoaderState) -> list[float]:
+        params = self.params
+        if msg.mode is CommandMode.LEGACY:
+            preds = list(self.last_f)
+        else:
+            preds = [Law.gradient(k, b, self.centre, f).value_n(
+                msg.position_m, msg.velocity_m_per_s, params.dead_band_m)
+                for k, b, f in self.last_g]
+        return [max(-params.force_limit_n, min(params.force_limit_n, p)) for p in preds]
+
+
+def _timing(seen: Seen, msg: FeelTiming, t: float) -> None:
+    if seen.timing:  # sent modulo 65536
+        last = seen.timing[-1][1]
+        index = last + (msg.frame_counter - last) % 65536
+    else:
+        index = msg.frame_counter
+    seen.timing.append((t, index, msg.wake_latency_us * 1e-6))
+
+
 def observe(ctx: Ctx) -> Seen:
     """Split the recording into injected and genuine frames, decode the genuine ones,
     and judge each loader sample against the daemon's latest commands."""
@@ -470,14 +538,7 @@ def observe(ctx: Ctx) -> Seen:
         pending.setdefault((arb_id, data), deque()).append(t)
     codec = Codec()
     seen = Seen()
-    axis_cfg = ctx.profile.axis(P)
-    params = PlantParams.from_config(axis_cfg, ctx.profile.loader)
-    guard_s = ctx.profile.loader.fade_in_s + 2 * ctx.period_s
-    last_f: deque[float] = deque(maxlen=3)
-    last_g: deque[tuple[float, float, float]] = deque(maxlen=3)
-    centre = 0.0
-    guard_until = -math.inf
-    prev: LoaderState | None = None
+    judge = _Judge(ctx, seen)
     for fr in ctx.recorder.since(0):
         times = pending.get((fr.arb_id, fr.data))
         if times and times[0] <= fr.arrival_s + 1e-3:
@@ -492,50 +553,10 @@ def observe(ctx: Ctx) -> Seen:
         except FrameError:
             seen.rejected += 1
             continue
-        t = fr.arrival_s
         if isinstance(msg, FeelTiming):
-            if seen.timing:  # sent modulo 65536
-                last = seen.timing[-1][1]
-                index = last + (msg.frame_counter - last) % 65536
-            else:
-                index = msg.frame_counter
-            seen.timing.append((t, index, msg.wake_latency_us * 1e-6))
-            continue
-        if getattr(msg, "axis", None) is not P:
-            continue
-        if isinstance(msg, ForceCommand):
-            seen.forces.append((t, msg.force_n))
-            last_f.append(msg.force_n)
-        elif isinstance(msg, GradientCommand):
-            g = (msg.gradient_n_per_m, msg.damping_n_s_per_m, msg.offset_force_n)
-            seen.gradients.append((t, g))
-            last_g.append(g)
-        elif isinstance(msg, CentreCommand):
-            centre = msg.centre_m
-        elif isinstance(msg, ControlCommand):
-            seen.controls.append((t, msg))
-        elif isinstance(msg, LoaderState):
-            active = msg.engaged and not msg.watchdog_latched and not msg.fault
-            was = prev is not None and prev.engaged and not prev.watchdog_latched \
-                and not prev.fault
-            if active and (not was or (prev is not None and prev.mode is not msg.mode)):
-                guard_until = t + guard_s  # the loader fades to the new law
-            prev = msg
-            explained: bool | None = None
-            residual = 0.0
-            if active and t >= guard_until:
-                if msg.mode is CommandMode.LEGACY:
-                    preds = list(last_f)
-                else:
-                    preds = [Law.gradient(k, b, centre, f).value_n(
-                        msg.position_m, msg.velocity_m_per_s, params.dead_band_m)
-                        for k, b, f in last_g]
-                preds = [max(-params.force_limit_n, min(params.force_limit_n, p)) for p in preds]
-                if preds:
-                    residual = min(abs(msg.force_n - p) for p in preds)
-                    explained = residual <= EXPLAIN_TOLERANCE_N
-            if ctx.t_engaged <= t <= ctx.t_exit:
-                seen.states.append(State(t, msg, explained, residual))
+            _timing(seen, msg, fr.arrival_s)
+        elif getattr(msg, "axis", None) is P:
+            judge.message(msg, fr.arrival_s)
     seen.counter_jumps = codec.counter_jumps
     return seen
 
@@ -920,6 +941,36 @@ def _loader_engaged(recorder: Recorder, start: list[int]) -> float | None:
     return None
 
 
+def _sensor_args(fault: Fault) -> list[str]:
+    """``--sensor-fault`` for the plant, its instant moved by the plant's head start."""
+    if not fault.sensor:
+        return []
+    kind, _, at = fault.sensor.partition("@")
+    return ["--sensor-fault", f"{kind}@{float(at) + SENSOR_FAULT_DELAY_S:g}"]
+
+
+def _json_summary(fault: Fault, rc: int | None, out: str, err: str) -> dict[str, Any]:
+    try:
+        summary: dict[str, Any] = json.loads(out)
+    except json.JSONDecodeError:
+        raise CampaignError(f"{fault.name}: the daemon printed no JSON summary "
+                            f"(exit {rc}): {err.strip()[-300:]}") from None
+    return summary
+
+
+def _stop_plant(fault: Fault, plant: subprocess.Popen[str], inj: TimedInjector) -> str:
+    """Let the loader answer the last frames, stop it; the last line it said."""
+    with contextlib.suppress(ProcessLookupError):
+        plant.send_signal(signal.SIGCONT)
+    inj.idle_until(time.monotonic() + 0.3)  # the loader's answer to the last frames
+    plant.send_signal(signal.SIGTERM)
+    try:
+        _, plant_err = plant.communicate(timeout=10)
+    except subprocess.TimeoutExpired:
+        raise CampaignError(f"{fault.name}: the plant did not stop on SIGTERM") from None
+    return plant_err.strip().splitlines()[-1] if plant_err.strip() else ""
+
+
 def run_fault(fault: Fault, args: argparse.Namespace) -> dict[str, Any]:
     """One fault across processes; its table row."""
     cross = CROSS[fault.name]
@@ -940,14 +991,10 @@ def run_fault(fault: Fault, args: argparse.Namespace) -> dict[str, Any]:
         recorder: Recorder | None = None
         inj: TimedInjector | None = None
         try:
-            sensor: list[str] = []
-            if fault.sensor:
-                kind, _, at = fault.sensor.partition("@")
-                sensor = ["--sensor-fault", f"{kind}@{float(at) + SENSOR_FAULT_DELAY_S:g}"]
             plant = subprocess.Popen(
                 [sys.executable, "-m", "loader_rt", "plant", *bus_args, *source, "--input",
-                 fault.pilot, *sensor], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                text=True, start_new_session=True)
+                 fault.pilot, *_sensor_args(fault)], stdout=subprocess.DEVNULL,
+                stderr=subprocess.PIPE, text=True, start_new_session=True)
             t_plant = time.monotonic()
             procs.append(plant)
             recorder = Recorder(url)
@@ -983,20 +1030,8 @@ def run_fault(fault: Fault, args: argparse.Namespace) -> dict[str, Any]:
             out, err = _communicate(daemon, inj, duration + profile.fade_out_s + 15.0)
             ctx.t_exit = time.monotonic()
             ctx.daemon_rc = daemon.returncode
-            try:
-                ctx.summary = json.loads(out)
-            except json.JSONDecodeError:
-                raise CampaignError(f"{fault.name}: the daemon printed no JSON summary "
-                                    f"(exit {daemon.returncode}): {err.strip()[-300:]}") from None
-            with contextlib.suppress(ProcessLookupError):
-                plant.send_signal(signal.SIGCONT)
-            inj.idle_until(time.monotonic() + 0.3)  # the loader's answer to the last frames
-            plant.send_signal(signal.SIGTERM)
-            try:
-                _, plant_err = plant.communicate(timeout=10)
-            except subprocess.TimeoutExpired:
-                raise CampaignError(f"{fault.name}: the plant did not stop on SIGTERM") from None
-            ctx.plant_line = plant_err.strip().splitlines()[-1] if plant_err.strip() else ""
+            ctx.summary = _json_summary(fault, daemon.returncode, out, err)
+            ctx.plant_line = _stop_plant(fault, plant, inj)
             recorder.close()
             seen = observe(ctx)
             verdict = Verdict(ctx, seen, FrameClock(ctx, seen))

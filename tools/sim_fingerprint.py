@@ -103,26 +103,9 @@ def differences(a: Any, b: Any, path: str = "", rtol: float = 0.0) -> list[str]:
     """What differs between two fingerprints beyond ``rtol`` (empty: within it; with
     ``rtol = 0``: bit for bit the same)."""
     if isinstance(a, dict) and isinstance(b, dict):
-        out: list[str] = []
-        for key in sorted(set(a) | set(b), key=str):
-            if key not in a or key not in b:
-                out.append(f"{path}.{key}: only on one side")
-            else:
-                out += differences(a[key], b[key], f"{path}.{key}", rtol)
-        return out
+        return _dict_differences(a, b, path, rtol)
     if isinstance(a, np.ndarray) and isinstance(b, np.ndarray):
-        if a.shape != b.shape:
-            return [f"{path}: shape {a.shape} vs {b.shape}"]
-        if np.array_equal(a, b, equal_nan=True):
-            return []
-        rel = _relative(a, b)
-        _note(float(np.nanmax(rel)), path)
-        bad = rel > rtol
-        if not bad.any():
-            return []
-        worst = float(np.nanmax(np.abs(a - b)))
-        return [f"{path}: {int(np.sum(bad))} of {a.size} differ beyond {rtol:g}, max |diff| "
-                f"{worst:g}, max relative {float(np.nanmax(rel)):.3g}"]
+        return _array_differences(a, b, path, rtol)
     if isinstance(a, list) and isinstance(b, list):
         if len(a) != len(b):
             return [f"{path}: {len(a)} vs {len(b)} items"]
@@ -137,6 +120,31 @@ def differences(a: Any, b: Any, path: str = "", rtol: float = 0.0) -> list[str]:
                 return []
         return [f"{path}: {a!r} vs {b!r}"]
     return []
+
+
+def _dict_differences(a: dict[Any, Any], b: dict[Any, Any], path: str, rtol: float) -> list[str]:
+    out: list[str] = []
+    for key in sorted(set(a) | set(b), key=str):
+        if key not in a or key not in b:
+            out.append(f"{path}.{key}: only on one side")
+        else:
+            out += differences(a[key], b[key], f"{path}.{key}", rtol)
+    return out
+
+
+def _array_differences(a: np.ndarray, b: np.ndarray, path: str, rtol: float) -> list[str]:
+    if a.shape != b.shape:
+        return [f"{path}: shape {a.shape} vs {b.shape}"]
+    if np.array_equal(a, b, equal_nan=True):
+        return []
+    rel = _relative(a, b)
+    _note(float(np.nanmax(rel)), path)
+    bad = rel > rtol
+    if not bad.any():
+        return []
+    worst = float(np.nanmax(np.abs(a - b)))
+    return [f"{path}: {int(np.sum(bad))} of {a.size} differ beyond {rtol:g}, max |diff| "
+            f"{worst:g}, max relative {float(np.nanmax(rel)):.3g}"]
 
 
 def main() -> int:
