@@ -74,6 +74,22 @@ def stop_process(proc: subprocess.Popen[bytes] | subprocess.Popen[str]) -> None:
             proc.wait(5)
 
 
+def wait_for_frame(url: str, arb_id: int, procs: list[subprocess.Popen[str]], *,
+                   timeout_s: float = 30.0) -> None:
+    """Read the python-can-remote bus at ``url`` until a frame on ``arb_id`` passes (the
+    processes in ``procs`` must keep running meanwhile)."""
+    import can
+
+    with can.Bus(interface="remote", channel=url) as bus:
+        deadline = time.monotonic() + timeout_s
+        while True:
+            assert all(p.poll() is None for p in procs), "a process ended while waiting"
+            assert time.monotonic() < deadline, f"no frame on 0x{arb_id:x} in {timeout_s:g} s"
+            frame = bus.recv(0.2)
+            if frame is not None and frame.arbitration_id == arb_id and not frame.is_extended_id:
+                return
+
+
 @dataclass
 class RemoteServer:
     """A python-can-remote server on 127.0.0.1 (virtual bus behind it)."""

@@ -16,11 +16,12 @@ from pathlib import Path
 
 import can
 import pytest
-from conftest import RemoteServer, stop_process
+from conftest import RemoteServer, stop_process, wait_for_frame
 from monitor_report import one_channel
 
 from loader_rt.cli import main
 from loader_rt.codec import Contract
+from loader_rt.messages import FeelConfig
 
 MONITOR = [sys.executable, "-m", "loader_rt", "monitor"]
 
@@ -159,11 +160,16 @@ def test_live_cross_process_run_at_32_hz(
         can_remote: tuple[subprocess.Popen[bytes], str]) -> None:
     _, url = can_remote
     bus = ["-i", "remote", "-c", url, "--profile", "dms-pitch"]
-    plant = subprocess.Popen([sys.executable, "-m", "loader_rt", "plant", *bus],
-                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    # the feel computer first, then the loader: a FeelConfig (the declared rates) reaches
+    # the monitor within its 1 s cycle of the monitor's start, before a loader streaming
+    # alone could outlast the declaration grace
     daemon = subprocess.Popen([sys.executable, "-m", "loader_rt", "run", *bus, "--json"],
                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    plant: subprocess.Popen[bytes] | None = None
     try:
+        wait_for_frame(url, Contract().frame_id(FeelConfig), [daemon])
+        plant = subprocess.Popen([sys.executable, "-m", "loader_rt", "plant", *bus],
+                                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         monitor = subprocess.run(
             [*MONITOR, "-i", "remote", "-c", url, "--duration", "4", "--json",
              "--fail-on", "missed,stopped,e2e"],
@@ -172,7 +178,8 @@ def test_live_cross_process_run_at_32_hz(
         out, _ = daemon.communicate(timeout=30)
     finally:
         stop_process(daemon)
-        stop_process(plant)
+        if plant is not None:
+            stop_process(plant)
     assert monitor.returncode == 0, monitor.stderr
     report = json.loads(monitor.stdout)
     assert one_channel(report)["declared"]["frame_period_ms"] == 31.25

@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from conftest import RemoteServer, stop_process
+from conftest import RemoteServer, stop_process, wait_for_frame
 from monitor_report import one_channel
 
 from loader_rt.cli import main
@@ -121,7 +121,7 @@ def _read_until(stream: Any, needle: str) -> None:
 
 def _live(url: str, tmp_path: Path, *,
           kill_daemon: bool) -> tuple[subprocess.CompletedProcess[str], int]:
-    """Monitor a plant and a 2 s daemon run (or one SIGKILLed once engaged); the monitor
+    """Monitor a 4 s daemon run and a plant (or a daemon SIGKILLed once engaged); the monitor
     watches 4.5 s more after the daemon ended (FeelConfig's 1 s cycle x 3.5 stop cycles)."""
     bus = ["-i", "remote", "-c", url, "--profile", "dms-pitch"]
     monitor = subprocess.Popen(
@@ -131,18 +131,19 @@ def _live(url: str, tmp_path: Path, *,
     plant = daemon = None
     try:
         _read_until(monitor.stderr, "warning: no CAN frame")  # connected, reading the bus
+        # the feel computer first: the monitor has its declaration (FeelConfig, in its
+        # first frame) before the loader's first state, whatever the machine's load (a
+        # loader streaming alone for longer than the declaration grace would be judged
+        # against the DBC's 1 ms cycle)
+        daemon = subprocess.Popen(
+            [sys.executable, "-m", "loader_rt", "run", *bus, "--json",
+             *(() if kill_daemon else ("--duration", "4"))],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        wait_for_frame(url, Codec().frame_id(FeelConfig), [daemon])
         plant_err = tmp_path / "plant.err"
         with plant_err.open("w") as err_file:
             plant = subprocess.Popen([sys.executable, "-m", "loader_rt", "plant", *bus],
                                      stdout=subprocess.DEVNULL, stderr=err_file)
-        deadline = time.monotonic() + 30
-        while "loader-rt plant: dms-pitch" not in plant_err.read_text():  # on the bus
-            assert plant.poll() is None and time.monotonic() < deadline
-            time.sleep(0.02)  # polling a file, not waiting for a result
-        daemon = subprocess.Popen(
-            [sys.executable, "-m", "loader_rt", "run", *bus, "--json",
-             *(() if kill_daemon else ("--duration", "2"))],
-            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         if kill_daemon:
             deadline = time.monotonic() + 30
             while True:  # engaged: the plant reports commands

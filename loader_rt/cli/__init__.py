@@ -126,9 +126,10 @@ def main(argv: Sequence[str] | None = None, *, restore_signals: bool = True) -> 
     """
     previous: dict[signal.Signals, Any] = {}
     main_thread = threading.current_thread() is threading.main_thread()
-    if main_thread:
-        previous = {sig: signal.signal(sig, handler) for sig, handler in _START_UP.items()}
     try:
+        if main_thread:  # inside the try: a signal between two of these is a start-up stop
+            for sig, handler in _START_UP.items():
+                previous[sig] = signal.signal(sig, handler)
         return _main(argv)
     except KeyboardInterrupt as stop:  # a stop signal before the subcommand took over
         name = stop.args[0] if isinstance(stop, StartUpStop) and stop.args else "SIGINT"
