@@ -73,6 +73,7 @@ __all__ = [
     "check_log_path",
     "log_frame",
     "make_frame",
+    "make_remote_frame",
     "mf4_journal_path",
     "open_bus",
     "open_log_writer",
@@ -139,6 +140,13 @@ def make_frame(
         is_fd=fd,
         timestamp=timestamp,
     )
+
+
+def make_remote_frame(arbitration_id: int, dlc: int, *, timestamp: float = 0.0) -> can.Message:
+    """A remote (RTR) frame asking for ``dlc`` bytes on a standard 11-bit id (ODrive's
+    CANSimple answers a ``Get_*`` RTR with that message)."""
+    return can.Message(arbitration_id=arbitration_id, is_extended_id=False,
+                       is_remote_frame=True, dlc=dlc, timestamp=timestamp)
 
 
 #: errno values that mean the transport itself is gone, not one frame lost

@@ -205,6 +205,10 @@ class MessageInfo:
     streamed_in: CommandMode | None
     """Command mode in which the frame is streamed; None = in every mode."""
     receivers: tuple[str, ...]
+    own_period_s: float | None = None
+    """A frame the other node sends at a period of its own, whatever the frame period
+    (a drive's configured message rate): the budget takes it as it is. None in the DBC:
+    its LoaderState comes at the state period, the rest as the rate plan decimates."""
 
 
 @dataclass(frozen=True, slots=True)

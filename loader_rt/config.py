@@ -210,6 +210,9 @@ class LoaderConfig:
     disengage_force_limit_n: float = 10.0
     """A DISENGAGE while the loader renders more law force than this is refused as
     implausible: the feel computer always fades its force out before it disengages."""
+    protocol: str = "dbc"
+    """The loader's wire: ``dbc`` (the project's DBC, the virtual loader) or ``odrive``
+    (ODrive CANSimple; the ``[odrive]`` section, ``loader_rt.odrive.config``)."""
 
 
 _LOADER_DEFAULTS = LoaderConfig()
@@ -290,6 +293,9 @@ class Profile:
     """Loader state older than this is lost: the feel computer sends the safe command."""
     supervision: SupervisionSettings = field(default_factory=SupervisionSettings)
     flight: tuple[tuple[str, Any], ...] = field(default=(), compare=False)
+    odrive: tuple[tuple[str, Any], ...] = field(default=(), compare=False)
+    """The ``[odrive]`` table as read: parsed and validated against the profile by
+    ``loader_rt.odrive.config.odrive_config`` before anything opens."""
     """The ``[flight]`` table as read (nested tables as dicts): parsed and validated by
     ``loader_rt.flight.config.flight_config_from_dict`` before anything engages."""
     gradient_refresh_s: float = 0.02
@@ -436,7 +442,11 @@ FLAGS = frozenset({"loader.ideal_continuous", "bus.fd", "supervision.rearm_at_st
                    "compensated"})
 
 #: Text keys: must be ``str`` (a TOML string); those marked required non-empty.
-TEXTS = {"name": False, "description": False, "bus.interface": True, "bus.channel": True}
+TEXTS = {"name": False, "description": False, "bus.interface": True, "bus.channel": True,
+         "loader.protocol": True}
+
+PROTOCOLS = ("dbc", "odrive")
+"""``loader.protocol``'s choices."""
 
 #: Inner servo steps per loader sample, at most: beyond, the plant cannot keep real time.
 MAX_INNER_STEPS_PER_SAMPLE = 1000
@@ -633,6 +643,9 @@ def _validate_loader(profile: Profile) -> None:
     reported)."""
     lc = profile.loader
     _check_table(lc, "loader.", "loader.")
+    if lc.protocol not in PROTOCOLS:
+        raise ConfigError(f"loader.protocol must be one of {', '.join(PROTOCOLS)}, "
+                          f"got {lc.protocol!r}")
     if lc.sample_period_s > profile.period_s:
         raise ConfigError("loader.sample_period_s must not exceed the frame period period_s")
     per_s = lc.inner_rate_hz * len(profile.axes)
@@ -770,12 +783,13 @@ def from_dict(data: dict[str, Any], *, default_name: str = "config") -> Profile:
     profile = Profile(
         mode=mode, axes=axes, loader=loader, bus=bus,
         supervision=SupervisionSettings(**supervision),
-        compensated=compensated, flight=_flight_table(data.get("flight")), **top,
+        compensated=compensated, flight=_flight_table(data.get("flight")),
+        odrive=_raw_table("odrive", data.get("odrive")), **top,
     )
     return validate(profile)
 
 
-_SECTIONS = ("mode", "axes", "loader", "bus", "supervision", "flight")
+_SECTIONS = ("mode", "axes", "loader", "bus", "supervision", "flight", "odrive")
 """Top-level keys that are not plain values."""
 
 
@@ -820,10 +834,15 @@ def _gradient_table(where: str, value: Any) -> tuple[tuple[float, float], ...]:
 
 
 def _flight_table(value: Any) -> tuple[tuple[str, Any], ...]:
+    return _raw_table("flight", value)
+
+
+def _raw_table(name: str, value: Any) -> tuple[tuple[str, Any], ...]:
+    """A section parsed by its own package (``[flight]``, ``[odrive]``), as read."""
     if value is None:
         return ()
     if not isinstance(value, dict):
-        raise ConfigError("flight must be a table ([flight])")
+        raise ConfigError(f"{name} must be a table ([{name}])")
     return tuple(value.items())
 
 

@@ -48,6 +48,8 @@ class _Info(Protocol):
     def message_type(self) -> type[Message]: ...
     @property
     def streamed_in(self) -> CommandMode | None: ...
+    @property
+    def own_period_s(self) -> float | None: ...
 
 
 class WireContract(Protocol):
@@ -188,7 +190,9 @@ class RatePlan:
             if (info.axis is not None and info.axis not in axes) or (
                     info.streamed_in is not None and info.streamed_in is not profile.mode):
                 continue
-            if info.message_type is LoaderState:
+            if info.own_period_s:
+                periods[info.frame_id] = info.own_period_s
+            elif info.message_type is LoaderState:
                 periods[info.frame_id] = sent
             elif info.message_type is GradientCommand:
                 periods[info.frame_id] = minimum * t

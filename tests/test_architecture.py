@@ -69,7 +69,7 @@ def test_cantools_only_in_codec_and_can_only_in_bus(path: Path) -> None:
 
 LAYERS = ["errors", "messages", "e2e", "transition", "config", "analysis", "feel",
           "plant.discrete", "plant.hardware", "plant.law", "plant.held", "plant.dynamics",
-          "codec", "rates", "bus", "inproc_bus", "plant", "flight", "runtime", "monitor",
+          "codec", "rates", "odrive", "bus", "inproc_bus", "plant", "flight", "runtime", "monitor",
           "testing", "cli"]
 
 

@@ -359,7 +359,10 @@ _BY_TYPE: Mapping[Firmware, Mapping[type[Any], Layout]] = {
 
 def layout(firmware: Firmware, cmd: int) -> Layout | None:
     """The layout of ``cmd`` on ``firmware`` (None: that firmware has no such message)."""
-    return LAYOUTS[firmware].get(cmd)  # type: ignore[call-overload]
+    try:
+        return LAYOUTS[firmware].get(Cmd(cmd))
+    except ValueError:
+        return None  # not a CANSimple command we know
 
 
 def has(firmware: Firmware, message_type: type[Any]) -> bool:

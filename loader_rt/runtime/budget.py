@@ -14,10 +14,10 @@ from __future__ import annotations
 from loader_rt.codec import Contract
 from loader_rt.config import Profile
 from loader_rt.errors import ConfigError
-from loader_rt.rates import BusBudget, RatePlan
+from loader_rt.rates import BusBudget, RatePlan, WireContract
 
 
-def check_budget(profile: Profile, *, contract: Contract | None = None,
+def check_budget(profile: Profile, *, contract: WireContract | None = None,
                  switch_mode: bool = False, plan: RatePlan | None = None) -> BusBudget:
     """The configured bus budget of ``profile``; ``ConfigError`` above ``bus.load_limit``.
 
@@ -26,7 +26,8 @@ def check_budget(profile: Profile, *, contract: Contract | None = None,
     profile
         The validated configuration.
     contract
-        The DBC contract (default: the packaged DBC).
+        The wire contract (default: the packaged DBC; an ODrive profile's drives,
+        ``loader_rt.runtime.links.wire_contract``).
     switch_mode
         The run will switch to legacy force commands (``--switch-mode-at``): refused
         when the loader reports less often than once a frame.

@@ -36,6 +36,7 @@ from loader_rt.runtime.clock import SimulatedClock, SimulatedTicker, SleepTicker
 from loader_rt.runtime.controller import RunController
 from loader_rt.runtime.events import EventLog, LoopEvent, LoopEventKind
 from loader_rt.runtime.host import HostDuties
+from loader_rt.runtime.links import open_link
 from loader_rt.runtime.loop import FeelLoop
 from loader_rt.runtime.metrics import DEFAULT_CACHE_S, BusTally, LoopMetricsServer, MetricsAddress
 from loader_rt.runtime.notify import Notifier
@@ -344,6 +345,8 @@ class Daemon:
             flight_config=options.flight,
             compensated_designs=self.axis_designs,
             events=self.events,
+            link=open_link(profile, bus, now=ticker.clock.now, sink=sink,
+                           wall_clock=time.time if wall else ticker.clock.now),
         )
         self.loop = loop
         stop = asyncio.Event()

@@ -30,6 +30,9 @@ class LoopEventKind(enum.Enum):
     BUS_LOST = "CAN bus lost"
     SIGNAL = "signal"
     LAW_SWITCH = "force law switch"
+    DRIVE = "drive"
+    """What a drive behind the link said or was found to be (ODrive: firmware, watchdog
+    read-back, errors by name, a refusal to engage)."""
 
 
 @dataclass(frozen=True, slots=True)

@@ -21,6 +21,7 @@ from loader_rt.plant.pilot import Sine, Step, parse_input
 from loader_rt.rates import BusBudget
 from loader_rt.runtime import guard
 from loader_rt.runtime.budget import check_budget
+from loader_rt.runtime.links import wire_contract
 from loader_rt.runtime.report import PilotStep
 from loader_rt.runtime.sim import Shifted
 
@@ -70,7 +71,7 @@ def place_pilot(spec: str, profile: Profile, settle_s: float
 def start_up(profile: Profile, *, pilot: str, settle_s: float, switch_mode: bool,
              allow_unstable: bool, flight: FlightConfig | None) -> StartUp:
     """Check ``profile`` for this run and place the pilot (raises before anything opens)."""
-    budget = check_budget(profile, switch_mode=switch_mode and profile.mode is CommandMode.GRADIENT)
+    budget = check_budget(profile, contract=wire_contract(profile), switch_mode=switch_mode and profile.mode is CommandMode.GRADIENT)
     warnings: list[str] = []
     axis_designs: dict[Axis, Any] = {}
     if profile.compensated:
