@@ -8,10 +8,10 @@ import math
 import pytest
 from hypothesis import example, given
 from hypothesis import strategies as st
+from odrive_dbc import DBC  # the tests' folder: ODrive's DBCs from odrive-can
 
 from loader_rt.odrive import law
 from loader_rt.odrive import protocol as p
-from tests.test_odrive_protocol import DBC
 
 gains_st = st.builds(law.Gains, st.floats(0.0, 500.0), st.floats(0.0, 5.0))
 

@@ -14,6 +14,7 @@ from typing import Any
 
 import can
 import pytest
+from odrive_dbc import DBC  # the tests' folder: ODrive's DBCs from odrive-can
 
 from loader_rt.bus import open_bus, shutdown_bus
 from loader_rt.config import BusConfig, from_dict
@@ -22,15 +23,13 @@ from loader_rt.feel.supervision import Law
 from loader_rt.messages import Axis, CommandMode, ControlRequest
 from loader_rt.odrive import protocol as p
 from loader_rt.odrive.config import odrive_config
-from loader_rt.odrive.law import law_of, Gains
+from loader_rt.odrive.law import Gains, law_of
 from loader_rt.runtime.budget import check_budget
 from loader_rt.runtime.clock import SimulatedClock
-from loader_rt.runtime.link import AxisCommand
+from loader_rt.runtime.link import AxisCommand, HostStatus
 from loader_rt.runtime.links import open_link, wire_contract
 from loader_rt.runtime.odrive_link import OdriveLink
 from loader_rt.runtime.timing import FrameStats
-from loader_rt.runtime.link import HostStatus
-from tests.test_odrive_protocol import DBC
 
 _ids = itertools.count()
 
@@ -74,7 +73,7 @@ def test_bad_odrive_values_are_one_line_refusals(change: dict[str, Any], message
 def test_protocol_key_and_missing_section() -> None:
     data = base()
     data["loader"]["protocol"] = "canopen"
-    with pytest.raises(ConfigError, match="loader.protocol must be one of dbc, odrive"):
+    with pytest.raises(ConfigError, match=r"loader\.protocol must be one of dbc, odrive"):
         from_dict(data)
     data = base()
     del data["odrive"]["axes"]

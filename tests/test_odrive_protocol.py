@@ -4,27 +4,15 @@ message both ways, ids ``node << 5 | cmd``, values, quantisation and saturation.
 
 from __future__ import annotations
 
-import importlib.resources
 import math
 import struct
 
-import cantools
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
+from odrive_dbc import DBC  # the tests' folder: ODrive's DBCs from odrive-can
 
 from loader_rt.odrive import protocol as p
-
-DBC_FILES = {p.Firmware.V0_6: "odrive-cansimple-0.6.10.dbc",
-             p.Firmware.V0_5: "odrive-cansimple-0.5.6.dbc"}
-
-
-def upstream_dbc(fw: p.Firmware) -> cantools.database.can.Database:
-    path = importlib.resources.files("odrive_can") / "dbc" / DBC_FILES[fw]
-    return cantools.database.load_string(path.read_text("utf-8"), database_format="dbc")
-
-
-DBC = {fw: upstream_dbc(fw) for fw in p.Firmware}
 
 # our field name -> the DBC's signal, per message (order of the named tuples)
 SIGNALS = {
@@ -144,7 +132,7 @@ def test_enums_are_the_dbc_choices() -> None:
 def test_firmware_differences() -> None:
     assert not p.has(p.Firmware.V0_5, p.Version) and p.has(p.Firmware.V0_6, p.Version)
     assert not p.has(p.Firmware.V0_5, p.Torques) and not p.has(p.Firmware.V0_5, p.TxSdo)
-    with pytest.raises(ValueError, match="0.5 has no Torques"):
+    with pytest.raises(ValueError, match=r"0\.5 has no Torques"):
         p.encode(p.Firmware.V0_5, 0, p.Torques(0.0, 0.0))
     assert p.encode(p.Firmware.V0_5, 1, p.ClearErrors())[1] == b""
     with pytest.raises(ValueError, match="expected 8"):
