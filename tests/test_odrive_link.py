@@ -373,3 +373,37 @@ async def test_handshake_against_odrive_can_mock() -> None:
     assert link.drive_stage(Axis.PITCH) == "ready"
     assert mock.odrive.axis_state == "CLOSED_LOOP_CONTROL"
     assert mock.odrive.control_mode == "POSITION_CONTROL" and mock.odrive.input_mode == "PASSTHROUGH"
+
+
+def test_feel_loop_engages_a_drive_through_the_link() -> None:
+    """The frame loop as the daemon builds it (links.open_link) with the scripted drive:
+    the supervision engages it (RUNNING, the drive in CLOSED_LOOP_CONTROL), and a drive
+    error puts the axis on the safe law, latched for the operator."""
+    from loader_rt.runtime.loop import FeelLoop
+    from loader_rt.runtime.scheduler import FrameTick
+
+    b = Bench(from_dict(base()))
+    try:
+        loop = FeelLoop(b.prof, b.host_bus, clock=b.clock, link=b.link, rearm_attempts=0)
+        t = b.prof.period_s
+
+        def frame(n: int) -> None:
+            b.clock.set(n * t)
+            b.drive.serve()
+            b.drive.report()
+            loop.frame(FrameTick(n, n * t, n * t, 0))
+            loop.flush()
+            b.drive.serve()
+
+        n = 0
+        while not loop.confirmed and n < 100:
+            frame(n)
+            n += 1
+        assert loop.confirmed and b.drive.state == p.AxisState.CLOSED_LOOP_CONTROL
+        b.drive.error = 0x20  # DRV_FAULT
+        for k in range(5):
+            frame(n + k)
+        assert loop.axes[Axis.PITCH].phase.value in ("safe", "latched")
+        assert any("DRV_FAULT" in e.detail for e in loop.events)
+    finally:
+        b.close()
