@@ -203,13 +203,21 @@ def _axis(profile: Profile, a: AxisConfig, where: str, v: dict[str, Any], *,
     drive_damping = _flag(f"{where}.drive_damping", v.get("drive_damping", True))
     vmax_turns = _in(f"{where}.vel_limit_max_turns_per_s",
                      v.get("vel_limit_max_turns_per_s", 200.0), 0.0, 1e4)
-    scale = DriveScale(s, direction, zero)
-    t = profile.period_s
-    # ---- the drive's word must come at the rates the loop judges it by
-    state_s = state_period_s(profile)
     if fw is Firmware.V0_5 and (trq or sdo_ids is not None):
         raise ConfigError(f"{where}: firmware 0.5 has no Get_Torques and no SDO "
                           "(torque_msg_rate_ms = 0, no watchdog_sdo_ids)")
+    _check_rates(profile, where, enc, trq, hb)
+    _check_watchdog(profile, where, wd_on, wd_s)
+    b_hw = a.hardware_damping_n_s_per_m if drive_damping else 0.0
+    od = OdriveAxis(a.axis, node, fw, DriveScale(s, direction, zero), kt, current, enc, trq,
+                    hb, wd_on, wd_s, sdo_ids, drive_damping, vmax_turns, 0.0, b_hw)
+    return replace(od, vel_limit_turns_per_s=_check_render(
+        profile, a, od, where, b_min=b_min, v_max=v_max, margin=margin))
+
+
+def _check_rates(profile: Profile, where: str, enc: int, trq: int, hb: int) -> None:
+    """The drive's word must come at the rates the loop judges it by."""
+    t, state_s = profile.period_s, state_period_s(profile)
     stream_s = enc * 1e-3 if enc else t
     if abs(stream_s - state_s) > 1e-9:
         raise ConfigError(
@@ -223,7 +231,11 @@ def _axis(profile: Profile, a: AxisConfig, where: str, v: dict[str, Any], *,
         raise ConfigError(f"{where}.heartbeat_msg_rate_ms {hb} must be at most half of "
                           f"state_timeout_s ({profile.state_timeout_s * 1e3:g} ms): a lost "
                           "heartbeat must not make the axis stale, a silent drive must")
-    # ---- the safety case: the drive's own watchdog disarms it when the host dies
+
+
+def _check_watchdog(profile: Profile, where: str, wd_on: bool, wd_s: float) -> None:
+    """The safety case: the drive's own watchdog disarms it when the host dies."""
+    t = profile.period_s
     if not wd_on:
         raise ConfigError(f"{where}.enable_watchdog must be true: the drive's watchdog is "
                           "what disarms the stick when this host dies (set it over USB, README)")
@@ -234,10 +246,12 @@ def _axis(profile: Profile, a: AxisConfig, where: str, v: dict[str, Any], *,
     if wd_s < 2 * t - 1e-12:
         raise ConfigError(f"{where}.watchdog_timeout_s {wd_s:g} s must be at least two "
                           f"frames ({2 * t:g} s): Set_Input_Pos feeds it once a frame")
-    # ---- what the drive can render
-    b_hw = a.hardware_damping_n_s_per_m if drive_damping else 0.0
-    od = OdriveAxis(a.axis, node, fw, scale, kt, current, enc, trq, hb, wd_on, wd_s, sdo_ids,
-                    drive_damping, vmax_turns, 0.0, b_hw)
+
+
+def _check_render(profile: Profile, a: AxisConfig, od: OdriveAxis, where: str, *,
+                  b_min: float, v_max: float, margin: float) -> float:
+    """What the drive can render: the torque range, b_min, the vel_limit (returned)."""
+    s, b_hw, t = od.scale.metres_per_turn, od.hardware_damping_n_s_per_m, profile.period_s
     torque = a.force_limit_n * s / (2 * math.pi)
     if torque > od.torque_limit_nm + 1e-12:
         raise ConfigError(
@@ -257,14 +271,14 @@ def _axis(profile: Profile, a: AxisConfig, where: str, v: dict[str, Any], *,
             raise ConfigError(
                 f"{where}: {what}'s damping {b:g} N s/m is below b_min_n_s_per_m {b_min:g} "
                 f"(K = {k:g} N/m is rendered as pos_gain x vel_gain with vel_gain = b)")
-        need = max(need, required_vel_limit(scale, k, b, span_m=span, v_max_m_per_s=v_max,
+        need = max(need, required_vel_limit(od.scale, k, b, span_m=span, v_max_m_per_s=v_max,
                                             margin=margin))
-    if need > vmax_turns + 1e-12:
+    if need > od.vel_limit_max_turns_per_s + 1e-12:
         raise ConfigError(
             f"{where}: vel_limit must be at least {need:.3g} turn/s so that it never clips the "
             f"spring ((K/b) x 2 travel + v_max, x {margin:g}), above vel_limit_max_turns_per_s "
-            f"{vmax_turns:g}: raise b, lower K, or a larger metres_per_turn")
-    return replace(od, vel_limit_turns_per_s=need)
+            f"{od.vel_limit_max_turns_per_s:g}: raise b, lower K, or a larger metres_per_turn")
+    return need
 
 
 def feel_law(a: AxisConfig, period_s: float) -> tuple[float, float]:

@@ -416,6 +416,10 @@ class OdriveLink:
         except ValueError:
             self.rx_errors["malformed"] += 1
             return
+        self._drive_said(d, msg, stamp, now)
+
+    def _drive_said(self, d: _Drive, msg: Any, stamp: float, now: float) -> None:
+        """Keep what one decoded drive frame says."""
         if isinstance(msg, p.EncoderEstimates):
             d.rec.frame_times_s.append(stamp)
             if d.estimates is not None and d.rec.frame_times_s[:-1]:
