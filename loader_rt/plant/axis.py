@@ -67,9 +67,9 @@ class AxisPlant:
         :func:`~loader_rt.plant.dynamics.advance` and ``law_force`` (the reference).
     """
 
-    __slots__ = ("_coeffs", "_drive", "_seg", "_seg_pilot", "_settled_s", "_state", "axis",
-                 "force_n", "law", "lean", "maps", "params", "pilot", "stuck", "sup", "t", "v",
-                 "x")
+    __slots__ = ("_coeffs", "_drive", "_held_at", "_held_drive", "_seg", "_seg_pilot",
+                 "_settled_s", "_state", "axis", "force_n", "law", "lean", "maps", "params",
+                 "pilot", "stuck", "sup", "t", "v", "x")
 
     _state: PlantState | None
     x: float
@@ -91,6 +91,10 @@ class AxisPlant:
         self._settled_s = math.inf
         self._seg: HeldSegment | None = None
         self._seg_pilot: PilotForce | None = None
+        self._held_at = math.nan
+        """The instant of the last held step, whose force stands while the drive is
+        ``_held_drive`` (the segment's)."""
+        self._held_drive: Drive | None = None
 
     @property
     def state(self) -> PlantState:
@@ -104,6 +108,7 @@ class AxisPlant:
         self._state = s
         self.x, self.v, self.law = s.position_m, s.velocity_m_per_s, s.law_force_n
         self.stuck, self.t = s.stuck, s.time_s
+        self._held_at = math.nan
 
     # ------------------------------------------------------------------ the held law
 
@@ -149,9 +154,11 @@ class AxisPlant:
         return seg
 
     def held_step(self, x1: float, v1: float, law_n: float, force_n: float, t1: float) -> None:
-        """Take the state :meth:`HeldSegment.step` gave, at ``t1``."""
+        """Take the state :meth:`HeldSegment.step` gave, at ``t1`` (its force is the
+        loader's from ``t1`` on while the drive stays the segment's: :meth:`finish`)."""
         self.x, self.v, self.law, self.force_n, self.t = x1, v1, law_n, force_n, t1
         self._state = None
+        self._held_at, self._held_drive = t1, self._drive
 
     # ------------------------------------------------------------------ the sample path
 
@@ -188,10 +195,14 @@ class AxisPlant:
         self.sup.foreign_sender(t, self.law_now(t), where, self.x, self.v)
 
     def finish(self, t: float) -> float:
-        """The end of a sample at ``t``: the watchdog, then the force from ``t`` on."""
+        """The end of a sample at ``t``: the watchdog, then the force from ``t`` on (a held
+        step's own, :meth:`HeldSegment.step`, where it took the stick to ``t`` and the
+        drive did not change since: it is :meth:`force_now` there)."""
         sup = self.sup
         if sup.watchdog_expired(t):
             sup.tick(t, self.law_now(t), self.x, self.v)
+        if t == self._held_at and sup.drive is self._held_drive:
+            return self.force_n
         self.force_n = force = self.force_now(t)
         return force
 

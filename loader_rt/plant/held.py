@@ -17,12 +17,13 @@ loader owns) changes no result, only how often a map is built.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from typing import NamedTuple
 
 from loader_rt.plant.discrete import discretise, inner_steps, step_key
 from loader_rt.plant.hardware import PlantParams
 
-__all__ = ["HeldMap", "HeldMaps", "HeldSegment", "bounds_inside", "held_map"]
+__all__ = ["HeldMap", "HeldMaps", "HeldSample", "HeldSegment", "bounds_inside", "held_map"]
 
 _INSIDE = 1.0 - 1e-9
 """The bounds must hold with this margin (conservative; closer cases take the loop)."""
@@ -132,15 +133,28 @@ def bounds_inside(params: PlantParams) -> tuple[float, float]:
     return params.travel_m * _INSIDE, params.force_limit_n * _INSIDE
 
 
+class HeldSample(NamedTuple):
+    """A :class:`HeldSegment`'s closed form over one sample span, with its constants bound
+    (the one spelling of it: :meth:`HeldSegment.step` and the loader's fast path call
+    these)."""
+
+    step: Callable[[float, float], tuple[float, float, float] | None]
+    """``(x, x') -> (x, x', the loader's force at the new state)`` one sample later, or
+    ``None`` where the map's bounds do not hold (:meth:`HeldSegment.step`)."""
+    law: Callable[[float, float], float]
+    """``(x, x')`` at the sample's start ``->`` the law force over its last inner step."""
+
+
 class HeldSegment:
     """One settled law ``k x + c x' + f`` with the pilot force flat at ``pilot_n`` on
     ``[from_s, to_s)``: the loader samples in it step by :class:`HeldMap` s.
 
     :meth:`step` is the closed form of one sample, with the test of the map's bounds
-    (maps kept per sample span: spans differ in their last bits).
+    (maps kept per sample span: spans differ in their last bits); :meth:`sample` is that
+    closed form for one span, bound once.
     """
 
-    __slots__ = ("_maps", "_spans", "c", "f", "from_s", "k", "limit_in", "params", "pilot_n",
+    __slots__ = ("_maps", "c", "f", "from_s", "k", "limit_in", "params", "pilot_n", "spans",
                  "to_s", "travel_in", "u")
 
     def __init__(self, params: PlantParams, maps: HeldMaps, k: float, c: float, f: float,
@@ -150,7 +164,8 @@ class HeldSegment:
         self.pilot_n, self.u = pilot_n, pilot_n - f
         self.from_s, self.to_s = from_s, to_s
         self.travel_in, self.limit_in = bounds_inside(params)
-        self._spans: dict[float, tuple[float, ...]] = {}
+        self.spans: dict[float, HeldSample] = {}
+        """The :class:`HeldSample` s made so far, by span (at most 64; :meth:`sample`)."""
 
     def covers(self, t0: float, t1: float) -> bool:
         """The segment holds on ``[t0, t1]`` (law settled, pilot flat)."""
@@ -160,20 +175,46 @@ class HeldSegment:
         """The map of a sample of ``span_s``."""
         return self._maps.get(self.params, self.k, self.c, span_s)
 
-    def _prepared(self, span_s: float) -> tuple[float, ...]:
-        """The map of ``span_s`` with this segment's constants folded in (``u`` times its
-        input column, the bounds' constant terms): the floats :meth:`step` needs, each
-        computed as the plain formula would."""
+    def sample(self, span_s: float) -> HeldSample:
+        """The closed form of a sample of ``span_s``: the map with this segment's constants
+        folded in (``u`` times its input column, the bounds' constant terms), each
+        computed as the plain formula would, bound in two small functions."""
+        got = self.spans.get(span_s)
+        if got is not None:
+            return got
         mp = self.map(span_s)
-        u, au = self.u, abs(self.u)
-        got = (mp.xx, mp.xv, mp.xu * u, mp.vx, mp.vv, mp.vu * u,
-               mp.last_xx, mp.last_xv, mp.last_xu * u, mp.last_vx, mp.last_vv, mp.last_vu * u,
-               mp.bound_xx, mp.bound_xv, mp.bound_xu * au, self.travel_in,
-               abs(self.f), mp.bound_fx, mp.bound_fv, mp.bound_fu * au, self.limit_in,
-               self.k, self.c, self.f)
-        if len(self._spans) >= 64:
-            self._spans.clear()
-        self._spans[span_s] = got
+        k, c, f, u, au = self.k, self.c, self.f, self.u, abs(self.u)
+        xx, xv, xu_u, vx, vv, vu_u = mp.xx, mp.xv, mp.xu * u, mp.vx, mp.vv, mp.vu * u
+        bxx, bxv, bxu_au, travel_in = mp.bound_xx, mp.bound_xv, mp.bound_xu * au, self.travel_in
+        af, bfx, bfv, bfu_au = abs(f), mp.bound_fx, mp.bound_fv, mp.bound_fu * au
+        limit_in = self.limit_in
+
+        def step(x: float, v: float) -> tuple[float, float, float] | None:
+            ax = x if x >= 0.0 else -x
+            av = v if v >= 0.0 else -v
+            if (bxx * ax + bxv * av + bxu_au > travel_in
+                    or af + bfx * ax + bfv * av + bfu_au > limit_in):
+                return None
+            x1 = xx * x + xv * v + xu_u
+            v1 = vx * x + vv * v + vu_u
+            # the servo's output from the new state on (law_force with no slew limit; the
+            # bounds keep it inside the limit and the stick inside the travel: + 0.0 is
+            # the stop force there, and makes -0.0 the 0.0 the other paths give)
+            return x1, v1, k * x1 + c * v1 + f + 0.0
+
+        if k == 0.0 and c == 0.0:
+            def law(x: float, v: float) -> float:
+                return f
+        else:
+            lxx, lxv, lxu_u = mp.last_xx, mp.last_xv, mp.last_xu * u
+            lvx, lvv, lvu_u = mp.last_vx, mp.last_vv, mp.last_vu * u
+
+            def law(x: float, v: float) -> float:
+                return k * (lxx * x + lxv * v + lxu_u) + c * (lvx * x + lvv * v + lvu_u) + f
+
+        if len(self.spans) >= 64:
+            self.spans.clear()
+        got = self.spans[span_s] = HeldSample(step, law)
         return got
 
     def step(self, span_s: float, x: float, v: float) -> tuple[float, float, float, float] | None:
@@ -183,22 +224,9 @@ class HeldSegment:
         its limit at every inner step start and at the end, with a margin): the loop
         decides there. Where they hold, the force limit (:func:`clamp`) and the end stops
         (:func:`stop_force`) do not act: the force is the law's."""
-        got = self._spans.get(span_s)
+        held = self.spans.get(span_s) or self.sample(span_s)
+        got = held.step(x, v)
         if got is None:
-            got = self._prepared(span_s)
-        (xx, xv, xu_u, vx, vv, vu_u, lxx, lxv, lxu_u, lvx, lvv, lvu_u,
-         bxx, bxv, bxu_au, travel_in, af, bfx, bfv, bfu_au, limit_in, k, c, f) = got
-        ax = x if x >= 0.0 else -x
-        av = v if v >= 0.0 else -v
-        if bxx * ax + bxv * av + bxu_au > travel_in or af + bfx * ax + bfv * av + bfu_au > limit_in:
             return None
-        x1 = xx * x + xv * v + xu_u
-        v1 = vx * x + vv * v + vu_u
-        if k == 0.0 and c == 0.0:
-            law = f
-        else:
-            law = k * (lxx * x + lxv * v + lxu_u) + c * (lvx * x + lvv * v + lvu_u) + f
-        # the servo's output from the new state on (law_force with no slew limit; the
-        # bounds keep it inside the limit and the stick inside the travel: + 0.0 is the
-        # stop force there, and makes -0.0 the 0.0 the other paths give)
-        return x1, v1, law, k * x1 + c * v1 + f + 0.0
+        x1, v1, force = got
+        return x1, v1, held.law(x, v), force

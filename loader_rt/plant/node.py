@@ -324,7 +324,7 @@ class VirtualLoader:
         """Whether this sample reports: the first sample of each slot of ``state_every``
         samples since the origin (the multiples of ``state_every`` in a lockstep; a
         skipped sample in real time moves the state to the next sample, never loses it)."""
-        slot = round(t_rel / self.period_s) // self.state_every
+        slot = state_slot(t_rel, self.period_s, self.state_every)
         report = slot != self._state_slot
         self._state_slot = slot
         if report and before_send is not None:
@@ -346,11 +346,11 @@ class VirtualLoader:
     # ------------------------------------------------------------------ the fast path
 
     def _fast_path_open(self) -> bool:
-        """The fast path can take a sample now: lean, started, a bus that says whether
-        it holds a frame, and no hook that must see the sample path."""
-        return (self.lean and self._started and self._origin_s is not None
-                and self.port.rx_ready is not None and self.halt is None
-                and self.after_sample is None)
+        """The fast path can take a sample now: lean, one axis, started, a bus that says
+        whether it holds a frame, and no hook that must see the sample path."""
+        return (self.lean and self._started and len(self._axis_list) == 1
+                and self._origin_s is not None and self.port.rx_ready is not None
+                and self.halt is None and self.after_sample is None)
 
     # ------------------------------------------------------------------ state
 
@@ -380,63 +380,88 @@ class VirtualLoader:
 # --------------------------------------------------------------------------- the fast path
 
 
+def state_slot(t_rel_s: float, period_s: float, every: int) -> int:
+    """The reporting slot of a sample ``t_rel_s`` after the origin: its sample index
+    since the origin over ``every`` (a loader reports on the first sample of a slot)."""
+    return round(t_rel_s / period_s) // every
+
+
 def _held_run(ld: VirtualLoader, times_s: Sequence[float], i: int,
               before_send: Callable[[float], None] | None,
               after_send: Callable[[float], None] | None) -> int:
-    """:meth:`VirtualLoader._sample` at ``times_s[i:]`` while it is the held segments'
-    closed form for every axis, with nothing to receive, nothing due and no watchdog
-    running out; the index of the first sample it did not take (every test is one the
-    sample path would make, before anything changes for that sample)."""
+    """:meth:`VirtualLoader._sample` at ``times_s[i:]`` while it is the held segment's
+    closed form (:class:`~loader_rt.plant.held.HeldSample`) for the loader's one axis,
+    with nothing to receive, nothing due and no watchdog running out; the index of the
+    first sample it did not take (every test is one the sample path would make, before
+    anything changes for that sample).
+
+    One axis (a loader of several takes the sample path: no built-in profile samples
+    several axes between frames, and ``tools/bench_sim_ab.py`` measures this path on
+    the one-axis ones). The stick's state stays in locals and is written back (the
+    :meth:`AxisPlant.held_step` of the last sample) before a hook other than the
+    observer runs and at the end; the observer is given each sample's values, as
+    the sample path gives them.
+    """
+    (a,) = ld._axis_list
     ready, origin = ld.port.rx_ready, ld._origin_s
     assert ready is not None and origin is not None
     h = ld.inner_step_s
-    held = _held_axes(ld, ld._inner_index * h)
-    if not held:
+    idx = ld._inner_index
+    seg = a.segment(idx * h, idx * h)
+    if seg is None:
         return i
-    until = min(end for _, _, _, end in held)
-    pending, observer = ld._pending, ld.observer
+    until = min(seg.to_s, a.sup.watchdog_due_s())  # AxisPlant.finish's watchdog: not before
+    pending = ld._pending
     due = pending[0][0] if pending else math.inf
-    j, n = i, len(times_s)
+    spans, sample = seg.spans, seg.sample
+    observer, axis = ld.observer, a.axis
+    period, every, slot_was = ld.period_s, ld.state_every, ld._state_slot
+    x, v, force, t_now = a.x, a.v, a.force_n, a.t
+    x_was = v_was = 0.0
+    law = None
+    j = done = i
+    n = len(times_s)
     while j < n:
         now_s = times_s[j]
         if ready():
             break
         t_rel = now_s - origin
-        idx = ld._inner_index
         t_prev = idx * h
-        steps = round((t_rel - t_prev) / h)
-        t_now = (idx + steps) * h
-        if steps <= 0 or due <= t_rel + 1e-9 or t_now >= until:
+        steps = round((t_rel - t_prev) / h)  # (VirtualLoader._integrate's grid)
+        t1 = (idx + steps) * h
+        if steps <= 0 or due <= t_rel + 1e-9 or t1 >= until:
             break
-        span = t_now - t_prev
-        moved = [step(span, a.x, a.v) for a, step, _, _ in held]
-        if None in moved:
+        held = spans.get(t1 - t_prev) or sample(t1 - t_prev)
+        got = held.step(x, v)
+        if got is None:
             break
-        ld._inner_index = idx + steps
-        report = ld._reporting(now_s, t_rel, before_send)
-        for (a, _, take, _), got in zip(held, moved, strict=True):
-            assert got is not None
-            take(*got, t_now)  # AxisPlant.finish: no watchdog (tested above)
-            if observer is not None:
-                observer(a.axis, now_s, got[0], got[3])
-            if report:
-                ld._send(a, now_s)
-        ld.samples += 1  # (_done: no after_sample hook on the fast path)
-        ld.last_sample_s = now_s
-        if report and after_send is not None:
-            after_send(now_s)
+        x_was, v_was, law = x, v, held.law
+        x, v, force = got
+        idx += steps
+        t_now = t1
         j += 1
+        slot = state_slot(t_rel, period, every)
+        if slot == slot_was:
+            if observer is not None:
+                observer(axis, now_s, x, force)
+            continue
+        slot_was = slot  # a reporting sample: the state written back first
+        a.held_step(x, v, law(x_was, v_was), force, t_now)
+        ld._inner_index, ld._state_slot = idx, slot
+        ld.samples += j - done
+        ld.last_sample_s = now_s
+        done = j
+        if before_send is not None:
+            before_send(now_s)
+        if observer is not None:
+            observer(axis, now_s, x, force)
+        ld._send(a, now_s)
+        if after_send is not None:
+            after_send(now_s)
+    if j > done:
+        assert law is not None
+        a.held_step(x, v, law(x_was, v_was), force, t_now)
+        ld._inner_index, ld._state_slot = idx, slot_was
+        ld.samples += j - done
+        ld.last_sample_s = times_s[j - 1]
     return j
-
-
-def _held_axes(ld: VirtualLoader, t_s: float) -> list[tuple[AxisPlant, Any, Any, float]] | None:
-    """Every axis with its held segment's ``step`` from ``t_s``, its ``held_step`` and the
-    instant its fast path ends (the segment's end or the watchdog's, whichever comes
-    first); None if an axis has no held segment."""
-    held = []
-    for a in ld._axis_list:
-        seg = a.segment(t_s, t_s)
-        if seg is None:
-            return None
-        held.append((a, seg.step, a.held_step, min(seg.to_s, a.sup.watchdog_due_s())))
-    return held
