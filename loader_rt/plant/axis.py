@@ -137,6 +137,10 @@ class AxisPlant:
     def segment(self, t0: float, t1: float) -> HeldSegment | None:
         """The held segment that covers ``[t0, t1]`` (settled law, flat pilot force), or
         ``None`` where the closed form cannot apply (the general integrator decides)."""
+        seg = self._seg
+        if (seg is not None and self.sup.drive is self._drive and self._seg_pilot is self.pilot
+                and not self.stuck and seg.covers(t0, t1)):
+            return seg  # the segment in force (_sync would change nothing)
         if not self.lean or self.stuck:
             return None
         drive = self._sync()

@@ -373,6 +373,8 @@ class _InnerStep:
         f_applied = limit_law(self.params, f_start, fprev, h)
         got = self._motion(x, v, stuck, fa, fb, h, ks, self.chw, -(f_applied + fs), f_applied)
         assert got is not None
+        if not self.friction_on:
+            return got[0], got[1], f_applied, False  # (_settle without friction: as moved)
         return self._settle(got, law, fb, exact=False)
 
     def _motion(self, x: float, v: float, stuck: bool, fa: float, fb: float, h: float,

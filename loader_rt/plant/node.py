@@ -284,9 +284,13 @@ class VirtualLoader:
             self._axes[ax].command(msg, t_now)
         # 4. watchdog, report
         report = self._reporting(now_s, t_rel, before_send)
+        observer = self.observer
         for a in self._axis_list:
             a.finish(t_now)
-            self._emit(a, now_s, report)
+            if observer is not None:
+                observer(a.axis, now_s, a.x, a.force_n)
+            if report:
+                self._send(a, now_s)
         self._done(now_s)
 
     def _integrate(self, t_rel: float) -> float:
@@ -330,12 +334,6 @@ class VirtualLoader:
         if report and before_send is not None:
             before_send(now_s)
         return report
-
-    def _emit(self, a: AxisPlant, now_s: float, report: bool) -> None:
-        if self.observer is not None:
-            self.observer(a.axis, now_s, a.x, a.force_n)
-        if report:
-            self._send(a, now_s)
 
     def _done(self, now_s: float) -> None:
         self.samples += 1

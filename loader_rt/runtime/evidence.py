@@ -59,12 +59,10 @@ class EvidenceStage:
             evidence = Evidence.FRESH if age <= self.fresh_s else Evidence.STALE
         rec = rt.rx
         check, check_detail = rt.word.verdict
-        return Inputs(
-            now_s=now, evidence=evidence, loader=rt.state, e2e_ok=rec.integrity_ok,
-            tx_ok=tx_ok, foreign=rec.foreign, stop=stop, rearm=rearm, mode=mode,
-            state_age_s=age, e2e_failures=rec.integrity_failures, check=check,
-            check_detail=check_detail,
-        )
+        # (now_s, evidence, loader, e2e_ok, tx_ok, foreign, stop, rearm, mode, state_age_s,
+        # e2e_failures, check, check_detail: positional, built for every axis every frame)
+        return Inputs(now, evidence, rt.state, rec.integrity_ok, tx_ok, rec.foreign, stop,
+                      rearm, mode, age, rec.integrity_failures, check, check_detail)
 
 
 __all__ = ["EvidenceStage"]

@@ -31,7 +31,7 @@ from __future__ import annotations
 from collections import Counter, deque
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import NamedTuple, Protocol
 
 from loader_rt.feel.supervision import Law
 from loader_rt.messages import Axis, CommandMode, ControlRequest, LoaderState
@@ -39,9 +39,9 @@ from loader_rt.runtime.events import LoopEventKind
 from loader_rt.runtime.timing import FrameStats
 
 
-@dataclass(frozen=True, slots=True)
-class AxisCommand:
-    """One axis's command this frame, in the loop's terms (no wire format)."""
+class AxisCommand(NamedTuple):
+    """One axis's command this frame, in the loop's terms (no wire format; a NamedTuple,
+    as the supervision's ``Inputs``: one is built per axis every frame)."""
 
     axis: Axis
     mode: CommandMode
@@ -59,9 +59,9 @@ class AxisCommand:
     """A transition starts this frame: every part of the law goes out at once."""
 
 
-@dataclass(frozen=True, slots=True)
-class HostStatus:
-    """What the host announces about itself (the project DBC's FeelConfig/FeelTiming)."""
+class HostStatus(NamedTuple):
+    """What the host announces about itself (the project DBC's FeelConfig/FeelTiming;
+    built every frame)."""
 
     frame: int
     """Frames run so far (the decimation's count)."""

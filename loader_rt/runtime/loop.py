@@ -327,9 +327,9 @@ class FeelLoop:
             self.axes[ax].condition = cond
 
     def _status(self, tick_index: int) -> HostStatus:
-        return HostStatus(frame=self.frames, tick_index=tick_index, period_s=self.period_s,
-                          mode=self.mode, axes=self._loaded,
-                          state_period_s=self.state_period_s, stats=self.stats)
+        # (frame, tick_index, period_s, mode, axes, state_period_s, stats)
+        return HostStatus(self.frames, tick_index, self.period_s, self.mode, self._loaded,
+                          self.state_period_s, self.stats)
 
     def flush(self) -> None:
         """Send every queued frame now (also called once after the last frame, so the
