@@ -171,9 +171,11 @@ class AxisPlant:
         :func:`~loader_rt.plant.dynamics.advance`, bit for bit)."""
         seg = self.segment(t0, t1)
         if seg is not None:
-            got = seg.step(t1 - t0, self.x, self.v)
+            x, v = self.x, self.v
+            held = seg.sample(t1 - t0)
+            got = held.step(x, v)
             if got is not None:
-                self.held_step(*got, t1)
+                self.held_step(got[0], got[1], held.law(x, v), got[2], t1)
                 return
         self.state = advance(self.state, self.params, self.sup.drive, self.pilot, t0, t1,
                              self.maps)
@@ -203,7 +205,7 @@ class AxisPlant:
         step's own, :meth:`HeldSegment.step`, where it took the stick to ``t`` and the
         drive did not change since: it is :meth:`force_now` there)."""
         sup = self.sup
-        if sup.watchdog_expired(t):
+        if t >= sup.watchdog_due_s():  # (AxisSupervisor.watchdog_expired)
             sup.tick(t, self.law_now(t), self.x, self.v)
         if t == self._held_at and sup.drive is self._held_drive:
             return self.force_n

@@ -224,7 +224,7 @@ class HeldSegment:
         its limit at every inner step start and at the end, with a margin): the loop
         decides there. Where they hold, the force limit (:func:`clamp`) and the end stops
         (:func:`stop_force`) do not act: the force is the law's."""
-        held = self.spans.get(span_s) or self.sample(span_s)
+        held = self.sample(span_s)
         got = held.step(x, v)
         if got is None:
             return None

@@ -139,6 +139,7 @@ class DbcLink:
         self._axes = {ax: AxisReception() for ax in axes}
         self._streams = {codec.frame_id(LoaderState, ax): _StateStream(
             codec.frame_id(LoaderState, ax), rec) for ax, rec in self._axes.items()}
+        self._stream_list = tuple(self._streams.values())
         # ids only this node transmits: a frame received on one is a second sender
         self._own_ids: dict[int, Axis | None] = {codec.frame_id(FeelTiming): None,
                                                  codec.frame_id(FeelConfig): None}
@@ -270,14 +271,15 @@ class DbcLink:
     def receive(self, now_s: float) -> Sequence[LinkNote]:
         notes = self._notes
         notes.clear()
-        for stream in self._streams.values():
+        streams = self._stream_list
+        for stream in streams:
             stream.rec.begin()
             stream.newest, stream.seen = None, False
         wall = self._wall_clock() if self._wall_clock is not None else None
-        n = 0
-        while n < self._max_rx:
+        n, limit, bus = 0, self._max_rx, self.bus
+        while n < limit:
             try:
-                frame = recv_frame(self.bus, 0.0)
+                frame = recv_frame(bus, 0.0)
             except BusReceiveError:
                 self.rx_errors["recv_failed"] += 1
                 break
@@ -285,9 +287,10 @@ class DbcLink:
                 break
             n += 1
             self._frame(frame, now_s, wall)
-        self._settle(now_s, wall)
-        self._flood(n)
-        self._no_new_data()
+        for stream in streams:
+            self._settle(stream, now_s, wall)
+        if n >= limit or self._flooded:
+            self._flood(n)
         return notes
 
     def _frame(self, frame: Any, now: float, wall: float | None) -> None:
@@ -352,25 +355,26 @@ class DbcLink:
                 if len(rec.breaks) > self._limit:
                     rec.breaks.popleft()
 
-    def _settle(self, now: float, wall: float | None) -> None:
-        """The newest state of each axis, unless too old to use; the integrity verdict."""
+    def _settle(self, stream: _StateStream, now: float, wall: float | None) -> None:
+        """The newest state of an axis, unless too old to use; the integrity verdict; the
+        P01 receive cycle (:meth:`_no_new_data`)."""
+        rec = stream.rec
+        if stream.newest is not None:
+            msg, stamp = stream.newest
+            age = max(0.0, wall - stamp) if wall is not None and stamp > 0.0 else 0.0
+            if age > self._timeout:
+                rec.stale_count += 1  # even the newest state of this frame is too old
+                self.rx_errors["stale"] += 1
+            else:
+                rec.state, rec.state_time_s = msg, now - age
+        # a replayed block or a second sender passes P01 in runs between breaks of
+        # the sequence: e2e_failure_limit breaks within SEQUENCE_WINDOW_S are a fault
         limit = self._limit
-        for stream in self._streams.values():
-            rec = stream.rec
-            if stream.newest is not None:
-                msg, stamp = stream.newest
-                age = max(0.0, wall - stamp) if wall is not None and stamp > 0.0 else 0.0
-                if age > self._timeout:
-                    rec.stale_count += 1  # even the newest state of this frame is too old
-                    self.rx_errors["stale"] += 1
-                else:
-                    rec.state, rec.state_time_s = msg, now - age
-            # a replayed block or a second sender passes P01 in runs between breaks of
-            # the sequence: e2e_failure_limit breaks within SEQUENCE_WINDOW_S are a fault
-            br, errors = rec.breaks, rec.consecutive_errors
-            breaks = len(br) >= limit and now - br[0] <= SEQUENCE_WINDOW_S
-            rec.integrity_ok = errors < limit and not breaks
-            rec.integrity_failures = len(br) if breaks else errors
+        br, errors = rec.breaks, rec.consecutive_errors
+        breaks = len(br) >= limit and now - br[0] <= SEQUENCE_WINDOW_S
+        rec.integrity_ok = errors < limit and not breaks
+        rec.integrity_failures = len(br) if breaks else errors
+        self._no_new_data(stream)
 
     def _flood(self, n: int) -> None:
         if n >= self._max_rx:
@@ -381,18 +385,16 @@ class DbcLink:
         else:
             self._flooded = False
 
-    def _no_new_data(self) -> None:
+    def _no_new_data(self, stream: _StateStream) -> None:
         """A receive cycle of a state id is its state period: NONEWDATA only when a
         whole state period (``state_frames`` frames) passed without a frame on it."""
-        every = self.plan.state_frames
-        for arb_id, stream in self._streams.items():
-            if stream.seen:
+        if stream.seen:
+            stream.missing = 0
+        else:
+            stream.missing += 1
+            if stream.missing >= self.plan.state_frames:
                 stream.missing = 0
-            else:
-                stream.missing += 1
-                if stream.missing >= every:
-                    stream.missing = 0
-                    self.codec.no_new_data(arb_id)
+                self.codec.no_new_data(stream.arb_id)
 
 
 __all__ = ["RX_ERROR_KINDS", "RX_UNUSED_KINDS", "SEQUENCE_WINDOW_S", "DbcLink", "FrameSink"]

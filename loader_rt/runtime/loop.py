@@ -272,21 +272,26 @@ class FeelLoop:
 
     def frame(self, tick: FrameTick) -> None:
         """One feel-computer frame (see the module docstring for the stages)."""
-        self._notes(self.link.publish(self._status(tick.index)))
+        link = self.link
+        notes = link.publish(self._status(tick.index))
+        if notes:
+            self._notes(notes)
         if self.after_publish is not None:
             self.after_publish(tick.deadline_s)
         now = self.clock.now()
-        link = self.link
-        self._notes(link.receive(now), now)
+        notes = link.receive(now)
+        if notes:
+            self._notes(notes, now)
         failing = bool(link.tx_fail_frames)
+        evidence = self.evidence
         for rt in self.axes.values():
-            self.evidence.take(rt, now, tx_failing=failing)
+            evidence.take(rt, now, tx_failing=failing)
         if self.flight is not None:
             self._fly(now)
         mode, law_switch = self._take_mode_request()
         tx_ok = link.tx_fail_frames < self.profile.loader.e2e_failure_limit
         cfg, stopping, rearm = self.supervision, self._stopping, self._rearm_requested
-        evidence, commands, compensated = self.evidence, self.commands, self.compensated
+        commands, compensated = self.commands, self.compensated
         for rt in self.axes.values():
             inputs = evidence.inputs(rt, now, tx_ok=tx_ok, stop=stopping, rearm=rearm, mode=mode)
             rt.sup, decision = supervise(cfg, rt.sup, inputs)
