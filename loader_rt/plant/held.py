@@ -154,8 +154,8 @@ class HeldSegment:
     closed form for one span, bound once.
     """
 
-    __slots__ = ("_maps", "c", "f", "from_s", "k", "limit_in", "params", "pilot_n", "spans",
-                 "to_s", "travel_in", "u")
+    __slots__ = ("_by_map", "_maps", "c", "f", "from_s", "k", "limit_in", "params", "pilot_n",
+                 "spans", "to_s", "travel_in", "u")
 
     def __init__(self, params: PlantParams, maps: HeldMaps, k: float, c: float, f: float,
                  pilot_n: float, from_s: float = -math.inf, to_s: float = math.inf) -> None:
@@ -165,7 +165,9 @@ class HeldSegment:
         self.from_s, self.to_s = from_s, to_s
         self.travel_in, self.limit_in = bounds_inside(params)
         self.spans: dict[float, HeldSample] = {}
-        """The :class:`HeldSample` s made so far, by span (at most 64; :meth:`sample`)."""
+        """The :class:`HeldSample` s found so far, by span (at most 256; :meth:`sample`)."""
+        self._by_map: dict[int, tuple[HeldMap, HeldSample]] = {}
+        """The :class:`HeldSample` made of each map (spans one map serves share it)."""
 
     def covers(self, t0: float, t1: float) -> bool:
         """The segment holds on ``[t0, t1]`` (law settled, pilot flat)."""
@@ -183,6 +185,21 @@ class HeldSegment:
         if got is not None:
             return got
         mp = self.map(span_s)
+        made = self._by_map.get(id(mp))
+        if made is not None and made[0] is mp:  # a span that differs in its last bits only
+            got = made[1]
+        else:
+            got = self._bind(mp)
+            if len(self._by_map) >= 64:
+                self._by_map.clear()
+            self._by_map[id(mp)] = (mp, got)
+        if len(self.spans) >= 256:
+            self.spans.clear()
+        self.spans[span_s] = got
+        return got
+
+    def _bind(self, mp: HeldMap) -> HeldSample:
+        """:meth:`sample`'s closed form of the map ``mp``."""
         k, c, f, u, au = self.k, self.c, self.f, self.u, abs(self.u)
         xx, xv, xu_u, vx, vv, vu_u = mp.xx, mp.xv, mp.xu * u, mp.vx, mp.vv, mp.vu * u
         bxx, bxv, bxu_au, travel_in = mp.bound_xx, mp.bound_xv, mp.bound_xu * au, self.travel_in
@@ -212,10 +229,7 @@ class HeldSegment:
             def law(x: float, v: float) -> float:
                 return k * (lxx * x + lxv * v + lxu_u) + c * (lvx * x + lvv * v + lvu_u) + f
 
-        if len(self.spans) >= 64:
-            self.spans.clear()
-        got = self.spans[span_s] = HeldSample(step, law)
-        return got
+        return HeldSample(step, law)
 
     def step(self, span_s: float, x: float, v: float) -> tuple[float, float, float, float] | None:
         """One sample of ``span_s`` from ``(x, v)`` by the map: ``(x, x', the law force over
