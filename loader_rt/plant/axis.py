@@ -23,7 +23,7 @@ from loader_rt.plant.dynamics import (
     PlantState,
     advance,
     flat_span,
-    law_force,
+    law_force_at,
     stop_force,
 )
 from loader_rt.plant.held import HeldMaps, HeldSegment
@@ -181,8 +181,8 @@ class AxisPlant:
                              self.maps)
 
     def law_now(self, t: float) -> float:
-        """:func:`law_force` at ``t`` (the state's own)."""
-        return law_force(self.state, self.params, self.sup.drive, t)
+        """:func:`~loader_rt.plant.dynamics.law_force` at ``t`` (the state's own)."""
+        return law_force_at(self.x, self.v, self.law, self.stuck, self.params, self.sup.drive, t)
 
     def force_now(self, t: float) -> float:
         """The loader's force from ``t`` on: :meth:`law_now` plus the end stop's."""

@@ -68,6 +68,7 @@ __all__ = [
     "discretise",
     "flat_span",
     "law_force",
+    "law_force_at",
     "stop_force",
 ]
 
@@ -168,9 +169,17 @@ def law_force(state: PlantState, params: PlantParams, drive: Drive, t_s: float) 
     Use it after a command changes the drive at a sample instant to report the force
     the servo outputs from that instant.
     """
-    x, v = state.position_m, 0.0 if state.stuck else state.velocity_m_per_s
-    k, c, f = drive.coefficients(x, t_s, params.dead_band_m)
-    return limit_law(params, k * x + c * v + f, state.law_force_n, params.inner_step_s)
+    return law_force_at(state.position_m, state.velocity_m_per_s, state.law_force_n,
+                        state.stuck, params, drive, t_s)
+
+
+def law_force_at(x_m: float, v_m_per_s: float, law_force_n: float, stuck: bool,
+                 params: PlantParams, drive: Drive, t_s: float) -> float:
+    """:func:`law_force` of the state ``(x_m, v_m_per_s, law_force_n, stuck)`` given as its
+    floats (the one definition; no state object built)."""
+    v = 0.0 if stuck else v_m_per_s
+    k, c, f = drive.coefficients(x_m, t_s, params.dead_band_m)
+    return limit_law(params, k * x_m + c * v + f, law_force_n, params.inner_step_s)
 
 
 # --------------------------------------------------------------------------- integration
