@@ -273,15 +273,11 @@ class FeelLoop:
     def frame(self, tick: FrameTick) -> None:
         """One feel-computer frame (see the module docstring for the stages)."""
         link = self.link
-        notes = link.publish(self._status(tick.index))
-        if notes:
-            self._notes(notes)
+        self._notes(link.publish(self._status(tick.index)))
         if self.after_publish is not None:
             self.after_publish(tick.deadline_s)
         now = self.clock.now()
-        notes = link.receive(now)
-        if notes:
-            self._notes(notes, now)
+        self._notes(link.receive(now), now)
         failing = bool(link.tx_fail_frames)
         evidence = self.evidence
         for rt in self.axes.values():
