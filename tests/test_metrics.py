@@ -427,7 +427,7 @@ def test_every_rx_kind_the_code_counts_is_exported_from_zero() -> None:
     would have no series until it first happens, the "No data" of issue 22)."""
     root = Path(__file__).resolve().parents[1] / "loader_rt"
     sources = {"run": [root / "runtime" / "dbc_link.py"],
-               "plant": [root / "plant" / "node.py", root / "plant" / "lean.py"]}
+               "plant": [root / "plant" / "node.py", root / "plant" / "port.py"]}
     known = {("run", "rx_errors"): set(RUN_RX_ERROR_KINDS),
              ("run", "rx_info"): set(RX_UNUSED_KINDS),
              ("plant", "rx_errors"): set(PLANT_RX_ERROR_KINDS)}
