@@ -68,6 +68,7 @@ __all__ = [
     "discretise",
     "flat_span",
     "law_force",
+    "law_force_at",
     "stop_force",
 ]
 
@@ -168,9 +169,17 @@ def law_force(state: PlantState, params: PlantParams, drive: Drive, t_s: float) 
     Use it after a command changes the drive at a sample instant to report the force
     the servo outputs from that instant.
     """
-    x, v = state.position_m, 0.0 if state.stuck else state.velocity_m_per_s
-    k, c, f = drive.coefficients(x, t_s, params.dead_band_m)
-    return limit_law(params, k * x + c * v + f, state.law_force_n, params.inner_step_s)
+    return law_force_at(state.position_m, state.velocity_m_per_s, state.law_force_n,
+                        state.stuck, params, drive, t_s)
+
+
+def law_force_at(x_m: float, v_m_per_s: float, law_force_n: float, stuck: bool,
+                 params: PlantParams, drive: Drive, t_s: float) -> float:
+    """:func:`law_force` of the state ``(x_m, v_m_per_s, law_force_n, stuck)`` given as its
+    floats (the one definition; no state object built)."""
+    v = 0.0 if stuck else v_m_per_s
+    k, c, f = drive.coefficients(x_m, t_s, params.dead_band_m)
+    return limit_law(params, k * x_m + c * v + f, law_force_n, params.inner_step_s)
 
 
 # --------------------------------------------------------------------------- integration
@@ -373,6 +382,8 @@ class _InnerStep:
         f_applied = limit_law(self.params, f_start, fprev, h)
         got = self._motion(x, v, stuck, fa, fb, h, ks, self.chw, -(f_applied + fs), f_applied)
         assert got is not None
+        if not self.friction_on:
+            return got[0], got[1], f_applied, False  # (_settle without friction: as moved)
         return self._settle(got, law, fb, exact=False)
 
     def _motion(self, x: float, v: float, stuck: bool, fa: float, fb: float, h: float,

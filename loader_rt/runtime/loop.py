@@ -273,21 +273,22 @@ class FeelLoop:
 
     def frame(self, tick: FrameTick) -> None:
         """One feel-computer frame (see the module docstring for the stages)."""
-        self._notes(self.link.publish(self._status(tick.index)))
+        link = self.link
+        self._notes(link.publish(self._status(tick.index)))
         if self.after_publish is not None:
             self.after_publish(tick.deadline_s)
         now = self.clock.now()
-        link = self.link
         self._notes(link.receive(now), now)
         failing = bool(link.tx_fail_frames)
+        evidence = self.evidence
         for rt in self.axes.values():
-            self.evidence.take(rt, now, tx_failing=failing)
+            evidence.take(rt, now, tx_failing=failing)
         if self.flight is not None:
             self._fly(now)
         mode, law_switch = self._take_mode_request()
         tx_ok = link.tx_fail_frames < self.supervision.send_failure_limit
         cfg, stopping, rearm = self.supervision, self._stopping, self._rearm_requested
-        evidence, commands, compensated = self.evidence, self.commands, self.compensated
+        commands, compensated = self.commands, self.compensated
         for rt in self.axes.values():
             inputs = evidence.inputs(rt, now, tx_ok=tx_ok, stop=stopping, rearm=rearm, mode=mode)
             rt.sup, decision = supervise(cfg, rt.sup, inputs)
@@ -328,9 +329,9 @@ class FeelLoop:
             self.axes[ax].condition = cond
 
     def _status(self, tick_index: int) -> HostStatus:
-        return HostStatus(frame=self.frames, tick_index=tick_index, period_s=self.period_s,
-                          mode=self.mode, axes=self._loaded,
-                          state_period_s=self.state_period_s, stats=self.stats)
+        # (frame, tick_index, period_s, mode, axes, state_period_s, stats)
+        return HostStatus(self.frames, tick_index, self.period_s, self.mode, self._loaded,
+                          self.state_period_s, self.stats)
 
     def flush(self) -> None:
         """Send every queued frame now (also called once after the last frame, so the
