@@ -26,7 +26,9 @@ DURATION_S = "2.5"  # > 1 s: every message, FeelConfig twice
 
 
 def _profiles() -> list[str]:
-    return list(profile_names())
+    """The built-in profiles that speak the project DBC (what this monitor judges; an
+    ODrive profile's traffic is CANSimple)."""
+    return [n for n in profile_names() if load_profile(n).loader.protocol == "dbc"]
 
 
 @pytest.fixture(scope="module")
