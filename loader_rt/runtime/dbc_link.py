@@ -25,9 +25,8 @@ from collections import Counter
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
-from loader_rt.bus import Bus, make_frame, recv_frame, send_frame
+from loader_rt.bus import Bus
 from loader_rt.codec import E2E_FAILURE_KINDS, Codec
-from loader_rt.errors import BusReceiveError, BusSendError
 from loader_rt.feel.supervision import Law
 from loader_rt.messages import (
     Axis,
@@ -45,6 +44,7 @@ from loader_rt.messages import (
 from loader_rt.rates import RatePlan
 from loader_rt.runtime.events import LoopEventKind
 from loader_rt.runtime.link import AxisCommand, AxisReception, HostStatus, LinkNote
+from loader_rt.runtime.wire import FrameSink, Inbox, Outbox
 
 SEQUENCE_WINDOW_S = 1.0
 """``sequence_break_limit`` breaks of a state id's alive-counter sequence within this
@@ -61,10 +61,6 @@ RX_UNUSED_KINDS = ("syncing", "superseded")
 """Keys of :attr:`DbcLink.rx_info`: valid frames not used."""
 
 _TX_KINDS = (ForceCommand, GradientCommand, CentreCommand, ControlCommand)
-
-FrameSink = Callable[[int, bytes, float, bool], None]
-"""``(arbitration_id, data, timestamp_s, is_rx)``: a log writer or monitor tap."""
-
 
 class _StateStream:
     """One axis's state id as received this frame (the newest usable state, the P01
@@ -137,8 +133,8 @@ class DbcLink:
         self._limit, self._break_limit = failure_limit, break_limit
         self.rx_errors: Counter[str] = Counter()
         self.rx_info: Counter[str] = Counter()
-        self.tx_failures = 0
-        self.tx_fail_frames = 0
+        self._in = Inbox(max_rx, self.rx_errors)
+        self._out = Outbox(now, wall_clock, sink)
         self._axes = {ax: AxisReception() for ax in axes}
         self._streams = {codec.frame_id(LoaderState, ax): _StateStream(
             codec.frame_id(LoaderState, ax), rec) for ax, rec in self._axes.items()}
@@ -158,13 +154,19 @@ class DbcLink:
         self._centre_every = {ax: plan.frames(codec.frame_id(CentreCommand, ax)) for ax in axes}
         self._control_every = {ax: plan.frames(codec.frame_id(ControlCommand, ax))
                                for ax in axes}
-        self._pending: list[tuple[int, bytes]] = []
         self._notes: list[LinkNote] = []
-        self._flooded = False
 
     @property
     def axes(self) -> Mapping[Axis, AxisReception]:
         return self._axes
+
+    @property
+    def tx_failures(self) -> int:
+        return self._out.tx_failures
+
+    @property
+    def tx_fail_frames(self) -> int:
+        return self._out.tx_fail_frames
 
     def gradient_counts(self, axis: Axis) -> tuple[int, int]:
         """GradientCmd frames sent and held back (unchanged, or inside the minimum period)."""
@@ -173,7 +175,7 @@ class DbcLink:
 
     # ------------------------------------------------------------------ send
     def _queue(self, msg: Message) -> None:
-        self._pending.append(self.codec.encode(msg, clip=True))
+        self._out.add(*self.codec.encode(msg, clip=True))
 
     @staticmethod
     def _feel_config(status: HostStatus, *, stopped: bool = False) -> FeelConfig:
@@ -248,27 +250,7 @@ class DbcLink:
         return not changed  # unchanged bytes: the loader renders exactly this law already
 
     def flush(self) -> Sequence[LinkNote]:
-        notes = self._notes
-        notes.clear()
-        if not self._pending:
-            self.tx_fail_frames = 0  # a frame with nothing to send has no failed send
-            return notes
-        stamp = self._wall_clock() if self._wall_clock is not None else self._now()
-        failed = False
-        for arb_id, data in self._pending:
-            try:
-                send_frame(self.bus, make_frame(arb_id, data, timestamp=stamp))
-            except BusSendError as err:
-                self.tx_failures += 1
-                if not failed and self.tx_fail_frames == 0:  # once per run of failures
-                    notes.append(LinkNote(LoopEventKind.SEND_FAILED, str(err)))
-                failed = True
-                continue
-            if self.sink is not None:
-                self.sink(arb_id, data, stamp, False)
-        self._pending.clear()
-        self.tx_fail_frames = self.tx_fail_frames + 1 if failed else 0
-        return notes
+        return self._out.flush(self.bus)
 
     # ------------------------------------------------------------------ receive
     def receive(self, now_s: float) -> Sequence[LinkNote]:
@@ -279,21 +261,9 @@ class DbcLink:
             stream.rec.begin()
             stream.newest, stream.seen = None, False
         wall = self._wall_clock() if self._wall_clock is not None else None
-        n, limit, bus = 0, self._max_rx, self.bus
-        while n < limit:
-            try:
-                frame = recv_frame(bus, 0.0)
-            except BusReceiveError:
-                self.rx_errors["recv_failed"] += 1
-                break
-            if frame is None:
-                break
-            n += 1
-            self._frame(frame, now_s, wall)
+        self._in.drain(self.bus, lambda frame: self._frame(frame, now_s, wall), notes)
         for stream in streams:
             self._settle(stream, now_s, wall)
-        if n >= limit or self._flooded:
-            self._flood(n)
         return notes
 
     def _frame(self, frame: Any, now: float, wall: float | None) -> None:
@@ -377,15 +347,6 @@ class DbcLink:
         rec.integrity_ok = errors < self._limit and not breaks
         rec.integrity_failures = len(br) if breaks else errors
         self._no_new_data(stream)
-
-    def _flood(self, n: int) -> None:
-        if n >= self._max_rx:
-            self.rx_errors["flood_deferred"] += 1
-            if not self._flooded:
-                self._notes.append(LinkNote(LoopEventKind.RX_FLOOD, f"{n} frames"))
-            self._flooded = True
-        else:
-            self._flooded = False
 
     def _no_new_data(self, stream: _StateStream) -> None:
         """A receive cycle of a state id is its state period: NONEWDATA only when a

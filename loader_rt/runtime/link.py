@@ -119,10 +119,15 @@ class LoaderLink(Protocol):
     """Rejected or unusable frames by kind (malformed, foreign, stale, flood ...)."""
     rx_info: Counter[str]
     """Valid frames not used (re-synchronising, superseded)."""
-    tx_failures: int
-    """Frames that could not be sent."""
-    tx_fail_frames: int
-    """Consecutive flushes in which a send failed."""
+    @property
+    def tx_failures(self) -> int:
+        """Frames that could not be sent."""
+        ...
+
+    @property
+    def tx_fail_frames(self) -> int:
+        """Consecutive flushes in which a send failed."""
+        ...
 
     @property
     def axes(self) -> Mapping[Axis, AxisReception]:

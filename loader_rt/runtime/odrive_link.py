@@ -45,9 +45,8 @@ from collections import Counter
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any, NamedTuple
 
-from loader_rt.bus import Bus, make_frame, make_remote_frame, recv_frame, send_frame
+from loader_rt.bus import Bus
 from loader_rt.config import Profile
-from loader_rt.errors import BusReceiveError, BusSendError
 from loader_rt.feel.supervision import Law
 from loader_rt.messages import Axis, CommandMode, ControlRequest, LoaderState
 from loader_rt.odrive import protocol as p
@@ -63,6 +62,7 @@ from loader_rt.odrive.law import (
 from loader_rt.rates import RatePlan
 from loader_rt.runtime.events import LoopEventKind
 from loader_rt.runtime.link import AxisCommand, AxisReception, HostStatus, LinkNote
+from loader_rt.runtime.wire import Inbox, Outbox
 
 ANSWER_TIMEOUT_S = 0.2
 """A Get_Version or SDO read unanswered this long: the drive does not answer it."""
@@ -136,7 +136,6 @@ class OdriveLink:
         self.bus, self.config, self.plan, self.sink = bus, config, plan, sink
         self._now, self._wall_clock = now, wall_clock
         self._timeout = profile.state_timeout_s
-        self._max_rx = profile.supervision.max_rx_frames_per_frame
         self._watchdog_bound = profile.loader.watchdog_timeout_s
         self._b_min = config.b_min_n_s_per_m
         self._v_max = config.v_max_m_per_s
@@ -144,19 +143,24 @@ class OdriveLink:
         self._span = {a.axis: 2 * a.travel_m for a in profile.axes}
         self.rx_errors: Counter[str] = Counter()
         self.rx_info: Counter[str] = Counter()
-        self.tx_failures = 0
-        self.tx_fail_frames = 0
+        self._in = Inbox(profile.supervision.max_rx_frames_per_frame, self.rx_errors)
+        self._out = Outbox(now, wall_clock, sink)
         self._axes = {a.axis: AxisReception() for a in profile.axes}
         self._drives = {ax: _Drive(config.axes[ax], rec) for ax, rec in self._axes.items()}
         self._by_node = {d.od.node_id: d for d in self._drives.values()}
-        self._pending: list[tuple[int, bytes, int | None]] = []
-        """(id, data, RTR dlc or None)."""
         self._notes: list[LinkNote] = []
-        self._flooded = False
 
     @property
     def axes(self) -> Mapping[Axis, AxisReception]:
         return self._axes
+
+    @property
+    def tx_failures(self) -> int:
+        return self._out.tx_failures
+
+    @property
+    def tx_fail_frames(self) -> int:
+        return self._out.tx_fail_frames
 
     def drive_stage(self, axis: Axis) -> str:
         """``identify``, ``watchdog``, ``ready`` or ``refused`` (for tests and views)."""
@@ -173,13 +177,12 @@ class OdriveLink:
 
     # ------------------------------------------------------------------ send
     def _queue(self, d: _Drive, msg: Any) -> None:
-        arb_id, data = p.encode(d.fw, d.od.node_id, msg)
-        self._pending.append((arb_id, data, None))
+        self._out.add(*p.encode(d.fw, d.od.node_id, msg))
 
     def _rtr(self, d: _Drive, cmd: p.Cmd, fw: p.Firmware | None = None) -> None:
         lay = p.layout(fw or d.fw, cmd)
         assert lay is not None
-        self._pending.append((p.arbitration_id(d.od.node_id, cmd), b"", lay.length))
+        self._out.add(p.arbitration_id(d.od.node_id, cmd), b"", lay.length)
 
     def _note(self, d: _Drive, text: str) -> None:
         self._notes.append(LinkNote(LoopEventKind.DRIVE, f"{d.od.axis.label} (node "
@@ -338,52 +341,16 @@ class OdriveLink:
             self._queue(d, p.SetAxisState(p.AxisState.CLOSED_LOOP_CONTROL))
 
     def flush(self) -> Sequence[LinkNote]:
-        notes: list[LinkNote] = []
-        if not self._pending:
-            self.tx_fail_frames = 0
-            return notes
-        stamp = self._wall_clock() if self._wall_clock is not None else self._now()
-        failed = False
-        for arb_id, data, rtr in self._pending:
-            frame = make_frame(arb_id, data, timestamp=stamp) if rtr is None else \
-                make_remote_frame(arb_id, rtr, timestamp=stamp)
-            try:
-                send_frame(self.bus, frame)
-            except BusSendError as err:
-                self.tx_failures += 1
-                if not failed and self.tx_fail_frames == 0:
-                    notes.append(LinkNote(LoopEventKind.SEND_FAILED, str(err)))
-                failed = True
-                continue
-            if self.sink is not None:
-                self.sink(arb_id, data, stamp, False)
-        self._pending.clear()
-        self.tx_fail_frames = self.tx_fail_frames + 1 if failed else 0
-        return notes
+        return list(self._out.flush(self.bus))
 
     # ------------------------------------------------------------------ receive
     def receive(self, now_s: float) -> Sequence[LinkNote]:
         for d in self._drives.values():
             d.rec.begin()
         wall = self._wall_clock() if self._wall_clock is not None else None
-        n = 0
-        while n < self._max_rx:
-            try:
-                frame = recv_frame(self.bus, 0.0)
-            except BusReceiveError:
-                self.rx_errors["recv_failed"] += 1
-                break
-            if frame is None:
-                break
-            n += 1
-            self._frame(frame, now_s, wall)
+        self._in.drain(self.bus, lambda frame: self._frame(frame, now_s, wall), self._notes)
         for d in self._drives.values():
             self._settle(d, now_s, wall)
-        if n >= self._max_rx:
-            self.rx_errors["flood_deferred"] += 1
-            if not self._flooded:
-                self._notes.append(LinkNote(LoopEventKind.RX_FLOOD, f"{n} frames"))
-        self._flooded = n >= self._max_rx
         notes = list(self._notes)
         self._notes.clear()
         return notes
