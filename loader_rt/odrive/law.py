@@ -20,7 +20,8 @@ the drive's control rate. Hence two rules: ``K > 0`` needs ``b > 0`` (a stated
 :data:`B_MIN_N_S_PER_M` floor, below it a profile is refused), and ``vel_limit`` must
 not clip ``vel_des`` anywhere the stick can be (:func:`required_vel_limit`).
 
-Pure: no I/O; the emulated drive evaluates :func:`cascaded_torque` too.
+Pure: no I/O; the emulated drive (:mod:`loader_rt.plant.odrive_drive`) evaluates
+:func:`cascaded_step` every control period.
 """
 
 from __future__ import annotations
@@ -168,32 +169,56 @@ def required_vel_limit(scale: DriveScale, k_n_per_m: float, b_n_s_per_m: float, 
     return margin * (ratio * span_m + v_max_m_per_s) / scale.metres_per_turn
 
 
-def cascaded_torque(g: Gains, *, input_pos_turns: float, vel_ff_turns_per_s: float,
-                    torque_ff_nm: float, pos_turns: float, vel_turns_per_s: float,
-                    vel_limit_turns_per_s: float = math.inf,
-                    torque_limit_nm: float = math.inf, integrator_nm: float = 0.0) -> float:
+class CascadedStep(NamedTuple):
+    """One evaluation of the drive's cascaded loop (:func:`cascaded_step`)."""
+
+    torque_nm: float
+    """The torque commanded (after the torque clamp)."""
+    vel_error_turns_per_s: float
+    """``vel_des - vel``, ``vel_des`` after the velocity clamp (the integrator's input)."""
+    limited: bool
+    """The torque clamp bound (ODrive then decays the integrator instead of growing it)."""
+
+
+def cascaded_step(g: Gains, *, input_pos_turns: float, vel_ff_turns_per_s: float,
+                  torque_ff_nm: float, pos_turns: float, vel_turns_per_s: float,
+                  vel_limit_turns_per_s: float = math.inf,
+                  torque_limit_nm: float = math.inf, integrator_nm: float = 0.0) -> CascadedStep:
     """The torque ODrive's cascaded position loop commands (its ``Controller::update``
-    in POSITION_CONTROL with PASSTHROUGH input).
+    in POSITION_CONTROL with PASSTHROUGH input), with what its velocity integrator reads.
 
     ``vel_des = pos_gain (input_pos - pos) + vel_ff``, clamped to ``+/- vel_limit``;
     ``torque = vel_gain (vel_des - vel) + integrator + torque_ff``, clamped to
     ``+/- torque_limit`` (the current limit times the torque constant). With the
     integrator off and no clamp active:
-    ``torque_ff - vel_gain pos_gain (pos - input_pos) - vel_gain vel``.
+    ``torque_ff - vel_gain pos_gain (pos - input_pos) - vel_gain vel``. With
+    ``pos_gain = 0`` and ``vel_ff = input_vel`` it is VELOCITY_CONTROL's loop.
     """
     vel_des = g.pos_gain_per_s * (input_pos_turns - pos_turns) + vel_ff_turns_per_s
     if vel_des > vel_limit_turns_per_s:
         vel_des = vel_limit_turns_per_s
     elif vel_des < -vel_limit_turns_per_s:
         vel_des = -vel_limit_turns_per_s
-    torque = g.vel_gain_nm_s_per_turn * (vel_des - vel_turns_per_s) + integrator_nm + torque_ff_nm
+    v_err = vel_des - vel_turns_per_s
+    torque = g.vel_gain_nm_s_per_turn * v_err + integrator_nm + torque_ff_nm
     if torque > torque_limit_nm:
-        return torque_limit_nm
+        return CascadedStep(torque_limit_nm, v_err, True)
     if torque < -torque_limit_nm:
-        return -torque_limit_nm
-    return torque
+        return CascadedStep(-torque_limit_nm, v_err, True)
+    return CascadedStep(torque, v_err, False)
 
 
-__all__ = ["B_MIN_N_S_PER_M", "TWO_PI", "VEL_LIMIT_MARGIN", "ZERO_GAINS", "DriveScale",
-           "GainStep", "Gains", "cascaded_torque", "gains", "intermediate", "law_of",
-           "required_vel_limit", "update_order"]
+def cascaded_torque(g: Gains, *, input_pos_turns: float, vel_ff_turns_per_s: float,
+                    torque_ff_nm: float, pos_turns: float, vel_turns_per_s: float,
+                    vel_limit_turns_per_s: float = math.inf,
+                    torque_limit_nm: float = math.inf, integrator_nm: float = 0.0) -> float:
+    """The torque of :func:`cascaded_step` (the drive's published law)."""
+    return cascaded_step(g, input_pos_turns=input_pos_turns,
+                         vel_ff_turns_per_s=vel_ff_turns_per_s, torque_ff_nm=torque_ff_nm,
+                         pos_turns=pos_turns, vel_turns_per_s=vel_turns_per_s,
+                         vel_limit_turns_per_s=vel_limit_turns_per_s,
+                         torque_limit_nm=torque_limit_nm, integrator_nm=integrator_nm).torque_nm
+
+__all__ = ["B_MIN_N_S_PER_M", "TWO_PI", "VEL_LIMIT_MARGIN", "ZERO_GAINS", "CascadedStep",
+           "DriveScale", "GainStep", "Gains", "cascaded_step", "cascaded_torque", "gains",
+           "intermediate", "law_of", "required_vel_limit", "update_order"]

@@ -30,7 +30,7 @@ from loader_rt.flight.factory import open_flight_model
 from loader_rt.flight.model import FlightModel
 from loader_rt.messages import Axis
 from loader_rt.plant.dynamics import PilotForce
-from loader_rt.plant.node import VirtualLoader
+from loader_rt.plant.odrive_node import emulated_loader
 from loader_rt.runtime import rt, signals
 from loader_rt.runtime.clock import SimulatedClock, SimulatedTicker, SleepTicker, Ticker
 from loader_rt.runtime.controller import RunController
@@ -272,7 +272,9 @@ class Daemon:
         fc_bus = self._open(cfg)
         loader_bus = self._open(cfg)
         pilots = {a.axis: self.pilot for a in profile.axes}
-        loader = VirtualLoader(profile, loader_bus, pilot=pilots)
+        # the loader the profile's protocol names (the DBC's, or the emulated ODrive)
+        loader = emulated_loader(profile, loader_bus, pilot=pilots,
+                                 stamped=options.simulated_clock)
         if options.simulated_clock:
             clock = SimulatedClock()
             tap = self._open(cfg)

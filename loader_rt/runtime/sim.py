@@ -28,6 +28,7 @@ from loader_rt.codec import Codec
 from loader_rt.messages import Axis, LoaderState
 from loader_rt.plant.dynamics import PilotForce, flat_span
 from loader_rt.plant.node import VirtualLoader
+from loader_rt.plant.odrive_node import EmulatedOdrive
 from loader_rt.runtime.clock import SimulatedClock
 
 _EPS_S = 1e-9
@@ -95,7 +96,9 @@ class Shifted:
 
 
 class SimWorld:
-    """Drives a :class:`VirtualLoader` on a simulated clock.
+    """Drives a :class:`VirtualLoader` (or the emulated ODrive,
+    :class:`~loader_rt.plant.odrive_node.EmulatedOdrive`: its frames and float32
+    resolution) on a simulated clock.
 
     With a ``tap``, every loader sample of every axis is traced (``traces``),
     quantised at the DBC's ``LoaderState`` resolution, whether or not the loader
@@ -108,7 +111,7 @@ class SimWorld:
 
     def __init__(
         self,
-        loader: VirtualLoader,
+        loader: VirtualLoader | EmulatedOdrive,
         clock: SimulatedClock,
         *,
         tap: Bus | None = None,
@@ -127,11 +130,14 @@ class SimWorld:
         self.traces: dict[Axis, LoaderTrace] = {}
         self._trace_limit = trace_limit
         self._k = 0
-        self._loader_ids = frozenset(self.codec.frame_id(LoaderState, axis) for axis in Axis)
+        odrive = isinstance(loader, EmulatedOdrive)  # its own frames, its own resolution
+        self._loader_ids = loader.rx_ids if odrive else frozenset(
+            self.codec.frame_id(LoaderState, axis) for axis in Axis)
         if tap is not None:
-            quant = {axis: (self.codec.quantiser(LoaderState, "position_m", axis),
-                            self.codec.quantiser(LoaderState, "force_n", axis))
-                     for axis in loader.axes}
+            quant = loader.trace_quantisers() if isinstance(loader, EmulatedOdrive) else {
+                axis: (self.codec.quantiser(LoaderState, "position_m", axis),
+                       self.codec.quantiser(LoaderState, "force_n", axis))
+                for axis in loader.axes}
             traces = self.traces
             # per axis: (time, position, force) appends and the quantisers, bound once
             sinks: dict[Axis, tuple[Callable[[float], None], Callable[[float], None],
