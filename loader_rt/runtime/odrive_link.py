@@ -450,7 +450,8 @@ class OdriveLink:
         watchdog = bool(hb.axis_error & p.WATCHDOG_EXPIRED[d.fw])
         fault = bool(hb.axis_error & ~p.WATCHDOG_EXPIRED[d.fw]) or d.stage == _Stage.REFUSED
         engaged = hb.axis_state == p.AxisState.CLOSED_LOOP_CONTROL and d.mode is not None
-        return LoaderState(od.axis, x, v, force, engaged, d.mode or CommandMode.GRADIENT,
+        return LoaderState(od.axis, x, v, force, engaged,
+                           d.mode if d.mode is not None else CommandMode.GRADIENT,
                            fault, watchdog)
 
 
