@@ -286,7 +286,7 @@ class EmulatedOdrive:
     def _cyclic_due(self, t_rel: float) -> None:
         for d, cmd, period in self._cyclic:
             key = (d.od.node_id, cmd)
-            slot = round(t_rel / period) if period > 0 else 0
+            slot = math.floor(t_rel / period + 1e-6)  # (a sample late by rounding: same slot)
             if self._slots.get(key) != slot:
                 self._slots[key] = slot
                 msg = _reply(d, cmd)
