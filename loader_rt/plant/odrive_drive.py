@@ -117,6 +117,8 @@ class EmulatedAxis:
         self.errors = 0
         self.disarm_reason = 0
         self.fed_s = 0.0
+        self.disarmed_s: float | None = None
+        """When an error last disarmed the axis (the drive's clock)."""
         self.unsupported = 0
         """Frames asking for what is not emulated (input modes other than PASSTHROUGH,
         VOLTAGE_CONTROL): the setpoint passes through / no torque."""
@@ -200,11 +202,12 @@ class EmulatedAxis:
         return p.TxSdo(msg.endpoint_id, value)
 
     # ------------------------------------------------------------------ errors
-    def fail(self, bits: int) -> None:
-        """Errors ``bits`` (the firmware's axis error bits): disarm to IDLE, latched
-        until Clear_Errors."""
+    def fail(self, bits: int, t_s: float | None = None) -> None:
+        """Errors ``bits`` (the firmware's axis error bits) at ``t_s``: disarm to IDLE,
+        latched until Clear_Errors."""
         if self.armed:
             self.disarm_reason |= bits
+            self.disarmed_s = t_s
         self.errors |= bits
         self.axis_state = p.AxisState.IDLE
         self.integrator_nm = 0.0
@@ -215,9 +218,9 @@ class EmulatedAxis:
             return
         wd = self.watchdog
         if wd.enabled and t_s - self.fed_s > wd.timeout_s + 1e-9:
-            self.fail(p.WATCHDOG_EXPIRED[self.fw])
+            self.fail(p.WATCHDOG_EXPIRED[self.fw], t_s)
         elif abs(self.vel_turns_per_s()) > VEL_LIMIT_TOLERANCE * self.vel_limit:
-            self.fail(_OVERSPEED[self.fw])
+            self.fail(_OVERSPEED[self.fw], t_s)
 
     # ------------------------------------------------------------------ the control loop
     def torque_nm(self) -> tuple[float, float, bool]:

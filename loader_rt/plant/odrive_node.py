@@ -156,8 +156,10 @@ class EmulatedOdrive:
         self.drive(axis).pilot = pilot
 
     def fail(self, axis: Axis, bits: int) -> None:
-        """Raise the drive's axis error ``bits`` (a DRV_FAULT, an over-temperature ...)."""
-        self.drive(axis).fail(bits)
+        """Raise the drive's axis error ``bits`` (a DRV_FAULT, an over-temperature ...)
+        now (at the last sample)."""
+        self.drive(axis).fail(bits, self._index * self.control_step_s
+                              if self._index is not None else 0.0)
 
     def plant_time(self, now_s: float) -> float:
         return now_s - (self._origin_s if self._origin_s is not None else now_s)
