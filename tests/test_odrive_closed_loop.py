@@ -15,9 +15,9 @@ from typing import Any
 import pytest
 
 from loader_rt.analysis import Loop, sampled_stick_mode
-from loader_rt.bus import open_bus, shutdown_bus
+from loader_rt.bus import make_frame, open_bus, shutdown_bus
 from loader_rt.config import BusConfig, from_dict, load_profile
-from loader_rt.feel.supervision import Phase
+from loader_rt.feel.supervision import EventKind, Phase
 from loader_rt.messages import Axis, CommandMode
 from loader_rt.odrive import protocol as p
 from loader_rt.plant.odrive_node import EmulatedOdrive, SilenceHook
@@ -183,10 +183,11 @@ def test_lost_heartbeat_or_estimates_is_safe_within_three_frames(lost: p.Cmd) ->
         for _ in range(5):
             b.frame()
         cut[0] = b.clock.now() + 1e-6  # from the next drive sample on
-        frames = b.until(lambda: b.phase in (Phase.SAFE, Phase.LATCHED), 10)
-        assert frames <= 3 + math.ceil(b.loop.profile.state_timeout_s / b.period_s), frames
-        assert any(e.kind.name in ("STALE", "STATE_TIMEOUT", "STATE_LOST") or "state" in e.detail
-                   for e in b.loop.events), [e.detail for e in b.loop.events]
+        n = len(b.loop.events)
+        frames = b.until(lambda: b.phase is Phase.SAFE, 10)
+        # measured: 3 frames (heartbeat every 10 ms, 50 ms state timeout), 2 (estimates)
+        assert frames <= 3
+        assert [e.kind for e in list(b.loop.events)[n:]] == [EventKind.STATE_LOST]
     finally:
         b.close()
 
@@ -210,11 +211,9 @@ def test_drive_error_is_latched_named_and_rearmed_by_the_operator_only(bench: Lo
 def test_second_host_on_our_setpoint_id_is_detected(bench: Lockstep) -> None:
     bench.engage()
     arb_id, payload = p.encode(p.Firmware.V0_6, 0, p.SetInputPos(2.0, 0.0, 0.0))
-    from loader_rt.bus import make_frame
-
     bench.buses[2].send(make_frame(arb_id, payload, timestamp=bench.clock.now()))
     bench.frame()
     bench.frame()
     assert bench.link.axes[Axis.PITCH].foreign_count == 1
-    assert bench.phase in (Phase.SAFE, Phase.LATCHED)
-    assert any("foreign" in e.kind.name.lower() or "second" in e.detail for e in bench.loop.events)
+    assert bench.phase is Phase.SAFE
+    assert EventKind.FOREIGN_SENDER in [e.kind for e in bench.loop.events]
