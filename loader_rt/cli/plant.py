@@ -1,6 +1,10 @@
 """``loader-rt plant``: the virtual loader on a CAN bus, in real time.
 
-Runs :class:`~loader_rt.plant.node.VirtualLoader` at the loader's sample period on
+Runs :class:`~loader_rt.plant.node.VirtualLoader` (``--protocol dbc``, the project
+DBC) or the emulated ODrive (``--protocol odrive``,
+:class:`~loader_rt.plant.odrive_node.EmulatedOdrive`: CANSimple, one drive per
+``[odrive.axes.*]``; default: the profile's ``loader.protocol``) at the loader's sample
+period on
 absolute monotonic deadlines (the runtime's frame scheduler: timerfd on Linux,
 asyncio sleep elsewhere) until ``--duration`` ends or a signal arrives, then
 closes the bus.
@@ -43,6 +47,7 @@ from loader_rt.errors import BusClosedError, BusError, ConfigError
 from loader_rt.messages import Axis
 from loader_rt.plant.dynamics import PilotForce
 from loader_rt.plant.node import VirtualLoader
+from loader_rt.plant.odrive_node import EmulatedOdrive
 from loader_rt.plant.pilot import parse_input
 from loader_rt.plant.sensor import ReportHook, parse_sensor_fault
 from loader_rt.runtime import signals, timerfd
@@ -91,6 +96,10 @@ def register(sub: Any) -> None:
                         "sensor: stuck-position (position frozen, velocity live), frozen "
                         "(every state repeated, the alive counter running) or dead-force "
                         "(force reads 0 while engaged); the stick itself moves on")
+    p.add_argument("--protocol", choices=("dbc", "odrive"), default=None,
+                   help="the loader's protocol: the project DBC, or an emulated ODrive "
+                        "(CANSimple, the profile's [odrive]); default: the profile's "
+                        "loader.protocol")
     add_metrics_arguments(p)
     add_bus_arguments(p)
     tell_the_truth_about_bus_help(p, without="refuses to start unless a --config names a real "
@@ -190,10 +199,27 @@ async def _serve_metrics(metrics: dict[str, Any], profile: Profile,
     return server
 
 
+def protocol_of(args: argparse.Namespace, profile: Profile) -> str:
+    """``--protocol`` checked against what the emulated loader supports (one line)."""
+    protocol: str = args.protocol or profile.loader.protocol
+    if protocol != "odrive":
+        return protocol
+    if profile.loader.protocol != "odrive":
+        raise ConfigError(f"--protocol odrive: profile {profile.name!r} has no drives "
+                          "([loader] protocol = \"odrive\" and [odrive.axes.*]; try "
+                          "--profile dms-pitch-odrive)")
+    for flag, given in (("--ideal", args.ideal), ("--sensor-fault", args.sensor_fault),
+                        ("--metrics", getattr(args, "metrics", None))):
+        if given:
+            raise ConfigError(f"{flag} is not supported with --protocol odrive (the drive's "
+                              "own loop renders the law; its word is CANSimple's)")
+    return protocol
+
+
 async def _serve(profile: Profile, axes: tuple[Axis, ...], pilots: dict[Axis, PilotForce],
                  ticker: Ticker, duration_s: float | None,
                  metrics: dict[str, Any] | None = None,
-                 report: ReportHook | None = None) -> None:
+                 report: ReportHook | None = None, protocol: str = "dbc") -> None:
     stop = asyncio.Event()
     installed: signals.Handlers = {}
     lost = False
@@ -208,10 +234,17 @@ async def _serve(profile: Profile, axes: tuple[Axis, ...], pilots: dict[Axis, Pi
         # from here on a signal is a clean stop of the loop
         installed = signals.take_over(dict.fromkeys(_STOP_SIGNALS, stop.set))
         bus = ContainedBus(raw, tolerate=True)
-        loader = VirtualLoader(profile, bus, pilot=pilots, axes=axes, report=report)
+        loader: VirtualLoader | EmulatedOdrive
+        drives = ""
+        if protocol == "odrive":
+            loader = EmulatedOdrive(profile, bus, pilot=pilots, axes=axes)
+            drives = " as emulated ODrives (node " + ", ".join(
+                str(loader.drive(a).od.node_id) for a in axes) + ")"
+        else:
+            loader = VirtualLoader(profile, bus, pilot=pilots, axes=axes, report=report)
         live.update(bus=bus, loader=loader)
         print(
-            f"loader-rt plant: {profile.name}, axes {','.join(a.label for a in axes)}, "
+            f"loader-rt plant: {profile.name}{drives}, axes {','.join(a.label for a in axes)}, "
             f"sample {loader.period_s * 1e3:g} ms, inner {1 / loader.inner_step_s:g} Hz"
             f"{' (ideal)' if profile.loader.ideal_continuous else ''}, on "
             f"{profile.bus.interface}:{profile.bus.channel}",
@@ -257,8 +290,10 @@ def main(args: argparse.Namespace) -> int:
         pilots = parse_inputs(args.input, axes)
         ticker = _ticker(args.ticker)
         metrics = metrics_options(args, profile.name)
+        protocol = protocol_of(args, profile)
         report = parse_sensor_fault(args.sensor_fault) if args.sensor_fault else None
-        asyncio.run(_serve(profile, axes, pilots, ticker, args.duration, metrics, report))
+        asyncio.run(_serve(profile, axes, pilots, ticker, args.duration, metrics, report,
+                           protocol))
     except StartUpStop as stopped:  # the CLI's start-up handlers: a clean stop, exit 0
         print(f"loader-rt plant: {stopped.args[0]} during start-up: stopped before the "
               "loader ran", file=sys.stderr, flush=True)

@@ -130,8 +130,8 @@ class SimWorld:
         self.traces: dict[Axis, LoaderTrace] = {}
         self._trace_limit = trace_limit
         self._k = 0
-        odrive = isinstance(loader, EmulatedOdrive)  # its own frames, its own resolution
-        self._loader_ids = loader.rx_ids if odrive else frozenset(
+        # the emulated ODrive: its own frames, its own (float32) resolution
+        self._loader_ids = loader.rx_ids if isinstance(loader, EmulatedOdrive) else frozenset(
             self.codec.frame_id(LoaderState, axis) for axis in Axis)
         if tap is not None:
             quant = loader.trace_quantisers() if isinstance(loader, EmulatedOdrive) else {
