@@ -1,0 +1,139 @@
+"""``loader-rt run`` against ``loader-rt plant --protocol odrive`` in another process,
+over python-can-remote on 127.0.0.1: the daemon engages the emulated drive; SIGKILLed,
+the drive's own watchdog disarms it (Heartbeat IDLE with WATCHDOG_TIMER_EXPIRED, read
+by cantools from ODrive's DBC); a new daemon does not re-arm it by itself."""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable
+from typing import Any
+
+import pytest
+from conftest import stop_process
+from odrive_dbc import DBC
+
+from loader_rt.bus import open_bus
+from loader_rt.config import BusConfig, load_profile
+from loader_rt.odrive import protocol as p
+
+PROFILE = load_profile("dms-pitch-odrive")
+DB = DBC[p.Firmware.V0_6]
+WATCHDOG = p.WATCHDOG_EXPIRED[p.Firmware.V0_6]
+
+
+class Recorder:
+    """Every frame on the remote bus, decoded with ODrive's DBC, on a thread."""
+
+    def __init__(self, channel: str) -> None:
+        self.bus = open_bus(BusConfig(interface="remote", channel=channel))
+        self.frames: list[tuple[str, dict[str, Any]]] = []
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            frame = self.bus.recv(0.1)
+            if frame is None or frame.is_error_frame or frame.is_extended_id:
+                continue
+            try:
+                msg = DB.get_message_by_frame_id(frame.arbitration_id)
+            except KeyError:
+                continue
+            name = msg.name.split("_", 1)[1]
+            values = {} if frame.is_remote_frame else msg.decode(frame.data, decode_choices=False)
+            with self._lock:
+                self.frames.append((name, values))
+
+    def snapshot(self) -> list[tuple[str, dict[str, Any]]]:
+        with self._lock:
+            return list(self.frames)
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(5)
+        self.bus.shutdown()
+
+
+def _wait_for(what: str, ok: Callable[[], bool], procs: dict[str, subprocess.Popen[str]],
+              timeout_s: float) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not ok():
+        for name, proc in procs.items():
+            assert proc.poll() is None, f"{name} exited early while waiting for {what}"
+        if time.monotonic() > deadline:
+            pytest.fail(f"timed out after {timeout_s:g} s waiting for {what}")
+        time.sleep(0.05)  # polling the recorder against a deadline
+
+
+def _heartbeats(frames: list[tuple[str, dict[str, Any]]]) -> list[dict[str, Any]]:
+    return [v for n, v in frames if n == "Heartbeat"]
+
+
+@pytest.mark.timeout(120)
+def test_sigkill_the_drive_disarms_and_a_new_daemon_does_not_rearm(remote_server: str) -> None:
+    bus_args = ["-i", "remote", "-c", remote_server, "--profile", "dms-pitch-odrive"]
+    plant = subprocess.Popen(
+        [sys.executable, "-m", "loader_rt", "plant", "--protocol", "odrive", *bus_args],
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, text=True)
+    daemons: list[subprocess.Popen[str]] = []
+    rec = Recorder(remote_server)
+    try:
+        daemon = subprocess.Popen([sys.executable, "-m", "loader_rt", "run", *bus_args],
+                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, text=True)
+        daemons.append(daemon)
+        _wait_for("the drive in CLOSED_LOOP_CONTROL",
+                  lambda: any(v["Axis_State"] == 8 for v in _heartbeats(rec.snapshot())),
+                  {"plant": plant, "daemon": daemon}, 40.0)
+        daemon.send_signal(signal.SIGKILL)  # no goodbye: no IDLE request, no fade
+        daemon.wait(10)
+        n_kill = len(rec.snapshot())
+        _wait_for("the watchdog's disarm",
+                  lambda: any(v["Axis_Error"] & WATCHDOG
+                              for v in _heartbeats(rec.snapshot()[n_kill:])),
+                  {"plant": plant}, 20.0)
+        frames = rec.snapshot()
+        # measured on the drive's own clock: heartbeats (every 10 ms of drive time)
+        # between the last setpoint on the bus and the first disarmed heartbeat
+        last_sp = max(i for i, (n, _) in enumerate(frames) if n == "Set_Input_Pos")
+        after = _heartbeats(frames[last_sp:])
+        first = next(i for i, v in enumerate(after) if v["Axis_Error"] & WATCHDOG)
+        period_s = 1e-3 * 10  # heartbeat_msg_rate_ms of the profile
+        assert first <= round(PROFILE.loader.watchdog_timeout_s / period_s) + 2, first
+        assert after[first]["Axis_State"] == p.AxisState.IDLE
+        assert all(v["Axis_State"] == 8 for v in after[:first])
+
+        # a new daemon: it finds the drive latched and leaves it so (no Clear_Errors)
+        n_new = len(rec.snapshot())
+        daemon2 = subprocess.Popen([sys.executable, "-m", "loader_rt", "run", *bus_args,
+                                    "--json"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                   text=True)
+        daemons.append(daemon2)
+        frames_2s = round(2.0 / PROFILE.period_s)
+        _wait_for("the new daemon's setpoints for 2 s of frames",
+                  lambda: sum(1 for n, _ in rec.snapshot()[n_new:] if n == "Set_Input_Pos")
+                  >= frames_2s, {"plant": plant, "daemon2": daemon2}, 40.0)
+        new = rec.snapshot()[n_new:]
+        names = [n for n, _ in new]
+        assert "Get_Version" in names and "Set_Controller_Mode" in names  # it started up
+        assert "Clear_Errors" not in names
+        assert all(v["Axis_Requested_State"] != 8 for n, v in new if n == "Set_Axis_State")
+        assert all(v["Axis_State"] == 1 and v["Axis_Error"] & WATCHDOG for v in _heartbeats(new))
+        daemon2.send_signal(signal.SIGTERM)
+        out, err = daemon2.communicate(timeout=20)
+        summary = json.loads(out)
+        assert summary["axes"]["pitch"]["phase"] in ("latched", "stopped"), summary["axes"]
+        assert any("WATCHDOG_TIMER_EXPIRED" in e["event"] for e in summary["events"])
+        assert daemon2.returncode == 5, err  # never engaged: the operator's re-arm is due
+    finally:
+        for d in daemons:
+            stop_process(d)
+        stop_process(plant)
+        rec.close()
