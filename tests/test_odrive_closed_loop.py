@@ -217,3 +217,37 @@ def test_second_host_on_our_setpoint_id_is_detected(bench: Lockstep) -> None:
     assert bench.link.axes[Axis.PITCH].foreign_count == 1
     assert bench.phase is Phase.SAFE
     assert EventKind.FOREIGN_SENDER in [e.kind for e in bench.loop.events]
+
+
+def test_firmware_0_5_drive_engages_with_its_own_heartbeat() -> None:
+    """The 0.5 layout end to end: no Get_Version answer (0.2 s), its Heartbeat, no
+    Get_Torques (the force is the law computed from the estimates): the same figures."""
+    d = data()
+    d["odrive"]["axes"]["pitch"].update(firmware="0.5", torque_msg_rate_ms=0)
+    summary = _sim(from_dict(d))
+    pitch = summary["axes"]["pitch"]
+    assert summary["outcome"] == "completed" and summary["rx_errors"] == {}
+    assert pitch["frequency_ratio"] == pytest.approx(1.0, abs=0.01)
+    assert pitch["zeta"] == pytest.approx(B_HW / (2 * math.sqrt(K * M)), abs=0.03)
+
+
+@pytest.mark.parametrize("command", [["plant", "--protocol", "odrive", "-i", "virtual", "-c",
+                                      "odemu-refused"], ["run", "--sim"]], ids=["plant", "run"])
+@pytest.mark.parametrize(("line", "bad", "needle"), [
+    ("drive_damping = true", "drive_damping = false", "below b_min_n_s_per_m"),
+    ("metres_per_turn = 0.05", "metres_per_turn = 0.2", "beyond the drive's torque range"),
+], ids=["b_min", "torque"])
+def test_cli_refuses_what_the_drive_cannot_render_in_one_line(
+        tmp_path: Any, capsys: pytest.CaptureFixture[str], command: list[str],
+        line: str, bad: str, needle: str) -> None:
+    """The link's refusals (tests/test_odrive_link.py) reach both commands before a bus
+    opens: one line, exit 2."""
+    from loader_rt.cli import main
+
+    text = resources.files("loader_rt.profiles").joinpath("dms-pitch-odrive.toml").read_text()
+    assert line in text
+    path = tmp_path / "bad.toml"
+    path.write_text(text.replace(line, bad))
+    assert main([*command, "--config", str(path)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and needle in err, err
