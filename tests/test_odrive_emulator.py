@@ -304,3 +304,20 @@ def test_law_gains_from_the_link_render_k_and_b() -> None:
     d.handle(p.SetAxisState(p.AxisState.CLOSED_LOOP_CONTROL), 0.0)
     d.handle(p.SetInputPos(sc.turns(0.0), 0.0, 0.0), 0.0)
     assert d.force_n() == pytest.approx(k * 0.01, rel=1e-9)
+
+
+def test_bad_frames_are_counted_not_obeyed(host: Host) -> None:
+    """A short Set_Input_Pos, an extended id, another node, a drive's message on our
+    node (another device with our id): counted or ignored, never a crash or a setpoint."""
+    host.arm(30.0, 0.05)
+    host.run(0.002)
+    sp = DBC[p.Firmware.V0_6].get_message_by_name("Axis0_Set_Input_Pos")
+    host.bus.send(can.Message(arbitration_id=sp.frame_id, data=b"\x00\x00\x80", is_extended_id=False))
+    host.bus.send(can.Message(arbitration_id=sp.frame_id, data=bytes(8), is_extended_id=True))
+    host.bus.send(can.Message(arbitration_id=1 << 5 | 0x0C, data=bytes(8), is_extended_id=False))
+    host.send("Heartbeat", Axis_Error=0, Axis_State=1)
+    before = host.node.drive(Axis.PITCH).input_pos
+    host.run(0.002)
+    node = host.node
+    assert node.rx_errors == {"malformed": 1, "not_a_host_command": 1}
+    assert node.drive(Axis.PITCH).input_pos == before and node.drive(Axis.PITCH).armed

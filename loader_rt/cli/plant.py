@@ -69,7 +69,9 @@ def register(sub: Any) -> None:
         description=(
             "Answer on the CAN bus exactly as the control-loader hardware would: one "
             "LoaderState frame per axis every loader sample, force/gradient commands "
-            "honoured with the loader's timing, watchdog and safe state."
+            "honoured with the loader's timing, watchdog and safe state; or, with "
+            "--protocol odrive, as one ODrive per axis speaking CANSimple (the drive's "
+            "cascaded loop at its control rate, its watchdog, Heartbeat and estimates)."
         ),
     )
     src = p.add_mutually_exclusive_group()
