@@ -251,3 +251,31 @@ def test_cli_refuses_what_the_drive_cannot_render_in_one_line(
     assert main([*command, "--config", str(path)]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and needle in err, err
+
+
+@pytest.mark.parametrize("start", [CommandMode.GRADIENT, CommandMode.LEGACY],
+                         ids=["gradient-to-legacy", "legacy-to-gradient"])
+def test_mode_switch_in_the_drive_is_bumpless(start: CommandMode) -> None:
+    """The same position mode in both (legacy: pos_gain 0, the force in torque_ff), the
+    gains in the safe order: under a moving pilot the switch steps the drive's force no
+    more than legacy's own frame steps do (the DBC loader's criterion,
+    tests/test_daemon_safety.py)."""
+    from loader_rt.runtime.daemon import Daemon
+
+    prof = load_profile("dms-pitch-odrive").replace(mode=start)
+    options = RunOptions(sim=True, simulated_clock=True, duration_s=2.5, pilot="sine:10@1.0",
+                         switch_mode_at_s=1.6)
+    daemon = Daemon(prof, options, say=lambda text: None)
+    summary = asyncio.run(daemon.run())
+    assert summary["outcome"] == "completed" and summary["rx_errors"] == {}
+    assert any("bumpless" in e["event"] for e in summary["events"])
+    assert daemon.world is not None
+    tr = daemon.world.traces[Axis.PITCH]
+    jumps = [(t, abs(b - a)) for t, (a, b) in
+             zip(tr.time_s[1:], itertools.pairwise(tr.force_n), strict=False)]
+    around = [j for t, j in jumps if 1.55 <= t <= 1.75]
+    # the reference: the legacy stretch's own frame steps (a held force command steps
+    # every frame under a moving pilot), before the switch or after it
+    legacy = (1.1, 1.5) if start is CommandMode.LEGACY else (1.9, 2.3)
+    steps = [j for t, j in jumps if legacy[0] <= t <= legacy[1]]
+    assert max(around) < 3 * max(steps) + 0.05, (max(around), max(steps))
