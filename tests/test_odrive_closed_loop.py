@@ -20,6 +20,7 @@ from loader_rt.config import BusConfig, from_dict, load_profile
 from loader_rt.feel.supervision import EventKind, Phase
 from loader_rt.messages import Axis, CommandMode
 from loader_rt.odrive import protocol as p
+from loader_rt.plant.odrive_drive import DriveWatchdog
 from loader_rt.plant.odrive_node import EmulatedOdrive, SilenceHook
 from loader_rt.runtime.clock import SimulatedClock
 from loader_rt.runtime.daemon import RunOptions, run
@@ -88,7 +89,8 @@ class Lockstep:
     """FeelLoop with the ODrive link (as the daemon builds it) and the emulated drive on
     one in-process bus, a simulated clock, frames at T and drive samples every 1 ms."""
 
-    def __init__(self, prof: Any, *, silence: SilenceHook | None = None) -> None:
+    def __init__(self, prof: Any, *, silence: SilenceHook | None = None,
+                 watchdog: DriveWatchdog | None = None) -> None:
         cfg = BusConfig(interface="loader-rt-inproc", channel=f"odemu-loop-{next(_ids)}",
                         kwargs=(("preserve_timestamps", True),))
         self.buses = [open_bus(cfg) for _ in range(3)]
@@ -99,7 +101,8 @@ class Lockstep:
         self.loop = FeelLoop(prof, self.buses[0], clock=self.clock, link=link,
                              rearm_attempts=0)
         self.drive = EmulatedOdrive(prof, self.buses[1], stamped=True, silence=silence,
-                                    time_origin_s=0.0)
+                                    time_origin_s=0.0,
+                                    watchdog=None if watchdog is None else {Axis.PITCH: watchdog})
         self.period_s, self.dt = prof.period_s, prof.loader.sample_period_s
         self.n = self.k = 0
         self.host_alive = True
@@ -279,3 +282,32 @@ def test_mode_switch_in_the_drive_is_bumpless(start: CommandMode) -> None:
     legacy = (1.1, 1.5) if start is CommandMode.LEGACY else (1.9, 2.3)
     steps = [j for t, j in jumps if legacy[0] <= t <= legacy[1]]
     assert max(around) < 3 * max(steps) + 0.05, (max(around), max(steps))
+
+
+@pytest.mark.parametrize(("watchdog", "refusal"), [
+    (DriveWatchdog(True, 0.08), None),
+    (DriveWatchdog(False, 0.08), "the drive's watchdog is off"),
+    (DriveWatchdog(True, 0.5), "watchdog_timeout 0.5 s is not within"),
+], ids=["on", "off", "too-long"])
+def test_link_reads_the_drives_watchdog_over_sdo(watchdog: DriveWatchdog,
+                                                  refusal: str | None) -> None:
+    """With watchdog_sdo_ids the link reads the emulated drive's own watchdog (set over
+    USB on a real one) and refuses a drive whose watchdog is off or too long: it never
+    engages (the loop latched, the drive IDLE)."""
+    d = data()
+    d["odrive"]["axes"]["pitch"]["watchdog_sdo_ids"] = [10, 11]
+    b = Lockstep(from_dict(d), watchdog=watchdog)
+    try:
+        if refusal is None:
+            b.engage()
+            assert any("watchdog on, 0.08 s (read back over SDO)" in e.detail
+                       for e in b.loop.events)
+            return
+        for _ in range(60):
+            b.frame()
+        assert b.link.drive_stage(Axis.PITCH) == "refused"
+        assert any(refusal in e.detail for e in b.loop.events), [e.detail for e in b.loop.events]
+        assert not b.loop.confirmed and not b.axis.armed
+        assert b.phase is Phase.LATCHED
+    finally:
+        b.close()
