@@ -1,7 +1,8 @@
 """``loader-rt run``: open the bus, engage, run frames, fade out, report.
 
-With ``sim`` the virtual loader runs in this process on an in-process
-``virtual`` bus: in lockstep on a simulated clock (deterministic, as fast as
+With ``sim`` the virtual loader (or, for a profile with ``[loader] protocol =
+"odrive"``, the emulated ODrive: :func:`loader_rt.plant.odrive_node.emulated_loader`)
+runs in this process on an in-process bus: in lockstep on a simulated clock (deterministic, as fast as
 the CPU allows) or in real time beside the feel computer on its own
 scheduler.
 """
