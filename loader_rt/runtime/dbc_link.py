@@ -22,7 +22,7 @@ that cannot be sent is dropped and counted; it never raises into the loop.
 from __future__ import annotations
 
 from collections import Counter
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 from loader_rt.bus import Bus
@@ -44,7 +44,7 @@ from loader_rt.messages import (
 from loader_rt.rates import RatePlan
 from loader_rt.runtime.events import LoopEventKind
 from loader_rt.runtime.link import AxisCommand, AxisReception, HostStatus, LinkNote
-from loader_rt.runtime.wire import FrameSink, Inbox, Outbox
+from loader_rt.runtime.wire import FrameSink, Inbox, LinkCounters, Outbox
 
 SEQUENCE_WINDOW_S = 1.0
 """``sequence_break_limit`` breaks of a state id's alive-counter sequence within this
@@ -102,7 +102,7 @@ class _GradientStream:
         return self.q
 
 
-class DbcLink:
+class DbcLink(LinkCounters):
     """The loader as the project's DBC speaks to it, on one python-can bus.
 
     Parameters
@@ -155,18 +155,6 @@ class DbcLink:
         self._control_every = {ax: plan.frames(codec.frame_id(ControlCommand, ax))
                                for ax in axes}
         self._notes: list[LinkNote] = []
-
-    @property
-    def axes(self) -> Mapping[Axis, AxisReception]:
-        return self._axes
-
-    @property
-    def tx_failures(self) -> int:
-        return self._out.tx_failures
-
-    @property
-    def tx_fail_frames(self) -> int:
-        return self._out.tx_fail_frames
 
     def gradient_counts(self, axis: Axis) -> tuple[int, int]:
         """GradientCmd frames sent and held back (unchanged, or inside the minimum period)."""

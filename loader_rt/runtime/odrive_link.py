@@ -42,7 +42,7 @@ itself at start-up: a drive found in error is a latched loader to the supervisio
 from __future__ import annotations
 
 from collections import Counter
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Sequence
 from typing import Any, NamedTuple
 
 from loader_rt.bus import Bus
@@ -62,7 +62,7 @@ from loader_rt.odrive.law import (
 from loader_rt.rates import RatePlan
 from loader_rt.runtime.events import LoopEventKind
 from loader_rt.runtime.link import AxisCommand, AxisReception, HostStatus, LinkNote
-from loader_rt.runtime.wire import Inbox, Outbox
+from loader_rt.runtime.wire import Inbox, LinkCounters, Outbox
 
 ANSWER_TIMEOUT_S = 0.2
 """A Get_Version or SDO read unanswered this long: the drive does not answer it."""
@@ -117,7 +117,7 @@ class _Drive:
         self.sends = self.skipped = 0
 
 
-class OdriveLink:
+class OdriveLink(LinkCounters):
     """The loader as ODrives on one python-can bus speak CANSimple (module docstring).
 
     Parameters
@@ -149,18 +149,6 @@ class OdriveLink:
         self._drives = {ax: _Drive(config.axes[ax], rec) for ax, rec in self._axes.items()}
         self._by_node = {d.od.node_id: d for d in self._drives.values()}
         self._notes: list[LinkNote] = []
-
-    @property
-    def axes(self) -> Mapping[Axis, AxisReception]:
-        return self._axes
-
-    @property
-    def tx_failures(self) -> int:
-        return self._out.tx_failures
-
-    @property
-    def tx_fail_frames(self) -> int:
-        return self._out.tx_fail_frames
 
     def drive_stage(self, axis: Axis) -> str:
         """``identify``, ``watchdog``, ``ready`` or ``refused`` (for tests and views)."""
@@ -394,7 +382,10 @@ class OdriveLink:
                 self.rx_info["superseded"] += 1
             d.estimates = (msg, stamp)
         elif isinstance(msg, p.Heartbeat):
-            self._heartbeat(d, msg, stamp)
+            change = _error_change(d, msg)
+            if change:
+                self._note(d, change)
+            d.heartbeat, d.heartbeat_s = msg, stamp
         elif isinstance(msg, p.Torques):
             d.torque_nm = msg.torque_estimate_nm
         elif isinstance(msg, p.Version):
@@ -402,15 +393,6 @@ class OdriveLink:
                 self._identified(d, msg, now)
         elif isinstance(msg, p.TxSdo):
             self._sdo(d, msg, now)
-
-    def _heartbeat(self, d: _Drive, hb: p.Heartbeat, stamp: float) -> None:
-        old = d.heartbeat
-        if hb.axis_error and (old is None or old.axis_error != hb.axis_error):
-            self._note(d, f"drive error {p.error_names(d.fw, hb.axis_error)} "
-                          f"(state {_state_name(hb.axis_state)})")
-        elif old is not None and old.axis_error and not hb.axis_error:
-            self._note(d, "drive errors cleared")
-        d.heartbeat, d.heartbeat_s = hb, stamp
 
     def _settle(self, d: _Drive, now: float, wall: float | None) -> None:
         """This frame's state of ``d``: from the newest estimates, if fresh, while the
@@ -430,29 +412,42 @@ class OdriveLink:
         if hb is None or ref - d.heartbeat_s > self._timeout:
             self.rx_errors["heartbeat_lost"] += 1  # no word on the drive's state: no state
             return
-        rec.state, rec.state_time_s = self._state(d, hb, msg), now - age
+        rec.state, rec.state_time_s = _drive_state(d, hb, msg), now - age
 
-    def _state(self, d: _Drive, hb: p.Heartbeat, est: p.EncoderEstimates) -> LoaderState:
-        od = d.od
-        sc = od.scale
-        x, v = sc.metres(est.pos_turns), sc.speed(est.vel_turns_per_s)
-        if od.torque_readback and d.torque_nm is not None:
-            torque = d.torque_nm
-        else:  # no read-back: the law the drive renders (computed, not measured)
-            sp = d.setpoint
-            torque = cascaded_torque(d.gains or ZERO_GAINS, input_pos_turns=sp.input_pos_turns,
-                                     vel_ff_turns_per_s=0.0, torque_ff_nm=sp.torque_ff_nm,
-                                     pos_turns=est.pos_turns, vel_turns_per_s=est.vel_turns_per_s,
-                                     vel_limit_turns_per_s=d.vel_limit,
-                                     torque_limit_nm=od.torque_limit_nm)
-        # the loader's own damping is not part of the law the loop commands
-        force = sc.force(torque) - od.hardware_damping_n_s_per_m * v
-        watchdog = bool(hb.axis_error & p.WATCHDOG_EXPIRED[d.fw])
-        fault = bool(hb.axis_error & ~p.WATCHDOG_EXPIRED[d.fw]) or d.stage == _Stage.REFUSED
-        engaged = hb.axis_state == p.AxisState.CLOSED_LOOP_CONTROL and d.mode is not None
-        return LoaderState(od.axis, x, v, force, engaged,
-                           d.mode if d.mode is not None else CommandMode.GRADIENT,
-                           fault, watchdog)
+def _error_change(d: _Drive, hb: p.Heartbeat) -> str | None:
+    """What a heartbeat says about the drive's errors that the last one did not."""
+    old = d.heartbeat
+    if hb.axis_error and (old is None or old.axis_error != hb.axis_error):
+        return (f"drive error {p.error_names(d.fw, hb.axis_error)} "
+                f"(state {_state_name(hb.axis_state)})")
+    if old is not None and old.axis_error and not hb.axis_error:
+        return "drive errors cleared"
+    return None
+
+
+def _drive_state(d: _Drive, hb: p.Heartbeat, est: p.EncoderEstimates) -> LoaderState:
+    """The drive's word as the loop reads a loader's: position, velocity, force (read back,
+    or the law it renders), engaged in the commanded mode, its error and watchdog bits."""
+    od = d.od
+    sc = od.scale
+    x, v = sc.metres(est.pos_turns), sc.speed(est.vel_turns_per_s)
+    if od.torque_readback and d.torque_nm is not None:
+        torque = d.torque_nm
+    else:  # no read-back: the law the drive renders (computed, not measured)
+        sp = d.setpoint
+        torque = cascaded_torque(d.gains or ZERO_GAINS, input_pos_turns=sp.input_pos_turns,
+                                 vel_ff_turns_per_s=0.0, torque_ff_nm=sp.torque_ff_nm,
+                                 pos_turns=est.pos_turns, vel_turns_per_s=est.vel_turns_per_s,
+                                 vel_limit_turns_per_s=d.vel_limit,
+                                 torque_limit_nm=od.torque_limit_nm)
+    # the loader's own damping is not part of the law the loop commands
+    force = sc.force(torque) - od.hardware_damping_n_s_per_m * v
+    watchdog = bool(hb.axis_error & p.WATCHDOG_EXPIRED[d.fw])
+    fault = bool(hb.axis_error & ~p.WATCHDOG_EXPIRED[d.fw]) or d.stage == _Stage.REFUSED
+    engaged = hb.axis_state == p.AxisState.CLOSED_LOOP_CONTROL and d.mode is not None
+    return LoaderState(od.axis, x, v, force, engaged,
+                       d.mode if d.mode is not None else CommandMode.GRADIENT,
+                       fault, watchdog)
 
 
 def _state_name(state: int) -> str:

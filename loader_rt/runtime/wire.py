@@ -6,13 +6,14 @@ noted, never raised). The protocol's own meaning of a frame stays in its link
 from __future__ import annotations
 
 from collections import Counter
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from typing import Any
 
 from loader_rt.bus import Bus, make_frame, make_remote_frame, recv_frame, send_frame
 from loader_rt.errors import BusReceiveError, BusSendError
+from loader_rt.messages import Axis
 from loader_rt.runtime.events import LoopEventKind
-from loader_rt.runtime.link import LinkNote
+from loader_rt.runtime.link import AxisReception, LinkNote
 
 FrameSink = Callable[[int, bytes, float, bool], None]
 """``(arbitration_id, data, timestamp_s, is_rx)``: a log writer or monitor tap."""
@@ -97,4 +98,27 @@ class Outbox:
         return notes
 
 
-__all__ = ["FrameSink", "Inbox", "Outbox"]
+class LinkCounters:
+    """What every link exposes of its wire (a base of :class:`~loader_rt.runtime.link.
+    LoaderLink` implementations): the reception records, the rx tallies, the outbox's
+    send counters."""
+
+    _axes: dict[Axis, AxisReception]
+    _out: Outbox
+    rx_errors: Counter[str]
+    rx_info: Counter[str]
+
+    @property
+    def axes(self) -> Mapping[Axis, AxisReception]:
+        return self._axes
+
+    @property
+    def tx_failures(self) -> int:
+        return self._out.tx_failures
+
+    @property
+    def tx_fail_frames(self) -> int:
+        return self._out.tx_fail_frames
+
+
+__all__ = ["FrameSink", "Inbox", "LinkCounters", "Outbox"]
