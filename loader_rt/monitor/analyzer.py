@@ -37,11 +37,14 @@ from typing import Any, NamedTuple
 
 from loader_rt.codec import Codec, Contract
 from loader_rt.errors import ConfigError
+from loader_rt.monitor.cansimple import CanSimpleChannel
 from loader_rt.monitor.channel import ChannelAnalyzer
+from loader_rt.monitor.channel_base import ChannelBase
 from loader_rt.monitor.message_stats import MessageStats
 from loader_rt.monitor.settings import MonitorSettings
 from loader_rt.monitor.stats import DurationStats, EventLog
 from loader_rt.monitor.verdicts import Verdict
+from loader_rt.odrive.contract import OdriveContract
 
 __all__ = [
     "GATES",
@@ -81,7 +84,9 @@ class Analyzer:
     contract
         The DBC contract (a :class:`loader_rt.codec.Contract`, or a
         :class:`loader_rt.codec.Codec` whose contract is used; its own E2E state
-        is not touched: every channel gets a fresh one).
+        is not touched: every channel gets a fresh one), or an ODrive profile's
+        message set (:class:`loader_rt.odrive.contract.OdriveContract`: CANSimple
+        channels, :mod:`loader_rt.monitor.cansimple`).
     settings
         Tolerances, expected-period sources, the bus bit rate.
     keep
@@ -89,12 +94,12 @@ class Analyzer:
         refuses count only in the bus load and ``filtered_out``.
     """
 
-    def __init__(self, contract: Contract | Codec | None = None,
+    def __init__(self, contract: Contract | Codec | OdriveContract | None = None,
                  settings: MonitorSettings | None = None, *,
                  keep: Callable[[int, bool], bool] | None = None) -> None:
         if isinstance(contract, Codec):
             contract = contract.contract
-        self.contract = contract or Contract()
+        self.contract: Contract | OdriveContract = contract or Contract()
         self.settings = settings or MonitorSettings()
         known = {m.name for m in self.contract.messages()}
         for name, _ in self.settings.cycle_overrides:
@@ -102,7 +107,7 @@ class Analyzer:
                 raise ConfigError(f"--cycle: the DBC has no message {name!r}")
         self.keep = keep
         self.events = EventLog(self.settings.max_events)
-        self.channels: dict[str, ChannelAnalyzer] = {}
+        self.channels: dict[str, ChannelBase] = {}
         self.frames = 0
         self.first_s = math.nan
         self.last_s = math.nan
@@ -110,13 +115,17 @@ class Analyzer:
         """``(reason, at_byte, last frame time)`` of a log cut short (see :meth:`mark_truncated`)."""
 
     # ----------------------------------------------------------------- feeding
-    def channel(self, name: str = "") -> ChannelAnalyzer:
+    def channel(self, name: str = "") -> ChannelBase:
         """The analyzer of channel ``name`` (created on its first frame)."""
         ch = self.channels.get(name)
         if ch is None:
-            ch = self.channels[name] = ChannelAnalyzer(name, self.contract, self.settings,
-                                                       self.events)
+            ch = self.channels[name] = self._new_channel(name, self.events)
         return ch
+
+    def _new_channel(self, name: str, events: EventLog) -> ChannelBase:
+        if isinstance(self.contract, OdriveContract):
+            return CanSimpleChannel(name, self.contract, self.settings, events)
+        return ChannelAnalyzer(name, self.contract, self.settings, events)
 
     def feed(self, arbitration_id: int, data: bytes, timestamp_s: float, *,
              is_extended_id: bool = False, is_fd: bool = False, bitrate_switch: bool = False,
@@ -176,10 +185,10 @@ class Analyzer:
 
     # ----------------------------------------------------------------- results
     @property
-    def primary(self) -> ChannelAnalyzer:
+    def primary(self) -> ChannelBase:
         """The busiest channel (an empty one if no frame was seen)."""
         if not self.channels:
-            return ChannelAnalyzer("", self.contract, self.settings, EventLog(1))
+            return self._new_channel("", EventLog(1))
         return max(self.channels.values(), key=lambda c: c.frames)
 
     @property
@@ -198,7 +207,7 @@ class Analyzer:
 
     def absent(self) -> list[str]:
         """Expected DBC messages never seen (``Name@channel`` with several channels)."""
-        if not any(ch.seen() or ch.declared for ch in self.channels.values()):
+        if not any(ch.carries_traffic() for ch in self.channels.values()):
             # no DBC message on any channel (or no frame at all): every one is absent
             return [s.name for s in self.primary.expected()]
         return [n if len(self.channels) == 1 else f"{n}@{name}"

@@ -8,6 +8,7 @@ from typing import Any
 from loader_rt.codec import Contract
 from loader_rt.messages import FeelTiming
 from loader_rt.monitor.stats import DecimatedSeries, DurationStats
+from loader_rt.rates import WireContract
 
 __all__ = ["FeelTimingStats", "LoopLatency"]
 
@@ -24,7 +25,7 @@ class LoopLatency:
         Points kept of each axis's latency series (0: none).
     """
 
-    def __init__(self, contract: Contract, series_points: int) -> None:
+    def __init__(self, contract: WireContract, series_points: int) -> None:
         self._state_ids = {m.frame_id: m.axis.label for m in contract.messages()
                            if m.axis is not None and m.name.startswith("LoaderState")}
         self._command_ids = {m.frame_id: m.axis.label for m in contract.messages()

@@ -34,7 +34,8 @@ class MessageStats:
     expected_s: float | None = None
     source: str = "none"
     """Where the expected period comes from: ``declared`` (FeelConfig), ``dbc``,
-    ``override`` (``--cycle``), ``pending`` (waiting for FeelConfig) or ``none``."""
+    ``override`` (``--cycle``), ``pending`` (waiting for FeelConfig), ``profile`` (an
+    ODrive profile's rates, :mod:`loader_rt.monitor.cansimple`) or ``none``."""
     late: int = 0
     lost: int = 0
     lost_events: int = 0

@@ -17,7 +17,7 @@ tolerance (see :mod:`loader_rt.monitor.analyzer` for where ``c`` comes from):
   frame the counter says was lost. So a lost frame is lost, not late, and a
   burst after a delay is one late frame, not loss.
 - *jitter*: ``|period - (1 + lost) p|``, ``p`` the period the feel computer declares
-  for its own messages, else the stream's mean period per frame so far (what the
+  for its own messages (or the profile sets, for an ODrive host's setpoints), else the stream's mean period per frame so far (what the
   loader sends at, which no one declares).
 - *stopped*: no frame for more than ``k + tau`` cycles (``stop_cycles`` k,
   default 3; so two frames lost in a row are loss, not a stop): an event
@@ -200,7 +200,7 @@ def _jitter_reference(stats: MessageStats, period: float, slots: int, send: floa
     frame so far (the loader sends ``LoaderState`` at a rate nobody declares: its DBC
     cycle is the fastest allowed, not the one used, so a regular 256 Hz stream measured
     against 1 ms showed 2.9 ms of "jitter")."""
-    if stats.info.sender == FEEL_SENDER and stats.source in ("declared", "override"):
+    if stats.info.sender == FEEL_SENDER and stats.source in ("declared", "override", "profile"):
         return send
     stats.slot_sum_s += period / slots
     stats.slot_count += 1

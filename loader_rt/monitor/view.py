@@ -44,7 +44,8 @@ def _over_budget(msg: dict[str, Any], tolerance: float) -> bool:
     return bool(expected and p99 is not None and p99 > (1 + tolerance) * expected)
 
 
-_SOURCE = {"declared": "decl", "dbc": "dbc", "override": "set", "pending": "?", "none": ""}
+_SOURCE = {"declared": "decl", "dbc": "dbc", "override": "set", "pending": "?", "profile": "prof",
+           "none": ""}
 
 
 def _loss_cells(msg: dict[str, Any]) -> tuple[str, str]:
