@@ -76,6 +76,10 @@ verdicts (README, "Gating a test rig on the monitor"):
             "truncated at ..."; every frame before the cut is analysed
 expected period: --cycle NAME=MS, else the feel computer's declared frame period
 (FeelConfig), else the DBC cycle time, else none (periods without a verdict).
+--protocol odrive --profile NAME: ODrive CANSimple (names as in ODrive's DBC,
+Axis<node>_<message>), no E2E; Set_Input_Pos expected every frame T, Heartbeat,
+Get_Encoder_Estimates and Get_Torques at the profile's *_msg_rate_ms; a host that
+sends Set_Axis_State(IDLE) ends its setpoints on purpose (not stopped).
 channels are analysed separately (bus load per channel); -c selects one of a log.
 exit codes: 0 ok, 1 a --fail-on condition occurred, 2 error, 3 bus lost during the run,
 130 interrupted before a result. SIGINT/SIGTERM/SIGHUP end a live run with its report.
@@ -95,6 +99,14 @@ def register(subparsers: Any) -> None:
                         help="log file to analyse (.blf .asc .log .csv .trc ..., also .gz; "
                              "- = standard input); without it, monitor the live bus -i/-c")
     parser.add_argument("--dbc", metavar="FILE", help="DBC file (default: the packaged DBC)")
+    parser.add_argument("--protocol", choices=("dbc", "odrive"), default="dbc",
+                        help="the traffic to judge: the project DBC (default) or ODrive "
+                             "CANSimple (needs --profile/--config: its [odrive] nodes, "
+                             "firmwares and rates, and its frame period T)")
+    parser.add_argument("--profile", metavar="NAME",
+                        help="with --protocol odrive: built-in profile, e.g. dms-pitch-odrive")
+    parser.add_argument("--config", metavar="FILE",
+                        help="with --protocol odrive: profile TOML file")
     parser.add_argument("--late-tolerance", type=non_negative_float("--late-tolerance", max_value=10.0),
                         default=0.5, metavar="F",
                         help="a frame more than F cycles after its expected time is late "
@@ -221,7 +233,32 @@ def parse_id_filter(ids: str, filters: list[str]) -> Callable[[int, bool], bool]
     return keep
 
 
-def _contract(dbc: str | None) -> Any:
+def _contract(args: argparse.Namespace) -> Any:
+    """The message set to judge: the DBC's (``--dbc``) or an ODrive profile's."""
+    if args.protocol == "odrive":
+        return _odrive_contract(args)
+    if args.profile or args.config:
+        raise ConfigError("--profile/--config name an ODrive profile: give them with "
+                          "--protocol odrive")
+    return _dbc_contract(args.dbc)
+
+
+def _odrive_contract(args: argparse.Namespace) -> Any:
+    from loader_rt.config import load_config, load_profile
+    from loader_rt.odrive.config import odrive_config
+    from loader_rt.odrive.contract import OdriveContract
+
+    if args.dbc:
+        raise ConfigError("--dbc judges the project DBC: --protocol odrive takes its "
+                          "messages from the profile (--profile/--config)")
+    if bool(args.profile) == bool(args.config):
+        raise ConfigError("--protocol odrive needs one of --profile NAME or --config FILE "
+                          "(the drives' node ids, firmwares and rates)")
+    profile = load_config(args.config) if args.config else load_profile(args.profile)
+    return OdriveContract(odrive_config(profile), profile.period_s)
+
+
+def _dbc_contract(dbc: str | None) -> Any:
     from loader_rt.codec import Contract
 
     if dbc is None:
@@ -248,7 +285,7 @@ def run(args: argparse.Namespace, *, stdout: TextIO | None = None) -> int:
     bus = bus_config_from_args(args, BusConfig())
     settings = _settings(args, bus)
     keep = parse_id_filter(args.id, args.filter)
-    analyzer = Analyzer(_contract(args.dbc), settings, keep=keep)
+    analyzer = Analyzer(_contract(args), settings, keep=keep)
     tty = bool(getattr(out, "isatty", lambda: False)())
     lost = _observe(args, analyzer, bus, out, tty=tty)
     _print_result(args, analyzer, out, tty=tty)
