@@ -438,12 +438,11 @@ class LogWriter:
     __call__ = on_message_received
 
     def write(self, arbitration_id: int, data: bytes, timestamp_s: float, *, is_rx: bool,
-              channel: str | None = None) -> None:
-        """Write one frame (standard id); flush if ``flush_interval_s`` has passed."""
-        self.on_message_received(can.Message(
-            arbitration_id=arbitration_id, data=data, is_extended_id=False,
-            timestamp=timestamp_s, is_rx=is_rx, channel=channel,
-        ))
+              channel: str | None = None, remote_dlc: int | None = None) -> None:
+        """Write one frame (standard id; with ``remote_dlc`` a remote frame of that DLC);
+        flush if ``flush_interval_s`` has passed."""
+        self.on_message_received(_log_message(arbitration_id, data, timestamp_s, is_rx=is_rx,
+                                              channel=channel, remote_dlc=remote_dlc))
 
     def maybe_flush(self, now_s: float) -> bool:
         """Flush if ``flush_interval_s`` has passed since the last flush; ``True`` if it did.
@@ -973,6 +972,7 @@ def log_frame(
     *,
     is_rx: bool,
     channel: str | None = None,
+    remote_dlc: int | None = None,
 ) -> None:
     """Write one frame to a log writer (a :class:`LogWriter` or any python-can writer).
 
@@ -980,14 +980,20 @@ def log_frame(
     raises ``LogWriteError`` when the file fails.
     """
     if isinstance(writer, LogWriter):
-        writer.write(arbitration_id, data, timestamp_s, is_rx=is_rx, channel=channel)
+        writer.write(arbitration_id, data, timestamp_s, is_rx=is_rx, channel=channel,
+                     remote_dlc=remote_dlc)
         return
-    msg = can.Message(
-        arbitration_id=arbitration_id,
-        data=data,
-        is_extended_id=False,
-        timestamp=timestamp_s,
-        is_rx=is_rx,
-        channel=channel,
-    )
-    writer.on_message_received(msg)
+    writer.on_message_received(_log_message(arbitration_id, data, timestamp_s, is_rx=is_rx,
+                                            channel=channel, remote_dlc=remote_dlc))
+
+
+def _log_message(arbitration_id: int, data: bytes, timestamp_s: float, *, is_rx: bool,
+                 channel: str | None, remote_dlc: int | None) -> can.Message:
+    """The python-can message a log records (a remote request keeps its RTR bit and DLC:
+    an ODrive Get_* request is not a data frame of no bytes)."""
+    if remote_dlc is not None:
+        return can.Message(arbitration_id=arbitration_id, is_extended_id=False,
+                           is_remote_frame=True, dlc=remote_dlc, timestamp=timestamp_s,
+                           is_rx=is_rx, channel=channel)
+    return can.Message(arbitration_id=arbitration_id, data=data, is_extended_id=False,
+                       timestamp=timestamp_s, is_rx=is_rx, channel=channel)

@@ -49,6 +49,7 @@ from loader_rt.runtime.startup import start_up
 from loader_rt.runtime.timerfd import TimerfdTicker
 from loader_rt.runtime.timerfd import available as timerfd_available
 from loader_rt.runtime.timing import FrameStats
+from loader_rt.runtime.wire import FrameSink
 
 _sim_ids = itertools.count()
 
@@ -313,7 +314,7 @@ class Daemon:
         ticker: Ticker,
         *,
         after_publish: Callable[[float], None] | None = None,
-        sink: Callable[[int, bytes, float, bool], None] | None,
+        sink: FrameSink | None,
         wall: bool,
         time_origin_s: float = 0.0,
     ) -> dict[str, Any]:

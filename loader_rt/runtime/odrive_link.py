@@ -62,7 +62,7 @@ from loader_rt.odrive.law import (
 from loader_rt.rates import RatePlan
 from loader_rt.runtime.events import LoopEventKind
 from loader_rt.runtime.link import AxisCommand, AxisReception, HostStatus, LinkNote
-from loader_rt.runtime.wire import Inbox, LinkCounters, Outbox
+from loader_rt.runtime.wire import FrameSink, Inbox, LinkCounters, Outbox
 
 ANSWER_TIMEOUT_S = 0.2
 """A Get_Version or SDO read unanswered this long: the drive does not answer it."""
@@ -132,7 +132,7 @@ class OdriveLink(LinkCounters):
 
     def __init__(self, bus: Bus, config: OdriveConfig, plan: RatePlan, profile: Profile, *,
                  now: Callable[[], float], wall_clock: Callable[[], float] | None = None,
-                 sink: Callable[[int, bytes, float, bool], None] | None = None) -> None:
+                 sink: FrameSink | None = None) -> None:
         self.bus, self.config, self.plan, self.sink = bus, config, plan, sink
         self._now, self._wall_clock = now, wall_clock
         self._timeout = profile.state_timeout_s
@@ -356,7 +356,8 @@ class OdriveLink(LinkCounters):
         stamp = frame.timestamp if wall is not None and frame.timestamp > 0.0 else now
         data = bytes(frame.data)
         if self.sink is not None:
-            self.sink(frame.arbitration_id, data, frame.timestamp if wall is not None else now, True)
+            self.sink(frame.arbitration_id, data, frame.timestamp if wall is not None else now,
+                      True, remote_dlc=frame.dlc if frame.is_remote_frame else None)
         if cmd in _HOST_CMDS or (cmd == p.Cmd.RX_SDO and d.fw is p.Firmware.V0_6):
             if not frame.is_remote_frame:
                 self.rx_errors["foreign"] += 1

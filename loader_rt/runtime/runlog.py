@@ -14,8 +14,7 @@ from typing import Any
 
 from loader_rt.bus import log_frame, open_log_writer
 from loader_rt.errors import LogWriteError
-
-Sink = Callable[[int, bytes, float, bool], None]
+from loader_rt.runtime.wire import FrameSink as Sink
 
 
 class RunLog:
@@ -47,14 +46,16 @@ class RunLog:
         if self.writer is None:
             return tally
 
-        def sink(arb_id: int, data: bytes, t: float, is_rx: bool) -> None:
+        def sink(arb_id: int, data: bytes, t: float, is_rx: bool, /,
+                 remote_dlc: int | None = None) -> None:
             if tally is not None:  # the metrics' bus load
-                tally(arb_id, data, t, is_rx)
+                tally(arb_id, data, t, is_rx, remote_dlc=remote_dlc)
             writer = self.writer
             if writer is None or self.failure is not None:
                 return
             try:
-                log_frame(writer, arb_id, data, epoch_s + t, is_rx=is_rx, channel=channel)
+                log_frame(writer, arb_id, data, epoch_s + t, is_rx=is_rx, channel=channel,
+                          remote_dlc=remote_dlc)
                 self.frames += 1
             except LogWriteError as err:
                 self.failure = str(err)

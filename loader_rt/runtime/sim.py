@@ -30,10 +30,10 @@ from loader_rt.plant.dynamics import PilotForce, flat_span
 from loader_rt.plant.node import VirtualLoader
 from loader_rt.plant.odrive_node import EmulatedOdrive
 from loader_rt.runtime.clock import SimulatedClock
+from loader_rt.runtime.wire import FrameSink
 
 _EPS_S = 1e-9
 
-FrameSink = Callable[[int, bytes, float, bool], None]
 
 
 class LoaderTrace:
@@ -244,4 +244,5 @@ class SimWorld:
         while (frame := recv(timeout=0.0)) is not None:
             if sink is not None:
                 arb_id = frame.arbitration_id
-                sink(arb_id, bytes(frame.data), t_s, arb_id in rx_ids)
+                sink(arb_id, bytes(frame.data), t_s, arb_id in rx_ids,
+                     remote_dlc=frame.dlc if frame.is_remote_frame else None)

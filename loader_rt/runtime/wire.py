@@ -7,7 +7,7 @@ from __future__ import annotations
 
 from collections import Counter
 from collections.abc import Callable, Mapping
-from typing import Any
+from typing import Any, Protocol
 
 from loader_rt.bus import Bus, make_frame, make_remote_frame, recv_frame, send_frame
 from loader_rt.errors import BusReceiveError, BusSendError
@@ -15,8 +15,13 @@ from loader_rt.messages import Axis
 from loader_rt.runtime.events import LoopEventKind
 from loader_rt.runtime.link import AxisReception, LinkNote
 
-FrameSink = Callable[[int, bytes, float, bool], None]
-"""``(arbitration_id, data, timestamp_s, is_rx)``: a log writer or monitor tap."""
+
+class FrameSink(Protocol):
+    """``(arbitration_id, data, timestamp_s, is_rx, remote_dlc=None)``: a log writer or
+    monitor tap; ``remote_dlc`` is the DLC of a remote (RTR) frame, None for data."""
+
+    def __call__(self, arbitration_id: int, data: bytes, timestamp_s: float, is_rx: bool,
+                 /, remote_dlc: int | None = None) -> None: ...
 
 
 class Inbox:
@@ -92,7 +97,7 @@ class Outbox:
                 failed = True
                 continue
             if self.sink is not None:
-                self.sink(arb_id, data, stamp, False)
+                self.sink(arb_id, data, stamp, False, remote_dlc=remote)
         self._pending.clear()
         self.tx_fail_frames = self.tx_fail_frames + 1 if failed else 0
         return notes
