@@ -356,8 +356,11 @@ class OdriveLink(LinkCounters):
         stamp = frame.timestamp if wall is not None and frame.timestamp > 0.0 else now
         data = bytes(frame.data)
         if self.sink is not None:
-            self.sink(frame.arbitration_id, data, frame.timestamp if wall is not None else now,
-                      True, remote_dlc=frame.dlc if frame.is_remote_frame else None)
+            t_log = frame.timestamp if wall is not None else now
+            if frame.is_remote_frame:
+                self.sink(frame.arbitration_id, data, t_log, True, remote_dlc=frame.dlc)
+            else:  # (a plain four-argument sink sees every data frame)
+                self.sink(frame.arbitration_id, data, t_log, True)
         if cmd in _HOST_CMDS or (cmd == p.Cmd.RX_SDO and d.fw is p.Firmware.V0_6):
             if not frame.is_remote_frame:
                 self.rx_errors["foreign"] += 1

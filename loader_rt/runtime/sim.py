@@ -244,5 +244,7 @@ class SimWorld:
         while (frame := recv(timeout=0.0)) is not None:
             if sink is not None:
                 arb_id = frame.arbitration_id
-                sink(arb_id, bytes(frame.data), t_s, arb_id in rx_ids,
-                     remote_dlc=frame.dlc if frame.is_remote_frame else None)
+                if frame.is_remote_frame:
+                    sink(arb_id, bytes(frame.data), t_s, arb_id in rx_ids, remote_dlc=frame.dlc)
+                else:  # (a plain four-argument sink sees every data frame)
+                    sink(arb_id, bytes(frame.data), t_s, arb_id in rx_ids)

@@ -96,8 +96,12 @@ class Outbox:
                     notes.append(LinkNote(LoopEventKind.SEND_FAILED, str(err)))
                 failed = True
                 continue
-            if self.sink is not None:
-                self.sink(arb_id, data, stamp, False, remote_dlc=remote)
+            if self.sink is not None:  # (remote_dlc only for a remote frame: a plain
+                # four-argument sink, e.g. a test's, sees every data frame)
+                if remote is None:
+                    self.sink(arb_id, data, stamp, False)
+                else:
+                    self.sink(arb_id, data, stamp, False, remote_dlc=remote)
         self._pending.clear()
         self.tx_fail_frames = self.tx_fail_frames + 1 if failed else 0
         return notes
