@@ -7,13 +7,11 @@ from __future__ import annotations
 
 import itertools
 import math
-import tomllib
-from importlib import resources
 from typing import Any
 
 import can
 import pytest
-from odrive_dbc import DBC  # the tests' folder: ODrive's DBCs from odrive-can
+from odrive_dbc import DBC, base, profile  # the tests' folder: ODrive's DBCs, profile
 
 from loader_rt.bus import open_bus, shutdown_bus
 from loader_rt.config import BusConfig, from_dict
@@ -32,17 +30,6 @@ from loader_rt.plant.odrive_node import EmulatedOdrive
 
 _ids = itertools.count()
 DT = 0.001  # the profile's sample period (the drive's estimates every 1 ms)
-
-
-def base() -> dict[str, Any]:
-    text = resources.files("loader_rt.profiles").joinpath("dms-pitch-odrive.toml").read_text()
-    return tomllib.loads(text)
-
-
-def profile(**odrive_axis: Any) -> Any:
-    data = base()
-    data["odrive"]["axes"]["pitch"].update(odrive_axis)
-    return from_dict(data)
 
 
 class Host:

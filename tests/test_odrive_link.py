@@ -8,13 +8,11 @@ from __future__ import annotations
 import asyncio
 import copy
 import itertools
-import tomllib
-from importlib import resources
 from typing import Any
 
 import can
 import pytest
-from odrive_dbc import DBC  # the tests' folder: ODrive's DBCs from odrive-can
+from odrive_dbc import DBC, base, profile  # the tests' folder: ODrive's DBCs, profile
 
 from loader_rt.bus import open_bus, shutdown_bus
 from loader_rt.config import BusConfig, from_dict
@@ -32,17 +30,6 @@ from loader_rt.runtime.odrive_link import OdriveLink
 from loader_rt.runtime.timing import FrameStats
 
 _ids = itertools.count()
-
-
-def base() -> dict[str, Any]:
-    text = resources.files("loader_rt.profiles").joinpath("dms-pitch-odrive.toml").read_text()
-    return tomllib.loads(text)
-
-
-def profile(**odrive_axis: Any) -> Any:
-    data = base()
-    data["odrive"]["axes"]["pitch"].update(odrive_axis)
-    return from_dict(data)
 
 
 # ------------------------------------------------------------------ config refusals
