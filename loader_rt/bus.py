@@ -96,13 +96,13 @@ def bus_config_from_args(args: argparse.Namespace, default: BusConfig) -> BusCon
     kwargs.update(values.get("bus_kwargs", {}) or {})
     if "timing" in values:
         kwargs["timing"] = values["timing"]
-    if "data_bitrate" in values:
-        kwargs["data_bitrate"] = values["data_bitrate"]
+    data_bitrate = values.get("data_bitrate")
     return BusConfig(
         interface=values.get("interface", default.interface),
         channel=str(values.get("channel", default.channel)),
         bitrate=int(values.get("bitrate", default.bitrate)),
         fd=bool(values.get("fd", default.fd)),
+        data_bitrate=int(data_bitrate) if data_bitrate else default.data_bitrate,
         kwargs=tuple(sorted(kwargs.items())),
     )
 
@@ -113,6 +113,8 @@ def open_bus(config: BusConfig, **extra: Any) -> can.BusABC:
     kwargs.update(extra)
     if config.interface == "virtual":
         kwargs.setdefault("receive_own_messages", False)
+    if config.fd and config.data_bitrate:
+        kwargs.setdefault("data_bitrate", config.data_bitrate)  # the FD data phase
     try:
         return can.Bus(
             interface=config.interface,
@@ -130,14 +132,18 @@ def open_bus(config: BusConfig, **extra: Any) -> can.BusABC:
 
 
 def make_frame(
-    arbitration_id: int, data: bytes, *, timestamp: float = 0.0, fd: bool = False
+    arbitration_id: int, data: bytes, *, timestamp: float = 0.0, fd: bool = False,
+    extended: bool = False,
 ) -> can.Message:
-    """A python-can frame (standard 11-bit id) ready to send or log."""
+    """A python-can frame ready to send or log: a classic frame on a standard 11-bit id,
+    or with ``fd`` a CAN-FD frame with bit-rate switch (``data`` already one of FD's
+    lengths, :func:`loader_rt.fd.fd_length`), with ``extended`` a 29-bit id."""
     return can.Message(
         arbitration_id=arbitration_id,
         data=data,
-        is_extended_id=False,
+        is_extended_id=extended,
         is_fd=fd,
+        bitrate_switch=fd,
         timestamp=timestamp,
     )
 
@@ -438,11 +444,13 @@ class LogWriter:
     __call__ = on_message_received
 
     def write(self, arbitration_id: int, data: bytes, timestamp_s: float, *, is_rx: bool,
-              channel: str | None = None, remote_dlc: int | None = None) -> None:
-        """Write one frame (standard id; with ``remote_dlc`` a remote frame of that DLC);
-        flush if ``flush_interval_s`` has passed."""
+              channel: str | None = None, remote_dlc: int | None = None,
+              fd: bool = False, extended: bool = False) -> None:
+        """Write one frame (standard id; with ``remote_dlc`` a remote frame of that DLC;
+        ``fd``/``extended`` as :func:`make_frame`); flush if ``flush_interval_s`` has passed."""
         self.on_message_received(_log_message(arbitration_id, data, timestamp_s, is_rx=is_rx,
-                                              channel=channel, remote_dlc=remote_dlc))
+                                              channel=channel, remote_dlc=remote_dlc,
+                                              fd=fd, extended=extended))
 
     def maybe_flush(self, now_s: float) -> bool:
         """Flush if ``flush_interval_s`` has passed since the last flush; ``True`` if it did.
@@ -973,27 +981,33 @@ def log_frame(
     is_rx: bool,
     channel: str | None = None,
     remote_dlc: int | None = None,
+    fd: bool = False,
+    extended: bool = False,
 ) -> None:
-    """Write one frame to a log writer (a :class:`LogWriter` or any python-can writer).
+    """Write one frame to a log writer (a :class:`LogWriter` or any python-can writer);
+    ``fd``/``extended`` as :func:`make_frame` (a CAN-FD frame keeps its flags in a BLF).
 
     With a :class:`LogWriter` this flushes as :meth:`LogWriter.write` does and
     raises ``LogWriteError`` when the file fails.
     """
     if isinstance(writer, LogWriter):
         writer.write(arbitration_id, data, timestamp_s, is_rx=is_rx, channel=channel,
-                     remote_dlc=remote_dlc)
+                     remote_dlc=remote_dlc, fd=fd, extended=extended)
         return
     writer.on_message_received(_log_message(arbitration_id, data, timestamp_s, is_rx=is_rx,
-                                            channel=channel, remote_dlc=remote_dlc))
+                                            channel=channel, remote_dlc=remote_dlc,
+                                            fd=fd, extended=extended))
 
 
 def _log_message(arbitration_id: int, data: bytes, timestamp_s: float, *, is_rx: bool,
-                 channel: str | None, remote_dlc: int | None) -> can.Message:
+                 channel: str | None, remote_dlc: int | None, fd: bool = False,
+                 extended: bool = False) -> can.Message:
     """The python-can message a log records (a remote request keeps its RTR bit and DLC:
     an ODrive Get_* request is not a data frame of no bytes)."""
     if remote_dlc is not None:
         return can.Message(arbitration_id=arbitration_id, is_extended_id=False,
                            is_remote_frame=True, dlc=remote_dlc, timestamp=timestamp_s,
                            is_rx=is_rx, channel=channel)
-    return can.Message(arbitration_id=arbitration_id, data=data, is_extended_id=False,
-                       timestamp=timestamp_s, is_rx=is_rx, channel=channel)
+    return can.Message(arbitration_id=arbitration_id, data=data, is_extended_id=extended,
+                       is_fd=fd, bitrate_switch=fd, timestamp=timestamp_s, is_rx=is_rx,
+                       channel=channel)

@@ -835,14 +835,16 @@ class Codec:
         raise err
 
     def _checked(self, arb_id: int, data: bytes | bytearray | memoryview,
-                 is_extended_id: bool) -> _Frame:
+                 is_extended_id: bool, is_fd: bool = False) -> _Frame:
         """The frame's compiled layout after the stateless checks: known standard id,
-        length, valid counter value, CRC (raises the matching :class:`FrameError`)."""
+        classic frame, length, valid counter value, CRC (raises the matching
+        :class:`FrameError`; an FD frame is not the DBC's, whatever its id)."""
         frame = self._by_id.get(arb_id)
-        if frame is None or is_extended_id:
-            self._reject(UnknownIdError(
-                f"frame id 0x{arb_id:x}{' (extended)' if is_extended_id else ''} is not in the DBC",
-                frame_id=arb_id))
+        if frame is None or is_extended_id or is_fd:
+            what = " (extended)" if is_extended_id else " (CAN FD: the DBC is classic)" \
+                if is_fd else ""
+            self._reject(UnknownIdError(f"frame id 0x{arb_id:x}{what} is not in the DBC",
+                                        frame_id=arb_id))
         info = frame.info
         if len(data) != info.length:
             self._reject(LengthError(f"{info.name} (0x{arb_id:x}): {len(data)} bytes, "
@@ -870,7 +872,7 @@ class Codec:
         return frame.make(*out)
 
     def decode(self, arb_id: int, data: bytes | bytearray | memoryview, *,
-               is_extended_id: bool = False) -> Message:
+               is_extended_id: bool = False, is_fd: bool = False) -> Message:
         """Validated typed message from a received frame (lenient on sequence).
 
         Checks, in order: known standard id, length, E2E alive counter valid and
@@ -885,7 +887,7 @@ class Codec:
         UnknownIdError, LengthError, CrcError, CounterError, RangeError
             All subclasses of :class:`FrameError`.
         """
-        frame = self._checked(arb_id, data, is_extended_id)
+        frame = self._checked(arb_id, data, is_extended_id, is_fd)
         if frame.data_id >= 0:
             counter = data[1] & 0x0F
             last = self._rx_counter.get(arb_id)
@@ -907,7 +909,7 @@ class Codec:
         return rx
 
     def receive(self, arb_id: int, data: bytes | bytearray | memoryview, *,
-                is_extended_id: bool = False) -> Reception:
+                is_extended_id: bool = False, is_fd: bool = False) -> Reception:
         """Judge one received frame as a safety receiver does; never raises.
 
         The stateless checks of :meth:`decode` (id, length, counter value, CRC),
@@ -918,7 +920,7 @@ class Codec:
         their status (not :attr:`Reception.usable`) and counted in :attr:`syncing`.
         """
         try:
-            frame = self._checked(arb_id, data, is_extended_id)
+            frame = self._checked(arb_id, data, is_extended_id, is_fd)
         except FrameError as err:
             if err.kind in ("crc", "counter"):
                 self.receiver(arb_id).check(P01_COUNTER_MODULUS, False)

@@ -69,6 +69,7 @@ supervision.sequence_break_limit     1 .. 14 (int)       state sequence breaks w
 supervision.send_failure_limit       1 .. 14 (int)       frames in a row with a failed send
                                                          (default: loader.e2e_failure_limit)
 bus.bitrate                          1 .. 1e7 bit/s (int)
+bus.data_bitrate                     0 .. 1.6e7 bit/s (int)  FD data phase (needs bus.fd)
 axes.*.mass_kg                       (0, 1000] kg
 axes.*.hardware_damping_n_s_per_m    [0, 1e5] N s/m
 axes.*.gradient_n_per_m              [0, 1e7] N/m
@@ -212,7 +213,8 @@ class LoaderConfig:
     implausible: the feel computer always fades its force out before it disengages."""
     protocol: str = "dbc"
     """The loader's wire: ``dbc`` (the project's DBC, the virtual loader) or ``odrive``
-    (ODrive CANSimple; the ``[odrive]`` section, ``loader_rt.odrive.config``)."""
+    (ODrive CANSimple; the ``[odrive]`` section, ``loader_rt.odrive.config``) or
+    ``moteus`` (mjbots moteus over CAN FD; ``[moteus]``, ``loader_rt.moteus.config``)."""
 
 
 _LOADER_DEFAULTS = LoaderConfig()
@@ -271,6 +273,10 @@ class BusConfig:
     channel: str = "loader-rt"
     bitrate: int = 1_000_000
     fd: bool = False
+    """CAN FD (a moteus loader needs it): FD frames with bit-rate switch may be sent."""
+    data_bitrate: int = 0
+    """The FD data phase's bit rate [bit/s] (0: none, classic CAN or an FD bus without
+    bit-rate switch); the bus budget times an FD frame's data phase at it."""
     load_limit: float = 0.8
     """Worst-case (stuffed) bus load above which the daemon refuses to start."""
     kwargs: tuple[tuple[str, Any], ...] = ()
@@ -296,6 +302,8 @@ class Profile:
     odrive: tuple[tuple[str, Any], ...] = field(default=(), compare=False)
     """The ``[odrive]`` table as read: parsed and validated against the profile by
     ``loader_rt.odrive.config.odrive_config`` before anything opens."""
+    moteus: tuple[tuple[str, Any], ...] = field(default=(), compare=False)
+    """The ``[moteus]`` table as read (``loader_rt.moteus.config.moteus_config``)."""
     """The ``[flight]`` table as read (nested tables as dicts): parsed and validated by
     ``loader_rt.flight.config.flight_config_from_dict`` before anything engages."""
     gradient_refresh_s: float = 0.02
@@ -418,6 +426,7 @@ RANGES: dict[str, Range] = {
     "supervision.sequence_break_limit": _r(1, 14, integer=True),
     "supervision.send_failure_limit": _r(1, 14, integer=True),
     "bus.bitrate": _r(1, 10_000_000, "bit/s", integer=True),
+    "bus.data_bitrate": _r(0, 16_000_000, "bit/s", integer=True),
     "axes.mass_kg": _r(0, 1000, "kg", lo_open=True),
     "axes.hardware_damping_n_s_per_m": _r(0, 1e5, "N s/m"),
     "axes.gradient_n_per_m": _r(0, 1e7, "N/m"),
@@ -445,7 +454,7 @@ FLAGS = frozenset({"loader.ideal_continuous", "bus.fd", "supervision.rearm_at_st
 TEXTS = {"name": False, "description": False, "bus.interface": True, "bus.channel": True,
          "loader.protocol": True}
 
-PROTOCOLS = ("dbc", "odrive")
+PROTOCOLS = ("dbc", "odrive", "moteus")
 """``loader.protocol``'s choices."""
 
 #: Inner servo steps per loader sample, at most: beyond, the plant cannot keep real time.
@@ -676,6 +685,12 @@ def _validate_bus(bus: BusConfig) -> None:
         isinstance(kv, tuple) and len(kv) == 2 and isinstance(kv[0], str) for kv in bus.kwargs
     ):
         raise ConfigError(f"bus.kwargs must be a table of name = value, got {bus.kwargs!r}")
+    if bus.data_bitrate and not bus.fd:
+        raise ConfigError(f"bus.data_bitrate {bus.data_bitrate} needs bus.fd = true (a data "
+                          "phase bit rate is CAN FD's)")
+    if bus.data_bitrate and bus.data_bitrate < bus.bitrate:
+        raise ConfigError(f"bus.data_bitrate {bus.data_bitrate} must be at least bus.bitrate "
+                          f"{bus.bitrate} (the bit-rate switch speeds the data phase up)")
 
 
 # --------------------------------------------------------------------------- loading
@@ -784,12 +799,13 @@ def from_dict(data: dict[str, Any], *, default_name: str = "config") -> Profile:
         mode=mode, axes=axes, loader=loader, bus=bus,
         supervision=SupervisionSettings(**supervision),
         compensated=compensated, flight=_flight_table(data.get("flight")),
-        odrive=_raw_table("odrive", data.get("odrive")), **top,
+        odrive=_raw_table("odrive", data.get("odrive")),
+        moteus=_raw_table("moteus", data.get("moteus")), **top,
     )
     return validate(profile)
 
 
-_SECTIONS = ("mode", "axes", "loader", "bus", "supervision", "flight", "odrive")
+_SECTIONS = ("mode", "axes", "loader", "bus", "supervision", "flight", "odrive", "moteus")
 """Top-level keys that are not plain values."""
 
 

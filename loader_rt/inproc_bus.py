@@ -24,7 +24,12 @@ and :func:`loader_rt.bus.open_bus` open it like any other bus:
 - ``rx_queue_size`` > 0 bounds each receive queue; a send that finds a full
   queue still reaches the others and then raises ``CanOperationError``, as
   ``virtual`` does;
-- a closed bus raises ``CanOperationError`` on send and receive.
+- a closed bus raises ``CanOperationError`` on send and receive;
+- CAN FD as a controller in FD mode carries it: a bus opened with ``fd=True``
+  sends FD frames (``is_fd``, ``bitrate_switch``, extended ids, the FD data
+  lengths 12..64), one opened without refuses an FD frame (``CanOperationError``,
+  as a classic controller cannot send one), and an FD frame whose length is not
+  one of FD's (:data:`loader_rt.fd.FD_LENGTHS`) is refused on any bus.
 
 Zero copy: a send makes *one* shallow frame (own ``data`` bytearray, so the
 sender may reuse its message) shared by all receivers, instead of one deep copy
@@ -49,7 +54,11 @@ import can
 from can import BusABC, CanOperationError, Message
 from can.bus import CanProtocol
 
+from loader_rt.fd import FD_LENGTHS
+
 __all__ = ["INTERFACE", "InProcBus"]
+
+_FD_LENGTHS = frozenset(FD_LENGTHS)
 
 INTERFACE = "loader-rt-inproc"
 """The python-can interface name (see ``[project.entry-points."can.interface"]``)."""
@@ -138,7 +147,8 @@ class InProcBus(BusABC):
         preserve_timestamps: bool = False,
         clock: Callable[[], float] | None = None,
         can_filters: can.typechecking.CanFilters | None = None,
-        protocol: CanProtocol = CanProtocol.CAN_20,
+        protocol: CanProtocol | None = None,
+        fd: bool = False,
         **kwargs: Any,
     ) -> None:
         if rx_queue_size < 0:
@@ -148,7 +158,9 @@ class InProcBus(BusABC):
         self.receive_own_messages = bool(receive_own_messages)
         self.preserve_timestamps = bool(preserve_timestamps)
         self._clock = clock
-        self._can_protocol = protocol
+        self.fd = bool(fd)
+        self._can_protocol = protocol if protocol is not None else (
+            CanProtocol.CAN_FD if self.fd else CanProtocol.CAN_20)
         self._capacity = int(rx_queue_size)
         self._rx: deque[Message] = deque()
         self._open = True
@@ -167,6 +179,13 @@ class InProcBus(BusABC):
         ``receive_own_messages``); ``timeout`` is accepted and unused (never blocks)."""
         if not self._open:
             raise CanOperationError("Cannot operate on a closed bus")
+        if msg.is_fd:
+            if not self.fd:
+                raise CanOperationError(f"a CAN FD frame (0x{msg.arbitration_id:x}) on bus "
+                                        f"{self.channel_id!r}, opened without fd=True")
+            if len(msg.data) not in _FD_LENGTHS:
+                raise CanOperationError(f"a CAN FD frame has no length {len(msg.data)} (one of "
+                                        f"{sorted(_FD_LENGTHS)})")
         self._deliver(msg, self._stamp(msg.timestamp), _frame)
 
     def send_data(self, arbitration_id: int, data: bytes, timestamp: float = 0.0) -> None:

@@ -26,6 +26,7 @@ from dataclasses import dataclass
 from typing import Protocol
 
 from loader_rt.codec import frame_bits
+from loader_rt.fd import fd_frame_bits
 from loader_rt.config import Profile, frames_every, state_frames, state_period_s, state_samples
 from loader_rt.errors import ConfigError
 from loader_rt.messages import Axis, CommandMode, GradientCommand, LoaderState, Message
@@ -66,9 +67,10 @@ class LoadShare:
     name: str
     period_s: float
     """Shortest period at which the configuration sends it (its worst-case rate)."""
-    bits: int
-    """Bits a frame occupies unstuffed (:func:`loader_rt.codec.frame_bits`)."""
-    worst_bits: int
+    bits: float
+    """Bits a frame occupies unstuffed (:func:`loader_rt.codec.frame_bits`; a CAN FD
+    frame's time in nominal bits, :func:`loader_rt.fd.fd_frame_bits`)."""
+    worst_bits: float
     """... with worst-case stuffing."""
 
     def load(self, bitrate_bit_per_s: float, *, worst_case: bool = False) -> float:
@@ -116,11 +118,13 @@ class BusBudget:
 
 
 def budget(contract: WireContract, periods: Mapping[int, float],
-           bitrate_bit_per_s: float) -> BusBudget:
+           bitrate_bit_per_s: float, data_bitrate_bit_per_s: float = 0.0) -> BusBudget:
     """The bus load of ``contract``'s frames sent at ``periods`` (frame id -> seconds).
 
     A message absent from ``periods`` is not sent; an id ``periods`` names that the
     contract does not know is a ``ValueError``, as is a period that is not positive.
+    A message whose info says ``is_fd`` (a moteus contract's) is a CAN FD frame on an
+    extended id, its data phase at ``data_bitrate_bit_per_s`` (0: the nominal rate).
     """
     infos = {m.frame_id: m for m in contract.messages()}
     shares = []
@@ -131,6 +135,12 @@ def budget(contract: WireContract, periods: Mapping[int, float],
         period = periods[arb_id]
         if not period > 0:
             raise ValueError(f"{info.name}: period must be positive, got {period!r}")
+        if getattr(info, "is_fd", False):  # (the classic contracts have no such field)
+            rates = {"bitrate_bit_per_s": bitrate_bit_per_s,
+                     "data_bitrate_bit_per_s": data_bitrate_bit_per_s or bitrate_bit_per_s}
+            shares.append(LoadShare(info.name, period, fd_frame_bits(info.length, **rates),
+                                    fd_frame_bits(info.length, **rates, worst_case=True)))
+            continue
         shares.append(LoadShare(info.name, period, frame_bits(info.length),
                                 frame_bits(info.length, worst_case=True)))
     return BusBudget(float(bitrate_bit_per_s), tuple(shares))
@@ -163,6 +173,8 @@ class RatePlan:
     """Frame id -> the shortest period at which the configuration puts it on the bus
     (the loaded axes, the configured mode): the budget's input."""
     bitrate_bit_per_s: float
+    data_bitrate_bit_per_s: float = 0.0
+    """The CAN FD data phase's bit rate (``bus.data_bitrate``; 0: none)."""
 
     @classmethod
     def from_profile(cls, profile: Profile, contract: WireContract) -> RatePlan:
@@ -201,7 +213,8 @@ class RatePlan:
         return cls(period_s=t, state_sent_s=sent, state_period_s=max(t, sent),
                    state_frames=state_frames(profile), state_samples=state_samples(profile),
                    gradient_refresh_frames=refresh, gradient_min_frames=minimum,
-                   every=every, periods=periods, bitrate_bit_per_s=float(profile.bus.bitrate))
+                   every=every, periods=periods, bitrate_bit_per_s=float(profile.bus.bitrate),
+                   data_bitrate_bit_per_s=float(profile.bus.data_bitrate))
 
     def frames(self, frame_id: int) -> int:
         """Frames between two sends of ``frame_id`` (1: every frame, or not cyclic)."""
@@ -210,7 +223,8 @@ class RatePlan:
     def budget(self, contract: WireContract) -> BusBudget:
         """What this configuration puts on its bus (one daemon's traffic: sum the
         periods of several for a shared bus)."""
-        return budget(contract, self.periods, self.bitrate_bit_per_s)
+        return budget(contract, self.periods, self.bitrate_bit_per_s,
+                      self.data_bitrate_bit_per_s)
 
 
 def configured_budget(profile: Profile, contract: WireContract) -> BusBudget:

@@ -273,7 +273,7 @@ class DbcLink(LinkCounters):
         if not ext and arb_id in self._own_ids:
             self._second_sender(arb_id)
             return
-        rec = self.codec.receive(arb_id, data, is_extended_id=ext)
+        rec = self.codec.receive(arb_id, data, is_extended_id=ext, is_fd=frame.is_fd)
         if stream is not None and rec.status is not None:
             stream.seen = True  # the P01 receiver checked a frame on this id
         if rec.kind is not None:

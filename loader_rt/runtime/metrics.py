@@ -180,7 +180,8 @@ class BusTally:
         self.tx = [0] * 65
 
     def __call__(self, arbitration_id: int, data: bytes, timestamp_s: float,
-                 is_rx: bool, /, remote_dlc: int | None = None) -> None:
+                 is_rx: bool, /, remote_dlc: int | None = None, fd: bool = False,
+                 extended: bool = False) -> None:
         (self.rx if is_rx else self.tx)[len(data)] += 1
 
 

@@ -47,7 +47,8 @@ class RunLog:
             return tally
 
         def sink(arb_id: int, data: bytes, t: float, is_rx: bool, /,
-                 remote_dlc: int | None = None) -> None:
+                 remote_dlc: int | None = None, fd: bool = False,
+                 extended: bool = False) -> None:
             if tally is not None:  # the metrics' bus load
                 tally(arb_id, data, t, is_rx, remote_dlc=remote_dlc)
             writer = self.writer
@@ -55,7 +56,7 @@ class RunLog:
                 return
             try:
                 log_frame(writer, arb_id, data, epoch_s + t, is_rx=is_rx, channel=channel,
-                          remote_dlc=remote_dlc)
+                          remote_dlc=remote_dlc, fd=fd, extended=extended)
                 self.frames += 1
             except LogWriteError as err:
                 self.failure = str(err)

@@ -244,7 +244,10 @@ class SimWorld:
         while (frame := recv(timeout=0.0)) is not None:
             if sink is not None:
                 arb_id = frame.arbitration_id
-                if frame.is_remote_frame:
+                if frame.is_fd:
+                    sink(arb_id, bytes(frame.data), t_s, arb_id in rx_ids, fd=True,
+                         extended=frame.is_extended_id)
+                elif frame.is_remote_frame:
                     sink(arb_id, bytes(frame.data), t_s, arb_id in rx_ids, remote_dlc=frame.dlc)
                 else:  # (a plain four-argument sink sees every data frame)
                     sink(arb_id, bytes(frame.data), t_s, arb_id in rx_ids)

@@ -17,11 +17,15 @@ from loader_rt.runtime.link import AxisReception, LinkNote
 
 
 class FrameSink(Protocol):
-    """``(arbitration_id, data, timestamp_s, is_rx, remote_dlc=None)``: a log writer or
-    monitor tap; ``remote_dlc`` is the DLC of a remote (RTR) frame, None for data."""
+    """``(arbitration_id, data, timestamp_s, is_rx, remote_dlc=None, fd=False,
+    extended=False)``: a log writer or monitor tap; ``remote_dlc`` is the DLC of a
+    remote (RTR) frame, None for data; ``fd`` a CAN FD frame with bit-rate switch,
+    ``extended`` a 29-bit id (passed only when true: a plain four-argument sink sees
+    every classic data frame)."""
 
     def __call__(self, arbitration_id: int, data: bytes, timestamp_s: float, is_rx: bool,
-                 /, remote_dlc: int | None = None) -> None: ...
+                 /, remote_dlc: int | None = None, fd: bool = False,
+                 extended: bool = False) -> None: ...
 
 
 class Inbox:
@@ -64,6 +68,8 @@ class Outbox:
                  sink: FrameSink | None) -> None:
         self._now, self._wall_clock, self.sink = now, wall_clock, sink
         self._pending: list[tuple[int, bytes, int | None]] = []
+        self.fd = False
+        """Send CAN FD frames with bit-rate switch on extended ids (a moteus link's)."""
         self._notes: list[LinkNote] = []
         self.tx_failures = 0
         """Frames that could not be sent."""
@@ -85,9 +91,10 @@ class Outbox:
             return notes
         stamp = self._wall_clock() if self._wall_clock is not None else self._now()
         failed = False
+        fd = self.fd
         for arb_id, data, remote in self._pending:
-            frame = make_frame(arb_id, data, timestamp=stamp) if remote is None else \
-                make_remote_frame(arb_id, remote, timestamp=stamp)
+            frame = make_frame(arb_id, data, timestamp=stamp, fd=fd, extended=fd) \
+                if remote is None else make_remote_frame(arb_id, remote, timestamp=stamp)
             try:
                 send_frame(bus, frame)
             except BusSendError as err:
@@ -98,7 +105,9 @@ class Outbox:
                 continue
             if self.sink is not None:  # (remote_dlc only for a remote frame: a plain
                 # four-argument sink, e.g. a test's, sees every data frame)
-                if remote is None:
+                if fd:
+                    self.sink(arb_id, data, stamp, False, fd=True, extended=True)
+                elif remote is None:
                     self.sink(arb_id, data, stamp, False)
                 else:
                     self.sink(arb_id, data, stamp, False, remote_dlc=remote)
