@@ -1,0 +1,66 @@
+"""The moteus message set of a profile as a wire contract: what the rate plan
+(:class:`loader_rt.rates.RatePlan`) and the start-up bus budget read.
+
+Per axis, both CAN FD frames on extended ids with bit-rate switch (``is_fd``, timed by
+:func:`loader_rt.fd.fd_frame_bits` at ``bus.bitrate`` / ``bus.data_bitrate``):
+
+* ``Moteus<id>_Position`` every frame: mode 10, the seven position registers as
+  float32 and the query (:func:`loader_rt.moteus.protocol.position_frame`, 48 bytes);
+* ``Moteus<id>_Reply``, the controller's answer to it, once a frame (24 bytes).
+
+A stop (mode 0, 12 bytes) replaces a frame's position command and is not counted
+apart.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from dataclasses import dataclass
+
+from loader_rt.messages import Axis, CommandMode, ForceCommand, LoaderState, Message
+from loader_rt.moteus.config import MoteusConfig
+from loader_rt.moteus.protocol import QUERY, PositionCommand, arbitration_id, position_frame, \
+    reply_frame
+
+COMMAND_LENGTH = len(position_frame(PositionCommand(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)))
+REPLY_LENGTH = len(reply_frame([(reg, res, 0.0) for reg, res in QUERY]))
+
+
+@dataclass(frozen=True, slots=True)
+class MoteusMessageInfo:
+    """One moteus frame of one controller, as the rate plan reads it."""
+
+    name: str
+    frame_id: int
+    length: int
+    cycle_time_s: float | None
+    axis: Axis | None
+    message_type: type[Message]
+    streamed_in: CommandMode | None = None
+    own_period_s: float | None = None
+    is_fd: bool = True
+
+
+class MoteusContract:
+    """The frames of every configured controller (a :class:`loader_rt.rates.WireContract`)."""
+
+    def __init__(self, config: MoteusConfig, period_s: float) -> None:
+        self.config = config
+        self.period_s = period_s
+        self._infos = tuple(self._build())
+
+    def _build(self) -> Iterator[MoteusMessageInfo]:
+        src = self.config.source_id
+        for axis, mo in sorted(self.config.axes.items()):
+            yield MoteusMessageInfo(f"Moteus{mo.id}_Position",
+                                    arbitration_id(src, mo.id, prefix=mo.can_prefix),
+                                    COMMAND_LENGTH, self.period_s, axis, ForceCommand)
+            yield MoteusMessageInfo(f"Moteus{mo.id}_Reply",
+                                    arbitration_id(mo.id, src, prefix=mo.can_prefix, reply=False),
+                                    REPLY_LENGTH, None, axis, LoaderState)
+
+    def messages(self) -> tuple[MoteusMessageInfo, ...]:
+        return self._infos
+
+
+__all__ = ["COMMAND_LENGTH", "REPLY_LENGTH", "MoteusContract", "MoteusMessageInfo"]
