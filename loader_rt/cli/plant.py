@@ -1,7 +1,9 @@
 """``loader-rt plant``: the virtual loader on a CAN bus, in real time.
 
 Runs :class:`~loader_rt.plant.node.VirtualLoader` (``--protocol dbc``, the project
-DBC) or the emulated ODrive (``--protocol odrive``,
+DBC), the emulated moteus (``--protocol moteus``, CAN FD, one controller per
+``[moteus.axes.*]``: :class:`~loader_rt.plant.moteus_node.EmulatedMoteus`) or the
+emulated ODrive (``--protocol odrive``,
 :class:`~loader_rt.plant.odrive_node.EmulatedOdrive`: CANSimple, one drive per
 ``[odrive.axes.*]``; default: the profile's ``loader.protocol``) at the loader's sample
 period on
@@ -47,6 +49,7 @@ from loader_rt.errors import BusClosedError, BusError, ConfigError
 from loader_rt.messages import Axis
 from loader_rt.plant.dynamics import PilotForce
 from loader_rt.plant.node import VirtualLoader
+from loader_rt.plant.moteus_node import EmulatedMoteus
 from loader_rt.plant.odrive_node import EmulatedOdrive
 from loader_rt.plant.pilot import parse_input
 from loader_rt.plant.sensor import ReportHook, parse_sensor_fault
@@ -71,7 +74,9 @@ def register(sub: Any) -> None:
             "LoaderState frame per axis every loader sample, force/gradient commands "
             "honoured with the loader's timing, watchdog and safe state; or, with "
             "--protocol odrive, as one ODrive per axis speaking CANSimple (the drive's "
-            "cascaded loop at its control rate, its watchdog, Heartbeat and estimates)."
+            "cascaded loop at its control rate, its watchdog, Heartbeat and estimates); or, "
+            "with --protocol moteus, as one mjbots moteus per axis on CAN FD (position mode "
+            "at its PWM rate, the per-command watchdog, the query reply)."
         ),
     )
     src = p.add_mutually_exclusive_group()
@@ -98,10 +103,10 @@ def register(sub: Any) -> None:
                         "sensor: stuck-position (position frozen, velocity live), frozen "
                         "(every state repeated, the alive counter running) or dead-force "
                         "(force reads 0 while engaged); the stick itself moves on")
-    p.add_argument("--protocol", choices=("dbc", "odrive"), default=None,
-                   help="the loader's protocol: the project DBC, or an emulated ODrive "
-                        "(CANSimple, the profile's [odrive]); default: the profile's "
-                        "loader.protocol")
+    p.add_argument("--protocol", choices=("dbc", "odrive", "moteus"), default=None,
+                   help="the loader's protocol: the project DBC, an emulated ODrive "
+                        "(CANSimple, the profile's [odrive]) or an emulated moteus (CAN FD, "
+                        "the profile's [moteus]); default: the profile's loader.protocol")
     add_metrics_arguments(p)
     add_bus_arguments(p)
     tell_the_truth_about_bus_help(p, without="refuses to start unless a --config names a real "
@@ -201,20 +206,26 @@ async def _serve_metrics(metrics: dict[str, Any], profile: Profile,
     return server
 
 
+_DRIVES = {"odrive": ("dms-pitch-odrive", "CANSimple's"),
+           "moteus": ("dms-pitch-moteus", "the register protocol's")}
+"""The emulated drives: the profile to try, whose word the loader speaks."""
+
+
 def protocol_of(args: argparse.Namespace, profile: Profile) -> str:
     """``--protocol`` checked against what the emulated loader supports (one line)."""
     protocol: str = args.protocol or profile.loader.protocol
-    if protocol != "odrive":
+    if protocol not in _DRIVES:
         return protocol
-    if profile.loader.protocol != "odrive":
-        raise ConfigError(f"--protocol odrive: profile {profile.name!r} has no drives "
-                          "([loader] protocol = \"odrive\" and [odrive.axes.*]; try "
-                          "--profile dms-pitch-odrive)")
+    example, word = _DRIVES[protocol]
+    if profile.loader.protocol != protocol:
+        raise ConfigError(f"--protocol {protocol}: profile {profile.name!r} has no such drives "
+                          f"([loader] protocol = \"{protocol}\" and [{protocol}.axes.*]; try "
+                          f"--profile {example})")
     for flag, given in (("--ideal", args.ideal), ("--sensor-fault", args.sensor_fault),
                         ("--metrics", getattr(args, "metrics", None))):
         if given:
-            raise ConfigError(f"{flag} is not supported with --protocol odrive (the drive's "
-                              "own loop renders the law; its word is CANSimple's)")
+            raise ConfigError(f"{flag} is not supported with --protocol {protocol} (the "
+                              f"drive's own loop renders the law; its word is {word})")
     return protocol
 
 
@@ -236,9 +247,13 @@ async def _serve(profile: Profile, axes: tuple[Axis, ...], pilots: dict[Axis, Pi
         # from here on a signal is a clean stop of the loop
         installed = signals.take_over(dict.fromkeys(_STOP_SIGNALS, stop.set))
         bus = ContainedBus(raw, tolerate=True)
-        loader: VirtualLoader | EmulatedOdrive
+        loader: VirtualLoader | EmulatedOdrive | EmulatedMoteus
         drives = ""
-        if protocol == "odrive":
+        if protocol == "moteus":
+            loader = EmulatedMoteus(profile, bus, pilot=pilots, axes=axes)
+            drives = " as emulated moteus controllers (id " + ", ".join(
+                str(loader.controller(a).mo.id) for a in axes) + ", CAN FD)"
+        elif protocol == "odrive":
             loader = EmulatedOdrive(profile, bus, pilot=pilots, axes=axes)
             drives = " as emulated ODrives (node " + ", ".join(
                 str(loader.drive(a).od.node_id) for a in axes) + ")"

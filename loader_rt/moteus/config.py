@@ -16,7 +16,7 @@ once against the rest of the profile, before anything opens.
     kd_nm_s_per_rev = 0.05         # servo.pid_position.kd: the ceiling of b
     max_torque_nm = 4.0            # what the controller may apply (servo.max_current_A x kt)
     watchdog_timeout_s = 0.1       # sent in every command (0x027); at most loader.watchdog_timeout_s
-    timeout_mode = 12              # servo.timeout_mode: 0 stopped, 12 zero velocity, 15 brake
+    timeout_mode = 12              # servo.timeout_mode: 0 stopped, 12 zero velocity
     timeout_max_torque_nm = 5.0    # servo.timeout_max_torque_Nm (the timeout damping's limit)
 
 The bus must be CAN FD (``[bus] fd = true``); every law the profile renders (the feel
@@ -39,8 +39,10 @@ from loader_rt.moteus.protocol import IDS, PREFIXES, Mode
 from loader_rt.odrive.config import feel_law
 from loader_rt.odrive.law import DriveScale
 
-TIMEOUT_MODES = (Mode.STOPPED, Mode.ZERO_VELOCITY, Mode.BRAKE)
-"""``servo.timeout_mode`` choices the emulated controller renders (reference)."""
+TIMEOUT_MODES = (Mode.STOPPED, Mode.ZERO_VELOCITY)
+"""``servo.timeout_mode`` choices the link accepts: 0 (no torque) and 12 (damping by
+``kd``), the ones the emulated controller renders and the tests hold; 10 (decelerate and
+hold) and 15 (brake, a winding short of unknown damping) are not."""
 
 
 @dataclass(frozen=True, slots=True)

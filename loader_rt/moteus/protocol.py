@@ -270,6 +270,13 @@ def stop_frame(*, query: bool = True) -> bytes:
     return padded(out.buf)
 
 
+def query_frame() -> bytes:
+    """The query alone (nothing written), padded."""
+    out = _Out()
+    query_registers(out)
+    return padded(out.buf)
+
+
 def reply_frame(values: Sequence[tuple[int, Res, float]]) -> bytes:
     """A device's reply subframes of ``values`` (register, width, value), padded."""
     out = _Out()
@@ -378,6 +385,6 @@ __all__ = [
     "FAULTS", "IDS", "PAD", "POSITION_RES", "PREFIXES", "QUERY", "REPLY_REQUESTED", "Address",
     "Mode", "Parsed", "PositionCommand", "Reg", "Res", "Status", "arbitration_id",
     "fault_name", "from_raw", "padded", "parse", "position_frame", "quantise",
-    "query_registers", "reply_frame", "split_id", "status", "stop_frame", "to_raw",
+    "query_frame", "query_registers", "reply_frame", "split_id", "status", "stop_frame", "to_raw",
     "write_registers",
 ]

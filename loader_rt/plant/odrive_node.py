@@ -41,6 +41,7 @@ from loader_rt.messages import Axis
 from loader_rt.odrive import protocol as p
 from loader_rt.odrive.config import odrive_config
 from loader_rt.plant.dynamics import ZERO_PILOT, PilotForce, PlantParams
+from loader_rt.plant.moteus_node import EmulatedMoteus
 from loader_rt.plant.node import VirtualLoader
 from loader_rt.plant.odrive_drive import VERSION, DriveWatchdog, EmulatedAxis
 from loader_rt.plant.process import HaltHook, SampleHook
@@ -328,10 +329,12 @@ def _reply(d: EmulatedAxis, cmd: int) -> Any | None:
 
 def emulated_loader(profile: Profile, bus: Any, *, pilot: Mapping[Axis, PilotForce] | None = None,
                     axes: Sequence[Axis] | None = None, stamped: bool = False
-                    ) -> VirtualLoader | EmulatedOdrive:
+                    ) -> VirtualLoader | EmulatedOdrive | EmulatedMoteus:
     """The loader ``profile``'s protocol names, on ``bus``: the project DBC's
-    :class:`VirtualLoader`, or the emulated ODrive (``stamped``: frames act from their
-    stamp, the simulated world's clock)."""
+    :class:`VirtualLoader`, the emulated ODrive or the emulated moteus (``stamped``:
+    frames act from their stamp, the simulated world's clock)."""
     if profile.loader.protocol == "odrive":
         return EmulatedOdrive(profile, bus, pilot=pilot, axes=axes, stamped=stamped)
+    if profile.loader.protocol == "moteus":
+        return EmulatedMoteus(profile, bus, pilot=pilot, axes=axes, stamped=stamped)
     return VirtualLoader(profile, bus, pilot=pilot, axes=axes)

@@ -269,12 +269,12 @@ class Daemon:
         # the zero-copy in-process bus (loader_rt.inproc_bus); frames keep the stamp their
         # sender gave them (simulated time in the lockstep), so the feel computer judges a
         # state's age from it as on a real bus
-        cfg = BusConfig(interface=options.sim_interface, channel=channel,
+        cfg = BusConfig(interface=options.sim_interface, channel=channel, fd=profile.bus.fd,
                         kwargs=(("preserve_timestamps", options.simulated_clock),))
         fc_bus = self._open(cfg)
         loader_bus = self._open(cfg)
         pilots = {a.axis: self.pilot for a in profile.axes}
-        # the loader the profile's protocol names (the DBC's, or the emulated ODrive)
+        # the loader the profile's protocol names (the DBC's, the emulated ODrive or moteus)
         loader = emulated_loader(profile, loader_bus, pilot=pilots,
                                  stamped=options.simulated_clock)
         if options.simulated_clock:

@@ -1,9 +1,10 @@
-"""The loader link of a profile: the project's DBC or an ODrive (``loader.protocol``).
+"""The loader link of a profile: the project's DBC, an ODrive or a moteus
+(``loader.protocol``).
 
 :func:`wire_contract` is what the start-up budget and the rate plan read;
 :func:`open_link` is the link the frame loop talks to (None: the loop's default, the
 project's DBC on its codec, :class:`~loader_rt.runtime.dbc_link.DbcLink`). Both
-validate the profile's ``[odrive]`` section first (one-line ``ConfigError``).
+validate the profile's ``[odrive]`` / ``[moteus]`` section first (one-line ``ConfigError``).
 """
 
 from __future__ import annotations
@@ -13,11 +14,14 @@ from collections.abc import Callable
 from loader_rt.bus import Bus
 from loader_rt.codec import Contract
 from loader_rt.config import Profile
+from loader_rt.moteus.config import moteus_config
+from loader_rt.moteus.contract import MoteusContract
 from loader_rt.odrive.config import odrive_config
 from loader_rt.odrive.contract import OdriveContract
 from loader_rt.rates import RatePlan, WireContract
 from loader_rt.runtime.dbc_link import FrameSink
 from loader_rt.runtime.link import LoaderLink
+from loader_rt.runtime.moteus_link import MoteusLink
 from loader_rt.runtime.odrive_link import OdriveLink
 
 
@@ -25,6 +29,8 @@ def wire_contract(profile: Profile) -> WireContract:
     """The message set ``profile`` puts on its bus (the DBC, or its drives')."""
     if profile.loader.protocol == "odrive":
         return OdriveContract(odrive_config(profile), profile.period_s)
+    if profile.loader.protocol == "moteus":
+        return MoteusContract(moteus_config(profile), profile.period_s)
     return Contract()
 
 
@@ -32,6 +38,10 @@ def open_link(profile: Profile, bus: Bus, *, now: Callable[[], float],
               wall_clock: Callable[[], float] | None = None,
               sink: FrameSink | None = None) -> LoaderLink | None:
     """The link ``profile``'s loader speaks on ``bus``; None for the project's DBC."""
+    if profile.loader.protocol == "moteus":
+        mc = moteus_config(profile)
+        mplan = RatePlan.from_profile(profile, MoteusContract(mc, profile.period_s))
+        return MoteusLink(bus, mc, mplan, profile, now=now, wall_clock=wall_clock, sink=sink)
     if profile.loader.protocol != "odrive":
         return None
     config = odrive_config(profile)

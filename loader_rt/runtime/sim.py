@@ -21,18 +21,41 @@ from __future__ import annotations
 
 import math
 from array import array
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
+from typing import Protocol
 
 from loader_rt.bus import Bus
 from loader_rt.codec import Codec
 from loader_rt.messages import Axis, LoaderState
 from loader_rt.plant.dynamics import PilotForce, flat_span
 from loader_rt.plant.node import VirtualLoader
-from loader_rt.plant.odrive_node import EmulatedOdrive
 from loader_rt.runtime.clock import SimulatedClock
 from loader_rt.runtime.wire import FrameSink
 
 _EPS_S = 1e-9
+
+Quantiser = Callable[[float], float]
+
+
+class EmulatedDrive(Protocol):
+    """What the world drives of an emulated drive behind a real protocol (the ODrive's,
+    the moteus's): the sample contract of :class:`VirtualLoader`, its own frame ids and
+    its own resolution (:class:`~loader_rt.plant.odrive_node.EmulatedOdrive`,
+    :class:`~loader_rt.plant.moteus_node.EmulatedMoteus`)."""
+
+    period_s: float
+    observer: Callable[[Axis, float, float, float], None] | None
+
+    @property
+    def rx_ids(self) -> frozenset[int]: ...
+
+    def trace_quantisers(self) -> dict[Axis, tuple[Quantiser, Quantiser]]: ...
+
+    def sample(self, now_s: float) -> None: ...
+
+    def run_samples(self, times_s: Sequence[float], *,
+                    before_send: Callable[[float], None] | None = None,
+                    after_send: Callable[[float], None] | None = None) -> None: ...
 
 
 
@@ -96,9 +119,8 @@ class Shifted:
 
 
 class SimWorld:
-    """Drives a :class:`VirtualLoader` (or the emulated ODrive,
-    :class:`~loader_rt.plant.odrive_node.EmulatedOdrive`: its frames and float32
-    resolution) on a simulated clock.
+    """Drives a :class:`VirtualLoader` (or an emulated drive, :class:`EmulatedDrive`:
+    its frames and float32 resolution) on a simulated clock.
 
     With a ``tap``, every loader sample of every axis is traced (``traces``),
     quantised at the DBC's ``LoaderState`` resolution, whether or not the loader
@@ -111,7 +133,7 @@ class SimWorld:
 
     def __init__(
         self,
-        loader: VirtualLoader | EmulatedOdrive,
+        loader: VirtualLoader | EmulatedDrive,
         clock: SimulatedClock,
         *,
         tap: Bus | None = None,
@@ -130,11 +152,11 @@ class SimWorld:
         self.traces: dict[Axis, LoaderTrace] = {}
         self._trace_limit = trace_limit
         self._k = 0
-        # the emulated ODrive: its own frames, its own (float32) resolution
-        self._loader_ids = loader.rx_ids if isinstance(loader, EmulatedOdrive) else frozenset(
-            self.codec.frame_id(LoaderState, axis) for axis in Axis)
+        # an emulated drive: its own frames, its own (float32) resolution
+        self._loader_ids = loader.rx_ids if not isinstance(loader, VirtualLoader) else \
+            frozenset(self.codec.frame_id(LoaderState, axis) for axis in Axis)
         if tap is not None:
-            quant = loader.trace_quantisers() if isinstance(loader, EmulatedOdrive) else {
+            quant = loader.trace_quantisers() if not isinstance(loader, VirtualLoader) else {
                 axis: (self.codec.quantiser(LoaderState, "position_m", axis),
                        self.codec.quantiser(LoaderState, "force_n", axis))
                 for axis in loader.axes}
