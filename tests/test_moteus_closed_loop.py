@@ -1,0 +1,268 @@
+"""The feel computer over CAN FD against the emulated moteus (profile dms-pitch-moteus),
+on the simulated clock: the paper's figures rendered as position-mode scales (with and
+without commanded damping), a bumpless mode switch, three axes at 1 kHz within the
+budget, and the fault rows (a dead host, lost replies, a fault, a second host, a law
+above the ceiling)."""
+
+from __future__ import annotations
+
+import asyncio
+import itertools
+import math
+from typing import Any
+
+import pytest
+from moteus_bench import Lockstep, base
+
+from loader_rt.analysis import Loop, sampled_stick_mode
+from loader_rt.bus import make_frame
+from loader_rt.config import from_dict, load_profile
+from loader_rt.errors import ConfigError
+from loader_rt.feel.supervision import EventKind, Phase
+from loader_rt.messages import Axis, CommandMode
+from loader_rt.moteus import protocol as p
+from loader_rt.moteus.config import moteus_config
+from loader_rt.plant.pilot import Step
+from loader_rt.runtime.budget import check_budget
+from loader_rt.runtime.daemon import Daemon, RunOptions, run
+from loader_rt.runtime.links import wire_contract
+
+M, K, B_HW = 1.042, 1751.26, 171.04
+
+
+def _sim(prof: Any, *, duration: float = 3.0) -> dict[str, Any]:
+    options = RunOptions(sim=True, simulated_clock=True, duration_s=duration, pilot="step:20")
+    return asyncio.run(run(prof, options, say=lambda text: None))
+
+
+# ------------------------------------------------------------------ acceptance
+def test_gradient_mode_with_zero_commanded_damping_keeps_the_continuous_design() -> None:
+    """As shipped: the DMS's own 171 N s/m is more than zeta 0.7 needs, so the feel
+    commands b = 0 (kd_scale 0: a pure spring in the controller, which a cascaded loop
+    cannot render) and the stick's damping alone gives zeta = b / 2 sqrt(K m) = 2.00."""
+    summary = _sim(load_profile("dms-pitch-moteus"))
+    pitch = summary["axes"]["pitch"]
+    assert summary["outcome"] == "completed" and summary["mode"] == "gradient"
+    assert summary["rx_errors"] == {} and summary["missed"] == 0
+    assert pitch["frequency_ratio"] == pytest.approx(1.0, abs=0.005)
+    assert pitch["zeta"] == pytest.approx(B_HW / (2 * math.sqrt(K * M)), abs=0.02)
+
+
+def test_the_shipped_law_is_a_spring_without_commanded_damping() -> None:
+    b = Lockstep(load_profile("dms-pitch-moteus"))
+    try:
+        b.engage()
+        for _ in range(3):
+            b.frame()
+        sent = b.link.scales_sent(Axis.PITCH)
+        assert sent.kd_scale == 0.0
+        assert sent.kp_scale == pytest.approx(K * 0.05 ** 2 / (2 * math.pi) / 1.0)
+        r = b.ctrl.registers
+        assert r[p.Reg.COMMAND_KD_SCALE] == 0.0 and r[p.Reg.COMMAND_VELOCITY] == 0.0
+        assert r[p.Reg.COMMAND_TIMEOUT] == pytest.approx(0.1)
+        assert r[p.Reg.COMMAND_MAXIMUM_TORQUE] == pytest.approx(500 * 0.05 / (2 * math.pi))
+    finally:
+        b.close()
+
+
+def test_gradient_mode_renders_the_feel_zeta_through_kd_scale() -> None:
+    """A light stick (10 N s/m of its own): the feel's zeta 0.7 comes from the b it
+    commands, rendered as kd_scale at the PWM rate: omega_c and 0.7."""
+    d = base()
+    d["axes"]["pitch"]["hardware_damping_n_s_per_m"] = 10.0
+    summary = _sim(from_dict(d))
+    pitch = summary["axes"]["pitch"]
+    assert summary["outcome"] == "completed" and summary["rx_errors"] == {}
+    assert pitch["frequency_ratio"] == pytest.approx(1.0, abs=0.005)
+    assert pitch["zeta"] == pytest.approx(0.7, abs=0.02)
+
+
+def test_legacy_mode_is_the_papers_half_frequency() -> None:
+    """Legacy force commands in feedforward_torque (both scales 0) at T = 1/32 s: the
+    paper's 0.51, and the sampled-data analysis' closed-loop pole of the same loop."""
+    summary = _sim(load_profile("dms-pitch-moteus").replace(mode=CommandMode.LEGACY))
+    pitch = summary["axes"]["pitch"]
+    assert summary["outcome"] == "completed" and summary["mode"] == "legacy"
+    assert pitch["frequency_ratio"] == pytest.approx(0.51, abs=0.03)
+    mode = sampled_stick_mode(Loop(M, B_HW, K, 1 / 32))
+    assert pitch["omega_n"] == pytest.approx(float(mode.omega_n_rad_per_s), rel=0.01)
+    assert pitch["zeta"] == pytest.approx(float(mode.zeta), abs=0.02)
+
+
+@pytest.mark.parametrize("start", [CommandMode.GRADIENT, CommandMode.LEGACY],
+                         ids=["gradient-to-legacy", "legacy-to-gradient"])
+def test_mode_switch_is_bumpless(start: CommandMode) -> None:
+    """The same position mode in both (legacy: both scales 0, the force in
+    feedforward_torque), in one frame, no controller-mode switch: under a moving pilot
+    the switch steps the force about as much as one of legacy's own frame steps (measured:
+    gradient -> legacy below the largest, legacy -> gradient 1.10 x it: the loop's blend
+    offset is taken from the state of the switch frame and the controller renders the
+    spring from its position a frame later, K x' T); the DBC loader's criterion is 3 x."""
+    prof = load_profile("dms-pitch-moteus").replace(mode=start)
+    options = RunOptions(sim=True, simulated_clock=True, duration_s=2.7, pilot="sine:10@1.0",
+                         switch_mode_at_s=1.6)
+    daemon = Daemon(prof, options, say=lambda text: None)
+    summary = asyncio.run(daemon.run())
+    assert summary["outcome"] == "completed" and summary["rx_errors"] == {}
+    assert any("bumpless" in e["event"] for e in summary["events"])
+    assert daemon.world is not None
+    tr = daemon.world.traces[Axis.PITCH]
+    jumps = [(t, abs(b - a)) for t, (a, b) in
+             zip(tr.time_s[1:], itertools.pairwise(tr.force_n), strict=False)]
+    around = [j for t, j in jumps if 1.55 <= t <= 1.75]
+    # the reference: legacy's own frame steps over a whole period of the pilot's sine
+    legacy = (0.55, 1.55) if start is CommandMode.LEGACY else (1.7, 2.7)
+    steps = [j for t, j in jumps if legacy[0] <= t <= legacy[1]]
+    limit = 1.0 if start is CommandMode.GRADIENT else 1.15
+    assert max(around) < limit * max(steps), (max(around), max(steps))
+
+
+def three_axes_at_1khz() -> dict[str, Any]:
+    """The three-axis-1khz stick set on three moteus controllers on one FD bus."""
+    import tomllib
+    from importlib import resources
+
+    d = tomllib.loads(resources.files("loader_rt.profiles").joinpath(
+        "three-axis-1khz.toml").read_text())
+    d["loader"].update(protocol="moteus", state_period_s=0.001)
+    d["bus"].update(fd=True, data_bitrate=5_000_000)
+    d["moteus"] = {"axes": {
+        ax: {"id": i + 1, "metres_per_turn": 0.05, "kp_nm_per_rev": 4.0,
+             "kd_nm_s_per_rev": 0.2, "max_torque_nm": 4.0, "watchdog_timeout_s": 0.05}
+        for i, ax in enumerate(("pitch", "roll", "yaw"))}}
+    return d
+
+
+def test_three_axes_at_1khz_fit_one_fd_bus() -> None:
+    """Three 48-byte commands and three 24-byte replies a millisecond at 1 / 5 Mbit/s:
+    by hand (loader_rt.fd), 6 x (48 + 422 / 5 or 230 / 5 data-phase bits) ~ 48 %
+    unstuffed; the budget check passes under the default 80 % limit, and a classic-rate
+    data phase (no bit-rate switch) does not fit."""
+    prof = from_dict(three_axes_at_1khz())
+    budget = check_budget(prof, contract=wire_contract(prof))
+    by_hand = 3 * ((48 + 422 / 5) + (48 + 230 / 5)) / 1e-3 / 1e6
+    assert budget.typical == pytest.approx(by_hand)
+    assert budget.worst < prof.bus.load_limit
+    slow = three_axes_at_1khz()
+    slow["bus"]["data_bitrate"] = 1_000_000
+    prof = from_dict(slow)
+    with pytest.raises(ConfigError, match=r"exceeds bus.load_limit 80 %; largest: Moteus"):
+        check_budget(prof, contract=wire_contract(prof))
+
+
+# ------------------------------------------------------------------ fault rows
+@pytest.fixture
+def bench() -> Any:
+    b = Lockstep(load_profile("dms-pitch-moteus"))
+    yield b
+    b.close()
+
+
+def test_dead_host_latches_mode_11_within_the_watchdog_and_damps(bench: Lockstep) -> None:
+    bench.engage()
+    for _ in range(5):
+        bench.frame()
+    last_feed = bench.ctrl.fed_s
+    bench.host_alive = False  # the daemon stops without a goodbye (no stop command)
+    bench.ctrl.pilot = Step(40.0, bench.clock.now())  # the pilot pushes: the stick moves
+    bench.until(lambda: bench.ctrl.mode == p.Mode.TIMEOUT, 10)
+    ctrl = bench.ctrl
+    assert ctrl.latched_s is not None
+    assert last_feed + 0.1 < ctrl.latched_s <= last_feed + 0.1 + ctrl.period_s + 1e-9
+    for _ in range(3):
+        bench.frame()
+    v = ctrl.vel_rev_per_s()
+    assert abs(v) > 0.01  # moving under the pilot ...
+    # ... against servo.timeout_mode 12's damping: -kd v (within timeout_max_torque_Nm)
+    assert ctrl.torque_nm() == pytest.approx(-0.08 * v)
+    assert ctrl.status().mode == 11
+    # a position command does not leave the latch; only a stop does
+    ctrl.handle(p.parse(p.position_frame(p.PositionCommand(0, 0, 1.0, 0, 0, 4, 0.1))), 9.0)
+    assert ctrl.mode == p.Mode.TIMEOUT
+    ctrl.handle(p.parse(p.stop_frame()), 9.0)
+    assert ctrl.mode == p.Mode.STOPPED and ctrl.torque_nm() == 0.0
+
+
+def test_a_host_back_finds_the_latch_and_leaves_it_to_the_operator(bench: Lockstep) -> None:
+    bench.engage()
+    bench.host_alive = False
+    bench.until(lambda: bench.ctrl.mode == p.Mode.TIMEOUT, 10)
+    bench.host_alive = True
+    bench.until(lambda: bench.phase is Phase.LATCHED, 120)
+    assert any("watchdog latched (mode 11)" in e.detail for e in bench.loop.events)
+    for _ in range(40):  # nothing re-arms by itself: the latch stays
+        bench.frame()
+    assert bench.ctrl.mode == p.Mode.TIMEOUT
+    bench.loop.request_rearm()  # the stop clears it, then the supervision engages again
+    bench.until(lambda: bench.loop.confirmed, 100)
+    assert bench.ctrl.mode == p.Mode.POSITION
+
+
+def test_lost_replies_are_safe_within_three_frames() -> None:
+    cut = [math.inf]
+    b = Lockstep(load_profile("dms-pitch-moteus"), silence=lambda now, axis: now >= cut[0])
+    try:
+        b.engage()
+        for _ in range(5):
+            b.frame()
+        cut[0] = b.clock.now() + 1e-6
+        n = len(b.loop.events)
+        frames = b.until(lambda: b.phase is Phase.SAFE, 10)
+        assert frames <= 3, frames  # measured: 2 (a reply is a frame old; 50 ms timeout)
+        assert [e.kind for e in list(b.loop.events)[n:]] == [EventKind.STATE_LOST]
+        # the safe law is the controller's: the scales of the safe spring go on
+        sent = b.link.scales_sent(Axis.PITCH)
+        assert sent.kp_scale == pytest.approx(300 * 0.05 ** 2 / (2 * math.pi), rel=1e-6) or \
+            sent.kp_scale < 300 * 0.05 ** 2 / (2 * math.pi)  # (faded in from the feel's)
+    finally:
+        b.close()
+
+
+def test_a_fault_is_latched_with_its_code_named(bench: Lockstep) -> None:
+    bench.engage()
+    bench.moteus.fail(Axis.PITCH, 33)
+    assert bench.until(lambda: bench.phase is Phase.SAFE, 10) <= 3
+    hold_frames = math.ceil(bench.loop.supervision.recover_hold_s / bench.period_s)
+    bench.until(lambda: bench.phase is Phase.LATCHED, hold_frames + 3)
+    assert any("fault (mode 1): 33 motor driver fault" in e.detail for e in bench.loop.events)
+    for _ in range(40):
+        bench.frame()
+    assert bench.phase is Phase.LATCHED and bench.ctrl.mode == p.Mode.FAULT
+    bench.loop.request_rearm()
+    bench.until(lambda: bench.loop.confirmed, 100)
+    assert bench.ctrl.mode == p.Mode.POSITION and bench.ctrl.fault == 0
+
+
+def test_second_sender_on_our_command_id_is_detected(bench: Lockstep) -> None:
+    bench.engage()
+    data = p.position_frame(p.PositionCommand(2.0, 0.0, 0.0, 1.0, 1.0, 4.0, 0.1))
+    bench.buses[2].send(make_frame(p.arbitration_id(0, 1), data, timestamp=bench.clock.now(),
+                                   fd=True, extended=True))
+    bench.frame()
+    bench.frame()
+    assert bench.link.axes[Axis.PITCH].foreign_count == 1
+    assert bench.link.rx_errors["foreign"] == 1
+    assert bench.phase is Phase.SAFE
+    assert EventKind.FOREIGN_SENDER in [e.kind for e in bench.loop.events]
+
+
+@pytest.mark.parametrize("command", [["plant", "--protocol", "moteus", "-i", "virtual", "-c",
+                                      "moteus-refused"], ["run", "--sim"]],
+                         ids=["plant", "run"])
+def test_k_above_the_kp_ceiling_is_refused_at_start_up(
+        tmp_path: Any, capsys: pytest.CaptureFixture[str], command: list[str]) -> None:
+    from importlib import resources
+
+    from loader_rt.cli import main
+
+    text = resources.files("loader_rt.profiles").joinpath("dms-pitch-moteus.toml").read_text()
+    line = "kp_nm_per_rev = 1.0"
+    assert line in text
+    path = tmp_path / "bad.toml"
+    path.write_text(text.replace(line, "kp_nm_per_rev = 0.5"))
+    assert main([*command, "--config", str(path)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "above the configured kp 0.5" in err, err
+    with pytest.raises(ConfigError):
+        moteus_config(from_dict({**base(), "moteus": {"axes": {"pitch": {
+            **base()["moteus"]["axes"]["pitch"], "kp_nm_per_rev": 0.5}}}}))
