@@ -126,7 +126,7 @@ def three_axes_at_1khz() -> dict[str, Any]:
         "three-axis-1khz.toml").read_text())
     d["loader"].update(protocol="moteus", state_period_s=0.001)
     d["bus"].update(fd=True, data_bitrate=5_000_000)
-    d["moteus"] = {"axes": {
+    d["moteus"] = {"resolution": "compact", "axes": {
         ax: {"id": i + 1, "metres_per_turn": 0.05, "kp_nm_per_rev": 4.0,
              "kd_nm_s_per_rev": 0.2, "max_torque_nm": 4.0, "watchdog_timeout_s": 0.05}
         for i, ax in enumerate(("pitch", "roll", "yaw"))}}
@@ -134,19 +134,20 @@ def three_axes_at_1khz() -> dict[str, Any]:
 
 
 def test_three_axes_at_1khz_fit_one_fd_bus() -> None:
-    """Three 48-byte commands and three 24-byte replies a millisecond at 1 / 5 Mbit/s:
-    by hand (loader_rt.fd), 6 x (48 + 422 / 5 or 230 / 5 data-phase bits) ~ 48 %
-    unstuffed; the budget check passes under the default 80 % limit, and a classic-rate
-    data phase (no bit-rate switch) does not fit."""
+    """Three commands and three 24-byte replies a millisecond at 1 / 5 Mbit/s, by hand
+    (loader_rt.fd: 48 nominal bits, then 5 + 8 n + 4 + CRC 21 + 1 + 7 at a fifth): the
+    compact 32-byte commands fit under the default 80 % worst case; float32 commands
+    (48 bytes) do not, and the check says which frames take the bus."""
     prof = from_dict(three_axes_at_1khz())
     budget = check_budget(prof, contract=wire_contract(prof))
-    by_hand = 3 * ((48 + 422 / 5) + (48 + 230 / 5)) / 1e-3 / 1e6
+    by_hand = 3 * ((48 + 294 / 5) + (48 + 230 / 5)) / 1e-3 / 1e6
     assert budget.typical == pytest.approx(by_hand)
-    assert budget.worst < prof.bus.load_limit
-    slow = three_axes_at_1khz()
-    slow["bus"]["data_bitrate"] = 1_000_000
-    prof = from_dict(slow)
-    with pytest.raises(ConfigError, match=r"exceeds bus.load_limit 80 %; largest: Moteus"):
+    assert budget.worst == pytest.approx(0.719, abs=0.001) and budget.worst < 0.8
+    floats = three_axes_at_1khz()
+    floats["moteus"]["resolution"] = "float"
+    prof = from_dict(floats)
+    with pytest.raises(ConfigError, match=r"81.5 % worst case .* exceeds bus.load_limit 80 %; "
+                                          r"largest: Moteus1_Position 16.0 %"):
         check_budget(prof, contract=wire_contract(prof))
 
 

@@ -54,6 +54,25 @@ def test_position_frame_is_the_librarys_make_position(
     assert p.parse(ours).writes == parsed.command
 
 
+def test_compact_frame_is_the_librarys_at_those_resolutions() -> None:
+    pr = moteus.PositionResolution()
+    pr.position = pr.feedforward_torque = mp.INT32
+    pr.kp_scale = pr.kd_scale = pr.maximum_torque = pr.watchdog_timeout = mp.INT16
+    qr = moteus.QueryResolution()
+    qr.mode = qr.position = qr.velocity = qr.torque = mp.INT32
+    ctl = moteus.Controller(id=1, position_resolution=pr, query_resolution=qr)
+    up = ctl.make_position(position=0.1, feedforward_torque=-0.3, kp_scale=0.5, kd_scale=0.25,
+                           maximum_torque=3.9, watchdog_timeout=0.1, query=True)
+    ours = p.position_frame(p.PositionCommand(0.1, 0.0, -0.3, 0.5, 0.25, 3.9, 0.1), compact=True)
+    assert ours == up.data and len(ours) == 32
+    got = moteus.protocol.parse_registers(ours).command
+    assert got[R.COMMAND_POSITION] == pytest.approx(0.1, abs=1e-5)
+    assert got[R.COMMAND_KP_SCALE] == pytest.approx(0.5, abs=1 / 32767)
+    assert R.COMMAND_VELOCITY not in got  # its default, 0
+    with pytest.raises(ValueError, match="no velocity"):
+        p.position_frame(p.PositionCommand(0.1, 1.0, 0, 0, 0, 0, 0.1), compact=True)
+
+
 def test_stop_and_query_frames_are_the_librarys() -> None:
     ctl = moteus.Controller(id=1)
     assert p.stop_frame().startswith(ctl.make_stop(query=True).data)

@@ -5,6 +5,8 @@ once against the rest of the profile, before anything opens.
 
     [moteus]
     source_id = 0                  # the host's id on the bus (0..127; replies come to it)
+    resolution = "float"           # "float": every register float32 (48-byte frames), or
+                                   # "compact": int32/int16 (32 bytes: three axes at 1 kHz)
 
     [moteus.axes.pitch]
     id = 1                         # the controller's id.id (1..126), unique
@@ -66,6 +68,8 @@ class MoteusConfig:
 
     axes: Mapping[Axis, MoteusAxis]
     source_id: int
+    compact: bool = False
+    """The compact register layout (:func:`loader_rt.moteus.protocol.position_frame`)."""
 
 
 _AXIS_KEYS = {"id", "can_prefix", "metres_per_turn", "direction", "zero_rev", "kp_nm_per_rev",
@@ -97,8 +101,11 @@ def moteus_config(profile: Profile) -> MoteusConfig:
         raise ConfigError("[bus] fd = true is required with protocol \"moteus\" (its commands "
                           "are CAN FD frames of up to 64 bytes)")
     data = dict(profile.moteus)
-    check_keys("moteus", data, {"source_id", "axes"})
+    check_keys("moteus", data, {"source_id", "resolution", "axes"})
     source = _int("moteus.source_id", data.get("source_id", 0), 0, 127)
+    resolution = data.get("resolution", "float")
+    if resolution not in ("float", "compact"):
+        raise ConfigError(f"moteus.resolution must be \"float\" or \"compact\", got {resolution!r}")
     tables = data.get("axes")
     if not isinstance(tables, dict) or not tables:
         raise ConfigError("[moteus.axes.<pitch|roll|yaw>] tables are required with protocol "
@@ -129,7 +136,7 @@ def moteus_config(profile: Profile) -> MoteusConfig:
         if a.axis not in axes:
             raise ConfigError(f"[moteus.axes.{a.axis.label}] is required: axis "
                               f"{a.axis.label!r} has no controller")
-    return MoteusConfig(axes, source)
+    return MoteusConfig(axes, source, resolution == "compact")
 
 
 def _axis(profile: Profile, a: AxisConfig, where: str, v: dict[str, Any]) -> MoteusAxis:

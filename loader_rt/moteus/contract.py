@@ -5,7 +5,8 @@ Per axis, both CAN FD frames on extended ids with bit-rate switch (``is_fd``, ti
 :func:`loader_rt.fd.fd_frame_bits` at ``bus.bitrate`` / ``bus.data_bitrate``):
 
 * ``Moteus<id>_Position`` every frame: mode 10, the seven position registers as
-  float32 and the query (:func:`loader_rt.moteus.protocol.position_frame`, 48 bytes);
+  float32 and the query (:func:`loader_rt.moteus.protocol.position_frame`, 48 bytes;
+  32 in the compact layout, ``moteus.resolution = "compact"``);
 * ``Moteus<id>_Reply``, the controller's answer to it, once a frame (24 bytes).
 
 A stop (mode 0, 12 bytes) replaces a frame's position command and is not counted
@@ -19,11 +20,16 @@ from dataclasses import dataclass
 
 from loader_rt.messages import Axis, CommandMode, ForceCommand, LoaderState, Message
 from loader_rt.moteus.config import MoteusConfig
-from loader_rt.moteus.protocol import QUERY, PositionCommand, arbitration_id, position_frame, \
-    reply_frame
+from loader_rt.moteus.protocol import QUERY, QUERY_COMPACT, PositionCommand, arbitration_id, \
+    position_frame, reply_frame
 
-COMMAND_LENGTH = len(position_frame(PositionCommand(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)))
-REPLY_LENGTH = len(reply_frame([(reg, res, 0.0) for reg, res in QUERY]))
+
+def frame_lengths(compact: bool) -> tuple[int, int]:
+    """The command's and the reply's lengths in the layout (float or compact)."""
+    zero = PositionCommand(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    query = QUERY_COMPACT if compact else QUERY
+    return (len(position_frame(zero, compact=compact)),
+            len(reply_frame([(reg, res, 0.0) for reg, res in query])))
 
 
 @dataclass(frozen=True, slots=True)
@@ -51,16 +57,17 @@ class MoteusContract:
 
     def _build(self) -> Iterator[MoteusMessageInfo]:
         src = self.config.source_id
+        command, reply = frame_lengths(self.config.compact)
         for axis, mo in sorted(self.config.axes.items()):
             yield MoteusMessageInfo(f"Moteus{mo.id}_Position",
                                     arbitration_id(src, mo.id, prefix=mo.can_prefix),
-                                    COMMAND_LENGTH, self.period_s, axis, ForceCommand)
+                                    command, self.period_s, axis, ForceCommand)
             yield MoteusMessageInfo(f"Moteus{mo.id}_Reply",
                                     arbitration_id(mo.id, src, prefix=mo.can_prefix, reply=False),
-                                    REPLY_LENGTH, None, axis, LoaderState)
+                                    reply, None, axis, LoaderState)
 
     def messages(self) -> tuple[MoteusMessageInfo, ...]:
         return self._infos
 
 
-__all__ = ["COMMAND_LENGTH", "REPLY_LENGTH", "MoteusContract", "MoteusMessageInfo"]
+__all__ = ["MoteusContract", "MoteusMessageInfo", "frame_lengths"]

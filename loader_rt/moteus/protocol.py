@@ -221,6 +221,14 @@ QUERY: tuple[tuple[int, Res], ...] = (
 position, velocity, torque, voltage, temperature, fault)."""
 
 
+QUERY_COMPACT: tuple[tuple[int, Res], ...] = (
+    (Reg.MODE, Res.INT32), (Reg.POSITION, Res.INT32), (Reg.VELOCITY, Res.INT32),
+    (Reg.TORQUE, Res.INT32), (Reg.VOLTAGE, Res.INT8), (Reg.TEMPERATURE, Res.INT8),
+    (Reg.FAULT, Res.INT8))
+"""The same registers in the compact layout (one int32 block: 1e-5 rev, 1e-5 rev/s,
+1 mNm; a byte shorter to ask)."""
+
+
 def query_registers(out: _Out, regs: Sequence[tuple[int, Res]] = QUERY) -> None:
     for start, res, n in _runs(list(regs)):
         out.block(0x10, start, res, n)
@@ -243,37 +251,47 @@ class PositionCommand(NamedTuple):
     watchdog_timeout_s: float
 
 
-POSITION_RES = Res.F32
-"""The position command's registers go as float32: exact to the float, whatever the
-scale (the frame still fits 48 bytes with the query)."""
+_COMMAND_REGS = (Reg.COMMAND_POSITION, Reg.COMMAND_VELOCITY, Reg.COMMAND_FEEDFORWARD_TORQUE,
+                 Reg.COMMAND_KP_SCALE, Reg.COMMAND_KD_SCALE, Reg.COMMAND_MAXIMUM_TORQUE,
+                 Reg.COMMAND_TIMEOUT)
+_COMPACT = (Res.INT32, None, Res.INT32, Res.INT16, Res.INT16, Res.INT16, Res.INT16)
+"""The compact layout's widths (None: not sent, its documented default 0): position
+1e-5 rev, feedforward 1 mNm, the scales 1/32767, maximum torque 10 mNm, the watchdog
+1 ms. With :data:`QUERY_COMPACT` the frame is 32 bytes instead of 48 (three axes at
+1 kHz on one bus, tests/test_moteus_closed_loop.py)."""
 
 
-def position_frame(cmd: PositionCommand, *, query: bool = True) -> bytes:
-    """The frame of ``cmd`` (mode 10 first, then the registers, then the query), padded."""
+def position_frame(cmd: PositionCommand, *, query: bool = True, compact: bool = False) -> bytes:
+    """The frame of ``cmd`` (mode 10 first, then the registers, then the query), padded:
+    every register as float32 (exact to the float), or ``compact`` (``ValueError`` for a
+    velocity other than 0, which that layout does not carry)."""
     out = _Out()
     write_registers(out, [(Reg.MODE, Res.INT8, int(Mode.POSITION))])
-    regs = (Reg.COMMAND_POSITION, Reg.COMMAND_VELOCITY, Reg.COMMAND_FEEDFORWARD_TORQUE,
-            Reg.COMMAND_KP_SCALE, Reg.COMMAND_KD_SCALE, Reg.COMMAND_MAXIMUM_TORQUE,
-            Reg.COMMAND_TIMEOUT)
-    write_registers(out, [(int(r), POSITION_RES, v) for r, v in zip(regs, cmd, strict=True)])
+    if compact:
+        if cmd.velocity_rev_per_s != 0.0:
+            raise ValueError("the compact layout carries no velocity command (it is 0)")
+        write_registers(out, [(int(r), res, v) for r, res, v in
+                              zip(_COMMAND_REGS, _COMPACT, cmd, strict=True) if res is not None])
+    else:
+        write_registers(out, [(int(r), Res.F32, v) for r, v in zip(_COMMAND_REGS, cmd, strict=True)])
     if query:
-        query_registers(out)
+        query_registers(out, QUERY_COMPACT if compact else QUERY)
     return padded(out.buf)
 
 
-def stop_frame(*, query: bool = True) -> bytes:
+def stop_frame(*, query: bool = True, compact: bool = False) -> bytes:
     """Mode 0 (stopped: no torque; clears a latched timeout or fault), with the query."""
     out = _Out()
     write_registers(out, [(Reg.MODE, Res.INT8, int(Mode.STOPPED))])
     if query:
-        query_registers(out)
+        query_registers(out, QUERY_COMPACT if compact else QUERY)
     return padded(out.buf)
 
 
-def query_frame() -> bytes:
+def query_frame(*, compact: bool = False) -> bytes:
     """The query alone (nothing written), padded."""
     out = _Out()
-    query_registers(out)
+    query_registers(out, QUERY_COMPACT if compact else QUERY)
     return padded(out.buf)
 
 
@@ -382,7 +400,7 @@ def quantise(reg: int, res: Res, value: float) -> float:
 
 
 __all__ = [
-    "FAULTS", "IDS", "PAD", "POSITION_RES", "PREFIXES", "QUERY", "REPLY_REQUESTED", "Address",
+    "FAULTS", "IDS", "PAD", "PREFIXES", "QUERY", "QUERY_COMPACT", "REPLY_REQUESTED", "Address",
     "Mode", "Parsed", "PositionCommand", "Reg", "Res", "Status", "arbitration_id",
     "fault_name", "from_raw", "padded", "parse", "position_frame", "quantise",
     "query_frame", "query_registers", "reply_frame", "split_id", "status", "stop_frame", "to_raw",

@@ -54,9 +54,6 @@ RX_ERROR_KINDS = ("foreign", "stale", "flood_deferred", "error_frame", "malforme
                   "not_fd", "recv_failed")
 """Keys of :attr:`MoteusLink.rx_errors`."""
 
-_QUERY_ONLY = p.query_frame()
-"""The query alone (nothing written): what a disengaged axis sends every frame."""
-
 
 class _Controller:
     """One axis's controller: what was sent, what it said."""
@@ -114,6 +111,10 @@ class MoteusLink(LinkCounters):
         self._by_reply = {c.reply_id: c for c in self._ctrl.values()}
         self._by_cmd = {c.cmd_id & ~p.REPLY_REQUESTED: c for c in self._ctrl.values()}
         self._notes: list[LinkNote] = []
+        compact = self._compact = config.compact
+        self._query_only = p.query_frame(compact=compact)
+        """The query alone (nothing written): what a disengaged axis sends every frame."""
+        self._stop = p.stop_frame(compact=compact)
 
     def scales_sent(self, axis: Axis) -> Scales:
         """The scales of the last position command (for tests and views)."""
@@ -140,14 +141,14 @@ class MoteusLink(LinkCounters):
         if control in (ControlRequest.DISENGAGE, ControlRequest.REARM):
             # mode 0: the fade-out is over, or the one command that clears a latch
             c.engaged, c.last, c.mode = False, None, None
-            self._out.add(c.cmd_id, p.stop_frame())
+            self._out.add(c.cmd_id, self._stop)
             return True
         if c.engaged and cmd.law is not Law.NONE:
             c.last = self._position(c, cmd)
         if c.engaged and c.last is not None:
             self._out.add(c.cmd_id, c.last)
         else:
-            self._out.add(c.cmd_id, _QUERY_ONLY)
+            self._out.add(c.cmd_id, self._query_only)
         return True  # every law goes out whole, in this frame
 
     def _position(self, c: _Controller, cmd: AxisCommand) -> bytes:
@@ -171,7 +172,7 @@ class MoteusLink(LinkCounters):
         c.scales, c.mode = new, cmd.mode
         return p.position_frame(p.PositionCommand(
             sc.turns(centre), 0.0, sc.torque(f_ff), new.kp_scale, new.kd_scale,
-            c.max_torque_nm, c.watchdog_s))
+            c.max_torque_nm, c.watchdog_s), compact=self._compact)
 
     def flush(self) -> Sequence[LinkNote]:
         return list(self._out.flush(self.bus))
