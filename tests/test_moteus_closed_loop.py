@@ -151,6 +151,19 @@ def test_three_axes_at_1khz_fit_one_fd_bus() -> None:
         check_budget(prof, contract=wire_contract(prof))
 
 
+def test_three_axes_at_1khz_run_on_one_fd_bus() -> None:
+    """The compact layout end to end: three controllers engage and run at 1 kHz, every
+    reply (int32 registers) read, the summary's bus load the budget's."""
+    prof = from_dict(three_axes_at_1khz())
+    summary = asyncio.run(run(prof, RunOptions(sim=True, simulated_clock=True, duration_s=0.3,
+                                               pilot="step:20"), say=lambda text: None))
+    assert summary["outcome"] == "completed" and summary["rx_errors"] == {}
+    assert summary["missed"] == 0
+    running = {e["axis"] for e in summary["events"] if e["kind"] == "running"}
+    assert running == {"pitch", "roll", "yaw"}
+    assert summary["bus_load"]["worst_percent"] == pytest.approx(71.9, abs=0.1)
+
+
 # ------------------------------------------------------------------ fault rows
 @pytest.fixture
 def bench() -> Any:
