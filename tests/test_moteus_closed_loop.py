@@ -247,6 +247,23 @@ def test_a_fault_is_latched_with_its_code_named(bench: Lockstep) -> None:
     assert bench.ctrl.mode == p.Mode.POSITION and bench.ctrl.fault == 0
 
 
+def test_a_clean_stop_fades_through_the_scales_then_sends_mode_0(bench: Lockstep) -> None:
+    bench.engage()
+    for _ in range(5):
+        bench.frame()
+    bench.loop.request_stop()
+    kp = [bench.link.scales_sent(Axis.PITCH).kp_scale]
+    for _ in range(40):
+        bench.frame()
+        if bench.loop.stopped:
+            break
+        kp.append(bench.link.scales_sent(Axis.PITCH).kp_scale)
+    bench.loop.flush()
+    bench.frame()  # the controller reads the stop
+    assert bench.loop.stopped and bench.ctrl.mode == p.Mode.STOPPED
+    assert kp[-1] < 0.2 * kp[0] and all(b <= a + 1e-12 for a, b in itertools.pairwise(kp[1:]))
+
+
 def test_second_sender_on_our_command_id_is_detected(bench: Lockstep) -> None:
     bench.engage()
     data = p.position_frame(p.PositionCommand(2.0, 0.0, 0.0, 1.0, 1.0, 4.0, 0.1))

@@ -1,0 +1,112 @@
+"""``loader-rt run`` against ``loader-rt plant --protocol moteus`` in another process,
+over python-can-remote on 127.0.0.1 with CAN FD frames (the relay carries ``is_fd``,
+``bitrate_switch`` and 64-byte data): the daemon engages the emulated controller;
+SIGKILLed, the controller's per-command watchdog latches mode 11 (replies read with the
+upstream ``moteus.protocol.parse_registers``)."""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable
+
+import moteus
+import pytest
+from conftest import stop_process
+
+from loader_rt.bus import make_frame, open_bus
+from loader_rt.config import BusConfig
+from loader_rt.moteus import protocol as p
+
+R = moteus.Register
+
+
+class Recorder:
+    """Every moteus frame on the remote bus, parsed by the upstream library, on a thread:
+    ``(is_reply, fd, brs, values)``."""
+
+    def __init__(self, channel: str) -> None:
+        self.bus = open_bus(BusConfig(interface="remote", channel=channel, fd=True))
+        self.frames: list[tuple[bool, bool, bool, dict[int, float]]] = []
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            frame = self.bus.recv(0.1)
+            if frame is None or not frame.is_extended_id:
+                continue
+            parsed = moteus.protocol.parse_registers(bytes(frame.data))
+            reply = not frame.arbitration_id & p.REPLY_REQUESTED
+            with self._lock:
+                self.frames.append((reply, frame.is_fd, frame.bitrate_switch,
+                                    parsed.response if reply else parsed.command))
+
+    def replies(self, since: int = 0) -> list[dict[int, float]]:
+        with self._lock:
+            return [v for reply, _, _, v in self.frames[since:] if reply]
+
+    def __len__(self) -> int:
+        with self._lock:
+            return len(self.frames)
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(5)
+        self.bus.shutdown()
+
+
+def _wait_for(what: str, ok: Callable[[], bool], procs: dict[str, subprocess.Popen[str]],
+              timeout_s: float) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not ok():
+        for name, proc in procs.items():
+            assert proc.poll() is None, f"{name} exited early while waiting for {what}"
+        if time.monotonic() > deadline:
+            pytest.fail(f"timed out after {timeout_s:g} s waiting for {what}")
+        time.sleep(0.05)  # polling the recorder against a deadline
+
+
+@pytest.mark.timeout(120)
+def test_sigkill_the_daemon_latches_the_watchdog_across_processes(remote_server: str) -> None:
+    bus_args = ["-i", "remote", "-c", remote_server, "--profile", "dms-pitch-moteus"]
+    plant = subprocess.Popen(
+        [sys.executable, "-m", "loader_rt", "plant", "--protocol", "moteus", *bus_args],
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, text=True)
+    rec = Recorder(remote_server)
+    daemon: subprocess.Popen[str] | None = None
+    try:
+        daemon = subprocess.Popen([sys.executable, "-m", "loader_rt", "run", *bus_args],
+                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                                  text=True)
+        _wait_for("the controller in position mode",
+                  lambda: any(v.get(R.MODE) == 10 for v in rec.replies()),
+                  {"plant": plant, "daemon": daemon}, 40.0)
+        with rec._lock:
+            assert all(fd and brs for _, fd, brs, _ in rec.frames)  # FD frames end to end
+        daemon.send_signal(signal.SIGKILL)  # no goodbye: no stop command
+        daemon.wait(10)
+        n_kill = len(rec)
+        # nobody queries now: the recorder asks (a query writes nothing, feeds nothing)
+        asker = open_bus(BusConfig(interface="remote", channel=remote_server, fd=True))
+        try:
+            query = make_frame(p.arbitration_id(0, 1), p.query_frame(), fd=True, extended=True)
+
+            def latched() -> bool:
+                asker.send(query)
+                time.sleep(0.02)  # one query per 20 ms against the deadline
+                return any(v.get(R.MODE) == 11 for v in rec.replies(n_kill))
+
+            _wait_for("mode 11", latched, {"plant": plant}, 20.0)
+        finally:
+            asker.shutdown()
+    finally:
+        if daemon is not None:
+            stop_process(daemon)
+        stop_process(plant)
+        rec.close()
