@@ -26,9 +26,9 @@ from dataclasses import dataclass
 from typing import Protocol
 
 from loader_rt.codec import frame_bits
-from loader_rt.fd import fd_frame_bits
 from loader_rt.config import Profile, frames_every, state_frames, state_period_s, state_samples
 from loader_rt.errors import ConfigError
+from loader_rt.fd import fd_frame_bits
 from loader_rt.messages import Axis, CommandMode, GradientCommand, LoaderState, Message
 
 
@@ -136,10 +136,11 @@ def budget(contract: WireContract, periods: Mapping[int, float],
         if not period > 0:
             raise ValueError(f"{info.name}: period must be positive, got {period!r}")
         if getattr(info, "is_fd", False):  # (the classic contracts have no such field)
-            rates = {"bitrate_bit_per_s": bitrate_bit_per_s,
-                     "data_bitrate_bit_per_s": data_bitrate_bit_per_s or bitrate_bit_per_s}
-            shares.append(LoadShare(info.name, period, fd_frame_bits(info.length, **rates),
-                                    fd_frame_bits(info.length, **rates, worst_case=True)))
+            data_rate = data_bitrate_bit_per_s or bitrate_bit_per_s
+            shares.append(LoadShare(info.name, period, *(
+                fd_frame_bits(info.length, bitrate_bit_per_s=bitrate_bit_per_s,
+                              data_bitrate_bit_per_s=data_rate, worst_case=worst)
+                for worst in (False, True))))
             continue
         shares.append(LoadShare(info.name, period, frame_bits(info.length),
                                 frame_bits(info.length, worst_case=True)))

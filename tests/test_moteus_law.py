@@ -17,8 +17,14 @@ from hypothesis import strategies as st
 from loader_rt.config import from_dict
 from loader_rt.errors import ConfigError
 from loader_rt.moteus.config import moteus_config
-from loader_rt.moteus.law import Gains, Scales, law_of, position_torque, scales, \
-    zero_velocity_torque
+from loader_rt.moteus.law import (
+    Gains,
+    Scales,
+    law_of,
+    position_torque,
+    scales,
+    zero_velocity_torque,
+)
 from loader_rt.odrive.law import DriveScale
 
 GAINS = Gains(1.0, 0.08)
@@ -128,7 +134,7 @@ def test_bad_sections_are_refused_in_one_line(path: str, value: Any, needle: str
 
 def test_bus_data_bitrate_needs_fd_and_a_faster_phase() -> None:
     d = _edit("bus.fd", False)
-    with pytest.raises(ConfigError, match="needs bus.fd = true"):
+    with pytest.raises(ConfigError, match=r"needs bus\.fd = true"):
         from_dict(d)
-    with pytest.raises(ConfigError, match="at least bus.bitrate"):
+    with pytest.raises(ConfigError, match=r"at least bus\.bitrate"):
         from_dict(_edit("bus.data_bitrate", 500_000))

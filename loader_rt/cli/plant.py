@@ -48,8 +48,8 @@ from loader_rt.config import RANGES, Profile, load_config, load_profile
 from loader_rt.errors import BusClosedError, BusError, ConfigError
 from loader_rt.messages import Axis
 from loader_rt.plant.dynamics import PilotForce
-from loader_rt.plant.node import VirtualLoader
 from loader_rt.plant.moteus_node import EmulatedMoteus
+from loader_rt.plant.node import VirtualLoader
 from loader_rt.plant.odrive_node import EmulatedOdrive
 from loader_rt.plant.pilot import parse_input
 from loader_rt.plant.sensor import ReportHook, parse_sensor_fault

@@ -20,8 +20,14 @@ from dataclasses import dataclass
 
 from loader_rt.messages import Axis, CommandMode, ForceCommand, LoaderState, Message
 from loader_rt.moteus.config import MoteusConfig
-from loader_rt.moteus.protocol import QUERY, QUERY_COMPACT, PositionCommand, arbitration_id, \
-    position_frame, reply_frame
+from loader_rt.moteus.protocol import (
+    QUERY,
+    QUERY_COMPACT,
+    PositionCommand,
+    arbitration_id,
+    position_frame,
+    reply_frame,
+)
 
 
 def frame_lengths(compact: bool) -> tuple[int, int]:

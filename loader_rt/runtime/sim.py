@@ -45,6 +45,7 @@ class EmulatedDrive(Protocol):
 
     period_s: float
     observer: Callable[[Axis, float, float, float], None] | None
+    samples: int
 
     @property
     def rx_ids(self) -> frozenset[int]: ...

@@ -703,8 +703,8 @@ def run_in_process(fault: Fault, profile: Profile | None = None, *,
                            after_sample=lambda now_s: _record(run, now_s))
     world = SimWorld(loader, clock)
     loop = FeelLoop(profile, buses[0], clock=clock, after_publish=world.advance_to,
-                    sink=lambda arb_id, data, t, is_rx, /, remote_dlc=None: _heard(
-                        run, arb_id, data, t, is_rx),
+                    sink=lambda arb_id, data, t, is_rx, /, remote_dlc=None, fd=False,
+                    extended=False: _heard(run, arb_id, data, t, is_rx),
                     wall_clock=clock.now,
                     trace_capacity=math.ceil(fault.duration_s / profile.period_s) + 2)
     run.loop, run.loader = loop, loader
