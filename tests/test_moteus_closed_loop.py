@@ -128,7 +128,7 @@ def three_axes_at_1khz() -> dict[str, Any]:
     d["bus"].update(fd=True, data_bitrate=5_000_000)
     d["moteus"] = {"resolution": "compact", "axes": {
         ax: {"id": i + 1, "metres_per_turn": 0.05, "kp_nm_per_rev": 4.0,
-             "kd_nm_s_per_rev": 0.2, "max_torque_nm": 4.0, "watchdog_timeout_s": 0.05}
+             "kd_nm_s_per_rev": 2.0, "max_torque_nm": 4.0, "watchdog_timeout_s": 0.05}
         for i, ax in enumerate(("pitch", "roll", "yaw"))}}
     return d
 
@@ -188,7 +188,7 @@ def test_dead_host_latches_mode_11_within_the_watchdog_and_damps(bench: Lockstep
     v = ctrl.vel_rev_per_s()
     assert abs(v) > 0.01  # moving under the pilot ...
     # ... against servo.timeout_mode 12's damping: -kd v (within timeout_max_torque_Nm)
-    assert ctrl.torque_nm() == pytest.approx(-0.08 * v)
+    assert ctrl.torque_nm() == pytest.approx(-0.5 * v)
     assert ctrl.status().mode == 11
     # a position command does not leave the latch; only a stop does
     ctrl.handle(p.parse(p.position_frame(p.PositionCommand(0, 0, 1.0, 0, 0, 4, 0.1))), 9.0)

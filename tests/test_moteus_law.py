@@ -88,7 +88,7 @@ def test_the_shipped_section() -> None:
     cfg = moteus_config(from_dict(base()))
     mo = next(iter(cfg.axes.values()))
     assert (mo.id, mo.can_prefix, cfg.source_id) == (1, 0, 0)
-    assert mo.gains == GAINS and mo.timeout_mode == 12
+    assert mo.gains == Gains(1.0, 0.5) and mo.timeout_mode == 12
 
 
 def _edit(path: str, value: Any) -> dict[str, Any]:
@@ -107,6 +107,7 @@ def _edit(path: str, value: Any) -> dict[str, Any]:
 @pytest.mark.parametrize(("path", "value", "needle"), [
     ("moteus.axes.pitch.kp_nm_per_rev", 0.5, "the feel law: K = 1751.26 N/m"),
     ("moteus.axes.pitch.kd_nm_s_per_rev", 0.05, "the safe law: b = 150 N s/m"),
+    ("moteus.axes.pitch.kd_nm_s_per_rev", 0.2, "kd_scale 0.298 above kp_scale 0.119"),
     ("moteus.axes.pitch.metres_per_turn", 0.2, "beyond max_torque_nm"),
     ("moteus.axes.pitch.watchdog_timeout_s", 0.5, "longer than the profile's bound"),
     ("moteus.axes.pitch.watchdog_timeout_s", 0.04, "at least two frames"),

@@ -90,7 +90,7 @@ def test_position_stop_and_fault_through_the_upstream_client(device: tuple[Devic
             # the law the controller renders: kp kp_scale (x0 - x) + ... + ff
             r = await c.query()
             expected = (1.0 * 0.5 * (0.0 - r.values[R.POSITION])
-                        + 0.08 * 0.25 * (0.0 - r.values[R.VELOCITY]) + 0.2)
+                        + 0.5 * 0.25 * (0.0 - r.values[R.VELOCITY]) + 0.2)
             assert r.values[R.TORQUE] == pytest.approx(expected, abs=2e-3)
             r = await c.set_stop(query=True)
             assert r.values[R.MODE] == int(moteus.Mode.STOPPED)

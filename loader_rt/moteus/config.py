@@ -15,7 +15,7 @@ once against the rest of the profile, before anything opens.
     direction = 1                  # +1 / -1: the output turns positive when the stick moves +x
     zero_rev = 0.0                 # output position [rev] with the stick centred
     kp_nm_per_rev = 0.8            # servo.pid_position.kp: the ceiling of K
-    kd_nm_s_per_rev = 0.05         # servo.pid_position.kd: the ceiling of b
+    kd_nm_s_per_rev = 0.5          # servo.pid_position.kd: the ceiling of b (>= kp b / K)
     max_torque_nm = 4.0            # what the controller may apply (servo.max_current_A x kt)
     watchdog_timeout_s = 0.1       # sent in every command (0x027); at most loader.watchdog_timeout_s
     timeout_mode = 12              # servo.timeout_mode: 0 stopped, 12 zero velocity
@@ -195,10 +195,17 @@ def _check_render(profile: Profile, a: AxisConfig, mo: MoteusAxis, where: str) -
         laws.append(("the feel law", *feel_law(a, profile.period_s)))
     for what, k, b in laws:
         try:
-            scales(mo.scale, mo.gains, k, b)
+            sc = scales(mo.scale, mo.gains, k, b)
         except ValueError as err:
             raise ConfigError(f"{where}: {what}: {err} (raise servo.pid_position with moteus_tool "
                               "and the ceiling here, or a smaller metres_per_turn)") from None
+        if k > 0 and sc.kd_scale > sc.kp_scale * (1 + 1e-9):
+            # the reference: kd_scale "is internally limited to be no more than the kp scale"
+            raise ConfigError(
+                f"{where}: {what}: kd_scale {sc.kd_scale:.3g} above kp_scale {sc.kp_scale:.3g}, "
+                "which moteus documents as its limit (the damping would be cut): "
+                f"kd_nm_s_per_rev must be at least kp x b / K = "
+                f"{mo.gains.kp_nm_per_rev * b / k:.3g} (servo.pid_position.kd too)")
 
 
 __all__ = ["TIMEOUT_MODES", "MoteusAxis", "MoteusConfig", "moteus_config"]
