@@ -160,7 +160,8 @@ def _profile_with(key: str, value: float) -> Profile:
     if section == "supervision":
         return base.replace(supervision=dataclasses.replace(base.supervision, **{name: value}))
     if section == "bus":
-        return base.replace(bus=dataclasses.replace(base.bus, **{name: value}))
+        fd = {"fd": True} if name == "data_bitrate" else {}  # (a data phase is CAN FD's)
+        return base.replace(bus=dataclasses.replace(base.bus, **{name: value}, **fd))
     changes: dict[str, float] = {name: value}
     if name == "dead_band_m":
         changes["travel_m"] = 2.0
@@ -188,7 +189,7 @@ def test_each_range_bound_holds_exactly(key: str, value: float, ok: bool) -> Non
 def test_every_field_has_a_type_rule() -> None:
     """A new config field must get a row in RANGES/FLAGS/TEXTS (or be structural)."""
     structural = {"axis", "gradient_table", "mode", "axes", "loader", "bus", "kwargs",
-                  "interface", "supervision", "flight", "odrive"}
+                  "interface", "supervision", "flight", "odrive", "moteus"}
     for cls, prefix in ((Profile, ""), (LoaderConfig, "loader."), (BusConfig, "bus."),
                         (AxisConfig, "axes."), (SupervisionSettings, "supervision.")):
         for f in dataclasses.fields(cls):
