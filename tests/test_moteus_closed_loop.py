@@ -297,3 +297,29 @@ def test_k_above_the_kp_ceiling_is_refused_at_start_up(
     with pytest.raises(ConfigError):
         moteus_config(from_dict({**base(), "moteus": {"axes": {"pitch": {
             **base()["moteus"]["axes"]["pitch"], "kp_nm_per_rev": 0.5}}}}))
+
+
+def test_hostile_frames_change_nothing_they_should_not(bench: Lockstep) -> None:
+    """A command whose registers are NaN or infinite takes their defaults (the position
+    holds; the torque stays finite); a reply with a NaN position, a truncated one or a
+    classic frame on the reply id is counted and gives no state."""
+    ctrl = bench.ctrl
+    ctrl.handle(p.parse(p.position_frame(p.PositionCommand(
+        math.nan, 0.0, math.inf, math.nan, -math.inf, math.nan, math.nan))), 0.0)
+    assert ctrl.mode == p.Mode.POSITION and ctrl.timeout_s == math.inf
+    assert math.isfinite(ctrl.torque_nm())
+    assert ctrl.registers[p.Reg.COMMAND_KP_SCALE] == 1.0  # the default
+    ctrl.handle(p.parse(p.stop_frame()), 0.0)
+    bench.engage()
+    reply_id = p.arbitration_id(1, 0, reply=False)
+    nan_reply = p.reply_frame([(p.Reg.MODE, p.Res.INT8, 10), (p.Reg.POSITION, p.Res.INT16,
+                                                             math.nan),
+                               (p.Reg.VELOCITY, p.Res.INT16, 0.0), (p.Reg.TORQUE, p.Res.INT16, 0.0),
+                               (p.Reg.VOLTAGE, p.Res.INT8, 24), (p.Reg.TEMPERATURE, p.Res.INT8, 30),
+                               (p.Reg.FAULT, p.Res.INT8, 0)])
+    for data, fd in ((nan_reply, True), (nan_reply[:7], True), (bytes(8), False)):
+        bench.buses[2].send(make_frame(reply_id, data, fd=fd, extended=True,
+                                       timestamp=bench.clock.now()))
+    bench.frame()
+    errors = bench.link.rx_errors
+    assert errors["malformed"] == 2 and errors["not_fd"] == 1

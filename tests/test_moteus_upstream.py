@@ -86,7 +86,7 @@ def test_position_stop_and_fault_through_the_upstream_client(device: tuple[Devic
             assert r.values[R.VOLTAGE] == 24.0 and r.values[R.FAULT] == 0
             regs = ctrl.registers
             assert regs[0x023] == pytest.approx(0.5) and regs[0x024] == pytest.approx(0.25)
-            assert regs[0x022] == pytest.approx(0.2) and math.isnan(ctrl.timeout_s)
+            assert regs[0x022] == pytest.approx(0.2) and ctrl.timeout_s == math.inf  # NaN: none
             # the law the controller renders: kp kp_scale (x0 - x) + ... + ff
             r = await c.query()
             expected = (1.0 * 0.5 * (0.0 - r.values[R.POSITION])

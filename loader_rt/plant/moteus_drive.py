@@ -13,7 +13,7 @@ stops, friction); what acts on it is the controller:
   for the period (a zero-order hold). A mode-10 command sets every position register:
   those it does not carry take their documented defaults (position, velocity and
   feedforward 0, both scales 1, the configured maximum torque, the default timeout);
-  a NaN position holds the present one;
+  a NaN position holds the present one, another NaN or infinite register is unset;
 * **the per-command watchdog**: a mode-10 command feeds it; ``watchdog_timeout`` after
   the last one (0: the configured default, NaN: none) the controller enters the
   position timeout, mode 11, latched: there ``servo.timeout_mode`` renders (12: zero
@@ -77,7 +77,7 @@ class EmulatedController:
         self.mode = p.Mode.STOPPED
         self.registers: dict[int, float] = {}
         self.fed_s = 0.0
-        self.timeout_s = math.nan
+        self.timeout_s = math.inf
         self.fault = 0
         self.latched_s: float | None = None
         """When the watchdog last latched (the controller's clock)."""
@@ -114,12 +114,16 @@ class EmulatedController:
             return  # latched: only a stop leaves it
         regs = {int(r): float(v) for r, v in _DEFAULTS.items()}
         regs[p.Reg.COMMAND_MAXIMUM_TORQUE] = self.mo.max_torque_nm
-        regs.update({int(r): float(v) for r, v in writes.items()
-                     if p.Reg.COMMAND_POSITION <= r <= p.Reg.COMMAND_TIMEOUT})
-        if math.isnan(regs[p.Reg.COMMAND_POSITION]):
+        given = {int(r): float(v) for r, v in writes.items()
+                 if p.Reg.COMMAND_POSITION <= r <= p.Reg.COMMAND_TIMEOUT}
+        timeout = given.pop(p.Reg.COMMAND_TIMEOUT, 0.0)
+        # NaN / infinity is "unset": the default (a NaN position holds the present one)
+        regs.update({r: v for r, v in given.items() if math.isfinite(v)})
+        if not math.isfinite(given.get(p.Reg.COMMAND_POSITION, 0.0)):
             regs[p.Reg.COMMAND_POSITION] = self.pos_rev()
-        timeout = regs[p.Reg.COMMAND_TIMEOUT]
-        self.timeout_s = DEFAULT_TIMEOUT_S if timeout == 0.0 else timeout
+        # the watchdog: 0 the configured default, NaN (or negative) none
+        self.timeout_s = DEFAULT_TIMEOUT_S if timeout == 0.0 else \
+            timeout if math.isfinite(timeout) and timeout > 0 else math.inf
         self.registers, self.mode, self.fed_s = regs, p.Mode.POSITION, t_s
 
     def fail(self, code: int) -> None:

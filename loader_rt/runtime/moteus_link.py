@@ -219,6 +219,9 @@ class MoteusLink(LinkCounters):
         except ValueError:
             self.rx_errors["malformed"] += 1
             return
+        if not all(map(math.isfinite, got[1:4])):  # a NaN position, velocity or torque
+            self.rx_errors["malformed"] += 1
+            return
         c.rec.frame_times_s.append(stamp)
         if c.reply is not None:
             c.rec.superseded_count += 1
