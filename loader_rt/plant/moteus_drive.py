@@ -116,7 +116,7 @@ class EmulatedController:
         regs[p.Reg.COMMAND_MAXIMUM_TORQUE] = self.mo.max_torque_nm
         given = {int(r): float(v) for r, v in writes.items()
                  if p.Reg.COMMAND_POSITION <= r <= p.Reg.COMMAND_TIMEOUT}
-        timeout = given.pop(p.Reg.COMMAND_TIMEOUT, 0.0)
+        timeout = regs[p.Reg.COMMAND_TIMEOUT] = given.pop(p.Reg.COMMAND_TIMEOUT, 0.0)
         # NaN / infinity is "unset": the default (a NaN position holds the present one)
         regs.update({r: v for r, v in given.items() if math.isfinite(v)})
         if not math.isfinite(given.get(p.Reg.COMMAND_POSITION, 0.0)):
