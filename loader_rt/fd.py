@@ -1,11 +1,14 @@
 """CAN FD frame facts, written once: its data lengths and the time a frame takes on
 the bus (ISO 11898-1:2015). Pure; the bus budget (:mod:`loader_rt.rates`), the
-in-process bus and the moteus protocol read them."""
+monitor's bus load (:mod:`loader_rt.monitor.busload`), the in-process bus and the
+moteus protocol read them."""
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 FD_LENGTHS = (0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64)
-"""The data lengths a CAN FD frame can have (DLC 0..15, ISO 11898-1:2015)."""
+"""The data lengths a CAN FD frame can have (DLC 0..15)."""
 
 
 def fd_length(n: int) -> int:
@@ -16,46 +19,45 @@ def fd_length(n: int) -> int:
     raise ValueError(f"a CAN FD frame carries at most 64 bytes, got {n!r}")
 
 
-def fd_frame_bits(length: int, *, bitrate_bit_per_s: float, data_bitrate_bit_per_s: float,
-                  extended: bool = True, worst_case: bool = False) -> float:
-    """Time a CAN FD data frame occupies on the bus, in bits of the nominal rate.
+def stuff_bits_worst_case(stuffed_region_bits: int) -> int:
+    """Most stuff bits a region of this many bits can need: ``(bits - 1) // 4``."""
+    return max(0, (stuffed_region_bits - 1) // 4)
 
-    Parameters
-    ----------
-    length
-        Data length, one of :data:`FD_LENGTHS`.
-    bitrate_bit_per_s, data_bitrate_bit_per_s
-        The nominal (arbitration) and data phase bit rates; a data rate above the
-        nominal one means the frame switches (BRS), equal means it does not.
-    extended
-        A 29-bit id.
-    worst_case
-        Add the worst-case number of dynamic stuff bits.
 
-    Returns
-    -------
-    float
-        Nominal phase: SOF, the id (11, or 11 + SRR + IDE + 18), RRS, IDE/FDF, res, BRS
-        (17 or 36 bits) and ACK, its delimiter, EOF and the interframe space (12 bits);
-        data phase, at the data rate: ESI, DLC (5), ``8 length``, the stuff count (4),
-        the CRC (17 bits up to 16 bytes, else 21) and its delimiter, with the fixed
-        stuff bits of the CRC field (one per 4 bits: 6 or 7). The dynamic stuffing
-        (worst case one per 4 bits, SOF to the end of the data) is counted in the
-        phase its bits are in.
+class FdTime(NamedTuple):
+    """A CAN FD frame's length in nominal bit times."""
+
+    unstuffed: float
+    stuffed: float
+    """With the dynamic stuff bits at their worst case."""
+
+
+def fd_frame_time(data_length: int, *, extended: bool = False, bitrate_switch: bool = False,
+                  nominal_bitrate: float = 1_000_000, data_bitrate: float | None = None
+                  ) -> FdTime:
+    """Approximate length of a CAN FD frame, in nominal bit times.
+
+    Arbitration phase (nominal rate): SOF, identifier (+ SRR, IDE, 18 bits if
+    extended), RRS, IDE, FDF, res, BRS, then CRC delimiter, ACK slot and delimiter, EOF
+    and intermission. Data phase (at the data rate with the bit-rate switch): ESI, DLC,
+    data, stuff count (4), CRC-17 (<= 16 bytes) or CRC-21 with its fixed stuff bits (6
+    or 7). Dynamic stuff bits (SOF to the end of the data) are taken at their worst case
+    and split between the phases in proportion to their length (the real count would
+    need the FD CRCs). A length that is not one of :data:`FD_LENGTHS` is rounded up (at
+    most 64).
     """
-    if length not in FD_LENGTHS:
-        raise ValueError(f"a CAN FD data length is one of {FD_LENGTHS}, got {length!r}")
-    if not data_bitrate_bit_per_s >= bitrate_bit_per_s > 0:
-        raise ValueError("the data bit rate must be at least the nominal one, both positive")
-    arbitration = 36 if extended else 17
-    crc = 17 if length <= 16 else 21
-    data = 5 + 8 * length + 4 + crc + 1 + (6 if crc == 17 else 7)
-    nominal = arbitration + 12
-    data_bits = float(data)
-    if worst_case:
-        nominal += (arbitration - 1) // 4
-        data_bits += (5 + 8 * length) // 4
-    return nominal + data_bits * bitrate_bit_per_s / data_bitrate_bit_per_s
+    n = fd_length(min(data_length, 64))
+    arbitration = (1 + 11 + 1 + 1 + 1 + 1 + 1) + (19 if extended else 0)
+    tail = 1 + 2 + 7 + 3
+    crc_bits, fixed_stuff = (17, 6) if n <= 16 else (21, 7)
+    data_phase = 1 + 4 + 8 * n + 4 + crc_bits + fixed_stuff
+    dynamic = stuff_bits_worst_case(arbitration + 1 + 4 + 8 * n)
+    ratio = 1.0
+    if bitrate_switch and data_bitrate:
+        ratio = nominal_bitrate / data_bitrate
+    share = data_phase / (arbitration + data_phase)
+    unstuffed = arbitration + tail + data_phase * ratio
+    return FdTime(unstuffed, unstuffed + dynamic * (1 - share) + dynamic * share * ratio)
 
 
-__all__ = ["FD_LENGTHS", "fd_frame_bits", "fd_length"]
+__all__ = ["FD_LENGTHS", "FdTime", "fd_frame_time", "fd_length", "stuff_bits_worst_case"]

@@ -28,7 +28,7 @@ from typing import Protocol
 from loader_rt.codec import frame_bits
 from loader_rt.config import Profile, frames_every, state_frames, state_period_s, state_samples
 from loader_rt.errors import ConfigError
-from loader_rt.fd import fd_frame_bits
+from loader_rt.fd import fd_frame_time
 from loader_rt.messages import Axis, CommandMode, GradientCommand, LoaderState, Message
 
 
@@ -69,7 +69,7 @@ class LoadShare:
     """Shortest period at which the configuration sends it (its worst-case rate)."""
     bits: float
     """Bits a frame occupies unstuffed (:func:`loader_rt.codec.frame_bits`; a CAN FD
-    frame's time in nominal bits, :func:`loader_rt.fd.fd_frame_bits`)."""
+    frame's time in nominal bits, :func:`loader_rt.fd.fd_frame_time`)."""
     worst_bits: float
     """... with worst-case stuffing."""
 
@@ -136,11 +136,11 @@ def budget(contract: WireContract, periods: Mapping[int, float],
         if not period > 0:
             raise ValueError(f"{info.name}: period must be positive, got {period!r}")
         if getattr(info, "is_fd", False):  # (the classic contracts have no such field)
-            data_rate = data_bitrate_bit_per_s or bitrate_bit_per_s
-            shares.append(LoadShare(info.name, period, *(
-                fd_frame_bits(info.length, bitrate_bit_per_s=bitrate_bit_per_s,
-                              data_bitrate_bit_per_s=data_rate, worst_case=worst)
-                for worst in (False, True))))
+            t = fd_frame_time(info.length, extended=True,
+                              bitrate_switch=data_bitrate_bit_per_s > bitrate_bit_per_s,
+                              nominal_bitrate=bitrate_bit_per_s,
+                              data_bitrate=data_bitrate_bit_per_s or None)
+            shares.append(LoadShare(info.name, period, t.unstuffed, t.stuffed))
             continue
         shares.append(LoadShare(info.name, period, frame_bits(info.length),
                                 frame_bits(info.length, worst_case=True)))

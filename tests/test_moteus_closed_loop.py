@@ -135,19 +135,19 @@ def three_axes_at_1khz() -> dict[str, Any]:
 
 def test_three_axes_at_1khz_fit_one_fd_bus() -> None:
     """Three commands and three 24-byte replies a millisecond at 1 / 5 Mbit/s, by hand
-    (loader_rt.fd: 48 nominal bits, then 5 + 8 n + 4 + CRC 21 + 1 + 7 at a fifth): the
-    compact 32-byte commands fit under the default 80 % worst case; float32 commands
+    (loader_rt.fd: 36 + 13 nominal bits, then 1 + 4 + 8 n + 4 + CRC-21 + 7 at a fifth):
+    the compact 32-byte commands fit under the default 80 % worst case; float32 commands
     (48 bytes) do not, and the check says which frames take the bus."""
     prof = from_dict(three_axes_at_1khz())
     budget = check_budget(prof, contract=wire_contract(prof))
-    by_hand = 3 * ((48 + 294 / 5) + (48 + 230 / 5)) / 1e-3 / 1e6
+    by_hand = 3 * ((49 + 293 / 5) + (49 + 229 / 5)) / 1e-3 / 1e6
     assert budget.typical == pytest.approx(by_hand)
-    assert budget.worst == pytest.approx(0.719, abs=0.001) and budget.worst < 0.8
+    assert budget.worst == pytest.approx(0.725, abs=0.001) and budget.worst < 0.8
     floats = three_axes_at_1khz()
     floats["moteus"]["resolution"] = "float"
     prof = from_dict(floats)
-    with pytest.raises(ConfigError, match=r"81.5 % worst case .* exceeds bus.load_limit 80 %; "
-                                          r"largest: Moteus1_Position 16.0 %"):
+    with pytest.raises(ConfigError, match=r"82.1 % worst case .* exceeds bus.load_limit 80 %; "
+                                          r"largest: Moteus1_Position 16.1 %"):
         check_budget(prof, contract=wire_contract(prof))
 
 
@@ -161,7 +161,7 @@ def test_three_axes_at_1khz_run_on_one_fd_bus() -> None:
     assert summary["missed"] == 0
     running = {e["axis"] for e in summary["events"] if e["kind"] == "running"}
     assert running == {"pitch", "roll", "yaw"}
-    assert summary["bus_load"]["worst_percent"] == pytest.approx(71.9, abs=0.1)
+    assert summary["bus_load"]["worst_percent"] == pytest.approx(72.5, abs=0.1)
 
 
 # ------------------------------------------------------------------ fault rows

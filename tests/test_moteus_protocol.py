@@ -17,7 +17,7 @@ from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from loader_rt.codec import Codec, UnknownIdError
-from loader_rt.fd import FD_LENGTHS, fd_frame_bits, fd_length
+from loader_rt.fd import FD_LENGTHS, fd_frame_time, fd_length
 from loader_rt.messages import Axis, CommandMode, LoaderState
 from loader_rt.moteus import protocol as p
 
@@ -165,16 +165,16 @@ def test_fd_lengths_and_frame_time() -> None:
     assert [fd_length(n) for n in (0, 8, 9, 13, 21, 33, 49, 64)] == [0, 8, 12, 16, 24, 48, 64, 64]
     with pytest.raises(ValueError):
         fd_length(65)
-    # by hand: 64 bytes, extended id, 1/5 Mbit/s: 36 + 12 nominal bits; 5 + 512 + 4 + 21
-    # + 1 + 7 = 550 data bits at a fifth of the time
-    assert fd_frame_bits(64, bitrate_bit_per_s=1e6, data_bitrate_bit_per_s=5e6) == \
-        pytest.approx(48 + 550 / 5)
-    # no bit-rate switch, standard id, 8 bytes: 17 + 12 + (5 + 64 + 4 + 17 + 1 + 6)
-    assert fd_frame_bits(8, bitrate_bit_per_s=1e6, data_bitrate_bit_per_s=1e6,
-                         extended=False) == 17 + 12 + 97
-    assert fd_frame_bits(48, bitrate_bit_per_s=1e6, data_bitrate_bit_per_s=5e6,
-                         worst_case=True) > fd_frame_bits(48, bitrate_bit_per_s=1e6,
-                                                          data_bitrate_bit_per_s=5e6)
+    # by hand: 64 bytes, extended id, 1/5 Mbit/s: 36 arbitration + 13 tail nominal bits;
+    # 1 + 4 + 512 + 4 + 21 + 7 = 549 data-phase bits at a fifth of the time; dynamic
+    # stuffing at worst (36 + 5 + 512 - 1) // 4 = 138, split by the phases' lengths
+    t = fd_frame_time(64, extended=True, bitrate_switch=True, nominal_bitrate=1_000_000,
+                      data_bitrate=5_000_000)
+    assert t.unstuffed == pytest.approx(49 + 549 / 5)
+    share = 549 / (36 + 549)
+    assert t.stuffed == pytest.approx(t.unstuffed + 138 * (1 - share) + 138 * share / 5)
+    # no bit-rate switch, standard id, 8 bytes: 17 + 13 + (1 + 4 + 64 + 4 + 17 + 6)
+    assert fd_frame_time(8).unstuffed == 17 + 13 + 96
 
 
 def test_the_project_dbc_stays_classic_and_refuses_fd_frames_on_its_ids() -> None:

@@ -38,6 +38,7 @@ import re
 from dataclasses import dataclass
 
 from loader_rt.codec import frame_bits
+from loader_rt.fd import fd_frame_time, stuff_bits_worst_case
 
 __all__ = [
     "CAN_CRC15_POLY",
@@ -52,9 +53,6 @@ __all__ = [
 
 CAN_CRC15_POLY = 0x4599
 """x^15 + x^14 + x^10 + x^8 + x^7 + x^4 + x^3 + 1 (ISO 11898-1, 10.4.2.6)."""
-
-_FD_DLC_LENGTHS = (0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64)
-
 
 def _crc15_table() -> tuple[int, ...]:
     table = []
@@ -111,11 +109,6 @@ def count_stuff_bits(bits: int, nbits: int) -> int:
         stuffed += k
         carry = 1 if k and n % 5 == 0 else 0
     return stuffed
-
-
-def stuff_bits_worst_case(stuffed_region_bits: int) -> int:
-    """Most stuff bits a region of this many bits can need: ``(bits - 1) // 4``."""
-    return max(0, (stuffed_region_bits - 1) // 4)
 
 
 @dataclass(frozen=True, slots=True)
@@ -191,29 +184,12 @@ def fd_frame_bits(
     nominal_bitrate: int = 1_000_000,
     data_bitrate: int | None = None,
 ) -> FrameBits:
-    """Approximate length of a CAN FD frame, in nominal bit times.
-
-    Arbitration phase (nominal rate): SOF, identifier (+ SRR, IDE, 18 bits if
-    extended), RRS, IDE, FDF, res, BRS, then CRC delimiter, ACK slot and
-    delimiter, EOF and intermission. Data phase: ESI, DLC, data, stuff count
-    (4), CRC-17 (<= 16 bytes) or CRC-21 with its fixed stuff bits (6 or 7).
-    Dynamic stuff bits (SOF to the end of the data) are taken at their worst
-    case for all three figures: the real count would need the FD CRCs.
-    """
-    n = next((length for length in _FD_DLC_LENGTHS if length >= data_length), 64)
-    arbitration = (1 + 11 + 1 + 1 + 1 + 1 + 1) + (19 if extended else 0)
-    tail = 1 + 2 + 7 + 3
-    crc_bits, fixed_stuff = (17, 6) if n <= 16 else (21, 7)
-    data_phase = 1 + 4 + 8 * n + 4 + crc_bits + fixed_stuff
-    dynamic = stuff_bits_worst_case(arbitration + 1 + 4 + 8 * n)
-    ratio = 1.0
-    if bitrate_switch and data_bitrate:
-        ratio = nominal_bitrate / data_bitrate
-    # split the dynamic stuff bits between the phases in proportion to their length
-    share = data_phase / (arbitration + data_phase)
-    unstuffed = arbitration + tail + data_phase * ratio
-    stuffed = unstuffed + dynamic * (1 - share) + dynamic * share * ratio
-    return FrameBits(unstuffed=unstuffed, actual=stuffed, worst=stuffed)
+    """Approximate length of a CAN FD frame, in nominal bit times
+    (:func:`loader_rt.fd.fd_frame_time`, the rule the bus budget uses too); its dynamic
+    stuff bits at their worst case for "actual" and "worst" alike."""
+    t = fd_frame_time(data_length, extended=extended, bitrate_switch=bitrate_switch,
+                      nominal_bitrate=nominal_bitrate, data_bitrate=data_bitrate)
+    return FrameBits(unstuffed=t.unstuffed, actual=t.stuffed, worst=t.stuffed)
 
 
 def wire_bits(

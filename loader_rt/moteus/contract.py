@@ -2,7 +2,7 @@
 (:class:`loader_rt.rates.RatePlan`) and the start-up bus budget read.
 
 Per axis, both CAN FD frames on extended ids with bit-rate switch (``is_fd``, timed by
-:func:`loader_rt.fd.fd_frame_bits` at ``bus.bitrate`` / ``bus.data_bitrate``):
+:func:`loader_rt.fd.fd_frame_time` at ``bus.bitrate`` / ``bus.data_bitrate``):
 
 * ``Moteus<id>_Position`` every frame: mode 10, the seven position registers as
   float32 and the query (:func:`loader_rt.moteus.protocol.position_frame`, 48 bytes;

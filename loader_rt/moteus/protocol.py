@@ -258,7 +258,7 @@ _COMPACT = (Res.INT32, None, Res.INT32, Res.INT16, Res.INT16, Res.INT16, Res.INT
 """The compact layout's widths (None: not sent, its documented default 0): position
 1e-5 rev, feedforward 1 mNm, the scales 1/32767, maximum torque 10 mNm, the watchdog
 1 ms. With :data:`QUERY_COMPACT` the frame is 32 bytes instead of 48 (three axes at
-1 kHz on one bus, tests/test_moteus_closed_loop.py)."""
+1 kHz on one 1 / 5 Mbit/s bus: 72.5 % worst case, tests/test_moteus_closed_loop.py)."""
 
 
 def position_frame(cmd: PositionCommand, *, query: bool = True, compact: bool = False) -> bytes:
