@@ -2,8 +2,9 @@
 :class:`~loader_rt.plant.moteus_drive.EmulatedController` per ``[moteus.axes.*]`` id,
 speaking the register protocol (:mod:`loader_rt.moteus.protocol`).
 
-Clock-agnostic like the emulated ODrive (:class:`~loader_rt.plant.odrive_node.EmulatedOdrive`,
-the same sample contract for ``loader-rt plant`` and ``run --sim``). A sample at ``now_s``:
+Clock-agnostic like the emulated ODrive, on the same sample loop
+(:class:`~loader_rt.plant.drive_node.DriveNode`: ``loader-rt plant`` and ``run --sim``).
+A sample at ``now_s``:
 
 1. drain every pending frame; an extended CAN FD frame addressed to one of our ids
    (``prefix << 16 | [0x8000] | source << 8 | id``) is parsed; with ``stamped`` (the
@@ -26,8 +27,8 @@ from __future__ import annotations
 import dataclasses
 import math
 import struct
-from collections import Counter, deque
-from collections.abc import Callable, Mapping, Sequence
+from collections import Counter
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from typing import Any
 
 from loader_rt.bus import make_frame
@@ -36,6 +37,7 @@ from loader_rt.errors import BusError, ConfigError
 from loader_rt.messages import Axis
 from loader_rt.moteus import protocol as p
 from loader_rt.moteus.config import moteus_config
+from loader_rt.plant.drive_node import DriveNode, loaded_axes
 from loader_rt.plant.dynamics import ZERO_PILOT, PilotForce, PlantParams
 from loader_rt.plant.moteus_drive import EmulatedController
 from loader_rt.plant.process import HaltHook, SampleHook
@@ -45,14 +47,12 @@ __all__ = ["EmulatedMoteus", "ReplySilence"]
 ReplySilence = Callable[[float, Axis], bool]
 """``(now_s, axis) -> True``: the controller's reply at ``now_s`` is lost."""
 
-_EPS_S = 1e-9
-
 
 def _f32(value: float) -> float:
     return float(struct.unpack("<f", struct.pack("<f", value))[0])
 
 
-class EmulatedMoteus:
+class EmulatedMoteus(DriveNode[EmulatedController]):
     """moteus controllers on ``bus``, one per axis of ``profile`` (module docstring).
 
     Parameters
@@ -74,44 +74,26 @@ class EmulatedMoteus:
                  halt: HaltHook | None = None, after_sample: SampleHook | None = None,
                  stamped: bool = False, silence: ReplySilence | None = None) -> None:
         config = moteus_config(profile)
-        self.profile, self.bus = profile, bus
-        self.observer, self.halt, self.after_sample = observer, halt, after_sample
-        self.silence, self.stamped = silence, stamped
-        self.period_s = profile.loader.sample_period_s
-        per_sample = max(1, math.ceil(self.period_s * profile.loader.inner_rate_hz - 1e-9))
-        self.control_step_s = self.period_s / per_sample
-        self.inner_step_s = self.control_step_s
-        chosen = tuple(axes) if axes else tuple(a.axis for a in profile.axes)
+        super().__init__(profile, bus, time_origin_s=time_origin_s, observer=observer,
+                         halt=halt, after_sample=after_sample, stamped=stamped)
+        self.silence = silence
         pilots = dict(pilot or {})
-        for ax in pilots:
-            if ax not in chosen:
-                raise ConfigError(f"pilot input given for axis {ax.label!r}, which is not loaded")
-        self._ctrl: dict[Axis, EmulatedController] = {}
-        for ax in chosen:
+        for ax in loaded_axes(profile, axes, pilots):
             params = dataclasses.replace(
                 PlantParams.from_config(profile.axis(ax), profile.loader),
                 inner_step_s=self.control_step_s, ideal_continuous=False,
                 force_limit_n=math.inf, slew_limit_n_per_s=math.inf)
-            self._ctrl[ax] = EmulatedController(config.axes[ax], params,
-                                                pilots.get(ax, ZERO_PILOT))
-        self._by_addr = {(c.mo.can_prefix, c.mo.id): c for c in self._ctrl.values()}
+            self._units[ax] = EmulatedController(config.axes[ax], params,
+                                                 pilots.get(ax, ZERO_PILOT))
+        self._by_addr = {(c.mo.can_prefix, c.mo.id): c for c in self._units.values()}
         self._rx_ids = frozenset(p.arbitration_id(c.mo.id, config.source_id,
                                                   prefix=c.mo.can_prefix, reply=False)
-                                 for c in self._ctrl.values())
-        self._due: deque[tuple[float, EmulatedController, p.Parsed, int, bool]] = deque()
+                                 for c in self._units.values())
         self._out: list[tuple[EmulatedController, int, bytes]] = []
-        self._origin_s = time_origin_s
-        self._index: int | None = None
         self.rx_errors: Counter[str] = Counter()
-        self.rx_frames = self.rx_commands = self.tx_frames = 0
-        self.samples = 0
-        self.last_sample_s: float | None = None
+        self.rx_frames = self.rx_commands = 0
 
     # ------------------------------------------------------------------ public
-    @property
-    def axes(self) -> tuple[Axis, ...]:
-        return tuple(self._ctrl)
-
     @property
     def rx_ids(self) -> frozenset[int]:
         """Every id a controller here sends on (the log marks them received by the host)."""
@@ -120,7 +102,7 @@ class EmulatedMoteus:
     def controller(self, axis: Axis) -> EmulatedController:
         """The emulated controller of ``axis`` (its state, for tests and views)."""
         try:
-            return self._ctrl[axis]
+            return self._units[axis]
         except KeyError:
             raise ConfigError(f"axis {axis.label!r} is not loaded by this emulated moteus") \
                 from None
@@ -132,9 +114,6 @@ class EmulatedMoteus:
         """Fault ``code`` (register 0x00f, e.g. 33 motor driver fault) on ``axis`` now."""
         self.controller(axis).fail(code)
 
-    def plant_time(self, now_s: float) -> float:
-        return now_s - (self._origin_s if self._origin_s is not None else now_s)
-
     def trace_quantisers(self) -> dict[Axis, tuple[Callable[[float], float],
                                                    Callable[[float], float]]]:
         """Per axis, position and force as the replies carry them (float32)."""
@@ -143,63 +122,11 @@ class EmulatedMoteus:
             sc = c.scale
             return (lambda x: sc.metres(_f32(sc.turns(x))),
                     lambda f: sc.force(_f32(sc.torque(f))))
-        return {ax: pair(c) for ax, c in self._ctrl.items()}
+        return {ax: pair(c) for ax, c in self._units.items()}
 
-    # ------------------------------------------------------------------ samples
-    def sample(self, now_s: float) -> None:
-        """One sample at ``now_s`` (module docstring)."""
-        self._sample(now_s, None)
-
-    def run_samples(self, times_s: Sequence[float], *,
-                    before_send: Callable[[float], None] | None = None,
-                    after_send: Callable[[float], None] | None = None) -> None:
-        """:meth:`sample` at each of ``times_s`` (the simulated world's batch)."""
-        for t in times_s:
-            sent = self.tx_frames
-            self._sample(t, before_send)
-            if after_send is not None and self.tx_frames != sent:
-                after_send(t)
-
-    def _sample(self, now_s: float, before_send: Callable[[float], None] | None) -> None:
-        if self.halt is not None and self.halt(now_s):
-            self.last_sample_s = now_s
-            return
-        if self._origin_s is None:
-            self._origin_s = now_s
-        t_rel = now_s - self._origin_s
-        self._receive(t_rel)
-        h = self.control_step_s
-        if self._index is None:
-            self._index = round(t_rel / h)
-        idx0, idx1 = self._index, max(self._index, round(t_rel / h))
-        ctrls = self._ctrl.values()
-        for i in range(idx0, idx1):
-            t0 = i * h
-            self._apply(t0)
-            for c in ctrls:
-                c.control_period(t0, t0 + h)
-        self._index = idx1
-        t_now = idx1 * h
-        self._apply(t_now, all_due=not self.stamped)
-        for c in ctrls:
-            c.check(t_now)
-        if self._out:
-            if before_send is not None:
-                before_send(now_s)
-            self._send(now_s)
-        if self.observer is not None:
-            for ax, c in self._ctrl.items():
-                self.observer(ax, now_s, c.stick.position_m, c.force_n())
-        self.samples += 1
-        self.last_sample_s = now_s
-        if self.after_sample is not None:
-            self.after_sample(now_s)
-
-    # ------------------------------------------------------------------ receive
-    def _receive(self, t_rel: float) -> None:
-        recv, origin = self.bus.recv, self._origin_s
-        assert origin is not None
-        got: list[tuple[float, EmulatedController, p.Parsed, int, bool]] = []
+    # ------------------------------------------------------------------ the protocol
+    def _receive(self, t_rel: float) -> Iterator[tuple[float, EmulatedController, Any]]:
+        recv = self.bus.recv
         while (frame := recv(timeout=0)) is not None:
             if frame.is_error_frame or not frame.is_extended_id:
                 continue
@@ -216,25 +143,18 @@ class EmulatedMoteus:
             except ValueError:
                 self.rx_errors["malformed"] += 1
                 continue
-            at = t_rel
-            if self.stamped and frame.timestamp > 0.0:
-                at = min(t_rel, frame.timestamp - origin)
             self.rx_commands += 1
-            got.append((at, c, parsed, addr.source, addr.reply))
-        got.sort(key=lambda item: item[0])  # (stable: arrival order within a stamp)
-        self._due.extend(got)
+            yield self._arrival(t_rel, frame.timestamp), c, (parsed, addr.source, addr.reply)
 
-    def _apply(self, t_s: float, *, all_due: bool = False) -> None:
-        """The frames due at the control instant ``t_s`` (arrived at or before it; with
-        ``all_due`` every frame received)."""
-        due = self._due
-        while due and (all_due or due[0][0] <= t_s + _EPS_S):
-            _, c, parsed, source, reply = due.popleft()
-            values = c.handle(parsed, t_s)
-            if reply and values:
-                self._out.append((c, source, p.reply_frame(values)))
+    def _act(self, unit: EmulatedController, payload: Any, t_s: float) -> None:
+        parsed, source, reply = payload
+        values = unit.handle(parsed, t_s)
+        if reply and values:
+            self._out.append((unit, source, p.reply_frame(values)))
 
-    # ------------------------------------------------------------------ send
+    def _pending(self) -> bool:
+        return bool(self._out)
+
     def _send(self, now_s: float) -> None:
         out, self._out = self._out, []
         for c, source, data in out:

@@ -30,8 +30,8 @@ from __future__ import annotations
 import dataclasses
 import math
 import struct
-from collections import Counter, deque
-from collections.abc import Callable, Mapping, Sequence
+from collections import Counter
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from typing import Any, NamedTuple
 
 from loader_rt.bus import make_frame
@@ -40,6 +40,7 @@ from loader_rt.errors import BusError, ConfigError
 from loader_rt.messages import Axis
 from loader_rt.odrive import protocol as p
 from loader_rt.odrive.config import odrive_config
+from loader_rt.plant.drive_node import DriveNode, loaded_axes
 from loader_rt.plant.dynamics import ZERO_PILOT, PilotForce, PlantParams
 from loader_rt.plant.moteus_node import EmulatedMoteus
 from loader_rt.plant.node import VirtualLoader
@@ -52,7 +53,6 @@ SilenceHook = Callable[[float, Axis, p.Cmd], bool]
 """``(now_s, axis, cmd) -> True``: the drive's frame ``cmd`` at ``now_s`` is lost."""
 
 _CYCLIC_ORDER = (p.Cmd.HEARTBEAT, p.Cmd.GET_ENCODER_ESTIMATES, p.Cmd.GET_TORQUES)
-_EPS_S = 1e-9
 
 
 class _Rtr(NamedTuple):
@@ -65,7 +65,7 @@ def _f32(value: float) -> float:
     return float(struct.unpack("<f", struct.pack("<f", value))[0])
 
 
-class EmulatedOdrive:
+class EmulatedOdrive(DriveNode[EmulatedAxis]):
     """ODrives on ``bus``, one per axis of ``profile`` (module docstring).
 
     Parameters
@@ -93,20 +93,12 @@ class EmulatedOdrive:
                  stamped: bool = False, silence: SilenceHook | None = None,
                  watchdog: Mapping[Axis, DriveWatchdog] | None = None) -> None:
         config = odrive_config(profile)
-        self.profile, self.bus = profile, bus
-        self.observer, self.halt, self.after_sample = observer, halt, after_sample
-        self.silence, self.stamped = silence, stamped
-        self.period_s = profile.loader.sample_period_s
-        per_sample = max(1, math.ceil(self.period_s * profile.loader.inner_rate_hz - 1e-9))
-        self.control_step_s = self.period_s / per_sample
-        self.inner_step_s = self.control_step_s  # (the name VirtualLoader's callers read)
-        chosen = tuple(axes) if axes else tuple(a.axis for a in profile.axes)
+        super().__init__(profile, bus, time_origin_s=time_origin_s, observer=observer,
+                         halt=halt, after_sample=after_sample, stamped=stamped)
+        self.silence = silence
         pilots = dict(pilot or {})
-        for ax in pilots:
-            if ax not in chosen:
-                raise ConfigError(f"pilot input given for axis {ax.label!r}, which is not loaded")
-        self._drives: dict[Axis, EmulatedAxis] = {}
-        for ax in chosen:
+        self._drives = self._units
+        for ax in loaded_axes(profile, axes, pilots):
             od = config.axes[ax]
             params = dataclasses.replace(
                 PlantParams.from_config(profile.axis(ax), profile.loader),
@@ -127,20 +119,11 @@ class EmulatedOdrive:
                                                            d.od.torque_msg_rate_ms), strict=True)
                         if ms > 0 and p.has(d.fw, _reply_type(cmd))]
         self._slots: dict[tuple[int, p.Cmd], int] = {}
-        self._due: deque[tuple[float, EmulatedAxis, Any]] = deque()
         self._out: list[tuple[EmulatedAxis, Any]] = []
-        self._origin_s = time_origin_s
-        self._index: int | None = None
         self.rx_errors: Counter[str] = Counter()
-        self.rx_frames = self.rx_commands = self.tx_frames = self.send_failures = 0
-        self.samples = 0
-        self.last_sample_s: float | None = None
+        self.rx_frames = self.rx_commands = self.send_failures = 0
 
     # ------------------------------------------------------------------ public
-    @property
-    def axes(self) -> tuple[Axis, ...]:
-        return tuple(self._drives)
-
     @property
     def rx_ids(self) -> frozenset[int]:
         """Every id a drive here sends (the log marks them received by the host)."""
@@ -159,11 +142,7 @@ class EmulatedOdrive:
     def fail(self, axis: Axis, bits: int) -> None:
         """Raise the drive's axis error ``bits`` (a DRV_FAULT, an over-temperature ...)
         now (at the last sample)."""
-        self.drive(axis).fail(bits, self._index * self.control_step_s
-                              if self._index is not None else 0.0)
-
-    def plant_time(self, now_s: float) -> float:
-        return now_s - (self._origin_s if self._origin_s is not None else now_s)
+        self.drive(axis).fail(bits, self._now_index_s())
 
     def trace_quantisers(self) -> dict[Axis, tuple[Callable[[float], float],
                                                    Callable[[float], float]]]:
@@ -174,63 +153,9 @@ class EmulatedOdrive:
                     lambda f: sc.force(_f32(sc.torque(f))))
         return {ax: pair(d) for ax, d in self._drives.items()}
 
-    # ------------------------------------------------------------------ samples
-    def sample(self, now_s: float) -> None:
-        """One sample at ``now_s`` (module docstring)."""
-        self._sample(now_s, None)
-
-    def run_samples(self, times_s: Sequence[float], *,
-                    before_send: Callable[[float], None] | None = None,
-                    after_send: Callable[[float], None] | None = None) -> None:
-        """:meth:`sample` at each of ``times_s``; ``before_send`` before a sample's frames
-        go out, ``after_send`` after a sample that sent some (the simulated world)."""
-        for t in times_s:
-            sent = self.tx_frames
-            self._sample(t, before_send)
-            if after_send is not None and self.tx_frames != sent:
-                after_send(t)
-
-    def _sample(self, now_s: float, before_send: Callable[[float], None] | None) -> None:
-        if self.halt is not None and self.halt(now_s):
-            self.last_sample_s = now_s
-            return
-        if self._origin_s is None:
-            self._origin_s = now_s
-        t_rel = now_s - self._origin_s
-        self._receive(t_rel)
-        h = self.control_step_s
-        if self._index is None:
-            self._index = round(t_rel / h)
-        idx0, idx1 = self._index, max(self._index, round(t_rel / h))
-        drives = self._drives.values()
-        for i in range(idx0, idx1):
-            t0 = i * h
-            self._apply(t0)
-            for d in drives:
-                d.control_period(t0, t0 + h)
-        self._index = idx1
-        t_now = idx1 * h
-        self._apply(t_now, all_due=not self.stamped)
-        for d in drives:
-            d.check(t_now)
-        self._cyclic_due(t_rel)
-        if self._out:
-            if before_send is not None:
-                before_send(now_s)
-            self._send(now_s)
-        if self.observer is not None:
-            for ax, d in self._drives.items():
-                self.observer(ax, now_s, d.stick.position_m, d.force_n())
-        self.samples += 1
-        self.last_sample_s = now_s
-        if self.after_sample is not None:
-            self.after_sample(now_s)
-
-    # ------------------------------------------------------------------ receive
-    def _receive(self, t_rel: float) -> None:
-        recv, origin = self.bus.recv, self._origin_s
-        assert origin is not None
-        got: list[tuple[float, EmulatedAxis, Any]] = []
+    # ------------------------------------------------------------------ the protocol
+    def _receive(self, t_rel: float) -> Iterator[tuple[float, EmulatedAxis, Any]]:
+        recv = self.bus.recv
         while (frame := recv(timeout=0)) is not None:
             if frame.is_error_frame or frame.is_extended_id:
                 continue
@@ -239,11 +164,9 @@ class EmulatedOdrive:
             if d is None:
                 continue  # another device
             self.rx_frames += 1
-            at = t_rel
-            if self.stamped and frame.timestamp > 0.0:
-                at = min(t_rel, frame.timestamp - origin)
+            at = self._arrival(t_rel, frame.timestamp)
             if frame.is_remote_frame:
-                got.append((at, d, _Rtr(cmd)))
+                yield at, d, _Rtr(cmd)
                 continue
             lay = p.layout(d.fw, cmd)
             if lay is None or lay.from_drive:
@@ -255,22 +178,18 @@ class EmulatedOdrive:
                 self.rx_errors["malformed"] += 1
                 continue
             self.rx_commands += 1
-            got.append((at, d, msg))
-        got.sort(key=lambda item: item[0])  # (stable: arrival order within a stamp)
-        self._due.extend(got)
+            yield at, d, msg
 
-    def _apply(self, t_s: float, *, all_due: bool = False) -> None:
-        """The frames due at the control instant ``t_s`` (arrived at or before it; with
-        ``all_due`` every frame received)."""
-        due = self._due
-        while due and (all_due or due[0][0] <= t_s + _EPS_S):
-            _, d, msg = due.popleft()
-            if isinstance(msg, _Rtr):
-                self._answer(d, msg.cmd)
-                continue
-            reply = d.handle(msg, t_s)
-            if reply is not None:
-                self._out.append((d, reply))
+    def _act(self, unit: EmulatedAxis, payload: Any, t_s: float) -> None:
+        if isinstance(payload, _Rtr):
+            self._answer(unit, payload.cmd)
+            return
+        reply = unit.handle(payload, t_s)
+        if reply is not None:
+            self._out.append((unit, reply))
+
+    def _pending(self) -> bool:
+        return bool(self._out)
 
     def _answer(self, d: EmulatedAxis, cmd: int) -> None:
         """An RTR for one of the drive's messages."""
