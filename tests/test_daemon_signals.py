@@ -124,9 +124,12 @@ def test_stop_signal_during_start_up_ends_before_anything_engages(sig: signal.Si
 
 
 def _storm(proc: subprocess.Popen[str], sig: signal.Signals) -> int:
-    """Send ``sig`` as fast as possible until the process has exited; the count sent."""
+    """Send ``sig`` as fast as possible until the process has exited (or 20 s have
+    passed: a child blocked on a full stderr pipe must fail the test, not hang it); the
+    count sent."""
     sent = 0
-    while proc.poll() is None:
+    give_up = time.monotonic() + 20.0
+    while proc.poll() is None and time.monotonic() < give_up:
         try:
             os.kill(proc.pid, sig)
         except ProcessLookupError:

@@ -18,6 +18,7 @@ from typing import Any
 
 from loader_rt import __version__
 from loader_rt.errors import LoaderError
+from loader_rt.runtime.signals import ignore
 
 # Subcommand modules in help order. A module that is not present in this
 # build is skipped, so the command keeps working while parts are developed.
@@ -98,8 +99,7 @@ def ignore_stop_signals() -> None:
     outside the main thread (no handlers there) nothing to do."""
     if threading.current_thread() is not threading.main_thread():
         return
-    for sig in _STOP_SIGNALS:
-        signal.signal(sig, signal.SIG_IGN)
+    ignore(_STOP_SIGNALS)
 
 
 def _stop_at_start_up(signum: int, frame: object) -> None:

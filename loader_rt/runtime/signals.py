@@ -8,13 +8,23 @@ each handler is a plain ``signal.signal`` handler that hands the work to the eve
 loop (``call_soon_threadsafe``: the loop wakes at once), and :func:`hand_over`
 replaces it by the next disposition in one ``signal.signal`` call: there is no
 instant without a handler.
+
+A switch to ``SIG_IGN`` goes through :func:`ignore`. A signal that lands (in any
+thread: blocking it in the main thread does not stop the kernel handing it to
+another) while a Python handler is installed but runs only after the switch is found
+tripped with no Python handler left; CPython then writes ``OSError: Signal 15 ignored
+due to race condition`` and a traceback to stderr as an unraisable exception (a signal
+storm after the summary hit it). The signal was meant to be ignored and was, so that
+one report is dropped; every other unraisable exception is reported as before.
 """
 
 from __future__ import annotations
 
 import asyncio
 import signal
-from collections.abc import Callable, Mapping
+import sys
+from collections import deque
+from collections.abc import Callable, Iterable, Mapping
 from typing import Any
 
 Handlers = dict[signal.Signals, Any]
@@ -22,19 +32,36 @@ Handlers = dict[signal.Signals, Any]
 
 
 def take_over(callbacks: Mapping[signal.Signals, Callable[[], None]]) -> Handlers:
-    """Run ``callbacks[sig]()`` on the running event loop when ``sig`` arrives.
+    """Run ``callbacks[sig]()`` on the running event loop when ``sig`` arrives, once per
+    signal, in the order they arrived.
+
+    A Python signal handler runs between two bytecodes, also inside another handler:
+    one that schedules its callback itself (``call_soon_threadsafe``: dozens of frames
+    and a write) nests once per signal of a storm, up to a RecursionError. So the
+    handler only queues the signal; the first one of a batch schedules one drain.
 
     Returns the dispositions replaced. Outside the main thread nothing is installed
     (an empty result): the caller's thread owner handles the signals.
     """
     aio = asyncio.get_running_loop()
-    replaced: Handlers = {}
-    for sig, callback in callbacks.items():
-        def on_signal(_signum: int, _frame: object,
-                      callback: Callable[[], None] = callback) -> None:
-            if not aio.is_closed():  # a signal the closed loop cannot take changes nothing
-                aio.call_soon_threadsafe(callback)
+    arrived: deque[int] = deque()
 
+    def drain() -> None:
+        try:
+            while arrived:
+                callbacks[signal.Signals(arrived.popleft())]()
+        finally:  # a callback that raised leaves the rest for the next turn
+            if arrived and not aio.is_closed():
+                aio.call_soon(drain)
+
+    def on_signal(signum: int, _frame: object) -> None:
+        scheduled = bool(arrived)
+        arrived.append(signum)
+        if not scheduled and not aio.is_closed():  # a closed loop: changes nothing
+            aio.call_soon_threadsafe(drain)
+
+    replaced: Handlers = {}
+    for sig in callbacks:
         try:
             replaced[sig] = signal.signal(sig, on_signal)
         except ValueError:  # not the main thread
@@ -42,14 +69,49 @@ def take_over(callbacks: Mapping[signal.Signals, Callable[[], None]]) -> Handler
     return replaced
 
 
+def ignore(signals: Iterable[signal.Signals]) -> None:
+    """Set ``signals`` to ``SIG_IGN`` for good (see the module's note on the race it
+    leaves CPython to report, and :func:`_drop_ignored_race`). Main thread only
+    (``signal.signal`` raises ValueError elsewhere)."""
+    signals = tuple(signals)
+    _IGNORED.update(signals)
+    if sys.unraisablehook is not _drop_ignored_race:
+        global _UNRAISABLE
+        _UNRAISABLE = sys.unraisablehook
+        sys.unraisablehook = _drop_ignored_race
+    for sig in signals:
+        signal.signal(sig, signal.SIG_IGN)
+
+
+_IGNORED: set[int] = set()
+"""The signals :func:`ignore` set to ``SIG_IGN``."""
+_UNRAISABLE = sys.unraisablehook
+"""The hook :func:`_drop_ignored_race` hands everything else to."""
+
+
+def _drop_ignored_race(unraisable: Any) -> None:
+    """``sys.unraisablehook`` that drops CPython's report of an ignored signal's race
+    for the signals :func:`ignore` set to ``SIG_IGN`` (the signal was meant to be
+    ignored, and it was); anything else goes to the hook it replaced."""
+    err = unraisable.exc_value
+    if isinstance(err, OSError) and any(
+            str(err) == f"Signal {sig} ignored due to race condition" for sig in _IGNORED):
+        return
+    _UNRAISABLE(unraisable)
+
+
 def hand_over(replaced: Handlers, after: Any = None) -> None:
     """Swap the handlers of :func:`take_over` for ``after`` (e.g. ``signal.SIG_IGN``),
-    or, if None, for the dispositions they replaced: one call per signal."""
+    or, if None, for the dispositions they replaced: one call per signal (a handler
+    for a handler, no instant without one; to ``SIG_IGN`` through :func:`ignore`)."""
+    if after is signal.SIG_IGN:
+        ignore(replaced)
+        return
     for sig, previous in replaced.items():
         signal.signal(sig, previous if after is None else after)
 
 
-__all__ = ["Handlers", "hand_over", "take_over"]
+__all__ = ["Handlers", "hand_over", "ignore", "take_over"]
 
 
 class StopSignals:
