@@ -60,6 +60,7 @@ supervision.mode_confirm_s           [0, 10] s
 supervision.recover_hold_s           [0, 3600] s         healthy time before a recovery
 supervision.rearm_attempts           0 .. 100 (int)      automatic attempts, then operator
 supervision.rearm_backoff            [1, 10]
+supervision.rearm_latched            true/false          attempts may re-arm a loader's own latch
 supervision.attempts_reset_s         (0, 86400] s
 supervision.max_rx_frames_per_frame  8 .. 4096 (int)     flood control
 supervision.state_e2e_failure_limit  1 .. 14 (int)       bad LoaderState frames in a row
@@ -247,6 +248,11 @@ class SupervisionSettings:
     """Each attempt waits this many times longer than the previous one."""
     rearm_at_startup: bool = False
     """Re-arm a loader found latched at start-up without an operator (off: SIGUSR1 needed)."""
+    rearm_latched: bool = True
+    """Automatic attempts may re-arm a loader that latched a fault itself (its fault or
+    watchdog bit). Off: such a latch waits for an operator (SIGUSR1); lost or bad data
+    still recovers by re-engaging. The ODrive profile ships it off: a drive error
+    (DRV_FAULT, the watchdog) is a hardware matter."""
     attempts_reset_s: float = 60.0
     """Recovery attempts are forgiven after this long RUNNING."""
     max_rx_frames_per_frame: int = 512
@@ -439,6 +445,7 @@ RANGES: dict[str, Range] = {
 
 #: Flags: must be ``bool`` (a TOML bool).
 FLAGS = frozenset({"loader.ideal_continuous", "bus.fd", "supervision.rearm_at_startup",
+                   "supervision.rearm_latched",
                    "compensated"})
 
 #: Text keys: must be ``str`` (a TOML string); those marked required non-empty.

@@ -98,8 +98,7 @@ class Lockstep:
         link = open_link(prof, self.buses[0], now=self.clock.now, wall_clock=self.clock.now)
         assert isinstance(link, OdriveLink)
         self.link = link
-        self.loop = FeelLoop(prof, self.buses[0], clock=self.clock, link=link,
-                             rearm_attempts=0)
+        self.loop = FeelLoop(prof, self.buses[0], clock=self.clock, link=link)
         self.drive = EmulatedOdrive(prof, self.buses[1], stamped=True, silence=silence,
                                     time_origin_s=0.0,
                                     watchdog=None if watchdog is None else {Axis.PITCH: watchdog})
@@ -199,10 +198,13 @@ def test_drive_error_is_latched_named_and_rearmed_by_the_operator_only(bench: Lo
     bench.engage()
     bench.drive.fail(Axis.PITCH, 0x20)  # DRV_FAULT
     assert bench.until(lambda: bench.phase is Phase.SAFE, 10) <= 3  # the safe law at once
-    # re-arm policy 0 attempts (operator only): LATCHED once the recovery hold has passed
+    # the shipped policy (3 attempts, rearm_latched = false): a drive's own error is not
+    # re-armed by an attempt: LATCHED once the recovery hold has passed, said so
+    assert bench.loop.supervision.rearm_attempts == 3
     hold_frames = math.ceil(bench.loop.supervision.recover_hold_s / bench.period_s)
     bench.until(lambda: bench.phase is Phase.LATCHED, hold_frames + 3)
     assert any("DRV_FAULT" in e.detail for e in bench.loop.events)
+    assert EventKind.REARM_HELD in [e.kind for e in bench.loop.events]
     for _ in range(100):  # three seconds: nothing re-arms by itself
         bench.frame()
     assert bench.phase is Phase.LATCHED and not bench.axis.armed and bench.axis.errors == 0x20

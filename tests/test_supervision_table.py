@@ -280,6 +280,30 @@ def test_defect_rearm_is_bounded_with_backoff_then_waits_for_the_operator() -> N
     assert d.control is REARM and s.attempts == 0
 
 
+@pytest.mark.parametrize("word", ["latched", "fault"])
+def test_without_rearm_latched_a_loaders_own_latch_waits_for_the_operator(word: str) -> None:
+    """``rearm_latched = false`` (the ODrive profile): a loader that latched its fault or
+    watchdog is LATCHED at the first attempt, said once; a lost state still recovers."""
+    off = dataclasses.replace(CFG, rearm_latched=False)
+    s, t, kinds = STATES["safe"], NOW, []
+    for _ in range(round(30 / CFG.period_s)):
+        s, d = supervise(off, s, INPUTS[word]._replace(now_s=t))
+        assert d.control in (None, NONE)
+        kinds += [e.kind for e in d.events]
+        t += CFG.period_s
+    assert s.phase is Phase.LATCHED and kinds == [E.REARM_HELD]
+    s, d = supervise(off, s, INPUTS["rearm-latched"]._replace(now_s=t))
+    assert d.control is REARM  # the operator's re-arm acts
+    # data lost, then back: re-engaged by the policy, as with rearm_latched on
+    s, t = STATES["safe"], NOW
+    for _ in range(round(1.2 / CFG.period_s)):
+        s, d = supervise(off, s, INPUTS["passive"]._replace(now_s=t))
+        t += CFG.period_s
+        if d.control is ENGAGE:
+            break
+    assert d.control is ENGAGE and s.attempts == 1
+
+
 def test_defect_fresh_daemon_does_not_rearm_a_latched_loader() -> None:
     """Old: a freshly started daemon re-armed a latched loader after 1.1 s on its own."""
     s, t = STATES["waiting"], NOW
@@ -316,6 +340,8 @@ def test_supervision_config_from_the_profile() -> None:
     cfg = SupervisionConfig.from_profile(profile)
     assert cfg.period_s == profile.period_s and cfg.fade_out_s == profile.fade_out_s
     assert cfg.rearm_at_startup is False and cfg.rearm_attempts == 3
+    assert cfg.rearm_latched is True
+    assert SupervisionConfig.from_profile(load_profile("dms-pitch-odrive")).rearm_latched is False
 
 
 # --------------------------------------------------------------------------- the steady shortcut

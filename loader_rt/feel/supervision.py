@@ -47,7 +47,8 @@ Rules (each one a row of the table test):
   latched loader, or ENGAGE of a passive one) is attempted after
   ``recover_hold_s`` of healthy state, at most ``rearm_attempts`` times with
   the hold growing by ``rearm_backoff`` each time; then LATCHED until an
-  operator re-arm. The count is forgiven after ``attempts_reset_s`` RUNNING.
+  operator re-arm. With ``rearm_latched`` off a loader's own latch (its fault or
+  watchdog bit) is LATCHED at once instead of re-armed. The count is forgiven after ``attempts_reset_s`` RUNNING.
 """
 
 from __future__ import annotations
@@ -122,6 +123,7 @@ class EventKind(enum.Enum):
     REARM_SENT = "re-arm sent"
     REARM_NEEDED = "loader latched at start-up: operator re-arm needed"
     REARM_EXHAUSTED = "recovery attempts used up: operator re-arm needed"
+    REARM_HELD = "loader latched a fault: operator re-arm needed"
     OPERATOR_REARM = "operator re-arm"
     MODE_SWITCH = "mode switch"
     STOP_REQUESTED = "stop requested: fading out"
@@ -500,7 +502,11 @@ def _recovering(cfg: SupervisionConfig, s: AxisSupervision, inp: Inputs, fault: 
 def _attempt(cfg: SupervisionConfig, s: AxisSupervision, now: float, latched: bool,
              events: list[Event]) -> _Step:
     """An automatic recovery attempt (REARM of a latched loader, ENGAGE of a passive
-    one), the next one ``rearm_backoff`` times later; LATCHED once they are used up."""
+    one), the next one ``rearm_backoff`` times later; LATCHED once they are used up, or
+    at once for a loader's own latch without ``rearm_latched``."""
+    if latched and not cfg.rearm_latched:
+        events.append(Event(EventKind.REARM_HELD, "rearm_latched = false; SIGUSR1 re-arms"))
+        return replace(s, phase=Phase.LATCHED), None, False
     if s.attempts >= cfg.rearm_attempts:
         events.append(Event(EventKind.REARM_EXHAUSTED,
                             f"{s.attempts} attempts; SIGUSR1 re-arms"))
