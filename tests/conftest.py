@@ -9,20 +9,23 @@ runs. The profile is ``$HYPOTHESIS_PROFILE`` if set, else ``ci`` when
 
 from __future__ import annotations
 
-import contextlib
 import gc
+import importlib.util
 import logging
 import os
 import socket
 import subprocess
 import sys
 import time
-import uuid
 from collections.abc import Iterator
-from dataclasses import dataclass
+from pathlib import Path
+from types import ModuleType
 
 import pytest
 from hypothesis import settings
+
+from loader_rt.testing.processes import RemoteServer, stop_process  # noqa: F401 (the tests')
+from loader_rt.testing.processes import remote_server as remote_server_process
 
 settings.register_profile("ci", derandomize=True, deadline=None, database=None,
                           print_blob=True)
@@ -57,23 +60,6 @@ def free_udp_ports(n: int, family: int = socket.AF_INET) -> list[int]:
     return ports
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def stop_process(proc: subprocess.Popen[bytes] | subprocess.Popen[str]) -> None:
-    """Terminate ``proc`` if it still runs (cleanup only: no assertion)."""
-    if proc.poll() is None:
-        proc.terminate()
-        try:
-            proc.wait(5)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(5)
-
-
 def wait_for_frame(url: str, arb_id: int, procs: list[subprocess.Popen[str]], *,
                    timeout_s: float = 30.0) -> None:
     """Read the python-can-remote bus at ``url`` until a frame on ``arb_id`` passes (the
@@ -90,47 +76,21 @@ def wait_for_frame(url: str, arb_id: int, procs: list[subprocess.Popen[str]], *,
                 return
 
 
-@dataclass
-class RemoteServer:
-    """A python-can-remote server on 127.0.0.1 (virtual bus behind it)."""
-
-    url: str
-    proc: subprocess.Popen[bytes]
-
-    def stop(self) -> None:
-        """Stop the server (the transport failure the tests provoke)."""
-        stop_process(self.proc)
-
-
-@contextlib.contextmanager
-def remote_server_process() -> Iterator[RemoteServer]:
-    """A fresh python-can-remote server for as long as the ``with`` lasts."""
-    port = _free_port()
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "can_remote", "--interface", "virtual", "--channel",
-         f"conftest-remote-{uuid.uuid4().hex}", "-H", "127.0.0.1", "-p", str(port)],
-        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-    )
-    try:
-        deadline = time.monotonic() + 10.0
-        while True:
-            assert proc.poll() is None, "can_remote server exited"
-            try:
-                socket.create_connection(("127.0.0.1", port), timeout=0.2).close()
-                break
-            except OSError:
-                if time.monotonic() > deadline:
-                    pytest.fail("can_remote server did not start listening")
-                time.sleep(0.02)  # polling a port, not waiting for a result
-        yield RemoteServer(f"ws://127.0.0.1:{port}/", proc)
-    finally:
-        stop_process(proc)
+def load_tool(name: str) -> ModuleType:
+    """``tools/<name>.py`` imported as a module (the tools are scripts, not a package)."""
+    path = Path(__file__).resolve().parents[1] / "tools" / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(f"{name}_tool", path)
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # dataclasses resolve their module by name
+    spec.loader.exec_module(module)
+    return module
 
 
 @pytest.fixture
 def can_remote_server() -> Iterator[RemoteServer]:
     """A fresh python-can-remote server; ``.url`` is the bus channel, ``.stop()`` kills it."""
-    with remote_server_process() as server:
+    with remote_server_process("conftest-remote") as server:
         yield server
 
 

@@ -10,7 +10,6 @@ taken for one of the daemon's commands.
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import math
 import subprocess
@@ -19,6 +18,7 @@ from pathlib import Path
 from types import ModuleType, SimpleNamespace
 
 import pytest
+from conftest import load_tool
 
 from loader_rt.codec import Codec
 from loader_rt.config import load_profile
@@ -29,12 +29,7 @@ TOOL = ROOT / "tools" / "fault_campaign.py"
 
 
 def _tool() -> ModuleType:
-    spec = importlib.util.spec_from_file_location("fault_campaign_tool", TOOL)
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module  # dataclasses resolve their module by name
-    spec.loader.exec_module(module)
-    return module
+    return load_tool("fault_campaign")
 
 
 @pytest.mark.timeout(90)
@@ -67,7 +62,7 @@ def _recording(frames: list[tuple[float, int, bytes]], injected: list[tuple[floa
     fc = _tool()
     profile = load_profile("dms-pitch")
     recorded = [fc.Frame(t, arb_id, data) for t, arb_id, data in sorted(frames + injected)]
-    recorder = SimpleNamespace(since=lambda i: recorded[i:])
+    recorder = SimpleNamespace(frames_since=lambda i: recorded[i:])
     inj = SimpleNamespace(sent=[(a, d) for _, a, d in injected],
                           sent_at=[t - 1e-4 for t, _, _ in injected])
     ctx = SimpleNamespace(profile=profile, period_s=profile.period_s, recorder=recorder, inj=inj,

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import re
 from typing import Any
 
 import can
@@ -15,6 +16,7 @@ from odrive_dbc import DBC, base, profile  # the tests' folder: ODrive's DBCs, p
 
 from loader_rt.bus import open_bus, shutdown_bus
 from loader_rt.config import BusConfig, from_dict
+from loader_rt.errors import ConfigError
 from loader_rt.messages import Axis
 from loader_rt.odrive import protocol as p
 from loader_rt.odrive.config import odrive_config
@@ -26,6 +28,7 @@ from loader_rt.plant.odrive_drive import (
     DriveWatchdog,
     EmulatedAxis,
 )
+from loader_rt.plant.odrive_faults import parse_drive_fault
 from loader_rt.plant.odrive_node import EmulatedOdrive
 
 _ids = itertools.count()
@@ -308,3 +311,60 @@ def test_bad_frames_are_counted_not_obeyed(host: Host) -> None:
     node = host.node
     assert node.rx_errors == {"malformed": 1, "not_a_host_command": 1}
     assert node.drive(Axis.PITCH).input_pos == before and node.drive(Axis.PITCH).armed
+
+
+# ---------------------------------------------------------- plant --drive-fault (campaigns)
+
+@pytest.mark.parametrize("spec, message", [
+    ("FOO@1", "use KIND@SECONDS"), ("DRV_FAULT", "use KIND@SECONDS"),
+    ("DRV_FAULT@x", "not a time"), ("DRV_FAULT@-1", "[0, 1e6)"),
+])
+def test_drive_fault_specs_are_one_line_refusals(spec: str, message: str) -> None:
+    with pytest.raises(ConfigError, match=re.escape(message)) as err:
+        parse_drive_fault(spec)
+    assert "\n" not in str(err.value)
+
+
+def test_drive_fault_names_are_checked_against_the_firmware() -> None:
+    prof = from_dict(base())
+    parse_drive_fault("DRV_FAULT@1").check(prof, [Axis.PITCH])
+    with pytest.raises(ConfigError, match=re.escape("not an axis error of ODrive firmware 0.6")):
+        parse_drive_fault("MOTOR_FAILED@1").check(prof, [Axis.PITCH])  # a 0.5 name
+
+
+def test_drive_fault_raises_the_error_bit_once_at_its_time() -> None:
+    fault = parse_drive_fault("DRV_FAULT@0.05")
+    h = Host(from_dict(base()), after_sample=lambda now: fault.after_sample(now))
+    try:
+        fault.bind(h.node, [Axis.PITCH])
+        h.arm(20.0, 0.1)
+        h.run(0.04)
+        assert h.last("Heartbeat")["Axis_State"] == 8 and h.last("Heartbeat")["Axis_Error"] == 0
+        h.run(0.03)
+        assert h.last("Heartbeat")["Axis_State"] == 1 and h.last("Heartbeat")["Axis_Error"] == 0x20
+        h.send("Clear_Errors")
+        h.send("Set_Axis_State", Axis_Requested_State=8)
+        h.run(0.03)  # raised once: cleared, the drive arms again
+        assert h.last("Heartbeat")["Axis_State"] == 8 and h.last("Heartbeat")["Axis_Error"] == 0
+    finally:
+        h.close()
+
+
+@pytest.mark.parametrize("kind, stopped", [
+    ("heartbeat-lost", {"Heartbeat"}),
+    ("estimates-lost", {"Get_Encoder_Estimates", "Get_Torques"}),
+])
+def test_drive_fault_stops_a_stream_from_its_time(kind: str, stopped: set[str]) -> None:
+    fault = parse_drive_fault(f"{kind}@0.05")
+    h = Host(from_dict(base()), silence=fault.silence)
+    try:
+        fault.bind(h.node, [Axis.PITCH])
+        h.run(0.05)
+        before = {n for _, n, _ in h.got}
+        assert stopped <= before
+        n = len(h.got)
+        h.run(0.05)
+        after = {name for _, name, _ in h.got[n:]}
+        assert not stopped & after and after  # the other messages go on
+    finally:
+        h.close()

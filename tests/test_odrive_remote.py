@@ -9,7 +9,6 @@ import json
 import signal
 import subprocess
 import sys
-import threading
 import time
 from collections.abc import Callable
 from typing import Any
@@ -18,48 +17,36 @@ import pytest
 from conftest import stop_process
 from odrive_dbc import DBC
 
-from loader_rt.bus import open_bus
+from loader_rt.bus import Frame
 from loader_rt.config import BusConfig, load_profile
 from loader_rt.odrive import protocol as p
+from loader_rt.testing.recorder import BusRecorder
 
 PROFILE = load_profile("dms-pitch-odrive")
 DB = DBC[p.Firmware.V0_6]
 WATCHDOG = p.WATCHDOG_EXPIRED[p.Firmware.V0_6]
 
 
-class Recorder:
+def _odrive_dbc(frame: Frame) -> tuple[str, dict[str, Any]] | None:
+    """A frame decoded with ODrive's DBC: (message name, signal values); None if not one."""
+    if frame.is_error_frame or frame.is_extended_id:
+        return None
+    try:
+        msg = DB.get_message_by_frame_id(frame.arbitration_id)
+    except KeyError:
+        return None
+    name = msg.name.split("_", 1)[1]
+    return name, {} if frame.is_remote_frame else msg.decode(frame.data, decode_choices=False)
+
+
+class Recorder(BusRecorder[tuple[str, dict[str, Any]]]):
     """Every frame on the remote bus, decoded with ODrive's DBC, on a thread."""
 
     def __init__(self, channel: str) -> None:
-        self.bus = open_bus(BusConfig(interface="remote", channel=channel))
-        self.frames: list[tuple[str, dict[str, Any]]] = []
-        self._lock = threading.Lock()
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True)
-        self._thread.start()
-
-    def _run(self) -> None:
-        while not self._stop.is_set():
-            frame = self.bus.recv(0.1)
-            if frame is None or frame.is_error_frame or frame.is_extended_id:
-                continue
-            try:
-                msg = DB.get_message_by_frame_id(frame.arbitration_id)
-            except KeyError:
-                continue
-            name = msg.name.split("_", 1)[1]
-            values = {} if frame.is_remote_frame else msg.decode(frame.data, decode_choices=False)
-            with self._lock:
-                self.frames.append((name, values))
+        super().__init__(BusConfig(interface="remote", channel=channel), _odrive_dbc)
 
     def snapshot(self) -> list[tuple[str, dict[str, Any]]]:
-        with self._lock:
-            return list(self.frames)
-
-    def close(self) -> None:
-        self._stop.set()
-        self._thread.join(5)
-        self.bus.shutdown()
+        return [r.decoded for r in self.since() if r.decoded is not None]
 
 
 def _wait_for(what: str, ok: Callable[[], bool], procs: dict[str, subprocess.Popen[str]],
@@ -78,6 +65,28 @@ def _heartbeats(frames: list[tuple[str, dict[str, Any]]]) -> list[dict[str, Any]
 
 
 @pytest.mark.timeout(120)
+def _monitor_judges_the_live_traffic(remote_server: str) -> None:
+    """``loader-rt monitor --protocol odrive`` on the live bus, 2 s: every message of the
+    profile judged, none absent, no unknown id, no error frame; the host's setpoints at
+    the frame rate. Lateness is a real-time figure of this machine (the README's
+    figures), not asserted: a loaded runner delays the emulated drive's 1 kHz estimates."""
+    mon = subprocess.run(
+        [sys.executable, "-m", "loader_rt", "monitor", "--protocol", "odrive", "--profile",
+         "dms-pitch-odrive", "-i", "remote", "-c", remote_server, "--duration", "2",
+         "--once", "--json", "--fail-on", "absent,errors,e2e"],
+        capture_output=True, text=True, timeout=60)
+    assert mon.returncode == 0, mon.stderr
+    report = json.loads(mon.stdout)["channels"][""]
+    assert report["absent"] == [] and report["unknown_ids"] == {}, report
+    messages = report["messages"]
+    assert set(messages) == {"Axis0_Heartbeat", "Axis0_Get_Encoder_Estimates",
+                             "Axis0_Get_Torques", "Axis0_Set_Input_Pos"}
+    assert all(m["verdict"] == "judged" for m in messages.values())
+    setpoints = messages["Axis0_Set_Input_Pos"]
+    assert setpoints["expected_ms"] == pytest.approx(PROFILE.period_s * 1e3)
+    assert setpoints["count"] >= 0.8 * 2.0 / PROFILE.period_s  # the frame rate, coarsely
+
+
 def test_sigkill_the_drive_disarms_and_a_new_daemon_does_not_rearm(remote_server: str) -> None:
     bus_args = ["-i", "remote", "-c", remote_server, "--profile", "dms-pitch-odrive"]
     plant = subprocess.Popen(
@@ -92,6 +101,7 @@ def test_sigkill_the_drive_disarms_and_a_new_daemon_does_not_rearm(remote_server
         _wait_for("the drive in CLOSED_LOOP_CONTROL",
                   lambda: any(v["Axis_State"] == 8 for v in _heartbeats(rec.snapshot())),
                   {"plant": plant, "daemon": daemon}, 40.0)
+        _monitor_judges_the_live_traffic(remote_server)
         daemon.send_signal(signal.SIGKILL)  # no goodbye: no IDLE request, no fade
         daemon.wait(10)
         n_kill = len(rec.snapshot())

@@ -65,15 +65,13 @@ import platform
 import random
 import re
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
 import threading
 import time
-import uuid
 from collections import deque
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -108,6 +106,8 @@ from loader_rt.testing.faults import (
     run_in_process,
     with_raw,
 )
+from loader_rt.testing.processes import ServerError, remote_server, stop_process
+from loader_rt.testing.recorder import BusRecorder
 
 P = Axis.PITCH
 FAULT_KINDS = frozenset(k.name.lower() for k in FAULTS)
@@ -129,52 +129,6 @@ class CampaignError(Exception):
 # --------------------------------------------------------------------------- processes
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def _stop(proc: subprocess.Popen[Any] | None) -> None:
-    """End ``proc`` (one we started) if it still runs: CONT, TERM, then KILL."""
-    if proc is None or proc.poll() is not None:
-        return
-    with contextlib.suppress(ProcessLookupError):
-        proc.send_signal(signal.SIGCONT)  # a stopped process acts on TERM only once resumed
-        proc.terminate()
-    try:
-        proc.wait(5)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        proc.wait(5)
-
-
-@contextlib.contextmanager
-def remote_server() -> Iterator[str]:
-    """A python-can-remote server on 127.0.0.1 (virtual channel of its own); its URL."""
-    port = _free_port()
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "can_remote", "--interface", "virtual", "--channel",
-         f"fault-campaign-{uuid.uuid4().hex}", "-H", "127.0.0.1", "-p", str(port)],
-        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
-    )
-    try:
-        deadline = time.monotonic() + 10.0
-        while True:
-            if proc.poll() is not None:
-                raise CampaignError("the python-can-remote server exited at start-up")
-            try:
-                socket.create_connection(("127.0.0.1", port), timeout=0.2).close()
-                break
-            except OSError:
-                if time.monotonic() > deadline:
-                    raise CampaignError("the python-can-remote server did not listen") from None
-                time.sleep(0.02)  # polling a port against a deadline
-        yield f"ws://127.0.0.1:{port}/"
-    finally:
-        _stop(proc)
-
-
 # --------------------------------------------------------------------------- bus clients
 
 
@@ -186,40 +140,15 @@ class Frame:
     data: bytes
 
 
-class Recorder:
-    """Keeps every frame the bus carries (a client of its own, on a thread)."""
+class Recorder(BusRecorder[Frame]):
+    """Keeps every frame the bus carries (:class:`BusRecorder`, frames as :class:`Frame`)."""
 
     def __init__(self, url: str) -> None:
-        self.bus = open_bus(BusConfig(interface="remote", channel=url))
-        self.frames: list[Frame] = []
-        self._lock = threading.Lock()
-        self._done = threading.Event()
-        self._thread = threading.Thread(target=self._run, name="recorder", daemon=True)
-        self._thread.start()
+        super().__init__(BusConfig(interface="remote", channel=url),
+                         lambda m: Frame(time.monotonic(), m.arbitration_id, bytes(m.data)))
 
-    def _run(self) -> None:
-        frames, lock, recv = self.frames, self._lock, self.bus.recv
-        while not self._done.is_set():
-            frame = recv(timeout=0.05)
-            if frame is None:
-                continue
-            rec = Frame(time.monotonic(), frame.arbitration_id, bytes(frame.data))
-            with lock:
-                frames.append(rec)
-
-    def since(self, index: int) -> list[Frame]:
-        with self._lock:
-            return self.frames[index:]
-
-    def __len__(self) -> int:
-        with self._lock:
-            return len(self.frames)
-
-    def close(self) -> None:
-        self._done.set()
-        self._thread.join(5)
-        with contextlib.suppress(Exception):  # the server may be gone already
-            self.bus.shutdown()
+    def frames_since(self, index: int) -> list[Frame]:
+        return [r.decoded for r in self.since(index) if r.decoded is not None]
 
 
 class TimedInjector(Injector):
@@ -539,7 +468,7 @@ def observe(ctx: Ctx) -> Seen:
     codec = Codec()
     seen = Seen()
     judge = _Judge(ctx, seen)
-    for fr in ctx.recorder.since(0):
+    for fr in ctx.recorder.frames_since(0):
         times = pending.get((fr.arb_id, fr.data))
         if times and times[0] <= fr.arrival_s + 1e-3:
             times.popleft()
@@ -932,7 +861,7 @@ def _wait(what: str, ok: Callable[[], bool], procs: list[subprocess.Popen[str]],
 
 def _loader_engaged(recorder: Recorder, start: list[int]) -> float | None:
     """Arrival of the first LoaderState_Pitch with the engaged bit (polled incrementally)."""
-    frames = recorder.since(start[0])
+    frames = recorder.frames_since(start[0])
     start[0] += len(frames)
     sid = IDS["state"]
     for fr in frames:
@@ -983,7 +912,9 @@ def run_fault(fault: Fault, args: argparse.Namespace) -> dict[str, Any]:
     duration = fault.duration_s + random_span + 1.0
     if fault.sensor:  # the plant's clock starts before the daemon's: room for both
         duration += SENSOR_FAULT_DELAY_S
-    with tempfile.TemporaryDirectory(prefix="fault-campaign-") as tmp, remote_server() as url:
+    with (tempfile.TemporaryDirectory(prefix="fault-campaign-") as tmp,
+          remote_server("fault-campaign") as server):
+        url = server.url
         bus_args = ["-i", "remote", "-c", url]
         source = ["--config", str(_filter_config(profile_name, Path(tmp)))] \
             if cross.plant_filter else ["--profile", profile_name]
@@ -1050,7 +981,7 @@ def run_fault(fault: Fault, args: argparse.Namespace) -> dict[str, Any]:
                 with contextlib.suppress(Exception):
                     inj.bus.shutdown()
             for p in procs:
-                _stop(p)
+                stop_process(p)
                 for stream in (p.stdout, p.stderr):
                     if stream is not None:
                         stream.close()
@@ -1148,7 +1079,7 @@ def main(argv: list[str] | None = None) -> int:
         for fault in faults:
             print(f"fault_campaign: {fault.name} ...", file=sys.stderr, flush=True)
             rows.append(run_fault(fault, args))
-    except CampaignError as err:
+    except (CampaignError, ServerError) as err:
         print(f"fault_campaign: {err}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -47,6 +47,7 @@ from loader_rt.errors import BusClosedError, BusError, ConfigError
 from loader_rt.messages import Axis
 from loader_rt.plant.dynamics import PilotForce
 from loader_rt.plant.node import VirtualLoader
+from loader_rt.plant.odrive_faults import DriveFault, parse_drive_fault
 from loader_rt.plant.odrive_node import EmulatedOdrive
 from loader_rt.plant.pilot import parse_input
 from loader_rt.plant.sensor import ReportHook, parse_sensor_fault
@@ -98,6 +99,11 @@ def register(sub: Any) -> None:
                         "sensor: stuck-position (position frozen, velocity live), frozen "
                         "(every state repeated, the alive counter running) or dead-force "
                         "(force reads 0 while engaged); the stick itself moves on")
+    p.add_argument("--drive-fault", default=None, metavar="KIND@SECONDS",
+                   help="--protocol odrive, test rigs: SECONDS after start the emulated "
+                        "drive raises the ODrive axis error KIND (DRV_FAULT, "
+                        "MOTOR_OVER_TEMP ...: it disarms), or stops its Heartbeat "
+                        "(heartbeat-lost) or its estimates and torques (estimates-lost)")
     p.add_argument("--protocol", choices=("dbc", "odrive"), default=None,
                    help="the loader's protocol: the project DBC, or an emulated ODrive "
                         "(CANSimple, the profile's [odrive]); default: the profile's "
@@ -205,6 +211,9 @@ def protocol_of(args: argparse.Namespace, profile: Profile) -> str:
     """``--protocol`` checked against what the emulated loader supports (one line)."""
     protocol: str = args.protocol or profile.loader.protocol
     if protocol != "odrive":
+        if getattr(args, "drive_fault", None):
+            raise ConfigError("--drive-fault needs --protocol odrive (an emulated drive's "
+                              "fault; the DBC loader's is --sensor-fault)")
         return protocol
     if profile.loader.protocol != "odrive":
         raise ConfigError(f"--protocol odrive: profile {profile.name!r} has no drives "
@@ -221,7 +230,8 @@ def protocol_of(args: argparse.Namespace, profile: Profile) -> str:
 async def _serve(profile: Profile, axes: tuple[Axis, ...], pilots: dict[Axis, PilotForce],
                  ticker: Ticker, duration_s: float | None,
                  metrics: dict[str, Any] | None = None,
-                 report: ReportHook | None = None, protocol: str = "dbc") -> None:
+                 report: ReportHook | None = None, protocol: str = "dbc",
+                 drive_fault: DriveFault | None = None) -> None:
     stop = asyncio.Event()
     installed: signals.Handlers = {}
     lost = False
@@ -239,7 +249,12 @@ async def _serve(profile: Profile, axes: tuple[Axis, ...], pilots: dict[Axis, Pi
         loader: VirtualLoader | EmulatedOdrive
         drives = ""
         if protocol == "odrive":
-            loader = EmulatedOdrive(profile, bus, pilot=pilots, axes=axes)
+            loader = EmulatedOdrive(
+                profile, bus, pilot=pilots, axes=axes,
+                silence=drive_fault.silence if drive_fault else None,
+                after_sample=drive_fault.after_sample if drive_fault else None)
+            if drive_fault is not None:
+                drive_fault.bind(loader, axes)
             drives = " as emulated ODrives (node " + ", ".join(
                 str(loader.drive(a).od.node_id) for a in axes) + ")"
         else:
@@ -294,8 +309,11 @@ def main(args: argparse.Namespace) -> int:
         metrics = metrics_options(args, profile.name)
         protocol = protocol_of(args, profile)
         report = parse_sensor_fault(args.sensor_fault) if args.sensor_fault else None
+        drive_fault = parse_drive_fault(args.drive_fault) if args.drive_fault else None
+        if drive_fault is not None:
+            drive_fault.check(profile, axes)
         asyncio.run(_serve(profile, axes, pilots, ticker, args.duration, metrics, report,
-                           protocol))
+                           protocol, drive_fault))
     except StartUpStop as stopped:  # the CLI's start-up handlers: a clean stop, exit 0
         print(f"loader-rt plant: {stopped.args[0]} during start-up: stopped before the "
               "loader ran", file=sys.stderr, flush=True)

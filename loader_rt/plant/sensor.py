@@ -10,7 +10,7 @@ and ``loader-rt plant --sensor-fault`` (test rigs). Pure: no I/O.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Container
 from dataclasses import dataclass, field
 
 from loader_rt.errors import ConfigError
@@ -71,19 +71,27 @@ SENSOR_FAULTS: dict[str, Callable[[float], ReportHook]] = {
 }
 
 
-def parse_sensor_fault(spec: str) -> ReportHook:
-    """``KIND@AT_S`` (``stuck-position@2.0``, ``frozen@2.5``) as a report hook."""
+def split_timed(spec: str, what: str, known: Container[str], kinds: str) -> tuple[str, float]:
+    """``KIND@SECONDS`` as ``(kind, seconds)``: KIND in ``known`` (``kinds`` says which in
+    the error), SECONDS in [0, 1e6); a one-line ConfigError naming ``what`` otherwise."""
     kind, sep, at = spec.strip().partition("@")
-    if kind not in SENSOR_FAULTS or not sep:
-        raise ConfigError(f"sensor fault {spec!r}: use KIND@SECONDS with KIND one of "
-                          f"{', '.join(SENSOR_FAULTS)}")
+    if kind not in known or not sep:
+        raise ConfigError(f"{what} {spec!r}: use KIND@SECONDS with KIND {kinds}")
     try:
         at_s = float(at)
     except ValueError:
-        raise ConfigError(f"sensor fault {spec!r}: {at!r} is not a time in seconds") from None
+        raise ConfigError(f"{what} {spec!r}: {at!r} is not a time in seconds") from None
     if not 0.0 <= at_s < 1e6:
-        raise ConfigError(f"sensor fault {spec!r}: the time must be in [0, 1e6) s")
+        raise ConfigError(f"{what} {spec!r}: the time must be in [0, 1e6) s")
+    return kind, at_s
+
+
+def parse_sensor_fault(spec: str) -> ReportHook:
+    """``KIND@AT_S`` (``stuck-position@2.0``, ``frozen@2.5``) as a report hook."""
+    kind, at_s = split_timed(spec, "sensor fault", SENSOR_FAULTS,
+                             f"one of {', '.join(SENSOR_FAULTS)}")
     return SENSOR_FAULTS[kind](at_s)
 
 
-__all__ = ["SENSOR_FAULTS", "DeadForce", "FrozenState", "ReportHook", "StuckPosition", "parse_sensor_fault"]
+__all__ = ["SENSOR_FAULTS", "DeadForce", "FrozenState", "ReportHook", "StuckPosition", "parse_sensor_fault",
+           "split_timed"]
