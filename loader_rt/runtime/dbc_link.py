@@ -259,8 +259,12 @@ class DbcLink(LinkCounters):
         if frame.is_error_frame:
             self.rx_errors["error_frame"] += 1
             return
-        if frame.is_remote_frame:
+        if frame.is_remote_frame:  # the DBC has none: counted, logged as the request it is
             self.rx_errors["remote_frame"] += 1
+            if self.sink is not None:
+                self.sink(frame.arbitration_id, b"",
+                          frame.timestamp if wall is not None else now, True,
+                          remote_dlc=frame.dlc)
             return
         arb_id, data, ext = frame.arbitration_id, bytes(frame.data), frame.is_extended_id
         stream = None if ext else self._streams.get(arb_id)
