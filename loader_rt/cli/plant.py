@@ -50,6 +50,7 @@ from loader_rt.messages import Axis
 from loader_rt.plant.dynamics import PilotForce
 from loader_rt.plant.moteus_node import EmulatedMoteus
 from loader_rt.plant.node import VirtualLoader
+from loader_rt.plant.odrive_faults import DriveFault, parse_drive_fault
 from loader_rt.plant.odrive_node import EmulatedOdrive
 from loader_rt.plant.pilot import parse_input
 from loader_rt.plant.sensor import ReportHook, parse_sensor_fault
@@ -103,6 +104,11 @@ def register(sub: Any) -> None:
                         "sensor: stuck-position (position frozen, velocity live), frozen "
                         "(every state repeated, the alive counter running) or dead-force "
                         "(force reads 0 while engaged); the stick itself moves on")
+    p.add_argument("--drive-fault", default=None, metavar="KIND@SECONDS",
+                   help="--protocol odrive, test rigs: SECONDS after start the emulated "
+                        "drive raises the ODrive axis error KIND (DRV_FAULT, "
+                        "MOTOR_OVER_TEMP ...: it disarms), or stops its Heartbeat "
+                        "(heartbeat-lost) or its estimates and torques (estimates-lost)")
     p.add_argument("--protocol", choices=("dbc", "odrive", "moteus"), default=None,
                    help="the loader's protocol: the project DBC, an emulated ODrive "
                         "(CANSimple, the profile's [odrive]) or an emulated moteus (CAN FD, "
@@ -214,6 +220,9 @@ _DRIVES = {"odrive": ("dms-pitch-odrive", "CANSimple's"),
 def protocol_of(args: argparse.Namespace, profile: Profile) -> str:
     """``--protocol`` checked against what the emulated loader supports (one line)."""
     protocol: str = args.protocol or profile.loader.protocol
+    if protocol != "odrive" and getattr(args, "drive_fault", None):
+        raise ConfigError("--drive-fault needs --protocol odrive (an emulated drive's "
+                          "fault; the DBC loader's is --sensor-fault)")
     if protocol not in _DRIVES:
         return protocol
     example, word = _DRIVES[protocol]
@@ -232,7 +241,8 @@ def protocol_of(args: argparse.Namespace, profile: Profile) -> str:
 async def _serve(profile: Profile, axes: tuple[Axis, ...], pilots: dict[Axis, PilotForce],
                  ticker: Ticker, duration_s: float | None,
                  metrics: dict[str, Any] | None = None,
-                 report: ReportHook | None = None, protocol: str = "dbc") -> None:
+                 report: ReportHook | None = None, protocol: str = "dbc",
+                 drive_fault: DriveFault | None = None) -> None:
     stop = asyncio.Event()
     installed: signals.Handlers = {}
     lost = False
@@ -254,7 +264,12 @@ async def _serve(profile: Profile, axes: tuple[Axis, ...], pilots: dict[Axis, Pi
             drives = " as emulated moteus controllers (id " + ", ".join(
                 str(loader.controller(a).mo.id) for a in axes) + ", CAN FD)"
         elif protocol == "odrive":
-            loader = EmulatedOdrive(profile, bus, pilot=pilots, axes=axes)
+            loader = EmulatedOdrive(
+                profile, bus, pilot=pilots, axes=axes,
+                silence=drive_fault.silence if drive_fault else None,
+                after_sample=drive_fault.after_sample if drive_fault else None)
+            if drive_fault is not None:
+                drive_fault.bind(loader, axes)
             drives = " as emulated ODrives (node " + ", ".join(
                 str(loader.drive(a).od.node_id) for a in axes) + ")"
         else:
@@ -309,8 +324,11 @@ def main(args: argparse.Namespace) -> int:
         metrics = metrics_options(args, profile.name)
         protocol = protocol_of(args, profile)
         report = parse_sensor_fault(args.sensor_fault) if args.sensor_fault else None
+        drive_fault = parse_drive_fault(args.drive_fault) if args.drive_fault else None
+        if drive_fault is not None:
+            drive_fault.check(profile, axes)
         asyncio.run(_serve(profile, axes, pilots, ticker, args.duration, metrics, report,
-                           protocol))
+                           protocol, drive_fault))
     except StartUpStop as stopped:  # the CLI's start-up handlers: a clean stop, exit 0
         print(f"loader-rt plant: {stopped.args[0]} during start-up: stopped before the "
               "loader ran", file=sys.stderr, flush=True)
