@@ -40,8 +40,7 @@ class Lockstep:
         link = open_link(prof, self.buses[0], now=self.clock.now, wall_clock=self.clock.now)
         assert isinstance(link, MoteusLink)
         self.link = link
-        self.loop = FeelLoop(prof, self.buses[0], clock=self.clock, link=link,
-                             rearm_attempts=0)
+        self.loop = FeelLoop(prof, self.buses[0], clock=self.clock, link=link)
         self.moteus = EmulatedMoteus(prof, self.buses[1], stamped=True, silence=silence,
                                      time_origin_s=0.0)
         self.period_s, self.dt = prof.period_s, prof.loader.sample_period_s

@@ -236,9 +236,13 @@ def test_a_fault_is_latched_with_its_code_named(bench: Lockstep) -> None:
     bench.engage()
     bench.moteus.fail(Axis.PITCH, 33)
     assert bench.until(lambda: bench.phase is Phase.SAFE, 10) <= 3
+    # the shipped policy (3 attempts, rearm_latched = false): the controller's own fault is
+    # not re-armed by an attempt: LATCHED once the recovery hold has passed, said so
+    assert bench.loop.supervision.rearm_attempts == 3
     hold_frames = math.ceil(bench.loop.supervision.recover_hold_s / bench.period_s)
     bench.until(lambda: bench.phase is Phase.LATCHED, hold_frames + 3)
     assert any("fault (mode 1): 33 motor driver fault" in e.detail for e in bench.loop.events)
+    assert EventKind.REARM_HELD in [e.kind for e in bench.loop.events]
     for _ in range(40):
         bench.frame()
     assert bench.phase is Phase.LATCHED and bench.ctrl.mode == p.Mode.FAULT

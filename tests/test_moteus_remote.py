@@ -9,56 +9,43 @@ from __future__ import annotations
 import signal
 import subprocess
 import sys
-import threading
 import time
 from collections.abc import Callable
+from typing import NamedTuple
 
 import moteus
 import pytest
 from conftest import stop_process
 
-from loader_rt.bus import make_frame, open_bus
+from loader_rt.bus import Frame, make_frame, open_bus
 from loader_rt.config import BusConfig
 from loader_rt.moteus import protocol as p
+from loader_rt.testing.recorder import BusRecorder
 
 R = moteus.Register
 
 
-class Recorder:
-    """Every moteus frame on the remote bus, parsed by the upstream library, on a thread:
-    ``(is_reply, fd, brs, values)``."""
+class Said(NamedTuple):
+    """One moteus frame as the upstream library parses it."""
 
-    def __init__(self, channel: str) -> None:
-        self.bus = open_bus(BusConfig(interface="remote", channel=channel, fd=True))
-        self.frames: list[tuple[bool, bool, bool, dict[int, float]]] = []
-        self._lock = threading.Lock()
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True)
-        self._thread.start()
+    reply: bool
+    fd: bool
+    brs: bool
+    values: dict[int, float]
 
-    def _run(self) -> None:
-        while not self._stop.is_set():
-            frame = self.bus.recv(0.1)
-            if frame is None or not frame.is_extended_id:
-                continue
-            parsed = moteus.protocol.parse_registers(bytes(frame.data))
-            reply = not frame.arbitration_id & p.REPLY_REQUESTED
-            with self._lock:
-                self.frames.append((reply, frame.is_fd, frame.bitrate_switch,
-                                    parsed.response if reply else parsed.command))
 
-    def replies(self, since: int = 0) -> list[dict[int, float]]:
-        with self._lock:
-            return [v for reply, _, _, v in self.frames[since:] if reply]
+def _said(frame: Frame) -> Said | None:
+    if not frame.is_extended_id:
+        return None
+    parsed = moteus.protocol.parse_registers(bytes(frame.data))
+    reply = not frame.arbitration_id & p.REPLY_REQUESTED
+    return Said(reply, frame.is_fd, frame.bitrate_switch,
+                parsed.response if reply else parsed.command)
 
-    def __len__(self) -> int:
-        with self._lock:
-            return len(self.frames)
 
-    def close(self) -> None:
-        self._stop.set()
-        self._thread.join(5)
-        self.bus.shutdown()
+def _replies(rec: BusRecorder[Said], since: int = 0) -> list[dict[int, float]]:
+    return [r.decoded.values for r in rec.since(since)
+            if r.decoded is not None and r.decoded.reply]
 
 
 def _wait_for(what: str, ok: Callable[[], bool], procs: dict[str, subprocess.Popen[str]],
@@ -78,17 +65,18 @@ def test_sigkill_the_daemon_latches_the_watchdog_across_processes(remote_server:
     plant = subprocess.Popen(
         [sys.executable, "-m", "loader_rt", "plant", "--protocol", "moteus", *bus_args],
         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, text=True)
-    rec = Recorder(remote_server)
+    rec: BusRecorder[Said] = BusRecorder(BusConfig(interface="remote", channel=remote_server,
+                                                   fd=True), _said)
     daemon: subprocess.Popen[str] | None = None
     try:
         daemon = subprocess.Popen([sys.executable, "-m", "loader_rt", "run", *bus_args],
                                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                                   text=True)
         _wait_for("the controller in position mode",
-                  lambda: any(v.get(R.MODE) == 10 for v in rec.replies()),
+                  lambda: any(v.get(R.MODE) == 10 for v in _replies(rec)),
                   {"plant": plant, "daemon": daemon}, 40.0)
-        with rec._lock:
-            assert all(fd and brs for _, fd, brs, _ in rec.frames)  # FD frames end to end
+        said = [r.decoded for r in rec.since() if r.decoded is not None]
+        assert said and all(s.fd and s.brs for s in said)  # FD frames end to end
         daemon.send_signal(signal.SIGKILL)  # no goodbye: no stop command
         daemon.wait(10)
         n_kill = len(rec)
@@ -100,7 +88,7 @@ def test_sigkill_the_daemon_latches_the_watchdog_across_processes(remote_server:
             def latched() -> bool:
                 asker.send(query)
                 time.sleep(0.02)  # one query per 20 ms against the deadline
-                return any(v.get(R.MODE) == 11 for v in rec.replies(n_kill))
+                return any(v.get(R.MODE) == 11 for v in _replies(rec, n_kill))
 
             _wait_for("mode 11", latched, {"plant": plant}, 20.0)
         finally:
