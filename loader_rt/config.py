@@ -212,7 +212,8 @@ class LoaderConfig:
     implausible: the feel computer always fades its force out before it disengages."""
     protocol: str = "dbc"
     """The loader's wire: ``dbc`` (the project's DBC, the virtual loader) or ``odrive``
-    (ODrive CANSimple; the ``[odrive]`` section, ``loader_rt.odrive.config``)."""
+    (ODrive CANSimple; the ``[odrive]`` section, ``loader_rt.odrive.config``) or ``cia402``
+    (CiA 402 drives over CANopen; the ``[cia402]`` section, ``loader_rt.cia402.config``)."""
 
 
 _LOADER_DEFAULTS = LoaderConfig()
@@ -296,6 +297,8 @@ class Profile:
     odrive: tuple[tuple[str, Any], ...] = field(default=(), compare=False)
     """The ``[odrive]`` table as read: parsed and validated against the profile by
     ``loader_rt.odrive.config.odrive_config`` before anything opens."""
+    cia402: tuple[tuple[str, Any], ...] = field(default=(), compare=False)
+    """The ``[cia402]`` table as read (``loader_rt.cia402.config.cia402_config``)."""
     """The ``[flight]`` table as read (nested tables as dicts): parsed and validated by
     ``loader_rt.flight.config.flight_config_from_dict`` before anything engages."""
     gradient_refresh_s: float = 0.02
@@ -445,7 +448,7 @@ FLAGS = frozenset({"loader.ideal_continuous", "bus.fd", "supervision.rearm_at_st
 TEXTS = {"name": False, "description": False, "bus.interface": True, "bus.channel": True,
          "loader.protocol": True}
 
-PROTOCOLS = ("dbc", "odrive")
+PROTOCOLS = ("dbc", "odrive", "cia402")
 """``loader.protocol``'s choices."""
 
 #: Inner servo steps per loader sample, at most: beyond, the plant cannot keep real time.
@@ -784,12 +787,13 @@ def from_dict(data: dict[str, Any], *, default_name: str = "config") -> Profile:
         mode=mode, axes=axes, loader=loader, bus=bus,
         supervision=SupervisionSettings(**supervision),
         compensated=compensated, flight=_flight_table(data.get("flight")),
-        odrive=_raw_table("odrive", data.get("odrive")), **top,
+        odrive=_raw_table("odrive", data.get("odrive")),
+        cia402=_raw_table("cia402", data.get("cia402")), **top,
     )
     return validate(profile)
 
 
-_SECTIONS = ("mode", "axes", "loader", "bus", "supervision", "flight", "odrive")
+_SECTIONS = ("mode", "axes", "loader", "bus", "supervision", "flight", "odrive", "cia402")
 """Top-level keys that are not plain values."""
 
 

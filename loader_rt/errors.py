@@ -55,3 +55,8 @@ class BusReceiveError(BusError):
 
 class LogWriteError(LoaderError, OSError):
     """A CAN log could not be written or closed (disk full, I/O error, closed file)."""
+
+
+class DriveRefusedError(LoaderError, RuntimeError):
+    """A drive refused its configuration at start-up (nothing engaged): the drive, the
+    object and the drive's answer named in one line."""

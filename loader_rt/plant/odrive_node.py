@@ -40,6 +40,7 @@ from loader_rt.errors import BusError, ConfigError
 from loader_rt.messages import Axis
 from loader_rt.odrive import protocol as p
 from loader_rt.odrive.config import odrive_config
+from loader_rt.plant.cia402_node import EmulatedCia402
 from loader_rt.plant.dynamics import ZERO_PILOT, PilotForce, PlantParams
 from loader_rt.plant.node import VirtualLoader
 from loader_rt.plant.odrive_drive import VERSION, DriveWatchdog, EmulatedAxis
@@ -328,10 +329,13 @@ def _reply(d: EmulatedAxis, cmd: int) -> Any | None:
 
 def emulated_loader(profile: Profile, bus: Any, *, pilot: Mapping[Axis, PilotForce] | None = None,
                     axes: Sequence[Axis] | None = None, stamped: bool = False
-                    ) -> VirtualLoader | EmulatedOdrive:
+                    ) -> VirtualLoader | EmulatedOdrive | EmulatedCia402:
     """The loader ``profile``'s protocol names, on ``bus``: the project DBC's
-    :class:`VirtualLoader`, or the emulated ODrive (``stamped``: frames act from their
-    stamp, the simulated world's clock)."""
+    :class:`VirtualLoader`, the emulated ODrive (``stamped``: frames act from their
+    stamp, the simulated world's clock) or the emulated CiA 402 drives (frames act at the
+    sample that reads them: the SYNC falls on a sample)."""
+    if profile.loader.protocol == "cia402":
+        return EmulatedCia402(profile, bus, pilot=pilot, axes=axes)
     if profile.loader.protocol == "odrive":
         return EmulatedOdrive(profile, bus, pilot=pilot, axes=axes, stamped=stamped)
     return VirtualLoader(profile, bus, pilot=pilot, axes=axes)

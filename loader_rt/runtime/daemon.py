@@ -1,7 +1,7 @@
 """``loader-rt run``: open the bus, engage, run frames, fade out, report.
 
 With ``sim`` the virtual loader (or, for a profile with ``[loader] protocol =
-"odrive"``, the emulated ODrive: :func:`loader_rt.plant.odrive_node.emulated_loader`)
+"odrive"`` or ``"cia402"``, the emulated drives: :func:`loader_rt.plant.odrive_node.emulated_loader`)
 runs in this process on an in-process bus: in lockstep on a simulated clock (deterministic, as fast as
 the CPU allows) or in real time beside the feel computer on its own
 scheduler.
@@ -149,6 +149,8 @@ class Daemon:
         self.step_time_s = self.start.step.time_s if self.start.step is not None else None
         self.notifier = Notifier()
         self.world: SimWorld | None = None
+        self.peer: Callable[[], None] | None = None
+        """The in-process loader's answer hook while the link's start-up waits (sim)."""
         self.loop: FeelLoop | None = None
         self.scheduler: FrameScheduler | None = None
         self._buses: list[Bus] = []
@@ -277,6 +279,8 @@ class Daemon:
         # the loader the profile's protocol names (the DBC's, or the emulated ODrive)
         loader = emulated_loader(profile, loader_bus, pilot=pilots,
                                  stamped=options.simulated_clock)
+        # a drive that answers SDO in this thread (CiA 402): the link's start-up lets it
+        self.peer = getattr(loader, "serve", None)
         if options.simulated_clock:
             clock = SimulatedClock()
             tap = self._open(cfg)
@@ -350,7 +354,8 @@ class Daemon:
             compensated_designs=self.axis_designs,
             events=self.events,
             link=open_link(profile, bus, now=ticker.clock.now, sink=sink,
-                           wall_clock=time.time if wall else ticker.clock.now),
+                           wall_clock=time.time if wall else ticker.clock.now,
+                           peer=self.peer),
         )
         self.loop = loop
         stop = asyncio.Event()

@@ -26,6 +26,7 @@ from collections.abc import Callable
 from loader_rt.bus import Bus
 from loader_rt.codec import Codec
 from loader_rt.messages import Axis, LoaderState
+from loader_rt.plant.cia402_node import EmulatedCia402
 from loader_rt.plant.dynamics import PilotForce, flat_span
 from loader_rt.plant.node import VirtualLoader
 from loader_rt.plant.odrive_node import EmulatedOdrive
@@ -111,7 +112,7 @@ class SimWorld:
 
     def __init__(
         self,
-        loader: VirtualLoader | EmulatedOdrive,
+        loader: VirtualLoader | EmulatedOdrive | EmulatedCia402,
         clock: SimulatedClock,
         *,
         tap: Bus | None = None,
@@ -130,11 +131,13 @@ class SimWorld:
         self.traces: dict[Axis, LoaderTrace] = {}
         self._trace_limit = trace_limit
         self._k = 0
-        # the emulated ODrive: its own frames, its own (float32) resolution
-        self._loader_ids = loader.rx_ids if isinstance(loader, EmulatedOdrive) else frozenset(
+        # an emulated drive (ODrive, CiA 402: anything but the DBC's virtual loader)
+        # declares its own frames and resolution
+        drive = None if isinstance(loader, VirtualLoader) else loader
+        self._loader_ids = drive.rx_ids if drive is not None else frozenset(
             self.codec.frame_id(LoaderState, axis) for axis in Axis)
         if tap is not None:
-            quant = loader.trace_quantisers() if isinstance(loader, EmulatedOdrive) else {
+            quant = drive.trace_quantisers() if drive is not None else {
                 axis: (self.codec.quantiser(LoaderState, "position_m", axis),
                        self.codec.quantiser(LoaderState, "force_n", axis))
                 for axis in loader.axes}
