@@ -1,9 +1,11 @@
 """``loader-rt plant``: the virtual loader on a CAN bus, in real time.
 
 Runs :class:`~loader_rt.plant.node.VirtualLoader` (``--protocol dbc``, the project
-DBC) or the emulated ODrive (``--protocol odrive``,
+DBC), the emulated ODrive (``--protocol odrive``,
 :class:`~loader_rt.plant.odrive_node.EmulatedOdrive`: CANSimple, one drive per
-``[odrive.axes.*]``; default: the profile's ``loader.protocol``) at the loader's sample
+``[odrive.axes.*]``) or the emulated CiA 402 drives (``--protocol cia402``,
+:class:`~loader_rt.plant.cia402_node.EmulatedCia402`: CANopen, one drive per
+``[cia402.axes.*]``; default: the profile's ``loader.protocol``) at the loader's sample
 period on
 absolute monotonic deadlines (the runtime's frame scheduler: timerfd on Linux,
 asyncio sleep elsewhere) until ``--duration`` ends or a signal arrives, then
@@ -45,6 +47,7 @@ from loader_rt.cli.common import (
 from loader_rt.config import RANGES, Profile, load_config, load_profile
 from loader_rt.errors import BusClosedError, BusError, ConfigError
 from loader_rt.messages import Axis
+from loader_rt.plant.cia402_node import EmulatedCia402
 from loader_rt.plant.dynamics import PilotForce
 from loader_rt.plant.node import VirtualLoader
 from loader_rt.plant.odrive_node import EmulatedOdrive
@@ -71,7 +74,10 @@ def register(sub: Any) -> None:
             "LoaderState frame per axis every loader sample, force/gradient commands "
             "honoured with the loader's timing, watchdog and safe state; or, with "
             "--protocol odrive, as one ODrive per axis speaking CANSimple (the drive's "
-            "cascaded loop at its control rate, its watchdog, Heartbeat and estimates)."
+            "cascaded loop at its control rate, its watchdog, Heartbeat and estimates); or, "
+            "with --protocol cia402, as one CiA 402 servo drive per axis over CANopen (SDO "
+            "server, SYNC-latched PDOs in cyclic synchronous torque, heartbeat producer and "
+            "consumer, EMCY)."
         ),
     )
     src = p.add_mutually_exclusive_group()
@@ -98,9 +104,10 @@ def register(sub: Any) -> None:
                         "sensor: stuck-position (position frozen, velocity live), frozen "
                         "(every state repeated, the alive counter running) or dead-force "
                         "(force reads 0 while engaged); the stick itself moves on")
-    p.add_argument("--protocol", choices=("dbc", "odrive"), default=None,
-                   help="the loader's protocol: the project DBC, or an emulated ODrive "
-                        "(CANSimple, the profile's [odrive]); default: the profile's "
+    p.add_argument("--protocol", choices=("dbc", "odrive", "cia402"), default=None,
+                   help="the loader's protocol: the project DBC, an emulated ODrive "
+                        "(CANSimple, the profile's [odrive]) or emulated CiA 402 drives "
+                        "(CANopen, the profile's [cia402]); default: the profile's "
                         "loader.protocol")
     add_metrics_arguments(p)
     add_bus_arguments(p)
@@ -204,18 +211,22 @@ async def _serve_metrics(metrics: dict[str, Any], profile: Profile,
 def protocol_of(args: argparse.Namespace, profile: Profile) -> str:
     """``--protocol`` checked against what the emulated loader supports (one line)."""
     protocol: str = args.protocol or profile.loader.protocol
-    if protocol != "odrive":
+    if protocol == "dbc":
         return protocol
-    if profile.loader.protocol != "odrive":
-        raise ConfigError(f"--protocol odrive: profile {profile.name!r} has no drives "
-                          "([loader] protocol = \"odrive\" and [odrive.axes.*]; try "
-                          "--profile dms-pitch-odrive)")
+    if profile.loader.protocol != protocol:
+        raise ConfigError(f"--protocol {protocol}: profile {profile.name!r} has no drives "
+                          f"([loader] protocol = \"{protocol}\" and [{protocol}.axes.*]; try "
+                          f"--profile dms-pitch-{protocol})")
     for flag, given in (("--ideal", args.ideal), ("--sensor-fault", args.sensor_fault),
                         ("--metrics", getattr(args, "metrics", None))):
         if given:
-            raise ConfigError(f"{flag} is not supported with --protocol odrive (the drive's "
-                              "own loop renders the law; its word is CANSimple's)")
+            raise ConfigError(f"{flag} is not supported with --protocol {protocol} (the "
+                              f"drive's own loop renders the law; its word is "
+                              f"{_WORD[protocol]}'s)")
     return protocol
+
+
+_WORD = {"odrive": "CANSimple", "cia402": "CANopen"}
 
 
 async def _serve(profile: Profile, axes: tuple[Axis, ...], pilots: dict[Axis, PilotForce],
@@ -236,12 +247,16 @@ async def _serve(profile: Profile, axes: tuple[Axis, ...], pilots: dict[Axis, Pi
         # from here on a signal is a clean stop of the loop
         installed = signals.take_over(dict.fromkeys(_STOP_SIGNALS, stop.set))
         bus = ContainedBus(raw, tolerate=True)
-        loader: VirtualLoader | EmulatedOdrive
+        loader: VirtualLoader | EmulatedOdrive | EmulatedCia402
         drives = ""
         if protocol == "odrive":
             loader = EmulatedOdrive(profile, bus, pilot=pilots, axes=axes)
             drives = " as emulated ODrives (node " + ", ".join(
                 str(loader.drive(a).od.node_id) for a in axes) + ")"
+        elif protocol == "cia402":
+            loader = EmulatedCia402(profile, bus, pilot=pilots, axes=axes)
+            drives = " as emulated CiA 402 drives (node " + ", ".join(
+                str(loader.drive(a).cfg.node_id) for a in axes) + ")"
         else:
             loader = VirtualLoader(profile, bus, pilot=pilots, axes=axes, report=report)
         live.update(bus=bus, loader=loader)

@@ -294,6 +294,8 @@ class EmulatedCia402:
                 if pdo.enabled and pdo.is_received:
                     for var in pdo.map:
                         values[var.index] = var.raw
+            if Obj.MODES_OF_OPERATION in values:
+                n.drive.mode = values[Obj.MODES_OF_OPERATION]
             got = n.drive.sync(values.get(Obj.CONTROLWORD), values.get(Obj.TARGET_TORQUE), t_rel)
             actual = {Obj.STATUSWORD: got.statusword, Obj.POSITION_ACTUAL: got.position_inc,
                       Obj.VELOCITY_ACTUAL: got.velocity_units,
