@@ -50,6 +50,7 @@ class Lockstep:
     def __init__(self, prof: Profile | None = None, **drive_kwargs: Any) -> None:
         prof = prof or load_profile(NAME)
         cfg = inproc("cia402-loop")
+        self.channel = cfg.channel
         self.buses = [open_bus(cfg) for _ in range(3)]
         self.clock = SimulatedClock()
         self.drive = EmulatedCia402(prof, self.buses[1], time_origin_s=0.0, **drive_kwargs)
