@@ -1,0 +1,205 @@
+"""The feel computer over CANopen against the emulated CiA 402 drive (profile
+dms-pitch-cia402), on the simulated clock: the paper's figures with the feel computer
+closing the loop through torque set-points latched on the frame's SYNC, and the fault
+rows (the host's heartbeat stops, the drive's heartbeat or a TPDO lost, a drive fault,
+a second host)."""
+
+from __future__ import annotations
+
+import asyncio
+import math
+from importlib import resources
+from typing import Any
+
+import numpy as np
+import pytest
+from cia402_bench import Lockstep
+
+from loader_rt.analysis import Loop, sampled_stick_mode
+from loader_rt.analysis.compensated import step_response
+from loader_rt.bus import make_frame
+from loader_rt.cia402.objects import State
+from loader_rt.config import Profile, load_profile
+from loader_rt.feel.supervision import EventKind, Phase
+from loader_rt.messages import Axis
+from loader_rt.plant.cia402_node import HEARTBEAT_LOST
+from loader_rt.runtime.daemon import Daemon, RunOptions
+
+M, K, B_HW = 1.042, 1751.26, 171.04
+X_STATIC_M = 20.0 / K
+
+
+def _sim(prof: Profile, duration: float = 3.0) -> tuple[Daemon, dict[str, Any]]:
+    daemon = Daemon(prof, RunOptions(sim=True, simulated_clock=True, duration_s=duration,
+                                     pilot="step:20"), say=lambda text: None)
+    return daemon, asyncio.run(daemon.run())
+
+
+def _step(daemon: Daemon) -> np.ndarray:
+    rt = daemon.loop.axes[Axis.PITCH]  # type: ignore[union-attr]
+    t, x = np.array(rt.trace.time_s), np.array(rt.trace.position_m)
+    return x[t >= daemon.step_time_s - 1e-9][:40]  # type: ignore[operator]
+
+
+# ------------------------------------------------------------------ acceptance
+def test_legacy_is_the_papers_half_frequency() -> None:
+    """Legacy force commands as target torques latched on the frame's SYNC at T = 1/32 s
+    with the DMS's own 171 N s/m: the paper's 0.51, and the sampled-data analysis'
+    closed-loop pole of the same loop (one-frame delay, zero-order hold)."""
+    _, summary = _sim(load_profile("dms-pitch-cia402"))
+    pitch = summary["axes"]["pitch"]
+    assert summary["outcome"] == "completed" and summary["mode"] == "legacy"
+    assert summary["rx_errors"] == {} and summary["missed"] == 0
+    assert pitch["frequency_ratio"] == pytest.approx(0.51, abs=0.03)
+    mode = sampled_stick_mode(Loop(M, B_HW, K, 1 / 32))
+    assert pitch["omega_n"] == pytest.approx(float(mode.omega_n_rad_per_s), rel=0.01)
+    assert pitch["zeta"] == pytest.approx(float(mode.zeta), abs=0.02)
+    assert pitch["overshoot"] == pytest.approx(1.07, abs=0.02)  # Table I, b = 171.04
+
+
+def test_compensated_is_the_project_loaders_response() -> None:
+    """Compensated force mode: frame by frame the same step response as on the project's
+    own loader (dms-pitch over its DBC) and as the design's recursion, within 1 % of the
+    static deflection; the same overshoot within 1 %. The identified omega_n of both is
+    held to the design only to the 10 % that a fit of a pair decaying by |z| = 0.41 a
+    frame resolves at T = 1/32 (tests/test_daemon_compensated.py)."""
+    own, own_summary = _sim(load_profile("dms-pitch").replace(compensated=True))
+    ours, summary = _sim(load_profile("dms-pitch-cia402").replace(compensated=True))
+    assert summary["mode"] == "compensated" and summary["rx_errors"] == {}
+    y, y_own = _step(ours), _step(own)
+    ref = step_response(ours.designs[Axis.PITCH], y.size) * X_STATIC_M
+    assert np.max(np.abs(y - y_own)) <= 0.01 * X_STATIC_M
+    assert np.max(np.abs(y - ref)) <= 0.01 * X_STATIC_M
+    pitch, mine = summary["axes"]["pitch"], own_summary["axes"]["pitch"]
+    assert pitch["overshoot"] == pytest.approx(mine["overshoot"], rel=0.01)
+    assert pitch["final_position_normalised"] == pytest.approx(1.0, abs=0.01)
+    for got in (pitch, mine):
+        assert got["omega_n"] == pytest.approx(got["design_omega_n"], rel=0.10)
+
+
+# ------------------------------------------------------------------ fault rows
+@pytest.fixture
+def bench() -> Any:
+    b = Lockstep()
+    yield b
+    b.close()
+
+
+def test_host_heartbeat_stops_the_drive_quick_stops_within_its_consumer_time(
+        bench: Lockstep) -> None:
+    """The daemon dies without a goodbye: no SYNC, no RPDO, no heartbeat. The drive's
+    heartbeat consumer (0x1016: 100 ms on node 127) trips in the first sample after the
+    consumer time since the host's last heartbeat: EMCY 0x8130 and the abort connection
+    option code 0x6007 = 3, quick stop (torque off)."""
+    bench.engage()
+    for _ in range(5):
+        bench.frame()
+    last_heartbeat = bench.clock.now()  # this frame's heartbeat was the last
+    bench.host_alive = False
+    bench.until(lambda: bench.axis.state is State.QUICK_STOP_ACTIVE, 10)
+    stopped = bench.axis.quick_stopped_s
+    assert stopped is not None
+    assert 0.1 < stopped - last_heartbeat <= 0.1 + bench.dt + 1e-9
+    assert bench.axis.torque_permille() == 0
+    assert bench.drive.emcy_sent == [(Axis.PITCH, HEARTBEAT_LOST)]
+
+
+@pytest.mark.parametrize("lost", [0x701, 0x181, 0x281], ids=["heartbeat", "tpdo1", "tpdo2"])
+def test_lost_drive_heartbeat_or_tpdo_is_safe_within_three_frames(lost: int) -> None:
+    cut = [math.inf]
+    b = Lockstep(silence=lambda now, axis, cob: cob == lost and now >= cut[0])
+    try:
+        b.engage()
+        for _ in range(5):
+            b.frame()
+        cut[0] = b.clock.now() + 1e-6  # from the next drive sample on
+        n = len(b.loop.events)
+        frames = b.until(lambda: b.phase is Phase.SAFE, 10)
+        assert frames <= 3
+        assert [e.kind for e in list(b.loop.events)[n:]] == [EventKind.STATE_LOST]
+    finally:
+        b.close()
+
+
+def test_drive_fault_is_latched_with_its_emcy_code_and_reset_by_rearm_only(
+        bench: Lockstep) -> None:
+    bench.engage()
+    bench.drive.fail(Axis.PITCH, 0x2310)  # continuous over-current
+    assert bench.until(lambda: bench.phase is Phase.SAFE, 10) <= 3
+    hold_frames = math.ceil(bench.loop.supervision.recover_hold_s / bench.period_s)
+    bench.until(lambda: bench.phase is Phase.LATCHED, hold_frames + 3)
+    assert any("EMCY 0x2310 (continuous over-current)" in e.detail for e in bench.loop.events)
+    for _ in range(100):  # three seconds: no fault reset without the re-arm policy
+        bench.frame()
+    assert bench.phase is Phase.LATCHED and bench.axis.state is State.FAULT
+    assert bench.axis.error_code == 0x2310
+    bench.loop.request_rearm()  # SIGUSR1's path: the fault reset edge, then the walk
+    bench.until(lambda: bench.loop.confirmed, 100)
+    assert bench.axis.enabled and bench.axis.error_code == 0
+
+
+def test_second_host_on_our_rpdo_is_detected(bench: Lockstep) -> None:
+    bench.engage()
+    bench.buses[2].send(make_frame(0x201, bytes([0x0F, 0, 0x10, 0x27]),
+                                   timestamp=bench.clock.now()))
+    bench.frame()
+    bench.frame()
+    assert bench.link.axes[Axis.PITCH].foreign_count == 1
+    assert bench.phase is Phase.SAFE
+    assert EventKind.FOREIGN_SENDER in [e.kind for e in bench.loop.events]
+
+
+def test_start_up_walks_the_state_machine_one_transition_a_sync(bench: Lockstep) -> None:
+    """SWITCH ON DISABLED at power-up -> READY TO SWITCH ON (the link's idle SHUTDOWN: no
+    torque) -> SWITCHED ON -> OPERATION ENABLED, one per SYNC after the supervision's
+    ENGAGE; the drive's heartbeat says OPERATIONAL."""
+    seen: list[State] = [bench.axis.state]
+    for _ in range(40):
+        bench.frame()
+        if not seen or seen[-1] is not bench.axis.state:
+            seen.append(bench.axis.state)
+        if bench.loop.confirmed:
+            break
+    assert seen == [State.SWITCH_ON_DISABLED, State.READY_TO_SWITCH_ON, State.SWITCHED_ON,
+                    State.OPERATION_ENABLED]
+    assert bench.drive.local_node(Axis.PITCH).nmt.state == "OPERATIONAL"
+    assert any("configured: CST" in e.detail for e in bench.loop.events)
+
+
+def test_a_drive_that_will_not_switch_on_is_noted_with_its_statusword() -> None:
+    """A drive stuck in SWITCH ON DISABLED (its enable input open, say): the walk's
+    refusal names the command and the statusword; the supervision never confirms."""
+    b = Lockstep()
+    try:
+        axis = b.axis
+        real = axis.command
+
+        def stuck(controlword: int, t_s: float) -> None:
+            if controlword & 0x0F != 0x06:  # every command but SHUTDOWN is obeyed
+                real(controlword, t_s)
+            axis.controlword = controlword
+
+        axis.command = stuck
+        for _ in range(20):
+            b.frame()
+        assert not b.loop.confirmed
+        notes = [e.detail for e in b.loop.events if "refused" in e.detail]
+        assert notes and "refused SHUTDOWN (controlword 0x0006)" in notes[0]
+        assert "statusword 0x0240 (SWITCH ON DISABLED)" in notes[0]
+    finally:
+        b.close()
+
+
+@pytest.mark.parametrize("command", [["plant", "--protocol", "cia402", "-i", "virtual", "-c",
+                                      "c402-refused"], ["run", "--sim"]], ids=["plant", "run"])
+def test_cli_refuses_gradient_mode_in_one_line(tmp_path: Any, capsys: pytest.CaptureFixture[str],
+                                               command: list[str]) -> None:
+    from loader_rt.cli import main
+
+    text = resources.files("loader_rt.profiles").joinpath("dms-pitch-cia402.toml").read_text()
+    assert 'mode = "legacy"' in text
+    path = tmp_path / "bad.toml"
+    path.write_text(text.replace('mode = "legacy"', 'mode = "gradient"'))
+    assert main([*command, "--config", str(path)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "mode 'gradient' is not supported" in err, err
