@@ -13,8 +13,8 @@ PKG = Path(__file__).resolve().parents[1] / "loader_rt"
 
 PURE = ("analysis", "feel", "plant/dynamics.py", "plant/discrete.py", "plant/hardware.py",
         "plant/law.py", "plant/held.py", "errors.py", "config.py", "messages.py", "e2e.py",
-        "transition.py")
-IO_LIBS = {"asyncio", "can", "cantools", "socket", "threading", "selectors"}
+        "transition.py", "cia402", "plant/cia402_drive.py")
+IO_LIBS = {"asyncio", "can", "cantools", "canopen", "socket", "threading", "selectors"}
 
 
 def _imports(path: Path) -> set[str]:
@@ -65,11 +65,15 @@ def test_cantools_only_in_codec_and_can_only_in_bus(path: Path) -> None:
         assert rel in ("bus.py", "inproc_bus.py"), (
             f"{rel} imports python-can; only loader_rt/bus.py (and the in-process "
             "backend loader_rt/inproc_bus.py) may")
+    if "canopen" in tops:
+        assert rel == "canopen_net.py", (
+            f"{rel} imports canopen; only loader_rt/canopen_net.py may (the CANopen stack)")
 
 
 LAYERS = ["errors", "messages", "e2e", "transition", "config", "analysis", "feel",
           "plant.discrete", "plant.hardware", "plant.law", "plant.held", "plant.dynamics",
-          "codec", "rates", "odrive", "bus", "inproc_bus", "plant", "flight", "runtime", "monitor",
+          "codec", "rates", "odrive", "cia402", "bus", "inproc_bus", "canopen_net", "plant",
+          "flight", "runtime", "monitor",
           "testing", "cli"]
 
 
