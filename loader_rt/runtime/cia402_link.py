@@ -114,8 +114,9 @@ class _Drive:
         self.reset_pending = False
         self.statusword: int | None = None
         self.tpdo1: tuple[int, int, float] | None = None
-        """(statusword, position increments, stamp) of this SYNC."""
+        """(statusword, position increments, stamp) of the latest SYNC, until paired."""
         self.tpdo2: tuple[int, int, float] | None = None
+        """(velocity, torque actual, stamp) of the same SYNC."""
         self.heartbeat_s: float | None = None
         self.heartbeat_state: int | None = None
         self.last_emcy: EmcyError | None = None
@@ -354,7 +355,6 @@ class Cia402Link(LinkCounters):
     def receive(self, now_s: float) -> Sequence[LinkNote]:
         for d in self._drives.values():
             d.rec.begin()
-            d.tpdo1 = d.tpdo2 = None
         wall = self._wall_clock() if self._wall_clock is not None else None
         self._in.drain(self.bus, lambda frame: self._frame(frame, now_s, wall), self._notes)
         for d in self._drives.values():
@@ -393,10 +393,14 @@ class Cia402Link(LinkCounters):
             return
         a, b = pdo.map[0].raw, pdo.map[1].raw
         if num == 1:
-            d.tpdo1 = (a, b, self._frame_now)
+            if d.tpdo1 is not None:  # the last SYNC's TPDO2 never came
+                self.rx_errors["tpdo_lost"] += 1
+            d.tpdo1, d.tpdo2 = (a, b, self._frame_now), None
             d.rec.frame_times_s.append(self._frame_now)
-        else:
+        elif d.tpdo1 is not None:  # (a TPDO2 without its TPDO1: that SYNC is lost)
             d.tpdo2 = (a, b, self._frame_now)
+        else:
+            self.rx_errors["tpdo_lost"] += 1
 
     def _heartbeat(self, d: _Drive, can_id: int, data: bytearray, stamp: float) -> None:
         if not data:
@@ -413,15 +417,15 @@ class Cia402Link(LinkCounters):
                    + (f"; {statusword_text(d.statusword)}" if d.statusword is not None else ""))
 
     def _settle(self, d: _Drive, now: float, wall: float | None) -> None:
-        """This frame's state of ``d``: both TPDOs of this SYNC, a fresh heartbeat."""
-        if d.tpdo1 is not None:
-            self._walked(d, d.tpdo1[0])
+        """This frame's state of ``d``: both TPDOs of one SYNC (they may straddle two
+        frames on a real bus), a fresh heartbeat."""
         if d.tpdo1 is None or d.tpdo2 is None:
-            if d.tpdo1 is not None or d.tpdo2 is not None:
-                self.rx_errors["tpdo_lost"] += 1
             return
+        tpdo1, tpdo2 = d.tpdo1, d.tpdo2
+        d.tpdo1 = d.tpdo2 = None
+        self._walked(d, tpdo1[0])
         ref = wall if wall is not None else now
-        stamp = d.tpdo1[2]
+        stamp = tpdo1[2]
         age = max(0.0, ref - stamp)
         if age > self._timeout:
             d.rec.stale_count += 1
@@ -431,7 +435,7 @@ class Cia402Link(LinkCounters):
                 or d.heartbeat_state != Nmt.OPERATIONAL:
             self.rx_errors["heartbeat_lost"] += 1
             return
-        d.rec.state, d.rec.state_time_s = self._state(d), now - age
+        d.rec.state, d.rec.state_time_s = self._state(d, tpdo1, tpdo2), now - age
 
     def _walked(self, d: _Drive, sw: int) -> None:
         """The statusword of this SYNC: a fault appearing, a walk that stalls."""
@@ -452,11 +456,11 @@ class Cia402Link(LinkCounters):
             self._note(d, f"refused {cmd.name.replace('_', ' ')} (controlword "
                           f"0x{int(cmd):04X}) for {d.walk_frames} SYNCs: {statusword_text(sw)}")
 
-    def _state(self, d: _Drive) -> LoaderState:
-        assert d.tpdo1 is not None and d.tpdo2 is not None
+    def _state(self, d: _Drive, tpdo1: tuple[int, int, float],
+               tpdo2: tuple[int, int, float]) -> LoaderState:
         u = d.cfg.units
-        sw, pos, _ = d.tpdo1
-        vel, torque, _ = d.tpdo2
+        sw, pos, _ = tpdo1
+        vel, torque, _ = tpdo2
         st = state_of(sw)
         return LoaderState(d.cfg.axis, u.position_m(pos), u.velocity_m_per_s(vel),
                            u.force_n(torque), st is State.OPERATION_ENABLED and d.want_engaged,
