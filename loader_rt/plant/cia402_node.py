@@ -16,7 +16,8 @@ Clock-agnostic like :class:`~loader_rt.plant.node.VirtualLoader`: a sample at ``
 3. checks the heartbeat consumer: the host's heartbeat older than the consumer time
    (counted from its first heartbeat, CiA 301) -> EMCY 0x8130 and the abort connection
    option code's reaction (0x6007: 3 quick stop, 2 disable voltage, 1 fault);
-4. sends the heartbeats due (canopen's NMT slave asks for them through
+4. sends the heartbeats due (the boot-up message at the first sample; canopen's NMT
+   slave asks for the rest through
    ``send_periodic``; :class:`loader_rt.canopen_net.WireNetwork` sends them here).
 
 A fault (:meth:`EmulatedCia402.fail`) sends its EMCY (the code, the error register).
@@ -46,6 +47,7 @@ from loader_rt.cia402.objects import (
     SYNC_COB_ID,
     AbortConnection,
     MapEntry,
+    Nmt,
     Obj,
 )
 from loader_rt.config import Profile
@@ -214,10 +216,13 @@ class EmulatedCia402:
         if self.halt is not None and self.halt(now_s):
             self.last_sample_s = now_s
             return
+        self._now_s = now_s
         if self._origin_s is None:
             self._origin_s = now_s
+        if self.samples == 0:  # power-up: the boot-up message (CiA 301), pre-operational
+            for n in self._nodes.values():
+                self._send(HEARTBEAT_BASE + n.cfg.node_id, bytes([Nmt.BOOT_UP]))
         t_rel = now_s - self._origin_s
-        self._now_s = now_s
         t0 = self._last_rel if self._last_rel is not None else t_rel
         if t_rel > t0:
             for n in self._nodes.values():

@@ -1,0 +1,135 @@
+"""``loader-rt run`` against ``loader-rt plant --protocol cia402`` in another process,
+over python-can-remote on 127.0.0.1: the daemon configures the emulated drive over SDO
+and enables it on its SYNCs; SIGKILLed, the drive's heartbeat consumer quick-stops it
+within its consumer time (EMCY 0x8130; read back by canopen's own SDO client); a new
+daemon finds it quick-stopped and leaves it so (latched, exit 5)."""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable
+from typing import Any
+
+import canopen
+import pytest
+from conftest import stop_process
+
+from loader_rt.bus import open_bus
+from loader_rt.canopen_net import object_dictionary
+from loader_rt.cia402.objects import State, state_of
+from loader_rt.config import BusConfig
+
+HOST_HEARTBEAT, DRIVE_HEARTBEAT, TPDO1, EMCY = 0x77F, 0x701, 0x181, 0x081
+CONSUMER_S, DRIVE_HEARTBEAT_S = 0.1, 0.01  # the profile's consumer_time_ms, heartbeat_ms
+
+
+class Recorder:
+    """Every frame on the remote bus (id, data), on a thread."""
+
+    def __init__(self, channel: str) -> None:
+        self.bus = open_bus(BusConfig(interface="remote", channel=channel))
+        self.frames: list[tuple[int, bytes]] = []
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            frame = self.bus.recv(0.1)
+            if frame is None or frame.is_error_frame or frame.is_extended_id:
+                continue
+            with self._lock:
+                self.frames.append((frame.arbitration_id, bytes(frame.data)))
+
+    def snapshot(self) -> list[tuple[int, bytes]]:
+        with self._lock:
+            return list(self.frames)
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(5)
+        self.bus.shutdown()
+
+
+def _wait_for(what: str, ok: Callable[[], bool], procs: dict[str, subprocess.Popen[str]],
+              timeout_s: float) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not ok():
+        for name, proc in procs.items():
+            assert proc.poll() is None, f"{name} exited early while waiting for {what}"
+        if time.monotonic() > deadline:
+            pytest.fail(f"timed out after {timeout_s:g} s waiting for {what}")
+        time.sleep(0.05)  # polling the recorder against a deadline
+
+
+def _states(frames: list[tuple[int, bytes]]) -> list[State | None]:
+    return [state_of(int.from_bytes(d[:2], "little")) for i, d in frames if i == TPDO1]
+
+
+@pytest.mark.timeout(120)
+def test_sigkill_quick_stops_the_drive_and_a_new_daemon_leaves_it(remote_server: str) -> None:
+    bus_args = ["-i", "remote", "-c", remote_server, "--profile", "dms-pitch-cia402"]
+    plant = subprocess.Popen(
+        [sys.executable, "-m", "loader_rt", "plant", "--protocol", "cia402", *bus_args],
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, text=True)
+    daemons: list[subprocess.Popen[str]] = []
+    rec = Recorder(remote_server)
+    try:
+        _wait_for("the drive's boot-up message", lambda: (DRIVE_HEARTBEAT, b"\x00")
+                  in rec.snapshot(), {"plant": plant}, 20.0)
+        daemon = subprocess.Popen([sys.executable, "-m", "loader_rt", "run", *bus_args],
+                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, text=True)
+        daemons.append(daemon)
+        _wait_for("the drive in OPERATION ENABLED",
+                  lambda: State.OPERATION_ENABLED in _states(rec.snapshot()),
+                  {"plant": plant, "daemon": daemon}, 40.0)
+        daemon.send_signal(signal.SIGKILL)  # no goodbye: no SHUTDOWN, no fade
+        daemon.wait(10)
+        _wait_for("the drive's EMCY 0x8130",
+                  lambda: (EMCY, bytes.fromhex("3081")[:2] + b"\x01" + bytes(5))
+                  in rec.snapshot(), {"plant": plant}, 20.0)
+        frames = rec.snapshot()
+        # on the drive's own clock: its heartbeats between the host's last and the EMCY
+        last_host = max(k for k, (i, _) in enumerate(frames) if i == HOST_HEARTBEAT)
+        emcy = next(k for k, (i, _) in enumerate(frames) if i == EMCY and k > last_host)
+        beats = sum(1 for i, _ in frames[last_host:emcy] if i == DRIVE_HEARTBEAT)
+        assert CONSUMER_S / DRIVE_HEARTBEAT_S - 2 <= beats <= CONSUMER_S / DRIVE_HEARTBEAT_S + 2
+        # canopen's own SDO client reads the drive's word: QUICK STOP ACTIVE, no torque
+        net = canopen.Network()
+        net.NOTIFIER_CYCLE = 0.05
+        net.connect(interface="remote", channel=remote_server)
+        try:
+            node = net.add_node(1, object_dictionary(1))
+            assert state_of(node.sdo[0x6041].raw) is State.QUICK_STOP_ACTIVE
+            assert node.sdo[0x6077].raw == 0
+        finally:
+            net.disconnect()
+
+        # a new daemon: it configures the drive, finds it quick-stopped, leaves it so
+        n_new = len(rec.snapshot())
+        daemon2 = subprocess.Popen([sys.executable, "-m", "loader_rt", "run", *bus_args,
+                                    "--json"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                   text=True)
+        daemons.append(daemon2)
+        _wait_for("2 s of the new daemon's SYNCs",
+                  lambda: sum(1 for i, _ in rec.snapshot()[n_new:] if i == 0x080) >= 64,
+                  {"plant": plant, "daemon2": daemon2}, 40.0)
+        states = _states(rec.snapshot()[n_new:])
+        assert states and set(states) == {State.QUICK_STOP_ACTIVE}
+        daemon2.send_signal(signal.SIGTERM)
+        out, err = daemon2.communicate(timeout=20)
+        summary: dict[str, Any] = json.loads(out)
+        assert summary["axes"]["pitch"]["phase"] in ("latched", "stopped"), summary["axes"]
+        assert any("configured: CST" in e["event"] for e in summary["events"])
+        assert daemon2.returncode == 5, err  # never engaged: the operator's re-arm is due
+    finally:
+        for d in daemons:
+            stop_process(d)
+        stop_process(plant)
+        rec.close()
