@@ -80,6 +80,11 @@ expected period: --cycle NAME=MS, else the feel computer's declared frame period
 Axis<node>_<message>), no E2E; Set_Input_Pos expected every frame T, Heartbeat,
 Get_Encoder_Estimates and Get_Torques at the profile's *_msg_rate_ms; a host that
 sends Set_Axis_State(IDLE) ends its setpoints on purpose (not stopped).
+--protocol cia402 --profile NAME: CiA 402 over CANopen, no E2E; SYNC, the host's
+heartbeat and each RPDO1 every frame T, TPDO1/TPDO2 on every SYNC, the drive's heartbeat
+at heartbeat_ms; EMCY, SDO and NMT without a period; each drive's NMT and 402 state and
+EMCY codes are events; a host whose last RPDOs enabled no drive ends its streams on
+purpose (not stopped).
 channels are analysed separately (bus load per channel); -c selects one of a log.
 exit codes: 0 ok, 1 a --fail-on condition occurred, 2 error, 3 bus lost during the run,
 130 interrupted before a result. SIGINT/SIGTERM/SIGHUP end a live run with its report.
@@ -99,14 +104,15 @@ def register(subparsers: Any) -> None:
                         help="log file to analyse (.blf .asc .log .csv .trc ..., also .gz; "
                              "- = standard input); without it, monitor the live bus -i/-c")
     parser.add_argument("--dbc", metavar="FILE", help="DBC file (default: the packaged DBC)")
-    parser.add_argument("--protocol", choices=("dbc", "odrive"), default="dbc",
-                        help="the traffic to judge: the project DBC (default) or ODrive "
-                             "CANSimple (needs --profile/--config: its [odrive] nodes, "
-                             "firmwares and rates, and its frame period T)")
+    parser.add_argument("--protocol", choices=("dbc", "odrive", "cia402"), default="dbc",
+                        help="the traffic to judge: the project DBC (default), ODrive "
+                             "CANSimple or CiA 402 over CANopen (both need --profile/--config: "
+                             "its [odrive]/[cia402] nodes and rates, and its frame period T)")
     parser.add_argument("--profile", metavar="NAME",
-                        help="with --protocol odrive: built-in profile, e.g. dms-pitch-odrive")
+                        help="with --protocol odrive/cia402: built-in profile, e.g. "
+                             "dms-pitch-odrive, dms-pitch-cia402")
     parser.add_argument("--config", metavar="FILE",
-                        help="with --protocol odrive: profile TOML file")
+                        help="with --protocol odrive/cia402: profile TOML file")
     parser.add_argument("--late-tolerance", type=non_negative_float("--late-tolerance", max_value=10.0),
                         default=0.5, metavar="F",
                         help="a frame more than F cycles after its expected time is late "
@@ -235,27 +241,31 @@ def parse_id_filter(ids: str, filters: list[str]) -> Callable[[int, bool], bool]
 
 def _contract(args: argparse.Namespace) -> Any:
     """The message set to judge: the DBC's (``--dbc``) or an ODrive profile's."""
-    if args.protocol == "odrive":
-        return _odrive_contract(args)
+    if args.protocol in ("odrive", "cia402"):
+        return _drive_contract(args)
     if args.profile or args.config:
-        raise ConfigError("--profile/--config name an ODrive profile: give them with "
-                          "--protocol odrive")
+        raise ConfigError("--profile/--config name a drive profile: give them with "
+                          "--protocol odrive or --protocol cia402")
     return _dbc_contract(args.dbc)
 
 
-def _odrive_contract(args: argparse.Namespace) -> Any:
+def _drive_contract(args: argparse.Namespace) -> Any:
+    from loader_rt.cia402.config import cia402_config
+    from loader_rt.cia402.contract import Cia402Contract
     from loader_rt.config import load_config, load_profile
     from loader_rt.odrive.config import odrive_config
     from loader_rt.odrive.contract import OdriveContract
 
     if args.dbc:
-        raise ConfigError("--dbc judges the project DBC: --protocol odrive takes its "
-                          "messages from the profile (--profile/--config)")
+        raise ConfigError(f"--dbc judges the project DBC: --protocol {args.protocol} takes "
+                          "its messages from the profile (--profile/--config)")
     if bool(args.profile) == bool(args.config):
-        raise ConfigError("--protocol odrive needs one of --profile NAME or --config FILE "
-                          "(the drives' node ids, firmwares and rates)")
+        raise ConfigError(f"--protocol {args.protocol} needs one of --profile NAME or "
+                          "--config FILE (the drives' node ids and rates)")
     profile = load_config(args.config) if args.config else load_profile(args.profile)
-    return OdriveContract(odrive_config(profile), profile.period_s)
+    if args.protocol == "odrive":  # (each refuses a profile of another protocol)
+        return OdriveContract(odrive_config(profile), profile.period_s)
+    return Cia402Contract(cia402_config(profile), profile.period_s)
 
 
 def _dbc_contract(dbc: str | None) -> Any:

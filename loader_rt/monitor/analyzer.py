@@ -35,8 +35,10 @@ import math
 from collections.abc import Callable, Iterable
 from typing import Any, NamedTuple
 
+from loader_rt.cia402.contract import Cia402Contract
 from loader_rt.codec import Codec, Contract
 from loader_rt.errors import ConfigError
+from loader_rt.monitor.canopen_view import CanOpenChannel
 from loader_rt.monitor.cansimple import CanSimpleChannel
 from loader_rt.monitor.channel import ChannelAnalyzer
 from loader_rt.monitor.channel_base import ChannelBase
@@ -86,7 +88,9 @@ class Analyzer:
         :class:`loader_rt.codec.Codec` whose contract is used; its own E2E state
         is not touched: every channel gets a fresh one), or an ODrive profile's
         message set (:class:`loader_rt.odrive.contract.OdriveContract`: CANSimple
-        channels, :mod:`loader_rt.monitor.cansimple`).
+        channels, :mod:`loader_rt.monitor.cansimple`), or a CiA 402 profile's
+        (:class:`loader_rt.cia402.contract.Cia402Contract`: CANopen channels,
+        :mod:`loader_rt.monitor.canopen_view`).
     settings
         Tolerances, expected-period sources, the bus bit rate.
     keep
@@ -94,12 +98,12 @@ class Analyzer:
         refuses count only in the bus load and ``filtered_out``.
     """
 
-    def __init__(self, contract: Contract | Codec | OdriveContract | None = None,
+    def __init__(self, contract: Contract | Codec | OdriveContract | Cia402Contract | None = None,
                  settings: MonitorSettings | None = None, *,
                  keep: Callable[[int, bool], bool] | None = None) -> None:
         if isinstance(contract, Codec):
             contract = contract.contract
-        self.contract: Contract | OdriveContract = contract or Contract()
+        self.contract: Contract | OdriveContract | Cia402Contract = contract or Contract()
         self.settings = settings or MonitorSettings()
         known = {m.name for m in self.contract.messages()}
         for name, _ in self.settings.cycle_overrides:
@@ -125,6 +129,8 @@ class Analyzer:
     def _new_channel(self, name: str, events: EventLog) -> ChannelBase:
         if isinstance(self.contract, OdriveContract):
             return CanSimpleChannel(name, self.contract, self.settings, events)
+        if isinstance(self.contract, Cia402Contract):
+            return CanOpenChannel(name, self.contract, self.settings, events)
         return ChannelAnalyzer(name, self.contract, self.settings, events)
 
     def feed(self, arbitration_id: int, data: bytes, timestamp_s: float, *,

@@ -16,8 +16,8 @@ Clock-agnostic like :class:`~loader_rt.plant.node.VirtualLoader`: a sample at ``
 3. checks the heartbeat consumer: the host's heartbeat older than the consumer time
    (counted from its first heartbeat, CiA 301) -> EMCY 0x8130 and the abort connection
    option code's reaction (0x6007: 3 quick stop, 2 disable voltage, 1 fault);
-4. sends the heartbeats due (the boot-up message at the first sample; canopen's NMT
-   slave asks for the rest through
+4. sends the heartbeats due (the boot-up message first, at the first sample or
+   :meth:`EmulatedCia402.serve`; canopen's NMT slave asks for the rest through
    ``send_periodic``; :class:`loader_rt.canopen_net.WireNetwork` sends them here).
 
 A fault (:meth:`EmulatedCia402.fail`) sends its EMCY (the code, the error register).
@@ -161,6 +161,7 @@ class EmulatedCia402:
         self.samples = 0
         self.last_sample_s: float | None = None
         self.emcy_sent: list[tuple[Axis, int]] = []
+        self._booted = False
         for n in self._nodes.values():  # power-up: boot-up message, pre-operational
             n.local.nmt.state = "PRE-OPERATIONAL"
 
@@ -219,9 +220,7 @@ class EmulatedCia402:
         self._now_s = now_s
         if self._origin_s is None:
             self._origin_s = now_s
-        if self.samples == 0:  # power-up: the boot-up message (CiA 301), pre-operational
-            for n in self._nodes.values():
-                self._send(HEARTBEAT_BASE + n.cfg.node_id, bytes([Nmt.BOOT_UP]))
+        self._boot()
         t_rel = now_s - self._origin_s
         t0 = self._last_rel if self._last_rel is not None else t_rel
         if t_rel > t0:
@@ -254,7 +253,15 @@ class EmulatedCia402:
 
     def serve(self) -> None:
         """Answer what waits on the bus now, without a sample (SDO, NMT)."""
+        self._boot()
         self._receive(self._last_rel if self._last_rel is not None else 0.0)
+
+    def _boot(self) -> None:
+        """Power-up, once: the boot-up message (CiA 301), pre-operational."""
+        if not self._booted:
+            self._booted = True
+            for n in self._nodes.values():
+                self._send(HEARTBEAT_BASE + n.cfg.node_id, bytes([Nmt.BOOT_UP]))
 
     # ------------------------------------------------------------------ receive
     def _receive(self, t_rel: float) -> None:
