@@ -25,6 +25,7 @@ none of that, so:
 from __future__ import annotations
 
 import io
+import logging
 import time
 from collections.abc import Callable
 from importlib import resources
@@ -38,6 +39,11 @@ from canopen.sdo.client import SdoClient
 from canopen.sdo.exceptions import SdoAbortedError, SdoCommunicationError
 
 _import_eds: Any = import_eds  # (canopen's parser is untyped)
+
+# canopen logs an SDO timeout or abort at ERROR before it raises; the link turns the
+# exception into its one-line refusal, so without an application's own logging set-up
+# those records must not reach Python's last-resort handler (a second stderr line)
+logging.getLogger("canopen").addHandler(logging.NullHandler())
 
 EDS_NAME = "cia402_drive.eds"
 

@@ -107,6 +107,8 @@ TPDO2 = (MapEntry(Obj.VELOCITY_ACTUAL, 0, 32), MapEntry(Obj.TORQUE_ACTUAL, 0, 16
 """Velocity and torque actual, sampled on the same SYNC (6 bytes)."""
 
 OBJECT_NAMES: Mapping[int, str] = {
+    Obj.DEVICE_TYPE: "device type", Obj.SUPPORTED_DRIVE_MODES: "supported drive modes",
+    Obj.MODES_DISPLAY: "modes of operation display", Obj.ERROR_CODE: "error code",
     Obj.CONTROLWORD: "controlword", Obj.STATUSWORD: "statusword",
     Obj.POSITION_ACTUAL: "position actual value", Obj.VELOCITY_ACTUAL: "velocity actual value",
     Obj.TARGET_TORQUE: "target torque", Obj.TORQUE_ACTUAL: "torque actual value",

@@ -220,13 +220,13 @@ def protocol_of(args: argparse.Namespace, profile: Profile) -> str:
     for flag, given in (("--ideal", args.ideal), ("--sensor-fault", args.sensor_fault),
                         ("--metrics", getattr(args, "metrics", None))):
         if given:
-            raise ConfigError(f"{flag} is not supported with --protocol {protocol} (the "
-                              f"drive's own loop renders the law; its word is "
-                              f"{_WORD[protocol]}'s)")
+            raise ConfigError(f"{flag} is not supported with --protocol {protocol} "
+                              f"({_WHY[protocol]})")
     return protocol
 
 
-_WORD = {"odrive": "CANSimple", "cia402": "CANopen"}
+_WHY = {"odrive": "the drive's own loop renders the law; its word is CANSimple's",
+        "cia402": "the drive renders a torque set-point; its word is CANopen's"}
 
 
 async def _serve(profile: Profile, axes: tuple[Axis, ...], pilots: dict[Axis, PilotForce],
