@@ -172,3 +172,14 @@ def test_no_drive_on_the_bus_is_one_line() -> None:
             open_link(profile(), bus, now=time.monotonic)
     finally:
         shutdown_bus(bus)
+
+
+def test_no_drive_is_one_line_from_the_cli(capsys: pytest.CaptureFixture[str]) -> None:
+    """``loader-rt run`` on a bus with no drive: one stderr line, exit 2 (canopen's own
+    log records of the timeout do not reach stderr)."""
+    from loader_rt.cli import main
+
+    assert main(["run", "--profile", "dms-pitch-cia402", "-i", "virtual", "-c",
+                 "c402-nobody", "--duration", "1"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "refused a read of 0x1000 device type" in err, err
