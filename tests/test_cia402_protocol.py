@@ -8,6 +8,7 @@ from __future__ import annotations
 import io
 import logging
 import math
+import shutil
 import subprocess
 import sys
 import zipfile
@@ -174,11 +175,17 @@ def test_eds_loads_without_warnings(caplog: pytest.LogCaptureFixture) -> None:
 
 
 def test_eds_ships_in_the_wheel(tmp_path: Path) -> None:
-    """Built as a user installs it (pip wheel, no network): the EDS and the profile are
-    in the wheel and the EDS read from it loads in canopen."""
+    """Built as a user installs it (pip wheel, no network; from a copy of the sources, so
+    setuptools' build/ stays out of the work tree): the EDS and the profile are in the
+    wheel and the EDS read from it loads in canopen."""
     root = Path(__file__).resolve().parents[1]
+    src = tmp_path / "src"
+    shutil.copytree(root / "loader_rt", src / "loader_rt",
+                    ignore=shutil.ignore_patterns("__pycache__"))
+    for name in ("pyproject.toml", "README.md"):
+        shutil.copy(root / name, src / name)
     subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation",
-                    "-q", "-w", str(tmp_path), str(root)], check=True, capture_output=True)
+                    "-q", "-w", str(tmp_path), str(src)], check=True, capture_output=True)
     (wheel,) = tmp_path.glob("loader_rt-*.whl")
     with zipfile.ZipFile(wheel) as zf:
         names = set(zf.namelist())
