@@ -188,7 +188,7 @@ def test_each_range_bound_holds_exactly(key: str, value: float, ok: bool) -> Non
 def test_every_field_has_a_type_rule() -> None:
     """A new config field must get a row in RANGES/FLAGS/TEXTS (or be structural)."""
     structural = {"axis", "gradient_table", "mode", "axes", "loader", "bus", "kwargs",
-                  "interface", "supervision", "flight", "odrive"}
+                  "interface", "supervision", "flight", "odrive", "cia402"}
     for cls, prefix in ((Profile, ""), (LoaderConfig, "loader."), (BusConfig, "bus."),
                         (AxisConfig, "axes."), (SupervisionSettings, "supervision.")):
         for f in dataclasses.fields(cls):
