@@ -17,7 +17,7 @@ Pure: no I/O.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from loader_rt.odrive.law import DriveScale
 
@@ -40,11 +40,11 @@ class DriveUnits:
     metres_per_turn: float
     direction: int
     rated_torque_mnm: int
+    scale: DriveScale = field(init=False, compare=False, repr=False)
+    """The force <-> torque mapping (the ODrive link's, one rule)."""
 
-    @property
-    def scale(self) -> DriveScale:
-        """The force <-> torque mapping (the ODrive link's, one rule)."""
-        return DriveScale(self.metres_per_turn, self.direction)
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "scale", DriveScale(self.metres_per_turn, self.direction))
 
     @property
     def rated_torque_nm(self) -> float:

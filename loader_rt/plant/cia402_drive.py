@@ -40,6 +40,7 @@ from loader_rt.cia402.objects import (
 )
 from loader_rt.cia402.units import INT16
 from loader_rt.plant.dynamics import PilotForce, PlantParams, PlantState, advance
+from loader_rt.plant.held import HeldMaps
 from loader_rt.plant.law import Drive, Law
 
 __all__ = ["DEFAULT_MAX_TORQUE_PERMILLE", "Actuals", "EmulatedDrive"]
@@ -157,7 +158,8 @@ class EmulatedDrive:
         self._enter(transition(self.state, Command.DISABLE_VOLTAGE), t_s)
 
     # ------------------------------------------------------------------ the stick
-    def advance(self, t0_s: float, t1_s: float) -> None:
-        """The stick from ``t0_s`` to ``t1_s`` under the torque held (ZOH)."""
+    def advance(self, t0_s: float, t1_s: float, maps: HeldMaps | None = None) -> None:
+        """The stick from ``t0_s`` to ``t1_s`` under the torque held (ZOH); ``maps``: the
+        owner's held-law maps (the inner steps of a settled sample as one map)."""
         self.stick = advance(self.stick, self.params, Drive(Law.force(self.force_n())),
-                             self.pilot, t0_s, t1_s)
+                             self.pilot, t0_s, t1_s, maps)

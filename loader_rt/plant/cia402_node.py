@@ -55,6 +55,7 @@ from loader_rt.errors import BusError, ConfigError
 from loader_rt.messages import Axis
 from loader_rt.plant.cia402_drive import EmulatedDrive
 from loader_rt.plant.dynamics import ZERO_PILOT, PilotForce, PlantParams
+from loader_rt.plant.held import HeldMaps
 from loader_rt.plant.process import HaltHook, SampleHook
 
 __all__ = ["HEARTBEAT_LOST", "MAPPING_REFUSED", "EmulatedCia402"]
@@ -135,6 +136,8 @@ class EmulatedCia402:
                 raise ConfigError(f"pilot input given for axis {ax.label!r}, which is not loaded")
         self.host_heartbeat_id = HEARTBEAT_BASE + config.host_node_id
         self.network = WireNetwork(self._send)
+        self.maps = HeldMaps()
+        """The held-law maps of these drives' sticks (the plant's, bounded)."""
         self._now_s = 0.0
         self._nodes: dict[Axis, _Node] = {}
         for ax in chosen:
@@ -225,7 +228,7 @@ class EmulatedCia402:
         t0 = self._last_rel if self._last_rel is not None else t_rel
         if t_rel > t0:
             for n in self._nodes.values():
-                n.drive.advance(t0, t_rel)
+                n.drive.advance(t0, t_rel, self.maps)
         self._last_rel = t_rel
         self._receive(t_rel)
         self._consume(t_rel)
