@@ -203,3 +203,40 @@ def test_cli_refuses_gradient_mode_in_one_line(tmp_path: Any, capsys: pytest.Cap
     assert main([*command, "--config", str(path)]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "mode 'gradient' is not supported" in err, err
+
+
+def test_a_simulated_run_gives_the_same_bits_twice() -> None:
+    """The SDO start-up answered in the same thread (the drive's ``serve``), the SYNC at
+    the frame instant: two runs in one process are the same, bit for bit."""
+    def bits() -> tuple[bytes, ...]:
+        daemon, _ = _sim(load_profile("dms-pitch-cia402"), duration=1.5)
+        assert daemon.world is not None and daemon.loop is not None
+        tr, rt = daemon.world.traces[Axis.PITCH], daemon.loop.axes[Axis.PITCH]
+        return (np.asarray(tr.position_m).tobytes(), np.asarray(tr.force_n).tobytes(),
+                np.asarray(rt.trace.command_n, dtype=float).tobytes(),
+                f"{daemon.world.loader.samples} {daemon.world.loader.tx_frames}".encode())
+    assert bits() == bits()
+
+
+def test_the_wire_bytes_as_the_objects_define_them(bench: Lockstep) -> None:
+    """Golden decode from CiA 402 and CiA 301 alone (struct, little endian): RPDO1 is
+    controlword u16 + target torque i16, TPDO1 statusword u16 + position i32, TPDO2
+    velocity i32 + torque actual i16, the SYNC has no data, the host's heartbeat is
+    OPERATIONAL (5). What the bytes say is what the drive holds."""
+    import struct
+
+    bench.engage()
+    for _ in range(3):
+        bench.frame()
+    seen: dict[int, bytes] = {}
+    while (frame := bench.buses[2].recv(timeout=0)) is not None:
+        seen[frame.arbitration_id] = bytes(frame.data)
+    assert seen[0x080] == b"" and seen[0x77F] == bytes([5])
+    cw, target = struct.unpack("<Hh", seen[0x201])
+    assert cw == 0x000F and target == bench.axis.target_permille
+    sw, pos = struct.unpack("<Hi", seen[0x181])
+    vel, torque = struct.unpack("<ih", seen[0x281])
+    actual = bench.axis.actuals()
+    assert (sw, pos, vel, torque) == (0x0237, actual.position_inc, actual.velocity_units,
+                                      actual.torque_permille)
+    assert seen[0x701] == bytes([5])  # the drive's heartbeat: OPERATIONAL
