@@ -12,7 +12,7 @@ whose client reads this link's own bus while it waits; in the simulated world th
 in-process drive answers first, ``peer``): NMT pre-operational; the device type
 (0x1000, profile 402) and CST support (0x6502 bit 9) read; the motor rated torque
 (0x6076) read back and held against the profile's (the force factor rests on it);
-max torque (0x6072) written; the PDOs configured with canopen's PDO maps and read
+max torque (0x6072) written and read back; the PDOs configured with canopen's PDO maps and read
 back (RPDO1: controlword 0x6040 + target torque 0x6071; TPDO1: statusword 0x6041 +
 position 0x6064; TPDO2: velocity 0x606C + torque actual 0x6077; every one on SYNC,
 transmission type 1; the drive's other PDOs disabled); the drive's heartbeat producer
@@ -247,6 +247,11 @@ class Cia402Link(LinkCounters):
                                f"{cfg.units.rated_torque_mnm} (set it on the drive's own tool, "
                                "or correct the profile)")
         self._write(d, Obj.MAX_TORQUE, cfg.max_torque_permille)
+        limit = self._read(d, Obj.MAX_TORQUE)
+        if limit != cfg.max_torque_permille:
+            raise self._refuse(d, "the profile's torque limit", f"0x6072 max torque reads back "
+                               f"{limit} per mille after {cfg.max_torque_permille} (the drive's "
+                               "own peak limit?): lower max_torque_permille")
         self._pdos(d)
         self._write(d, Obj.PRODUCER_HEARTBEAT_TIME, cfg.heartbeat_ms)
         self._write(d, Obj.CONSUMER_HEARTBEAT_TIME,
