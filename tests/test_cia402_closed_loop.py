@@ -240,3 +240,21 @@ def test_the_wire_bytes_as_the_objects_define_them(bench: Lockstep) -> None:
     assert (sw, pos, vel, torque) == (0x0237, actual.position_inc, actual.velocity_units,
                                       actual.torque_permille)
     assert seen[0x701] == bytes([5])  # the drive's heartbeat: OPERATIONAL
+
+
+def test_two_drives_on_one_bus_each_their_own_node() -> None:
+    """Pitch on node 1, roll on node 2, one SYNC for both: the same paper figure on each."""
+    from cia402_bench import base
+
+    from loader_rt.config import from_dict
+
+    data = base()
+    data["name"] = "two-axis-cia402"
+    data["axes"]["roll"] = dict(data["axes"]["pitch"])
+    data["cia402"]["axes"]["roll"] = {**data["cia402"]["axes"]["pitch"], "node_id": 2}
+    daemon, summary = _sim(from_dict(data))
+    assert summary["outcome"] == "completed" and summary["rx_errors"] == {}
+    for axis in ("pitch", "roll"):
+        assert summary["axes"][axis]["frequency_ratio"] == pytest.approx(0.51, abs=0.03)
+    assert daemon.world is not None
+    assert daemon.world.loader.rx_ids >= {0x181, 0x182, 0x281, 0x282, 0x701, 0x702}
