@@ -11,10 +11,11 @@ Clock-agnostic like :class:`~loader_rt.plant.node.VirtualLoader`: a sample at ``
    NMT and SDO are canopen's (the SDO server answers at once, stamped ``now_s``); an
    RPDO is stored by canopen's PDO engine; the **SYNC** makes every OPERATIONAL drive
    sample its actual values into its TPDOs (sent at once) and then latch its RPDOs'
-   controlword and target torque (:meth:`EmulatedDrive.sync`); the host's heartbeat
-   is the heartbeat consumer's (0x1016) evidence;
-3. checks the heartbeat consumer: the host's heartbeat older than the consumer time
-   (counted from its first heartbeat, CiA 301) -> EMCY 0x8130 and the abort connection
+   controlword and target torque (:meth:`EmulatedDrive.sync`); another node's heartbeat
+   is the heartbeat consumers' (0x1016) evidence;
+3. checks each heartbeat consumer: the watched node's heartbeat (0x1016 sub 1: its id
+   and time) older than the consumer time (counted from its first heartbeat, CiA 301)
+   -> EMCY 0x8130 and the abort connection
    option code's reaction (0x6007: 3 quick stop, 2 disable voltage, 1 fault);
 4. sends the heartbeats due (the boot-up message first, at the first sample or
    :meth:`EmulatedCia402.serve`; canopen's NMT slave asks for the rest through
@@ -78,7 +79,6 @@ class _Node:
     def __init__(self, drive: EmulatedDrive, local: Any, refuse: frozenset[int]) -> None:
         self.drive, self.local, self.refuse = drive, local, refuse
         self.cfg: Cia402Axis = drive.cfg
-        self.host_heartbeat_s: float | None = None
         self.consumer_tripped = False
         self.consumer_raw = 0
         """0x1016 sub 1 as written (``host id << 16 | consumer time in ms``)."""
@@ -134,7 +134,6 @@ class EmulatedCia402:
         for ax in pilots:
             if ax not in chosen:
                 raise ConfigError(f"pilot input given for axis {ax.label!r}, which is not loaded")
-        self.host_heartbeat_id = HEARTBEAT_BASE + config.host_node_id
         self.network = WireNetwork(self._send)
         self.maps = HeldMaps()
         """The held-law maps of these drives' sticks (the plant's, bounded)."""
@@ -154,7 +153,6 @@ class EmulatedCia402:
             local.add_write_callback(lambda node=node, **kw: self._write(node, **kw))
             self.network.add_node(local)
             self._nodes[ax] = node
-        self._by_cob: dict[int, _Node] = {}
         self._rx_ids = frozenset(base + n.cfg.node_id for n in self._nodes.values()
                                  for base in (0x80, 0x180, 0x280, 0x380, 0x480, 0x580, 0x700))
         self._origin_s = time_origin_s
@@ -165,6 +163,9 @@ class EmulatedCia402:
         self.last_sample_s: float | None = None
         self.emcy_sent: list[tuple[Axis, int]] = []
         self._booted = False
+        self._own_nodes = frozenset(n.cfg.node_id for n in self._nodes.values())
+        self._heartbeats: dict[int, float] = {}
+        """Node id -> when its heartbeat last came (the heartbeat consumers' evidence)."""
         for n in self._nodes.values():  # power-up: boot-up message, pre-operational
             n.local.nmt.state = "PRE-OPERATIONAL"
 
@@ -277,9 +278,8 @@ class EmulatedCia402:
             if can_id == SYNC_COB_ID:
                 self._sync(t_rel)
                 continue
-            if can_id == self.host_heartbeat_id:
-                for n in self._nodes.values():
-                    n.host_heartbeat_s = t_rel
+            if can_id & ~0x7F == HEARTBEAT_BASE and can_id & 0x7F not in self._own_nodes:
+                self._heartbeats[can_id & 0x7F] = t_rel  # a producer the consumers watch
                 continue
             self.rx_commands += 1
             try:
@@ -327,10 +327,10 @@ class EmulatedCia402:
         for n in self._nodes.values():
             raw = n.consumer_raw
             limit_ms, watched = raw & 0xFFFF, (raw >> 16) & 0x7F
-            if not limit_ms or HEARTBEAT_BASE + watched != self.host_heartbeat_id \
-                    or n.host_heartbeat_s is None:
+            last = self._heartbeats.get(watched)
+            if not limit_ms or last is None:  # (monitoring starts at its first heartbeat)
                 continue
-            late = t_rel - n.host_heartbeat_s > limit_ms * 1e-3 + 1e-9
+            late = t_rel - last > limit_ms * 1e-3 + 1e-9
             if late and not n.consumer_tripped:
                 n.consumer_tripped = True
                 self._emcy(n, HEARTBEAT_LOST)
