@@ -193,3 +193,19 @@ def test_eds_ships_in_the_wheel(tmp_path: Path) -> None:
         text = zf.read(f"loader_rt/data/{EDS_NAME}").decode("utf-8")
     assert text == eds_text()
     assert import_eds(io.StringIO(text), 3)[0x1800][1].default == 0x183
+
+
+@given(st.sampled_from(list(State)), st.lists(st.integers(0, 0xFFFF), max_size=12))
+def test_no_controlword_sequence_skips_switched_on_or_leaves_fault_unreset(
+        start: State, words: list[int]) -> None:
+    """Whatever the host sends: OPERATION ENABLED is entered only from SWITCHED ON or
+    QUICK STOP ACTIVE (transitions 4 and 16), and FAULT is left only by a fault reset."""
+    state = start
+    for cw in words:
+        cmd = command_of(cw)
+        new = transition(state, cmd)
+        if new is State.OPERATION_ENABLED and state is not State.OPERATION_ENABLED:
+            assert state in (State.SWITCHED_ON, State.QUICK_STOP_ACTIVE)
+        if state is State.FAULT and new is not State.FAULT:
+            assert cmd is not None and cw & 0x80 and new is State.SWITCH_ON_DISABLED
+        state = new

@@ -207,7 +207,9 @@ def command_of(controlword: int) -> Command | None:
 def transition(state: State, command: Command | None) -> State:
     """The state after ``command`` in ``state`` (CiA 402-2, figure 11, transitions 2-12
     and 15-16; an undefined command leaves the state as it is). A fault reset is a
-    rising edge of bit 7: the caller passes it only on the edge."""
+    rising edge of bit 7: the caller passes it only on the edge. ENABLE OPERATION in
+    READY TO SWITCH ON is transition 3 alone here (table 28 allows 3 + 4 at once; the
+    link never asks for it: it walks one transition a SYNC)."""
     if command is None:
         return state
     if state is State.FAULT:
