@@ -258,3 +258,20 @@ def test_two_drives_on_one_bus_each_their_own_node() -> None:
         assert summary["axes"][axis]["frequency_ratio"] == pytest.approx(0.51, abs=0.03)
     assert daemon.world is not None
     assert daemon.world.loader.rx_ids >= {0x181, 0x182, 0x281, 0x282, 0x701, 0x702}
+
+
+def test_a_drive_found_faulted_at_start_up_waits_for_the_operator(bench: Lockstep) -> None:
+    """A new daemon finds the drive in FAULT (configured over SDO all the same): no fault
+    reset, no torque, latched, until SIGUSR1's re-arm."""
+    bench.drive.fail(Axis.PITCH, 0x4310)  # over-temperature, before the first frame
+    words: list[int] = []
+    axis, real = bench.axis, bench.axis.command
+    axis.command = lambda cw, t: (words.append(cw), real(cw, t))[1]
+    for _ in range(60):
+        bench.frame()
+    assert bench.phase is Phase.LATCHED and not bench.loop.confirmed
+    assert bench.axis.state is State.FAULT and bench.axis.torque_permille() == 0
+    assert len(words) >= 55 and not any(cw & 0x80 for cw in words)  # no fault reset
+    bench.loop.request_rearm()
+    bench.until(lambda: bench.loop.confirmed, 100)
+    assert bench.axis.enabled
