@@ -8,6 +8,7 @@ from __future__ import annotations
 import io
 import logging
 import math
+import os
 import shutil
 import subprocess
 import sys
@@ -193,6 +194,12 @@ def test_eds_ships_in_the_wheel(tmp_path: Path) -> None:
         text = zf.read(f"loader_rt/data/{EDS_NAME}").decode("utf-8")
     assert text == eds_text()
     assert import_eds(io.StringIO(text), 3)[0x1800][1].default == 0x183
+    # imported from the wheel itself (zipimport): importlib.resources finds the EDS there
+    code = ("import loader_rt.canopen_net as c; print(c.__file__); "
+            "print(c.object_dictionary(3)[0x1800][1].default)")
+    out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True,
+                         text=True, env={**os.environ, "PYTHONPATH": str(wheel)}).stdout.split()
+    assert out == [f"{wheel}/loader_rt/canopen_net.py", str(0x183)]
 
 
 @given(st.sampled_from(list(State)), st.lists(st.integers(0, 0xFFFF), max_size=12))
