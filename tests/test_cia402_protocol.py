@@ -198,7 +198,8 @@ def test_eds_ships_in_the_wheel(tmp_path: Path) -> None:
     code = ("import loader_rt.canopen_net as c; print(c.__file__); "
             "print(c.object_dictionary(3)[0x1800][1].default)")
     out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True,
-                         text=True, env={**os.environ, "PYTHONPATH": str(wheel)}).stdout.split()
+                         text=True, cwd=tmp_path,  # (not the work tree: -c puts cwd first)
+                         env={**os.environ, "PYTHONPATH": str(wheel)}).stdout.split()
     assert out == [f"{wheel}/loader_rt/canopen_net.py", str(0x183)]
 
 
