@@ -66,7 +66,6 @@ class Lockstep:
         assert isinstance(link, Cia402Link)
         self.link = link
         self.loop = FeelLoop(prof, self.buses[0], clock=self.clock, link=link,
-                             rearm_attempts=0,
                              after_publish=lambda t: self._samples(t, inclusive=True))
 
     def close(self) -> None:

@@ -126,9 +126,13 @@ def test_drive_fault_is_latched_with_its_emcy_code_and_reset_by_rearm_only(
     bench.engage()
     bench.drive.fail(Axis.PITCH, 0x2310)  # continuous over-current
     assert bench.until(lambda: bench.phase is Phase.SAFE, 10) <= 3
+    # the shipped policy (3 attempts, rearm_latched = false): the drive's own fault is
+    # not re-armed by an attempt: LATCHED once the recovery hold has passed, said so
+    assert bench.loop.supervision.rearm_attempts == 3
     hold_frames = math.ceil(bench.loop.supervision.recover_hold_s / bench.period_s)
     bench.until(lambda: bench.phase is Phase.LATCHED, hold_frames + 3)
     assert any("EMCY 0x2310 (continuous over-current)" in e.detail for e in bench.loop.events)
+    assert EventKind.REARM_HELD in [e.kind for e in bench.loop.events]
     for _ in range(100):  # three seconds: no fault reset without the re-arm policy
         bench.frame()
     assert bench.phase is Phase.LATCHED and bench.axis.state is State.FAULT

@@ -10,7 +10,6 @@ import json
 import signal
 import subprocess
 import sys
-import threading
 import time
 from collections.abc import Callable
 from typing import Any
@@ -19,42 +18,14 @@ import canopen
 import pytest
 from conftest import stop_process
 
-from loader_rt.bus import open_bus
+from loader_rt.bus import Frame
 from loader_rt.canopen_net import object_dictionary
 from loader_rt.cia402.objects import State, state_of
 from loader_rt.config import BusConfig
+from loader_rt.testing.recorder import BusRecorder
 
 HOST_HEARTBEAT, DRIVE_HEARTBEAT, TPDO1, EMCY = 0x77F, 0x701, 0x181, 0x081
 CONSUMER_S, DRIVE_HEARTBEAT_S = 0.1, 0.01  # the profile's consumer_time_ms, heartbeat_ms
-
-
-class Recorder:
-    """Every frame on the remote bus (id, data), on a thread."""
-
-    def __init__(self, channel: str) -> None:
-        self.bus = open_bus(BusConfig(interface="remote", channel=channel))
-        self.frames: list[tuple[int, bytes]] = []
-        self._lock = threading.Lock()
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True)
-        self._thread.start()
-
-    def _run(self) -> None:
-        while not self._stop.is_set():
-            frame = self.bus.recv(0.1)
-            if frame is None or frame.is_error_frame or frame.is_extended_id:
-                continue
-            with self._lock:
-                self.frames.append((frame.arbitration_id, bytes(frame.data)))
-
-    def snapshot(self) -> list[tuple[int, bytes]]:
-        with self._lock:
-            return list(self.frames)
-
-    def close(self) -> None:
-        self._stop.set()
-        self._thread.join(5)
-        self.bus.shutdown()
 
 
 def _wait_for(what: str, ok: Callable[[], bool], procs: dict[str, subprocess.Popen[str]],
@@ -66,6 +37,26 @@ def _wait_for(what: str, ok: Callable[[], bool], procs: dict[str, subprocess.Pop
         if time.monotonic() > deadline:
             pytest.fail(f"timed out after {timeout_s:g} s waiting for {what}")
         time.sleep(0.05)  # polling the recorder against a deadline
+
+
+class Recorder:
+    """Every frame on the remote bus as ``(id, data)`` (the shared threaded recorder)."""
+
+    def __init__(self, channel: str) -> None:
+        self._rec: BusRecorder[tuple[int, bytes]] = BusRecorder(
+            BusConfig(interface="remote", channel=channel), _id_data)
+
+    def snapshot(self) -> list[tuple[int, bytes]]:
+        return [r.decoded for r in self._rec.since() if r.decoded is not None]
+
+    def close(self) -> None:
+        self._rec.close()
+
+
+def _id_data(frame: Frame) -> tuple[int, bytes] | None:
+    if frame.is_error_frame or frame.is_extended_id:
+        return None
+    return frame.arbitration_id, bytes(frame.data)
 
 
 def _states(frames: list[tuple[int, bytes]]) -> list[State | None]:
