@@ -214,8 +214,9 @@ class LoaderConfig:
     implausible: the feel computer always fades its force out before it disengages."""
     protocol: str = "dbc"
     """The loader's wire: ``dbc`` (the project's DBC, the virtual loader) or ``odrive``
-    (ODrive CANSimple; the ``[odrive]`` section, ``loader_rt.odrive.config``) or
-    ``moteus`` (mjbots moteus over CAN FD; ``[moteus]``, ``loader_rt.moteus.config``)."""
+    (ODrive CANSimple; the ``[odrive]`` section, ``loader_rt.odrive.config``),
+    ``moteus`` (mjbots moteus over CAN FD; ``[moteus]``, ``loader_rt.moteus.config``) or
+    ``cia402`` (CiA 402 drives over CANopen; ``[cia402]``, ``loader_rt.cia402.config``)."""
 
 
 _LOADER_DEFAULTS = LoaderConfig()
@@ -310,6 +311,8 @@ class Profile:
     ``loader_rt.odrive.config.odrive_config`` before anything opens."""
     moteus: tuple[tuple[str, Any], ...] = field(default=(), compare=False)
     """The ``[moteus]`` table as read (``loader_rt.moteus.config.moteus_config``)."""
+    cia402: tuple[tuple[str, Any], ...] = field(default=(), compare=False)
+    """The ``[cia402]`` table as read (``loader_rt.cia402.config.cia402_config``)."""
     """The ``[flight]`` table as read (nested tables as dicts): parsed and validated by
     ``loader_rt.flight.config.flight_config_from_dict`` before anything engages."""
     gradient_refresh_s: float = 0.02
@@ -461,7 +464,7 @@ FLAGS = frozenset({"loader.ideal_continuous", "bus.fd", "supervision.rearm_at_st
 TEXTS = {"name": False, "description": False, "bus.interface": True, "bus.channel": True,
          "loader.protocol": True}
 
-PROTOCOLS = ("dbc", "odrive", "moteus")
+PROTOCOLS = ("dbc", "odrive", "moteus", "cia402")
 """``loader.protocol``'s choices."""
 
 #: Inner servo steps per loader sample, at most: beyond, the plant cannot keep real time.
@@ -807,12 +810,14 @@ def from_dict(data: dict[str, Any], *, default_name: str = "config") -> Profile:
         supervision=SupervisionSettings(**supervision),
         compensated=compensated, flight=_flight_table(data.get("flight")),
         odrive=_raw_table("odrive", data.get("odrive")),
-        moteus=_raw_table("moteus", data.get("moteus")), **top,
+        moteus=_raw_table("moteus", data.get("moteus")),
+        cia402=_raw_table("cia402", data.get("cia402")), **top,
     )
     return validate(profile)
 
 
-_SECTIONS = ("mode", "axes", "loader", "bus", "supervision", "flight", "odrive", "moteus")
+_SECTIONS = ("mode", "axes", "loader", "bus", "supervision", "flight", "odrive", "moteus",
+             "cia402")
 """Top-level keys that are not plain values."""
 
 

@@ -2,10 +2,12 @@
 
 Runs :class:`~loader_rt.plant.node.VirtualLoader` (``--protocol dbc``, the project
 DBC), the emulated moteus (``--protocol moteus``, CAN FD, one controller per
-``[moteus.axes.*]``: :class:`~loader_rt.plant.moteus_node.EmulatedMoteus`) or the
+``[moteus.axes.*]``: :class:`~loader_rt.plant.moteus_node.EmulatedMoteus`), the
 emulated ODrive (``--protocol odrive``,
 :class:`~loader_rt.plant.odrive_node.EmulatedOdrive`: CANSimple, one drive per
-``[odrive.axes.*]``; default: the profile's ``loader.protocol``) at the loader's sample
+``[odrive.axes.*]``) or the emulated CiA 402 drives (``--protocol cia402``,
+:class:`~loader_rt.plant.cia402_node.EmulatedCia402`: CANopen, one drive per
+``[cia402.axes.*]``; default: the profile's ``loader.protocol``) at the loader's sample
 period on
 absolute monotonic deadlines (the runtime's frame scheduler: timerfd on Linux,
 asyncio sleep elsewhere) until ``--duration`` ends or a signal arrives, then
@@ -47,6 +49,7 @@ from loader_rt.cli.common import (
 from loader_rt.config import RANGES, Profile, load_config, load_profile
 from loader_rt.errors import BusClosedError, BusError, ConfigError
 from loader_rt.messages import Axis
+from loader_rt.plant.cia402_node import EmulatedCia402
 from loader_rt.plant.dynamics import PilotForce
 from loader_rt.plant.moteus_node import EmulatedMoteus
 from loader_rt.plant.node import VirtualLoader
@@ -77,7 +80,10 @@ def register(sub: Any) -> None:
             "--protocol odrive, as one ODrive per axis speaking CANSimple (the drive's "
             "cascaded loop at its control rate, its watchdog, Heartbeat and estimates); or, "
             "with --protocol moteus, as one mjbots moteus per axis on CAN FD (position mode "
-            "at its PWM rate, the per-command watchdog, the query reply)."
+            "at its PWM rate, the per-command watchdog, the query reply); or, with "
+            "--protocol cia402, as one CiA 402 servo drive per axis over CANopen (SDO "
+            "server, SYNC-latched PDOs in cyclic synchronous torque, heartbeat producer and "
+            "consumer, EMCY)."
         ),
     )
     src = p.add_mutually_exclusive_group()
@@ -109,10 +115,11 @@ def register(sub: Any) -> None:
                         "drive raises the ODrive axis error KIND (DRV_FAULT, "
                         "MOTOR_OVER_TEMP ...: it disarms), or stops its Heartbeat "
                         "(heartbeat-lost) or its estimates and torques (estimates-lost)")
-    p.add_argument("--protocol", choices=("dbc", "odrive", "moteus"), default=None,
+    p.add_argument("--protocol", choices=("dbc", "odrive", "moteus", "cia402"), default=None,
                    help="the loader's protocol: the project DBC, an emulated ODrive "
-                        "(CANSimple, the profile's [odrive]) or an emulated moteus (CAN FD, "
-                        "the profile's [moteus]); default: the profile's loader.protocol")
+                        "(CANSimple, the profile's [odrive]), an emulated moteus (CAN FD, "
+                        "the profile's [moteus]) or emulated CiA 402 drives (CANopen, the "
+                        "profile's [cia402]); default: the profile's loader.protocol")
     add_metrics_arguments(p)
     add_bus_arguments(p)
     tell_the_truth_about_bus_help(p, without="refuses to start unless a --config names a real "
@@ -212,9 +219,15 @@ async def _serve_metrics(metrics: dict[str, Any], profile: Profile,
     return server
 
 
-_DRIVES = {"odrive": ("dms-pitch-odrive", "CANSimple's"),
-           "moteus": ("dms-pitch-moteus", "the register protocol's")}
-"""The emulated drives: the profile to try, whose word the loader speaks."""
+_DRIVES = {
+    "odrive": ("dms-pitch-odrive",
+               "the drive's own loop renders the law; its word is CANSimple's"),
+    "moteus": ("dms-pitch-moteus",
+               "the drive's own loop renders the law; its word is the register protocol's"),
+    "cia402": ("dms-pitch-cia402",
+               "the drive renders a torque set-point; its word is CANopen's"),
+}
+"""The emulated drives: the profile to try, and why the DBC loader's options do not apply."""
 
 
 def protocol_of(args: argparse.Namespace, profile: Profile) -> str:
@@ -225,7 +238,7 @@ def protocol_of(args: argparse.Namespace, profile: Profile) -> str:
                           "fault; the DBC loader's is --sensor-fault)")
     if protocol not in _DRIVES:
         return protocol
-    example, word = _DRIVES[protocol]
+    example, why = _DRIVES[protocol]
     if profile.loader.protocol != protocol:
         raise ConfigError(f"--protocol {protocol}: profile {profile.name!r} has no such drives "
                           f"([loader] protocol = \"{protocol}\" and [{protocol}.axes.*]; try "
@@ -233,8 +246,7 @@ def protocol_of(args: argparse.Namespace, profile: Profile) -> str:
     for flag, given in (("--ideal", args.ideal), ("--sensor-fault", args.sensor_fault),
                         ("--metrics", getattr(args, "metrics", None))):
         if given:
-            raise ConfigError(f"{flag} is not supported with --protocol {protocol} (the "
-                              f"drive's own loop renders the law; its word is {word})")
+            raise ConfigError(f"{flag} is not supported with --protocol {protocol} ({why})")
     return protocol
 
 
@@ -257,7 +269,7 @@ async def _serve(profile: Profile, axes: tuple[Axis, ...], pilots: dict[Axis, Pi
         # from here on a signal is a clean stop of the loop
         installed = signals.take_over(dict.fromkeys(_STOP_SIGNALS, stop.set))
         bus = ContainedBus(raw, tolerate=True)
-        loader: VirtualLoader | EmulatedOdrive | EmulatedMoteus
+        loader: VirtualLoader | EmulatedOdrive | EmulatedMoteus | EmulatedCia402
         drives = ""
         if protocol == "moteus":
             loader = EmulatedMoteus(profile, bus, pilot=pilots, axes=axes)
@@ -272,6 +284,10 @@ async def _serve(profile: Profile, axes: tuple[Axis, ...], pilots: dict[Axis, Pi
                 drive_fault.bind(loader, axes)
             drives = " as emulated ODrives (node " + ", ".join(
                 str(loader.drive(a).od.node_id) for a in axes) + ")"
+        elif protocol == "cia402":
+            loader = EmulatedCia402(profile, bus, pilot=pilots, axes=axes)
+            drives = " as emulated CiA 402 drives (node " + ", ".join(
+                str(loader.drive(a).cfg.node_id) for a in axes) + ")"
         else:
             loader = VirtualLoader(profile, bus, pilot=pilots, axes=axes, report=report)
         live.update(bus=bus, loader=loader)

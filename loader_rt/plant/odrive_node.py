@@ -40,6 +40,7 @@ from loader_rt.errors import BusError, ConfigError
 from loader_rt.messages import Axis
 from loader_rt.odrive import protocol as p
 from loader_rt.odrive.config import odrive_config
+from loader_rt.plant.cia402_node import EmulatedCia402
 from loader_rt.plant.drive_node import DriveNode, loaded_axes
 from loader_rt.plant.dynamics import ZERO_PILOT, PilotForce, PlantParams
 from loader_rt.plant.moteus_node import EmulatedMoteus
@@ -248,10 +249,13 @@ def _reply(d: EmulatedAxis, cmd: int) -> Any | None:
 
 def emulated_loader(profile: Profile, bus: Any, *, pilot: Mapping[Axis, PilotForce] | None = None,
                     axes: Sequence[Axis] | None = None, stamped: bool = False
-                    ) -> VirtualLoader | EmulatedOdrive | EmulatedMoteus:
+                    ) -> VirtualLoader | EmulatedOdrive | EmulatedMoteus | EmulatedCia402:
     """The loader ``profile``'s protocol names, on ``bus``: the project DBC's
-    :class:`VirtualLoader`, the emulated ODrive or the emulated moteus (``stamped``:
-    frames act from their stamp, the simulated world's clock)."""
+    :class:`VirtualLoader`, the emulated ODrive or moteus (``stamped``: frames act from
+    their stamp, the simulated world's clock) or the emulated CiA 402 drives (frames act
+    at the sample that reads them: the SYNC falls on a sample)."""
+    if profile.loader.protocol == "cia402":
+        return EmulatedCia402(profile, bus, pilot=pilot, axes=axes)
     if profile.loader.protocol == "odrive":
         return EmulatedOdrive(profile, bus, pilot=pilot, axes=axes, stamped=stamped)
     if profile.loader.protocol == "moteus":

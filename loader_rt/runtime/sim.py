@@ -39,7 +39,7 @@ Quantiser = Callable[[float], float]
 
 class EmulatedDrive(Protocol):
     """What the world drives of an emulated drive behind a real protocol (the ODrive's,
-    the moteus's): the sample contract of :class:`VirtualLoader`, its own frame ids and
+    the moteus's, CiA 402): the sample contract of :class:`VirtualLoader`, its own frame ids and
     its own resolution (:class:`~loader_rt.plant.odrive_node.EmulatedOdrive`,
     :class:`~loader_rt.plant.moteus_node.EmulatedMoteus`)."""
 
