@@ -751,6 +751,30 @@ def number(where: str, value: Any) -> float:
     return float(value)
 
 
+def in_range(where: str, value: Any, lo: float, hi: float, *, lo_open: bool = True) -> float:
+    """A TOML number in ``(lo, hi]`` (``[lo, hi]`` without ``lo_open``), else a one-line
+    ``ConfigError`` (the drive sections' values)."""
+    v = number(where, value)
+    if math.isnan(v) or (v <= lo if lo_open else v < lo) or v > hi:
+        left = "(" if lo_open else "["
+        raise ConfigError(f"{where} must be in {left}{lo:g}, {hi:g}], got {value!r}")
+    return v
+
+
+def integer(where: str, value: Any, lo: int, hi: int) -> int:
+    """A TOML integer (not a bool) in ``lo..hi``, else a one-line ``ConfigError``."""
+    if isinstance(value, bool) or not isinstance(value, int) or not lo <= value <= hi:
+        raise ConfigError(f"{where} must be an integer {lo}..{hi}, got {value!r}")
+    return value
+
+
+def flag(where: str, value: Any) -> bool:
+    """A TOML bool, else a one-line ``ConfigError``."""
+    if not isinstance(value, bool):
+        raise ConfigError(f"{where} must be true or false, got {value!r}")
+    return value
+
+
 def _table(where: str, value: Any) -> dict[str, Any]:
     if not isinstance(value, dict):
         raise ConfigError(f"{where} must be a table, got {value!r}")

@@ -23,7 +23,7 @@ from __future__ import annotations
 
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Any, Protocol
 
 from loader_rt.codec import frame_bits
 from loader_rt.config import Profile, frames_every, state_frames, state_period_s, state_samples
@@ -57,6 +57,39 @@ class WireContract(Protocol):
     """The contract a rate plan is made for: its messages (the DBC's, or a drive's)."""
 
     def messages(self) -> Iterable[_Info]: ...
+
+
+@dataclass(frozen=True, slots=True)
+class DriveMessageInfo:
+    """One message of a drive's protocol (ODrive, moteus, CiA 402), as the rate plan
+    and the budget read it."""
+
+    name: str
+    frame_id: int
+    length: int
+    cycle_time_s: float | None
+    axis: Axis | None
+    message_type: type[Message]
+    streamed_in: CommandMode | None = None
+    own_period_s: float | None = None
+    """The drive's own period (its configured rate), not one of the host's frames."""
+    is_fd: bool = False
+
+
+class DriveContract:
+    """A drive protocol's :class:`WireContract`: the messages of its configured drives,
+    built once from ``config`` at the frame period (the subclass's :meth:`_build`)."""
+
+    def __init__(self, config: Any, period_s: float) -> None:
+        self.config = config
+        self.period_s = period_s
+        self._infos = tuple(self._build())
+
+    def _build(self) -> Iterable[DriveMessageInfo]:
+        raise NotImplementedError
+
+    def messages(self) -> tuple[DriveMessageInfo, ...]:
+        return self._infos
 
 
 # --------------------------------------------------------------------------- budget
@@ -233,4 +266,4 @@ def configured_budget(profile: Profile, contract: WireContract) -> BusBudget:
     return RatePlan.from_profile(profile, contract).budget(contract)
 
 
-__all__ = ["BusBudget", "LoadShare", "RatePlan", "WireContract", "budget", "configured_budget"]
+__all__ = ["BusBudget", "DriveContract", "DriveMessageInfo", "LoadShare", "RatePlan", "WireContract", "budget", "configured_budget"]

@@ -33,7 +33,15 @@ from typing import Any
 
 from loader_rt.cia402.objects import NODE_IDS, AbortConnection
 from loader_rt.cia402.units import INT16, DriveUnits
-from loader_rt.config import AxisConfig, Profile, axis_tables, check_keys, number, state_period_s
+from loader_rt.config import (
+    AxisConfig,
+    Profile,
+    axis_tables,
+    check_keys,
+    integer,
+    number,
+    state_period_s,
+)
 from loader_rt.errors import ConfigError
 from loader_rt.messages import Axis, CommandMode
 
@@ -74,12 +82,6 @@ _REQUIRED = ("node_id", "metres_per_turn", "metres_per_increment", "rated_torque
              "max_torque_permille", "consumer_time_ms")
 
 
-def _int(where: str, value: Any, lo: int, hi: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, int) or not lo <= value <= hi:
-        raise ConfigError(f"{where} must be an integer {lo}..{hi}, got {value!r}")
-    return value
-
-
 def _factor(where: str, value: Any) -> float:
     v = number(where, value)
     if not math.isfinite(v) or not 0.0 < v <= 1.0:
@@ -99,7 +101,7 @@ def cia402_config(profile: Profile) -> Cia402Config:
     _check_frames(profile)
     data = dict(profile.cia402)
     check_keys("cia402", data, {"host_node_id", "axes"})
-    host = _int("cia402.host_node_id", data.get("host_node_id", HOST_NODE_ID),
+    host = integer("cia402.host_node_id", data.get("host_node_id", HOST_NODE_ID),
                 NODE_IDS.start, NODE_IDS.stop - 1)
     tables = data.get("axes")
     if not isinstance(tables, dict) or not tables:
@@ -139,17 +141,17 @@ def _axis(profile: Profile, a: AxisConfig, where: str, v: dict[str, Any]) -> Cia
     for key in _REQUIRED:
         if key not in v:
             raise ConfigError(f"{where}.{key} is required")
-    node = _int(f"{where}.node_id", v["node_id"], NODE_IDS.start, NODE_IDS.stop - 1)
+    node = integer(f"{where}.node_id", v["node_id"], NODE_IDS.start, NODE_IDS.stop - 1)
     s = _factor(f"{where}.metres_per_turn", v["metres_per_turn"])
     direction = v.get("direction", 1)
     if isinstance(direction, bool) or direction not in (1, -1):
         raise ConfigError(f"{where}.direction must be 1 or -1, got {direction!r}")
     inc = _factor(f"{where}.metres_per_increment", v["metres_per_increment"])
     vel = _factor(f"{where}.velocity_m_per_s_per_unit", v.get("velocity_m_per_s_per_unit", inc))
-    rated = _int(f"{where}.rated_torque_mnm", v["rated_torque_mnm"], 1, 1_000_000)
-    max_pm = _int(f"{where}.max_torque_permille", v["max_torque_permille"], 1, INT16[1])
-    hb = _int(f"{where}.heartbeat_ms", v.get("heartbeat_ms", 10), 1, 0xFFFF)
-    consumer = _int(f"{where}.consumer_time_ms", v["consumer_time_ms"], 1, 0xFFFF)
+    rated = integer(f"{where}.rated_torque_mnm", v["rated_torque_mnm"], 1, 1_000_000)
+    max_pm = integer(f"{where}.max_torque_permille", v["max_torque_permille"], 1, INT16[1])
+    hb = integer(f"{where}.heartbeat_ms", v.get("heartbeat_ms", 10), 1, 0xFFFF)
+    consumer = integer(f"{where}.consumer_time_ms", v["consumer_time_ms"], 1, 0xFFFF)
     text = v.get("abort_connection", "quick_stop")
     choices = {c.name.lower(): c for c in AbortConnection if c is not AbortConnection.NO_ACTION}
     if text not in choices:

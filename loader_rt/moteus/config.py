@@ -33,7 +33,16 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
-from loader_rt.config import AxisConfig, Profile, axis_tables, check_keys, number, state_period_s
+from loader_rt.config import (
+    AxisConfig,
+    Profile,
+    axis_tables,
+    check_keys,
+    in_range,
+    integer,
+    number,
+    state_period_s,
+)
 from loader_rt.errors import ConfigError
 from loader_rt.messages import Axis, CommandMode
 from loader_rt.moteus.law import Gains, scales
@@ -79,19 +88,6 @@ _REQUIRED = ("id", "metres_per_turn", "kp_nm_per_rev", "kd_nm_s_per_rev", "max_t
              "watchdog_timeout_s")
 
 
-def _in(where: str, value: Any, lo: float, hi: float) -> float:
-    v = number(where, value)
-    if math.isnan(v) or v <= lo or v > hi:
-        raise ConfigError(f"{where} must be in ({lo:g}, {hi:g}], got {value!r}")
-    return v
-
-
-def _int(where: str, value: Any, lo: int, hi: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, int) or not lo <= value <= hi:
-        raise ConfigError(f"{where} must be an integer {lo}..{hi}, got {value!r}")
-    return value
-
-
 def moteus_config(profile: Profile) -> MoteusConfig:
     """The validated moteus section of ``profile`` (``ConfigError``, one line, if bad)."""
     if profile.loader.protocol != "moteus":
@@ -102,7 +98,7 @@ def moteus_config(profile: Profile) -> MoteusConfig:
                           "are CAN FD frames of up to 64 bytes)")
     data = dict(profile.moteus)
     check_keys("moteus", data, {"source_id", "resolution", "axes"})
-    source = _int("moteus.source_id", data.get("source_id", 0), 0, 127)
+    source = integer("moteus.source_id", data.get("source_id", 0), 0, 127)
     resolution = data.get("resolution", "float")
     if resolution not in ("float", "compact"):
         raise ConfigError(f"moteus.resolution must be \"float\" or \"compact\", got {resolution!r}")
@@ -143,25 +139,25 @@ def _axis(profile: Profile, a: AxisConfig, where: str, v: dict[str, Any]) -> Mot
     for key in _REQUIRED:
         if key not in v:
             raise ConfigError(f"{where}.{key} is required")
-    dev = _int(f"{where}.id", v["id"], IDS.start, IDS.stop - 2)
-    prefix = _int(f"{where}.can_prefix", v.get("can_prefix", 0), 0, PREFIXES.stop - 1)
-    s = _in(f"{where}.metres_per_turn", v["metres_per_turn"], 0.0, 1.0)
+    dev = integer(f"{where}.id", v["id"], IDS.start, IDS.stop - 2)
+    prefix = integer(f"{where}.can_prefix", v.get("can_prefix", 0), 0, PREFIXES.stop - 1)
+    s = in_range(f"{where}.metres_per_turn", v["metres_per_turn"], 0.0, 1.0)
     direction = v.get("direction", 1)
     if isinstance(direction, bool) or direction not in (1, -1):
         raise ConfigError(f"{where}.direction must be 1 or -1, got {direction!r}")
     zero = number(f"{where}.zero_rev", v.get("zero_rev", 0.0))
     if not math.isfinite(zero) or abs(zero) > 1e6:
         raise ConfigError(f"{where}.zero_rev must be finite, within +/- 1e6 rev")
-    kp = _in(f"{where}.kp_nm_per_rev", v["kp_nm_per_rev"], 0.0, 1e6)
-    kd = _in(f"{where}.kd_nm_s_per_rev", v["kd_nm_s_per_rev"], 0.0, 1e6)
-    torque = _in(f"{where}.max_torque_nm", v["max_torque_nm"], 0.0, 1e3)
-    wd = _in(f"{where}.watchdog_timeout_s", v["watchdog_timeout_s"], 0.0, 10.0)
+    kp = in_range(f"{where}.kp_nm_per_rev", v["kp_nm_per_rev"], 0.0, 1e6)
+    kd = in_range(f"{where}.kd_nm_s_per_rev", v["kd_nm_s_per_rev"], 0.0, 1e6)
+    torque = in_range(f"{where}.max_torque_nm", v["max_torque_nm"], 0.0, 1e3)
+    wd = in_range(f"{where}.watchdog_timeout_s", v["watchdog_timeout_s"], 0.0, 10.0)
     mode_value = v.get("timeout_mode", int(Mode.ZERO_VELOCITY))
     if isinstance(mode_value, bool) or mode_value not in [int(m) for m in TIMEOUT_MODES]:
         raise ConfigError(f"{where}.timeout_mode must be one of "
                           f"{', '.join(f'{int(m)} ({m.name.lower()})' for m in TIMEOUT_MODES)}, "
                           f"got {mode_value!r}")
-    timeout_torque = _in(f"{where}.timeout_max_torque_nm", v.get("timeout_max_torque_nm", 5.0),
+    timeout_torque = in_range(f"{where}.timeout_max_torque_nm", v.get("timeout_max_torque_nm", 5.0),
                          0.0, 1e3)
     mo = MoteusAxis(a.axis, dev, prefix, DriveScale(s, direction, zero), Gains(kp, kd), torque,
                     wd, Mode(mode_value), timeout_torque)

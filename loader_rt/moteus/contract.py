@@ -16,9 +16,8 @@ apart.
 from __future__ import annotations
 
 from collections.abc import Iterator
-from dataclasses import dataclass
 
-from loader_rt.messages import Axis, CommandMode, ForceCommand, LoaderState, Message
+from loader_rt.messages import ForceCommand, LoaderState
 from loader_rt.moteus.config import MoteusConfig
 from loader_rt.moteus.protocol import (
     QUERY,
@@ -28,6 +27,7 @@ from loader_rt.moteus.protocol import (
     position_frame,
     reply_frame,
 )
+from loader_rt.rates import DriveContract, DriveMessageInfo
 
 
 def frame_lengths(compact: bool) -> tuple[int, int]:
@@ -38,42 +38,21 @@ def frame_lengths(compact: bool) -> tuple[int, int]:
             len(reply_frame([(reg, res, 0.0) for reg, res in query])))
 
 
-@dataclass(frozen=True, slots=True)
-class MoteusMessageInfo:
-    """One moteus frame of one controller, as the rate plan reads it."""
-
-    name: str
-    frame_id: int
-    length: int
-    cycle_time_s: float | None
-    axis: Axis | None
-    message_type: type[Message]
-    streamed_in: CommandMode | None = None
-    own_period_s: float | None = None
-    is_fd: bool = True
-
-
-class MoteusContract:
+class MoteusContract(DriveContract):
     """The frames of every configured controller (a :class:`loader_rt.rates.WireContract`)."""
 
-    def __init__(self, config: MoteusConfig, period_s: float) -> None:
-        self.config = config
-        self.period_s = period_s
-        self._infos = tuple(self._build())
+    config: MoteusConfig
 
-    def _build(self) -> Iterator[MoteusMessageInfo]:
+    def _build(self) -> Iterator[DriveMessageInfo]:
         src = self.config.source_id
         command, reply = frame_lengths(self.config.compact)
         for axis, mo in sorted(self.config.axes.items()):
-            yield MoteusMessageInfo(f"Moteus{mo.id}_Position",
+            yield DriveMessageInfo(f"Moteus{mo.id}_Position",
                                     arbitration_id(src, mo.id, prefix=mo.can_prefix),
-                                    command, self.period_s, axis, ForceCommand)
-            yield MoteusMessageInfo(f"Moteus{mo.id}_Reply",
+                                    command, self.period_s, axis, ForceCommand, is_fd=True)
+            yield DriveMessageInfo(f"Moteus{mo.id}_Reply",
                                     arbitration_id(mo.id, src, prefix=mo.can_prefix, reply=False),
-                                    reply, None, axis, LoaderState)
-
-    def messages(self) -> tuple[MoteusMessageInfo, ...]:
-        return self._infos
+                                    reply, None, axis, LoaderState, is_fd=True)
 
 
-__all__ = ["MoteusContract", "MoteusMessageInfo", "frame_lengths"]
+__all__ = ["MoteusContract", "frame_lengths"]

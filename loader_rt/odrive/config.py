@@ -36,7 +36,17 @@ from collections.abc import Mapping
 from dataclasses import dataclass, replace
 from typing import Any
 
-from loader_rt.config import AxisConfig, Profile, axis_tables, check_keys, number, state_period_s
+from loader_rt.config import (
+    AxisConfig,
+    Profile,
+    axis_tables,
+    check_keys,
+    flag,
+    in_range,
+    integer,
+    number,
+    state_period_s,
+)
 from loader_rt.errors import ConfigError
 from loader_rt.feel.computer import FeelParams, FeelState, step
 from loader_rt.messages import Axis, CommandMode
@@ -110,26 +120,6 @@ _REQUIRED = ("node_id", "metres_per_turn", "torque_constant_nm_per_a", "current_
              "enable_watchdog", "watchdog_timeout_s")
 
 
-def _in(where: str, value: Any, lo: float, hi: float, *, lo_open: bool = True) -> float:
-    v = number(where, value)
-    if math.isnan(v) or (v <= lo if lo_open else v < lo) or v > hi:
-        left = "(" if lo_open else "["
-        raise ConfigError(f"{where} must be in {left}{lo:g}, {hi:g}], got {value!r}")
-    return v
-
-
-def _int(where: str, value: Any, lo: int, hi: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, int) or not lo <= value <= hi:
-        raise ConfigError(f"{where} must be an integer {lo}..{hi}, got {value!r}")
-    return value
-
-
-def _flag(where: str, value: Any) -> bool:
-    if not isinstance(value, bool):
-        raise ConfigError(f"{where} must be true or false, got {value!r}")
-    return value
-
-
 def odrive_config(profile: Profile) -> OdriveConfig:
     """The validated ODrive section of ``profile`` (``ConfigError``, one line, if bad)."""
     if profile.loader.protocol != "odrive":
@@ -137,7 +127,7 @@ def odrive_config(profile: Profile) -> OdriveConfig:
                           "([loader] protocol = \"odrive\")")
     data = dict(profile.odrive)
     check_keys("odrive", data, {*_SHARED, "axes"})
-    shared = {k: _in(f"odrive.{k}", data[k], lo, hi, lo_open=k != "vel_limit_margin")
+    shared = {k: in_range(f"odrive.{k}", data[k], lo, hi, lo_open=k != "vel_limit_margin")
               for k, (lo, hi) in _SHARED.items() if k in data}
     b_min = shared.get("b_min_n_s_per_m", B_MIN_N_S_PER_M)
     v_max = shared.get("v_max_m_per_s", 1.0)
@@ -172,36 +162,36 @@ def _axis(profile: Profile, a: AxisConfig, where: str, v: dict[str, Any], *,
     for key in _REQUIRED:
         if key not in v:
             raise ConfigError(f"{where}.{key} is required")
-    node = _int(f"{where}.node_id", v["node_id"], NODE_IDS.start, NODE_IDS.stop - 1)
+    node = integer(f"{where}.node_id", v["node_id"], NODE_IDS.start, NODE_IDS.stop - 1)
     fw_text = v.get("firmware", "0.6")
     try:
         fw = Firmware.parse(fw_text) if isinstance(fw_text, str) else Firmware.parse(repr(fw_text))
     except ValueError as err:
         raise ConfigError(f"{where}.firmware: {err}") from None
-    s = _in(f"{where}.metres_per_turn", v["metres_per_turn"], 0.0, 1.0)
+    s = in_range(f"{where}.metres_per_turn", v["metres_per_turn"], 0.0, 1.0)
     direction = v.get("direction", 1)
     if isinstance(direction, bool) or direction not in (1, -1):
         raise ConfigError(f"{where}.direction must be 1 or -1, got {direction!r}")
     zero = number(f"{where}.zero_turns", v.get("zero_turns", 0.0))
     if not math.isfinite(zero) or abs(zero) > 1e6:
         raise ConfigError(f"{where}.zero_turns must be finite, within +/- 1e6 turns")
-    kt = _in(f"{where}.torque_constant_nm_per_a", v["torque_constant_nm_per_a"], 0.0, 10.0)
-    current = _in(f"{where}.current_limit_a", v["current_limit_a"], 0.0, 500.0)
-    enc = _int(f"{where}.encoder_msg_rate_ms", v.get("encoder_msg_rate_ms", 0), 0, 1000)
-    trq = _int(f"{where}.torque_msg_rate_ms", v.get("torque_msg_rate_ms", 0), 0, 1000)
-    hb = _int(f"{where}.heartbeat_msg_rate_ms", v.get("heartbeat_msg_rate_ms", 100), 1, 1000)
-    wd_on = _flag(f"{where}.enable_watchdog", v["enable_watchdog"])
-    wd_s = _in(f"{where}.watchdog_timeout_s", v["watchdog_timeout_s"], 0.0, 10.0)
+    kt = in_range(f"{where}.torque_constant_nm_per_a", v["torque_constant_nm_per_a"], 0.0, 10.0)
+    current = in_range(f"{where}.current_limit_a", v["current_limit_a"], 0.0, 500.0)
+    enc = integer(f"{where}.encoder_msg_rate_ms", v.get("encoder_msg_rate_ms", 0), 0, 1000)
+    trq = integer(f"{where}.torque_msg_rate_ms", v.get("torque_msg_rate_ms", 0), 0, 1000)
+    hb = integer(f"{where}.heartbeat_msg_rate_ms", v.get("heartbeat_msg_rate_ms", 100), 1, 1000)
+    wd_on = flag(f"{where}.enable_watchdog", v["enable_watchdog"])
+    wd_s = in_range(f"{where}.watchdog_timeout_s", v["watchdog_timeout_s"], 0.0, 10.0)
     sdo = v.get("watchdog_sdo_ids")
     sdo_ids: tuple[int, int] | None = None
     if sdo is not None:
         if not isinstance(sdo, list) or len(sdo) != 2:
             raise ConfigError(f"{where}.watchdog_sdo_ids must be [enable_watchdog id, "
                               f"watchdog_timeout id], got {sdo!r}")
-        sdo_ids = (_int(f"{where}.watchdog_sdo_ids", sdo[0], 1, 0xFFFF),
-                   _int(f"{where}.watchdog_sdo_ids", sdo[1], 1, 0xFFFF))
-    drive_damping = _flag(f"{where}.drive_damping", v.get("drive_damping", True))
-    vmax_turns = _in(f"{where}.vel_limit_max_turns_per_s",
+        sdo_ids = (integer(f"{where}.watchdog_sdo_ids", sdo[0], 1, 0xFFFF),
+                   integer(f"{where}.watchdog_sdo_ids", sdo[1], 1, 0xFFFF))
+    drive_damping = flag(f"{where}.drive_damping", v.get("drive_damping", True))
+    vmax_turns = in_range(f"{where}.vel_limit_max_turns_per_s",
                      v.get("vel_limit_max_turns_per_s", 200.0), 0.0, 1e4)
     if fw is Firmware.V0_5 and (trq or sdo_ids is not None):
         raise ConfigError(f"{where}: firmware 0.5 has no Get_Torques and no SDO "

@@ -19,11 +19,8 @@ are not in the budget.
 from __future__ import annotations
 
 from collections.abc import Iterator
-from dataclasses import dataclass
 
 from loader_rt.messages import (
-    Axis,
-    CommandMode,
     ForceCommand,
     GradientCommand,
     LoaderState,
@@ -31,31 +28,15 @@ from loader_rt.messages import (
 )
 from loader_rt.odrive.config import OdriveConfig
 from loader_rt.odrive.protocol import LAYOUTS, Cmd, arbitration_id
+from loader_rt.rates import DriveContract, DriveMessageInfo
 
 
-@dataclass(frozen=True, slots=True)
-class OdriveMessageInfo:
-    """One CANSimple message of one drive, as the rate plan reads it."""
-
-    name: str
-    frame_id: int
-    length: int
-    cycle_time_s: float | None
-    axis: Axis | None
-    message_type: type[Message]
-    streamed_in: CommandMode | None = None
-    own_period_s: float | None = None
-
-
-class OdriveContract:
+class OdriveContract(DriveContract):
     """The messages of every configured drive (a :class:`loader_rt.rates.WireContract`)."""
 
-    def __init__(self, config: OdriveConfig, period_s: float) -> None:
-        self.config = config
-        self.period_s = period_s
-        self._infos = tuple(self._build())
+    config: OdriveConfig
 
-    def _build(self) -> Iterator[OdriveMessageInfo]:
+    def _build(self) -> Iterator[DriveMessageInfo]:
         for axis, od in sorted(self.config.axes.items()):
             table, node = LAYOUTS[od.firmware], od.node_id
             rows: list[tuple[Cmd, type[Message], float | None, float | None]] = [
@@ -70,11 +51,8 @@ class OdriveContract:
                 rows.append((Cmd.GET_TORQUES, LoaderState, None, od.torque_msg_rate_ms * 1e-3))
             for cmd, kind, cycle, own in rows:
                 lay = table[cmd]
-                yield OdriveMessageInfo(f"Axis{node}_{lay.name}", arbitration_id(node, cmd),
+                yield DriveMessageInfo(f"Axis{node}_{lay.name}", arbitration_id(node, cmd),
                                         lay.length, cycle, axis, kind, own_period_s=own)
 
-    def messages(self) -> tuple[OdriveMessageInfo, ...]:
-        return self._infos
 
-
-__all__ = ["OdriveContract", "OdriveMessageInfo"]
+__all__ = ["OdriveContract"]

@@ -47,7 +47,7 @@ from __future__ import annotations
 
 import functools
 from collections import Counter
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from typing import Any
 
 from loader_rt.bus import Bus, recv_frame
@@ -85,9 +85,10 @@ from loader_rt.errors import BusReceiveError, DriveRefusedError
 from loader_rt.feel.supervision import Law
 from loader_rt.messages import Axis, CommandMode, ControlRequest, LoaderState
 from loader_rt.rates import RatePlan
+from loader_rt.runtime.drive_link import DriveLink
 from loader_rt.runtime.events import LoopEventKind
 from loader_rt.runtime.link import AxisCommand, AxisReception, HostStatus, LinkNote
-from loader_rt.runtime.wire import FrameSink, Inbox, LinkCounters, Outbox
+from loader_rt.runtime.wire import FrameSink, Inbox, Outbox
 
 WALK_FRAMES = 3
 """A state-machine transition not taken within this many SYNCs is a refusal (noted)."""
@@ -125,7 +126,7 @@ class _Drive:
         self.walk_noted = False
 
 
-class Cia402Link(LinkCounters):
+class Cia402Link(DriveLink):
     """The loader as CiA 402 drives on one python-can bus speak CANopen (module docstring).
 
     Parameters
@@ -314,9 +315,7 @@ class Cia402Link(LinkCounters):
         self.network.sync.transmit()
         self.network.send_message(HEARTBEAT_BASE + self.config.host_node_id,
                                   bytes([Nmt.OPERATIONAL]))
-        notes = list(self._notes)
-        self._notes.clear()
-        return [*notes, *self.flush()]
+        return [*self.take_notes(), *self.flush()]
 
     def announce_stopped(self, status: HostStatus) -> Sequence[LinkNote]:
         return self.flush()  # the drives are disabled (SHUTDOWN): that says it
@@ -353,25 +352,10 @@ class Cia402Link(LinkCounters):
             return int(Command.SHUTDOWN)  # (QUICK STOP ACTIVE and FAULT hold under it)
         return int(ENABLE_WALK.get(st, Command.SHUTDOWN))
 
-    def flush(self) -> Sequence[LinkNote]:
-        return list(self._out.flush(self.bus))
-
-    # ------------------------------------------------------------------ receive
-    def receive(self, now_s: float) -> Sequence[LinkNote]:
-        for d in self._drives.values():
-            d.rec.begin()
-        wall = self._wall_clock() if self._wall_clock is not None else None
-        self._in.drain(self.bus, lambda frame: self._frame(frame, now_s, wall), self._notes)
-        for d in self._drives.values():
-            self._settle(d, now_s, wall)
-        notes = list(self._notes)
-        self._notes.clear()
-        return notes
+    def _units(self) -> Iterable[Any]:
+        return self._drives.values()
 
     def _frame(self, frame: Any, now: float, wall: float | None) -> None:
-        if frame.is_error_frame:
-            self.rx_errors["error_frame"] += 1
-            return
         if frame.is_extended_id or frame.is_remote_frame:
             return
         stamp = frame.timestamp if wall is not None and frame.timestamp > 0.0 else now

@@ -35,7 +35,7 @@ from __future__ import annotations
 
 import math
 from collections import Counter
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from typing import Any
 
 from loader_rt.bus import Bus
@@ -46,9 +46,10 @@ from loader_rt.moteus import protocol as p
 from loader_rt.moteus.config import MoteusAxis, MoteusConfig
 from loader_rt.moteus.law import ZERO_SCALES, Scales, scales
 from loader_rt.rates import RatePlan
+from loader_rt.runtime.drive_link import DriveLink
 from loader_rt.runtime.events import LoopEventKind
 from loader_rt.runtime.link import AxisCommand, AxisReception, HostStatus, LinkNote
-from loader_rt.runtime.wire import FrameSink, Inbox, LinkCounters, Outbox
+from loader_rt.runtime.wire import FrameSink, Inbox, Outbox
 
 RX_ERROR_KINDS = ("foreign", "stale", "flood_deferred", "error_frame", "malformed",
                   "not_fd", "recv_failed")
@@ -76,7 +77,7 @@ class _Controller:
         self.clamped = False
 
 
-class MoteusLink(LinkCounters):
+class MoteusLink(DriveLink):
     """The loader as moteus controllers on one CAN FD bus speak it (module docstring).
 
     Parameters
@@ -126,9 +127,7 @@ class MoteusLink(LinkCounters):
 
     # ------------------------------------------------------------------ send
     def publish(self, status: HostStatus) -> Sequence[LinkNote]:
-        notes = list(self._notes)
-        self._notes.clear()
-        return [*notes, *self.flush()]
+        return [*self.take_notes(), *self.flush()]
 
     def announce_stopped(self, status: HostStatus) -> Sequence[LinkNote]:
         return self.flush()  # moteus has no host announcement: mode 0 says it
@@ -174,25 +173,10 @@ class MoteusLink(LinkCounters):
             sc.turns(centre), 0.0, sc.torque(f_ff), new.kp_scale, new.kd_scale,
             c.max_torque_nm, c.watchdog_s), compact=self._compact)
 
-    def flush(self) -> Sequence[LinkNote]:
-        return list(self._out.flush(self.bus))
-
-    # ------------------------------------------------------------------ receive
-    def receive(self, now_s: float) -> Sequence[LinkNote]:
-        for c in self._ctrl.values():
-            c.rec.begin()
-        wall = self._wall_clock() if self._wall_clock is not None else None
-        self._in.drain(self.bus, lambda frame: self._frame(frame, now_s, wall), self._notes)
-        for c in self._ctrl.values():
-            self._settle(c, now_s, wall)
-        notes = list(self._notes)
-        self._notes.clear()
-        return notes
+    def _units(self) -> Iterable[Any]:
+        return self._ctrl.values()
 
     def _frame(self, frame: Any, now: float, wall: float | None) -> None:
-        if frame.is_error_frame:
-            self.rx_errors["error_frame"] += 1
-            return
         if not frame.is_extended_id:
             return  # another device's (moteus ids are 29 bit)
         arb_id = frame.arbitration_id

@@ -42,7 +42,7 @@ itself at start-up: a drive found in error is a latched loader to the supervisio
 from __future__ import annotations
 
 from collections import Counter
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from typing import Any, NamedTuple
 
 from loader_rt.bus import Bus
@@ -60,9 +60,10 @@ from loader_rt.odrive.law import (
     update_order,
 )
 from loader_rt.rates import RatePlan
+from loader_rt.runtime.drive_link import DriveLink
 from loader_rt.runtime.events import LoopEventKind
 from loader_rt.runtime.link import AxisCommand, AxisReception, HostStatus, LinkNote
-from loader_rt.runtime.wire import FrameSink, Inbox, LinkCounters, Outbox
+from loader_rt.runtime.wire import FrameSink, Inbox, Outbox
 
 ANSWER_TIMEOUT_S = 0.2
 """A Get_Version or SDO read unanswered this long: the drive does not answer it."""
@@ -117,7 +118,7 @@ class _Drive:
         self.sends = self.skipped = 0
 
 
-class OdriveLink(LinkCounters):
+class OdriveLink(DriveLink):
     """The loader as ODrives on one python-can bus speak CANSimple (module docstring).
 
     Parameters
@@ -182,9 +183,7 @@ class OdriveLink(LinkCounters):
             self._start_up(d, now)
             if d.od.rtr and d.stage in (_Stage.READY, _Stage.REFUSED):
                 self._rtr(d, p.Cmd.GET_ENCODER_ESTIMATES)
-        notes = list(self._notes)
-        self._notes.clear()
-        return [*notes, *self.flush()]
+        return [*self.take_notes(), *self.flush()]
 
     def announce_stopped(self, status: HostStatus) -> Sequence[LinkNote]:
         return self.flush()  # CANSimple has no host announcement: IDLE says it
@@ -328,25 +327,10 @@ class OdriveLink(LinkCounters):
             d.engage_pending = False
             self._queue(d, p.SetAxisState(p.AxisState.CLOSED_LOOP_CONTROL))
 
-    def flush(self) -> Sequence[LinkNote]:
-        return list(self._out.flush(self.bus))
-
-    # ------------------------------------------------------------------ receive
-    def receive(self, now_s: float) -> Sequence[LinkNote]:
-        for d in self._drives.values():
-            d.rec.begin()
-        wall = self._wall_clock() if self._wall_clock is not None else None
-        self._in.drain(self.bus, lambda frame: self._frame(frame, now_s, wall), self._notes)
-        for d in self._drives.values():
-            self._settle(d, now_s, wall)
-        notes = list(self._notes)
-        self._notes.clear()
-        return notes
+    def _units(self) -> Iterable[Any]:
+        return self._drives.values()
 
     def _frame(self, frame: Any, now: float, wall: float | None) -> None:
-        if frame.is_error_frame:
-            self.rx_errors["error_frame"] += 1
-            return
         if frame.is_extended_id:
             return
         node, cmd = p.split_id(frame.arbitration_id)
