@@ -94,27 +94,32 @@ def test_legacy_mode_is_the_papers_half_frequency() -> None:
 def test_mode_switch_is_bumpless(start: CommandMode) -> None:
     """The same position mode in both (legacy: both scales 0, the force in
     feedforward_torque), in one frame, no controller-mode switch: under a moving pilot
-    the switch steps the force about as much as one of legacy's own frame steps (measured:
-    gradient -> legacy below the largest, legacy -> gradient 1.10 x it: the loop's blend
-    offset is taken from the state of the switch frame and the controller renders the
-    spring from its position a frame later, K x' T); the DBC loader's criterion is 3 x."""
+    the force steps at the switch and in the frames after it (the blend's offset removed)
+    stay below legacy's own frame-to-frame steps in the same run (measured: legacy ->
+    gradient 1.86 N at the switch against legacy's largest 1.98 N; gradient -> legacy
+    1.81 N against 1.99 N)."""
     prof = load_profile("dms-pitch-moteus").replace(mode=start)
+    switch_s = 1.6
     options = RunOptions(sim=True, simulated_clock=True, duration_s=2.7, pilot="sine:10@1.0",
-                         switch_mode_at_s=1.6)
+                         switch_mode_at_s=switch_s)
     daemon = Daemon(prof, options, say=lambda text: None)
     summary = asyncio.run(daemon.run())
     assert summary["outcome"] == "completed" and summary["rx_errors"] == {}
-    assert any("bumpless" in e["event"] for e in summary["events"])
+    (switched_s,) = [e["t_s"] for e in summary["events"] if "bumpless" in e["event"]]
+    assert switch_s <= switched_s <= switch_s + 2 * prof.period_s
     assert daemon.world is not None
     tr = daemon.world.traces[Axis.PITCH]
     jumps = [(t, abs(b - a)) for t, (a, b) in
              zip(tr.time_s[1:], itertools.pairwise(tr.force_n), strict=False)]
-    around = [j for t, j in jumps if 1.55 <= t <= 1.75]
-    # the reference: legacy's own frame steps over a whole period of the pilot's sine
-    legacy = (0.55, 1.55) if start is CommandMode.LEGACY else (1.7, 2.7)
-    steps = [j for t, j in jumps if legacy[0] <= t <= legacy[1]]
-    limit = 1.0 if start is CommandMode.GRADIENT else 1.15
-    assert max(around) < limit * max(steps), (max(around), max(steps))
+    # the switch frame (its event's time) and the three frames after it
+    window = (switched_s - 1e-9, switched_s + 4 * prof.period_s)
+    around = [j for t, j in jumps if window[0] <= t < window[1]]
+    # the reference: legacy's own frame steps, a whole period of the pilot's sine and
+    # more, on the legacy side of the switch window
+    legacy = (0.55, window[0]) if start is CommandMode.LEGACY else (window[1], 2.7)
+    steps = [j for t, j in jumps if legacy[0] <= t < legacy[1]]
+    assert around and steps
+    assert max(around) < max(steps), (max(around), max(steps))
 
 
 def three_axes_at_1khz() -> dict[str, Any]:
