@@ -11,8 +11,10 @@ from __future__ import annotations
 import json
 import os
 import signal
+import socket
 import subprocess
 import sys
+import tempfile
 import time
 from typing import Any
 
@@ -22,10 +24,19 @@ RUN = [sys.executable, "-m", "loader_rt", "run", "--sim", "--clock", "real", "--
        "--input", "none"]
 
 
+_NOTIFY: dict[int, socket.socket] = {}
+"""Each spawned daemon's NOTIFY_SOCKET (its READY=1 says it runs engaged), by pid."""
+
+
 def _spawn(*extra: str) -> subprocess.Popen[str]:
-    env = dict(os.environ, PYTHONUNBUFFERED="1")
-    return subprocess.Popen([*RUN, *extra], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+    path = os.path.join(tempfile.mkdtemp(prefix="signals-notify-"), "notify")
+    sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    sock.bind(path)
+    env = dict(os.environ, PYTHONUNBUFFERED="1", NOTIFY_SOCKET=path)
+    proc = subprocess.Popen([*RUN, *extra], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True, env=env)
+    _NOTIFY[proc.pid] = sock
+    return proc
 
 
 def _caught(pid: int, sig: signal.Signals, field: str = "SigCgt") -> bool:
@@ -49,17 +60,28 @@ def _wait_started(proc: subprocess.Popen[str], deadline_s: float = 20.0) -> None
         time.sleep(0.005)
 
 
-def _wait_running(proc: subprocess.Popen[str]) -> None:
-    """Wait until the simulated loop is running (engaged within 0.5 s of start-up)."""
+def _wait_running(proc: subprocess.Popen[str], deadline_s: float = 30.0) -> None:
+    """Wait until the daemon runs engaged: its READY=1 on the NOTIFY_SOCKET (sent once
+    every axis ran with the loader confirming it), not a guess of the start-up time."""
     _wait_started(proc)
-    end = time.monotonic() + 2.0
-    while time.monotonic() < end:
-        assert proc.poll() is None
-        time.sleep(0.05)
+    sock, end = _NOTIFY[proc.pid], time.monotonic() + deadline_s
+    while True:
+        assert proc.poll() is None, "the daemon ended before READY"
+        left = end - time.monotonic()
+        assert left > 0, "no READY=1 from the daemon"
+        sock.settimeout(min(left, 0.5))
+        try:
+            if b"READY=1" in sock.recv(4096):
+                return
+        except TimeoutError:
+            continue
 
 
 def _finish(proc: subprocess.Popen[str]) -> tuple[int, dict | None, str]:
     out, err = proc.communicate(timeout=30)
+    sock = _NOTIFY.pop(proc.pid, None)
+    if sock is not None:
+        sock.close()
     try:
         summary = json.loads(out) if out.strip() else None
     except json.JSONDecodeError:
