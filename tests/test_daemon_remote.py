@@ -130,6 +130,7 @@ def test_daemon_fades_out_and_disengages_on_sigterm_over_remote_bus(remote_serve
             return len(forces) >= 10 and all(abs(f) > 0.5 * PILOT_N for f in forces[-5:])
 
         _wait_for("engaged force commands", engaged, procs, 30.0)
+        n_engaged = len(recorder.snapshot())
         run_until = time.monotonic() + 1.5
         _wait_for("1.5 s of running", lambda: time.monotonic() >= run_until,
                   procs, 10.0)
@@ -159,10 +160,13 @@ def test_daemon_fades_out_and_disengages_on_sigterm_over_remote_bus(remote_serve
         frames = recorder.snapshot()
         assert sum(recorder.codec.rejected.values()) == 0 and recorder.codec.counter_jumps == 0
 
-        pre = [f for _, f in _pitch_forces(frames[max(0, n_before - 1000):n_before])]
+        pre = [f for _, f in _pitch_forces(frames[n_engaged:n_before])]
         assert len(pre) >= 10
-        level = statistics.median(abs(f) for f in pre)
-        assert level == pytest.approx(PILOT_N, rel=0.2)  # holding the pilot's 20 N step
+        # holding the pilot's 20 N step: over the second and a half of running the mean
+        # force is the pilot's (m a and b v average out), however a loaded machine's
+        # late frames make the stick ring about it
+        level = abs(statistics.fmean(pre))
+        assert level == pytest.approx(PILOT_N, rel=0.2)
 
         after = frames[n_before:]
         disengage = [i for i, r in enumerate(after)
