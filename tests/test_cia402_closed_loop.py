@@ -14,13 +14,19 @@ from typing import Any
 import numpy as np
 import pytest
 from cia402_bench import Lockstep
+from drive_bench import (
+    fault_is_latched,
+    foreign_sender_is_detected,
+    rearm,
+    state_lost_is_safe_within_three_frames,
+)
 
 from loader_rt.analysis import Loop, sampled_stick_mode
 from loader_rt.analysis.compensated import step_response
 from loader_rt.bus import make_frame
 from loader_rt.cia402.objects import State
 from loader_rt.config import Profile, load_profile
-from loader_rt.feel.supervision import EventKind, Phase
+from loader_rt.feel.supervision import Phase
 from loader_rt.messages import Axis
 from loader_rt.plant.cia402_node import HEARTBEAT_LOST
 from loader_rt.runtime.daemon import Daemon, RunOptions
@@ -109,48 +115,23 @@ def test_lost_drive_heartbeat_or_tpdo_is_safe_within_three_frames(lost: int) -> 
     cut = [math.inf]
     b = Lockstep(silence=lambda now, axis, cob: cob == lost and now >= cut[0])
     try:
-        b.engage()
-        for _ in range(5):
-            b.frame()
-        cut[0] = b.clock.now() + 1e-6  # from the next drive sample on
-        n = len(b.loop.events)
-        frames = b.until(lambda: b.phase is Phase.SAFE, 10)
-        assert frames <= 3
-        assert [e.kind for e in list(b.loop.events)[n:]] == [EventKind.STATE_LOST]
+        state_lost_is_safe_within_three_frames(b, cut)
     finally:
         b.close()
 
 
 def test_drive_fault_is_latched_with_its_emcy_code_and_reset_by_rearm_only(
         bench: Lockstep) -> None:
-    bench.engage()
-    bench.drive.fail(Axis.PITCH, 0x2310)  # continuous over-current
-    assert bench.until(lambda: bench.phase is Phase.SAFE, 10) <= 3
-    # the shipped policy (3 attempts, rearm_latched = false): the drive's own fault is
-    # not re-armed by an attempt: LATCHED once the recovery hold has passed, said so
-    assert bench.loop.supervision.rearm_attempts == 3
-    hold_frames = math.ceil(bench.loop.supervision.recover_hold_s / bench.period_s)
-    bench.until(lambda: bench.phase is Phase.LATCHED, hold_frames + 3)
-    assert any("EMCY 0x2310 (continuous over-current)" in e.detail for e in bench.loop.events)
-    assert EventKind.REARM_HELD in [e.kind for e in bench.loop.events]
-    for _ in range(100):  # three seconds: no fault reset without the re-arm policy
-        bench.frame()
-    assert bench.phase is Phase.LATCHED and bench.axis.state is State.FAULT
-    assert bench.axis.error_code == 0x2310
-    bench.loop.request_rearm()  # SIGUSR1's path: the fault reset edge, then the walk
-    bench.until(lambda: bench.loop.confirmed, 100)
+    # continuous over-current; three seconds: no fault reset without the re-arm policy
+    fault_is_latched(bench, 0x2310, "EMCY 0x2310 (continuous over-current)", frames=100)
+    assert bench.axis.state is State.FAULT and bench.axis.error_code == 0x2310
+    rearm(bench)  # the fault reset edge, then the walk
     assert bench.axis.enabled and bench.axis.error_code == 0
 
 
 def test_second_host_on_our_rpdo_is_detected(bench: Lockstep) -> None:
-    bench.engage()
-    bench.buses[2].send(make_frame(0x201, bytes([0x0F, 0, 0x10, 0x27]),
-                                   timestamp=bench.clock.now()))
-    bench.frame()
-    bench.frame()
-    assert bench.link.axes[Axis.PITCH].foreign_count == 1
-    assert bench.phase is Phase.SAFE
-    assert EventKind.FOREIGN_SENDER in [e.kind for e in bench.loop.events]
+    foreign_sender_is_detected(bench, make_frame(0x201, bytes([0x0F, 0, 0x10, 0x27]),
+                                                 timestamp=bench.clock.now()))
 
 
 def test_start_up_walks_the_state_machine_one_transition_a_sync(bench: Lockstep) -> None:

@@ -12,19 +12,26 @@ import math
 from typing import Any
 
 import pytest
+from drive_bench import (
+    fault_is_latched,
+    foreign_sender_is_detected,
+    mode_switch_steps,
+    rearm,
+    state_lost_is_safe_within_three_frames,
+)
 from moteus_bench import Lockstep, base
 
 from loader_rt.analysis import Loop, sampled_stick_mode
 from loader_rt.bus import make_frame
 from loader_rt.config import from_dict, load_profile
 from loader_rt.errors import ConfigError
-from loader_rt.feel.supervision import EventKind, Phase
+from loader_rt.feel.supervision import Phase
 from loader_rt.messages import Axis, CommandMode
 from loader_rt.moteus import protocol as p
 from loader_rt.moteus.config import moteus_config
 from loader_rt.plant.pilot import Step
 from loader_rt.runtime.budget import check_budget
-from loader_rt.runtime.daemon import Daemon, RunOptions, run
+from loader_rt.runtime.daemon import RunOptions, run
 from loader_rt.runtime.links import wire_contract
 
 M, K, B_HW = 1.042, 1751.26, 171.04
@@ -98,23 +105,12 @@ def test_mode_switch_is_bumpless(start: CommandMode) -> None:
     gradient -> legacy below the largest, legacy -> gradient 1.10 x it: the loop's blend
     offset is taken from the state of the switch frame and the controller renders the
     spring from its position a frame later, K x' T); the DBC loader's criterion is 3 x."""
-    prof = load_profile("dms-pitch-moteus").replace(mode=start)
-    options = RunOptions(sim=True, simulated_clock=True, duration_s=2.7, pilot="sine:10@1.0",
-                         switch_mode_at_s=1.6)
-    daemon = Daemon(prof, options, say=lambda text: None)
-    summary = asyncio.run(daemon.run())
-    assert summary["outcome"] == "completed" and summary["rx_errors"] == {}
-    assert any("bumpless" in e["event"] for e in summary["events"])
-    assert daemon.world is not None
-    tr = daemon.world.traces[Axis.PITCH]
-    jumps = [(t, abs(b - a)) for t, (a, b) in
-             zip(tr.time_s[1:], itertools.pairwise(tr.force_n), strict=False)]
-    around = [j for t, j in jumps if 1.55 <= t <= 1.75]
     # the reference: legacy's own frame steps over a whole period of the pilot's sine
     legacy = (0.55, 1.55) if start is CommandMode.LEGACY else (1.7, 2.7)
-    steps = [j for t, j in jumps if legacy[0] <= t <= legacy[1]]
+    around, steps = mode_switch_steps(load_profile("dms-pitch-moteus").replace(mode=start),
+                                      duration_s=2.7, legacy_s=legacy)
     limit = 1.0 if start is CommandMode.GRADIENT else 1.15
-    assert max(around) < limit * max(steps), (max(around), max(steps))
+    assert around < limit * steps, (around, steps)
 
 
 def three_axes_at_1khz() -> dict[str, Any]:
@@ -216,14 +212,8 @@ def test_lost_replies_are_safe_within_three_frames() -> None:
     cut = [math.inf]
     b = Lockstep(load_profile("dms-pitch-moteus"), silence=lambda now, axis: now >= cut[0])
     try:
-        b.engage()
-        for _ in range(5):
-            b.frame()
-        cut[0] = b.clock.now() + 1e-6
-        n = len(b.loop.events)
-        frames = b.until(lambda: b.phase is Phase.SAFE, 10)
-        assert frames <= 3, frames  # measured: 2 (a reply is a frame old; 50 ms timeout)
-        assert [e.kind for e in list(b.loop.events)[n:]] == [EventKind.STATE_LOST]
+        # measured: 2 frames (a reply is a frame old; 50 ms timeout)
+        state_lost_is_safe_within_three_frames(b, cut)
         # the safe law is the controller's: the scales of the safe spring go on
         sent = b.link.scales_sent(Axis.PITCH)
         assert sent.kp_scale == pytest.approx(300 * 0.05 ** 2 / (2 * math.pi), rel=1e-6) or \
@@ -233,21 +223,9 @@ def test_lost_replies_are_safe_within_three_frames() -> None:
 
 
 def test_a_fault_is_latched_with_its_code_named(bench: Lockstep) -> None:
-    bench.engage()
-    bench.moteus.fail(Axis.PITCH, 33)
-    assert bench.until(lambda: bench.phase is Phase.SAFE, 10) <= 3
-    # the shipped policy (3 attempts, rearm_latched = false): the controller's own fault is
-    # not re-armed by an attempt: LATCHED once the recovery hold has passed, said so
-    assert bench.loop.supervision.rearm_attempts == 3
-    hold_frames = math.ceil(bench.loop.supervision.recover_hold_s / bench.period_s)
-    bench.until(lambda: bench.phase is Phase.LATCHED, hold_frames + 3)
-    assert any("fault (mode 1): 33 motor driver fault" in e.detail for e in bench.loop.events)
-    assert EventKind.REARM_HELD in [e.kind for e in bench.loop.events]
-    for _ in range(40):
-        bench.frame()
-    assert bench.phase is Phase.LATCHED and bench.ctrl.mode == p.Mode.FAULT
-    bench.loop.request_rearm()
-    bench.until(lambda: bench.loop.confirmed, 100)
+    fault_is_latched(bench, 33, "fault (mode 1): 33 motor driver fault", frames=40)
+    assert bench.ctrl.mode == p.Mode.FAULT
+    rearm(bench)
     assert bench.ctrl.mode == p.Mode.POSITION and bench.ctrl.fault == 0
 
 
@@ -269,16 +247,11 @@ def test_a_clean_stop_fades_through_the_scales_then_sends_mode_0(bench: Lockstep
 
 
 def test_second_sender_on_our_command_id_is_detected(bench: Lockstep) -> None:
-    bench.engage()
     data = p.position_frame(p.PositionCommand(2.0, 0.0, 0.0, 1.0, 1.0, 4.0, 0.1))
-    bench.buses[2].send(make_frame(p.arbitration_id(0, 1), data, timestamp=bench.clock.now(),
-                                   fd=True, extended=True))
-    bench.frame()
-    bench.frame()
-    assert bench.link.axes[Axis.PITCH].foreign_count == 1
+    foreign_sender_is_detected(bench, make_frame(p.arbitration_id(0, 1), data,
+                                                 timestamp=bench.clock.now(), fd=True,
+                                                 extended=True))
     assert bench.link.rx_errors["foreign"] == 1
-    assert bench.phase is Phase.SAFE
-    assert EventKind.FOREIGN_SENDER in [e.kind for e in bench.loop.events]
 
 
 @pytest.mark.parametrize("command", [["plant", "--protocol", "moteus", "-i", "virtual", "-c",

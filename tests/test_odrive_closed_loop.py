@@ -5,37 +5,35 @@ fault rows (a dead host, lost heartbeats or estimates, a drive error, a second h
 from __future__ import annotations
 
 import asyncio
-import itertools
 import math
-import tomllib
-from collections.abc import Callable
 from importlib import resources
 from typing import Any
 
 import pytest
+from drive_bench import (
+    fault_is_latched,
+    foreign_sender_is_detected,
+    mode_switch_steps,
+    profile_table,
+    rearm,
+    state_lost_is_safe_within_three_frames,
+)
+from odrive_bench import Lockstep
 
 from loader_rt.analysis import Loop, sampled_stick_mode
-from loader_rt.bus import make_frame, open_bus, shutdown_bus
-from loader_rt.config import BusConfig, from_dict, load_profile
-from loader_rt.feel.supervision import EventKind, Phase
+from loader_rt.bus import make_frame
+from loader_rt.config import from_dict, load_profile
+from loader_rt.feel.supervision import Phase
 from loader_rt.messages import Axis, CommandMode
 from loader_rt.odrive import protocol as p
 from loader_rt.plant.odrive_drive import DriveWatchdog
-from loader_rt.plant.odrive_node import EmulatedOdrive, SilenceHook
-from loader_rt.runtime.clock import SimulatedClock
 from loader_rt.runtime.daemon import RunOptions, run
-from loader_rt.runtime.links import open_link
-from loader_rt.runtime.loop import FeelLoop
-from loader_rt.runtime.odrive_link import OdriveLink
-from loader_rt.runtime.scheduler import FrameTick
 
 M, K, B_HW = 1.042, 1751.26, 171.04
-_ids = itertools.count()
 
 
 def data() -> dict[str, Any]:
-    text = resources.files("loader_rt.profiles").joinpath("dms-pitch-odrive.toml").read_text()
-    return tomllib.loads(text)
+    return profile_table("dms-pitch-odrive")
 
 
 def _sim(prof: Any, *, duration: float = 3.0) -> dict[str, Any]:
@@ -85,68 +83,6 @@ def test_legacy_mode_is_the_papers_half_frequency() -> None:
 
 
 # ------------------------------------------------------------------ fault rows
-class Lockstep:
-    """FeelLoop with the ODrive link (as the daemon builds it) and the emulated drive on
-    one in-process bus, a simulated clock, frames at T and drive samples every 1 ms."""
-
-    def __init__(self, prof: Any, *, silence: SilenceHook | None = None,
-                 watchdog: DriveWatchdog | None = None) -> None:
-        cfg = BusConfig(interface="loader-rt-inproc", channel=f"odemu-loop-{next(_ids)}",
-                        kwargs=(("preserve_timestamps", True),))
-        self.buses = [open_bus(cfg) for _ in range(3)]
-        self.clock = SimulatedClock()
-        link = open_link(prof, self.buses[0], now=self.clock.now, wall_clock=self.clock.now)
-        assert isinstance(link, OdriveLink)
-        self.link = link
-        self.loop = FeelLoop(prof, self.buses[0], clock=self.clock, link=link)
-        self.drive = EmulatedOdrive(prof, self.buses[1], stamped=True, silence=silence,
-                                    time_origin_s=0.0,
-                                    watchdog=None if watchdog is None else {Axis.PITCH: watchdog})
-        self.period_s, self.dt = prof.period_s, prof.loader.sample_period_s
-        self.n = self.k = 0
-        self.host_alive = True
-
-    def close(self) -> None:
-        for bus in self.buses:
-            shutdown_bus(bus)
-
-    @property
-    def phase(self) -> Phase:
-        return self.loop.axes[Axis.PITCH].sup.phase
-
-    @property
-    def axis(self) -> Any:
-        return self.drive.drive(Axis.PITCH)
-
-    def _samples(self, until_s: float, *, inclusive: bool) -> None:
-        while (t := self.k * self.dt) < until_s - 1e-9 or (inclusive and t <= until_s + 1e-9):
-            self.clock.set(max(t, self.clock.now()))
-            self.drive.sample(t)
-            self.k += 1
-
-    def frame(self) -> None:
-        deadline = self.n * self.period_s
-        self._samples(deadline, inclusive=False)
-        self.clock.set(deadline)
-        if self.host_alive:
-            self.loop.frame(FrameTick(self.n, deadline, deadline, 0))
-            self.loop.flush()
-        self._samples(deadline, inclusive=True)
-        self.n += 1
-
-    def until(self, cond: Callable[[], bool], frames: int = 200) -> int:
-        """Frames run until ``cond`` (at most ``frames``); the count."""
-        for i in range(frames):
-            if cond():
-                return i
-            self.frame()
-        raise AssertionError(f"not within {frames} frames (phase {self.phase.value})")
-
-    def engage(self) -> None:
-        self.until(lambda: self.loop.confirmed)
-        assert self.axis.armed
-
-
 @pytest.fixture
 def bench() -> Any:
     b = Lockstep(load_profile("dms-pitch-odrive"))
@@ -181,47 +117,22 @@ def test_lost_heartbeat_or_estimates_is_safe_within_three_frames(lost: p.Cmd) ->
     b = Lockstep(load_profile("dms-pitch-odrive"),
                  silence=lambda now, axis, cmd: cmd == lost and now >= cut[0])
     try:
-        b.engage()
-        for _ in range(5):
-            b.frame()
-        cut[0] = b.clock.now() + 1e-6  # from the next drive sample on
-        n = len(b.loop.events)
-        frames = b.until(lambda: b.phase is Phase.SAFE, 10)
         # measured: 3 frames (heartbeat every 10 ms, 50 ms state timeout), 2 (estimates)
-        assert frames <= 3
-        assert [e.kind for e in list(b.loop.events)[n:]] == [EventKind.STATE_LOST]
+        state_lost_is_safe_within_three_frames(b, cut)
     finally:
         b.close()
 
 
 def test_drive_error_is_latched_named_and_rearmed_by_the_operator_only(bench: Lockstep) -> None:
-    bench.engage()
-    bench.drive.fail(Axis.PITCH, 0x20)  # DRV_FAULT
-    assert bench.until(lambda: bench.phase is Phase.SAFE, 10) <= 3  # the safe law at once
-    # the shipped policy (3 attempts, rearm_latched = false): a drive's own error is not
-    # re-armed by an attempt: LATCHED once the recovery hold has passed, said so
-    assert bench.loop.supervision.rearm_attempts == 3
-    hold_frames = math.ceil(bench.loop.supervision.recover_hold_s / bench.period_s)
-    bench.until(lambda: bench.phase is Phase.LATCHED, hold_frames + 3)
-    assert any("DRV_FAULT" in e.detail for e in bench.loop.events)
-    assert EventKind.REARM_HELD in [e.kind for e in bench.loop.events]
-    for _ in range(100):  # three seconds: nothing re-arms by itself
-        bench.frame()
-    assert bench.phase is Phase.LATCHED and not bench.axis.armed and bench.axis.errors == 0x20
-    bench.loop.request_rearm()  # SIGUSR1's path
-    bench.until(lambda: bench.loop.confirmed, 100)
+    fault_is_latched(bench, 0x20, "DRV_FAULT", frames=100)  # three seconds
+    assert not bench.axis.armed and bench.axis.errors == 0x20
+    rearm(bench)
     assert bench.axis.armed and bench.axis.errors == 0
 
 
 def test_second_host_on_our_setpoint_id_is_detected(bench: Lockstep) -> None:
-    bench.engage()
     arb_id, payload = p.encode(p.Firmware.V0_6, 0, p.SetInputPos(2.0, 0.0, 0.0))
-    bench.buses[2].send(make_frame(arb_id, payload, timestamp=bench.clock.now()))
-    bench.frame()
-    bench.frame()
-    assert bench.link.axes[Axis.PITCH].foreign_count == 1
-    assert bench.phase is Phase.SAFE
-    assert EventKind.FOREIGN_SENDER in [e.kind for e in bench.loop.events]
+    foreign_sender_is_detected(bench, make_frame(arb_id, payload, timestamp=bench.clock.now()))
 
 
 def test_firmware_0_5_drive_engages_with_its_own_heartbeat() -> None:
@@ -265,25 +176,11 @@ def test_mode_switch_in_the_drive_is_bumpless(start: CommandMode) -> None:
     gains in the safe order: under a moving pilot the switch steps the drive's force no
     more than legacy's own frame steps do (the DBC loader's criterion,
     tests/test_daemon_safety.py)."""
-    from loader_rt.runtime.daemon import Daemon
-
-    prof = load_profile("dms-pitch-odrive").replace(mode=start)
-    options = RunOptions(sim=True, simulated_clock=True, duration_s=2.5, pilot="sine:10@1.0",
-                         switch_mode_at_s=1.6)
-    daemon = Daemon(prof, options, say=lambda text: None)
-    summary = asyncio.run(daemon.run())
-    assert summary["outcome"] == "completed" and summary["rx_errors"] == {}
-    assert any("bumpless" in e["event"] for e in summary["events"])
-    assert daemon.world is not None
-    tr = daemon.world.traces[Axis.PITCH]
-    jumps = [(t, abs(b - a)) for t, (a, b) in
-             zip(tr.time_s[1:], itertools.pairwise(tr.force_n), strict=False)]
-    around = [j for t, j in jumps if 1.55 <= t <= 1.75]
-    # the reference: the legacy stretch's own frame steps (a held force command steps
-    # every frame under a moving pilot), before the switch or after it
+    # the reference: the legacy stretch's own frame steps, before the switch or after it
     legacy = (1.1, 1.5) if start is CommandMode.LEGACY else (1.9, 2.3)
-    steps = [j for t, j in jumps if legacy[0] <= t <= legacy[1]]
-    assert max(around) < 3 * max(steps) + 0.05, (max(around), max(steps))
+    around, steps = mode_switch_steps(load_profile("dms-pitch-odrive").replace(mode=start),
+                                      duration_s=2.5, legacy_s=legacy)
+    assert around < 3 * steps + 0.05, (around, steps)
 
 
 @pytest.mark.parametrize(("watchdog", "refusal"), [
