@@ -17,15 +17,19 @@ import socket
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from types import ModuleType
+from typing import TypeVar
 
 import pytest
 from hypothesis import settings
 
 from loader_rt.testing.processes import RemoteServer, stop_process  # noqa: F401 (the tests')
 from loader_rt.testing.processes import remote_server as remote_server_process
+from loader_rt.testing.recorder import BusRecorder
+
+T = TypeVar("T")
 
 settings.register_profile("ci", derandomize=True, deadline=None, database=None,
                           print_blob=True)
@@ -74,6 +78,25 @@ def wait_for_frame(url: str, arb_id: int, procs: list[subprocess.Popen[str]], *,
             frame = bus.recv(0.2)
             if frame is not None and frame.arbitration_id == arb_id and not frame.is_extended_id:
                 return
+
+
+def wait_for(what: str, ok: Callable[[], bool], procs: dict[str, subprocess.Popen[str]],
+             timeout_s: float) -> None:
+    """Poll ``ok`` until it holds (bounded); fail if one of ``procs`` (by name) ends or
+    ``timeout_s`` passes first."""
+    deadline = time.monotonic() + timeout_s
+    while not ok():
+        for name, proc in procs.items():
+            assert proc.poll() is None, f"{name} exited early while waiting for {what}"
+        if time.monotonic() > deadline:
+            pytest.fail(f"timed out after {timeout_s:g} s waiting for {what}")
+        time.sleep(0.05)  # polling the recorder against a deadline
+
+
+def decoded(rec: BusRecorder[T], since: int = 0) -> list[T]:
+    """What ``rec`` decoded from its frame ``since`` on, in arrival order (the frames its
+    decoder passed over left out)."""
+    return [r.decoded for r in rec.since(since) if r.decoded is not None]
 
 
 def load_tool(name: str) -> ModuleType:

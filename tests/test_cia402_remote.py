@@ -10,13 +10,11 @@ import json
 import signal
 import subprocess
 import sys
-import time
-from collections.abc import Callable
 from typing import Any
 
 import canopen
 import pytest
-from conftest import stop_process
+from conftest import decoded, stop_process, wait_for
 
 from loader_rt.bus import Frame
 from loader_rt.canopen_net import object_dictionary
@@ -27,30 +25,6 @@ from loader_rt.testing.recorder import BusRecorder
 HOST_HEARTBEAT, DRIVE_HEARTBEAT, TPDO1, EMCY = 0x77F, 0x701, 0x181, 0x081
 CONSUMER_S, DRIVE_HEARTBEAT_S = 0.1, 0.01  # the profile's consumer_time_ms, heartbeat_ms
 
-
-def _wait_for(what: str, ok: Callable[[], bool], procs: dict[str, subprocess.Popen[str]],
-              timeout_s: float) -> None:
-    deadline = time.monotonic() + timeout_s
-    while not ok():
-        for name, proc in procs.items():
-            assert proc.poll() is None, f"{name} exited early while waiting for {what}"
-        if time.monotonic() > deadline:
-            pytest.fail(f"timed out after {timeout_s:g} s waiting for {what}")
-        time.sleep(0.05)  # polling the recorder against a deadline
-
-
-class Recorder:
-    """Every frame on the remote bus as ``(id, data)`` (the shared threaded recorder)."""
-
-    def __init__(self, channel: str) -> None:
-        self._rec: BusRecorder[tuple[int, bytes]] = BusRecorder(
-            BusConfig(interface="remote", channel=channel), _id_data)
-
-    def snapshot(self) -> list[tuple[int, bytes]]:
-        return [r.decoded for r in self._rec.since() if r.decoded is not None]
-
-    def close(self) -> None:
-        self._rec.close()
 
 
 def _id_data(frame: Frame) -> tuple[int, bytes] | None:
@@ -70,22 +44,23 @@ def test_sigkill_quick_stops_the_drive_and_a_new_daemon_leaves_it(remote_server:
         [sys.executable, "-m", "loader_rt", "plant", "--protocol", "cia402", *bus_args],
         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, text=True)
     daemons: list[subprocess.Popen[str]] = []
-    rec = Recorder(remote_server)
+    rec: BusRecorder[tuple[int, bytes]] = BusRecorder(
+        BusConfig(interface="remote", channel=remote_server), _id_data)
     try:
-        _wait_for("the drive's boot-up message", lambda: (DRIVE_HEARTBEAT, b"\x00")
-                  in rec.snapshot(), {"plant": plant}, 20.0)
+        wait_for("the drive's boot-up message", lambda: (DRIVE_HEARTBEAT, b"\x00")
+                 in decoded(rec), {"plant": plant}, 20.0)
         daemon = subprocess.Popen([sys.executable, "-m", "loader_rt", "run", *bus_args],
                                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, text=True)
         daemons.append(daemon)
-        _wait_for("the drive in OPERATION ENABLED",
-                  lambda: State.OPERATION_ENABLED in _states(rec.snapshot()),
-                  {"plant": plant, "daemon": daemon}, 40.0)
+        wait_for("the drive in OPERATION ENABLED",
+                 lambda: State.OPERATION_ENABLED in _states(decoded(rec)),
+                 {"plant": plant, "daemon": daemon}, 40.0)
         daemon.send_signal(signal.SIGKILL)  # no goodbye: no SHUTDOWN, no fade
         daemon.wait(10)
-        _wait_for("the drive's EMCY 0x8130",
-                  lambda: (EMCY, bytes.fromhex("3081")[:2] + b"\x01" + bytes(5))
-                  in rec.snapshot(), {"plant": plant}, 20.0)
-        frames = rec.snapshot()
+        wait_for("the drive's EMCY 0x8130",
+                 lambda: (EMCY, bytes.fromhex("3081")[:2] + b"\x01" + bytes(5))
+                 in decoded(rec), {"plant": plant}, 20.0)
+        frames = decoded(rec)
         # on the drive's own clock: its heartbeats between the host's last and the EMCY
         last_host = max(k for k, (i, _) in enumerate(frames) if i == HOST_HEARTBEAT)
         emcy = next(k for k, (i, _) in enumerate(frames) if i == EMCY and k > last_host)
@@ -103,15 +78,15 @@ def test_sigkill_quick_stops_the_drive_and_a_new_daemon_leaves_it(remote_server:
             net.disconnect()
 
         # a new daemon: it configures the drive, finds it quick-stopped, leaves it so
-        n_new = len(rec.snapshot())
+        n_new = len(decoded(rec))
         daemon2 = subprocess.Popen([sys.executable, "-m", "loader_rt", "run", *bus_args,
                                     "--json"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                    text=True)
         daemons.append(daemon2)
-        _wait_for("2 s of the new daemon's SYNCs",
-                  lambda: sum(1 for i, _ in rec.snapshot()[n_new:] if i == 0x080) >= 64,
-                  {"plant": plant, "daemon2": daemon2}, 40.0)
-        states = _states(rec.snapshot()[n_new:])
+        wait_for("2 s of the new daemon's SYNCs",
+                 lambda: sum(1 for i, _ in decoded(rec)[n_new:] if i == 0x080) >= 64,
+                 {"plant": plant, "daemon2": daemon2}, 40.0)
+        states = _states(decoded(rec)[n_new:])
         assert states and set(states) == {State.QUICK_STOP_ACTIVE}
         daemon2.send_signal(signal.SIGTERM)
         out, err = daemon2.communicate(timeout=20)

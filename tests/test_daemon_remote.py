@@ -14,15 +14,13 @@ import signal
 import statistics
 import subprocess
 import sys
-import threading
 import time
-from collections.abc import Callable
 from dataclasses import dataclass
 
 import pytest
-from conftest import stop_process
+from conftest import stop_process, wait_for
 
-from loader_rt.bus import open_bus
+from loader_rt.bus import Frame
 from loader_rt.codec import Codec, FrameError
 from loader_rt.config import BusConfig, load_profile
 from loader_rt.messages import (
@@ -33,6 +31,7 @@ from loader_rt.messages import (
     LoaderState,
     Message,
 )
+from loader_rt.testing.recorder import BusRecorder
 
 PROFILE = load_profile("dms-pitch")
 PILOT_N = 20.0
@@ -47,44 +46,28 @@ class Record:
     msg: Message
 
 
-class Recorder:
-    """Records and decodes every frame the client bus sees, on a thread.
+class Recorder(BusRecorder[Message]):
+    """Records and decodes every frame the client bus sees, on a thread (the shared
+    threaded recorder).
 
     One codec decodes the whole stream in order, so its E2E counters show whether
     the recorder missed a frame (``codec.counter_jumps``).
     """
 
     def __init__(self, channel: str) -> None:
-        self.codec = Codec()
-        self.bus = open_bus(BusConfig(interface="remote", channel=channel))
-        self._frames: list[Record] = []
-        self._lock = threading.Lock()
-        self._done = threading.Event()
-        self._thread = threading.Thread(target=self._run, name="recorder", daemon=True)
-        self._thread.start()
+        self.codec = Codec()  # before the thread starts
+        super().__init__(BusConfig(interface="remote", channel=channel), self._decode)
 
-    def _run(self) -> None:
-        while not self._done.is_set():
-            frame = self.bus.recv(timeout=0.05)
-            if frame is None:
-                continue
-            arrival = time.monotonic()
-            try:
-                msg = self.codec.decode(frame.arbitration_id, bytes(frame.data))
-            except FrameError:
-                continue  # counted in codec.rejected, asserted by the test
-            with self._lock:
-                self._frames.append(Record(arrival, frame.timestamp, msg))
+    def _decode(self, frame: Frame) -> Message | None:
+        try:
+            return self.codec.decode(frame.arbitration_id, bytes(frame.data))
+        except FrameError:
+            return None  # counted in codec.rejected, asserted by the test
 
     def snapshot(self) -> list[Record]:
-        """The frames recorded so far, in arrival order."""
-        with self._lock:
-            return list(self._frames)
-
-    def close(self) -> None:
-        self._done.set()
-        self._thread.join(5)
-        self.bus.shutdown()
+        """The frames decoded so far, in arrival order."""
+        return [Record(r.arrival_s, r.frame.timestamp, r.decoded) for r in self.since()
+                if r.decoded is not None]
 
 
 def _pitch_forces(records: list[Record]) -> list[tuple[float, float]]:
@@ -92,17 +75,6 @@ def _pitch_forces(records: list[Record]) -> list[tuple[float, float]]:
     return [(r.timestamp_s, r.msg.force_n) for r in records
             if isinstance(r.msg, ForceCommand) and r.msg.axis is Axis.PITCH]
 
-
-def _wait_for(what: str, ok: Callable[[], bool],
-              procs: dict[str, subprocess.Popen[str]], timeout_s: float) -> None:
-    """Poll ``ok`` until it holds (bounded); fail if a process dies or time runs out."""
-    deadline = time.monotonic() + timeout_s
-    while not ok():
-        for name, proc in procs.items():
-            assert proc.poll() is None, f"{name} exited early while waiting for {what}"
-        if time.monotonic() > deadline:
-            pytest.fail(f"timed out after {timeout_s:g} s waiting for {what}")
-        time.sleep(0.05)  # polling the recorder against a deadline
 
 
 @pytest.mark.timeout(90)
@@ -129,10 +101,10 @@ def test_daemon_fades_out_and_disengages_on_sigterm_over_remote_bus(remote_serve
             forces = [f for _, f in _pitch_forces(rec.snapshot()[-1000:])]
             return len(forces) >= 10 and all(abs(f) > 0.5 * PILOT_N for f in forces[-5:])
 
-        _wait_for("engaged force commands", engaged, procs, 30.0)
+        wait_for("engaged force commands", engaged, procs, 30.0)
         run_until = time.monotonic() + 1.5
-        _wait_for("1.5 s of running", lambda: time.monotonic() >= run_until,
-                  procs, 10.0)
+        wait_for("1.5 s of running", lambda: time.monotonic() >= run_until,
+                 procs, 10.0)
         n_before = len(recorder.snapshot())
         daemon.send_signal(signal.SIGTERM)
         t_term = time.monotonic()
@@ -154,8 +126,8 @@ def test_daemon_fades_out_and_disengages_on_sigterm_over_remote_bus(remote_serve
         n_exit = len(recorder.snapshot())
         states_after = round(3 * PROFILE.loader.watchdog_timeout_s
                              / PROFILE.loader.sample_period_s)
-        _wait_for("loader state after the daemon exited",
-                  lambda: len(rec.snapshot()) - n_exit >= states_after, {"plant": plant}, 15.0)
+        wait_for("loader state after the daemon exited",
+                 lambda: len(rec.snapshot()) - n_exit >= states_after, {"plant": plant}, 15.0)
         frames = recorder.snapshot()
         assert sum(recorder.codec.rejected.values()) == 0 and recorder.codec.counter_jumps == 0
 

@@ -10,12 +10,11 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Callable
 from typing import NamedTuple
 
 import moteus
 import pytest
-from conftest import stop_process
+from conftest import decoded, stop_process, wait_for
 
 from loader_rt.bus import Frame, make_frame, open_bus
 from loader_rt.config import BusConfig
@@ -44,19 +43,8 @@ def _said(frame: Frame) -> Said | None:
 
 
 def _replies(rec: BusRecorder[Said], since: int = 0) -> list[dict[int, float]]:
-    return [r.decoded.values for r in rec.since(since)
-            if r.decoded is not None and r.decoded.reply]
+    return [said.values for said in decoded(rec, since) if said.reply]
 
-
-def _wait_for(what: str, ok: Callable[[], bool], procs: dict[str, subprocess.Popen[str]],
-              timeout_s: float) -> None:
-    deadline = time.monotonic() + timeout_s
-    while not ok():
-        for name, proc in procs.items():
-            assert proc.poll() is None, f"{name} exited early while waiting for {what}"
-        if time.monotonic() > deadline:
-            pytest.fail(f"timed out after {timeout_s:g} s waiting for {what}")
-        time.sleep(0.05)  # polling the recorder against a deadline
 
 
 @pytest.mark.timeout(120)
@@ -72,10 +60,10 @@ def test_sigkill_the_daemon_latches_the_watchdog_across_processes(remote_server:
         daemon = subprocess.Popen([sys.executable, "-m", "loader_rt", "run", *bus_args],
                                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                                   text=True)
-        _wait_for("the controller in position mode",
-                  lambda: any(v.get(R.MODE) == 10 for v in _replies(rec)),
-                  {"plant": plant, "daemon": daemon}, 40.0)
-        said = [r.decoded for r in rec.since() if r.decoded is not None]
+        wait_for("the controller in position mode",
+                 lambda: any(v.get(R.MODE) == 10 for v in _replies(rec)),
+                 {"plant": plant, "daemon": daemon}, 40.0)
+        said = decoded(rec)
         assert said and all(s.fd and s.brs for s in said)  # FD frames end to end
         daemon.send_signal(signal.SIGKILL)  # no goodbye: no stop command
         daemon.wait(10)
@@ -90,7 +78,7 @@ def test_sigkill_the_daemon_latches_the_watchdog_across_processes(remote_server:
                 time.sleep(0.02)  # one query per 20 ms against the deadline
                 return any(v.get(R.MODE) == 11 for v in _replies(rec, n_kill))
 
-            _wait_for("mode 11", latched, {"plant": plant}, 20.0)
+            wait_for("mode 11", latched, {"plant": plant}, 20.0)
         finally:
             asker.shutdown()
     finally:

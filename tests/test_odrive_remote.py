@@ -9,12 +9,10 @@ import json
 import signal
 import subprocess
 import sys
-import time
-from collections.abc import Callable
 from typing import Any
 
 import pytest
-from conftest import stop_process
+from conftest import decoded, stop_process, wait_for
 from odrive_dbc import DBC
 
 from loader_rt.bus import Frame
@@ -37,27 +35,6 @@ def _odrive_dbc(frame: Frame) -> tuple[str, dict[str, Any]] | None:
         return None
     name = msg.name.split("_", 1)[1]
     return name, {} if frame.is_remote_frame else msg.decode(frame.data, decode_choices=False)
-
-
-class Recorder(BusRecorder[tuple[str, dict[str, Any]]]):
-    """Every frame on the remote bus, decoded with ODrive's DBC, on a thread."""
-
-    def __init__(self, channel: str) -> None:
-        super().__init__(BusConfig(interface="remote", channel=channel), _odrive_dbc)
-
-    def snapshot(self) -> list[tuple[str, dict[str, Any]]]:
-        return [r.decoded for r in self.since() if r.decoded is not None]
-
-
-def _wait_for(what: str, ok: Callable[[], bool], procs: dict[str, subprocess.Popen[str]],
-              timeout_s: float) -> None:
-    deadline = time.monotonic() + timeout_s
-    while not ok():
-        for name, proc in procs.items():
-            assert proc.poll() is None, f"{name} exited early while waiting for {what}"
-        if time.monotonic() > deadline:
-            pytest.fail(f"timed out after {timeout_s:g} s waiting for {what}")
-        time.sleep(0.05)  # polling the recorder against a deadline
 
 
 def _heartbeats(frames: list[tuple[str, dict[str, Any]]]) -> list[dict[str, Any]]:
@@ -93,23 +70,24 @@ def test_sigkill_the_drive_disarms_and_a_new_daemon_does_not_rearm(remote_server
         [sys.executable, "-m", "loader_rt", "plant", "--protocol", "odrive", *bus_args],
         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, text=True)
     daemons: list[subprocess.Popen[str]] = []
-    rec = Recorder(remote_server)
+    rec: BusRecorder[tuple[str, dict[str, Any]]] = BusRecorder(
+        BusConfig(interface="remote", channel=remote_server), _odrive_dbc)
     try:
         daemon = subprocess.Popen([sys.executable, "-m", "loader_rt", "run", *bus_args],
                                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, text=True)
         daemons.append(daemon)
-        _wait_for("the drive in CLOSED_LOOP_CONTROL",
-                  lambda: any(v["Axis_State"] == 8 for v in _heartbeats(rec.snapshot())),
-                  {"plant": plant, "daemon": daemon}, 40.0)
+        wait_for("the drive in CLOSED_LOOP_CONTROL",
+                 lambda: any(v["Axis_State"] == 8 for v in _heartbeats(decoded(rec))),
+                 {"plant": plant, "daemon": daemon}, 40.0)
         _monitor_judges_the_live_traffic(remote_server)
         daemon.send_signal(signal.SIGKILL)  # no goodbye: no IDLE request, no fade
         daemon.wait(10)
-        n_kill = len(rec.snapshot())
-        _wait_for("the watchdog's disarm",
-                  lambda: any(v["Axis_Error"] & WATCHDOG
-                              for v in _heartbeats(rec.snapshot()[n_kill:])),
+        n_kill = len(decoded(rec))
+        wait_for("the watchdog's disarm",
+                 lambda: any(v["Axis_Error"] & WATCHDOG
+                              for v in _heartbeats(decoded(rec)[n_kill:])),
                   {"plant": plant}, 20.0)
-        frames = rec.snapshot()
+        frames = decoded(rec)
         # measured on the drive's own clock: heartbeats (every 10 ms of drive time)
         # between the last setpoint on the bus and the first disarmed heartbeat
         last_sp = max(i for i, (n, _) in enumerate(frames) if n == "Set_Input_Pos")
@@ -121,16 +99,16 @@ def test_sigkill_the_drive_disarms_and_a_new_daemon_does_not_rearm(remote_server
         assert all(v["Axis_State"] == 8 for v in after[:first])
 
         # a new daemon: it finds the drive latched and leaves it so (no Clear_Errors)
-        n_new = len(rec.snapshot())
+        n_new = len(decoded(rec))
         daemon2 = subprocess.Popen([sys.executable, "-m", "loader_rt", "run", *bus_args,
                                     "--json"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                    text=True)
         daemons.append(daemon2)
         frames_2s = round(2.0 / PROFILE.period_s)
-        _wait_for("the new daemon's setpoints for 2 s of frames",
-                  lambda: sum(1 for n, _ in rec.snapshot()[n_new:] if n == "Set_Input_Pos")
-                  >= frames_2s, {"plant": plant, "daemon2": daemon2}, 40.0)
-        new = rec.snapshot()[n_new:]
+        wait_for("the new daemon's setpoints for 2 s of frames",
+                 lambda: sum(1 for n, _ in decoded(rec)[n_new:] if n == "Set_Input_Pos")
+                 >= frames_2s, {"plant": plant, "daemon2": daemon2}, 40.0)
+        new = decoded(rec)[n_new:]
         names = [n for n, _ in new]
         assert "Get_Version" in names and "Set_Controller_Mode" in names  # it started up
         assert "Clear_Errors" not in names
