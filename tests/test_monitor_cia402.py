@@ -6,13 +6,13 @@ lost TPDO stream, a dead host, a late SYNC, an EMCY) report exactly those defect
 
 from __future__ import annotations
 
-import json
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import can
 import pytest
-from monitor_report import one_channel
+from monitor_report import flags, monitor_json, one_channel, sim_log
 
 from loader_rt.cli import main
 
@@ -25,16 +25,11 @@ HOST = (0x080, 0x201, 0x77F)
 
 @pytest.fixture(scope="module")
 def clean_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    path = tmp_path_factory.mktemp("cia402-log") / "run.blf"
-    assert main(["run", "--sim", "--profile", PROFILE, "--duration", "1.5",
-                 "--log", str(path), "--json"]) == 0
-    return path
+    return sim_log(tmp_path_factory, PROFILE)
 
 
-def _monitor(capsys: pytest.CaptureFixture[str], path: Path) -> tuple[int, dict]:  # type: ignore[type-arg]
-    capsys.readouterr()
-    code = main(["monitor", str(path), "--json", "--fail-on", STRICT, *CIA402])
-    return code, json.loads(capsys.readouterr().out)
+def _monitor(capsys: pytest.CaptureFixture[str], path: Path) -> tuple[int, dict[str, Any]]:
+    return monitor_json(capsys, path, "--fail-on", STRICT, *CIA402)
 
 
 def _frames(path: Path) -> list[can.Message]:
@@ -49,22 +44,10 @@ def _rewrite(src: Path, dst: Path, change: Callable[[list[can.Message]], list[ca
             writer.on_message_received(m)
 
 
-def _flags(report: dict) -> dict[str, int]:  # type: ignore[type-arg]
-    ch = one_channel(report)
-    out = {}
-    for name, m in ch["messages"].items():
-        for key in ("late", "stopped", "e2e_errors", "missed_estimated"):
-            if m[key]:
-                out[f"{name}.{key}"] = m[key]
-    for name in ch["absent"]:
-        out[f"{name}.absent"] = 1
-    return out
-
-
 def test_the_daemons_own_cia402_log_is_clean(clean_log: Path,
                                             capsys: pytest.CaptureFixture[str]) -> None:
     code, report = _monitor(capsys, clean_log)
-    assert (code, _flags(report)) == (0, {})
+    assert (code, flags(report)) == (0, {})
     ch = one_channel(report)
     for name in ("SYNC", "Heartbeat_host127", "RPDO1_node1", "TPDO1_node1", "TPDO2_node1"):
         m = ch["messages"][name]
@@ -89,7 +72,7 @@ def test_a_lost_tpdo_stream_is_stopped(clean_log: Path, tmp_path: Path,
     _rewrite(clean_log, out, lambda fs: [m for m in fs if not (
         m.arbitration_id == 0x281 and m.timestamp - t0 > 0.6)])
     code, report = _monitor(capsys, out)
-    assert (code, _flags(report)) == (1, {"TPDO2_node1.stopped": 1})
+    assert (code, flags(report)) == (1, {"TPDO2_node1.stopped": 1})
 
 
 def test_a_dead_host_stops_its_streams_and_the_tpdos(clean_log: Path, tmp_path: Path,
@@ -102,7 +85,7 @@ def test_a_dead_host_stops_its_streams_and_the_tpdos(clean_log: Path, tmp_path: 
         m.arbitration_id in (*HOST, 0x181, 0x281) and m.timestamp - t0 > 0.6)])
     code, report = _monitor(capsys, out)
     assert code == 1
-    assert _flags(report) == {f"{n}.stopped": 1 for n in (
+    assert flags(report) == {f"{n}.stopped": 1 for n in (
         "SYNC", "RPDO1_node1", "Heartbeat_host127", "TPDO1_node1", "TPDO2_node1")}
 
 
@@ -121,7 +104,7 @@ def test_a_host_that_shuts_the_drive_down_ends_its_streams_on_purpose(
     out = tmp_path / "shutdown.blf"
     _rewrite(clean_log, out, change)
     code, report = _monitor(capsys, out)
-    assert (code, _flags(report)) == (0, {})
+    assert (code, flags(report)) == (0, {})
 
 
 def test_a_late_sync_and_an_emcy(clean_log: Path, tmp_path: Path,
@@ -144,7 +127,7 @@ def test_a_late_sync_and_an_emcy(clean_log: Path, tmp_path: Path,
     _rewrite(clean_log, out, change)
     code, report = _monitor(capsys, out)
     assert code == 1
-    assert _flags(report) == {"SYNC.late": 1, "SYNC.missed_estimated": 1}
+    assert flags(report) == {"SYNC.late": 1, "SYNC.missed_estimated": 1}
     assert one_channel(report)["drives"]["1"]["emcy"] == [
         "EMCY 0x2310 (continuous over-current)"]
 

@@ -10,12 +10,12 @@ Heartbeat states it reads are the upstream file's.
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
+from typing import Any
 
 import can
 import pytest
-from monitor_report import one_channel
+from monitor_report import flags, monitor_json, one_channel, sim_log
 from odrive_dbc import DBC
 
 from loader_rt.cli import main
@@ -33,16 +33,12 @@ ODRIVE = ("--protocol", "odrive", "--profile", PROFILE)
 
 @pytest.fixture(scope="module")
 def clean_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    path = tmp_path_factory.mktemp("odrive-log") / "run.blf"
-    assert main(["run", "--sim", "--profile", PROFILE, "--duration", "1.5",
-                 "--log", str(path), "--json"]) == 0
-    return path
+    return sim_log(tmp_path_factory, PROFILE)
 
 
-def _monitor(capsys: pytest.CaptureFixture[str], path: Path, *extra: str) -> tuple[int, dict]:  # type: ignore[type-arg]
-    capsys.readouterr()
-    code = main(["monitor", str(path), "--json", "--fail-on", STRICT, *ODRIVE, *extra])
-    return code, json.loads(capsys.readouterr().out)
+def _monitor(capsys: pytest.CaptureFixture[str], path: Path,
+             *extra: str) -> tuple[int, dict[str, Any]]:
+    return monitor_json(capsys, path, "--fail-on", STRICT, *ODRIVE, *extra)
 
 
 def _rewrite(src: Path, dst: Path, keep) -> None:  # type: ignore[no-untyped-def]
@@ -55,23 +51,11 @@ def _rewrite(src: Path, dst: Path, keep) -> None:  # type: ignore[no-untyped-def
                 writer.on_message_received(out)
 
 
-def _flags(report: dict) -> dict[str, int]:  # type: ignore[type-arg]
-    ch = one_channel(report)
-    out = {}
-    for name, m in ch["messages"].items():
-        for key in ("late", "stopped", "e2e_errors", "missed_estimated"):
-            if m[key]:
-                out[f"{name}.{key}"] = m[key]
-    for name in ch["absent"]:
-        out[f"{name}.absent"] = 1
-    return out
-
-
 def test_the_daemons_own_odrive_log_is_clean(clean_log: Path,
                                             capsys: pytest.CaptureFixture[str]) -> None:
     code, report = _monitor(capsys, clean_log)
-    assert code == 0, _flags(report)
-    assert _flags(report) == {}
+    assert code == 0, flags(report)
+    assert flags(report) == {}
     ch = one_channel(report)
     T_ms = load_profile(PROFILE).period_s * 1e3
     od = odrive_config(load_profile(PROFILE)).axes
@@ -128,7 +112,7 @@ def test_a_dropped_setpoint_stream_is_stopped(clean_log: Path, tmp_path: Path,
              and m.timestamp - t0 > 0.5 else m)
     code, report = _monitor(capsys, cut)
     assert code == 1
-    assert _flags(report) == {"Axis0_Set_Input_Pos.stopped": 1}
+    assert flags(report) == {"Axis0_Set_Input_Pos.stopped": 1}
     stops = one_channel(report)["messages"]["Axis0_Set_Input_Pos"]["stops"]
     last = max(m.timestamp for m in frames if m.arbitration_id == setpoint
                and m.timestamp - t0 <= 0.5)
@@ -158,7 +142,7 @@ def test_a_late_heartbeat_is_late(clean_log: Path, tmp_path: Path,
             writer.on_message_received(m)
     code, report = _monitor(capsys, late)
     assert code == 1
-    assert _flags(report) == {"Axis0_Heartbeat.late": 1, "Axis0_Heartbeat.missed_estimated": 1}
+    assert flags(report) == {"Axis0_Heartbeat.late": 1, "Axis0_Heartbeat.missed_estimated": 1}
     hb = one_channel(report)["messages"]["Axis0_Heartbeat"]
     assert hb["late_times_s"] == [pytest.approx(victim + 0.008, abs=1e-6)]
     assert hb["period_ms"]["max"] == pytest.approx(18.0, abs=1e-3)
@@ -181,7 +165,7 @@ def test_a_host_that_asks_for_idle_ends_its_setpoints_on_purpose(
         for m in sorted([*kept, idle], key=lambda m: m.timestamp):
             writer.on_message_received(m)
     code, report = _monitor(capsys, out)
-    assert (code, _flags(report)) == (0, {})
+    assert (code, flags(report)) == (0, {})
 
 
 @pytest.mark.parametrize(("argv", "text"), [
