@@ -11,8 +11,10 @@ from __future__ import annotations
 
 import gc
 import importlib.util
+import json
 import logging
 import os
+import signal
 import socket
 import subprocess
 import sys
@@ -20,7 +22,7 @@ import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from types import ModuleType
-from typing import TypeVar
+from typing import Any, TypeVar
 
 import pytest
 from hypothesis import settings
@@ -97,6 +99,26 @@ def decoded(rec: BusRecorder[T], since: int = 0) -> list[T]:
     """What ``rec`` decoded from its frame ``since`` on, in arrival order (the frames its
     decoder passed over left out)."""
     return [r.decoded for r in rec.since(since) if r.decoded is not None]
+
+
+def loader_rt(*argv: str, capture: bool = False) -> subprocess.Popen[str]:
+    """``loader-rt <argv>`` started in its own process (this interpreter); its output
+    piped if ``capture``, else discarded."""
+    out = subprocess.PIPE if capture else subprocess.DEVNULL
+    return subprocess.Popen([sys.executable, "-m", "loader_rt", *argv], stdout=out,
+                            stderr=out, text=True)
+
+
+def never_engaged(daemon: subprocess.Popen[str]) -> dict[str, Any]:
+    """SIGTERM to a ``loader-rt run --json`` that found its drive latched: its summary,
+    the pitch axis latched or stopped, exit 5 (never engaged: the operator's re-arm is
+    due)."""
+    daemon.send_signal(signal.SIGTERM)
+    out, err = daemon.communicate(timeout=20)
+    summary: dict[str, Any] = json.loads(out)
+    assert summary["axes"]["pitch"]["phase"] in ("latched", "stopped"), summary["axes"]
+    assert daemon.returncode == 5, err
+    return summary
 
 
 def load_tool(name: str) -> ModuleType:

@@ -15,7 +15,10 @@ import math
 import tomllib
 from collections.abc import Callable
 from importlib import resources
+from pathlib import Path
 from typing import Any, Generic, TypeVar
+
+import pytest
 
 from loader_rt.bus import Frame, open_bus, shutdown_bus
 from loader_rt.config import BusConfig, Profile, from_dict
@@ -209,3 +212,20 @@ def mode_switch_steps(prof: Profile, *, duration_s: float,
     steps = [j for t, j in jumps if legacy_s[0] <= t <= legacy_s[1]]
     return max(around), max(steps)
 
+
+
+def refused_in_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                        command: list[str], profile: str, line: str, bad: str) -> str:
+    """``loader-rt <command> --config`` with the built-in ``profile``'s ``line`` (which
+    must be in it) changed to ``bad``: exit 2 before a bus opens, one line on stderr;
+    that line."""
+    from loader_rt.cli import main
+
+    text = resources.files("loader_rt.profiles").joinpath(f"{profile}.toml").read_text()
+    assert line in text
+    path = tmp_path / "bad.toml"
+    path.write_text(text.replace(line, bad))
+    assert main([*command, "--config", str(path)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1, err
+    return err

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import asyncio
 import math
-from importlib import resources
 from typing import Any
 
 import numpy as np
@@ -18,6 +17,7 @@ from drive_bench import (
     fault_is_latched,
     foreign_sender_is_detected,
     rearm,
+    refused_in_one_line,
     state_lost_is_safe_within_three_frames,
 )
 
@@ -179,15 +179,9 @@ def test_a_drive_that_will_not_switch_on_is_noted_with_its_statusword() -> None:
                                       "c402-refused"], ["run", "--sim"]], ids=["plant", "run"])
 def test_cli_refuses_gradient_mode_in_one_line(tmp_path: Any, capsys: pytest.CaptureFixture[str],
                                                command: list[str]) -> None:
-    from loader_rt.cli import main
-
-    text = resources.files("loader_rt.profiles").joinpath("dms-pitch-cia402.toml").read_text()
-    assert 'mode = "legacy"' in text
-    path = tmp_path / "bad.toml"
-    path.write_text(text.replace('mode = "legacy"', 'mode = "gradient"'))
-    assert main([*command, "--config", str(path)]) == 2
-    err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1 and "mode 'gradient' is not supported" in err, err
+    err = refused_in_one_line(tmp_path, capsys, command, "dms-pitch-cia402",
+                              'mode = "legacy"', 'mode = "gradient"')
+    assert "mode 'gradient' is not supported" in err, err
 
 
 def test_a_simulated_run_gives_the_same_bits_twice() -> None:

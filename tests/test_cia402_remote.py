@@ -6,15 +6,12 @@ daemon finds it quick-stopped and leaves it so (latched, exit 5)."""
 
 from __future__ import annotations
 
-import json
 import signal
 import subprocess
-import sys
-from typing import Any
 
 import canopen
 import pytest
-from conftest import decoded, stop_process, wait_for
+from conftest import decoded, loader_rt, never_engaged, stop_process, wait_for
 
 from loader_rt.bus import Frame
 from loader_rt.canopen_net import object_dictionary
@@ -40,17 +37,14 @@ def _states(frames: list[tuple[int, bytes]]) -> list[State | None]:
 @pytest.mark.timeout(120)
 def test_sigkill_quick_stops_the_drive_and_a_new_daemon_leaves_it(remote_server: str) -> None:
     bus_args = ["-i", "remote", "-c", remote_server, "--profile", "dms-pitch-cia402"]
-    plant = subprocess.Popen(
-        [sys.executable, "-m", "loader_rt", "plant", "--protocol", "cia402", *bus_args],
-        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, text=True)
+    plant = loader_rt("plant", "--protocol", "cia402", *bus_args)
     daemons: list[subprocess.Popen[str]] = []
     rec: BusRecorder[tuple[int, bytes]] = BusRecorder(
         BusConfig(interface="remote", channel=remote_server), _id_data)
     try:
         wait_for("the drive's boot-up message", lambda: (DRIVE_HEARTBEAT, b"\x00")
                  in decoded(rec), {"plant": plant}, 20.0)
-        daemon = subprocess.Popen([sys.executable, "-m", "loader_rt", "run", *bus_args],
-                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, text=True)
+        daemon = loader_rt("run", *bus_args)
         daemons.append(daemon)
         wait_for("the drive in OPERATION ENABLED",
                  lambda: State.OPERATION_ENABLED in _states(decoded(rec)),
@@ -79,21 +73,15 @@ def test_sigkill_quick_stops_the_drive_and_a_new_daemon_leaves_it(remote_server:
 
         # a new daemon: it configures the drive, finds it quick-stopped, leaves it so
         n_new = len(decoded(rec))
-        daemon2 = subprocess.Popen([sys.executable, "-m", "loader_rt", "run", *bus_args,
-                                    "--json"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                   text=True)
+        daemon2 = loader_rt("run", *bus_args, "--json", capture=True)
         daemons.append(daemon2)
         wait_for("2 s of the new daemon's SYNCs",
                  lambda: sum(1 for i, _ in decoded(rec)[n_new:] if i == 0x080) >= 64,
                  {"plant": plant, "daemon2": daemon2}, 40.0)
         states = _states(decoded(rec)[n_new:])
         assert states and set(states) == {State.QUICK_STOP_ACTIVE}
-        daemon2.send_signal(signal.SIGTERM)
-        out, err = daemon2.communicate(timeout=20)
-        summary: dict[str, Any] = json.loads(out)
-        assert summary["axes"]["pitch"]["phase"] in ("latched", "stopped"), summary["axes"]
+        summary = never_engaged(daemon2)
         assert any("configured: CST" in e["event"] for e in summary["events"])
-        assert daemon2.returncode == 5, err  # never engaged: the operator's re-arm is due
     finally:
         for d in daemons:
             stop_process(d)

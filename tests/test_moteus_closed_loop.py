@@ -17,6 +17,7 @@ from drive_bench import (
     foreign_sender_is_detected,
     mode_switch_steps,
     rearm,
+    refused_in_one_line,
     state_lost_is_safe_within_three_frames,
 )
 from moteus_bench import Lockstep, base
@@ -259,18 +260,9 @@ def test_second_sender_on_our_command_id_is_detected(bench: Lockstep) -> None:
                          ids=["plant", "run"])
 def test_k_above_the_kp_ceiling_is_refused_at_start_up(
         tmp_path: Any, capsys: pytest.CaptureFixture[str], command: list[str]) -> None:
-    from importlib import resources
-
-    from loader_rt.cli import main
-
-    text = resources.files("loader_rt.profiles").joinpath("dms-pitch-moteus.toml").read_text()
-    line = "kp_nm_per_rev = 1.0"
-    assert line in text
-    path = tmp_path / "bad.toml"
-    path.write_text(text.replace(line, "kp_nm_per_rev = 0.5"))
-    assert main([*command, "--config", str(path)]) == 2
-    err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1 and "above the configured kp 0.5" in err, err
+    err = refused_in_one_line(tmp_path, capsys, command, "dms-pitch-moteus",
+                              "kp_nm_per_rev = 1.0", "kp_nm_per_rev = 0.5")
+    assert "above the configured kp 0.5" in err, err
     with pytest.raises(ConfigError):
         moteus_config(from_dict({**base(), "moteus": {"axes": {"pitch": {
             **base()["moteus"]["axes"]["pitch"], "kp_nm_per_rev": 0.5}}}}))

@@ -8,13 +8,12 @@ from __future__ import annotations
 
 import signal
 import subprocess
-import sys
 import time
 from typing import NamedTuple
 
 import moteus
 import pytest
-from conftest import decoded, stop_process, wait_for
+from conftest import decoded, loader_rt, stop_process, wait_for
 
 from loader_rt.bus import Frame, make_frame, open_bus
 from loader_rt.config import BusConfig
@@ -50,16 +49,12 @@ def _replies(rec: BusRecorder[Said], since: int = 0) -> list[dict[int, float]]:
 @pytest.mark.timeout(120)
 def test_sigkill_the_daemon_latches_the_watchdog_across_processes(remote_server: str) -> None:
     bus_args = ["-i", "remote", "-c", remote_server, "--profile", "dms-pitch-moteus"]
-    plant = subprocess.Popen(
-        [sys.executable, "-m", "loader_rt", "plant", "--protocol", "moteus", *bus_args],
-        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, text=True)
+    plant = loader_rt("plant", "--protocol", "moteus", *bus_args)
     rec: BusRecorder[Said] = BusRecorder(BusConfig(interface="remote", channel=remote_server,
                                                    fd=True), _said)
     daemon: subprocess.Popen[str] | None = None
     try:
-        daemon = subprocess.Popen([sys.executable, "-m", "loader_rt", "run", *bus_args],
-                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                                  text=True)
+        daemon = loader_rt("run", *bus_args)
         wait_for("the controller in position mode",
                  lambda: any(v.get(R.MODE) == 10 for v in _replies(rec)),
                  {"plant": plant, "daemon": daemon}, 40.0)

@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import asyncio
 import math
-from importlib import resources
 from typing import Any
 
 import pytest
@@ -16,6 +15,7 @@ from drive_bench import (
     mode_switch_steps,
     profile_table,
     rearm,
+    refused_in_one_line,
     state_lost_is_safe_within_three_frames,
 )
 from odrive_bench import Lockstep
@@ -158,15 +158,8 @@ def test_cli_refuses_what_the_drive_cannot_render_in_one_line(
         line: str, bad: str, needle: str) -> None:
     """The link's refusals (tests/test_odrive_link.py) reach both commands before a bus
     opens: one line, exit 2."""
-    from loader_rt.cli import main
-
-    text = resources.files("loader_rt.profiles").joinpath("dms-pitch-odrive.toml").read_text()
-    assert line in text
-    path = tmp_path / "bad.toml"
-    path.write_text(text.replace(line, bad))
-    assert main([*command, "--config", str(path)]) == 2
-    err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1 and needle in err, err
+    err = refused_in_one_line(tmp_path, capsys, command, "dms-pitch-odrive", line, bad)
+    assert needle in err, err
 
 
 @pytest.mark.parametrize("start", [CommandMode.GRADIENT, CommandMode.LEGACY],

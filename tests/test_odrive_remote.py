@@ -12,7 +12,7 @@ import sys
 from typing import Any
 
 import pytest
-from conftest import decoded, stop_process, wait_for
+from conftest import decoded, loader_rt, never_engaged, stop_process, wait_for
 from odrive_dbc import DBC
 
 from loader_rt.bus import Frame
@@ -66,15 +66,12 @@ def _monitor_judges_the_live_traffic(remote_server: str) -> None:
 
 def test_sigkill_the_drive_disarms_and_a_new_daemon_does_not_rearm(remote_server: str) -> None:
     bus_args = ["-i", "remote", "-c", remote_server, "--profile", "dms-pitch-odrive"]
-    plant = subprocess.Popen(
-        [sys.executable, "-m", "loader_rt", "plant", "--protocol", "odrive", *bus_args],
-        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, text=True)
+    plant = loader_rt("plant", "--protocol", "odrive", *bus_args)
     daemons: list[subprocess.Popen[str]] = []
     rec: BusRecorder[tuple[str, dict[str, Any]]] = BusRecorder(
         BusConfig(interface="remote", channel=remote_server), _odrive_dbc)
     try:
-        daemon = subprocess.Popen([sys.executable, "-m", "loader_rt", "run", *bus_args],
-                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, text=True)
+        daemon = loader_rt("run", *bus_args)
         daemons.append(daemon)
         wait_for("the drive in CLOSED_LOOP_CONTROL",
                  lambda: any(v["Axis_State"] == 8 for v in _heartbeats(decoded(rec))),
@@ -100,9 +97,7 @@ def test_sigkill_the_drive_disarms_and_a_new_daemon_does_not_rearm(remote_server
 
         # a new daemon: it finds the drive latched and leaves it so (no Clear_Errors)
         n_new = len(decoded(rec))
-        daemon2 = subprocess.Popen([sys.executable, "-m", "loader_rt", "run", *bus_args,
-                                    "--json"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                   text=True)
+        daemon2 = loader_rt("run", *bus_args, "--json", capture=True)
         daemons.append(daemon2)
         frames_2s = round(2.0 / PROFILE.period_s)
         wait_for("the new daemon's setpoints for 2 s of frames",
@@ -114,12 +109,8 @@ def test_sigkill_the_drive_disarms_and_a_new_daemon_does_not_rearm(remote_server
         assert "Clear_Errors" not in names
         assert all(v["Axis_Requested_State"] != 8 for n, v in new if n == "Set_Axis_State")
         assert all(v["Axis_State"] == 1 and v["Axis_Error"] & WATCHDOG for v in _heartbeats(new))
-        daemon2.send_signal(signal.SIGTERM)
-        out, err = daemon2.communicate(timeout=20)
-        summary = json.loads(out)
-        assert summary["axes"]["pitch"]["phase"] in ("latched", "stopped"), summary["axes"]
+        summary = never_engaged(daemon2)
         assert any("WATCHDOG_TIMER_EXPIRED" in e["event"] for e in summary["events"])
-        assert daemon2.returncode == 5, err  # never engaged: the operator's re-arm is due
     finally:
         for d in daemons:
             stop_process(d)
