@@ -101,6 +101,18 @@ def decoded(rec: BusRecorder[T], since: int = 0) -> list[T]:
     return [r.decoded for r in rec.since(since) if r.decoded is not None]
 
 
+def refused(capsys: pytest.CaptureFixture[str], argv: list[str]) -> str:
+    """``loader-rt <argv>`` in this process: exit 2 with one line on stderr (no
+    traceback); that line."""
+    from loader_rt.cli import main
+
+    capsys.readouterr()
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1, err
+    return err
+
+
 def loader_rt(*argv: str, capture: bool = False) -> subprocess.Popen[str]:
     """``loader-rt <argv>`` started in its own process (this interpreter); its output
     piped if ``capture``, else discarded."""

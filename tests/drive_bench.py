@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any, Generic, TypeVar
 
 import pytest
+from conftest import refused
 
 from loader_rt.bus import Frame, open_bus, shutdown_bus
 from loader_rt.config import BusConfig, Profile, from_dict
@@ -219,13 +220,8 @@ def refused_in_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str],
     """``loader-rt <command> --config`` with the built-in ``profile``'s ``line`` (which
     must be in it) changed to ``bad``: exit 2 before a bus opens, one line on stderr;
     that line."""
-    from loader_rt.cli import main
-
     text = resources.files("loader_rt.profiles").joinpath(f"{profile}.toml").read_text()
     assert line in text
     path = tmp_path / "bad.toml"
     path.write_text(text.replace(line, bad))
-    assert main([*command, "--config", str(path)]) == 2
-    err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1, err
-    return err
+    return refused(capsys, [*command, "--config", str(path)])

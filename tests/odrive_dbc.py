@@ -4,12 +4,11 @@ other end of the ODrive tests), loaded once by cantools."""
 from __future__ import annotations
 
 import importlib.resources
-import tomllib
 from typing import Any
 
 import cantools
+from drive_bench import profile_table, profile_with
 
-from loader_rt.config import from_dict
 from loader_rt.odrive.protocol import Firmware
 
 DBC_FILES = {Firmware.V0_6: "odrive-cansimple-0.6.10.dbc",
@@ -28,14 +27,9 @@ DBC = {fw: upstream_dbc(fw) for fw in Firmware}
 
 def base() -> dict[str, Any]:
     """The built-in dms-pitch-odrive profile as a TOML table (to change and load)."""
-    text = importlib.resources.files("loader_rt.profiles").joinpath(
-        "dms-pitch-odrive.toml").read_text()
-    return tomllib.loads(text)
+    return profile_table("dms-pitch-odrive")
 
 
 def profile(**odrive_axis: Any) -> Any:
     """dms-pitch-odrive with its pitch drive's ``[odrive.axes.pitch]`` keys changed."""
-    data = base()
-    data["odrive"]["axes"]["pitch"].update(odrive_axis)
-    return from_dict(data)
-
+    return profile_with("dms-pitch-odrive", "odrive", **odrive_axis)

@@ -12,9 +12,8 @@ from typing import Any
 
 import can
 import pytest
+from conftest import refused
 from monitor_report import flags, monitor_json, one_channel, sim_log
-
-from loader_rt.cli import main
 
 PROFILE = "dms-pitch-cia402"
 STRICT = "late,missed,stopped,e2e,absent"
@@ -139,7 +138,5 @@ def test_a_late_sync_and_an_emcy(clean_log: Path, tmp_path: Path,
 ], ids=["no-profile", "dbc-profile", "dbc"])
 def test_bad_input_is_one_line(clean_log: Path, capsys: pytest.CaptureFixture[str],
                                argv: list[str], text: str) -> None:
-    capsys.readouterr()
-    assert main(["monitor", str(clean_log), *argv]) == 2
-    err = capsys.readouterr().err
-    assert text in err and len(err.strip().splitlines()) == 1, err
+    err = refused(capsys, ["monitor", str(clean_log), *argv])
+    assert text in err, err

@@ -15,10 +15,10 @@ from typing import Any
 
 import can
 import pytest
+from conftest import refused
 from monitor_report import flags, monitor_json, one_channel, sim_log
 from odrive_dbc import DBC
 
-from loader_rt.cli import main
 from loader_rt.config import load_profile
 from loader_rt.monitor.analyzer import Analyzer
 from loader_rt.monitor.sources import log_frames
@@ -179,7 +179,5 @@ def test_a_host_that_asks_for_idle_ends_its_setpoints_on_purpose(
         "cycle-name"])
 def test_bad_input_is_one_line(clean_log: Path, capsys: pytest.CaptureFixture[str],
                                argv: list[str], text: str) -> None:
-    capsys.readouterr()
-    assert main(["monitor", str(clean_log), *argv]) == 2
-    err = capsys.readouterr().err
-    assert text in err and len(err.strip().splitlines()) == 1, err
+    err = refused(capsys, ["monitor", str(clean_log), *argv])
+    assert text in err, err

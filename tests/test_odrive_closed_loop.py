@@ -13,12 +13,12 @@ from drive_bench import (
     fault_is_latched,
     foreign_sender_is_detected,
     mode_switch_steps,
-    profile_table,
     rearm,
     refused_in_one_line,
     state_lost_is_safe_within_three_frames,
 )
 from odrive_bench import Lockstep
+from odrive_dbc import base
 
 from loader_rt.analysis import Loop, sampled_stick_mode
 from loader_rt.bus import make_frame
@@ -30,10 +30,6 @@ from loader_rt.plant.odrive_drive import DriveWatchdog
 from loader_rt.runtime.daemon import RunOptions, run
 
 M, K, B_HW = 1.042, 1751.26, 171.04
-
-
-def data() -> dict[str, Any]:
-    return profile_table("dms-pitch-odrive")
 
 
 def _sim(prof: Any, *, duration: float = 3.0) -> dict[str, Any]:
@@ -58,7 +54,7 @@ def test_gradient_mode_renders_the_feel_zeta_in_the_drive() -> None:
     """A light stick (10 N s/m of its own): the feel's zeta 0.7 comes from the b it
     commands, rendered by the drive's vel_gain at 8 kHz: omega_c and 0.7, where legacy
     mode loses half the frequency (brief section 6)."""
-    d = data()
+    d = base()
     d["axes"]["pitch"]["hardware_damping_n_s_per_m"] = 10.0
     d["odrive"]["axes"]["pitch"]["vel_limit_max_turns_per_s"] = 400.0  # (K/b) span is larger
     summary = _sim(from_dict(d))
@@ -138,7 +134,7 @@ def test_second_host_on_our_setpoint_id_is_detected(bench: Lockstep) -> None:
 def test_firmware_0_5_drive_engages_with_its_own_heartbeat() -> None:
     """The 0.5 layout end to end: no Get_Version answer (0.2 s), its Heartbeat, no
     Get_Torques (the force is the law computed from the estimates): the same figures."""
-    d = data()
+    d = base()
     d["odrive"]["axes"]["pitch"].update(firmware="0.5", torque_msg_rate_ms=0)
     summary = _sim(from_dict(d))
     pitch = summary["axes"]["pitch"]
@@ -186,7 +182,7 @@ def test_link_reads_the_drives_watchdog_over_sdo(watchdog: DriveWatchdog,
     """With watchdog_sdo_ids the link reads the emulated drive's own watchdog (set over
     USB on a real one) and refuses a drive whose watchdog is off or too long: it never
     engages (the loop latched, the drive IDLE)."""
-    d = data()
+    d = base()
     d["odrive"]["axes"]["pitch"]["watchdog_sdo_ids"] = [10, 11]
     b = Lockstep(from_dict(d), watchdog=watchdog)
     try:
