@@ -21,6 +21,7 @@ from typing import Any, Generic, TypeVar
 import pytest
 from conftest import refused
 
+from loader_rt.analysis import Loop, sampled_stick_mode
 from loader_rt.bus import Frame, open_bus, shutdown_bus
 from loader_rt.config import BusConfig, Profile, from_dict
 from loader_rt.feel.supervision import EventKind, Phase
@@ -37,6 +38,10 @@ L = TypeVar("L")
 """The host's link to it."""
 
 _ids = itertools.count()
+
+M, K, B_HW = 1.042, 1751.26, 171.04
+"""The DMS pitch stick of the drive profiles: mass (kg), the feel's gradient (N/m), its
+own damping (N s/m)."""
 
 
 def profile_table(name: str) -> dict[str, Any]:
@@ -141,6 +146,24 @@ class Lockstep(Generic[D, L]):
 
 
 # ------------------------------------------------------------------ shared checks
+def step_run(prof: Profile, *, duration_s: float = 3.0) -> tuple[Daemon, dict[str, Any]]:
+    """``run --sim`` on the simulated clock under the pilot's 20 N step: the daemon (its
+    world and loop) and its summary."""
+    daemon = Daemon(prof, RunOptions(sim=True, simulated_clock=True, duration_s=duration_s,
+                                     pilot="step:20"), say=lambda text: None)
+    return daemon, asyncio.run(daemon.run())
+
+
+def legacy_is_papers_half_frequency(pitch: dict[str, Any]) -> None:
+    """A summary's pitch axis in legacy force mode at T = 1/32 s with the DMS's own
+    171 N s/m: the paper's 0.51, and the sampled-data analysis' closed-loop pole of the
+    same loop (one-frame delay, zero-order hold)."""
+    assert pitch["frequency_ratio"] == pytest.approx(0.51, abs=0.03)
+    mode = sampled_stick_mode(Loop(M, B_HW, K, 1 / 32))
+    assert pitch["omega_n"] == pytest.approx(float(mode.omega_n_rad_per_s), rel=0.01)
+    assert pitch["zeta"] == pytest.approx(float(mode.zeta), abs=0.02)
+
+
 def state_lost_is_safe_within_three_frames(bench: Lockstep[Any, Any], cut: list[float]) -> None:
     """Engaged, then the drive's state stops (``cut[0]``, read by the bench's silence
     hook, set to the next drive sample): SAFE within three frames, on STATE_LOST alone."""

@@ -6,7 +6,6 @@ a second host)."""
 
 from __future__ import annotations
 
-import asyncio
 import math
 from typing import Any
 
@@ -14,14 +13,16 @@ import numpy as np
 import pytest
 from cia402_bench import Lockstep
 from drive_bench import (
+    K,
     fault_is_latched,
     foreign_sender_is_detected,
+    legacy_is_papers_half_frequency,
     rearm,
     refused_in_one_line,
     state_lost_is_safe_within_three_frames,
+    step_run,
 )
 
-from loader_rt.analysis import Loop, sampled_stick_mode
 from loader_rt.analysis.compensated import step_response
 from loader_rt.bus import make_frame
 from loader_rt.cia402.objects import State
@@ -29,16 +30,13 @@ from loader_rt.config import Profile, load_profile
 from loader_rt.feel.supervision import Phase
 from loader_rt.messages import Axis
 from loader_rt.plant.cia402_node import HEARTBEAT_LOST
-from loader_rt.runtime.daemon import Daemon, RunOptions
+from loader_rt.runtime.daemon import Daemon
 
-M, K, B_HW = 1.042, 1751.26, 171.04
 X_STATIC_M = 20.0 / K
 
 
 def _sim(prof: Profile, duration: float = 3.0) -> tuple[Daemon, dict[str, Any]]:
-    daemon = Daemon(prof, RunOptions(sim=True, simulated_clock=True, duration_s=duration,
-                                     pilot="step:20"), say=lambda text: None)
-    return daemon, asyncio.run(daemon.run())
+    return step_run(prof, duration_s=duration)
 
 
 def _step(daemon: Daemon) -> np.ndarray:
@@ -56,10 +54,7 @@ def test_legacy_is_the_papers_half_frequency() -> None:
     pitch = summary["axes"]["pitch"]
     assert summary["outcome"] == "completed" and summary["mode"] == "legacy"
     assert summary["rx_errors"] == {} and summary["missed"] == 0
-    assert pitch["frequency_ratio"] == pytest.approx(0.51, abs=0.03)
-    mode = sampled_stick_mode(Loop(M, B_HW, K, 1 / 32))
-    assert pitch["omega_n"] == pytest.approx(float(mode.omega_n_rad_per_s), rel=0.01)
-    assert pitch["zeta"] == pytest.approx(float(mode.zeta), abs=0.02)
+    legacy_is_papers_half_frequency(pitch)
     assert pitch["overshoot"] == pytest.approx(1.07, abs=0.02)  # Table I, b = 171.04
 
 

@@ -4,37 +4,36 @@ fault rows (a dead host, lost heartbeats or estimates, a drive error, a second h
 
 from __future__ import annotations
 
-import asyncio
 import math
 from typing import Any
 
 import pytest
 from drive_bench import (
+    B_HW,
+    K,
+    M,
     fault_is_latched,
     foreign_sender_is_detected,
+    legacy_is_papers_half_frequency,
     mode_switch_steps,
     rearm,
     refused_in_one_line,
     state_lost_is_safe_within_three_frames,
+    step_run,
 )
 from odrive_bench import Lockstep
 from odrive_dbc import base
 
-from loader_rt.analysis import Loop, sampled_stick_mode
 from loader_rt.bus import make_frame
 from loader_rt.config import from_dict, load_profile
 from loader_rt.feel.supervision import Phase
 from loader_rt.messages import Axis, CommandMode
 from loader_rt.odrive import protocol as p
 from loader_rt.plant.odrive_drive import DriveWatchdog
-from loader_rt.runtime.daemon import RunOptions, run
-
-M, K, B_HW = 1.042, 1751.26, 171.04
 
 
 def _sim(prof: Any, *, duration: float = 3.0) -> dict[str, Any]:
-    options = RunOptions(sim=True, simulated_clock=True, duration_s=duration, pilot="step:20")
-    return asyncio.run(run(prof, options, say=lambda text: None))
+    return step_run(prof, duration_s=duration)[1]
 
 
 # ------------------------------------------------------------------ acceptance
@@ -71,10 +70,7 @@ def test_legacy_mode_is_the_papers_half_frequency() -> None:
     summary = _sim(load_profile("dms-pitch-odrive").replace(mode=CommandMode.LEGACY))
     pitch = summary["axes"]["pitch"]
     assert summary["outcome"] == "completed" and summary["mode"] == "legacy"
-    assert pitch["frequency_ratio"] == pytest.approx(0.51, abs=0.03)
-    mode = sampled_stick_mode(Loop(M, B_HW, K, 1 / 32))
-    assert pitch["omega_n"] == pytest.approx(float(mode.omega_n_rad_per_s), rel=0.01)
-    assert pitch["zeta"] == pytest.approx(float(mode.zeta), abs=0.02)
+    legacy_is_papers_half_frequency(pitch)
     assert pitch["overshoot"] == pytest.approx(1.07, abs=0.02)  # Table I, b = 171.04
 
 
