@@ -6,33 +6,37 @@ a second host)."""
 
 from __future__ import annotations
 
-import asyncio
 import math
-from importlib import resources
 from typing import Any
 
 import numpy as np
 import pytest
 from cia402_bench import Lockstep
+from drive_bench import (
+    K,
+    fault_is_latched,
+    foreign_sender_is_detected,
+    legacy_is_papers_half_frequency,
+    rearm,
+    refused_in_one_line,
+    state_lost_is_safe_within_three_frames,
+    step_run,
+)
 
-from loader_rt.analysis import Loop, sampled_stick_mode
 from loader_rt.analysis.compensated import step_response
 from loader_rt.bus import make_frame
 from loader_rt.cia402.objects import State
 from loader_rt.config import Profile, load_profile
-from loader_rt.feel.supervision import EventKind, Phase
+from loader_rt.feel.supervision import Phase
 from loader_rt.messages import Axis
 from loader_rt.plant.cia402_node import HEARTBEAT_LOST
-from loader_rt.runtime.daemon import Daemon, RunOptions
+from loader_rt.runtime.daemon import Daemon
 
-M, K, B_HW = 1.042, 1751.26, 171.04
 X_STATIC_M = 20.0 / K
 
 
 def _sim(prof: Profile, duration: float = 3.0) -> tuple[Daemon, dict[str, Any]]:
-    daemon = Daemon(prof, RunOptions(sim=True, simulated_clock=True, duration_s=duration,
-                                     pilot="step:20"), say=lambda text: None)
-    return daemon, asyncio.run(daemon.run())
+    return step_run(prof, duration_s=duration)
 
 
 def _step(daemon: Daemon) -> np.ndarray:
@@ -50,10 +54,7 @@ def test_legacy_is_the_papers_half_frequency() -> None:
     pitch = summary["axes"]["pitch"]
     assert summary["outcome"] == "completed" and summary["mode"] == "legacy"
     assert summary["rx_errors"] == {} and summary["missed"] == 0
-    assert pitch["frequency_ratio"] == pytest.approx(0.51, abs=0.03)
-    mode = sampled_stick_mode(Loop(M, B_HW, K, 1 / 32))
-    assert pitch["omega_n"] == pytest.approx(float(mode.omega_n_rad_per_s), rel=0.01)
-    assert pitch["zeta"] == pytest.approx(float(mode.zeta), abs=0.02)
+    legacy_is_papers_half_frequency(pitch)
     assert pitch["overshoot"] == pytest.approx(1.07, abs=0.02)  # Table I, b = 171.04
 
 
@@ -109,48 +110,23 @@ def test_lost_drive_heartbeat_or_tpdo_is_safe_within_three_frames(lost: int) -> 
     cut = [math.inf]
     b = Lockstep(silence=lambda now, axis, cob: cob == lost and now >= cut[0])
     try:
-        b.engage()
-        for _ in range(5):
-            b.frame()
-        cut[0] = b.clock.now() + 1e-6  # from the next drive sample on
-        n = len(b.loop.events)
-        frames = b.until(lambda: b.phase is Phase.SAFE, 10)
-        assert frames <= 3
-        assert [e.kind for e in list(b.loop.events)[n:]] == [EventKind.STATE_LOST]
+        state_lost_is_safe_within_three_frames(b, cut)
     finally:
         b.close()
 
 
 def test_drive_fault_is_latched_with_its_emcy_code_and_reset_by_rearm_only(
         bench: Lockstep) -> None:
-    bench.engage()
-    bench.drive.fail(Axis.PITCH, 0x2310)  # continuous over-current
-    assert bench.until(lambda: bench.phase is Phase.SAFE, 10) <= 3
-    # the shipped policy (3 attempts, rearm_latched = false): the drive's own fault is
-    # not re-armed by an attempt: LATCHED once the recovery hold has passed, said so
-    assert bench.loop.supervision.rearm_attempts == 3
-    hold_frames = math.ceil(bench.loop.supervision.recover_hold_s / bench.period_s)
-    bench.until(lambda: bench.phase is Phase.LATCHED, hold_frames + 3)
-    assert any("EMCY 0x2310 (continuous over-current)" in e.detail for e in bench.loop.events)
-    assert EventKind.REARM_HELD in [e.kind for e in bench.loop.events]
-    for _ in range(100):  # three seconds: no fault reset without the re-arm policy
-        bench.frame()
-    assert bench.phase is Phase.LATCHED and bench.axis.state is State.FAULT
-    assert bench.axis.error_code == 0x2310
-    bench.loop.request_rearm()  # SIGUSR1's path: the fault reset edge, then the walk
-    bench.until(lambda: bench.loop.confirmed, 100)
+    # continuous over-current; three seconds: no fault reset without the re-arm policy
+    fault_is_latched(bench, 0x2310, "EMCY 0x2310 (continuous over-current)", frames=100)
+    assert bench.axis.state is State.FAULT and bench.axis.error_code == 0x2310
+    rearm(bench)  # the fault reset edge, then the walk
     assert bench.axis.enabled and bench.axis.error_code == 0
 
 
 def test_second_host_on_our_rpdo_is_detected(bench: Lockstep) -> None:
-    bench.engage()
-    bench.buses[2].send(make_frame(0x201, bytes([0x0F, 0, 0x10, 0x27]),
-                                   timestamp=bench.clock.now()))
-    bench.frame()
-    bench.frame()
-    assert bench.link.axes[Axis.PITCH].foreign_count == 1
-    assert bench.phase is Phase.SAFE
-    assert EventKind.FOREIGN_SENDER in [e.kind for e in bench.loop.events]
+    foreign_sender_is_detected(bench, make_frame(0x201, bytes([0x0F, 0, 0x10, 0x27]),
+                                                 timestamp=bench.clock.now()))
 
 
 def test_start_up_walks_the_state_machine_one_transition_a_sync(bench: Lockstep) -> None:
@@ -198,15 +174,9 @@ def test_a_drive_that_will_not_switch_on_is_noted_with_its_statusword() -> None:
                                       "c402-refused"], ["run", "--sim"]], ids=["plant", "run"])
 def test_cli_refuses_gradient_mode_in_one_line(tmp_path: Any, capsys: pytest.CaptureFixture[str],
                                                command: list[str]) -> None:
-    from loader_rt.cli import main
-
-    text = resources.files("loader_rt.profiles").joinpath("dms-pitch-cia402.toml").read_text()
-    assert 'mode = "legacy"' in text
-    path = tmp_path / "bad.toml"
-    path.write_text(text.replace('mode = "legacy"', 'mode = "gradient"'))
-    assert main([*command, "--config", str(path)]) == 2
-    err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1 and "mode 'gradient' is not supported" in err, err
+    err = refused_in_one_line(tmp_path, capsys, command, "dms-pitch-cia402",
+                              'mode = "legacy"', 'mode = "gradient"')
+    assert "mode 'gradient' is not supported" in err, err
 
 
 def test_a_simulated_run_gives_the_same_bits_twice() -> None:

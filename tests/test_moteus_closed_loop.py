@@ -12,27 +12,36 @@ import math
 from typing import Any
 
 import pytest
+from drive_bench import (
+    B_HW,
+    K,
+    M,
+    fault_is_latched,
+    foreign_sender_is_detected,
+    legacy_is_papers_half_frequency,
+    mode_switch_steps,
+    rearm,
+    refused_in_one_line,
+    state_lost_is_safe_within_three_frames,
+    step_run,
+)
 from moteus_bench import Lockstep, base
 
-from loader_rt.analysis import Loop, sampled_stick_mode
 from loader_rt.bus import make_frame
 from loader_rt.config import from_dict, load_profile
 from loader_rt.errors import ConfigError
-from loader_rt.feel.supervision import EventKind, Phase
+from loader_rt.feel.supervision import Phase
 from loader_rt.messages import Axis, CommandMode
 from loader_rt.moteus import protocol as p
 from loader_rt.moteus.config import moteus_config
 from loader_rt.plant.pilot import Step
 from loader_rt.runtime.budget import check_budget
-from loader_rt.runtime.daemon import Daemon, RunOptions, run
+from loader_rt.runtime.daemon import RunOptions, run
 from loader_rt.runtime.links import wire_contract
-
-M, K, B_HW = 1.042, 1751.26, 171.04
 
 
 def _sim(prof: Any, *, duration: float = 3.0) -> dict[str, Any]:
-    options = RunOptions(sim=True, simulated_clock=True, duration_s=duration, pilot="step:20")
-    return asyncio.run(run(prof, options, say=lambda text: None))
+    return step_run(prof, duration_s=duration)[1]
 
 
 # ------------------------------------------------------------------ acceptance
@@ -83,10 +92,7 @@ def test_legacy_mode_is_the_papers_half_frequency() -> None:
     summary = _sim(load_profile("dms-pitch-moteus").replace(mode=CommandMode.LEGACY))
     pitch = summary["axes"]["pitch"]
     assert summary["outcome"] == "completed" and summary["mode"] == "legacy"
-    assert pitch["frequency_ratio"] == pytest.approx(0.51, abs=0.03)
-    mode = sampled_stick_mode(Loop(M, B_HW, K, 1 / 32))
-    assert pitch["omega_n"] == pytest.approx(float(mode.omega_n_rad_per_s), rel=0.01)
-    assert pitch["zeta"] == pytest.approx(float(mode.zeta), abs=0.02)
+    legacy_is_papers_half_frequency(pitch)
 
 
 @pytest.mark.parametrize("start", [CommandMode.GRADIENT, CommandMode.LEGACY],
@@ -98,28 +104,9 @@ def test_mode_switch_is_bumpless(start: CommandMode) -> None:
     stay below legacy's own frame-to-frame steps in the same run (measured: legacy ->
     gradient 1.86 N at the switch against legacy's largest 1.98 N; gradient -> legacy
     1.81 N against 1.99 N)."""
-    prof = load_profile("dms-pitch-moteus").replace(mode=start)
-    switch_s = 1.6
-    options = RunOptions(sim=True, simulated_clock=True, duration_s=2.7, pilot="sine:10@1.0",
-                         switch_mode_at_s=switch_s)
-    daemon = Daemon(prof, options, say=lambda text: None)
-    summary = asyncio.run(daemon.run())
-    assert summary["outcome"] == "completed" and summary["rx_errors"] == {}
-    (switched_s,) = [e["t_s"] for e in summary["events"] if "bumpless" in e["event"]]
-    assert switch_s <= switched_s <= switch_s + 2 * prof.period_s
-    assert daemon.world is not None
-    tr = daemon.world.traces[Axis.PITCH]
-    jumps = [(t, abs(b - a)) for t, (a, b) in
-             zip(tr.time_s[1:], itertools.pairwise(tr.force_n), strict=False)]
-    # the switch frame (its event's time) and the three frames after it
-    window = (switched_s - 1e-9, switched_s + 4 * prof.period_s)
-    around = [j for t, j in jumps if window[0] <= t < window[1]]
-    # the reference: legacy's own frame steps, a whole period of the pilot's sine and
-    # more, on the legacy side of the switch window
-    legacy = (0.55, window[0]) if start is CommandMode.LEGACY else (window[1], 2.7)
-    steps = [j for t, j in jumps if legacy[0] <= t < legacy[1]]
-    assert around and steps
-    assert max(around) < max(steps), (max(around), max(steps))
+    around, steps = mode_switch_steps(load_profile("dms-pitch-moteus").replace(mode=start),
+                                      duration_s=2.7)
+    assert around < steps, (around, steps)
 
 
 def three_axes_at_1khz() -> dict[str, Any]:
@@ -221,14 +208,8 @@ def test_lost_replies_are_safe_within_three_frames() -> None:
     cut = [math.inf]
     b = Lockstep(load_profile("dms-pitch-moteus"), silence=lambda now, axis: now >= cut[0])
     try:
-        b.engage()
-        for _ in range(5):
-            b.frame()
-        cut[0] = b.clock.now() + 1e-6
-        n = len(b.loop.events)
-        frames = b.until(lambda: b.phase is Phase.SAFE, 10)
-        assert frames <= 3, frames  # measured: 2 (a reply is a frame old; 50 ms timeout)
-        assert [e.kind for e in list(b.loop.events)[n:]] == [EventKind.STATE_LOST]
+        # measured: 2 frames (a reply is a frame old; 50 ms timeout)
+        state_lost_is_safe_within_three_frames(b, cut)
         # the safe law is the controller's: the scales of the safe spring go on
         sent = b.link.scales_sent(Axis.PITCH)
         assert sent.kp_scale == pytest.approx(300 * 0.05 ** 2 / (2 * math.pi), rel=1e-6) or \
@@ -238,21 +219,9 @@ def test_lost_replies_are_safe_within_three_frames() -> None:
 
 
 def test_a_fault_is_latched_with_its_code_named(bench: Lockstep) -> None:
-    bench.engage()
-    bench.moteus.fail(Axis.PITCH, 33)
-    assert bench.until(lambda: bench.phase is Phase.SAFE, 10) <= 3
-    # the shipped policy (3 attempts, rearm_latched = false): the controller's own fault is
-    # not re-armed by an attempt: LATCHED once the recovery hold has passed, said so
-    assert bench.loop.supervision.rearm_attempts == 3
-    hold_frames = math.ceil(bench.loop.supervision.recover_hold_s / bench.period_s)
-    bench.until(lambda: bench.phase is Phase.LATCHED, hold_frames + 3)
-    assert any("fault (mode 1): 33 motor driver fault" in e.detail for e in bench.loop.events)
-    assert EventKind.REARM_HELD in [e.kind for e in bench.loop.events]
-    for _ in range(40):
-        bench.frame()
-    assert bench.phase is Phase.LATCHED and bench.ctrl.mode == p.Mode.FAULT
-    bench.loop.request_rearm()
-    bench.until(lambda: bench.loop.confirmed, 100)
+    fault_is_latched(bench, 33, "fault (mode 1): 33 motor driver fault", frames=40)
+    assert bench.ctrl.mode == p.Mode.FAULT
+    rearm(bench)
     assert bench.ctrl.mode == p.Mode.POSITION and bench.ctrl.fault == 0
 
 
@@ -274,16 +243,11 @@ def test_a_clean_stop_fades_through_the_scales_then_sends_mode_0(bench: Lockstep
 
 
 def test_second_sender_on_our_command_id_is_detected(bench: Lockstep) -> None:
-    bench.engage()
     data = p.position_frame(p.PositionCommand(2.0, 0.0, 0.0, 1.0, 1.0, 4.0, 0.1))
-    bench.buses[2].send(make_frame(p.arbitration_id(0, 1), data, timestamp=bench.clock.now(),
-                                   fd=True, extended=True))
-    bench.frame()
-    bench.frame()
-    assert bench.link.axes[Axis.PITCH].foreign_count == 1
+    foreign_sender_is_detected(bench, make_frame(p.arbitration_id(0, 1), data,
+                                                 timestamp=bench.clock.now(), fd=True,
+                                                 extended=True))
     assert bench.link.rx_errors["foreign"] == 1
-    assert bench.phase is Phase.SAFE
-    assert EventKind.FOREIGN_SENDER in [e.kind for e in bench.loop.events]
 
 
 @pytest.mark.parametrize("command", [["plant", "--protocol", "moteus", "-i", "virtual", "-c",
@@ -291,18 +255,9 @@ def test_second_sender_on_our_command_id_is_detected(bench: Lockstep) -> None:
                          ids=["plant", "run"])
 def test_k_above_the_kp_ceiling_is_refused_at_start_up(
         tmp_path: Any, capsys: pytest.CaptureFixture[str], command: list[str]) -> None:
-    from importlib import resources
-
-    from loader_rt.cli import main
-
-    text = resources.files("loader_rt.profiles").joinpath("dms-pitch-moteus.toml").read_text()
-    line = "kp_nm_per_rev = 1.0"
-    assert line in text
-    path = tmp_path / "bad.toml"
-    path.write_text(text.replace(line, "kp_nm_per_rev = 0.5"))
-    assert main([*command, "--config", str(path)]) == 2
-    err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1 and "above the configured kp 0.5" in err, err
+    err = refused_in_one_line(tmp_path, capsys, command, "dms-pitch-moteus",
+                              "kp_nm_per_rev = 1.0", "kp_nm_per_rev = 0.5")
+    assert "above the configured kp 0.5" in err, err
     with pytest.raises(ConfigError):
         moteus_config(from_dict({**base(), "moteus": {"axes": {"pitch": {
             **base()["moteus"]["axes"]["pitch"], "kp_nm_per_rev": 0.5}}}}))
