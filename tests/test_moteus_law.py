@@ -15,6 +15,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from loader_rt.config import from_dict
+from loader_rt.drive_scale import DriveScale
 from loader_rt.errors import ConfigError
 from loader_rt.moteus.config import moteus_config
 from loader_rt.moteus.law import (
@@ -25,7 +26,6 @@ from loader_rt.moteus.law import (
     scales,
     zero_velocity_torque,
 )
-from loader_rt.odrive.law import DriveScale
 
 GAINS = Gains(1.0, 0.08)
 

@@ -7,7 +7,7 @@
   same factor as position, but a drive in rpm or 0.1 rpm has its own);
 * **force**: the loader force on the stick ``F`` is the motor torque
   ``tau = -d F s / 2 pi`` (``metres_per_turn`` = s, the mapping of the ODrive link,
-  :class:`loader_rt.odrive.law.DriveScale`), and the drive's torque objects
+  :class:`loader_rt.drive_scale.DriveScale`), and the drive's torque objects
   (``0x6071`` target, ``0x6077`` actual, ``0x6072`` max) are per mille of the motor's
   rated torque ``0x6076`` [mNm]: ``permille = 1000 tau / tau_rated``.
 
@@ -19,7 +19,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from loader_rt.odrive.law import DriveScale
+from loader_rt.drive_scale import DriveScale
 
 INT16 = (-32768, 32767)
 INT32 = (-(1 << 31), (1 << 31) - 1)

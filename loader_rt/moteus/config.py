@@ -43,12 +43,12 @@ from loader_rt.config import (
     number,
     state_period_s,
 )
+from loader_rt.drive_scale import DriveScale
 from loader_rt.errors import ConfigError
 from loader_rt.messages import Axis, CommandMode
 from loader_rt.moteus.law import Gains, scales
 from loader_rt.moteus.protocol import IDS, PREFIXES, Mode
 from loader_rt.odrive.config import feel_law
-from loader_rt.odrive.law import DriveScale
 
 TIMEOUT_MODES = (Mode.STOPPED, Mode.ZERO_VELOCITY)
 """``servo.timeout_mode`` choices the link accepts: 0 (no torque) and 12 (damping by

@@ -8,7 +8,7 @@ renders, every PWM cycle,
 
 clamped to ``+/- maximum_torque``, in output units (rev, rev/s, Nm), with ``kp`` and
 ``kd`` the configured ``servo.pid_position`` gains. With the mechanical mapping the
-ODrive link uses (:class:`~loader_rt.odrive.law.DriveScale`, one rule: ``p = d x / s +
+ODrive link uses (:class:`~loader_rt.drive_scale.DriveScale`, one rule: ``p = d x / s +
 zero`` [rev], ``tau = -d F s / 2 pi``), the gradient law ``F = K (x - x0) + b x' +
 F_ff`` is, exactly and for every ``K >= 0`` and ``b >= 0`` (``b = 0`` included: the two
 terms are independent, unlike a cascaded loop):
@@ -30,7 +30,7 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
-from loader_rt.odrive.law import TWO_PI, DriveScale
+from loader_rt.drive_scale import TWO_PI, DriveScale
 
 SCALE_TOLERANCE = 1e-9
 """A scale this far above 1 is 1 (the rounding of ``K_rot / kp`` at the ceiling)."""

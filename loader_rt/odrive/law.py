@@ -27,10 +27,9 @@ Pure: no I/O; the emulated drive (:mod:`loader_rt.plant.odrive_drive`) evaluates
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from typing import NamedTuple
 
-TWO_PI = 2.0 * math.pi
+from loader_rt.drive_scale import TWO_PI, DriveScale
 
 B_MIN_N_S_PER_M = 1.0
 """The smallest damping a gradient law with ``K > 0`` may have by default: the drive
@@ -42,47 +41,6 @@ VEL_LIMIT_MARGIN = 1.25
 """``vel_limit`` is set this much above the largest ``vel_des`` the law can ask for
 (ODrive also disarms above ``vel_limit_tolerance`` x vel_limit, 1.2 by default: the
 margin keeps a stick moving at ``v_max`` clear of it)."""
-
-
-@dataclass(frozen=True, slots=True)
-class DriveScale:
-    """The mechanical mapping of one axis: metres per turn, direction, zero."""
-
-    metres_per_turn: float
-    direction: int = 1
-    zero_turns: float = 0.0
-
-    def turns(self, x_m: float) -> float:
-        """Motor position [turn] of a stick position [m]."""
-        return self.direction * x_m / self.metres_per_turn + self.zero_turns
-
-    def metres(self, p_turns: float) -> float:
-        """Stick position [m] of a motor position [turn]."""
-        return self.direction * (p_turns - self.zero_turns) * self.metres_per_turn
-
-    def speed(self, v_turns_per_s: float) -> float:
-        """Stick velocity [m/s] of a motor velocity [turn/s]."""
-        return self.direction * v_turns_per_s * self.metres_per_turn
-
-    def turn_rate(self, v_m_per_s: float) -> float:
-        """Motor velocity [turn/s] of a stick velocity [m/s]."""
-        return self.direction * v_m_per_s / self.metres_per_turn
-
-    def torque(self, force_n: float) -> float:
-        """Motor torque [Nm] for the loader force ``force_n`` on the stick."""
-        return -self.direction * force_n * self.metres_per_turn / TWO_PI
-
-    def force(self, torque_nm: float) -> float:
-        """Loader force on the stick [N] of a motor torque [Nm]."""
-        return -self.direction * torque_nm * TWO_PI / self.metres_per_turn
-
-    def k_rot(self, k_n_per_m: float) -> float:
-        """``K s^2 / 2 pi`` [Nm/turn]."""
-        return k_n_per_m * self.metres_per_turn ** 2 / TWO_PI
-
-    def b_rot(self, b_n_s_per_m: float) -> float:
-        """``b s^2 / 2 pi`` [Nm/(turn/s)]."""
-        return b_n_s_per_m * self.metres_per_turn ** 2 / TWO_PI
 
 
 class Gains(NamedTuple):
