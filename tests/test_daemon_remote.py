@@ -101,11 +101,20 @@ def test_daemon_fades_out_and_disengages_on_sigterm_over_remote_bus(remote_serve
             forces = [f for _, f in _pitch_forces(rec.snapshot()[-1000:])]
             return len(forces) >= 10 and all(abs(f) > 0.5 * PILOT_N for f in forces[-5:])
 
+        def holding() -> bool:
+            # settled: the last half second of force commands (16 frames) hold the
+            # pilot's 20 N; how long the take-over from the end stop takes in real time
+            # depends on the machine's load, so it is waited for, not assumed
+            forces = [f for _, f in _pitch_forces(rec.snapshot()[-2000:])][-16:]
+            return len(forces) == 16 and all(
+                abs(abs(f) - PILOT_N) <= 0.2 * PILOT_N for f in forces)
+
         wait_for("engaged force commands", engaged, procs, 30.0)
         n_engaged = len(recorder.snapshot())
         run_until = time.monotonic() + 1.5
         wait_for("1.5 s of running", lambda: time.monotonic() >= run_until,
                  procs, 10.0)
+        wait_for("the pilot's 20 N held", holding, procs, 30.0)
         n_before = len(recorder.snapshot())
         daemon.send_signal(signal.SIGTERM)
         t_term = time.monotonic()
@@ -132,13 +141,10 @@ def test_daemon_fades_out_and_disengages_on_sigterm_over_remote_bus(remote_serve
         frames = recorder.snapshot()
         assert sum(recorder.codec.rejected.values()) == 0 and recorder.codec.counter_jumps == 0
 
-        pre = [f for _, f in _pitch_forces(frames[n_engaged:n_before])]
-        assert len(pre) >= 10
-        # holding the pilot's 20 N step: over the second and a half of running the mean
-        # force is the pilot's (m a and b v average out), however a loaded machine's
-        # late frames make the stick ring about it
-        level = abs(statistics.fmean(pre))
-        assert level == pytest.approx(PILOT_N, rel=0.2)
+        pre = [f for _, f in _pitch_forces(frames[n_engaged:n_before])][-16:]
+        assert len(pre) == 16
+        level = statistics.median(abs(f) for f in pre)
+        assert level == pytest.approx(PILOT_N, rel=0.2)  # holding the pilot's 20 N step
 
         after = frames[n_before:]
         disengage = [i for i, r in enumerate(after)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import itertools
+import re
 import signal
 import statistics
 import subprocess
@@ -41,10 +42,12 @@ def test_plant_cli_on_virtual_bus_sends_one_state_frame_per_sample(
     err = capsys.readouterr().err
     assert err.startswith("loader-rt plant: three-axis-1khz, axes pitch,yaw")
     assert "stopped after 100 samples" in err
-    # --duration 0.1 s: 100 samples at 1 kHz, a state per slot of 4 samples
-    # (loader.state_period_s = 4 ms); real time: a late last sample may open one more slot
+    # --duration 0.1 s: 100 samples at 1 kHz, a state per 4-ms slot of the samples' times
+    # (loader.state_period_s = 4 ms); real time: a late last sample may open one more
+    # slot, and each overrun (a sample past its deadline, the next ones later) one more
+    overruns = int(re.search(r"(\d+) overruns", err).group(1))  # type: ignore[union-attr]
     pitch = [m for m in frames if m.axis is Axis.PITCH]
-    assert len(frames) == 2 * len(pitch) and len(pitch) in (25, 26)
+    assert len(frames) == 2 * len(pitch) and 25 <= len(pitch) <= 26 + overruns, overruns
     assert codec.counter_jumps == 0
     yaw = [m for m in frames if m.axis is Axis.YAW]
     assert yaw[-1].position_m > 0  # the pilot pushed the (passive) yaw pedals
