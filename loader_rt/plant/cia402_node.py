@@ -55,6 +55,7 @@ from loader_rt.config import Profile
 from loader_rt.errors import BusError, ConfigError
 from loader_rt.messages import Axis
 from loader_rt.plant.cia402_drive import EmulatedDrive
+from loader_rt.plant.drive_node import loaded_axes
 from loader_rt.plant.dynamics import ZERO_PILOT, PilotForce, PlantParams
 from loader_rt.plant.held import HeldMaps
 from loader_rt.plant.process import HaltHook, SampleHook
@@ -129,11 +130,8 @@ class EmulatedCia402:
                               f"{frames:.4g} x loader.sample_period_s {self.period_s:g} s")
         per_sample = max(1, math.ceil(self.period_s * profile.loader.inner_rate_hz - 1e-9))
         self.inner_step_s = self.period_s / per_sample
-        chosen = tuple(axes) if axes else tuple(a.axis for a in profile.axes)
+        chosen = loaded_axes(profile, axes, pilot)
         pilots = dict(pilot or {})
-        for ax in pilots:
-            if ax not in chosen:
-                raise ConfigError(f"pilot input given for axis {ax.label!r}, which is not loaded")
         self.network = WireNetwork(self._send)
         self.maps = HeldMaps()
         """The held-law maps of these drives' sticks (the plant's, bounded)."""

@@ -64,6 +64,7 @@ from loader_rt.config import Profile, state_samples
 from loader_rt.errors import ConfigError
 from loader_rt.messages import Axis
 from loader_rt.plant.axis import AxisPlant, AxisReport
+from loader_rt.plant.drive_node import loaded_axes
 from loader_rt.plant.dynamics import ZERO_PILOT, PilotForce, PlantParams
 from loader_rt.plant.held import HeldMaps
 from loader_rt.plant.port import E2E_KINDS, RX_ERROR_KINDS, DbcPort, Verdict, loader_e2e
@@ -148,11 +149,8 @@ class VirtualLoader:
         # inner grid contains every sample instant and commands act exactly at a sample.
         per_sample = max(1, math.ceil(self.period_s * profile.loader.inner_rate_hz - 1e-9))
         self.inner_step_s = self.period_s / per_sample
-        chosen = tuple(axes) if axes else tuple(a.axis for a in profile.axes)
+        chosen = loaded_axes(profile, axes, pilot)
         pilots = dict(pilot or {})
-        for ax in pilots:
-            if ax not in chosen:
-                raise ConfigError(f"pilot input given for axis {ax.label!r}, which is not loaded")
         self.maps = HeldMaps()
         """The held-law maps of this loader's axes."""
         self._axes = {ax: self._axis_plant(ax, pilots.get(ax, ZERO_PILOT)) for ax in chosen}
