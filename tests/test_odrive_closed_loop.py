@@ -86,11 +86,14 @@ def test_dead_host_the_drive_disarms_within_its_watchdog(bench: Lockstep) -> Non
     bench.engage()
     for _ in range(10):
         bench.frame()
-    last_feed = bench.axis.fed_s
     bench.host_alive = False  # the daemon stops without a goodbye (no DISENGAGE)
     t_dead = bench.clock.now()
     bench.until(lambda: not bench.axis.armed, 10)
     axis = bench.axis
+    # the last setpoint the drive took (the one flushed at t_dead may arrive a sample
+    # later, its stamp is the sender's)
+    last_feed = axis.fed_s
+    assert t_dead - bench.period_s <= last_feed <= t_dead
     assert axis.errors == p.WATCHDOG_EXPIRED[p.Firmware.V0_6]
     # disarmed in the first control period after the timeout since the last setpoint
     assert bench.drive.last_sample_s is not None

@@ -8,6 +8,7 @@ from __future__ import annotations
 import asyncio
 import copy
 import itertools
+import math
 from typing import Any
 
 import can
@@ -26,7 +27,7 @@ from loader_rt.runtime.budget import check_budget
 from loader_rt.runtime.clock import SimulatedClock
 from loader_rt.runtime.link import AxisCommand, HostStatus
 from loader_rt.runtime.links import open_link, wire_contract
-from loader_rt.runtime.odrive_link import OdriveLink
+from loader_rt.runtime.odrive_link import ANSWER_TIMEOUT_S, ANSWER_TRIES, OdriveLink
 from loader_rt.runtime.timing import FrameStats
 
 _ids = itertools.count()
@@ -104,6 +105,8 @@ class ScriptedDrive:
         self.seen: list[tuple[str, dict[str, Any]]] = []
         self.state, self.error = 1, 0
         self.sdo: dict[int, int] = {}
+        self.ignore_versions = 0
+        """Get_Version requests left unanswered (lost answers on a loaded bus)."""
 
     def send(self, name: str, **values: Any) -> None:
         msg = self.db.get_message_by_name(f"Axis{self.node}_{name}")
@@ -119,7 +122,9 @@ class ScriptedDrive:
             name = msg.name.split("_", 1)[1]
             if frame.is_remote_frame:
                 self.seen.append((name, {}))
-                if name == "Get_Version" and self.fw is p.Firmware.V0_6:
+                if name == "Get_Version" and self.ignore_versions:
+                    self.ignore_versions -= 1
+                elif name == "Get_Version" and self.fw is p.Firmware.V0_6:
                     self.send("Get_Version", Protocol_Version=2, Fw_Version_Major=0,
                               Fw_Version_Minor=6, Fw_Version_Revision=10)
                 continue
@@ -299,7 +304,8 @@ def test_firmware_0_5_layout_after_no_version_answer() -> None:
     prof = profile(firmware="0.5", torque_msg_rate_ms=0)
     b = Bench(prof, p.Firmware.V0_5)
     try:
-        for _ in range(12):  # Get_Version unanswered for ANSWER_TIMEOUT_S
+        frames = math.ceil(ANSWER_TRIES * ANSWER_TIMEOUT_S / prof.period_s) + 2 * ANSWER_TRIES  # (a frame each, for the stamps)
+        for _ in range(frames):  # Get_Version unanswered ANSWER_TRIES times
             state, _ = b.step()
         assert b.link.firmware(Axis.PITCH) is p.Firmware.V0_5
         assert b.link.drive_stage(Axis.PITCH) == "ready" and state is not None
@@ -307,9 +313,49 @@ def test_firmware_0_5_layout_after_no_version_answer() -> None:
         b.close()
     b = Bench(profile(), p.Firmware.V0_5)  # declared 0.6, the drive is 0.5: refused
     try:
-        for _ in range(12):
+        for _ in range(frames):
             b.step()
         assert b.link.drive_stage(Axis.PITCH) == "refused"
+    finally:
+        b.close()
+
+
+def test_a_drive_powered_after_the_daemon_is_waited_for_not_judged_0_5() -> None:
+    """No frame from the drive for 2 s (it is off): no Get_Version is asked and nothing
+    is decided; once its heartbeat is heard, it is identified as the 0.6 it is."""
+    prof = profile()
+    b = Bench(prof)
+    try:
+        for _ in range(round(2.0 / prof.period_s)):
+            b.link.publish(HostStatus(b.frame, b.frame, prof.period_s, prof.mode,
+                                      frozenset({Axis.PITCH}), prof.period_s, FrameStats()))
+            b.link.flush()
+            b.frame += 1
+            b.clock.set(b.clock.now() + prof.period_s)
+        assert b.link.drive_stage(Axis.PITCH) == "identify"
+        b.drive.serve()
+        assert b.drive.seen == []  # asked nothing of a drive not there
+        for _ in range(4):
+            state, _ = b.step()
+        assert b.link.firmware(Axis.PITCH) is p.Firmware.V0_6
+        assert b.link.drive_stage(Axis.PITCH) == "ready" and state is not None
+    finally:
+        b.close()
+
+
+def test_one_lost_version_answer_is_asked_again() -> None:
+    """The first Get_Version answer lost (a loaded bus): asked again after
+    ANSWER_TIMEOUT_S, and the second answer identifies the 0.6 drive."""
+    prof = profile()
+    b = Bench(prof)
+    try:
+        b.drive.ignore_versions = ANSWER_TRIES - 1
+        frames = math.ceil(ANSWER_TRIES * ANSWER_TIMEOUT_S / prof.period_s) + 4
+        for _ in range(frames):
+            state, _ = b.step()
+        assert len(b.drive.sent("Get_Version")) == ANSWER_TRIES
+        assert b.link.firmware(Axis.PITCH) is p.Firmware.V0_6
+        assert b.link.drive_stage(Axis.PITCH) == "ready" and state is not None
     finally:
         b.close()
 

@@ -6,10 +6,12 @@ computer is unchanged: the link maps its commands onto the drive's position loop
 :class:`~loader_rt.messages.LoaderState` per axis from what the drive says.
 
 **Start-up**, per drive, driven by the frames (it runs on a simulated clock too):
-``Get_Version`` by RTR (0.6 answers; no answer within :data:`ANSWER_TIMEOUT_S` is
-0.5): the layout follows the answer, and a drive that is not the declared firmware is
-refused. Then, where the profile names the endpoints (0.6), the watchdog is read back
-over SDO (``RxSdo``/``TxSdo``): off, or longer than ``loader.watchdog_timeout_s``, the
+once the drive has been heard (any frame from its node id: a drive
+powered after the daemon is waited for, not judged absent), ``Get_Version`` by RTR
+(0.6 answers; :data:`ANSWER_TRIES` requests unanswered for :data:`ANSWER_TIMEOUT_S`
+each is 0.5): the layout follows the answer, and a drive that is not the declared
+firmware is refused. Then, where the profile names the endpoints (0.6), the watchdog is read back
+over SDO (``RxSdo``/``TxSdo``, each read asked up to :data:`ANSWER_TRIES` times): off, or longer than ``loader.watchdog_timeout_s``, the
 drive is refused (a fault, named; it never engages). Then Set_Controller_Mode
 (POSITION_CONTROL, PASSTHROUGH), Set_Limits (``vel_limit``, current), the gains of a
 passive law. Only then do states reach the loop, so the supervision's ENGAGE finds a
@@ -66,7 +68,11 @@ from loader_rt.runtime.link import AxisCommand, AxisReception, HostStatus, LinkN
 from loader_rt.runtime.wire import FrameSink, Inbox, Outbox
 
 ANSWER_TIMEOUT_S = 0.2
-"""A Get_Version or SDO read unanswered this long: the drive does not answer it."""
+"""A Get_Version or SDO request unanswered this long is asked again."""
+
+ANSWER_TRIES = 3
+"""Requests unanswered (each for :data:`ANSWER_TIMEOUT_S`) before the drive is taken not
+to answer them: one lost or late answer on a loaded bus does not decide the firmware."""
 
 RX_ERROR_KINDS = ("foreign", "stale", "flood_deferred", "error_frame", "malformed",
                   "heartbeat_lost", "recv_failed")
@@ -99,7 +105,10 @@ class _Drive:
         self.od, self.rec = od, rec
         self.fw = od.firmware
         self.stage = _Stage.IDENTIFY
+        self.heard = False
+        """A frame from this node id has arrived: start-up asks only a drive that is there."""
         self.asked_s: float | None = None
+        self.asks = 0
         self.sdo_step = 0
         self.refusal = ""
         self.heartbeat: p.Heartbeat | None = None
@@ -190,17 +199,25 @@ class OdriveLink(DriveLink):
 
     def _start_up(self, d: _Drive, now: float) -> None:
         """One step of a drive's start-up (identify, watchdog read-back, configure)."""
-        if d.stage == _Stage.IDENTIFY:
-            if d.asked_s is None:
-                d.asked_s = now
-                self._rtr(d, p.Cmd.GET_VERSION, p.Firmware.V0_6)
-            elif now - d.asked_s >= ANSWER_TIMEOUT_S:
+        if d.stage not in (_Stage.IDENTIFY, _Stage.WATCHDOG) or not d.heard:
+            return
+        if d.asked_s is not None and now - d.asked_s < ANSWER_TIMEOUT_S:
+            return
+        if d.asks >= ANSWER_TRIES:
+            if d.stage == _Stage.IDENTIFY:
                 self._identified(d, None, now)
-        elif d.stage == _Stage.WATCHDOG and d.asked_s is not None \
-                and now - d.asked_s >= ANSWER_TIMEOUT_S:
-            self._note(d, "watchdog not read back (no SDO answer): the declared "
-                          f"{d.od.watchdog_timeout_s:g} s is trusted")
-            self._configure(d)
+            else:
+                self._note(d, "watchdog not read back (no SDO answer): the declared "
+                              f"{d.od.watchdog_timeout_s:g} s is trusted")
+                self._configure(d)
+            return
+        d.asked_s, d.asks = now, d.asks + 1
+        if d.stage == _Stage.IDENTIFY:
+            self._rtr(d, p.Cmd.GET_VERSION, p.Firmware.V0_6)
+        else:
+            ids = d.od.watchdog_sdo_ids
+            assert ids is not None
+            self._queue(d, p.RxSdo(p.SdoOpcode.READ, ids[d.sdo_step], 0))
 
     def _identified(self, d: _Drive, version: p.Version | None, now: float) -> None:
         found = p.Firmware.V0_6 if version is not None else p.Firmware.V0_5
@@ -214,8 +231,9 @@ class OdriveLink(DriveLink):
             return
         d.fw = found
         if found is p.Firmware.V0_6 and d.od.watchdog_sdo_ids is not None:
-            d.stage, d.sdo_step, d.asked_s = _Stage.WATCHDOG, 0, now
-            self._queue(d, p.RxSdo(p.SdoOpcode.READ, d.od.watchdog_sdo_ids[0], 0))
+            d.stage, d.sdo_step = _Stage.WATCHDOG, 0
+            self._ask_again(d)
+            self._start_up(d, now)
             return
         if found is p.Firmware.V0_6:
             self._note(d, "watchdog not read back (no watchdog_sdo_ids): the declared "
@@ -231,8 +249,9 @@ class OdriveLink(DriveLink):
                 self._refuse(d, "the drive's watchdog is off (enable_watchdog = False): set it "
                                 "over USB before engaging (README, bring-up)")
                 return
-            d.sdo_step, d.asked_s = 1, now
-            self._queue(d, p.RxSdo(p.SdoOpcode.READ, ids[1], 0))
+            d.sdo_step = 1
+            self._ask_again(d)
+            self._start_up(d, now)
             return
         timeout = p.sdo_float(reply.value)
         if not 0 < timeout <= self._watchdog_bound + 1e-9:
@@ -241,6 +260,11 @@ class OdriveLink(DriveLink):
             return
         self._note(d, f"watchdog on, {timeout:g} s (read back over SDO)")
         self._configure(d)
+
+    @staticmethod
+    def _ask_again(d: _Drive) -> None:
+        """The next start-up request is a new question: asked now, tries counted afresh."""
+        d.asked_s, d.asks = None, 0
 
     def _refuse(self, d: _Drive, why: str) -> None:
         d.stage, d.refusal = _Stage.REFUSED, why
@@ -322,7 +346,8 @@ class OdriveLink(DriveLink):
         elif control is ControlRequest.REARM:
             self._queue(d, p.ClearErrors(0))
             if d.stage == _Stage.REFUSED:  # checked again, never engaged unchecked
-                d.stage, d.asked_s, d.refusal = _Stage.IDENTIFY, None, ""
+                d.stage, d.refusal = _Stage.IDENTIFY, ""
+                self._ask_again(d)
         if d.engage_pending and d.stage == _Stage.READY:
             d.engage_pending = False
             self._queue(d, p.SetAxisState(p.AxisState.CLOSED_LOOP_CONTROL))
@@ -353,6 +378,7 @@ class OdriveLink(DriveLink):
             return
         if frame.is_remote_frame:
             return  # another host's request: the drive's answer is read like ours
+        d.heard = True  # a frame of the drive's own (not one of ours, nor an RTR)
         fw = p.Firmware.V0_6 if cmd == p.Cmd.GET_VERSION else d.fw
         try:
             msg = p.decode(fw, cmd, data)
@@ -445,4 +471,4 @@ def _state_name(state: int) -> str:
         return str(state)
 
 
-__all__ = ["ANSWER_TIMEOUT_S", "RX_ERROR_KINDS", "OdriveLink"]
+__all__ = ["ANSWER_TIMEOUT_S", "ANSWER_TRIES", "RX_ERROR_KINDS", "OdriveLink"]
