@@ -179,15 +179,14 @@ def _summary_then_storm(argv: list[str], sig: signal.Signals, done: str, *,
 
 
 @pytest.mark.timeout(120)
-@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT, signal.SIGHUP],
-                         ids=["SIGTERM", "SIGINT", "SIGHUP"])
-def test_a_signal_storm_after_the_summary_does_not_change_the_exit_code(
-        sig: signal.Signals) -> None:
+def test_a_signal_storm_after_the_summary_does_not_change_the_exit_code() -> None:
     argv = [*RUN, "--duration", "0.5"]
-    for _ in range(3):  # each storm lands in the teardown after the summary
+    # each storm lands in the teardown after the summary; one run per stop signal (the
+    # race they hit is the same: the switch of every handler to SIG_IGN)
+    for sig in (signal.SIGTERM, signal.SIGINT, signal.SIGHUP):
         code, text, sent = _summary_then_storm(argv, sig, '"exit_code"', on_stdout=True)
-        assert code == 0, text
-        assert "Traceback" not in text and sent >= 1
+        assert code == 0, (sig.name, text)
+        assert "Traceback" not in text and sent >= 1, sig.name
 
 
 @pytest.mark.timeout(120)

@@ -18,7 +18,7 @@ import time
 from pathlib import Path
 
 import pytest
-from monitor_report import one_channel
+from monitor_report import monitor_json, one_channel
 
 from loader_rt.bus import open_log_writer, read_log
 from loader_rt.codec import Codec
@@ -208,25 +208,26 @@ def sim_logs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     return logs
 
 
-def _monitor_json(path: Path, *gates: str) -> tuple[int, dict]:
-    proc = _cli("monitor", str(path), "--json",
-                *(["--fail-on", ",".join(gates)] if gates else []))
-    assert "Traceback" not in proc.stderr, proc.stderr
-    return proc.returncode, json.loads(proc.stdout)
+def _monitor_json(capsys: pytest.CaptureFixture[str], path: Path,
+                  *gates: str) -> tuple[int, dict]:
+    """``loader-rt monitor PATH --json [--fail-on GATES]`` in this process (its CLI in a
+    process of its own: tests/test_monitor_cli.py)."""
+    return monitor_json(capsys, path, *(["--fail-on", ",".join(gates)] if gates else []))
 
 
 @pytest.mark.parametrize("suffix", [".blf", ".asc", ".trc", ".log", ".csv", ".log.gz",
                                     ".asc.gz"])
 def test_half_a_log_is_truncated_gated_and_analysed_up_to_the_cut(
-        sim_logs: dict[str, Path], tmp_path: Path, suffix: str) -> None:
+        sim_logs: dict[str, Path], tmp_path: Path, suffix: str,
+        capsys: pytest.CaptureFixture[str]) -> None:
     whole = sim_logs[suffix]
-    code, full = _monitor_json(whole, "truncated", "late", "missed", "e2e", "stopped",
+    code, full = _monitor_json(capsys, whole, "truncated", "late", "missed", "e2e", "stopped",
                                "absent", "errors")
     assert code == 0 and full["truncated"] is None
     half = tmp_path / f"half{suffix}"
     data = whole.read_bytes()
     half.write_bytes(data[:len(data) // 2])
-    code, cut = _monitor_json(half, "truncated")
+    code, cut = _monitor_json(capsys, half, "truncated")
     assert code == 1
     verdict = cut["truncated"]["verdict"]
     assert re.match(r"truncated at \d+\.\d+ s into the log \(byte \d+\): ", verdict), verdict
@@ -238,11 +239,12 @@ def test_half_a_log_is_truncated_gated_and_analysed_up_to_the_cut(
     at_s = cut["truncated"]["at_s"]  # (frames of one instant may straddle the cut)
     assert sum(t < at_s - 1e-6 for t in stamps) < frames <= sum(t <= at_s + 1e-6 for t in stamps)
     # other gates still judge the part before the cut
-    code, _ = _monitor_json(half, "late", "e2e", "errors")
+    code, _ = _monitor_json(capsys, half, "late", "e2e", "errors")
     assert code == 0
 
 
-def test_a_blf_never_closed_and_an_asc_without_end_block_are_truncated(tmp_path: Path) -> None:
+def test_a_blf_never_closed_and_an_asc_without_end_block_are_truncated(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     blf, asc = tmp_path / "killed.blf", tmp_path / "killed.asc"
     for path in (blf, asc):
         w = open_log_writer(path)
@@ -250,20 +252,21 @@ def test_a_blf_never_closed_and_an_asc_without_end_block_are_truncated(tmp_path:
             w.write(0x100, bytes(8), 1.0 + i * 0.001, is_rx=True)
         w.flush()  # on disk; then the writer "dies" without closing
         w._writer.file.close()
-    _, report = _monitor_json(blf)
+    _, report = _monitor_json(capsys, blf)
     assert "never closed" in report["truncated"]["reason"]
     assert report["all_channels"]["frames"] == 50
-    _, report = _monitor_json(asc)
+    _, report = _monitor_json(capsys, asc)
     assert "End TriggerBlock" in report["truncated"]["reason"]
     assert report["all_channels"]["frames"] == 50
 
 
 # --------------------------------------------------------------------------- monitor figures
 
-def test_regular_loader_state_stream_shows_no_jitter(sim_logs: dict[str, Path]) -> None:
+def test_regular_loader_state_stream_shows_no_jitter(
+        sim_logs: dict[str, Path], capsys: pytest.CaptureFixture[str]) -> None:
     """dms-pitch: LoaderState at T/8 = 3.906 ms (256 Hz), judged against T; its jitter
     is measured from its own period, not from its 1 ms DBC cycle (was 2.9 ms)."""
-    _, report = _monitor_json(sim_logs[".blf"])
+    _, report = _monitor_json(capsys, sim_logs[".blf"])
     state = one_channel(report)["messages"]["LoaderState_Pitch"]
     assert state["period_ms"]["p99"] == pytest.approx(1000 / 256, abs=2e-3)
     assert state["jitter_ms"]["max"] <= 0.002  # the format's timestamp resolution
@@ -285,12 +288,13 @@ def test_report_is_per_channel_with_an_all_channel_total() -> None:
     assert not {"messages", "bus_load_percent", "loop_latency_ms"} & set(report)
 
 
-def test_bus_load_of_a_few_frames_is_flagged(sim_logs: dict[str, Path]) -> None:
+def test_bus_load_of_a_few_frames_is_flagged(
+        sim_logs: dict[str, Path], capsys: pytest.CaptureFixture[str]) -> None:
     analyzer = Analyzer(Codec())
     for i in range(4):
         analyzer.feed(0x100, bytes(8), i * 0.004)
     assert one_channel(analyzer.report())["bus_load_low_sample"] is True
-    _, report = _monitor_json(sim_logs[".blf"])
+    _, report = _monitor_json(capsys, sim_logs[".blf"])
     assert one_channel(report)["bus_load_low_sample"] is False
 
 

@@ -364,19 +364,21 @@ def test_steady_shortcut_every_running_frame() -> None:
     the shortcut and the full rules agree (exhaustive: a random sample would rarely hit
     the one combination that matters)."""
     checked = 0
-    for (engaged, mode, latched, fault, evidence, e2e_ok, tx_ok, foreign, stop, rearm, request,
-         attempts, state_mode, no_loader, running_for_s, mode_for_s, check) in itertools.product(
-            (True, False), (LEG, GRAD), (False, True), (False, True), list(Evidence),
-            (True, False), (True, False), (False, True), (False, True), (False, True),
-            (None, LEG, GRAD), (0, 2), (LEG, GRAD), (False, True), (0.5, 61.0), (0.1, 0.5),
-            (None, StateCheck.FROZEN)):
+    # the loader's four bits (16 words), or no loader word at all: 17 loader inputs (the
+    # bits of an absent word are not inputs, so they are not iterated with it)
+    words = [loader(engaged=engaged, mode=mode, latched=latched, fault=fault)
+             for engaged, mode, latched, fault in itertools.product(
+                 (True, False), (LEG, GRAD), (False, True), (False, True))]
+    for (lv, evidence, e2e_ok, tx_ok, foreign, stop, rearm, request, attempts, state_mode,
+         running_for_s, mode_for_s, check) in itertools.product(
+            [*words, None], list(Evidence), (True, False), (True, False), (False, True),
+            (False, True), (False, True), (None, LEG, GRAD), (0, 2), (LEG, GRAD),
+            (0.5, 61.0), (0.1, 0.5), (None, StateCheck.FROZEN)):
         state = dataclasses.replace(STATES["running"], mode=state_mode, attempts=attempts,
                                     running_since_s=NOW - running_for_s,
                                     mode_since_s=NOW - mode_for_s)
-        lv = None if no_loader else loader(engaged=engaged, mode=mode, latched=latched,
-                                           fault=fault)
         inp = Inputs(NOW, evidence, lv, e2e_ok=e2e_ok, tx_ok=tx_ok, foreign=foreign, stop=stop,
                      rearm=rearm, mode=request, check=check)
         assert supervise(CFG, state, inp) == _full_rules(state, inp), (state, inp)
         checked += 1
-    assert checked == 2 ** 15 * 3 * 3  # 9 flags, 6 two-way choices, 2 three-way
+    assert checked == 17 * 2 ** 10 * 3 * 3  # 17 loader inputs, 10 two-way, 2 three-way
