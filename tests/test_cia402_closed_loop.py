@@ -61,9 +61,9 @@ def test_legacy_is_the_papers_half_frequency() -> None:
 def test_compensated_is_the_project_loaders_response() -> None:
     """Compensated force mode: frame by frame the same step response as on the project's
     own loader (dms-pitch over its DBC) and as the design's recursion, within 1 % of the
-    static deflection; the same overshoot within 1 %. The identified omega_n of both is
-    held to the design only to the 10 % that a fit of a pair decaying by |z| = 0.41 a
-    frame resolves at T = 1/32 (tests/test_daemon_compensated.py)."""
+    static deflection; the same figures within 1 %: overshoot, and the pair of the law
+    on the plant each response shows (omega_n within 1 %, zeta within 0.01), both
+    within 1 % of the design's own pair."""
     own, own_summary = _sim(load_profile("dms-pitch").replace(compensated=True))
     ours, summary = _sim(load_profile("dms-pitch-cia402").replace(compensated=True))
     assert summary["mode"] == "compensated" and summary["rx_errors"] == {}
@@ -74,8 +74,13 @@ def test_compensated_is_the_project_loaders_response() -> None:
     pitch, mine = summary["axes"]["pitch"], own_summary["axes"]["pitch"]
     assert pitch["overshoot"] == pytest.approx(mine["overshoot"], rel=0.01)
     assert pitch["final_position_normalised"] == pytest.approx(1.0, abs=0.01)
+    assert pitch["pair_fit"] == mine["pair_fit"] == "plant"
+    assert pitch["omega_n"] == pytest.approx(mine["omega_n"], rel=0.01)
+    assert pitch["zeta"] == pytest.approx(mine["zeta"], abs=0.01)
+    assert pitch["frequency_ratio"] == pytest.approx(mine["frequency_ratio"], rel=0.01)
     for got in (pitch, mine):
-        assert got["omega_n"] == pytest.approx(got["design_omega_n"], rel=0.10)
+        assert got["omega_n"] == pytest.approx(got["design_omega_n"], rel=0.01)
+        assert got["zeta"] == pytest.approx(got["design_zeta"], abs=0.01)
 
 
 # ------------------------------------------------------------------ fault rows

@@ -16,7 +16,7 @@ import math
 import numpy as np
 import pytest
 
-from loader_rt.analysis.compensated import closed_loop_poles, step_response, target_s
+from loader_rt.analysis.compensated import closed_loop_poles, fit_plant, step_response, target_s
 from loader_rt.cli import main
 from loader_rt.config import Profile, load_profile
 from loader_rt.messages import Axis, CommandMode
@@ -41,7 +41,7 @@ def _paper(period_s: float, damping: float) -> Profile:
 @pytest.mark.parametrize(("period_s", "damping", "ratio_min", "tol"), [
     pytest.param(1 / 64, 59.84, 0.95, 0.01, id="wcT/2pi=0.1-b_c"),
     pytest.param(1 / 64, 100.0, 0.95, 0.01, id="wcT/2pi=0.1-1.7b_c"),
-    pytest.param(1 / 32, 100.0, 0.90, 0.10, id="T=1/32-1.7b_c"),
+    pytest.param(1 / 32, 100.0, 0.90, 0.01, id="T=1/32-1.7b_c"),
 ])
 def test_compensated_keeps_the_continuous_pair(period_s: float, damping: float,
                                                ratio_min: float, tol: float) -> None:
@@ -51,9 +51,14 @@ def test_compensated_keeps_the_continuous_pair(period_s: float, damping: float,
     assert pitch["frequency_ratio"] >= ratio_min
     assert pitch["zeta"] == pytest.approx(0.7, abs=0.05 if tol < 0.05 else 0.1)
     assert pitch["design_omega_n"] == pytest.approx(40.996, abs=0.01)
-    # identified vs the toolkit's design: 1 % at 0.1; at T = 1/32 the pair decays by
-    # |z| = 0.41 per frame, so a fit on 10-um samples resolves it only to ~10 %
+    # identified (the law's pair on the plant the response shows: mass and damping
+    # fitted through the design's recursion) vs the toolkit's design: 1 %, at T = 1/32
+    # too, where the pair decays by |z| = 0.41 a frame (a free ARX fit of the loop's
+    # order resolves that only to ~10 % from 10-um samples)
+    assert pitch["pair_fit"] == "plant"
     assert pitch["omega_n"] == pytest.approx(pitch["design_omega_n"], rel=tol)
+    assert pitch["fitted_mass_kg"] == pytest.approx(pitch["design_mass_kg"], rel=0.01)
+    assert pitch["fitted_damping_n_s_per_m"] == pytest.approx(damping, rel=0.01)
     # the strict check: the closed loop over CAN is the designed loop, frame by frame
     rt = daemon.loop.axes[Axis.PITCH]  # type: ignore[union-attr]
     design = daemon.designs[Axis.PITCH]
@@ -71,7 +76,8 @@ def test_compensated_with_bob_weight_and_actuator_lag() -> None:
     _, summary = _run(profile)
     pitch = summary["axes"]["pitch"]
     assert pitch["frequency_ratio"] >= 0.90
-    assert pitch["omega_n"] == pytest.approx(pitch["design_omega_n"], rel=0.10)
+    assert pitch["omega_n"] == pytest.approx(pitch["design_omega_n"], rel=0.01)
+    assert pitch["zeta"] == pytest.approx(pitch["design_zeta"], abs=0.01)
     assert max(pitch["design_poles_abs_z"]) < 0.5
     # legacy at the same damping keeps about half the frequency (the paper's finding)
     _, legacy = _run(dataclasses.replace(profile, compensated=False))
@@ -104,6 +110,11 @@ def test_compensated_is_robust_to_a_20_percent_mass_error(mass_factor: float) ->
     pair = s_poles[np.argmin(np.abs(s_poles - target_s(des)))]
     true_omega_c = math.sqrt(plant.axes[0].gradient_n_per_m / m_true)
     assert abs(pair) / true_omega_c >= 0.90
+    # the run's own identification finds the stick's true mass, and that pair
+    fitted = fit_plant(y / (20.0 / 1751.26), des)
+    assert fitted.mass_kg == pytest.approx(m_true, rel=0.01)
+    assert fitted.damping_n_s_per_m == pytest.approx(110.0, rel=0.01)
+    assert fitted.mode.omega_n_rad_per_s == pytest.approx(abs(pair), rel=0.01)
 
 
 def test_refused_design_is_a_one_line_error(capsys: pytest.CaptureFixture[str]) -> None:

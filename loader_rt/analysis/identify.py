@@ -23,7 +23,9 @@ The method (:func:`identify_stick_mode`):
   convention for an overdamped stick mode) -- never a fitted oscillation that is not
   there.
 
-:func:`fit_pair` is the compensated loop's variant: the root nearest the designed pair
+:func:`fit_pair` is the compensated loop's variant (the run summary's fall-back: it
+fits the pair through the plant, :mod:`loader_rt.analysis.compensated.identified`,
+far better conditioned): the root nearest the designed pair
 (under mismatch the generic rule can pick a damped pair made of the deadbeat and lag
 poles). :func:`peak_estimates` are the paper's own estimates from the first two peaks.
 All of it is a few small least-squares problems: milliseconds per response.

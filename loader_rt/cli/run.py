@@ -254,10 +254,18 @@ def render(summary: dict[str, Any]) -> str:
             f"{_fmt(a.get('omega_c'), '10.2f')}{_fmt(a.get('frequency_ratio'), '8.3f')}"
             f"{_fmt(a.get('zeta'), '7.3f')}"
         )
-    how = ("identified from the frame-rate response (sampled loop)"
-           if summary["mode"] in ("legacy", "compensated") else "fitted to the loader-rate response")
+    how = {"legacy": "identified from the frame-rate response (sampled loop)",
+           "compensated": "of the law on the plant the frame-rate response shows"
+           }.get(summary["mode"], "fitted to the loader-rate response")
     lines.append("  (overshoot: peak position / static position at frame instants; "
                  f"omega_n [rad/s] and zeta {how})")
+    for name, a in summary["axes"].items():
+        if a.get("fitted_mass_kg") is not None:
+            lines.append(
+                f"  {name}: the response shows m = {a['fitted_mass_kg']:.4g} kg, "
+                f"b = {a['fitted_damping_n_s_per_m']:.4g} N s/m (the design's "
+                f"{a['design_mass_kg']:.4g} kg, {a['design_damping_n_s_per_m']:.4g} N s/m); "
+                f"the designed pair {a['design_omega_n']:.2f} rad/s, zeta {a['design_zeta']:.3f}")
     ac = summary.get("aircraft")
     if ac:
         per_g = ac.get("stick_force_per_g_n")

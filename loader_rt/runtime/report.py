@@ -144,11 +144,17 @@ def _axis_entry(rec: RunRecord, axis_cfg: Any, t_end: float) -> dict[str, Any]:
 
 def _compensated_figures(rt_: AxisRuntime, design: Any, step: PilotStep, t_origin: float,
                          t_end: float) -> dict[str, Any]:
-    """The compensated loop's pair, identified from the frame-rate response with an
-    ARX fit of the loop's characteristic order (the sampled loop's own order, as for
-    legacy mode), taking the root nearest the designed pair, beside the design."""
-    from loader_rt.analysis.compensated import closed_loop_poles, target_s
-    from loader_rt.analysis.identify import fit_pair  # only compensated runs need it
+    """The compensated loop's pair beside the design's: the plant (mass, damping) the
+    frame-rate step response shows, fitted through the design's own recursion, and the
+    pair of the law on that plant (:func:`loader_rt.analysis.compensated.fit_plant`).
+    Where that fit fails (a response the loop does not explain), the pair of a free ARX
+    fit of the loop's characteristic order instead (``pair_fit: "arx"``)."""
+    from loader_rt.analysis.compensated import (  # only compensated runs need it
+        closed_loop_poles,
+        fit_pair,
+        fit_plant,
+        target_s,
+    )
 
     t = np.asarray(rt_.trace.time_s) - t_origin
     x = np.asarray(rt_.trace.position_m)
@@ -160,16 +166,31 @@ def _compensated_figures(rt_: AxisRuntime, design: Any, step: PilotStep, t_origi
         "design_poles_abs_z": sorted((round(float(abs(z)), 4)
                                       for z in closed_loop_poles(design)), reverse=True),
     }
+    y = x[sel][:PAIR_FIT_FRAMES] * design.k_effective_n_per_m / step.amplitude_n
     try:
-        mode = fit_pair(x[sel], design)
+        fitted = fit_plant(y, design, asynchronous=step.asynchronous)
+        mode, how = fitted.mode, "plant"
+        out.update(design_mass_kg=design.mass_kg,
+                   design_damping_n_s_per_m=design.hardware_damping_n_s_per_m,
+                   fitted_mass_kg=round(fitted.mass_kg, 5),
+                   fitted_damping_n_s_per_m=round(fitted.damping_n_s_per_m, 4),
+                   pair_fit_rms=round(fitted.rms, 6))
     except AnalysisError:
-        return out
+        try:
+            mode, how = fit_pair(x[sel], design), "arx"
+        except AnalysisError:
+            return out
     if math.isfinite(mode.omega_n_rad_per_s):
         omega_c = design.omega_c_rad_per_s
         out.update(omega_n=round(mode.omega_n_rad_per_s, 4), zeta=round(mode.zeta, 4),
                    frequency_ratio=round(mode.omega_n_rad_per_s / omega_c, 4),
-                   response="oscillatory")
+                   response="oscillatory", pair_fit=how)
     return out
+
+
+PAIR_FIT_FRAMES = 64
+"""Frames of the step response the compensated pair is fitted to (2 s at 32 Hz: the
+pair is spent in about ten; more adds only the sensor's quantisation)."""
 
 
 def _aircraft(rec: RunRecord) -> dict[str, Any]:

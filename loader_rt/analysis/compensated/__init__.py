@@ -72,6 +72,7 @@ the pair from a response (:func:`fit_pair`) lives in :mod:`loader_rt.analysis.id
 from loader_rt.analysis.compensated.axis_designs import AxisDesigns, design_axis
 from loader_rt.analysis.compensated.design import design_compensated
 from loader_rt.analysis.compensated.figures import summary
+from loader_rt.analysis.compensated.identified import PlantFit, fit_plant, model_response
 from loader_rt.analysis.compensated.law import (
     DEFAULT_MIN_MARGIN,
     DEFAULT_ROBUST,
@@ -110,6 +111,7 @@ __all__ = [
     "CompensatedDesign",
     "Margins",
     "Plant",
+    "PlantFit",
     "StickMode",
     "characteristic",
     "characteristic_order",
@@ -121,11 +123,13 @@ __all__ = [
     "design_axis",
     "design_compensated",
     "fit_pair",
+    "fit_plant",
     "frequency_response",
     "law_pole_radius",
     "law_poles",
     "margin_threshold",
     "margins",
+    "model_response",
     "plant_polynomials",
     "step_response",
     "stick_mode",
