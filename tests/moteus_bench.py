@@ -13,6 +13,7 @@ from loader_rt.config import Profile
 from loader_rt.messages import Axis
 from loader_rt.plant.moteus_drive import EmulatedController
 from loader_rt.plant.moteus_node import EmulatedMoteus, ReplySilence
+from loader_rt.plant.process import SampleHook
 from loader_rt.runtime.moteus_link import MoteusLink
 
 
@@ -28,9 +29,10 @@ class Lockstep(DriveLockstep[EmulatedMoteus, MoteusLink]):
     fd = True
     link_type = MoteusLink
 
-    def _emulate(self, prof: Profile, bus: Any, *,
-                 silence: ReplySilence | None = None) -> EmulatedMoteus:
-        return EmulatedMoteus(prof, bus, stamped=True, silence=silence, time_origin_s=0.0)
+    def _emulate(self, prof: Profile, bus: Any, *, silence: ReplySilence | None = None,
+                 after_sample: SampleHook | None = None) -> EmulatedMoteus:
+        return EmulatedMoteus(prof, bus, stamped=True, silence=silence, time_origin_s=0.0,
+                              after_sample=after_sample)
 
     def _engaged(self) -> bool:
         return bool(self.ctrl.mode == 10)

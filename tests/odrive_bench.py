@@ -11,6 +11,7 @@ from loader_rt.config import Profile
 from loader_rt.messages import Axis
 from loader_rt.plant.odrive_drive import DriveWatchdog
 from loader_rt.plant.odrive_node import EmulatedOdrive, SilenceHook
+from loader_rt.plant.process import SampleHook
 from loader_rt.runtime.odrive_link import OdriveLink
 
 
@@ -22,9 +23,11 @@ class Lockstep(DriveLockstep[EmulatedOdrive, OdriveLink]):
     link_type = OdriveLink
 
     def _emulate(self, prof: Profile, bus: Any, *, silence: SilenceHook | None = None,
-                 watchdog: DriveWatchdog | None = None) -> EmulatedOdrive:
+                 watchdog: DriveWatchdog | None = None,
+                 after_sample: SampleHook | None = None) -> EmulatedOdrive:
         return EmulatedOdrive(prof, bus, stamped=True, silence=silence, time_origin_s=0.0,
-                              watchdog=None if watchdog is None else {Axis.PITCH: watchdog})
+                              watchdog=None if watchdog is None else {Axis.PITCH: watchdog},
+                              after_sample=after_sample)
 
     def _engaged(self) -> bool:
         return bool(self.axis.armed)

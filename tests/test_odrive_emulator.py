@@ -21,6 +21,7 @@ from loader_rt.messages import Axis
 from loader_rt.odrive import protocol as p
 from loader_rt.odrive.config import odrive_config
 from loader_rt.odrive.law import Gains
+from loader_rt.plant.drive_faults import parse_drive_fault
 from loader_rt.plant.dynamics import ConstantPilot, PlantParams, PlantState
 from loader_rt.plant.odrive_drive import (
     DEFAULT_VEL_LIMIT_TURNS_PER_S,
@@ -28,7 +29,6 @@ from loader_rt.plant.odrive_drive import (
     DriveWatchdog,
     EmulatedAxis,
 )
-from loader_rt.plant.odrive_faults import parse_drive_fault
 from loader_rt.plant.odrive_node import EmulatedOdrive
 
 _ids = itertools.count()

@@ -50,10 +50,10 @@ from loader_rt.config import RANGES, Profile, load_config, load_profile
 from loader_rt.errors import BusClosedError, BusError, ConfigError
 from loader_rt.messages import Axis
 from loader_rt.plant.cia402_node import EmulatedCia402
+from loader_rt.plant.drive_faults import DriveFault, parse_drive_fault
 from loader_rt.plant.dynamics import PilotForce
 from loader_rt.plant.moteus_node import EmulatedMoteus
 from loader_rt.plant.node import VirtualLoader
-from loader_rt.plant.odrive_faults import DriveFault, parse_drive_fault
 from loader_rt.plant.odrive_node import EmulatedOdrive
 from loader_rt.plant.pilot import parse_input
 from loader_rt.plant.sensor import ReportHook, parse_sensor_fault
@@ -111,10 +111,11 @@ def register(sub: Any) -> None:
                         "(every state repeated, the alive counter running) or dead-force "
                         "(force reads 0 while engaged); the stick itself moves on")
     p.add_argument("--drive-fault", default=None, metavar="KIND@SECONDS",
-                   help="--protocol odrive, test rigs: SECONDS after start the emulated "
-                        "drive raises the ODrive axis error KIND (DRV_FAULT, "
-                        "MOTOR_OVER_TEMP ...: it disarms), or stops its Heartbeat "
-                        "(heartbeat-lost) or its estimates and torques (estimates-lost)")
+                   help="an emulated drive, test rigs: SECONDS after start it faults or "
+                        "goes quiet. odrive: an axis error (DRV_FAULT, MOTOR_OVER_TEMP "
+                        "...: it disarms), heartbeat-lost, estimates-lost; moteus: a fault "
+                        "code (33 or motor-driver-fault ...: mode 1), replies-lost; "
+                        "cia402: an EMCY code (0x2310 ...: FAULT), heartbeat-lost, tpdo-lost")
     p.add_argument("--protocol", choices=("dbc", "odrive", "moteus", "cia402"), default=None,
                    help="the loader's protocol: the project DBC, an emulated ODrive "
                         "(CANSimple, the profile's [odrive]), an emulated moteus (CAN FD, "
@@ -233,9 +234,9 @@ _DRIVES = {
 def protocol_of(args: argparse.Namespace, profile: Profile) -> str:
     """``--protocol`` checked against what the emulated loader supports (one line)."""
     protocol: str = args.protocol or profile.loader.protocol
-    if protocol != "odrive" and getattr(args, "drive_fault", None):
-        raise ConfigError("--drive-fault needs --protocol odrive (an emulated drive's "
-                          "fault; the DBC loader's is --sensor-fault)")
+    if protocol not in _DRIVES and getattr(args, "drive_fault", None):
+        raise ConfigError("--drive-fault needs an emulated drive (--protocol odrive, "
+                          "moteus or cia402); the DBC loader's is --sensor-fault")
     if protocol not in _DRIVES:
         return protocol
     example, why = _DRIVES[protocol]
@@ -271,25 +272,25 @@ async def _serve(profile: Profile, axes: tuple[Axis, ...], pilots: dict[Axis, Pi
         bus = ContainedBus(raw, tolerate=True)
         loader: VirtualLoader | EmulatedOdrive | EmulatedMoteus | EmulatedCia402
         drives = ""
+        hooks: dict[str, Any] = {} if drive_fault is None else {
+            "silence": drive_fault.silence, "after_sample": drive_fault.after_sample}
         if protocol == "moteus":
-            loader = EmulatedMoteus(profile, bus, pilot=pilots, axes=axes)
+            loader = EmulatedMoteus(profile, bus, pilot=pilots, axes=axes, **hooks)
             drives = " as emulated moteus controllers (id " + ", ".join(
                 str(loader.controller(a).mo.id) for a in axes) + ", CAN FD)"
         elif protocol == "odrive":
-            loader = EmulatedOdrive(
-                profile, bus, pilot=pilots, axes=axes,
-                silence=drive_fault.silence if drive_fault else None,
-                after_sample=drive_fault.after_sample if drive_fault else None)
-            if drive_fault is not None:
-                drive_fault.bind(loader, axes)
+            loader = EmulatedOdrive(profile, bus, pilot=pilots, axes=axes, **hooks)
             drives = " as emulated ODrives (node " + ", ".join(
                 str(loader.drive(a).od.node_id) for a in axes) + ")"
         elif protocol == "cia402":
-            loader = EmulatedCia402(profile, bus, pilot=pilots, axes=axes)
+            loader = EmulatedCia402(profile, bus, pilot=pilots, axes=axes, **hooks)
             drives = " as emulated CiA 402 drives (node " + ", ".join(
                 str(loader.drive(a).cfg.node_id) for a in axes) + ")"
         else:
             loader = VirtualLoader(profile, bus, pilot=pilots, axes=axes, report=report)
+        if drive_fault is not None and not isinstance(loader, VirtualLoader):
+            drive_fault.bind(loader, axes)
+            drives += f", --drive-fault {drive_fault.kind} at {drive_fault.at_s:g} s"
         live.update(bus=bus, loader=loader)
         print(
             f"loader-rt plant: {profile.name}{drives}, axes {','.join(a.label for a in axes)}, "
@@ -340,7 +341,8 @@ def main(args: argparse.Namespace) -> int:
         metrics = metrics_options(args, profile.name)
         protocol = protocol_of(args, profile)
         report = parse_sensor_fault(args.sensor_fault) if args.sensor_fault else None
-        drive_fault = parse_drive_fault(args.drive_fault) if args.drive_fault else None
+        drive_fault = parse_drive_fault(args.drive_fault, protocol) if args.drive_fault \
+            else None
         if drive_fault is not None:
             drive_fault.check(profile, axes)
         asyncio.run(_serve(profile, axes, pilots, ticker, args.duration, metrics, report,
