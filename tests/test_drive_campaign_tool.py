@@ -1,12 +1,13 @@
-"""``tools/drive_campaign.py``: the ODrive fault campaign across processes (issue 20).
+"""``tools/drive_campaign.py``: the drive fault campaigns across processes (issues 20,
+23, 24).
 
-The smoke test runs the tool as a subprocess for its two refusal rows (a profile the
-drive cannot render: one line, exit 2, no frame on the bus: a few seconds); the real-time
-rows (daemon killed, heartbeat and estimates lost, drive error and the operator's
-re-arm, a second sender) take a minute and a half together and are run by hand, their
-figures in the README (each is also a simulated-clock test in
-tests/test_odrive_closed_loop.py). The bus-side judge is checked on
-hand-made frame sequences.
+The smoke test runs the tool as a subprocess for its refusal rows (two ODrive, one
+moteus, one CiA 402: a profile the drive cannot render is one line, exit 2, no frame on
+the bus: a few seconds); the real-time rows (daemon killed, streams lost, a drive error
+and the operator's re-arm, a second sender) take a few minutes together and are run
+by hand, their figures in the README (each is also a simulated-clock test:
+tests/test_odrive_closed_loop.py, tests/test_drive_faults.py). The bus-side judge is
+checked on hand-made frame sequences.
 """
 
 from __future__ import annotations
@@ -32,8 +33,9 @@ def _tool() -> ModuleType:
 
 @pytest.mark.timeout(120)
 def test_refusal_rows_pass_across_processes() -> None:
-    rows = ["b below b_min", "force beyond the torque range"]
-    argv = [sys.executable, str(TOOL), "--json"]
+    rows = ["b below b_min", "force beyond the torque range", "K above the kp ceiling",
+            "gradient mode"]  # (ODrive, ODrive, moteus, CiA 402)
+    argv = [sys.executable, str(TOOL), "--drive", "all", "--json"]
     for row in rows:
         argv += ["--only", row]
     done = subprocess.run(argv, capture_output=True, text=True, timeout=110, cwd=ROOT)

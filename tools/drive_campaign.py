@@ -1,6 +1,12 @@
-"""The ODrive fault campaign across processes, over python-can-remote (issue 20).
+"""The drive fault campaigns across processes, over python-can-remote (issues 20, 23, 24).
 
-    .venv/bin/python tools/drive_campaign.py [--only NAME]... [--json]
+    .venv/bin/python tools/drive_campaign.py [--drive odrive|moteus|cia402|all]
+                                             [--only NAME]... [--json]
+
+The ODrive's rows are below; the moteus and CiA 402 rows (``--drive moteus``, ``--drive
+cia402``: a fault raised in the drive, a stream lost, a second sender, a profile the
+drive cannot render) are judged from the drive's own word on the bus and the daemon's
+summary (see the section of this file that defines them).
 
 Each row on a fresh bus: a python-can-remote server on 127.0.0.1, the emulated drive
 as its own process (``loader-rt plant --protocol odrive --profile dms-pitch-odrive``,
@@ -49,7 +55,9 @@ from pathlib import Path
 from typing import Any, NamedTuple
 
 from loader_rt.bus import Frame, make_frame, open_bus
+from loader_rt.cia402.objects import State, state_of
 from loader_rt.config import BusConfig, load_profile
+from loader_rt.moteus import protocol as mo
 from loader_rt.odrive import protocol as p
 from loader_rt.testing.processes import ServerError, remote_server, stop_process
 from loader_rt.testing.recorder import BusRecorder
@@ -91,13 +99,16 @@ def _decode(frame: Frame) -> Seen | None:
 
 @dataclass
 class Rig:
-    """One row's processes and recorder."""
+    """One row's processes and recorder (the drive's protocol and built-in profile)."""
 
     url: str
-    recorder: BusRecorder[Seen]
+    recorder: BusRecorder[Any]
     procs: dict[str, subprocess.Popen[str]]
+    protocol: str = "odrive"
+    profile: str = PROFILE_NAME
+    fd: bool = False
 
-    def seen(self, start: int = 0) -> list[Seen]:
+    def seen(self, start: int = 0) -> list[Any]:
         return [r.decoded for r in self.recorder.since(start) if r.decoded is not None]
 
     def start(self, name: str, argv: list[str]) -> subprocess.Popen[str]:
@@ -107,11 +118,12 @@ class Rig:
         return proc
 
     def plant(self, *extra: str) -> None:
-        self.start("plant", [*RUN, "plant", "--protocol", "odrive", "-i", "remote", "-c",
-                             self.url, "--profile", PROFILE_NAME, *extra])
+        self.start("plant", [*RUN, "plant", "--protocol", self.protocol, "-i", "remote", "-c",
+                             self.url, "--profile", self.profile, *extra])
 
-    def daemon(self, name: str = "daemon", source: tuple[str, ...] = ("--profile", PROFILE_NAME),
+    def daemon(self, name: str = "daemon", source: tuple[str, ...] | None = None,
                *extra: str) -> subprocess.Popen[str]:
+        source = source if source is not None else ("--profile", self.profile)
         return self.start(name, [*RUN, "run", "-i", "remote", "-c", self.url, *source,
                                  "--json", *extra])
 
@@ -129,9 +141,15 @@ class Rig:
             time.sleep(0.02)  # polling the recorder against a deadline
 
     def engaged(self) -> None:
-        self.wait("the drive in CLOSED_LOOP_CONTROL", lambda: any(
-            _is(s, p.Cmd.HEARTBEAT) and s.msg.axis_state == p.AxisState.CLOSED_LOOP_CONTROL
-            for s in self.seen()))
+        what, ok = ENGAGED[self.protocol]
+        self.wait(what, lambda: ok(self.seen()))
+
+    def drive_up(self) -> None:
+        """Wait for the drive's first word where the daemon's start-up needs it there
+        (CiA 402: its SDO start-up refuses a drive that does not answer)."""
+        if self.protocol == "cia402":
+            self.wait("the drive's boot-up message", lambda: (CIA_HEARTBEAT, b"\x00")
+                      in self.seen(), 20.0, alive=("plant",))
 
 
 def _is(s: Seen, cmd: p.Cmd) -> bool:
@@ -216,7 +234,7 @@ def _row_stream_lost(kind: str, stream: p.Cmd) -> Callable[[Rig], Verdict]:
         rig.engaged()
         n0 = len(rig.recorder)
         rig.wait(f"the last {stream.name} and the safe law", lambda: (
-            (seen := rig.seen(n0)) and _last_before_gap(seen, stream) is not None
+            bool(seen := rig.seen(n0)) and _last_before_gap(seen, stream) is not None
             and _frames_to_safe_law(seen, _last_before_gap(seen, stream) or 0) is not None),
             FAULT_AT_S + 20.0)
         seen = rig.seen(n0)
@@ -308,10 +326,13 @@ def row_second_sender(rig: Rig) -> Verdict:
 
 def _row_refused(change: Callable[[str], str], needle: str) -> Callable[[Rig], Verdict]:
     def row(rig: Rig) -> Verdict:
-        text = resources.files("loader_rt.profiles").joinpath(f"{PROFILE_NAME}.toml").read_text()
+        text = resources.files("loader_rt.profiles").joinpath(f"{rig.profile}.toml").read_text()
         with tempfile.TemporaryDirectory(prefix="drive-campaign-") as tmp:
             path = Path(tmp) / "bad.toml"
-            path.write_text(change(text))
+            changed = change(text)
+            if changed == text:
+                raise CampaignError(f"the row's change does not apply to {rig.profile}.toml")
+            path.write_text(changed)
             n0 = len(rig.recorder)
             rc, _, err = _summary(rig.daemon("daemon", ("--config", str(path))), stop=None)
         time.sleep(0.3)
@@ -336,12 +357,177 @@ ROWS: dict[str, Callable[[Rig], Verdict]] = {
 }
 
 
-def run_row(name: str) -> Verdict:
-    with remote_server("drive-campaign") as server:
-        recorder = BusRecorder(BusConfig(interface="remote", channel=server.url), _decode)
-        rig = Rig(server.url, recorder, {})
+# --------------------------------------------------------------------------- moteus, CiA 402
+#
+# The same processes; judged from the bus (the drive's own word: a moteus reply's mode
+# and fault, a CiA 402 EMCY and statusword) and the daemon's JSON summary (what it named,
+# what it did). The frame bounds of these reactions are measured on the simulated clock
+# (tests/test_drive_faults.py, tests/test_moteus_closed_loop.py,
+# tests/test_cia402_closed_loop.py); here: that they happen across processes.
+
+
+class MoteusSaid(NamedTuple):
+    """One moteus frame: a reply (to the host) or a command, its registers."""
+
+    reply: bool
+    status: mo.Status | None  # a reply's query values; None for a command
+
+
+def _moteus(frame: Frame) -> MoteusSaid | None:
+    if frame.is_error_frame or not frame.is_extended_id:
+        return None
+    reply = not frame.arbitration_id & mo.REPLY_REQUESTED
+    try:
+        parsed = mo.parse(bytes(frame.data))
+        return MoteusSaid(reply, mo.status(parsed) if reply else None)
+    except ValueError:
+        return MoteusSaid(reply, None)
+
+
+def _cob(frame: Frame) -> tuple[int, bytes] | None:
+    if frame.is_error_frame or frame.is_extended_id or frame.is_remote_frame:
+        return None
+    return frame.arbitration_id, bytes(frame.data)
+
+
+CIA_NODE = 1
+CIA_TPDO1, CIA_EMCY, CIA_RPDO1 = 0x180 + CIA_NODE, 0x080 + CIA_NODE, 0x200 + CIA_NODE
+CIA_HEARTBEAT = 0x700 + CIA_NODE
+
+
+def _moteus_modes(seen: list[MoteusSaid]) -> list[tuple[int, int]]:
+    return [(s.status.mode, s.status.fault) for s in seen if s.reply and s.status is not None]
+
+
+def _cia_states(seen: list[tuple[int, bytes]]) -> list[State | None]:
+    return [state_of(int.from_bytes(d[:2], "little")) for i, d in seen if i == CIA_TPDO1]
+
+
+def _emcy_codes(seen: list[tuple[int, bytes]]) -> list[int]:
+    return [int.from_bytes(d[:2], "little") for i, d in seen if i == CIA_EMCY and len(d) >= 2]
+
+
+ENGAGED: dict[str, tuple[str, Callable[[list[Any]], bool]]] = {
+    "odrive": ("the drive in CLOSED_LOOP_CONTROL", lambda seen: any(
+        _is(s, p.Cmd.HEARTBEAT) and s.msg.axis_state == p.AxisState.CLOSED_LOOP_CONTROL
+        for s in seen)),
+    "moteus": ("the controller in position mode (mode 10)",
+               lambda seen: any(m == mo.Mode.POSITION for m, _ in _moteus_modes(seen))),
+    "cia402": ("the drive in OPERATION ENABLED",
+               lambda seen: State.OPERATION_ENABLED in _cia_states(seen)),
+}
+"""Per drive: what engaged is, and how the bus shows it."""
+
+
+def _row_error(kind: str, named: str, shown: Callable[[list[Any]], bool]) -> Callable[[Rig], Verdict]:
+    """The drive raises ``kind`` (``--drive-fault``): the bus shows it (``shown``), the
+    daemon names it (``named`` in an event), holds the axis for the operator
+    (``rearm_held``: ``rearm_latched = false``) and re-arms nothing by itself."""
+    def row(rig: Rig) -> Verdict:
+        rig.plant("--drive-fault", f"{kind}@{FAULT_AT_S:g}")
+        rig.drive_up()
+        rig.daemon()
+        rig.engaged()
+        n0 = len(rig.recorder)
+        rig.wait(f"the drive's word of {kind}", lambda: shown(rig.seen(n0)), FAULT_AT_S + 20.0)
+        hold = load_profile(rig.profile).supervision.recover_hold_s
+        time.sleep(hold * 3 + 1.0)  # the policy's first attempt would have come by now
+        still = ENGAGED[rig.protocol][1](rig.seen(len(rig.recorder) - 50))
+        rc, summary, _ = _summary(rig.procs["daemon"])
+        kinds = _kinds(summary)
+        said = any(named in e["event"] for e in summary.get("events", []))
+        ok = said and "rearm_held" in kinds and not still
+        return ok, (f"the drive's word shows {kind}; {'named' if said else 'not named'} by "
+                    f"the daemon ({named!r}); {'rearm_held' if 'rearm_held' in kinds else 'no'}"
+                    f" event; {'engaged again' if still else 'not re-armed'} "
+                    f"{hold * 3 + 1:g} s later; exit {rc}")
+    return row
+
+
+def _row_loss(kind: str) -> Callable[[Rig], Verdict]:
+    """The drive stops a stream (``--drive-fault``): the daemon reports the state lost."""
+    def row(rig: Rig) -> Verdict:
+        t0 = time.monotonic()
+        rig.plant("--drive-fault", f"{kind}@{FAULT_AT_S:g}")
+        rig.drive_up()
+        rig.daemon()
+        rig.engaged()
+        time.sleep(max(0.0, t0 + FAULT_AT_S + 4.0 - time.monotonic()))
+        rc, summary, _ = _summary(rig.procs["daemon"])
+        lost = "state_lost" in _kinds(summary)
+        return lost, (f"'loader state lost' {'reported' if lost else 'not reported'} after "
+                      f"{kind}; exit {rc}")
+    return row
+
+
+def _row_second(frame: Callable[[], Frame]) -> Callable[[Rig], Verdict]:
+    """A third node sends one frame on our command id: the daemon reports a second sender."""
+    def row(rig: Rig) -> Verdict:
+        rig.plant()
+        rig.drive_up()
+        rig.daemon()
+        rig.engaged()
+        time.sleep(0.5)
+        third = open_bus(BusConfig(interface="remote", channel=rig.url, fd=rig.fd))
         try:
-            return ROWS[name](rig)
+            third.send(frame())
+            time.sleep(1.0)
+        finally:
+            third.shutdown()
+        rc, summary, _ = _summary(rig.procs["daemon"])
+        detected = "foreign_sender" in _kinds(summary)
+        return detected, (f"second sender {'reported' if detected else 'not reported'} "
+                          f"(rejected frames {summary.get('rx_errors')}); exit {rc}")
+    return row
+
+
+def _moteus_forged() -> Frame:
+    data = mo.position_frame(mo.PositionCommand(2.0, 0.0, 0.0, 1.0, 1.0, 4.0, 0.1))
+    return make_frame(mo.arbitration_id(0, 1), data, fd=True, extended=True)
+
+
+@dataclass(frozen=True)
+class DriveRows:
+    """One drive's campaign: its built-in profile, recorder decoding, rows."""
+
+    profile: str
+    decode: Callable[[Frame], Any]
+    rows: dict[str, Callable[[Rig], Verdict]]
+    fd: bool = False
+
+
+DRIVES: dict[str, DriveRows] = {
+    "odrive": DriveRows(PROFILE_NAME, _decode, ROWS),
+    "moteus": DriveRows("dms-pitch-moteus", _moteus, {
+        "fault": _row_error("33", "33 motor driver fault", lambda seen: any(
+            m == mo.Mode.FAULT and f == 33 for m, f in _moteus_modes(seen))),
+        "replies lost": _row_loss("replies-lost"),
+        "second sender": _row_second(_moteus_forged),
+        "K above the kp ceiling": _row_refused(
+            lambda t: t.replace("kp_nm_per_rev = 1.0", "kp_nm_per_rev = 0.5"), "kp"),
+    }, fd=True),
+    "cia402": DriveRows("dms-pitch-cia402", _cob, {
+        "fault": _row_error("0x2310", "EMCY 0x2310 (continuous over-current)",
+                            lambda seen: 0x2310 in _emcy_codes(seen)
+                            and State.FAULT in _cia_states(seen)),
+        "heartbeat lost": _row_loss("heartbeat-lost"),
+        "TPDO lost": _row_loss("tpdo-lost"),
+        "second sender": _row_second(lambda: make_frame(CIA_RPDO1, bytes([0x0F, 0, 0x10, 0x27]))),
+        "gradient mode": _row_refused(
+            lambda t: t.replace('mode = "legacy"', 'mode = "gradient"'), "gradient"),
+    }),
+}
+"""Every drive's rows (``--drive``)."""
+
+
+def run_row(drive: str, name: str) -> Verdict:
+    d = DRIVES[drive]
+    with remote_server("drive-campaign") as server:
+        recorder = BusRecorder(BusConfig(interface="remote", channel=server.url, fd=d.fd),
+                               d.decode)
+        rig = Rig(server.url, recorder, {}, drive, d.profile, d.fd)
+        try:
+            return d.rows[name](rig)
         finally:
             for proc in rig.procs.values():
                 stop_process(proc)
@@ -350,22 +536,31 @@ def run_row(name: str) -> Verdict:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0] if __doc__ else None)
+    ap.add_argument("--drive", choices=[*DRIVES, "all"], default="odrive",
+                    help="the emulated drive whose rows run (default odrive)")
     ap.add_argument("--only", action="append", default=[], metavar="NAME",
-                    help=f"run only this row (repeatable): {', '.join(ROWS)}")
+                    help="run only this row (repeatable): " + "; ".join(
+                        f"{d}: {', '.join(spec.rows)}" for d, spec in DRIVES.items()))
     ap.add_argument("--json", action="store_true", help="print the rows as JSON")
     args = ap.parse_args(argv)
-    unknown = [n for n in args.only if n not in ROWS]
+    drives = list(DRIVES) if args.drive == "all" else [args.drive]
+    known = {name for d in drives for name in DRIVES[d].rows}
+    unknown = [n for n in args.only if n not in known]
     if unknown:
-        print(f"drive_campaign: unknown row {unknown}; choose from "
-              f"{', '.join(repr(n) for n in ROWS)}", file=sys.stderr)
+        print(f"drive_campaign: unknown row {unknown} for --drive {args.drive}; choose from "
+              f"{', '.join(repr(n) for n in sorted(known))}", file=sys.stderr)
         return 2
     results = []
     try:
-        for name in args.only or list(ROWS):
-            ok, detail = run_row(name)
-            results.append({"row": name, "passed": ok, "detail": detail})
-            if not args.json:
-                print(f"| {name} | {'pass' if ok else 'FAIL'} | {detail} |", flush=True)
+        for drive in drives:
+            for name in DRIVES[drive].rows:
+                if args.only and name not in args.only:
+                    continue
+                ok, detail = run_row(drive, name)
+                results.append({"drive": drive, "row": name, "passed": ok, "detail": detail})
+                if not args.json:
+                    print(f"| {drive} | {name} | {'pass' if ok else 'FAIL'} | {detail} |",
+                          flush=True)
     except (CampaignError, ServerError) as err:
         print(f"drive_campaign: {err}", file=sys.stderr)
         return 2
