@@ -469,15 +469,23 @@ def _row_second(frame: Callable[[], Frame]) -> Callable[[Rig], Verdict]:
         rig.engaged()
         time.sleep(0.5)
         third = open_bus(BusConfig(interface="remote", channel=rig.url, fd=rig.fd))
+        forged = frame()
+        n0 = len(rig.recorder)
         try:
-            third.send(frame())
+            third.send(forged)
+            # the forged frame on the bus (the recorder saw it), else the relay lost it
+            rig.wait("the forged frame on the bus", lambda: any(
+                r.frame.arbitration_id == forged.arbitration_id
+                and bytes(r.frame.data) == bytes(forged.data)
+                for r in rig.recorder.since(n0)), 5.0)
             time.sleep(1.0)
         finally:
             third.shutdown()
         rc, summary, _ = _summary(rig.procs["daemon"])
         detected = "foreign_sender" in _kinds(summary)
-        return detected, (f"second sender {'reported' if detected else 'not reported'} "
-                          f"(rejected frames {summary.get('rx_errors')}); exit {rc}")
+        return detected, (f"the forged frame on the bus; second sender "
+                          f"{'reported' if detected else 'not reported'} (rejected frames "
+                          f"{summary.get('rx_errors')}); exit {rc}")
     return row
 
 
