@@ -85,10 +85,19 @@ heartbeat and each RPDO1 every frame T, TPDO1/TPDO2 on every SYNC, the drive's h
 at heartbeat_ms; EMCY, SDO and NMT without a period; each drive's NMT and 402 state and
 EMCY codes are events; a host whose last RPDOs enabled no drive ends its streams on
 purpose (not stopped).
+--protocol moteus --profile NAME: moteus on CAN FD (29-bit ids), no E2E; each
+controller's Moteus<id>_Position and Moteus<id>_Reply every frame T; classic frames
+and frames that do not parse as register subframes rejected; each controller's mode
+and fault code are events; a host whose last command to every controller was a stop
+ends its streams on purpose (not stopped).
 channels are analysed separately (bus load per channel); -c selects one of a log.
 exit codes: 0 ok, 1 a --fail-on condition occurred, 2 error, 3 bus lost during the run,
 130 interrupted before a result. SIGINT/SIGTERM/SIGHUP end a live run with its report.
 """
+
+
+DRIVE_PROTOCOLS = ("odrive", "moteus", "cia402")
+"""The drive protocols the monitor judges from a profile."""
 
 
 def register(subparsers: Any) -> None:
@@ -104,15 +113,15 @@ def register(subparsers: Any) -> None:
                         help="log file to analyse (.blf .asc .log .csv .trc ..., also .gz; "
                              "- = standard input); without it, monitor the live bus -i/-c")
     parser.add_argument("--dbc", metavar="FILE", help="DBC file (default: the packaged DBC)")
-    parser.add_argument("--protocol", choices=("dbc", "odrive", "cia402"), default="dbc",
+    parser.add_argument("--protocol", choices=("dbc", *DRIVE_PROTOCOLS), default="dbc",
                         help="the traffic to judge: the project DBC (default), ODrive "
-                             "CANSimple or CiA 402 over CANopen (both need --profile/--config: "
-                             "its [odrive]/[cia402] nodes and rates, and its frame period T)")
+                             "CANSimple, moteus on CAN FD or CiA 402 over CANopen (each needs "
+                             "--profile/--config: its drives, their rates, the frame period T)")
     parser.add_argument("--profile", metavar="NAME",
-                        help="with --protocol odrive/cia402: built-in profile, e.g. "
-                             "dms-pitch-odrive, dms-pitch-cia402")
+                        help="with --protocol odrive/moteus/cia402: built-in profile, e.g. "
+                             "dms-pitch-odrive, dms-pitch-moteus, dms-pitch-cia402")
     parser.add_argument("--config", metavar="FILE",
-                        help="with --protocol odrive/cia402: profile TOML file")
+                        help="with --protocol odrive/moteus/cia402: profile TOML file")
     parser.add_argument("--late-tolerance", type=non_negative_float("--late-tolerance", max_value=10.0),
                         default=0.5, metavar="F",
                         help="a frame more than F cycles after its expected time is late "
@@ -241,11 +250,11 @@ def parse_id_filter(ids: str, filters: list[str]) -> Callable[[int, bool], bool]
 
 def _contract(args: argparse.Namespace) -> Any:
     """The message set to judge: the DBC's (``--dbc``) or an ODrive profile's."""
-    if args.protocol in ("odrive", "cia402"):
+    if args.protocol in DRIVE_PROTOCOLS:
         return _drive_contract(args)
     if args.profile or args.config:
         raise ConfigError("--profile/--config name a drive profile: give them with "
-                          "--protocol odrive or --protocol cia402")
+                          "--protocol odrive, moteus or cia402")
     return _dbc_contract(args.dbc)
 
 
@@ -253,6 +262,8 @@ def _drive_contract(args: argparse.Namespace) -> Any:
     from loader_rt.cia402.config import cia402_config
     from loader_rt.cia402.contract import Cia402Contract
     from loader_rt.config import load_config, load_profile
+    from loader_rt.moteus.config import moteus_config
+    from loader_rt.moteus.contract import MoteusContract
     from loader_rt.odrive.config import odrive_config
     from loader_rt.odrive.contract import OdriveContract
 
@@ -265,6 +276,8 @@ def _drive_contract(args: argparse.Namespace) -> Any:
     profile = load_config(args.config) if args.config else load_profile(args.profile)
     if args.protocol == "odrive":  # (each refuses a profile of another protocol)
         return OdriveContract(odrive_config(profile), profile.period_s)
+    if args.protocol == "moteus":
+        return MoteusContract(moteus_config(profile), profile.period_s)
     return Cia402Contract(cia402_config(profile), profile.period_s)
 
 

@@ -43,9 +43,11 @@ from loader_rt.monitor.cansimple import CanSimpleChannel
 from loader_rt.monitor.channel import ChannelAnalyzer
 from loader_rt.monitor.channel_base import ChannelBase
 from loader_rt.monitor.message_stats import MessageStats
+from loader_rt.monitor.moteus_view import MoteusChannel
 from loader_rt.monitor.settings import MonitorSettings
 from loader_rt.monitor.stats import DurationStats, EventLog
 from loader_rt.monitor.verdicts import Verdict
+from loader_rt.moteus.contract import MoteusContract
 from loader_rt.odrive.contract import OdriveContract
 
 __all__ = [
@@ -78,6 +80,10 @@ class Frame(NamedTuple):
     """The DLC field (differs from ``len(data)`` only for a remote frame)."""
 
 
+DriveContracts = OdriveContract | Cia402Contract | MoteusContract
+"""The drive profiles' message sets the monitor judges (each its own channel view)."""
+
+
 class Analyzer:
     """Consumes frames of any number of channels; judges each channel on its own.
 
@@ -90,7 +96,9 @@ class Analyzer:
         message set (:class:`loader_rt.odrive.contract.OdriveContract`: CANSimple
         channels, :mod:`loader_rt.monitor.cansimple`), or a CiA 402 profile's
         (:class:`loader_rt.cia402.contract.Cia402Contract`: CANopen channels,
-        :mod:`loader_rt.monitor.canopen_view`).
+        :mod:`loader_rt.monitor.canopen_view`), or a moteus profile's
+        (:class:`loader_rt.moteus.contract.MoteusContract`: CAN FD channels,
+        :mod:`loader_rt.monitor.moteus_view`).
     settings
         Tolerances, expected-period sources, the bus bit rate.
     keep
@@ -98,12 +106,12 @@ class Analyzer:
         refuses count only in the bus load and ``filtered_out``.
     """
 
-    def __init__(self, contract: Contract | Codec | OdriveContract | Cia402Contract | None = None,
+    def __init__(self, contract: Contract | Codec | DriveContracts | None = None,
                  settings: MonitorSettings | None = None, *,
                  keep: Callable[[int, bool], bool] | None = None) -> None:
         if isinstance(contract, Codec):
             contract = contract.contract
-        self.contract: Contract | OdriveContract | Cia402Contract = contract or Contract()
+        self.contract: Contract | DriveContracts = contract or Contract()
         self.settings = settings or MonitorSettings()
         known = {m.name for m in self.contract.messages()}
         for name, _ in self.settings.cycle_overrides:
@@ -131,6 +139,8 @@ class Analyzer:
             return CanSimpleChannel(name, self.contract, self.settings, events)
         if isinstance(self.contract, Cia402Contract):
             return CanOpenChannel(name, self.contract, self.settings, events)
+        if isinstance(self.contract, MoteusContract):
+            return MoteusChannel(name, self.contract, self.settings, events)
         return ChannelAnalyzer(name, self.contract, self.settings, events)
 
     def feed(self, arbitration_id: int, data: bytes, timestamp_s: float, *,

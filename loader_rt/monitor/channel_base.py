@@ -9,7 +9,9 @@ and reads its content. The protocols:
 - the project DBC (:class:`loader_rt.monitor.channel.ChannelAnalyzer`: E2E, the feel
   computer's declarations, loop latency);
 - ODrive CANSimple (:class:`loader_rt.monitor.cansimple.CanSimpleChannel`: no E2E, the
-  periods the profile's ``[odrive]`` section sets, the drives' heartbeats).
+  periods the profile's ``[odrive]`` section sets, the drives' heartbeats);
+- CiA 402 over CANopen (:class:`loader_rt.monitor.canopen_view.CanOpenChannel`);
+- moteus on CAN FD (:class:`loader_rt.monitor.moteus_view.MoteusChannel`, 29-bit ids).
 """
 
 from __future__ import annotations
@@ -44,6 +46,8 @@ class ChannelBase:
 
     messages: dict[int, MessageStats]
     periods: PeriodTracker
+    extended_ids = False
+    """The protocol's ids are 29-bit (moteus) rather than 11-bit: the other kind is unknown."""
     latency: LoopLatency
     """Loader state -> command latency per axis (empty where the protocol has none)."""
 
@@ -81,7 +85,7 @@ class ChannelBase:
             self.remote_frames[(arbitration_id, extended)] += 1
             return Verdict("remote")
         self.data_frames += 1
-        stats = None if extended else self.messages.get(arbitration_id)
+        stats = self.messages.get(arbitration_id) if extended == self.extended_ids else None
         if stats is None:
             self.unknown_ids[(arbitration_id, extended)] += 1
             return Verdict("unknown_id")

@@ -15,7 +15,8 @@ from loader_rt.codec import E2E_FAILURE_KINDS, REJECT_KINDS
 from loader_rt.e2e import P01Status
 from loader_rt.messages import Message
 
-__all__ = ["CONTRACT_FAILURES", "FD_ON_CLASSIC", "REJECT_TEXT", "REPORTED_REJECTS", "Verdict"]
+__all__ = ["CLASSIC_ON_FD", "CONTRACT_FAILURES", "FD_ON_CLASSIC", "NOT_SUBFRAMES", "REJECT_TEXT",
+           "REPORTED_REJECTS", "Verdict"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -34,14 +35,22 @@ class Verdict:
 FD_ON_CLASSIC = "fd_on_classic"
 """Verdict on a CAN FD frame carrying a DBC id whose message is classic CAN."""
 
-CONTRACT_FAILURES = E2E_FAILURE_KINDS | {FD_ON_CLASSIC}
+CLASSIC_ON_FD = "classic_on_fd"
+"""Verdict on a classic CAN frame carrying the id of a CAN FD message (moteus)."""
+
+NOT_SUBFRAMES = "not_subframes"
+"""Verdict on a moteus frame whose data does not parse as register subframes."""
+
+CONTRACT_FAILURES = E2E_FAILURE_KINDS | {FD_ON_CLASSIC, CLASSIC_ON_FD, NOT_SUBFRAMES}
 """The rejections a message's ``e2e_errors`` count."""
 
-REPORTED_REJECTS = (*REJECT_KINDS, FD_ON_CLASSIC)
+REPORTED_REJECTS = (*REJECT_KINDS, FD_ON_CLASSIC, CLASSIC_ON_FD, NOT_SUBFRAMES)
 """The rejection kinds a report lists (in this order)."""
 
 REJECT_TEXT = {
     FD_ON_CLASSIC: "a CAN FD frame on a classic CAN message of the DBC",
+    CLASSIC_ON_FD: "a classic CAN frame on a CAN FD message",
+    NOT_SUBFRAMES: "data that are not register subframes",
     "length": "wrong data length for the DBC message",
     "crc": "E2E CRC does not match",
     "counter": "alive counter 15 is invalid",
