@@ -3,11 +3,15 @@ EmulatedDrive` per ``[cia402.axes.*]`` node, each behind a ``canopen.LocalNode``
 upstream SDO server, PDO engine, NMT slave and heartbeat producer, EMCY producer) on
 the drive's own EDS (:func:`loader_rt.canopen_net.object_dictionary`).
 
-Clock-agnostic like :class:`~loader_rt.plant.node.VirtualLoader`: a sample at ``now_s``
-(monotonic seconds from ``loader-rt plant``, the simulated clock of ``run --sim``)
+Clock-agnostic, on the emulated drives' shared sample loop
+(:class:`~loader_rt.plant.drive_node.DriveNode`, one control period per sample): a
+sample at ``now_s`` (monotonic seconds from ``loader-rt plant``, the simulated clock
+of ``run --sim``)
 
-1. runs the sticks from the last sample to ``now_s`` under the torque each drive holds;
-2. drains the bus (``recv(timeout=0)``) into canopen (``Network.notify``), in order:
+1. runs the sticks from the last sample to ``now_s`` under the torque each drive holds
+   (the plant's held-law maps);
+2. takes the frames the bus holds (``recv(timeout=0)``), in order, into canopen
+   (``Network.notify``):
    NMT and SDO are canopen's (the SDO server answers at once, stamped ``now_s``); an
    RPDO is stored by canopen's PDO engine; the **SYNC** makes every OPERATIONAL drive
    sample its actual values into its TPDOs (sent at once) and then latch its RPDOs'
@@ -37,7 +41,7 @@ import dataclasses
 import math
 import struct
 from collections import Counter
-from collections.abc import Callable, Collection, Mapping, Sequence
+from collections.abc import Callable, Collection, Iterator, Mapping, Sequence
 from typing import Any
 
 from loader_rt.bus import make_frame
@@ -55,8 +59,8 @@ from loader_rt.config import Profile
 from loader_rt.errors import BusError, ConfigError
 from loader_rt.messages import Axis
 from loader_rt.plant.cia402_drive import EmulatedDrive
-from loader_rt.plant.drive_node import loaded_axes
-from loader_rt.plant.dynamics import ZERO_PILOT, PilotForce, PlantParams
+from loader_rt.plant.drive_node import DriveNode, loaded_axes
+from loader_rt.plant.dynamics import ZERO_PILOT, PilotForce, PlantParams, PlantState
 from loader_rt.plant.held import HeldMaps
 from loader_rt.plant.process import HaltHook, SampleHook
 
@@ -75,10 +79,13 @@ _TPDO_MAPS = range(Obj.TPDO1_MAP, Obj.TPDO1_MAP + 0x200)
 
 
 class _Node:
-    """One drive: its 402 model, its canopen LocalNode, its heartbeat consumer."""
+    """One drive: its 402 model, its canopen LocalNode, its heartbeat consumer (the
+    :class:`~loader_rt.plant.drive_node.DriveUnit` of the shared sample loop)."""
 
-    def __init__(self, drive: EmulatedDrive, local: Any, refuse: frozenset[int]) -> None:
+    def __init__(self, drive: EmulatedDrive, local: Any, refuse: frozenset[int],
+                 maps: HeldMaps, consume: Callable[[_Node, float], None]) -> None:
         self.drive, self.local, self.refuse = drive, local, refuse
+        self._maps, self._consume = maps, consume
         self.cfg: Cia402Axis = drive.cfg
         self.consumer_tripped = False
         self.consumer_raw = 0
@@ -91,8 +98,23 @@ class _Node:
     def operational(self) -> bool:
         return bool(self.local.nmt.state == "OPERATIONAL")
 
+    @property
+    def stick(self) -> PlantState:
+        return self.drive.stick
 
-class EmulatedCia402:
+    def control_period(self, t0_s: float, t1_s: float) -> None:
+        """The stick under the torque the drive holds (the plant's held-law maps)."""
+        self.drive.advance(t0_s, t1_s, self._maps)
+
+    def check(self, t_s: float) -> None:
+        """The heartbeat consumer's check (0x1016 sub 1)."""
+        self._consume(self, t_s)
+
+    def force_n(self) -> float:
+        return self.drive.force_n()
+
+
+class EmulatedCia402(DriveNode[_Node]):
     """CiA 402 drives on ``bus``, one per axis of ``profile`` (module docstring).
 
     Parameters
@@ -119,24 +141,25 @@ class EmulatedCia402:
                  silence: SilenceHook | None = None, refuse_mapping: Collection[int] = (),
                  rated_torque_mnm: Mapping[Axis, int] | None = None) -> None:
         config = cia402_config(profile)
-        self.profile, self.bus = profile, bus
-        self.observer, self.halt, self.after_sample = observer, halt, after_sample
+        super().__init__(profile, bus, time_origin_s=time_origin_s, observer=observer,
+                         halt=halt, after_sample=after_sample, stamped=False)
         self.silence = silence
-        self.period_s = profile.loader.sample_period_s
         frames = profile.period_s / self.period_s
         if abs(frames - round(frames)) > 1e-6:
             raise ConfigError(f"the emulated CiA 402 drive needs whole loader samples per frame "
                               f"(SYNC on a sample): period_s {profile.period_s:g} s is "
                               f"{frames:.4g} x loader.sample_period_s {self.period_s:g} s")
-        per_sample = max(1, math.ceil(self.period_s * profile.loader.inner_rate_hz - 1e-9))
-        self.inner_step_s = self.period_s / per_sample
+        # the plant integrates at the inner rate; the drive holds its torque from SYNC to
+        # SYNC, so the stick moves a whole sample at a time by the held law's maps
+        self.inner_step_s = self.control_step_s
+        self.control_step_s = self.period_s
         chosen = loaded_axes(profile, axes, pilot)
         pilots = dict(pilot or {})
-        self.network = WireNetwork(self._send)
+        self.network = WireNetwork(self._transmit)
         self.maps = HeldMaps()
         """The held-law maps of these drives' sticks (the plant's, bounded)."""
         self._now_s = 0.0
-        self._nodes: dict[Axis, _Node] = {}
+        self._nodes = self._units
         for ax in chosen:
             cfg = config.axes[ax]
             params = dataclasses.replace(
@@ -146,32 +169,25 @@ class EmulatedCia402:
             drive = EmulatedDrive(cfg, params, pilots.get(ax, ZERO_PILOT),
                                   rated_torque_mnm=(rated_torque_mnm or {}).get(ax))
             local: Any = LocalNode(cfg.node_id, object_dictionary(cfg.node_id))
-            node = _Node(drive, local, frozenset(refuse_mapping))
+            node = _Node(drive, local, frozenset(refuse_mapping), self.maps, self._consume)
             local.add_read_callback(lambda node=node, **kw: self._read(node, **kw))
             local.add_write_callback(lambda node=node, **kw: self._write(node, **kw))
             self.network.add_node(local)
             self._nodes[ax] = node
         self._rx_ids = frozenset(base + n.cfg.node_id for n in self._nodes.values()
                                  for base in (0x80, 0x180, 0x280, 0x380, 0x480, 0x580, 0x700))
-        self._origin_s = time_origin_s
-        self._last_rel: float | None = None
         self.rx_errors: Counter[str] = Counter()
-        self.rx_frames = self.rx_commands = self.tx_frames = 0
-        self.samples = 0
-        self.last_sample_s: float | None = None
+        self.rx_frames = self.rx_commands = 0
         self.emcy_sent: list[tuple[Axis, int]] = []
         self._booted = False
         self._own_nodes = frozenset(n.cfg.node_id for n in self._nodes.values())
+        self._by_id = {n.cfg.node_id: n for n in self._nodes.values()}
         self._heartbeats: dict[int, float] = {}
         """Node id -> when its heartbeat last came (the heartbeat consumers' evidence)."""
         for n in self._nodes.values():  # power-up: boot-up message, pre-operational
             n.local.nmt.state = "PRE-OPERATIONAL"
 
     # ------------------------------------------------------------------ public
-    @property
-    def axes(self) -> tuple[Axis, ...]:
-        return tuple(self._nodes)
-
     @property
     def rx_ids(self) -> frozenset[int]:
         """Every id a drive here sends (the log marks them received by the host)."""
@@ -198,11 +214,8 @@ class EmulatedCia402:
     def fail(self, axis: Axis, code: int) -> None:
         """A drive fault with error code ``code`` now (FAULT, its EMCY sent)."""
         node = self._node(axis)
-        node.drive.fail(code, self._last_rel)
+        node.drive.fail(code, self._now_index_s() if self._index is not None else None)
         self._emcy(node, code)
-
-    def plant_time(self, now_s: float) -> float:
-        return now_s - (self._origin_s if self._origin_s is not None else now_s)
 
     def trace_quantisers(self) -> dict[Axis, tuple[Callable[[float], float],
                                                    Callable[[float], float]]]:
@@ -214,78 +227,58 @@ class EmulatedCia402:
         return {ax: pair(n) for ax, n in self._nodes.items()}
 
     # ------------------------------------------------------------------ samples
-    def sample(self, now_s: float) -> None:
-        """One sample at ``now_s`` (module docstring)."""
-        if self.halt is not None and self.halt(now_s):
-            self.last_sample_s = now_s
-            return
-        self._now_s = now_s
-        if self._origin_s is None:
-            self._origin_s = now_s
-        self._boot()
-        t_rel = now_s - self._origin_s
-        t0 = self._last_rel if self._last_rel is not None else t_rel
-        if t_rel > t0:
-            for n in self._nodes.values():
-                n.drive.advance(t0, t_rel, self.maps)
-        self._last_rel = t_rel
-        self._receive(t_rel)
-        self._consume(t_rel)
-        self.network.due(t_rel)
-        if self.observer is not None:
-            for ax, n in self._nodes.items():
-                self.observer(ax, now_s, n.drive.stick.position_m, n.drive.force_n())
-        self.samples += 1
-        self.last_sample_s = now_s
-        if self.after_sample is not None:
-            self.after_sample(now_s)
-
-    def run_samples(self, times_s: Sequence[float], *,
-                    before_send: Callable[[float], None] | None = None,
-                    after_send: Callable[[float], None] | None = None) -> None:
-        """:meth:`sample` at each of ``times_s``; ``before_send`` before each sample (its
-        frames are stamped with it), ``after_send`` after one that sent some."""
-        for t in times_s:
-            sent = self.tx_frames
-            if before_send is not None:
-                before_send(t)
-            self.sample(t)
-            if after_send is not None and self.tx_frames != sent:
-                after_send(t)
-
     def serve(self) -> None:
         """Answer what waits on the bus now, without a sample (SDO, NMT)."""
-        self._boot()
-        self._receive(self._last_rel if self._last_rel is not None else 0.0)
+        t_rel = self._now_index_s()
+        for _, node, frame in list(self._receive(t_rel)):
+            self._act(node, frame, t_rel)
 
     def _boot(self) -> None:
         """Power-up, once: the boot-up message (CiA 301), pre-operational."""
         if not self._booted:
             self._booted = True
             for n in self._nodes.values():
-                self._send(HEARTBEAT_BASE + n.cfg.node_id, bytes([Nmt.BOOT_UP]))
+                self._transmit(HEARTBEAT_BASE + n.cfg.node_id, bytes([Nmt.BOOT_UP]))
 
     # ------------------------------------------------------------------ receive
-    def _receive(self, t_rel: float) -> None:
-        recv, notify = self.bus.recv, self.network.notify
+    def _receive(self, t_rel: float) -> Iterator[tuple[float, _Node, tuple[int, bytearray]]]:
+        """Drain the bus: each frame acts at the sample (after the sticks have moved to
+        it), in order; the unit is the node it addresses (the first for a broadcast:
+        canopen dispatches it to every node itself)."""
+        self._now_s = t_rel + (self._origin_s or 0.0)
+        self._boot()
+        first = next(iter(self._nodes.values()))
+        recv = self.bus.recv
         while (frame := recv(timeout=0)) is not None:
             if frame.is_error_frame or frame.is_extended_id or frame.is_remote_frame:
                 continue
             self.rx_frames += 1
-            can_id, data = frame.arbitration_id, bytearray(frame.data)
-            if can_id == SYNC_COB_ID:
-                self._sync(t_rel)
-                continue
-            if can_id & ~0x7F == HEARTBEAT_BASE and can_id & 0x7F not in self._own_nodes:
-                self._heartbeats[can_id & 0x7F] = t_rel  # a producer the consumers watch
-                continue
-            self.rx_commands += 1
-            try:
-                notify(can_id, data, t_rel)
-            except (ValueError, struct.error, KeyError):  # a malformed frame for canopen
-                self.rx_errors["malformed"] += 1
-            if can_id == 0:
-                self._nmt_changed()
+            can_id = frame.arbitration_id
+            node = self._by_id.get(can_id & 0x7F, first)
+            yield t_rel, node, (can_id, bytearray(frame.data))
+
+    def _act(self, unit: _Node, payload: tuple[int, bytearray], t_s: float) -> None:
+        can_id, data = payload
+        if can_id == SYNC_COB_ID:
+            self._sync(t_s)
+            return
+        if can_id & ~0x7F == HEARTBEAT_BASE and can_id & 0x7F not in self._own_nodes:
+            self._heartbeats[can_id & 0x7F] = t_s  # a producer the consumers watch
+            return
+        self.rx_commands += 1
+        try:
+            self.network.notify(can_id, data, t_s)
+        except (ValueError, struct.error, KeyError):  # a malformed frame for canopen
+            self.rx_errors["malformed"] += 1
+        if can_id == 0:
+            self._nmt_changed()
+
+    def _cyclic_due(self, t_rel: float) -> None:
+        """The heartbeats due (canopen's NMT slave asks for them through send_periodic)."""
+        self.network.due(t_rel)
+
+    def _pending(self) -> bool:
+        return False  # (a drive's frames go out as it makes them, in _send)
 
     def _nmt_changed(self) -> None:
         """Entering OPERATIONAL, a drive takes the PDO mapping the host configured over
@@ -320,21 +313,20 @@ class EmulatedCia402:
                         var.raw = actual.get(var.index, 0)
                     pdo.transmit()
 
-    def _consume(self, t_rel: float) -> None:
-        """The heartbeat consumer (0x1016 sub 1: host id << 16 | time in ms)."""
-        for n in self._nodes.values():
-            raw = n.consumer_raw
-            limit_ms, watched = raw & 0xFFFF, (raw >> 16) & 0x7F
-            last = self._heartbeats.get(watched)
-            if not limit_ms or last is None:  # (monitoring starts at its first heartbeat)
-                continue
-            late = t_rel - last > limit_ms * 1e-3 + 1e-9
-            if late and not n.consumer_tripped:
-                n.consumer_tripped = True
-                self._emcy(n, HEARTBEAT_LOST)
-                self._lost(n, t_rel)
-            elif not late:
-                n.consumer_tripped = False
+    def _consume(self, n: _Node, t_rel: float) -> None:
+        """The heartbeat consumer of ``n`` (0x1016 sub 1: host id << 16 | time in ms)."""
+        raw = n.consumer_raw
+        limit_ms, watched = raw & 0xFFFF, (raw >> 16) & 0x7F
+        last = self._heartbeats.get(watched)
+        if not limit_ms or last is None:  # (monitoring starts at its first heartbeat)
+            return
+        late = t_rel - last > limit_ms * 1e-3 + 1e-9
+        if late and not n.consumer_tripped:
+            n.consumer_tripped = True
+            self._emcy(n, HEARTBEAT_LOST)
+            self._lost(n, t_rel)
+        elif not late:
+            n.consumer_tripped = False
 
     def _lost(self, n: _Node, t_rel: float) -> None:
         option = n.abort_option
@@ -373,7 +365,7 @@ class EmulatedCia402:
             return
         value = od.decode_raw(data)
         if index == Obj.CONTROLWORD:
-            d.command(value, self._last_rel or 0.0)
+            d.command(value, self._now_index_s())
         elif index == Obj.MODES_OF_OPERATION:
             d.mode = value
         elif index == Obj.TARGET_TORQUE:
@@ -405,7 +397,12 @@ class EmulatedCia402:
         n.local.emcy.send(code, 0x01)  # error register bit 0: generic error
         self.emcy_sent.append((n.cfg.axis, code))
 
-    def _send(self, can_id: int, data: bytes) -> None:
+    def _send(self, now_s: float) -> None:
+        """Nothing waits (see :meth:`_pending`)."""
+
+    def _transmit(self, can_id: int, data: bytes) -> None:
+        """One frame a drive makes (canopen's, or the boot-up and EMCY), sent at once,
+        stamped with this sample's instant."""
         if self.silence is not None:
             for ax, n in self._nodes.items():
                 if can_id & 0x7F == n.cfg.node_id and self.silence(self._now_s, ax, can_id):

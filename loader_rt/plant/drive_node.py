@@ -1,4 +1,5 @@
-"""The sample loop every emulated drive shares (the ODrive's, the moteus's), written once.
+"""The sample loop every emulated drive shares (the ODrive's, the moteus's, the CiA 402
+drives'), written once.
 
 A drive node is a set of units (one emulated drive per axis, each with its stick)
 behind one bus. :meth:`DriveNode.sample` at ``now_s``:
@@ -14,7 +15,8 @@ behind one bus. :meth:`DriveNode.sample` at ``now_s``:
    ``now_s``; the observer sees every axis.
 
 Pure of any protocol: the subclasses (:class:`~loader_rt.plant.odrive_node.EmulatedOdrive`,
-:class:`~loader_rt.plant.moteus_node.EmulatedMoteus`) parse and build frames.
+:class:`~loader_rt.plant.moteus_node.EmulatedMoteus`,
+:class:`~loader_rt.plant.cia402_node.EmulatedCia402`) parse and build frames.
 """
 
 from __future__ import annotations
@@ -38,7 +40,8 @@ _EPS_S = 1e-9
 class DriveUnit(Protocol):
     """One emulated drive with its stick, as the sample loop drives it."""
 
-    stick: PlantState
+    @property
+    def stick(self) -> PlantState: ...
 
     def control_period(self, t0_s: float, t1_s: float) -> None: ...
 
