@@ -4,9 +4,11 @@ the defects it flags; and the daemon's own simulated log to judge."""
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import can
 import pytest
 
 from loader_rt.cli import main
@@ -48,3 +50,17 @@ def sim_log(tmp_path_factory: pytest.TempPathFactory, profile: str) -> Path:
     assert main(["run", "--sim", "--profile", profile, "--duration", "1.5",
                  "--log", str(path), "--json"]) == 0
     return path
+
+
+def log_frames(path: Path) -> list[can.Message]:
+    """Every frame of the log at ``path``, as python-can reads it."""
+    return list(can.LogReader(str(path)))
+
+
+def rewrite_log(src: Path, dst: Path,
+                change: Callable[[list[can.Message]], list[can.Message]]) -> None:
+    """``dst``: the frames of ``src`` as ``change`` makes them, in time order, as BLF."""
+    frames = change(log_frames(src))
+    with can.BLFWriter(str(dst)) as writer:
+        for m in sorted(frames, key=lambda m: m.timestamp):
+            writer.on_message_received(m)

@@ -6,14 +6,13 @@ lost TPDO stream, a dead host, a late SYNC, an EMCY) report exactly those defect
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import can
 import pytest
 from conftest import refused
-from monitor_report import flags, monitor_json, one_channel, sim_log
+from monitor_report import flags, log_frames, monitor_json, one_channel, rewrite_log, sim_log
 
 PROFILE = "dms-pitch-cia402"
 STRICT = "late,missed,stopped,e2e,absent"
@@ -31,16 +30,6 @@ def _monitor(capsys: pytest.CaptureFixture[str], path: Path) -> tuple[int, dict[
     return monitor_json(capsys, path, "--fail-on", STRICT, *CIA402)
 
 
-def _frames(path: Path) -> list[can.Message]:
-    return list(can.LogReader(str(path)))
-
-
-def _rewrite(src: Path, dst: Path, change: Callable[[list[can.Message]], list[can.Message]]
-             ) -> None:
-    frames = change(_frames(src))
-    with can.BLFWriter(str(dst)) as writer:
-        for m in sorted(frames, key=lambda m: m.timestamp):
-            writer.on_message_received(m)
 
 
 def test_the_daemons_own_cia402_log_is_clean(clean_log: Path,
@@ -66,9 +55,9 @@ def test_the_daemons_own_cia402_log_is_clean(clean_log: Path,
 
 def test_a_lost_tpdo_stream_is_stopped(clean_log: Path, tmp_path: Path,
                                        capsys: pytest.CaptureFixture[str]) -> None:
-    t0 = _frames(clean_log)[0].timestamp
+    t0 = log_frames(clean_log)[0].timestamp
     out = tmp_path / "tpdo.blf"
-    _rewrite(clean_log, out, lambda fs: [m for m in fs if not (
+    rewrite_log(clean_log, out, lambda fs: [m for m in fs if not (
         m.arbitration_id == 0x281 and m.timestamp - t0 > 0.6)])
     code, report = _monitor(capsys, out)
     assert (code, flags(report)) == (1, {"TPDO2_node1.stopped": 1})
@@ -78,9 +67,9 @@ def test_a_dead_host_stops_its_streams_and_the_tpdos(clean_log: Path, tmp_path: 
                                                      capsys: pytest.CaptureFixture[str]) -> None:
     """The host's SYNC, RPDO and heartbeat end at 0.6 s with a drive enabled (no SHUTDOWN
     first), and so do the TPDOs its SYNC triggers; the drive's heartbeat goes on."""
-    t0 = _frames(clean_log)[0].timestamp
+    t0 = log_frames(clean_log)[0].timestamp
     out = tmp_path / "dead.blf"
-    _rewrite(clean_log, out, lambda fs: [m for m in fs if not (
+    rewrite_log(clean_log, out, lambda fs: [m for m in fs if not (
         m.arbitration_id in (*HOST, 0x181, 0x281) and m.timestamp - t0 > 0.6)])
     code, report = _monitor(capsys, out)
     assert code == 1
@@ -91,7 +80,7 @@ def test_a_dead_host_stops_its_streams_and_the_tpdos(clean_log: Path, tmp_path: 
 def test_a_host_that_shuts_the_drive_down_ends_its_streams_on_purpose(
         clean_log: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     """The same cut, the host's last RPDO a SHUTDOWN (controlword 0x0006): no stop."""
-    t0 = _frames(clean_log)[0].timestamp
+    t0 = log_frames(clean_log)[0].timestamp
 
     def change(fs: list[can.Message]) -> list[can.Message]:
         kept = [m for m in fs if not (m.arbitration_id in (*HOST, 0x181, 0x281)
@@ -101,7 +90,7 @@ def test_a_host_that_shuts_the_drive_down_ends_its_streams_on_purpose(
         return kept
 
     out = tmp_path / "shutdown.blf"
-    _rewrite(clean_log, out, change)
+    rewrite_log(clean_log, out, change)
     code, report = _monitor(capsys, out)
     assert (code, flags(report)) == (0, {})
 
@@ -110,7 +99,7 @@ def test_a_late_sync_and_an_emcy(clean_log: Path, tmp_path: Path,
                                  capsys: pytest.CaptureFixture[str]) -> None:
     """One SYNC 20 ms late (more than 1.5 T after the one before), and an EMCY 0x2310
     from the drive: the late SYNC, and the code named in the drive's report."""
-    syncs = [m.timestamp for m in _frames(clean_log) if m.arbitration_id == 0x080]
+    syncs = [m.timestamp for m in log_frames(clean_log) if m.arbitration_id == 0x080]
     victim = syncs[len(syncs) // 2]
 
     def change(fs: list[can.Message]) -> list[can.Message]:
@@ -123,7 +112,7 @@ def test_a_late_sync_and_an_emcy(clean_log: Path, tmp_path: Path,
         return [*fs, emcy]
 
     out = tmp_path / "late.blf"
-    _rewrite(clean_log, out, change)
+    rewrite_log(clean_log, out, change)
     code, report = _monitor(capsys, out)
     assert code == 1
     assert flags(report) == {"SYNC.late": 1, "SYNC.missed_estimated": 1}

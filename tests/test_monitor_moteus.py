@@ -17,7 +17,7 @@ import moteus
 import moteus.multiplex as mp
 import pytest
 from conftest import refused
-from monitor_report import flags, monitor_json, one_channel, sim_log
+from monitor_report import flags, log_frames, monitor_json, one_channel, rewrite_log, sim_log
 
 PROFILE = "dms-pitch-moteus"
 STRICT = "late,missed,stopped,e2e,absent"
@@ -36,16 +36,6 @@ def _monitor(capsys: pytest.CaptureFixture[str], path: Path) -> tuple[int, dict[
     return monitor_json(capsys, path, "--fail-on", STRICT + ",errors", *MOTEUS)
 
 
-def _frames(path: Path) -> list[can.Message]:
-    return list(can.LogReader(str(path)))
-
-
-def _rewrite(src: Path, dst: Path, change: Callable[[list[can.Message]], list[can.Message]]
-             ) -> None:
-    frames = change(_frames(src))
-    with can.BLFWriter(str(dst)) as writer:
-        for m in sorted(frames, key=lambda m: m.timestamp):
-            writer.on_message_received(m)
 
 
 def _fault_reply(fault: int) -> bytes:
@@ -86,9 +76,9 @@ def test_the_daemons_own_moteus_log_is_clean(clean_log: Path,
 
 def test_a_lost_reply_stream_is_stopped(clean_log: Path, tmp_path: Path,
                                         capsys: pytest.CaptureFixture[str]) -> None:
-    t0 = _frames(clean_log)[0].timestamp  # (the commands go on: the bus is alive)
+    t0 = log_frames(clean_log)[0].timestamp  # (the commands go on: the bus is alive)
     out = tmp_path / "replies.blf"
-    _rewrite(clean_log, out, lambda fs: [m for m in fs if not (
+    rewrite_log(clean_log, out, lambda fs: [m for m in fs if not (
         m.arbitration_id == REPLY and m.timestamp - t0 > 0.6)])
     code, report = _monitor(capsys, out)
     assert (code, flags(report)) == (1, {"Moteus1_Reply.stopped": 1})
@@ -98,7 +88,7 @@ def test_a_host_whose_last_command_was_a_stop_ends_its_streams_on_purpose(
         clean_log: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     """Commands and replies end at 0.6 s: with a live command last, both are stopped;
     with a stop (mode 0) last, neither is."""
-    t0 = _frames(clean_log)[0].timestamp
+    t0 = log_frames(clean_log)[0].timestamp
 
     def cut(stop: bool) -> Callable[[list[can.Message]], list[can.Message]]:
         def change(fs: list[can.Message]) -> list[can.Message]:
@@ -114,11 +104,11 @@ def test_a_host_whose_last_command_was_a_stop_ends_its_streams_on_purpose(
         return change
 
     out = tmp_path / "cut.blf"
-    _rewrite(clean_log, out, cut(stop=False))
+    rewrite_log(clean_log, out, cut(stop=False))
     code, report = _monitor(capsys, out)
     assert (code, flags(report)) == (1, {"Moteus1_Position.stopped": 1,
                                          "Moteus1_Reply.stopped": 1})
-    _rewrite(clean_log, out, cut(stop=True))
+    rewrite_log(clean_log, out, cut(stop=True))
     code, report = _monitor(capsys, out)
     assert (code, flags(report)) == (0, {})
 
@@ -127,7 +117,7 @@ def test_a_classic_frame_garbage_and_a_fault_reply(clean_log: Path, tmp_path: Pa
                                                    capsys: pytest.CaptureFixture[str]) -> None:
     """A classic CAN frame on the command id, a reply that is not register subframes,
     and a fault reply (mode 1, fault 33, by moteus' own Writer): each rejected or named."""
-    replies = [m.timestamp for m in _frames(clean_log) if m.arbitration_id == REPLY]
+    replies = [m.timestamp for m in log_frames(clean_log) if m.arbitration_id == REPLY]
     t_mid = replies[len(replies) // 2]
 
     def change(fs: list[can.Message]) -> list[can.Message]:
@@ -144,7 +134,7 @@ def test_a_classic_frame_garbage_and_a_fault_reply(clean_log: Path, tmp_path: Pa
         return [*fs, *extra]
 
     out = tmp_path / "bad.blf"
-    _rewrite(clean_log, out, change)
+    rewrite_log(clean_log, out, change)
     code, report = _monitor(capsys, out)
     ch = one_channel(report)
     assert ch["messages"]["Moteus1_Position"]["rejected"] == {"classic_on_fd": 1}
