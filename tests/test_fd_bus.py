@@ -5,6 +5,7 @@ run keeps them (FD, bit-rate switch, extended ids, read back and parsed by the u
 
 from __future__ import annotations
 
+import itertools
 from pathlib import Path
 
 import moteus
@@ -63,8 +64,12 @@ def test_blf_log_of_a_moteus_run_keeps_the_fd_frames(tmp_path: Path) -> None:
     modes = [moteus.protocol.parse_registers(bytes(f.data)).command.get(moteus.Register.MODE)
              for f in commands]
     assert modes[0] is None and modes.count(10) > 5  # the query alone, then position mode
-    # (the final stop is flushed after the last frame, when the world no longer drains
-    # the tap: tests/test_moteus_closed_loop.py checks it on the bench)
-    assert {len(f.data) for f in commands} == {6, 48}  # (FD lengths: query, command)
+    assert modes[-1] == 0  # the final stop, at the deadline after the last frame
+    # (FD lengths: query, stop with its query, command)
+    assert {len(f.data) for f in commands} == {6, 12, 48}
     said = [moteus.protocol.parse_registers(bytes(f.data)).response for f in replies]
     assert any(r[moteus.Register.MODE] == 10 for r in said)
+    assert said[-1][moteus.Register.MODE] == 0  # the controller's answer: stopped
+    # every command on the frame grid, the stop too
+    stamps = [f.timestamp for f in commands]
+    assert max(abs(b - a - 1 / 32) for a, b in itertools.pairwise(stamps)) < 2e-6

@@ -228,4 +228,6 @@ def test_rtr_frames_cost_their_dlc_bits_but_no_e2e(capsys: pytest.CaptureFixture
     # a remote frame: 47 bits unstuffed whatever its DLC (no data field)
     extra_bits = (one_channel(withrtr)["bus_load_percent_unstuffed"] - one_channel(base)["bus_load_percent_unstuffed"]) \
         / 100 * 1e6 * base["all_channels"]["duration_s"]
-    assert extra_bits == pytest.approx(3 * 47, abs=1.0)
+    # (each load figure is reported to 1e-4 %: 1e-6 x 1 Mbit/s x 3 s = 3 bits a step, so
+    # the difference of two is good to about 3 bits)
+    assert extra_bits == pytest.approx(3 * 47, abs=3.0)

@@ -69,8 +69,12 @@ def test_the_daemons_own_moteus_log_is_clean(clean_log: Path,
         assert (m["expected_ms"], m["expected_from"]) == (pytest.approx(T_MS), "profile")
         assert m["period_ms"]["min"] == pytest.approx(T_MS, abs=1e-3)
         assert m["period_ms"]["max"] == pytest.approx(T_MS, abs=1e-3)
-    assert ch["controllers"]["1"] == {"axis": "pitch", "mode": "10 position", "fault": None,
+    # the run's end: the stop (mode 0) at the deadline after the last frame, answered
+    assert ch["controllers"]["1"] == {"axis": "pitch", "mode": "0 stopped", "fault": None,
                                       "faults": []}
+    modes = [e["detail"] for e in report["events"] if e.get("kind") == "drive_mode"]
+    assert modes == ["none -> 0 stopped", "0 stopped -> 10 position",
+                     "10 position -> 0 stopped"]
     assert ch["bus_load_percent"] > 0
 
 

@@ -119,3 +119,27 @@ def test_latency_histogram_runs_count_as_single_records(values: list[float], rea
     assert hist.count == 0
     hist.record_s(values[-1] if values else 0.0)
     assert hist.count == 1
+
+
+@pytest.mark.asyncio
+async def test_after_runs_once_at_the_deadline_after_the_last_frame() -> None:
+    """A clean end: ``after`` at the next grid point (the world advanced to it first), so
+    what the last frame queued goes out on the frame grid; an end by an exception: not."""
+    period = 1 / 32
+    before: list[float] = []
+    ticker = SimulatedTicker(advance_before=before.append)
+    sched = FrameScheduler(period, ticker)
+    seen: list[FrameTick] = []
+    after: list[float] = []
+    stats = await sched.run(seen.append, max_frames=10, start_delay_s=0.0, after=after.append)
+    assert stats.frames == 10 and after == [10 * period]
+    assert before[-1] == 10 * period and ticker.clock.now() == 10 * period
+
+    def boom(tick: FrameTick) -> None:
+        raise RuntimeError("frame failed")
+
+    after.clear()
+    with pytest.raises(RuntimeError):
+        await FrameScheduler(period, SimulatedTicker()).run(boom, max_frames=3,
+                                                            after=after.append)
+    assert after == []

@@ -25,6 +25,7 @@ is an event.
 
 from __future__ import annotations
 
+from collections import deque
 from typing import Any
 
 from loader_rt.codec import FEEL_SENDER, MessageInfo
@@ -32,7 +33,7 @@ from loader_rt.messages import ControlCommand, LoaderState
 from loader_rt.monitor.channel_base import ChannelBase
 from loader_rt.monitor.latency import LoopLatency
 from loader_rt.monitor.message_stats import MessageStats, new_message_stats
-from loader_rt.monitor.periods import PeriodTracker
+from loader_rt.monitor.periods import PeriodTracker, ended_on_purpose
 from loader_rt.monitor.settings import MonitorSettings
 from loader_rt.monitor.stats import EventLog
 from loader_rt.monitor.verdicts import Verdict
@@ -78,8 +79,9 @@ class _Drive:
         self.error = 0
         self.errors_seen = 0
         """Every error bit any Heartbeat carried (OR)."""
-        self.host_idle_s: float | None = None
-        """When the host last asked this node for IDLE (its setpoints may end then)."""
+        self.host_idle_s: deque[float] = deque(maxlen=64)
+        """When the host asked this node for IDLE (its setpoints may end then; the
+        latest requests)."""
 
     def report(self) -> dict[str, Any]:
         fw = self.od.firmware
@@ -150,7 +152,7 @@ class CanSimpleChannel(ChannelBase):
         if lay.cmd is Cmd.HEARTBEAT:
             self._heartbeat(drive, msg, stats, t)
         elif lay.cmd is Cmd.SET_AXIS_STATE and msg.requested_state == AxisState.IDLE:
-            drive.host_idle_s = t
+            drive.host_idle_s.append(t)
 
     def _heartbeat(self, drive: _Drive, hb: protocol.Heartbeat, stats: MessageStats,
                    t: float) -> None:
@@ -169,12 +171,12 @@ class CanSimpleChannel(ChannelBase):
             drive.errors_seen |= hb.axis_error
 
     def _suspended(self, stats: MessageStats, since_s: float) -> bool:
-        """A host stream ends on purpose when the host asked its node for IDLE at or
-        after (within one frame of) its last frame."""
+        """A host stream ends on purpose when the host asked its node for IDLE as it
+        fell silent (:func:`~loader_rt.monitor.periods.ended_on_purpose`)."""
         if stats.info.sender != FEEL_SENDER:
             return False
-        idle = self.drives[split_id(stats.frame_id)[0]].host_idle_s
-        return idle is not None and idle >= since_s - self.contract.period_s
+        requests = self.drives[split_id(stats.frame_id)[0]].host_idle_s
+        return any(ended_on_purpose(t, since_s, stats, self.settings) for t in requests)
 
     # ------------------------------------------------------------------ results
     def expected(self) -> list[MessageStats]:

@@ -20,6 +20,7 @@ from collections.abc import Callable
 from loader_rt.codec import FEEL_SENDER, Contract, MessageInfo
 from loader_rt.messages import CommandMode, ControlCommand, ControlRequest, FeelConfig, Message
 from loader_rt.monitor.message_stats import MessageStats
+from loader_rt.monitor.periods import ended_on_purpose
 from loader_rt.monitor.settings import MonitorSettings
 from loader_rt.monitor.stats import ChannelEvents
 
@@ -68,7 +69,8 @@ class FeelDeclarations:
         self._candidate: FeelConfig | None = None
         """A changed declaration seen once, waiting for a second frame to confirm it."""
         self._axis_mode: dict[str, CommandMode] = {}
-        self._disengaged: set[str] = set()
+        self._disengaged: dict[str, float] = {}
+        """Axis -> when the feel computer disengaged it (its streams may end then)."""
         self._shutdown_s: float | None = None
         """When the feel computer last announced a clean shutdown (FeelConfig Stopped)."""
 
@@ -92,13 +94,13 @@ class FeelDeclarations:
             axis = msg.axis.label
             self._axis_mode[axis] = msg.mode
             if msg.request is ControlRequest.DISENGAGE:
-                self._disengaged.add(axis)
+                self._disengaged[axis] = t
             elif msg.request is ControlRequest.ENGAGE:
-                self._disengaged.discard(axis)
+                self._disengaged.pop(axis, None)
 
     def commanded(self, axis: str) -> None:
         """A command frame of ``axis`` arrived: the axis is streamed again."""
-        self._disengaged.discard(axis)
+        self._disengaged.pop(axis, None)
 
     def _consider(self, cfg: FeelConfig, t: float, replay: Replay) -> None:
         old = self.declared
@@ -145,17 +147,18 @@ class FeelDeclarations:
     # ------------------------------------------------------------------ judgements
     def suspended(self, stats: MessageStats, since: float) -> bool:
         """True if the sender ended this stream on purpose: the feel computer announced
-        its clean shutdown after the silence began at ``since`` (every one of its
-        messages), or disengaged the axis, or streams the other mode."""
+        its clean shutdown (every one of its messages), or disengaged the axis, as the
+        silence began at ``since`` (:func:`~loader_rt.monitor.periods.ended_on_purpose`),
+        or streams the other mode."""
         info = stats.info
         if info.sender != FEEL_SENDER:
             return False
-        if self._shutdown_s is not None and self._shutdown_s >= since:
+        if ended_on_purpose(self._shutdown_s, since, stats, self.settings):
             return True
         if info.axis is None:
             return False
         axis = info.axis.label
-        if axis in self._disengaged:
+        if ended_on_purpose(self._disengaged.get(axis), since, stats, self.settings):
             return True
         mode = self._axis_mode.get(axis) or (self.declared.mode if self.declared else None)
         return info.streamed_in is not None and mode is not None and info.streamed_in is not mode

@@ -13,8 +13,8 @@ loss is estimated from the gaps, and the content checks are that the frame is CA
 and parses as register subframes (rejections ``classic_on_fd`` and ``not_subframes``,
 counted with the contract failures: ``--fail-on e2e``). Each controller's word
 (its reply's mode and fault code) is reported, and every change is an event. A host
-whose last command to every controller was a stop has ended its streams on purpose:
-its commands, and the replies they ask for, are then not ``stopped``.
+whose last command to a controller was a stop, as the streams fell silent, has ended
+them on purpose: its commands, and the replies they ask for, are then not ``stopped``.
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ from loader_rt.messages import LoaderState
 from loader_rt.monitor.channel_base import ChannelBase
 from loader_rt.monitor.latency import LoopLatency
 from loader_rt.monitor.message_stats import MessageStats, new_message_stats
-from loader_rt.monitor.periods import PeriodTracker
+from loader_rt.monitor.periods import PeriodTracker, ended_on_purpose
 from loader_rt.monitor.settings import MonitorSettings
 from loader_rt.monitor.stats import EventLog
 from loader_rt.monitor.verdicts import CLASSIC_ON_FD, NOT_SUBFRAMES, REJECT_TEXT, Verdict
@@ -69,8 +69,8 @@ class _Controller:
         self.mode: int | None = None
         self.fault = 0
         self.faults: list[str] = []
-        self.stopped = False
-        """The host's last command to it was a stop (mode 0)."""
+        self.stopped_s: float | None = None
+        """When the host's last command to it was a stop (mode 0); None while it commands."""
 
     def report(self) -> dict[str, Any]:
         return {"axis": self.mo.axis.label, "mode": None if self.mode is None else _mode(self.mode),
@@ -119,21 +119,23 @@ class MoteusChannel(ChannelBase):
 
     def _judge(self, stats: MessageStats, arbitration_id: int, data: bytes, t: float,
                fd: bool) -> Verdict:
-        """A moteus frame: timed, then FD and its subframes, then what it says."""
-        self.periods.timing(stats, t, 0)
+        """A moteus frame: CAN FD and its subframes checked, then timed (a rejected frame
+        is no period sample: it would hide a lost one), then what it says."""
         if not fd:
             return self._reject(stats, CLASSIC_ON_FD, t, f"{len(data)} bytes on classic CAN")
         try:
             parsed = p.parse(data)
+            status = p.status(parsed) if stats.info.sender == DRIVE_SENDER else None
         except ValueError as err:
             return self._reject(stats, NOT_SUBFRAMES, t, str(err))
+        self.periods.timing(stats, t, 0)
         unit = self.units[arbitration_id]
-        if stats.info.sender == DRIVE_SENDER:
-            self._reply(unit, parsed, stats, t)
+        if status is not None:
+            self._reply(unit, status, stats, t)
         else:
             mode = parsed.writes.get(p.Reg.MODE)
             if mode is not None:
-                unit.stopped = int(mode) == p.Mode.STOPPED
+                unit.stopped_s = t if int(mode) == p.Mode.STOPPED else None
         return Verdict("ok")
 
     def _reject(self, stats: MessageStats, kind: str, t: float, detail: str) -> Verdict:
@@ -141,13 +143,7 @@ class MoteusChannel(ChannelBase):
         self.events.add(t, kind, stats.name, f"{REJECT_TEXT[kind]}: {detail}")
         return Verdict(kind)
 
-    def _reply(self, unit: _Controller, parsed: p.Parsed, stats: MessageStats,
-               t: float) -> None:
-        try:
-            st = p.status(parsed)
-        except ValueError as err:
-            self._reject(stats, NOT_SUBFRAMES, t, str(err))
-            return
+    def _reply(self, unit: _Controller, st: p.Status, stats: MessageStats, t: float) -> None:
         if st.mode != unit.mode:
             was = "none" if unit.mode is None else _mode(unit.mode)
             fault = f" ({p.fault_name(st.fault)})" if st.fault else ""
@@ -160,8 +156,9 @@ class MoteusChannel(ChannelBase):
 
     def _suspended(self, stats: MessageStats, since_s: float) -> bool:
         """The host's commands (and the replies they ask for) end on purpose when its
-        last command to every controller was a stop."""
-        return all(u.stopped for u in self.units.values())
+        last command to this controller was a stop, as the silence began."""
+        unit = self.units[stats.frame_id]
+        return ended_on_purpose(unit.stopped_s, since_s, stats, self.settings)
 
     # ------------------------------------------------------------------ results
     def expected(self) -> list[MessageStats]:

@@ -39,7 +39,21 @@ from loader_rt.monitor.message_stats import MessageStats
 from loader_rt.monitor.settings import MonitorSettings
 from loader_rt.monitor.stats import ChannelEvents
 
-__all__ = ["PeriodTracker"]
+__all__ = ["PeriodTracker", "ended_on_purpose"]
+
+
+def ended_on_purpose(said_s: float | None, since_s: float, stats: MessageStats,
+                     settings: MonitorSettings) -> bool:
+    """The sender said at ``said_s`` that it ends this stream (a shutdown announcement, a
+    disengage, IDLE, a stop): that explains a silence begun at ``since_s`` (the stream's
+    last frame) if it came as the stream ended, from one period before its last frame
+    to the stop window after it. A stream that fell silent longer before had stopped
+    already: a later goodbye does not excuse it."""
+    if said_s is None:
+        return False
+    cycle = stats.expected_s or 0.0
+    return since_s - cycle - 1e-9 <= said_s <= \
+        since_s + (settings.stop_cycles + settings.late_tolerance) * cycle + 1e-9
 
 Suspended = Callable[[MessageStats, float], bool]
 """``(stats, since_s) -> True`` if the sender ended the stream on purpose at ``since_s``."""

@@ -374,11 +374,18 @@ class Daemon:
                 stop.set()  # every axis stopped, or the fade-out did not finish in time
             host.after_frame(tick.deadline_s)
 
-        try:
-            stats = await scheduler.run(frame, stop=stop)
-            loop.flush()  # the disengage queued by the last frame
-            if loop.stopped:  # every axis disengaged: say so, the bus goes quiet on purpose
+        def last(deadline_s: float) -> None:
+            """At the deadline after the last frame: the disengage it queued, then (every
+            axis disengaged) the announcement that the bus goes quiet on purpose; the
+            simulated world (and its log) takes them as any frame's."""
+            loop.flush()
+            if loop.stopped:
                 loop.announce_stopped()
+            if after_publish is not None:
+                after_publish(deadline_s)
+
+        try:
+            stats = await scheduler.run(frame, stop=stop, after=last)
         except BusClosedError as err:
             # the transport is gone: nothing more can be sent; the loader's own watchdog
             # takes it to its safe state. End with the record and the summary intact.

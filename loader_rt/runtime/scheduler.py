@@ -67,8 +67,11 @@ class FrameScheduler:
         stop: asyncio.Event | None = None,
         max_frames: int | None = None,
         start_delay_s: float | None = None,
+        after: Callable[[float], None] | None = None,
     ) -> FrameStats:
-        """Run frames until ``stop`` is set or ``max_frames`` frames have run."""
+        """Run frames until ``stop`` is set or ``max_frames`` frames have run; then, on a
+        clean end, ``after`` at the next deadline (what the last frame queued goes out
+        on the frame grid, as every frame's commands do)."""
         clock = self.ticker.clock
         period = self.period_s
         delay = period if start_delay_s is None else start_delay_s
@@ -98,6 +101,9 @@ class FrameScheduler:
                     stats.overruns += 1
                 elif self._idle_gc is not None and (deadline + period - end) > self._idle_gc * period:
                     gc.collect(0)
+            if after is not None:
+                _, deadline = await self.ticker.next_frame()
+                after(deadline)
         finally:
             self.ticker.close()
         return stats
