@@ -34,9 +34,15 @@ def des():  # type: ignore[no-untyped-def]
 
 
 def _pair_of_poles(des, m: float, b: float) -> complex:  # type: ignore[no-untyped-def]
-    z = closed_loop_poles(des, mass_kg=m, damping_n_s_per_m=b)
-    s = np.log(z[np.abs(z) > 1e-9].astype(complex)) / des.period_s
-    return complex(s[np.argmin(np.abs(s - target_s(des)))])
+    """The root of the toolkit's closed-loop poles on (m, b) that the designed pair
+    becomes, followed by small steps from the design's plant (not the root nearest
+    the designed pole: under a large mismatch that can be another)."""
+    pole = target_s(des)
+    for f in np.linspace(0.0, 1.0, 81)[1:]:
+        z = closed_loop_poles(des, mass_kg=M * (m / M) ** f, damping_n_s_per_m=B + (b - B) * f)
+        s = np.log(z[np.abs(z) > 1e-9].astype(complex)) / des.period_s
+        pole = complex(s[np.argmin(np.abs(s - pole))])
+    return pole
 
 
 @settings(max_examples=25, deadline=None)
@@ -96,3 +102,36 @@ def test_far_better_conditioned_than_a_free_arx_fit(des) -> None:  # type: ignor
 def test_no_fit_of_what_is_not_a_response(des, y: np.ndarray) -> None:  # type: ignore[no-untyped-def]
     with pytest.raises(AnalysisError):
         fit_plant(y, des)
+
+
+@pytest.mark.parametrize("case", ["saturated", "half-force", "legacy-law", "first-order"])
+def test_a_response_the_loop_does_not_explain_is_refused(des, case: str) -> None:  # type: ignore[no-untyped-def]
+    """Not this loop's response: an AnalysisError (the summary falls back to ARX), never
+    another exception or a plant."""
+    y = step_response(des, 48)
+    t = np.arange(48) * T
+    y = {"saturated": np.minimum(y, 0.9), "half-force": 0.5 * y,
+         "legacy-law": 1.0 - np.exp(-15.0 * t) * np.cos(20.0 * t),
+         "first-order": 1.0 - np.exp(-t / 0.02)}[case]
+    with pytest.raises(AnalysisError):
+        fit_plant(y, des)
+
+
+def test_the_pair_is_followed_to_the_fitted_plant_not_the_nearest_root() -> None:
+    """F-5E pitch (bob weight, actuator lag), b = 110, the stick 25 % heavier: another
+    root comes nearer the designed pole than the pair's own; the pair reported is the
+    designed pair followed to the plant (the toolkit's tracked_mode)."""
+    from loader_rt.analysis.compensated import stick_mode, tracked_mode
+    from loader_rt.config import load_profile
+    from loader_rt.runtime import guard
+
+    f5e = guard.check_compensated(load_profile("f5e-pitch").replace(
+        compensated=True, period_s=1 / 32).replace_axes(hardware_damping_n_s_per_m=110.0))[0]
+    m = f5e.mass_kg * 1.25
+    fitted = fit_plant(model_response(f5e, 64, m, 110.0), f5e)
+    assert fitted.mass_kg == pytest.approx(m, rel=1e-6)
+    followed = tracked_mode(f5e, mass_factor=1.25)
+    nearest = stick_mode(f5e, mass_kg=m, damping_n_s_per_m=110.0, near_s=target_s(f5e))
+    assert abs(nearest.omega_n_rad_per_s / followed.omega_n_rad_per_s - 1.0) > 0.2  # (the trap)
+    assert fitted.mode.omega_n_rad_per_s == pytest.approx(followed.omega_n_rad_per_s, rel=1e-3)
+    assert fitted.mode.zeta == pytest.approx(followed.zeta, abs=1e-3)

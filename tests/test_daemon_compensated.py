@@ -78,6 +78,9 @@ def test_compensated_with_bob_weight_and_actuator_lag() -> None:
     assert pitch["frequency_ratio"] >= 0.90
     assert pitch["omega_n"] == pytest.approx(pitch["design_omega_n"], rel=0.01)
     assert pitch["zeta"] == pytest.approx(pitch["design_zeta"], abs=0.01)
+    assert pitch["pair_fit"] == "plant"  # (the bob weight and the lag in the model)
+    assert pitch["fitted_mass_kg"] == pytest.approx(pitch["design_mass_kg"], rel=0.01)
+    assert pitch["fitted_damping_n_s_per_m"] == pytest.approx(110.0, rel=0.01)
     assert max(pitch["design_poles_abs_z"]) < 0.5
     # legacy at the same damping keeps about half the frequency (the paper's finding)
     _, legacy = _run(dataclasses.replace(profile, compensated=False))
@@ -115,6 +118,28 @@ def test_compensated_is_robust_to_a_20_percent_mass_error(mass_factor: float) ->
     assert fitted.mass_kg == pytest.approx(m_true, rel=0.01)
     assert fitted.damping_n_s_per_m == pytest.approx(110.0, rel=0.01)
     assert fitted.mode.omega_n_rad_per_s == pytest.approx(abs(pair), rel=0.01)
+
+
+def test_a_saturated_stick_is_no_plant_and_the_summary_stands() -> None:
+    """400 N into the stick: it reaches its end stop, the response is not the loop's.
+    The summary is printed all the same; the pair from the ARX fall-back, said so, no
+    fitted plant."""
+    _, summary = _run(_paper(1 / 32, 100.0), pilot="step:400")
+    pitch = summary["axes"]["pitch"]
+    assert summary["outcome"] == "completed"
+    assert pitch.get("fitted_mass_kg") is None and pitch.get("pair_fit") in ("arx", None)
+    assert pitch["overshoot"] < 0.9  # (held by the stop short of the static deflection)
+
+
+def test_an_asynchronous_step_gives_the_designed_pair() -> None:
+    """The pilot's step half a frame before a frame instant (case II): the fit takes the
+    stick's open-loop half frame into the model, and finds the design's plant and pair."""
+    _, summary = _run(_paper(1 / 32, 100.0), pilot="step:20@async")
+    pitch = summary["axes"]["pitch"]
+    assert pitch["case"] == "async" and pitch["pair_fit"] == "plant"
+    assert pitch["omega_n"] == pytest.approx(pitch["design_omega_n"], rel=0.01)
+    assert pitch["zeta"] == pytest.approx(pitch["design_zeta"], abs=0.01)
+    assert pitch["fitted_mass_kg"] == pytest.approx(pitch["design_mass_kg"], rel=0.01)
 
 
 def test_refused_design_is_a_one_line_error(capsys: pytest.CaptureFixture[str]) -> None:

@@ -260,7 +260,9 @@ def render(summary: dict[str, Any]) -> str:
     lines.append("  (overshoot: peak position / static position at frame instants; "
                  f"omega_n [rad/s] and zeta {how})")
     for name, a in summary["axes"].items():
-        if a.get("fitted_mass_kg") is not None:
+        # (the fit takes the samples at the frame instants: on a real clock the state's
+        # age shows in the fitted mass, so the plant is printed on the simulated clock)
+        if a.get("fitted_mass_kg") is not None and summary["clock"] == "simulated":
             lines.append(
                 f"  {name}: the response shows m = {a['fitted_mass_kg']:.4g} kg, "
                 f"b = {a['fitted_damping_n_s_per_m']:.4g} N s/m (the design's "

@@ -5,8 +5,9 @@ wrong is the plant under it: the stick's mass and hardware damping. So the pair 
 run shows is identified grey-box: ``m`` and ``b`` are fitted by least squares to the
 frame-rate step response through the design's own sampled-data recursion
 (:func:`~loader_rt.analysis.compensated.response.step_response` with the plant
-mismatched), and the pair is that loop's
-(:func:`~loader_rt.analysis.compensated.poles.stick_mode` near the designed pair).
+mismatched), and the pair is that loop's, followed from the designed pair by
+continuation to the fitted plant (:func:`~loader_rt.analysis.compensated.poles.
+tracked_mode`: under a large mismatch another root can come nearer the designed pole).
 
 Two parameters against tens of samples: the fit is well posed where a free ARX fit of
 the loop's full characteristic order (:func:`~loader_rt.analysis.identify.fit_pair`)
@@ -30,7 +31,7 @@ import numpy as np
 import numpy.typing as npt
 
 from loader_rt.analysis.compensated.law import CompensatedDesign
-from loader_rt.analysis.compensated.poles import stick_mode, target_s
+from loader_rt.analysis.compensated.poles import tracked_mode
 from loader_rt.analysis.compensated.response import step_response
 from loader_rt.analysis.identify import StickMode
 from loader_rt.analysis.loop import Loop
@@ -43,6 +44,15 @@ _Array = npt.NDArray[np.float64]
 
 MAX_ITERATIONS = 200
 """Levenberg-Marquardt steps before the fit is declared not converged."""
+
+MAX_RMS = 5e-3
+"""The largest RMS residual (of the static deflection) a fit may leave and still be this
+loop's: a quantised sensor leaves about 1e-4 (10 um on a 11-mm step), the legacy law
+fitted as this one 2e-2."""
+
+PLANT_RANGE = 20.0
+"""The fitted mass stays within this factor of the design's, the damping within its
+square: beyond, the response is not this loop's."""
 
 START_MASS_FACTORS = (0.6, 0.8, 1.0, 1.25, 1.6)
 START_DAMPING_FACTORS = (0.25, 0.5, 1.0, 2.0, 4.0)
@@ -82,17 +92,25 @@ def fit_plant(y: Sequence[float] | _Array, des: CompensatedDesign, *,
               asynchronous: bool = False) -> PlantFit:
     """Fit the plant's mass and damping to a frame-rate step response ``y`` (normalised
     by the static deflection, samples ``T`` apart from the first one after the step;
-    module docstring). ``AnalysisError`` if the fit does not converge on a physical
-    plant (a response this loop does not explain: another law, a saturated stick)."""
+    module docstring). ``AnalysisError`` if the fit does not converge, or leaves more
+    than :data:`MAX_RMS` unexplained (another law, a saturated or stopped stick).
+
+    The model takes the samples at the frame instants (the simulated clock's); on a
+    real clock the state's age is not in it, and shows in the fitted mass (``run``
+    prints the plant on the simulated clock only)."""
     v = np.asarray(y, dtype=np.float64)
     if v.size < 8 or not np.all(np.isfinite(v)):
         raise AnalysisError(f"need at least 8 finite samples to fit the plant, got {v.size}")
     m0, b0 = des.mass_kg, max(des.hardware_damping_n_s_per_m,
                               0.05 * math.sqrt(des.k_effective_n_per_m * des.mass_kg))
 
+    lo = np.array([math.log(m0 / PLANT_RANGE), math.log(b0 / PLANT_RANGE ** 2)])
+    hi = np.array([math.log(m0 * PLANT_RANGE), math.log(b0 * PLANT_RANGE ** 2)])
+
     def residual(p: _Array) -> _Array:
+        q = np.clip(p, lo, hi)  # (a response the loop cannot explain runs off: held here)
         with np.errstate(over="ignore", invalid="ignore"):
-            r = model_response(des, v.size, math.exp(p[0]), math.exp(p[1]),
+            r = model_response(des, v.size, math.exp(q[0]), math.exp(q[1]),
                                asynchronous=asynchronous) - v
         return r
 
@@ -120,7 +138,7 @@ def fit_plant(y: Sequence[float] | _Array, des: CompensatedDesign, *,
         improved = done = False
         while lam < 1e12:
             step = np.linalg.solve(jtj + lam * np.diag(np.diag(jtj) + 1e-12), -g)
-            trial = p + step
+            trial = np.clip(p + step, lo, hi)
             r_t = residual(trial)
             cost_t = sq(r_t)
             if cost_t <= cost:
@@ -138,5 +156,10 @@ def fit_plant(y: Sequence[float] | _Array, des: CompensatedDesign, *,
     if not math.isfinite(cost):
         raise AnalysisError(f"the plant fit found no physical plant (m = {mass:.4g} kg, "
                             f"b = {damping:.4g} N s/m)")
-    mode = stick_mode(des, mass_kg=mass, damping_n_s_per_m=damping, near_s=target_s(des))
-    return PlantFit(mass, damping, mode, math.sqrt(cost / v.size))
+    rms = math.sqrt(cost / v.size)
+    if rms > MAX_RMS:
+        raise AnalysisError(f"the response is not this loop's (the best plant leaves "
+                            f"{rms:.2g} of the static deflection RMS, above {MAX_RMS:g}: "
+                            "another law, a saturated or stopped stick)")
+    mode = tracked_mode(des, mass_factor=mass / des.mass_kg, damping_n_s_per_m=damping)
+    return PlantFit(mass, damping, mode, rms)

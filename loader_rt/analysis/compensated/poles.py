@@ -68,16 +68,23 @@ def target_s(des: CompensatedDesign) -> complex:
 
 
 def tracked_mode(des: CompensatedDesign, *, mass_factor: float = 1.0,
-                 damping_factor: float = 1.0, steps: int = 40) -> StickMode:
+                 damping_factor: float = 1.0, steps: int = 40,
+                 damping_n_s_per_m: float | None = None) -> StickMode:
     """The designed pair followed by continuation from the nominal plant to the
-    mismatched one (``mass_factor``, ``damping_factor`` on the modelled values)."""
+    mismatched one (``mass_factor``, ``damping_factor`` on the modelled values, or the
+    damping itself: a design for no hardware damping has no factor of it). Under a
+    large mismatch another root can come nearer the designed pole than the pair's own:
+    the continuation follows the pair."""
     pole = target_s(des)
     mode = stick_mode(des, near_s=pole)
+    b0 = des.hardware_damping_n_s_per_m
+    b1 = b0 * damping_factor if damping_n_s_per_m is None else damping_n_s_per_m
     for i in range(1, steps + 1):
         f = i / steps
+        b = b0 * (1.0 + (damping_factor - 1.0) * f) if damping_n_s_per_m is None \
+            else b0 + (b1 - b0) * f
         mode = stick_mode(des, mass_kg=des.mass_kg * mass_factor ** f,
-                          damping_n_s_per_m=des.hardware_damping_n_s_per_m
-                          * (1.0 + (damping_factor - 1.0) * f), near_s=pole)
+                          damping_n_s_per_m=b, near_s=pole)
         pole = mode.pole_s
     return mode
 
