@@ -107,6 +107,7 @@ class Rig:
     protocol: str = "odrive"
     profile: str = PROFILE_NAME
     fd: bool = False
+    plant_args: tuple[str, ...] = ()
 
     def seen(self, start: int = 0) -> list[Any]:
         return [r.decoded for r in self.recorder.since(start) if r.decoded is not None]
@@ -119,7 +120,8 @@ class Rig:
 
     def plant(self, *extra: str) -> None:
         self.start("plant", [*RUN, "plant", "--protocol", self.protocol, "-i", "remote", "-c",
-                             self.url, "--profile", self.profile, *extra])
+                             self.url, "--profile", self.profile, *self.plant_args,
+                             *extra])
 
     def daemon(self, name: str = "daemon", source: tuple[str, ...] | None = None,
                *extra: str) -> subprocess.Popen[str]:
@@ -444,19 +446,35 @@ def _row_error(kind: str, named: str, shown: Callable[[list[Any]], bool]) -> Cal
     return row
 
 
-def _row_loss(kind: str) -> Callable[[Rig], Verdict]:
-    """The drive stops a stream (``--drive-fault``): the daemon reports the state lost."""
+def _row_loss(kind: str, gone: Callable[[list[Any]], bool]) -> Callable[[Rig], Verdict]:
+    """The drive stops a stream (``--drive-fault``): the bus shows the stream gone
+    (``gone`` on the last second of frames) and the daemon reports the state lost after
+    the fault's time (a state lost before it is no verdict on this row: counted apart)."""
     def row(rig: Rig) -> Verdict:
         t0 = time.monotonic()
         rig.plant("--drive-fault", f"{kind}@{FAULT_AT_S:g}")
         rig.drive_up()
         rig.daemon()
         rig.engaged()
+        t_engaged = time.monotonic()
         time.sleep(max(0.0, t0 + FAULT_AT_S + 4.0 - time.monotonic()))
+        n_last = len(rig.recorder)
+        time.sleep(1.0)
+        stopped = gone(rig.seen(n_last))
         rc, summary, _ = _summary(rig.procs["daemon"])
-        lost = "state_lost" in _kinds(summary)
-        return lost, (f"'loader state lost' {'reported' if lost else 'not reported'} after "
-                      f"{kind}; exit {rc}")
+        events = summary.get("events", [])
+        running = next((e["t_s"] for e in events if e["kind"] == "running"), None)
+        # the fault's drive time counts from the plant's first sample, after t0: in the
+        # daemon's time it is no earlier than this
+        fault_s = None if running is None else running + (t0 + FAULT_AT_S - t_engaged) - 0.5
+        lost = [e["t_s"] for e in events if e["kind"] == "state_lost"]
+        after = [t for t in lost if fault_s is not None and t >= fault_s]
+        early = len(lost) - len(after)
+        ok = stopped and bool(after)
+        return ok, (f"the stream {'gone' if stopped else 'still'} on the bus after {kind}; "
+                    f"'loader state lost' {'reported' if after else 'not reported'} after it"
+                    + (f" ({early} before the fault: a late state at start-up)" if early else "")
+                    + f"; exit {rc}")
     return row
 
 
@@ -494,6 +512,13 @@ def _moteus_forged() -> Frame:
     return make_frame(mo.arbitration_id(0, 1), data, fd=True, extended=True)
 
 
+MOTEUS_PLANT = ("--inner-rate", "10000")
+"""The emulated moteus at 10 kHz rather than its 30 kHz PWM rate: at 30 kHz a Python
+controller overruns most of its 1 ms samples on a 2-core machine (4090 of 9216 in a
+9-s run), its replies come late and the daemon rightly loses the state; at 10 kHz
+(718 overruns) it keeps time. The law it renders is the same."""
+
+
 @dataclass(frozen=True)
 class DriveRows:
     """One drive's campaign: its built-in profile, recorder decoding, rows."""
@@ -502,6 +527,8 @@ class DriveRows:
     decode: Callable[[Frame], Any]
     rows: dict[str, Callable[[Rig], Verdict]]
     fd: bool = False
+    plant_args: tuple[str, ...] = ()
+    """Options of the emulated drive's process (the moteus's control rate)."""
 
 
 DRIVES: dict[str, DriveRows] = {
@@ -509,17 +536,18 @@ DRIVES: dict[str, DriveRows] = {
     "moteus": DriveRows("dms-pitch-moteus", _moteus, {
         "fault": _row_error("33", "33 motor driver fault", lambda seen: any(
             m == mo.Mode.FAULT and f == 33 for m, f in _moteus_modes(seen))),
-        "replies lost": _row_loss("replies-lost"),
+        "replies lost": _row_loss("replies-lost", lambda seen: not _moteus_modes(seen)),
         "second sender": _row_second(_moteus_forged),
         "K above the kp ceiling": _row_refused(
             lambda t: t.replace("kp_nm_per_rev = 1.0", "kp_nm_per_rev = 0.5"), "kp"),
-    }, fd=True),
+    }, fd=True, plant_args=MOTEUS_PLANT),
     "cia402": DriveRows("dms-pitch-cia402", _cob, {
         "fault": _row_error("0x2310", "EMCY 0x2310 (continuous over-current)",
                             lambda seen: 0x2310 in _emcy_codes(seen)
                             and State.FAULT in _cia_states(seen)),
-        "heartbeat lost": _row_loss("heartbeat-lost"),
-        "TPDO lost": _row_loss("tpdo-lost"),
+        "heartbeat lost": _row_loss("heartbeat-lost", lambda seen: not any(
+            i == CIA_HEARTBEAT for i, _ in seen)),
+        "TPDO lost": _row_loss("tpdo-lost", lambda seen: not _cia_states(seen)),
         "second sender": _row_second(lambda: make_frame(CIA_RPDO1, bytes([0x0F, 0, 0x10, 0x27]))),
         "gradient mode": _row_refused(
             lambda t: t.replace('mode = "legacy"', 'mode = "gradient"'), "gradient"),
@@ -533,7 +561,7 @@ def run_row(drive: str, name: str) -> Verdict:
     with remote_server("drive-campaign") as server:
         recorder = BusRecorder(BusConfig(interface="remote", channel=server.url, fd=d.fd),
                                d.decode)
-        rig = Rig(server.url, recorder, {}, drive, d.profile, d.fd)
+        rig = Rig(server.url, recorder, {}, drive, d.profile, d.fd, d.plant_args)
         try:
             return d.rows[name](rig)
         finally:
