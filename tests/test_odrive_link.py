@@ -107,6 +107,8 @@ class ScriptedDrive:
         self.sdo: dict[int, int] = {}
         self.ignore_versions = 0
         """Get_Version requests left unanswered (lost answers on a loaded bus)."""
+        self.ignore_sdo = 0
+        """SDO reads left unanswered."""
 
     def send(self, name: str, **values: Any) -> None:
         msg = self.db.get_message_by_name(f"Axis{self.node}_{name}")
@@ -130,7 +132,9 @@ class ScriptedDrive:
                 continue
             values = msg.decode(frame.data, decode_choices=False)
             self.seen.append((name, values))
-            if name == "RxSdo":
+            if name == "RxSdo" and self.ignore_sdo:
+                self.ignore_sdo -= 1
+            elif name == "RxSdo":
                 self.send("TxSdo", Endpoint_ID=values["Endpoint_ID"],
                           Value=self.sdo.get(values["Endpoint_ID"], 0))
             elif name == "Set_Axis_State":
@@ -438,5 +442,26 @@ def test_feel_loop_engages_a_drive_through_the_link() -> None:
             frame(n + k)
         assert loop.axes[Axis.PITCH].phase.value in ("safe", "latched")
         assert any("DRV_FAULT" in e.detail for e in loop.events)
+    finally:
+        b.close()
+
+
+def test_a_lost_sdo_answer_is_asked_again_then_the_watchdog_is_read() -> None:
+    """The first two answers to the watchdog's SDO read lost: each read asked again
+    after ANSWER_TIMEOUT_S, and the third answer is the drive's watchdog read back (not
+    the declared value trusted)."""
+    prof = profile(watchdog_sdo_ids=[10, 11])
+    b = Bench(prof)
+    try:
+        b.drive.sdo = {10: 1, 11: p.sdo_raw(0.05)}
+        b.drive.ignore_sdo = ANSWER_TRIES - 1
+        frames = math.ceil(ANSWER_TRIES * ANSWER_TIMEOUT_S / prof.period_s) + 2 * ANSWER_TRIES
+        notes = []
+        for _ in range(frames):
+            state, said = b.step()
+            notes += [n.detail for n in said]
+        assert b.link.drive_stage(Axis.PITCH) == "ready" and not state.fault
+        assert [v["Endpoint_ID"] for v in b.drive.sent("RxSdo")] == [10] * ANSWER_TRIES + [11]
+        assert any("watchdog on, 0.05 s (read back over SDO)" in n for n in notes), notes
     finally:
         b.close()

@@ -347,6 +347,7 @@ class OdriveLink(DriveLink):
             self._queue(d, p.ClearErrors(0))
             if d.stage == _Stage.REFUSED:  # checked again, never engaged unchecked
                 d.stage, d.refusal = _Stage.IDENTIFY, ""
+                d.heard = False  # (a drive power-cycled meanwhile is waited for again)
                 self._ask_again(d)
         if d.engage_pending and d.stage == _Stage.READY:
             d.engage_pending = False
