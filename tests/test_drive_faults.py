@@ -112,3 +112,40 @@ def test_the_plant_refuses_them_before_it_opens_a_bus(
                  "0.1"]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and message in err, err
+
+
+@pytest.mark.parametrize(("spec", "after"), [
+    ("heartbeat-lost@0.4", "no heartbeat"),
+    ("DRV_FAULT@0.4", "the error bit"),
+])
+def test_the_plant_wires_the_fault_into_its_drive(spec: str, after: str) -> None:
+    """``loader-rt plant --protocol odrive --drive-fault SPEC`` in this process on an
+    in-process bus, no host: the drive's own heartbeats (every 10 ms, decoded as
+    CANSimple) show the fault from its time on, not before."""
+    from loader_rt.config import BusConfig
+    from loader_rt.odrive import protocol as op
+    from loader_rt.testing.recorder import BusRecorder
+
+    channel = f"drive-fault-cli-{spec.split('@')[0]}"
+    rec: BusRecorder[Any] = BusRecorder(BusConfig(interface="virtual", channel=channel),
+                                        lambda f: f)
+    try:
+        assert main(["plant", "--protocol", "odrive", "--profile", "dms-pitch-odrive",
+                     "-i", "virtual", "-c", channel, "--duration", "1.2",
+                     "--drive-fault", spec]) == 0
+    finally:
+        rec.close()
+    beats = [(r.frame.timestamp, op.decode(op.Firmware.V0_6, op.Cmd.HEARTBEAT,
+                                           bytes(r.frame.data)))
+             for r in rec.since(0) if not r.frame.is_extended_id
+             and op.split_id(r.frame.arbitration_id) == (0, op.Cmd.HEARTBEAT)]
+    assert len(beats) > 20
+    t0 = beats[0][0]
+    # (stamped when sent: a loaded machine sends a sample late, hence the margins)
+    before = [hb for t, hb in beats if t - t0 < 0.3]
+    late = [hb for t, hb in beats if t - t0 > 0.6]
+    assert before and not any(hb.axis_error for hb in before)
+    if after == "no heartbeat":
+        assert late == []
+    else:
+        assert late and all(hb.axis_error & 0x20 for hb in late)  # DRV_FAULT (0.6)
