@@ -50,14 +50,29 @@ def main() -> None:
     props = flightgear_properties()
     applied = {"records": 0, "wrong_length": 0}
 
-    def stop(signum, frame):
+    def drain() -> None:
+        while True:
+            try:
+                data = rx.recv(2048)
+            except BlockingIOError:
+                return
+            if generic.apply(data, props):
+                applied["records"] += 1
+            else:
+                applied["wrong_length"] += 1
+
+    def stop() -> None:
+        drain()  # what arrived before the end is part of the record
         if dump:
             with open(dump + ".tmp", "w") as f:
                 json.dump({"props": props, **applied}, f)
             os.replace(dump + ".tmp", dump)
         os._exit(0)
 
-    signal.signal(signal.SIGTERM, stop)
+    # the handler only asks: the loop ends between two drains (a handler that wrote the
+    # record itself could run between a recv and its handling and lose that datagram)
+    stopping: list[int] = []
+    signal.signal(signal.SIGTERM, lambda signum, frame: stopping.append(signum))
     jsbsim.set_logger(Quiet())
     rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     rx.bind(("127.0.0.1", int(ctrls_port)))
@@ -81,16 +96,8 @@ def main() -> None:
         props["/controls/flight/elevator-trim"] = fdm["fcs/pitch-trim-cmd-norm"]
         t0 = time.monotonic()
         k = 0
-        while k * dt < float(duration_s):
-            while True:
-                try:
-                    data = rx.recv(2048)
-                except BlockingIOError:
-                    break
-                if generic.apply(data, props):
-                    applied["records"] += 1
-                else:
-                    applied["wrong_length"] += 1
+        while k * dt < float(duration_s) and not stopping:
+            drain()
             for prop, node in TO_JSBSIM.items():
                 fdm[node] = props[prop]
             fdm.run()
@@ -98,7 +105,7 @@ def main() -> None:
             delay = t0 + k * dt - time.monotonic()
             if delay > 0:
                 time.sleep(delay)
-    stop(None, None)
+    stop()
 
 
 if __name__ == "__main__":

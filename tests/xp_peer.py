@@ -150,12 +150,16 @@ def main() -> None:
     sock.bind((host, int(port)))
     sock.setblocking(False)
     peer = Peer(sock, log_path)
-    signal.signal(signal.SIGTERM, peer.stop)
+    # the handler only asks: the loop stops between two drains (a handler that drained
+    # and wrote the log itself could run between a recvfrom and its handling, and lose
+    # that datagram: the client's last ones, its release, arrive just before the signal)
+    stopping: list[int] = []
+    signal.signal(signal.SIGTERM, lambda signum, frame: stopping.append(signum))
     fdm = trimmed_t38(float(alt_ft), float(kts), dt)
     print("ready", flush=True)  # trimmed and listening: the test starts its daemon now
     t0 = time.monotonic()
     k = 0
-    while k * dt < float(duration_s):
+    while k * dt < float(duration_s) and not stopping:
         peer.drain()
         peer.apply(fdm)
         fdm.run()
