@@ -95,6 +95,27 @@ def test_a_host_that_shuts_the_drive_down_ends_its_streams_on_purpose(
     assert (code, flags(report)) == (0, {})
 
 
+def test_a_shutdown_long_after_a_lost_tpdo_stream_does_not_excuse_it(
+        clean_log: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """TPDO2 lost at 0.6 s while the run goes on, the host's SHUTDOWN only at its end
+    (the daemon's own clean stop, seconds later): TPDO2 is stopped all the same."""
+    frames = log_frames(clean_log)
+    t0 = frames[0].timestamp
+    last_rpdo = max(m.timestamp for m in frames if m.arbitration_id == 0x201)
+
+    def change(fs: list[can.Message]) -> list[can.Message]:
+        kept = [m for m in fs if not (m.arbitration_id == 0x281 and m.timestamp - t0 > 0.6)]
+        for m in kept:  # the host's last RPDO a SHUTDOWN
+            if m.arbitration_id == 0x201 and m.timestamp == last_rpdo:
+                m.data = bytearray([0x06, 0x00]) + m.data[2:]
+        return kept
+
+    out = tmp_path / "late-shutdown.blf"
+    rewrite_log(clean_log, out, change)
+    code, report = _monitor(capsys, out)
+    assert (code, flags(report)) == (1, {"TPDO2_node1.stopped": 1})
+
+
 def test_a_late_sync_and_an_emcy(clean_log: Path, tmp_path: Path,
                                  capsys: pytest.CaptureFixture[str]) -> None:
     """One SYNC 20 ms late (more than 1.5 T after the one before), and an EMCY 0x2310

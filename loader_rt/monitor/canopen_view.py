@@ -12,9 +12,10 @@ Loss, late, jitter and stopped are :class:`~loader_rt.monitor.periods.PeriodTrac
 CANopen PDOs carry no counter or CRC: loss is estimated from the gaps, and the content
 checks are the length and the drive's word. Each drive's NMT state (its heartbeat), its
 402 state (TPDO1's statusword) and every EMCY code are reported, and every change is an
-event. A host that sends SHUTDOWN (or nothing but SHUTDOWN) to every drive has ended its
-streams on purpose: its SYNC, heartbeat and RPDOs, and the TPDOs that follow the SYNC,
-are then not ``stopped``.
+event. A host that sends SHUTDOWN (or nothing but SHUTDOWN) to every drive as its
+streams end has ended them on purpose: its SYNC, heartbeat and RPDOs, and the TPDOs
+that follow the SYNC, are then not ``stopped`` (a SHUTDOWN long after a stream fell
+silent does not excuse it).
 """
 
 from __future__ import annotations
@@ -40,7 +41,7 @@ from loader_rt.messages import Axis, ControlCommand, FeelConfig, LoaderState, Me
 from loader_rt.monitor.channel_base import ChannelBase
 from loader_rt.monitor.latency import LoopLatency
 from loader_rt.monitor.message_stats import MessageStats, new_message_stats
-from loader_rt.monitor.periods import PeriodTracker
+from loader_rt.monitor.periods import PeriodTracker, ended_on_purpose
 from loader_rt.monitor.settings import MonitorSettings
 from loader_rt.monitor.stats import EventLog
 from loader_rt.monitor.verdicts import Verdict
@@ -133,6 +134,8 @@ class CanOpenChannel(ChannelBase):
         self.latency = LoopLatency(contract, settings.series_points)  # none: no LoaderState
         self.declared = None
         self.host_enabled = False
+        self.host_disabled_s: float | None = None
+        """When the host's RPDOs last enabled no drive (its streams may end then)."""
 
     def _judge(self, stats: MessageStats, arbitration_id: int, data: bytes, t: float,
                fd: bool) -> Verdict:
@@ -175,13 +178,17 @@ class CanOpenChannel(ChannelBase):
             cmd = command_of(int.from_bytes(data[:2], "little"))
             drive.commanded_enable = cmd in (Command.SWITCH_ON, Command.ENABLE_OPERATION)
             self.host_enabled = any(d.commanded_enable for d in self.drives.values())
+            if not self.host_enabled:
+                self.host_disabled_s = t
 
     def _suspended(self, stats: MessageStats, since_s: float) -> bool:
         """The host's streams (and the TPDOs its SYNC triggers) end on purpose when its
-        last RPDOs enabled no drive."""
+        last RPDOs enabled no drive, as they fell silent
+        (:func:`~loader_rt.monitor.periods.ended_on_purpose`)."""
         drive_heartbeat = stats.info.sender == DRIVE_SENDER and \
             stats.frame_id & ~0x7F == HEARTBEAT_BASE
-        return not drive_heartbeat and not self.host_enabled
+        return not drive_heartbeat and not self.host_enabled and \
+            ended_on_purpose(self.host_disabled_s, since_s, stats, self.settings)
 
     # ------------------------------------------------------------------ results
     def expected(self) -> list[MessageStats]:
