@@ -46,7 +46,6 @@ within :data:`WALK_FRAMES` is noted with the statusword named. DISENGAGE -> SHUT
 from __future__ import annotations
 
 import functools
-from collections import Counter
 from collections.abc import Callable, Iterable, Sequence
 from typing import Any
 
@@ -88,7 +87,7 @@ from loader_rt.rates import RatePlan
 from loader_rt.runtime.drive_link import DriveLink
 from loader_rt.runtime.events import LoopEventKind
 from loader_rt.runtime.link import AxisCommand, AxisReception, HostStatus, LinkNote
-from loader_rt.runtime.wire import FrameSink, Inbox, Outbox
+from loader_rt.runtime.wire import FrameSink
 
 WALK_FRAMES = 3
 """A state-machine transition not taken within this many SYNCs is a refusal (noted)."""
@@ -145,15 +144,8 @@ class Cia402Link(DriveLink):
     def __init__(self, bus: Bus, config: Cia402Config, plan: RatePlan, profile: Profile, *,
                  now: Callable[[], float], wall_clock: Callable[[], float] | None = None,
                  sink: FrameSink | None = None, peer: Peer | None = None) -> None:
-        self.bus, self.config, self.plan, self.sink, self.peer = bus, config, plan, sink, peer
-        self._now, self._wall_clock = now, wall_clock
-        self._timeout = profile.state_timeout_s
-        self.rx_errors: Counter[str] = Counter()
-        self.rx_info: Counter[str] = Counter()
-        self._in = Inbox(profile.supervision.max_rx_frames_per_frame, self.rx_errors)
-        self._out = Outbox(now, wall_clock, sink)
-        self._axes = {a.axis: AxisReception() for a in profile.axes}
-        self._notes: list[LinkNote] = []
+        super().__init__(bus, profile, now=now, wall_clock=wall_clock, sink=sink)
+        self.config, self.plan, self.peer = config, plan, peer
         self._immediate = True  # start-up: every frame goes at once (SDO waits on it)
         self._frame_now = 0.0
         self.network = WireNetwork(self._send)

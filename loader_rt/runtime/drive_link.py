@@ -4,24 +4,34 @@ once; flush the outbox. The protocol's meaning of a frame stays in its link."""
 
 from __future__ import annotations
 
+from collections import Counter
 from collections.abc import Callable, Iterable, Sequence
 from typing import Any
 
 from loader_rt.bus import Bus
-from loader_rt.runtime.link import LinkNote
-from loader_rt.runtime.wire import Inbox, LinkCounters
+from loader_rt.config import Profile
+from loader_rt.runtime.link import AxisReception, LinkNote
+from loader_rt.runtime.wire import FrameSink, Inbox, LinkCounters, Outbox
 
 
 class DriveLink(LinkCounters):
-    """A :class:`~loader_rt.runtime.link.LoaderLink` base for a drive per axis: the
-    subclass sets ``bus``, ``_in``, ``_out``, ``_notes``, ``_wall_clock`` and gives
-    :meth:`_units` (its per-axis records, each with ``rec``, an
-    :class:`~loader_rt.runtime.link.AxisReception`), :meth:`_frame` and :meth:`_settle`."""
+    """A :class:`~loader_rt.runtime.link.LoaderLink` base for a drive per axis: it holds
+    the bus, the clocks, the sink, the inbox and outbox, the per-axis reception records
+    and the notes; the subclass gives :meth:`_units` (its per-axis records, each with
+    ``rec``, an :class:`~loader_rt.runtime.link.AxisReception`), :meth:`_frame` and
+    :meth:`_settle`."""
 
-    bus: Bus
-    _in: Inbox
-    _notes: list[LinkNote]
-    _wall_clock: Callable[[], float] | None
+    def __init__(self, bus: Bus, profile: Profile, *, now: Callable[[], float],
+                 wall_clock: Callable[[], float] | None, sink: FrameSink | None) -> None:
+        self.bus, self.sink = bus, sink
+        self._now, self._wall_clock = now, wall_clock
+        self._timeout = profile.state_timeout_s
+        self.rx_errors: Counter[str] = Counter()
+        self.rx_info: Counter[str] = Counter()
+        self._in = Inbox(profile.supervision.max_rx_frames_per_frame, self.rx_errors)
+        self._out = Outbox(now, wall_clock, sink)
+        self._axes = {a.axis: AxisReception() for a in profile.axes}
+        self._notes: list[LinkNote] = []
 
     def _units(self) -> Iterable[Any]:
         raise NotImplementedError

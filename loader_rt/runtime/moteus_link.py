@@ -34,7 +34,6 @@ our own command id (we never hear our own) is a second sender.
 from __future__ import annotations
 
 import math
-from collections import Counter
 from collections.abc import Callable, Iterable, Sequence
 from typing import Any
 
@@ -49,7 +48,7 @@ from loader_rt.rates import RatePlan
 from loader_rt.runtime.drive_link import DriveLink
 from loader_rt.runtime.events import LoopEventKind
 from loader_rt.runtime.link import AxisCommand, AxisReception, HostStatus, LinkNote
-from loader_rt.runtime.wire import FrameSink, Inbox, Outbox
+from loader_rt.runtime.wire import FrameSink
 
 RX_ERROR_KINDS = ("foreign", "stale", "flood_deferred", "error_frame", "malformed",
                   "not_fd", "recv_failed")
@@ -93,15 +92,9 @@ class MoteusLink(DriveLink):
     def __init__(self, bus: Bus, config: MoteusConfig, plan: RatePlan, profile: Profile, *,
                  now: Callable[[], float], wall_clock: Callable[[], float] | None = None,
                  sink: FrameSink | None = None) -> None:
-        self.bus, self.config, self.plan, self.sink = bus, config, plan, sink
-        self._now, self._wall_clock = now, wall_clock
-        self._timeout = profile.state_timeout_s
-        self.rx_errors: Counter[str] = Counter()
-        self.rx_info: Counter[str] = Counter()
-        self._in = Inbox(profile.supervision.max_rx_frames_per_frame, self.rx_errors)
-        self._out = Outbox(now, wall_clock, sink)
+        super().__init__(bus, profile, now=now, wall_clock=wall_clock, sink=sink)
+        self.config, self.plan = config, plan
         self._out.fd = True
-        self._axes = {a.axis: AxisReception() for a in profile.axes}
         self._ctrl: dict[Axis, _Controller] = {}
         for a in profile.axes:
             mo = config.axes[a.axis]
@@ -111,7 +104,6 @@ class MoteusLink(DriveLink):
                                              mo.watchdog_timeout_s)
         self._by_reply = {c.reply_id: c for c in self._ctrl.values()}
         self._by_cmd = {c.cmd_id & ~p.REPLY_REQUESTED: c for c in self._ctrl.values()}
-        self._notes: list[LinkNote] = []
         compact = self._compact = config.compact
         self._query_only = p.query_frame(compact=compact)
         """The query alone (nothing written): what a disengaged axis sends every frame."""

@@ -43,7 +43,6 @@ itself at start-up: a drive found in error is a latched loader to the supervisio
 
 from __future__ import annotations
 
-from collections import Counter
 from collections.abc import Callable, Iterable, Sequence
 from typing import Any, NamedTuple
 
@@ -65,7 +64,7 @@ from loader_rt.rates import RatePlan
 from loader_rt.runtime.drive_link import DriveLink
 from loader_rt.runtime.events import LoopEventKind
 from loader_rt.runtime.link import AxisCommand, AxisReception, HostStatus, LinkNote
-from loader_rt.runtime.wire import FrameSink, Inbox, Outbox
+from loader_rt.runtime.wire import FrameSink
 
 ANSWER_TIMEOUT_S = 0.2
 """A Get_Version or SDO request unanswered this long is asked again."""
@@ -143,22 +142,15 @@ class OdriveLink(DriveLink):
     def __init__(self, bus: Bus, config: OdriveConfig, plan: RatePlan, profile: Profile, *,
                  now: Callable[[], float], wall_clock: Callable[[], float] | None = None,
                  sink: FrameSink | None = None) -> None:
-        self.bus, self.config, self.plan, self.sink = bus, config, plan, sink
-        self._now, self._wall_clock = now, wall_clock
-        self._timeout = profile.state_timeout_s
+        super().__init__(bus, profile, now=now, wall_clock=wall_clock, sink=sink)
+        self.config, self.plan = config, plan
         self._watchdog_bound = profile.loader.watchdog_timeout_s
         self._b_min = config.b_min_n_s_per_m
         self._v_max = config.v_max_m_per_s
         self._margin = config.vel_limit_margin
         self._span = {a.axis: 2 * a.travel_m for a in profile.axes}
-        self.rx_errors: Counter[str] = Counter()
-        self.rx_info: Counter[str] = Counter()
-        self._in = Inbox(profile.supervision.max_rx_frames_per_frame, self.rx_errors)
-        self._out = Outbox(now, wall_clock, sink)
-        self._axes = {a.axis: AxisReception() for a in profile.axes}
         self._drives = {ax: _Drive(config.axes[ax], rec) for ax, rec in self._axes.items()}
         self._by_node = {d.od.node_id: d for d in self._drives.values()}
-        self._notes: list[LinkNote] = []
 
     def drive_stage(self, axis: Axis) -> str:
         """``identify``, ``watchdog``, ``ready`` or ``refused`` (for tests and views)."""
