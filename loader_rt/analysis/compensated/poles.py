@@ -81,10 +81,8 @@ def tracked_mode(des: CompensatedDesign, *, mass_factor: float = 1.0,
     b1 = b0 * damping_factor if damping_n_s_per_m is None else damping_n_s_per_m
     for i in range(1, steps + 1):
         f = i / steps
-        b = b0 * (1.0 + (damping_factor - 1.0) * f) if damping_n_s_per_m is None \
-            else b0 + (b1 - b0) * f
         mode = stick_mode(des, mass_kg=des.mass_kg * mass_factor ** f,
-                          damping_n_s_per_m=b, near_s=pole)
+                          damping_n_s_per_m=b0 + (b1 - b0) * f, near_s=pole)
         pole = mode.pole_s
     return mode
 
