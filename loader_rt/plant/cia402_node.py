@@ -56,7 +56,7 @@ from loader_rt.cia402.objects import (
     Obj,
 )
 from loader_rt.config import Profile
-from loader_rt.errors import BusError, ConfigError
+from loader_rt.errors import BusClosedError, BusError, ConfigError
 from loader_rt.messages import Axis
 from loader_rt.plant.cia402_drive import EmulatedDrive
 from loader_rt.plant.drive_node import DriveNode, loaded_axes
@@ -409,6 +409,8 @@ class EmulatedCia402(DriveNode[_Node]):
                     return
         try:
             self.bus.send(make_frame(can_id, data, timestamp=self._now_s))
+        except BusClosedError:  # the transport is gone: the run ends (exit 3), as is
+            raise
         except Exception as err:  # python-can backends raise their own error types
             raise BusError(f"emulated CiA 402 drive cannot send 0x{can_id:03x}: {err}") from err
         self.tx_frames += 1

@@ -33,7 +33,7 @@ from typing import Any
 
 from loader_rt.bus import make_frame
 from loader_rt.config import Profile
-from loader_rt.errors import BusError, ConfigError
+from loader_rt.errors import BusClosedError, BusError, ConfigError
 from loader_rt.messages import Axis
 from loader_rt.moteus import protocol as p
 from loader_rt.moteus.config import moteus_config
@@ -163,6 +163,8 @@ class EmulatedMoteus(DriveNode[EmulatedController]):
             arb_id = p.arbitration_id(c.mo.id, source, prefix=c.mo.can_prefix, reply=False)
             try:
                 self.bus.send(make_frame(arb_id, data, timestamp=now_s, fd=True, extended=True))
+            except BusClosedError:  # the transport is gone: the run ends (exit 3), as is
+                raise
             except Exception as err:  # python-can backends raise their own error types
                 raise BusError(f"emulated moteus cannot send 0x{arb_id:x}: {err}") from err
             self.tx_frames += 1

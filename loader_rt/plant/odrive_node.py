@@ -36,7 +36,7 @@ from typing import Any, NamedTuple
 
 from loader_rt.bus import make_frame
 from loader_rt.config import Profile
-from loader_rt.errors import BusError, ConfigError
+from loader_rt.errors import BusClosedError, BusError, ConfigError
 from loader_rt.messages import Axis
 from loader_rt.odrive import protocol as p
 from loader_rt.odrive.config import odrive_config
@@ -225,6 +225,8 @@ class EmulatedOdrive(DriveNode[EmulatedAxis]):
             arb_id, data = p.encode(d.fw, d.od.node_id, msg)
             try:
                 self.bus.send(make_frame(arb_id, data, timestamp=now_s))
+            except BusClosedError:  # the transport is gone: the run ends (exit 3), as is
+                raise
             except Exception as err:  # python-can backends raise their own error types
                 raise BusError(f"emulated ODrive cannot send 0x{arb_id:03x}: {err}") from err
             self.tx_frames += 1

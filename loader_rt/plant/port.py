@@ -19,7 +19,7 @@ from loader_rt.bus import make_frame
 from loader_rt.codec import E2E_FAILURE_KINDS, Codec
 from loader_rt.config import LoaderConfig
 from loader_rt.e2e import P01Config
-from loader_rt.errors import BusError
+from loader_rt.errors import BusClosedError, BusError
 from loader_rt.messages import (
     Axis,
     CentreCommand,
@@ -146,6 +146,8 @@ class DbcPort:
                 self._send_data(arb_id, data, now_s)
             else:
                 self.bus.send(make_frame(arb_id, data, timestamp=now_s))
+        except BusClosedError:  # the transport is gone: the run ends (exit 3), as is
+            raise
         except Exception as err:  # python-can backends raise their own error types
             raise BusError(f"virtual loader cannot send {self.codec.message_name(arb_id)}: "
                            f"{err}") from err
